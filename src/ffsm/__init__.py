@@ -1,0 +1,56 @@
+"""ffsm: free-floating space manipulators — dynamics, prescribed-performance control, simulation."""
+
+from importlib.metadata import PackageNotFoundError, version
+
+from .algorithms import (
+    base_momentum,
+    bias_force,
+    difference,
+    forward_dynamics,
+    frame_drift,
+    frame_jacobian,
+    frame_pose,
+    frame_twist,
+    generalized_inertia,
+    generalized_jacobian,
+    integrate,
+    inverse_dynamics,
+    kinetic_energy,
+    mass_matrix,
+    momentum,
+)
+from .control import (
+    PPASTDO,
+    PPSMC,
+    Circle,
+    Controller,
+    Desired,
+    FunctionTrajectory,
+    Funnel,
+    GJMComputedTorque,
+    Measurement,
+    PointToPoint,
+    SuperTwisting,
+    Task,
+    TaskSMC,
+    Trajectory,
+)
+from .errors import ControlError, FfsmError, ModelError, ScenarioError, URDFError
+from .model import Body, Frame, Model, load_urdf, planar_2dof, serial_chain_poe
+from .sim import Disturbance, Sensors, Sinusoid, initial_state, simulate
+
+try:
+    __version__ = version("ffsm")
+except PackageNotFoundError:  # running from a source tree
+    __version__ = "0.0.0+unknown"
+
+__all__ = [
+    "__version__", "Body", "Frame", "Model", "planar_2dof", "serial_chain_poe", "load_urdf",
+    "integrate", "difference", "frame_pose", "frame_jacobian", "frame_twist", "frame_drift",
+    "mass_matrix", "bias_force", "inverse_dynamics", "forward_dynamics", "momentum", "base_momentum",
+    "kinetic_energy", "generalized_jacobian", "generalized_inertia",
+    "Controller", "PPSMC", "PPASTDO", "GJMComputedTorque", "TaskSMC", "SuperTwisting", "Funnel", "Task",
+    "Trajectory", "Circle", "PointToPoint", "FunctionTrajectory", "Measurement", "Desired",
+    "simulate", "Disturbance", "Sensors", "Sinusoid", "initial_state",
+    "FfsmError", "ModelError", "URDFError", "ScenarioError", "ControlError",
+]

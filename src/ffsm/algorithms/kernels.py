@@ -1,0 +1,623 @@
+"""Compiled kernels of the rigid-body algorithms (THEORY §3–5), over plain arrays.
+
+All quantities are in body (link-frame) coordinates with twists [v; ω]. Index 0 is
+the base with the free-flyer layout of THEORY §1: q = [p0, quat xyzw, Θ],
+ν = [v_b, ω_b, Θ̇]. Arguments ``parent, jtype, placement, S, I6, gravity`` are the
+fields of :class:`ffsm.model.ModelArrays`.
+
+Notation (Featherstone 2008, in [v; ω] order): for body i with parent λ(i) and the
+relative pose g = g_λ(i),i(θ_i) = (R, p),
+  motion into the child:  X V  = Ad_{g⁻¹} V  = [Rᵀ(v + ω × p); Rᵀω],
+  force into the parent:  Xᵀ F = Ad_{g⁻¹}ᵀ F = [R f; R n + p × R f].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..lie import exp_so3, quat_to_rot
+
+REVOLUTE = 0
+PRISMATIC = 1
+
+
+# ----------------------------------------------------------------------------- small helpers
+@njit(cache=True, inline="always")
+def _cross(a, b, out):
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@njit(cache=True)
+def motion_to_child(R, p, V, out):
+    """out = Ad_{g⁻¹} V for g = (R, p)."""
+    w0, w1, w2 = V[3], V[4], V[5]
+    # v + ω × p
+    a0 = V[0] + w1 * p[2] - w2 * p[1]
+    a1 = V[1] + w2 * p[0] - w0 * p[2]
+    a2 = V[2] + w0 * p[1] - w1 * p[0]
+    for k in range(3):
+        out[k] = R[0, k] * a0 + R[1, k] * a1 + R[2, k] * a2
+        out[3 + k] = R[0, k] * w0 + R[1, k] * w1 + R[2, k] * w2
+
+
+@njit(cache=True)
+def force_to_parent(R, p, F, out):
+    """out = Ad_{g⁻¹}ᵀ F for g = (R, p): a child's wrench in the parent's frame."""
+    f0 = R[0, 0] * F[0] + R[0, 1] * F[1] + R[0, 2] * F[2]
+    f1 = R[1, 0] * F[0] + R[1, 1] * F[1] + R[1, 2] * F[2]
+    f2 = R[2, 0] * F[0] + R[2, 1] * F[1] + R[2, 2] * F[2]
+    n0 = R[0, 0] * F[3] + R[0, 1] * F[4] + R[0, 2] * F[5]
+    n1 = R[1, 0] * F[3] + R[1, 1] * F[4] + R[1, 2] * F[5]
+    n2 = R[2, 0] * F[3] + R[2, 1] * F[4] + R[2, 2] * F[5]
+    out[0] = f0
+    out[1] = f1
+    out[2] = f2
+    out[3] = n0 + p[1] * f2 - p[2] * f1
+    out[4] = n1 + p[2] * f0 - p[0] * f2
+    out[5] = n2 + p[0] * f1 - p[1] * f0
+
+
+@njit(cache=True)
+def motion_cross(V, W, out):
+    """out = ad_V W = [ω × w_v + v × w_ω; ω × w_ω]."""
+    v0, v1, v2, w0, w1, w2 = V[0], V[1], V[2], V[3], V[4], V[5]
+    out[0] = w1 * W[2] - w2 * W[1] + v1 * W[5] - v2 * W[4]
+    out[1] = w2 * W[0] - w0 * W[2] + v2 * W[3] - v0 * W[5]
+    out[2] = w0 * W[1] - w1 * W[0] + v0 * W[4] - v1 * W[3]
+    out[3] = w1 * W[5] - w2 * W[4]
+    out[4] = w2 * W[3] - w0 * W[5]
+    out[5] = w0 * W[4] - w1 * W[3]
+
+
+@njit(cache=True)
+def force_cross(V, F, out):
+    """out = V ×* F = −ad_Vᵀ F = [ω × f; ω × n + v × f]."""
+    v0, v1, v2, w0, w1, w2 = V[0], V[1], V[2], V[3], V[4], V[5]
+    out[0] = w1 * F[2] - w2 * F[1]
+    out[1] = w2 * F[0] - w0 * F[2]
+    out[2] = w0 * F[1] - w1 * F[0]
+    out[3] = w1 * F[5] - w2 * F[4] + v1 * F[2] - v2 * F[1]
+    out[4] = w2 * F[3] - w0 * F[5] + v2 * F[0] - v0 * F[2]
+    out[5] = w0 * F[4] - w1 * F[3] + v0 * F[1] - v1 * F[0]
+
+
+@njit(cache=True)
+def _matvec6(M, x, out):
+    for r in range(6):
+        acc = 0.0
+        for c in range(6):
+            acc += M[r, c] * x[c]
+        out[r] = acc
+
+
+@njit(cache=True)
+def _X_child(R, p, X):
+    """The 6×6 matrix of Ad_{g⁻¹}: [[Rᵀ, −Rᵀp̂], [0, Rᵀ]]."""
+    for r in range(3):
+        for c in range(3):
+            X[r, c] = R[c, r]
+            X[3 + r, 3 + c] = R[c, r]
+            X[3 + r, c] = 0.0
+        # −Rᵀ p̂ : row r = −(column r of R)ᵀ p̂ = (p × R[:, r])ᵀ ... computed explicitly
+    for r in range(3):
+        # (Rᵀ p̂)[r, c] = Σ_k R[k, r] p̂[k, c]
+        a0, a1, a2 = R[0, r], R[1, r], R[2, r]
+        # p̂ columns: p̂[:,0] = (0, p2, −p1), p̂[:,1] = (−p2, 0, p0), p̂[:,2] = (p1, −p0, 0)
+        X[r, 3] = -(a1 * p[2] - a2 * p[1])
+        X[r, 4] = -(-a0 * p[2] + a2 * p[0])
+        X[r, 5] = -(a0 * p[1] - a1 * p[0])
+
+
+@njit(cache=True)
+def inertia_to_parent(R, p, I, out, tmp, X):
+    """out += Xᵀ I X with X = Ad_{g⁻¹} (a child's inertia expressed in the parent frame)."""
+    _X_child(R, p, X)
+    for r in range(6):
+        for c in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += I[r, k] * X[k, c]
+            tmp[r, c] = acc
+    for r in range(6):
+        for c in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += X[k, r] * tmp[k, c]
+            out[r, c] += acc
+
+
+# ----------------------------------------------------------------------------- kinematics
+@njit(cache=True)
+def joint_transforms(parent, jtype, placement, S, q, Rrel, prel):
+    """g_λ(i),i(θ_i) = placement_i e^{Ŷ_i θ_i} for i ≥ 1; index 0 gets the base pose g_ib0."""
+    nb = parent.shape[0]
+    Rrel[0] = quat_to_rot(q[3:7])
+    prel[0] = q[0:3]
+    for i in range(1, nb):
+        th = q[6 + i]
+        P = placement[i]
+        if jtype[i] == REVOLUTE:
+            w = np.empty(3)
+            w[0] = S[i, 3] * th
+            w[1] = S[i, 4] * th
+            w[2] = S[i, 5] * th
+            Rj = exp_so3(w)
+            for r in range(3):
+                for c in range(3):
+                    Rrel[i, r, c] = P[r, 0] * Rj[0, c] + P[r, 1] * Rj[1, c] + P[r, 2] * Rj[2, c]
+                prel[i, r] = P[r, 3]
+        else:
+            for r in range(3):
+                for c in range(3):
+                    Rrel[i, r, c] = P[r, c]
+                prel[i, r] = P[r, 3] + (P[r, 0] * S[i, 0] + P[r, 1] * S[i, 1] + P[r, 2] * S[i, 2]) * th
+
+
+@njit(cache=True)
+def world_poses(parent, Rrel, prel, oR, op):
+    """Poses of the link frames in the inertial frame from the relative ones."""
+    nb = parent.shape[0]
+    oR[0] = Rrel[0]
+    op[0] = prel[0]
+    for i in range(1, nb):
+        lam = parent[i]
+        oR[i] = oR[lam] @ Rrel[i]
+        op[i] = oR[lam] @ prel[i] + op[lam]
+
+
+@njit(cache=True)
+def velocities(parent, S, Rrel, prel, v, V, cvel):
+    """Body twists V_i = X_i V_λ(i) + Y_i θ̇_i (THEORY §3) and cvel_i = ad_{V_i} Y_i θ̇_i."""
+    nb = parent.shape[0]
+    for k in range(6):
+        V[0, k] = v[k]
+        cvel[0, k] = 0.0
+    for i in range(1, nb):
+        motion_to_child(Rrel[i], prel[i], V[parent[i]], V[i])
+        qd = v[5 + i]
+        for k in range(6):
+            V[i, k] += S[i, k] * qd
+        Sq = S[i] * qd
+        motion_cross(V[i], Sq, cvel[i])
+
+
+# ----------------------------------------------------------------------------- RNEA
+@njit(cache=True)
+def rnea(parent, jtype, placement, S, I6, gravity, q, v, a, fext_base):
+    """Inverse dynamics H a + c − [F_base; 0] (THEORY §5; Featherstone's RNEA).
+
+    Gravity enters as a fictitious base acceleration −R_ib0ᵀ g.
+    """
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    V = np.empty((nb, 6))
+    cv = np.empty((nb, 6))
+    velocities(parent, S, Rrel, prel, v, V, cv)
+    A = np.empty((nb, 6))
+    F = np.empty((nb, 6))
+    R0 = Rrel[0]
+    for k in range(6):
+        A[0, k] = a[k]
+    for k in range(3):
+        A[0, k] -= R0[0, k] * gravity[0] + R0[1, k] * gravity[1] + R0[2, k] * gravity[2]
+    tmp = np.empty(6)
+    for i in range(nb):
+        if i > 0:
+            motion_to_child(Rrel[i], prel[i], A[parent[i]], A[i])
+            ai = a[5 + i]
+            for k in range(6):
+                A[i, k] += S[i, k] * ai + cv[i, k]
+        _matvec6(I6[i], A[i], F[i])
+        _matvec6(I6[i], V[i], tmp)
+        h = np.empty(6)
+        force_cross(V[i], tmp, h)
+        for k in range(6):
+            F[i, k] += h[k]
+    out = np.empty(nb + 5)
+    for i in range(nb - 1, 0, -1):
+        acc = 0.0
+        for k in range(6):
+            acc += S[i, k] * F[i, k]
+        out[5 + i] = acc
+        force_to_parent(Rrel[i], prel[i], F[i], tmp)
+        lam = parent[i]
+        for k in range(6):
+            F[lam, k] += tmp[k]
+    for k in range(6):
+        out[k] = F[0, k] - fext_base[k]
+    return out
+
+
+# ----------------------------------------------------------------------------- CRBA
+@njit(cache=True)
+def crba(parent, jtype, placement, S, I6, q):
+    """Joint-space inertia H (THEORY §4), composite rigid bodies (Featherstone)."""
+    nb = parent.shape[0]
+    nv = nb + 5
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    Ic = I6.copy()
+    tmp = np.empty((6, 6))
+    X = np.empty((6, 6))
+    for i in range(nb - 1, 0, -1):
+        inertia_to_parent(Rrel[i], prel[i], Ic[i], Ic[parent[i]], tmp, X)
+    H = np.zeros((nv, nv))
+    for r in range(6):
+        for c in range(6):
+            H[r, c] = Ic[0, r, c]
+    Fc = np.empty(6)
+    Fp = np.empty(6)
+    for i in range(1, nb):
+        _matvec6(Ic[i], S[i], Fc)
+        ii = 5 + i
+        acc = 0.0
+        for k in range(6):
+            acc += S[i, k] * Fc[k]
+        H[ii, ii] = acc
+        j = i
+        while parent[j] > 0:
+            force_to_parent(Rrel[j], prel[j], Fc, Fp)
+            j = parent[j]
+            acc = 0.0
+            for k in range(6):
+                Fc[k] = Fp[k]
+                acc += S[j, k] * Fp[k]
+            H[ii, 5 + j] = acc
+            H[5 + j, ii] = acc
+        force_to_parent(Rrel[j], prel[j], Fc, Fp)
+        for k in range(6):
+            H[k, ii] = Fp[k]
+            H[ii, k] = Fp[k]
+    return H
+
+
+# ----------------------------------------------------------------------------- ABA
+@njit(cache=True)
+def _solve6_spd(A, b, out):
+    """out = A⁻¹ b for a 6×6 SPD matrix (Cholesky, no pivoting)."""
+    L = np.zeros((6, 6))
+    for j in range(6):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        L[j, j] = np.sqrt(s)
+        for i in range(j + 1, 6):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    y = np.empty(6)
+    for i in range(6):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * y[k]
+        y[i] = s / L[i, i]
+    for i in range(5, -1, -1):
+        s = y[i]
+        for k in range(i + 1, 6):
+            s -= L[k, i] * out[k]
+        out[i] = s / L[i, i]
+
+
+@njit(cache=True)
+def aba(parent, jtype, placement, S, I6, gravity, q, v, tau, fext_base):
+    """Forward dynamics ν̇ of the free-floating tree, O(n) articulated bodies.
+
+    Featherstone's floating-base ABA; accelerations are computed relative to the
+    gravity field (a' = a − a_g) and the base's a_g added back at the end.
+    """
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    V = np.empty((nb, 6))
+    cv = np.empty((nb, 6))
+    velocities(parent, S, Rrel, prel, v, V, cv)
+    IA = I6.copy()
+    pA = np.empty((nb, 6))
+    tmp = np.empty(6)
+    for i in range(nb):
+        _matvec6(I6[i], V[i], tmp)
+        force_cross(V[i], tmp, pA[i])
+    for k in range(6):
+        pA[0, k] -= fext_base[k]
+    U = np.empty((nb, 6))
+    Dinv = np.empty(nb)
+    u = np.empty(nb)
+    Ia = np.empty((6, 6))
+    pa = np.empty(6)
+    T66 = np.empty((6, 6))
+    X = np.empty((6, 6))
+    for i in range(nb - 1, 0, -1):
+        _matvec6(IA[i], S[i], U[i])
+        d = 0.0
+        sp = 0.0
+        for k in range(6):
+            d += S[i, k] * U[i, k]
+            sp += S[i, k] * pA[i, k]
+        Dinv[i] = 1.0 / d
+        u[i] = tau[i - 1] - sp
+        for r in range(6):
+            for c in range(6):
+                Ia[r, c] = IA[i, r, c] - U[i, r] * U[i, c] * Dinv[i]
+        _matvec6(Ia, cv[i], pa)
+        for k in range(6):
+            pa[k] += pA[i, k] + U[i, k] * u[i] * Dinv[i]
+        lam = parent[i]
+        inertia_to_parent(Rrel[i], prel[i], Ia, IA[lam], T66, X)
+        force_to_parent(Rrel[i], prel[i], pa, tmp)
+        for k in range(6):
+            pA[lam, k] += tmp[k]
+    A = np.empty((nb, 6))
+    for k in range(6):
+        tmp[k] = -pA[0, k]
+    _solve6_spd(IA[0], tmp, A[0])
+    out = np.empty(nb + 5)
+    R0 = Rrel[0]
+    for k in range(6):
+        out[k] = A[0, k]
+    for k in range(3):
+        out[k] += R0[0, k] * gravity[0] + R0[1, k] * gravity[1] + R0[2, k] * gravity[2]
+    for i in range(1, nb):
+        motion_to_child(Rrel[i], prel[i], A[parent[i]], A[i])
+        acc = 0.0
+        for k in range(6):
+            A[i, k] += cv[i, k]
+            acc += U[i, k] * A[i, k]
+        qdd = (u[i] - acc) * Dinv[i]
+        out[5 + i] = qdd
+        for k in range(6):
+            A[i, k] += S[i, k] * qdd
+    return out
+
+
+# ----------------------------------------------------------------------------- frames
+@njit(cache=True)
+def frame_world_pose(parent, jtype, placement, S, q, body, offset):
+    """4×4 pose g_i,frame in the inertial frame of a frame fixed to ``body``."""
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    R = np.eye(3)
+    p = np.zeros(3)
+    R[:, :] = offset[:3, :3]
+    p[:] = offset[:3, 3]
+    j = body
+    while j >= 0:
+        p = Rrel[j] @ p + prel[j]
+        R = Rrel[j] @ R
+        j = parent[j]
+    g = np.eye(4)
+    g[:3, :3] = R
+    g[:3, 3] = p
+    return g
+
+
+@njit(cache=True)
+def _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J):
+    """J ← the 6×nv body Jacobian of a frame (THEORY §3): [Ad_{g_b0,t⁻¹}, J_m]."""
+    # Pose of the frame relative to each ancestor j, built from the frame upwards:
+    # g_j,t = g_j,body · offset. Column of joint j: Ad_{g_j,t⁻¹} Y_j.
+    R = np.empty((3, 3))
+    p = np.empty(3)
+    R[:, :] = offset[:3, :3]
+    p[:] = offset[:3, 3]
+    for r in range(6):
+        for c in range(J.shape[1]):
+            J[r, c] = 0.0
+    col = np.empty(6)
+    j = body
+    while True:
+        if j == 0:
+            # base columns: Ad_{g_b0,t⁻¹} applied to the unit twists
+            e = np.zeros(6)
+            for k in range(6):
+                e[k] = 1.0
+                motion_to_child(R, p, e, col)
+                e[k] = 0.0
+                for r in range(6):
+                    J[r, k] = col[r]
+            break
+        motion_to_child(R, p, S[j], col)
+        for r in range(6):
+            J[r, 5 + j] = col[r]
+        p = Rrel[j] @ p + prel[j]
+        R = Rrel[j] @ R
+        j = parent[j]
+
+
+@njit(cache=True)
+def frame_jacobian(parent, jtype, placement, S, q, body, offset):
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    J = np.empty((6, nb + 5))
+    _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
+    return J
+
+
+@njit(cache=True)
+def frame_drift(parent, jtype, placement, S, q, v, body, offset):
+    """J̇_t ν: the frame's body acceleration when ν̇ = 0 (THEORY §3), from RNEA's forward pass."""
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    V = np.empty((nb, 6))
+    cv = np.empty((nb, 6))
+    velocities(parent, S, Rrel, prel, v, V, cv)
+    A = np.zeros((nb, 6))
+    for i in range(1, nb):
+        motion_to_child(Rrel[i], prel[i], A[parent[i]], A[i])
+        for k in range(6):
+            A[i, k] += cv[i, k]
+    out = np.empty(6)
+    motion_to_child(offset[:3, :3].copy(), offset[:3, 3].copy(), A[body], out)
+    return out
+
+
+@njit(cache=True)
+def frame_twist(parent, jtype, placement, S, q, v, body, offset):
+    """Body twist of a frame, V_t = J_t ν."""
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    V = np.empty((nb, 6))
+    cv = np.empty((nb, 6))
+    velocities(parent, S, Rrel, prel, v, V, cv)
+    out = np.empty(6)
+    motion_to_child(offset[:3, :3].copy(), offset[:3, 3].copy(), V[body], out)
+    return out
+
+
+# ----------------------------------------------------------------------------- momentum
+@njit(cache=True)
+def base_momentum(parent, jtype, placement, S, I6, q, v):
+    """h_b = H_bb V_b + H_bm Θ̇ (THEORY §4): Σ_i Ad_{g_b0,i⁻¹}ᵀ M_i V_i, in the base frame."""
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    V = np.empty((nb, 6))
+    cv = np.empty((nb, 6))
+    velocities(parent, S, Rrel, prel, v, V, cv)
+    h = np.empty((nb, 6))
+    tmp = np.empty(6)
+    for i in range(nb):
+        _matvec6(I6[i], V[i], h[i])
+    for i in range(nb - 1, 0, -1):
+        force_to_parent(Rrel[i], prel[i], h[i], tmp)
+        for k in range(6):
+            h[parent[i], k] += tmp[k]
+    return h[0].copy()
+
+
+@njit(cache=True)
+def wrench_base_to_inertial(q, hb):
+    """h_I = Ad_{g_ib0⁻¹}ᵀ h_b: about the inertial origin, inertial axes."""
+    R = quat_to_rot(q[3:7])
+    out = np.empty(6)
+    force_to_parent(R, q[0:3].copy(), hb, out)
+    return out
+
+
+@njit(cache=True)
+def wrench_inertial_to_base(q, hI):
+    """h_b = Ad_{g_ib0}ᵀ h_I = [Rᵀ f; Rᵀ(n − p × f)]."""
+    R = quat_to_rot(q[3:7])
+    p = q[0:3]
+    out = np.empty(6)
+    f = hI[0:3]
+    n = hI[3:6].copy()
+    pf = np.empty(3)
+    _cross(p, f, pf)
+    for k in range(3):
+        out[k] = R[0, k] * f[0] + R[1, k] * f[1] + R[2, k] * f[2]
+    for k in range(3):
+        out[3 + k] = R[0, k] * (n[0] - pf[0]) + R[1, k] * (n[1] - pf[1]) + R[2, k] * (n[2] - pf[2])
+    return out
+
+
+# ----------------------------------------------------------------------------- linear algebra
+@njit(cache=True)
+def cholesky_solve(A, B):
+    """A⁻¹ B for a symmetric positive definite A (n×n) and B (n×k)."""
+    n = A.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if s <= 0.0:
+            s = 1e-300  # not SPD: leave a huge, finite result for the caller's checks
+        L[j, j] = np.sqrt(s)
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    m = B.shape[1]
+    X = np.empty((n, m))
+    y = np.empty(n)
+    for c in range(m):
+        for i in range(n):
+            s = B[i, c]
+            for k in range(i):
+                s -= L[i, k] * y[k]
+            y[i] = s / L[i, i]
+        for i in range(n - 1, -1, -1):
+            s = y[i]
+            for k in range(i + 1, n):
+                s -= L[k, i] * X[k, c]
+            X[i, c] = s / L[i, i]
+    return X
+
+
+@njit(cache=True)
+def generalized_jacobian(parent, jtype, placement, S, I6, q, body, offset, psi):
+    """J_g = J_m − J_b H_bb⁻¹ H_bm and drift J_b H_bb⁻¹ Ad_{g_ib0}ᵀ Ψ (THEORY §4).
+
+    H_bb and H_bm come from the composite inertias alone (the first six rows of
+    CRBA), so this costs one backward pass, not a full H.
+    """
+    nb = parent.shape[0]
+    n = nb - 1
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    Ic = I6.copy()
+    T66 = np.empty((6, 6))
+    X = np.empty((6, 6))
+    for i in range(nb - 1, 0, -1):
+        inertia_to_parent(Rrel[i], prel[i], Ic[i], Ic[parent[i]], T66, X)
+    # RHS = [H_bm | Ad_{g_ib0}ᵀ Ψ]
+    RHS = np.empty((6, n + 1))
+    Fc = np.empty(6)
+    Fp = np.empty(6)
+    for i in range(1, nb):
+        _matvec6(Ic[i], S[i], Fc)
+        j = i
+        while j > 0:
+            force_to_parent(Rrel[j], prel[j], Fc, Fp)
+            for k in range(6):
+                Fc[k] = Fp[k]
+            j = parent[j]
+        for k in range(6):
+            RHS[k, i - 1] = Fc[k]
+    hb = wrench_inertial_to_base(q, psi)
+    for k in range(6):
+        RHS[k, n] = hb[k]
+    Hbb = Ic[0].copy()
+    Y = cholesky_solve(Hbb, RHS)  # H_bb⁻¹ [H_bm | h_b]
+    J = np.empty((6, nb + 5))
+    _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
+    Jg = np.empty((6, n))
+    drift = np.zeros(6)
+    for r in range(6):
+        for c in range(n):
+            acc = J[r, 6 + c]
+            for k in range(6):
+                acc -= J[r, k] * Y[k, c]
+            Jg[r, c] = acc
+        for k in range(6):
+            drift[r] += J[r, k] * Y[k, n]
+    return Jg, drift
+
+
+@njit(cache=True)
+def generalized_inertia(parent, jtype, placement, S, I6, q):
+    """M* = H_mm − H_bmᵀ H_bb⁻¹ H_bm (THEORY §4)."""
+    H = crba(parent, jtype, placement, S, I6, q)
+    Hbb = H[:6, :6].copy()
+    Hbm = H[:6, 6:].copy()
+    Y = cholesky_solve(Hbb, Hbm)
+    return H[6:, 6:] - Hbm.T @ Y

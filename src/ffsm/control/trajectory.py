@@ -1,0 +1,151 @@
+"""Desired tool trajectories on SE(3): g_d(t), body twist V_d(t) and its derivative (THEORY §6).
+
+Every trajectory gives ``sample(t) -> (g_d 4×4, V_d 6, V̇_d 6)`` with
+V_d = (g_d⁻¹ ġ_d)^∨ (body twist, [v; ω]) and V̇_d its time derivative, and
+``sample_many(times)`` for a whole grid (what the simulator precomputes).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from ..errors import ControlError
+from ..lie import exp_se3, hat3, inv_se3, log_se3
+
+
+class Trajectory:
+    """Base class: subclasses implement :meth:`sample`."""
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def sample_many(self, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        times = np.asarray(times, dtype=float)
+        G = np.empty((times.size, 4, 4))
+        V = np.empty((times.size, 6))
+        A = np.empty((times.size, 6))
+        for k, t in enumerate(times):
+            G[k], V[k], A[k] = self.sample(float(t))
+        return G, V, A
+
+    def position(self, t: float) -> np.ndarray:
+        return self.sample(t)[0][:3, 3]
+
+
+def _rotation(R) -> np.ndarray:
+    R = np.eye(3) if R is None else np.asarray(R, dtype=float)
+    if R.shape != (3, 3) or np.abs(R.T @ R - np.eye(3)).max() > 1e-9 or np.linalg.det(R) < 0:
+        raise ControlError(f"trajectory: orientation {R.tolist()} is not a rotation matrix")
+    return R
+
+
+class Circle(Trajectory):
+    """p_d(t) = c + r (cos(Ωt + φ) u + sin(Ωt + φ) w) at a fixed attitude R_d.
+
+    ``u``, ``w`` span the plane (default the x–y plane, P2's, THEORY §13).
+    """
+
+    def __init__(self, center, radius: float, omega: float, phase: float = 0.0,
+                 u=(1.0, 0.0, 0.0), w=(0.0, 1.0, 0.0), orientation=None):
+        self.center = np.asarray(center, dtype=float).reshape(3)
+        if not radius > 0:
+            raise ControlError(f"trajectory circle: radius {radius}, expected > 0")
+        self.radius, self.omega, self.phase = float(radius), float(omega), float(phase)
+        u = np.asarray(u, float)
+        w = np.asarray(w, float)
+        self.u = u / np.linalg.norm(u)
+        w = w - self.u * (self.u @ w)
+        self.w = w / np.linalg.norm(w)
+        self.R = _rotation(orientation)
+
+    def sample(self, t):
+        a = self.omega * t + self.phase
+        c, s = np.cos(a), np.sin(a)
+        r, W = self.radius, self.omega
+        p = self.center + r * (c * self.u + s * self.w)
+        pd = r * W * (-s * self.u + c * self.w)
+        pdd = -r * W * W * (c * self.u + s * self.w)
+        g = np.eye(4)
+        g[:3, :3] = self.R
+        g[:3, 3] = p
+        V = np.zeros(6)
+        A = np.zeros(6)
+        V[:3] = self.R.T @ pd  # ω_d = 0: V̇_d = [Rᵀ p̈; 0]
+        A[:3] = self.R.T @ pdd
+        return g, V, A
+
+
+def quintic(tau: float) -> tuple[float, float, float]:
+    """s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ and its first two derivatives, τ clipped to [0, 1]."""
+    if tau <= 0.0:
+        return 0.0, 0.0, 0.0
+    if tau >= 1.0:
+        return 1.0, 0.0, 0.0
+    t2 = tau * tau
+    return (10 * t2 * tau - 15 * t2 * t2 + 6 * t2 * t2 * tau,
+            30 * t2 - 60 * t2 * tau + 30 * t2 * t2,
+            60 * tau - 180 * t2 + 120 * t2 * tau)
+
+
+class PointToPoint(Trajectory):
+    """g_d(t) = g_0 exp(s(t) X̂), X = log(g_0⁻¹ g_1): the geodesic with a quintic time scaling.
+
+    Body twist V_d = ṡ X and V̇_d = s̈ X (X is constant in the body frame). Rest before
+    ``t0`` and after ``t0 + duration``.
+    """
+
+    def __init__(self, start, goal, duration: float, t0: float = 0.0):
+        self.g0 = np.asarray(start, dtype=float)
+        self.g1 = np.asarray(goal, dtype=float)
+        if not duration > 0:
+            raise ControlError(f"trajectory point_to_point: duration {duration}, expected > 0")
+        self.T, self.t0 = float(duration), float(t0)
+        self.X = log_se3(inv_se3(self.g0) @ self.g1)
+        if np.linalg.norm(self.X[3:]) > np.pi - 1e-6:
+            raise ControlError("trajectory point_to_point: start and goal are a half-turn apart; the geodesic "
+                               "is not unique")
+
+    def sample(self, t):
+        s, sd, sdd = quintic((t - self.t0) / self.T)
+        g = self.g0 @ exp_se3(s * self.X)
+        return g, sd / self.T * self.X, sdd / self.T**2 * self.X
+
+
+class FunctionTrajectory(Trajectory):
+    """A user trajectory: ``pose(t) -> 4×4``, optionally ``twist(t)`` and ``accel(t)`` (body frame).
+
+    Missing derivatives come from central differences on the group (step ``h``).
+    """
+
+    def __init__(self, pose: Callable[[float], np.ndarray], twist: Callable | None = None,
+                 accel: Callable | None = None, h: float = 1e-4):
+        self.pose, self.twist, self.accel, self.h = pose, twist, accel, float(h)
+
+    def _twist(self, t):
+        if self.twist is not None:
+            return np.asarray(self.twist(t), dtype=float)
+        h = self.h
+        gm, gp = np.asarray(self.pose(t - h), float), np.asarray(self.pose(t + h), float)
+        return log_se3(inv_se3(gm) @ gp) / (2 * h)
+
+    def sample(self, t):
+        g = np.asarray(self.pose(t), dtype=float)
+        V = self._twist(t)
+        if self.accel is not None:
+            A = np.asarray(self.accel(t), dtype=float)
+        else:
+            A = (self._twist(t + self.h) - self._twist(t - self.h)) / (2 * self.h)
+        if g.shape != (4, 4) or V.shape != (6,) or A.shape != (6,) or not (
+            np.all(np.isfinite(g)) and np.all(np.isfinite(V)) and np.all(np.isfinite(A))
+        ):
+            raise ControlError(f"trajectory function: at t = {t:g} s it returned a non-finite or "
+                               "wrongly shaped pose/twist (expected 4×4, 6, 6)")
+        return g, V, A
+
+
+def spatial_rates(g: np.ndarray, V: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(ṗ, p̈) in the inertial frame from a body twist and its derivative: ṗ = R v, p̈ = R(v̇ + ω × v)."""
+    R = g[:3, :3]
+    return R @ V[:3], R @ (A[:3] + hat3(V[3:]) @ V[:3])

@@ -1,0 +1,23 @@
+"""Errors that ffsm raises where bad input enters: one line naming the thing at fault."""
+
+from __future__ import annotations
+
+
+class FfsmError(Exception):
+    """Base class of every error ffsm raises on purpose."""
+
+
+class ModelError(FfsmError, ValueError):
+    """A model (builder arguments or a URDF) is not physically or structurally valid."""
+
+
+class URDFError(ModelError):
+    """A URDF file cannot be read as a free-floating tree."""
+
+
+class ScenarioError(FfsmError, ValueError):
+    """A scenario file or its values are not valid."""
+
+
+class ControlError(FfsmError, ValueError):
+    """A controller, task, funnel or trajectory is not valid."""

@@ -1,0 +1,6 @@
+"""Simulation: the Lie-group integrator, the world of a run and the digital closed loop (THEORY §12)."""
+
+from .simulate import Event, default_substeps, simulate
+from .world import Disturbance, Sensors, Sinusoid, initial_state
+
+__all__ = ["simulate", "Event", "default_substeps", "Disturbance", "Sensors", "Sinusoid", "initial_state"]

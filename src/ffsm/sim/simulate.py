@@ -1,0 +1,207 @@
+"""``ffsm.simulate``: one closed-loop run, returned as an ``xarray.Dataset`` (THEORY §12, API.md "Results")."""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass
+
+import numpy as np
+import xarray as xr
+
+from ..algorithms import frame_pose
+from ..control.base import SIGNALS, STATUS_NONFINITE, STATUS_OK, STATUS_VIOLATION, Controller, Desired, Measurement
+from ..control.trajectory import Trajectory
+from ..errors import ControlError
+from ..model.model import Model
+from .loop import STATUS_PLANT_NONFINITE, measure, run_chunk
+from .world import Disturbance, Sensors, initial_state
+
+STATUS_NAMES = {STATUS_OK: "ok", STATUS_VIOLATION: "funnel_violation", STATUS_NONFINITE: "nonfinite_control",
+                STATUS_PLANT_NONFINITE: "nonfinite_state"}
+_CHUNK = 500
+
+
+@dataclass
+class Event:
+    """Why a run stopped early: kind, time, and for a funnel violation the component and margin."""
+
+    kind: str
+    time: float
+    component: str | None = None
+    margin: float | None = None
+    error: float | None = None
+
+
+def default_substeps(Ts: float) -> int:
+    """Substeps per sample so that h = T_s/N ≤ 0.5 ms (tool positions within 1e-6 m of a 20× finer run)."""
+    return max(1, int(np.ceil(Ts / 5e-4 - 1e-9)))
+
+
+def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, horizon: float = 20.0,
+             Ts: float = 1e-3, substeps: int | None = None, theta0=None, dtheta0=None, momentum0=None,
+             base_position=(0.0, 0.0, 0.0), base_quaternion=(0.0, 0.0, 0.0, 1.0),
+             disturbance: Disturbance | None = None, sensors: Sensors | None = None, log_every: int = 1,
+             seed: int = 0, progress: bool = False, attrs: dict | None = None) -> xr.Dataset:
+    """Run ``controller`` (built on the nominal model) against ``plant`` and log the run.
+
+    The controller is sampled every ``Ts`` (zero-order hold), the plant integrated by
+    RKMK4 in ``substeps`` per sample. A funnel violation, a non-finite state or
+    control ends the run cleanly: the Dataset holds every complete sample logged so
+    far and ``attrs["status"]`` says why it stopped. Ctrl-C does the same.
+    """
+    if not (Ts > 0 and horizon > 0):
+        raise ControlError(f"simulate: Ts = {Ts} and horizon = {horizon} must be > 0")
+    nsub = default_substeps(Ts) if substeps is None else int(substeps)
+    if nsub < 1:
+        raise ControlError(f"simulate: substeps = {substeps}, expected ≥ 1")
+    if log_every < 1:
+        raise ControlError(f"simulate: log_every = {log_every}, expected ≥ 1")
+    disturbance = disturbance or Disturbance()
+    sensors = sensors or Sensors()
+    rng = np.random.default_rng(seed)
+    n = plant.n
+    if controller.model.n != n:
+        raise ControlError(f"simulate: the controller's model has {controller.model.n} joints, the plant {n}")
+    theta0 = np.zeros(n) if theta0 is None else theta0
+    q0, v0 = initial_state(plant, theta0, dtheta0, momentum0, base_position, base_quaternion)
+    K = int(round(horizon / Ts))
+    times = np.arange(K + 1) * Ts
+    gd, Vd, Vdd = trajectory.sample_many(times)
+    taud, fbase = disturbance.stage_values(n, K + 1, Ts, nsub)
+    noise = sensors.noise(n, K + 1, rng)
+    quant = sensors.quantization
+    p_body, p_off = plant.frame(controller.task.frame)
+    nominal = controller.model
+    n_body, n_off = nominal.frame(controller.task.frame)
+    m = controller.task.m
+
+    # first measurement: reset (refuses an initial error outside the funnel)
+    qm, vm, gm = measure(q0, v0, frame_pose(plant, q0, controller.task.frame), noise[0], quant, n)
+    if sensors.tool_pose == "nominal":
+        gm = frame_pose(nominal, qm, controller.task.frame)
+    controller.reset(0.0, Measurement(qm, vm, gm), Desired(gd[0], Vd[0], Vdd[0]))
+
+    L_q = np.zeros((K + 1, plant.nq))
+    L_v = np.zeros((K + 1, plant.nv))
+    L_tau = np.zeros((K + 1, n))
+    L_sig = np.zeros((K + 1, len(SIGNALS), m))
+    L_D = np.zeros((K + 1, m))
+    L_mom = np.zeros((K + 1, 6))
+    L_tool = np.zeros((K + 1, 7))
+    L_sing = np.zeros(K + 1, dtype=np.bool_)
+    state_q, state_v = q0.copy(), v0.copy()
+    pa, na = plant.arrays, nominal.arrays
+    c = controller
+    status, k_stop = STATUS_OK, K + 1
+    interrupted = False
+    done_k = 0  # samples k < done_k have run
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=K + 1, unit="sample", desc=f"{c.name}", leave=False)
+    wall0 = _time.perf_counter()
+    try:
+        for k0 in range(0, K + 1, _CHUNK):
+            k1 = min(K + 1, k0 + _CHUNK)
+            status, k_stop = run_chunk(
+                k0, k1, K, pa.parent, pa.jtype, pa.placement, pa.S, pa.I6, pa.gravity, p_body, p_off,
+                na.parent, na.jtype, na.placement, na.S, na.I6, na.gravity, n_body, n_off,
+                c.kind, c.params, c.common, c.tau_max, c.state, c.task.index, c.funnel.rho0,
+                c.funnel.rho_inf, c.funnel.l, c.funnel.delta, c.sign, c.lam,
+                Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, sensors.tool_pose == "nominal",
+                state_q, state_v, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing)
+            done_k = k_stop
+            if bar is not None:
+                bar.update(k1 - k0)
+            if status != STATUS_OK:
+                break
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = _time.perf_counter() - wall0
+
+    event = None
+    if interrupted:
+        complete = max(0, done_k - 1)
+        event = Event("interrupted", done_k * Ts)
+    elif status == STATUS_OK:
+        complete = K  # rows 0..K−1 (row K only served D of row K−1)
+    else:
+        complete = max(0, k_stop - 1)
+        ev_kind = STATUS_NAMES[status]
+        if status == STATUS_VIOLATION:
+            marg = L_sig[k_stop, SIGNALS.index("margin")]
+            j = int(np.argmin(marg))
+            event = Event(ev_kind, k_stop * Ts, c.task.names[j], float(marg[j]),
+                          float(L_sig[k_stop, 0, j]))
+        else:
+            event = Event(ev_kind, k_stop * Ts)
+    rows = np.arange(0, complete, log_every)
+    return _dataset(plant, controller, times[rows], rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing,
+                    gd, event, dict(attrs or {}), seed=seed, Ts=Ts, nsub=nsub, horizon=horizon, wall=wall,
+                    momentum0=np.zeros(6) if momentum0 is None else np.asarray(momentum0, float))
+
+
+def _dataset(plant, c, t, rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, gd, event, attrs, *,
+             seed, Ts, nsub, horizon, wall, momentum0):
+    from .. import __version__
+
+    sig = {name: L_sig[rows, i] for i, name in enumerate(SIGNALS)}
+    lo, hi = c.funnel.bounds(t, c.sign)
+    comp = c.task.names
+    T, C = ("time",), ("time", "component")
+    data = {
+        "q": (("time", "q_index"), L_q[rows]),
+        "v": (("time", "v_index"), L_v[rows]),
+        "tau": (("time", "joint"), L_tau[rows]),
+        "e": (C, sig["e"]),
+        "edot": (C, sig["edot"]),
+        "epsilon": (C, sig["epsilon"]),
+        "rho_upper": (C, hi.reshape(len(t), -1)),
+        "rho_lower": (C, lo.reshape(len(t), -1)),
+        "s": (C, sig["s"]),
+        "D": (C, L_D[rows]),
+        "margin": (C, sig["margin"]),
+        "momentum": (("time", "axis6"), L_mom[rows]),
+        "tool_position": (("time", "axis3"), L_tool[rows, :3]),
+        "tool_quaternion": (("time", "axis4"), L_tool[rows, 3:]),
+        "desired_position": (("time", "axis3"), gd[rows, :3, 3]),
+        "singular": (T, L_sing[rows].astype(np.int8)),
+    }
+    if c.has_observer:
+        data["D_hat"] = (C, sig["D_hat"])
+        data["alpha"] = (C, sig["alpha"])
+    coords = {
+        "time": t, "component": comp, "joint": plant.joint_names,
+        "q_index": ["x", "y", "z", "qx", "qy", "qz", "qw"] + plant.joint_names,
+        "v_index": ["vx", "vy", "vz", "wx", "wy", "wz"] + plant.joint_names,
+        "axis6": ["fx", "fy", "fz", "nx", "ny", "nz"], "axis3": ["x", "y", "z"], "axis4": ["qx", "qy", "qz", "qw"],
+    }
+    ds = xr.Dataset(data, coords=coords)
+    ds["time"].attrs["units"] = "s"
+    ds["tau"].attrs["units"] = "N m (or N for prismatic joints)"
+    ds["momentum"].attrs["description"] = "inertial momentum [linear; angular] about the inertial origin"
+    ds["D"].attrs["description"] = "lumped disturbance: residual of the controller's s-dynamics (THEORY §8)"
+    ds["margin"].attrs["description"] = "min(e - lower, upper - e)/rho (THEORY §14)"
+    a = {
+        "ffsm_version": __version__, "seed": int(seed), "controller": c.name, "plant": plant.name,
+        "nominal_model": c.model.name, "Ts": float(Ts), "substeps": int(nsub), "horizon": float(horizon),
+        "status": "ok" if event is None else event.kind, "wall_time_s": float(wall),
+        "momentum0": momentum0.tolist(), "funnel_sign": c.sign.tolist(), "singular_samples": int(L_sing[rows].sum()),
+        "gains": repr({k: v.tolist() for k, v in c.gain_values.items()}),
+    }
+    if event is not None:
+        a["stop_time"] = float(event.time)
+        if event.component is not None:
+            a["violation_time"] = float(event.time)
+            a["violation_component"] = event.component
+            a["violation_margin"] = float(event.margin)
+            a["violation_error"] = float(event.error)
+    if a["singular_samples"]:
+        a["warning"] = f"task near singular on {a['singular_samples']} samples (damped pseudo-inverse used)"
+    a.update(attrs)
+    ds.attrs.update({k: (v if isinstance(v, (str, int, float)) else str(v)) for k, v in a.items()})
+    return ds
