@@ -20,7 +20,6 @@ pin = pytest.importorskip("pinocchio")
 import ffsm  # noqa: E402
 from ffsm.model.urdf import load_urdf_string, to_urdf  # noqa: E402
 from ffsm.testing import KNOWN_ARM_TOOLS, known_arm_urdf, random_tree_urdf  # noqa: E402
-
 from pinocchio_bridge import PinBridge, random_state, rel_err  # noqa: E402
 
 TOL = 1e-9
@@ -105,15 +104,17 @@ def test_random_trees_cover_the_ground():
     kinds = set()
     sizes = set()
     massless_fixed = 0
+    continuous = 0
     for name in CASES[2:]:
-        model, _, _, _, _ = case(name)
+        model, br, _, _, _ = case(name)
+        continuous += br.q_size.count(2)  # Pinocchio's (cos θ, sin θ) joints
         sizes.add(model.n)
         kinds.update(b.joint_type for b in model.bodies[1:])
         massless_fixed += sum(1 for f in model.frames if f.name.startswith("fixed_link"))
     assert len(CASES) - 2 >= 20
     assert sizes == set(range(1, 13))
     assert kinds == {"revolute", "prismatic"}
-    assert massless_fixed > 0
+    assert massless_fixed > 0 and continuous > 0
 
 
 @pytest.mark.parametrize("name", CASES)
@@ -227,6 +228,7 @@ def test_known_arm_is_the_panda():
     assert arm_mass == pytest.approx(4.970684 + 0.646926 + 3.228604 + 3.587895 + 1.225946 + 1.666555
                                      + 0.735522 + 0.73 + 0.03)
     g = ffsm.frame_pose(model, model.neutral(), "tool")
-    # at Θ = 0 the Panda's flange points down, 0.088 m out: tool at (0.088, 0, 0.6 + 0.333 + 0.316 + 0.384 − 0.107 − 0.1034)
-    np.testing.assert_allclose(g[:3, 3], [0.088, 0.0, 0.6 + 0.333 + 0.316 + 0.384 - 0.107 - 0.1034], atol=1e-12)
+    # at Θ = 0 the Panda's flange points down, 0.088 m out from the column
+    z = 0.6 + 0.333 + 0.316 + 0.384 - 0.107 - 0.1034
+    np.testing.assert_allclose(g[:3, 3], [0.088, 0.0, z], atol=1e-12)
     np.testing.assert_allclose(g, br.frame_pose(model.neutral(), "tool"), atol=1e-12)

@@ -105,7 +105,8 @@ def random_tree_urdf(seed: int, n_joints: int, prismatic: bool = True, fixed: bo
                     f'    <axis xyz="{_v(_random_axis(rng))}"/>\n')
             if jtype == "revolute":
                 lo = float(rng.uniform(-3.0, -0.1))
-                body += f'    <limit lower="{_f(lo)}" upper="{_f(lo + rng.uniform(0.2, 5.0))}" effort="50" velocity="3"/>\n'
+                hi = lo + float(rng.uniform(0.2, 5.0))
+                body += f'    <limit lower="{_f(lo)}" upper="{_f(hi)}" effort="50" velocity="3"/>\n'
             elif jtype == "prismatic":
                 body += '    <limit lower="-0.5" upper="0.5" effort="100" velocity="1"/>\n'
             inertial = _inertial_xml(rng, float(rng.uniform(0.5, 5.0)), 0.4)
@@ -123,7 +124,8 @@ def random_tree_urdf(seed: int, n_joints: int, prismatic: bool = True, fixed: bo
     elements = link_xml + joints
     order = rng.permutation(len(elements))
     body = "".join(elements[k] for k in order)
-    return (f'<?xml version="1.0"?>\n<!-- ffsm.testing.random_tree_urdf(seed={seed}, n_joints={n_joints}) -->\n'
+    return (f'<?xml version="1.0"?>\n'
+            f'<!-- ffsm.testing.random_tree_urdf(seed={seed}, n_joints={n_joints}) -->\n'
             f'<robot name="random_tree_{seed}">\n{body}</robot>\n')
 
 

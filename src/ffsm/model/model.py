@@ -85,7 +85,8 @@ def spatial_inertia(mass: float, com: np.ndarray, inertia_c: np.ndarray) -> np.n
 
 
 def _fmt(x) -> str:
-    return np.array2string(np.asarray(x, dtype=float), precision=6, separator=", ")
+    return np.array2string(np.asarray(x, dtype=float), precision=6, separator=", ",
+                           max_line_width=10**6).replace("\n", "")
 
 
 def _check_inertia(where: str, inertia: np.ndarray) -> None:

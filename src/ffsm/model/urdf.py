@@ -203,7 +203,8 @@ class _Reader:
         if jtype != "fixed":
             axis = self.numbers(el.find("axis"), "xyz", 3, where, (1.0, 0.0, 0.0))
             if np.linalg.norm(axis) < 1e-12:
-                raise self.fail(f"{where}: axis {axis.tolist()} has zero length, expected a non-zero 3-vector")
+                raise self.fail(f"{where}: axis {axis.tolist()} has zero length, "
+                                "expected a non-zero 3-vector")
             lim = el.find("limit")
             if jtype != "continuous" and lim is not None and (
                 lim.get("lower") is not None or lim.get("upper") is not None
@@ -363,8 +364,8 @@ def load_urdf_string(
             ln = parent_joint[ln].parent
         cyc = seen[seen.index(ln):]
         raise rd.fail(
-            f"links {', '.join(repr(c) for c in cyc)} form a cycle (through joint {parent_joint[cyc[0]].name!r}), "
-            f"expected a tree from the root link {base!r}"
+            f"links {', '.join(repr(c) for c in cyc)} form a cycle (through joint "
+            f"{parent_joint[cyc[0]].name!r}), expected a tree from the root link {base!r}"
         )
 
     parts: list[list[tuple[str, np.ndarray]]] = [[] for _ in bodies_spec]
@@ -428,13 +429,14 @@ def load_urdf(path, tools=None, name: str | None = None, gravity=None) -> Model:
     except IsADirectoryError:
         raise URDFError(f"{p}: is a directory, expected a URDF file") from None
     except OSError as exc:
-        raise URDFError(_one_line(f"{p}: cannot be read ({exc.strerror or exc}), expected a URDF file")) from None
+        msg = f"{p}: cannot be read ({exc.strerror or exc}), expected a URDF file"
+        raise URDFError(_one_line(msg)) from None
     return load_urdf_string(data, tools=tools, source=p, name=name, gravity=gravity)
 
 
 # ----------------------------------------------------------------------------- writing
 def _num(x) -> str:
-    return repr(float(x))
+    return repr(float(x) + 0.0)  # + 0.0: no '-0.0'
 
 
 def _nums(xs) -> str:
