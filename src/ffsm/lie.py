@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 __all__ = [
-    "hat3", "vee3", "hat6", "vee6", "exp_so3", "log_so3", "exp_se3", "log_se3",
+    "hat3", "vee3", "exp_so3_into", "hat6", "vee6", "exp_so3", "log_so3", "exp_se3", "log_se3",
     "inv_se3", "Ad", "Ad_inv", "ad", "dexp_inv_se3", "quat_to_rot", "rot_to_quat",
     "pose", "rot_error_vee",
 ]
@@ -65,19 +65,36 @@ def vee6(X):
 
 
 @njit(cache=True)
-def exp_so3(w):
-    """Rodrigues: exp(ŵ) = I + sinθ/θ ŵ + (1−cosθ)/θ² ŵ², θ = ‖w‖."""
+def exp_so3_into(w, R):
+    """R ← exp(ŵ) = I + a ŵ + b ŵ², a = sinθ/θ, b = (1 − cosθ)/θ², written entrywise
+    (ŵ² = w wᵀ − θ² I), without temporaries."""
     th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-    th = np.sqrt(th2)
-    W = hat3(w)
-    if th < _SMALL:
+    if th2 < 1e-16:
         a = 1.0 - th2 / 6.0
         b = 0.5 - th2 / 24.0
     else:
+        th = np.sqrt(th2)
         a = np.sin(th) / th
         sh = np.sin(0.5 * th)
         b = 2.0 * sh * sh / th2  # (1 − cosθ)/θ² without the cancellation of 1 − cosθ
-    return np.eye(3) + a * W + b * (W @ W)
+    c = 1.0 - b * th2
+    R[0, 0] = c + b * w[0] * w[0]
+    R[1, 1] = c + b * w[1] * w[1]
+    R[2, 2] = c + b * w[2] * w[2]
+    R[0, 1] = b * w[0] * w[1] - a * w[2]
+    R[1, 0] = b * w[0] * w[1] + a * w[2]
+    R[0, 2] = b * w[0] * w[2] + a * w[1]
+    R[2, 0] = b * w[0] * w[2] - a * w[1]
+    R[1, 2] = b * w[1] * w[2] - a * w[0]
+    R[2, 1] = b * w[1] * w[2] + a * w[0]
+
+
+@njit(cache=True)
+def exp_so3(w):
+    """Rodrigues: exp(ŵ) = I + sinθ/θ ŵ + (1−cosθ)/θ² ŵ², θ = ‖w‖."""
+    R = np.empty((3, 3))
+    exp_so3_into(w, R)
+    return R
 
 
 @njit(cache=True)

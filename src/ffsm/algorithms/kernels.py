@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..lie import exp_so3, quat_to_rot
+from ..lie import exp_so3_into as rodrigues
 
 REVOLUTE = 0
 PRISMATIC = 1
@@ -94,57 +94,99 @@ def _matvec6(M, x, out):
 
 
 @njit(cache=True)
-def _X_child(R, p, X):
-    """The 6×6 matrix of Ad_{g⁻¹}: [[Rᵀ, −Rᵀp̂], [0, Rᵀ]]."""
+def inertia_to_parent(R, p, I, out):
+    """out += Xᵀ I X with X = Ad_{g⁻¹}: a child's (articulated) inertia in the parent frame.
+
+    With I = [[A, B], [Bᵀ, C]] rotated to M = diag(R) I diag(R)ᵀ and P = [[1, −p̂], [0, 1]]:
+    Pᵀ M P = [[A', B' − A'p̂], [p̂A' + B'ᵀ, C' − B'ᵀp̂ + p̂B' − p̂A'p̂]] (blocks of 3).
+    """
+    M = np.empty((6, 6))
+    T = np.empty((3, 3))
+    for bi in range(2):
+        for bj in range(2):
+            # T = R I_blk
+            for r in range(3):
+                for c in range(3):
+                    T[r, c] = (R[r, 0] * I[3 * bi + 0, 3 * bj + c] + R[r, 1] * I[3 * bi + 1, 3 * bj + c]
+                               + R[r, 2] * I[3 * bi + 2, 3 * bj + c])
+            for r in range(3):
+                for c in range(3):
+                    M[3 * bi + r, 3 * bj + c] = T[r, 0] * R[c, 0] + T[r, 1] * R[c, 1] + T[r, 2] * R[c, 2]
+    p0, p1, p2 = p[0], p[1], p[2]
+    # N = M P: right block columns get −(left block) p̂; p̂ᵀ... X p̂ column-wise: (X p̂)[:, c]
+    N = M.copy()
+    for r in range(6):
+        x0, x1, x2 = M[r, 0], M[r, 1], M[r, 2]
+        # (row · p̂): p̂ = [[0, −p2, p1], [p2, 0, −p0], [−p1, p0, 0]]
+        N[r, 3] -= x1 * p2 - x2 * p1
+        N[r, 4] -= -x0 * p2 + x2 * p0
+        N[r, 5] -= x0 * p1 - x1 * p0
+    # out += Pᵀ N: lower block rows get + p̂ (upper block rows)
+    for c in range(6):
+        y0, y1, y2 = N[0, c], N[1, c], N[2, c]
+        out[0, c] += y0
+        out[1, c] += y1
+        out[2, c] += y2
+        out[3, c] += N[3, c] + (-p2 * y1 + p1 * y2)
+        out[4, c] += N[4, c] + (p2 * y0 - p0 * y2)
+        out[5, c] += N[5, c] + (-p1 * y0 + p0 * y1)
+
+
+# ----------------------------------------------------------------------------- 3×3 helpers
+# Explicit loops: numba's ``@`` on 3×3 arrays calls BLAS, which costs more than the product.
+@njit(cache=True)
+def mm3(A, B, out):
+    """out = A B (3×3)."""
     for r in range(3):
+        a0, a1, a2 = A[r, 0], A[r, 1], A[r, 2]
         for c in range(3):
-            X[r, c] = R[c, r]
-            X[3 + r, 3 + c] = R[c, r]
-            X[3 + r, c] = 0.0
-        # −Rᵀ p̂ : row r = −(column r of R)ᵀ p̂ = (p × R[:, r])ᵀ ... computed explicitly
-    for r in range(3):
-        # (Rᵀ p̂)[r, c] = Σ_k R[k, r] p̂[k, c]
-        a0, a1, a2 = R[0, r], R[1, r], R[2, r]
-        # p̂ columns: p̂[:,0] = (0, p2, −p1), p̂[:,1] = (−p2, 0, p0), p̂[:,2] = (p1, −p0, 0)
-        X[r, 3] = -(a1 * p[2] - a2 * p[1])
-        X[r, 4] = -(-a0 * p[2] + a2 * p[0])
-        X[r, 5] = -(a0 * p[1] - a1 * p[0])
+            out[r, c] = a0 * B[0, c] + a1 * B[1, c] + a2 * B[2, c]
 
 
 @njit(cache=True)
-def inertia_to_parent(R, p, I, out, tmp, X):
-    """out += Xᵀ I X with X = Ad_{g⁻¹} (a child's inertia expressed in the parent frame)."""
-    _X_child(R, p, X)
-    for r in range(6):
-        for c in range(6):
-            acc = 0.0
-            for k in range(6):
-                acc += I[r, k] * X[k, c]
-            tmp[r, c] = acc
-    for r in range(6):
-        for c in range(6):
-            acc = 0.0
-            for k in range(6):
-                acc += X[k, r] * tmp[k, c]
-            out[r, c] += acc
+def mv3(A, x, out):
+    """out = A x (3×3 · 3)."""
+    x0, x1, x2 = x[0], x[1], x[2]
+    for r in range(3):
+        out[r] = A[r, 0] * x0 + A[r, 1] * x1 + A[r, 2] * x2
+
+
+@njit(cache=True)
+def quat_into(qv, R):
+    """R from the quaternion (x, y, z, w) stored in qv[3:7] (normalized here)."""
+    x, y, z, w = qv[3], qv[4], qv[5], qv[6]
+    n = 1.0 / np.sqrt(x * x + y * y + z * z + w * w)
+    x, y, z, w = x * n, y * n, z * n, w * n
+    R[0, 0] = 1 - 2 * (y * y + z * z)
+    R[0, 1] = 2 * (x * y - z * w)
+    R[0, 2] = 2 * (x * z + y * w)
+    R[1, 0] = 2 * (x * y + z * w)
+    R[1, 1] = 1 - 2 * (x * x + z * z)
+    R[1, 2] = 2 * (y * z - x * w)
+    R[2, 0] = 2 * (x * z - y * w)
+    R[2, 1] = 2 * (y * z + x * w)
+    R[2, 2] = 1 - 2 * (x * x + y * y)
 
 
 # ----------------------------------------------------------------------------- kinematics
 @njit(cache=True)
-def joint_transforms(parent, jtype, placement, S, q, Rrel, prel):
-    """g_λ(i),i(θ_i) = placement_i e^{Ŷ_i θ_i} for i ≥ 1; index 0 gets the base pose g_ib0."""
+def joint_transforms_pose(parent, jtype, placement, S, R0, p0, q, Rrel, prel):
+    """g_λ(i),i(θ_i) = placement_i e^{Ŷ_i θ_i} for i ≥ 1 (Θ read from q[7:]); index 0 = (R0, p0)."""
     nb = parent.shape[0]
-    Rrel[0] = quat_to_rot(q[3:7])
-    prel[0] = q[0:3]
+    w = np.empty(3)
+    Rj = np.empty((3, 3))
+    for r in range(3):
+        prel[0, r] = p0[r]
+        for c in range(3):
+            Rrel[0, r, c] = R0[r, c]
     for i in range(1, nb):
         th = q[6 + i]
         P = placement[i]
         if jtype[i] == REVOLUTE:
-            w = np.empty(3)
             w[0] = S[i, 3] * th
             w[1] = S[i, 4] * th
             w[2] = S[i, 5] * th
-            Rj = exp_so3(w)
+            rodrigues(w, Rj)
             for r in range(3):
                 for c in range(3):
                     Rrel[i, r, c] = P[r, 0] * Rj[0, c] + P[r, 1] * Rj[1, c] + P[r, 2] * Rj[2, c]
@@ -157,15 +199,26 @@ def joint_transforms(parent, jtype, placement, S, q, Rrel, prel):
 
 
 @njit(cache=True)
+def joint_transforms(parent, jtype, placement, S, q, Rrel, prel):
+    """As :func:`joint_transforms_pose` with the base pose read from q = [p0, quat, Θ]."""
+    R0 = np.empty((3, 3))
+    quat_into(q, R0)
+    joint_transforms_pose(parent, jtype, placement, S, R0, q[0:3], q, Rrel, prel)
+
+
+@njit(cache=True)
 def world_poses(parent, Rrel, prel, oR, op):
     """Poses of the link frames in the inertial frame from the relative ones."""
     nb = parent.shape[0]
     oR[0] = Rrel[0]
     op[0] = prel[0]
+    tmp = np.empty(3)
     for i in range(1, nb):
         lam = parent[i]
-        oR[i] = oR[lam] @ Rrel[i]
-        op[i] = oR[lam] @ prel[i] + op[lam]
+        mm3(oR[lam], Rrel[i], oR[i])
+        mv3(oR[lam], prel[i], tmp)
+        for r in range(3):
+            op[i, r] = tmp[r] + op[lam, r]
 
 
 @njit(cache=True)
@@ -180,32 +233,28 @@ def velocities(parent, S, Rrel, prel, v, V, cvel):
         qd = v[5 + i]
         for k in range(6):
             V[i, k] += S[i, k] * qd
-        Sq = S[i] * qd
-        motion_cross(V[i], Sq, cvel[i])
+        motion_cross(V[i], S[i], cvel[i])
+        for k in range(6):
+            cvel[i, k] *= qd
 
 
 # ----------------------------------------------------------------------------- RNEA
 @njit(cache=True)
-def rnea(parent, jtype, placement, S, I6, gravity, q, v, a, fext_base):
-    """Inverse dynamics H a + c − [F_base; 0] (THEORY §5; Featherstone's RNEA).
+def rnea_from(parent, S, I6, gravity, Rrel, prel, V, cv, a, fext_base, out):
+    """out = H a + c − [F_base; 0] from precomputed transforms and velocities (Featherstone's RNEA).
 
     Gravity enters as a fictitious base acceleration −R_ib0ᵀ g.
     """
     nb = parent.shape[0]
-    Rrel = np.empty((nb, 3, 3))
-    prel = np.empty((nb, 3))
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    V = np.empty((nb, 6))
-    cv = np.empty((nb, 6))
-    velocities(parent, S, Rrel, prel, v, V, cv)
     A = np.empty((nb, 6))
     F = np.empty((nb, 6))
+    tmp = np.empty(6)
+    h = np.empty(6)
     R0 = Rrel[0]
     for k in range(6):
         A[0, k] = a[k]
     for k in range(3):
         A[0, k] -= R0[0, k] * gravity[0] + R0[1, k] * gravity[1] + R0[2, k] * gravity[2]
-    tmp = np.empty(6)
     for i in range(nb):
         if i > 0:
             motion_to_child(Rrel[i], prel[i], A[parent[i]], A[i])
@@ -214,11 +263,9 @@ def rnea(parent, jtype, placement, S, I6, gravity, q, v, a, fext_base):
                 A[i, k] += S[i, k] * ai + cv[i, k]
         _matvec6(I6[i], A[i], F[i])
         _matvec6(I6[i], V[i], tmp)
-        h = np.empty(6)
         force_cross(V[i], tmp, h)
         for k in range(6):
             F[i, k] += h[k]
-    out = np.empty(nb + 5)
     for i in range(nb - 1, 0, -1):
         acc = 0.0
         for k in range(6):
@@ -230,24 +277,39 @@ def rnea(parent, jtype, placement, S, I6, gravity, q, v, a, fext_base):
             F[lam, k] += tmp[k]
     for k in range(6):
         out[k] = F[0, k] - fext_base[k]
+
+
+@njit(cache=True)
+def rnea(parent, jtype, placement, S, I6, gravity, q, v, a, fext_base):
+    """Inverse dynamics H a + c − [F_base; 0] (THEORY §5)."""
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    V = np.empty((nb, 6))
+    cv = np.empty((nb, 6))
+    velocities(parent, S, Rrel, prel, v, V, cv)
+    out = np.empty(nb + 5)
+    rnea_from(parent, S, I6, gravity, Rrel, prel, V, cv, a, fext_base, out)
     return out
 
 
 # ----------------------------------------------------------------------------- CRBA
 @njit(cache=True)
-def crba(parent, jtype, placement, S, I6, q):
-    """Joint-space inertia H (THEORY §4), composite rigid bodies (Featherstone)."""
+def composite_inertias(parent, I6, Rrel, prel):
+    """Ic_i = M_i + Σ_children Xᵀ Ic_c X; Ic_0 = H_bb (THEORY §4)."""
     nb = parent.shape[0]
-    nv = nb + 5
-    Rrel = np.empty((nb, 3, 3))
-    prel = np.empty((nb, 3))
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
     Ic = I6.copy()
-    tmp = np.empty((6, 6))
-    X = np.empty((6, 6))
     for i in range(nb - 1, 0, -1):
-        inertia_to_parent(Rrel[i], prel[i], Ic[i], Ic[parent[i]], tmp, X)
-    H = np.zeros((nv, nv))
+        inertia_to_parent(Rrel[i], prel[i], Ic[i], Ic[parent[i]])
+    return Ic
+
+
+@njit(cache=True)
+def crba_from(parent, S, I6, Rrel, prel, H):
+    """H (nv×nv) by composite rigid bodies (Featherstone), from precomputed transforms."""
+    nb = parent.shape[0]
+    Ic = composite_inertias(parent, I6, Rrel, prel)
     for r in range(6):
         for c in range(6):
             H[r, c] = Ic[0, r, c]
@@ -274,6 +336,17 @@ def crba(parent, jtype, placement, S, I6, q):
         for k in range(6):
             H[k, ii] = Fp[k]
             H[ii, k] = Fp[k]
+
+
+@njit(cache=True)
+def crba(parent, jtype, placement, S, I6, q):
+    """Joint-space inertia H (THEORY §4)."""
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    H = np.zeros((nb + 5, nb + 5))
+    crba_from(parent, S, I6, Rrel, prel, H)
     return H
 
 
@@ -306,19 +379,13 @@ def _solve6_spd(A, b, out):
 
 
 @njit(cache=True)
-def aba(parent, jtype, placement, S, I6, gravity, q, v, tau, fext_base):
-    """Forward dynamics ν̇ of the free-floating tree, O(n) articulated bodies.
+def aba_from(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out):
+    """ν̇ by Featherstone's floating-base ABA, O(n), from precomputed transforms and velocities.
 
-    Featherstone's floating-base ABA; accelerations are computed relative to the
-    gravity field (a' = a − a_g) and the base's a_g added back at the end.
+    Accelerations are computed relative to the gravity field (a' = a − a_g) and the
+    base's a_g added back at the end.
     """
     nb = parent.shape[0]
-    Rrel = np.empty((nb, 3, 3))
-    prel = np.empty((nb, 3))
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    V = np.empty((nb, 6))
-    cv = np.empty((nb, 6))
-    velocities(parent, S, Rrel, prel, v, V, cv)
     IA = I6.copy()
     pA = np.empty((nb, 6))
     tmp = np.empty(6)
@@ -332,8 +399,6 @@ def aba(parent, jtype, placement, S, I6, gravity, q, v, tau, fext_base):
     u = np.empty(nb)
     Ia = np.empty((6, 6))
     pa = np.empty(6)
-    T66 = np.empty((6, 6))
-    X = np.empty((6, 6))
     for i in range(nb - 1, 0, -1):
         _matvec6(IA[i], S[i], U[i])
         d = 0.0
@@ -350,7 +415,7 @@ def aba(parent, jtype, placement, S, I6, gravity, q, v, tau, fext_base):
         for k in range(6):
             pa[k] += pA[i, k] + U[i, k] * u[i] * Dinv[i]
         lam = parent[i]
-        inertia_to_parent(Rrel[i], prel[i], Ia, IA[lam], T66, X)
+        inertia_to_parent(Rrel[i], prel[i], Ia, IA[lam])
         force_to_parent(Rrel[i], prel[i], pa, tmp)
         for k in range(6):
             pA[lam, k] += tmp[k]
@@ -358,7 +423,6 @@ def aba(parent, jtype, placement, S, I6, gravity, q, v, tau, fext_base):
     for k in range(6):
         tmp[k] = -pA[0, k]
     _solve6_spd(IA[0], tmp, A[0])
-    out = np.empty(nb + 5)
     R0 = Rrel[0]
     for k in range(6):
         out[k] = A[0, k]
@@ -374,10 +438,52 @@ def aba(parent, jtype, placement, S, I6, gravity, q, v, tau, fext_base):
         out[5 + i] = qdd
         for k in range(6):
             A[i, k] += S[i, k] * qdd
+
+
+@njit(cache=True)
+def aba(parent, jtype, placement, S, I6, gravity, q, v, tau, fext_base):
+    """Forward dynamics ν̇ of the free-floating tree (THEORY §5)."""
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    V = np.empty((nb, 6))
+    cv = np.empty((nb, 6))
+    velocities(parent, S, Rrel, prel, v, V, cv)
+    out = np.empty(nb + 5)
+    aba_from(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out)
     return out
 
 
 # ----------------------------------------------------------------------------- frames
+@njit(cache=True)
+def frame_pose_from(parent, Rrel, prel, body, offset, g):
+    """g ← 4×4 pose in the inertial frame of a frame fixed to ``body``."""
+    R = np.empty((3, 3))
+    Rn = np.empty((3, 3))
+    p = np.empty(3)
+    pn = np.empty(3)
+    for r in range(3):
+        p[r] = offset[r, 3]
+        for c in range(3):
+            R[r, c] = offset[r, c]
+    j = body
+    while j >= 0:
+        mv3(Rrel[j], p, pn)
+        mm3(Rrel[j], R, Rn)
+        for r in range(3):
+            p[r] = pn[r] + prel[j, r]
+            for c in range(3):
+                R[r, c] = Rn[r, c]
+        j = parent[j]
+    for r in range(3):
+        g[r, 3] = p[r]
+        g[3, r] = 0.0
+        for c in range(3):
+            g[r, c] = R[r, c]
+    g[3, 3] = 1.0
+
+
 @njit(cache=True)
 def frame_world_pose(parent, jtype, placement, S, q, body, offset):
     """4×4 pose g_i,frame in the inertial frame of a frame fixed to ``body``."""
@@ -385,39 +491,35 @@ def frame_world_pose(parent, jtype, placement, S, q, body, offset):
     Rrel = np.empty((nb, 3, 3))
     prel = np.empty((nb, 3))
     joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    R = np.eye(3)
-    p = np.zeros(3)
-    R[:, :] = offset[:3, :3]
-    p[:] = offset[:3, 3]
-    j = body
-    while j >= 0:
-        p = Rrel[j] @ p + prel[j]
-        R = Rrel[j] @ R
-        j = parent[j]
-    g = np.eye(4)
-    g[:3, :3] = R
-    g[:3, 3] = p
+    g = np.empty((4, 4))
+    frame_pose_from(parent, Rrel, prel, body, offset, g)
     return g
 
 
 @njit(cache=True)
 def _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J):
-    """J ← the 6×nv body Jacobian of a frame (THEORY §3): [Ad_{g_b0,t⁻¹}, J_m]."""
-    # Pose of the frame relative to each ancestor j, built from the frame upwards:
-    # g_j,t = g_j,body · offset. Column of joint j: Ad_{g_j,t⁻¹} Y_j.
+    """J ← the 6×nv body Jacobian of a frame (THEORY §3): [Ad_{g_b0,t⁻¹}, J_m].
+
+    Pose of the frame relative to each ancestor j, built from the frame upwards:
+    g_j,t = g_j,body · offset. Column of joint j: Ad_{g_j,t⁻¹} Y_j.
+    """
     R = np.empty((3, 3))
+    Rn = np.empty((3, 3))
     p = np.empty(3)
-    R[:, :] = offset[:3, :3]
-    p[:] = offset[:3, 3]
+    pn = np.empty(3)
+    for r in range(3):
+        p[r] = offset[r, 3]
+        for c in range(3):
+            R[r, c] = offset[r, c]
     for r in range(6):
         for c in range(J.shape[1]):
             J[r, c] = 0.0
     col = np.empty(6)
+    e = np.zeros(6)
     j = body
     while True:
         if j == 0:
             # base columns: Ad_{g_b0,t⁻¹} applied to the unit twists
-            e = np.zeros(6)
             for k in range(6):
                 e[k] = 1.0
                 motion_to_child(R, p, e, col)
@@ -428,8 +530,12 @@ def _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J):
         motion_to_child(R, p, S[j], col)
         for r in range(6):
             J[r, 5 + j] = col[r]
-        p = Rrel[j] @ p + prel[j]
-        R = Rrel[j] @ R
+        mv3(Rrel[j], p, pn)
+        mm3(Rrel[j], R, Rn)
+        for r in range(3):
+            p[r] = pn[r] + prel[j, r]
+            for c in range(3):
+                R[r, c] = Rn[r, c]
         j = parent[j]
 
 
@@ -445,8 +551,20 @@ def frame_jacobian(parent, jtype, placement, S, q, body, offset):
 
 
 @njit(cache=True)
+def drift_from(parent, Rrel, prel, cv, body, offset, out):
+    """out ← J̇_t ν: the frame's body acceleration when ν̇ = 0, RNEA's forward pass (THEORY §3)."""
+    nb = parent.shape[0]
+    A = np.zeros((nb, 6))
+    for i in range(1, nb):
+        motion_to_child(Rrel[i], prel[i], A[parent[i]], A[i])
+        for k in range(6):
+            A[i, k] += cv[i, k]
+    motion_to_child(offset[:3, :3], offset[:3, 3], A[body], out)
+
+
+@njit(cache=True)
 def frame_drift(parent, jtype, placement, S, q, v, body, offset):
-    """J̇_t ν: the frame's body acceleration when ν̇ = 0 (THEORY §3), from RNEA's forward pass."""
+    """J̇_t ν of a frame (THEORY §3)."""
     nb = parent.shape[0]
     Rrel = np.empty((nb, 3, 3))
     prel = np.empty((nb, 3))
@@ -454,13 +572,8 @@ def frame_drift(parent, jtype, placement, S, q, v, body, offset):
     V = np.empty((nb, 6))
     cv = np.empty((nb, 6))
     velocities(parent, S, Rrel, prel, v, V, cv)
-    A = np.zeros((nb, 6))
-    for i in range(1, nb):
-        motion_to_child(Rrel[i], prel[i], A[parent[i]], A[i])
-        for k in range(6):
-            A[i, k] += cv[i, k]
     out = np.empty(6)
-    motion_to_child(offset[:3, :3].copy(), offset[:3, 3].copy(), A[body], out)
+    drift_from(parent, Rrel, prel, cv, body, offset, out)
     return out
 
 
@@ -475,21 +588,15 @@ def frame_twist(parent, jtype, placement, S, q, v, body, offset):
     cv = np.empty((nb, 6))
     velocities(parent, S, Rrel, prel, v, V, cv)
     out = np.empty(6)
-    motion_to_child(offset[:3, :3].copy(), offset[:3, 3].copy(), V[body], out)
+    motion_to_child(offset[:3, :3], offset[:3, 3], V[body], out)
     return out
 
 
 # ----------------------------------------------------------------------------- momentum
 @njit(cache=True)
-def base_momentum(parent, jtype, placement, S, I6, q, v):
-    """h_b = H_bb V_b + H_bm Θ̇ (THEORY §4): Σ_i Ad_{g_b0,i⁻¹}ᵀ M_i V_i, in the base frame."""
+def base_momentum_from(parent, I6, Rrel, prel, V, out):
+    """h_b = Σ_i Ad_{g_b0,i⁻¹}ᵀ M_i V_i = H_bb V_b + H_bm Θ̇ (THEORY §4), base frame."""
     nb = parent.shape[0]
-    Rrel = np.empty((nb, 3, 3))
-    prel = np.empty((nb, 3))
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    V = np.empty((nb, 6))
-    cv = np.empty((nb, 6))
-    velocities(parent, S, Rrel, prel, v, V, cv)
     h = np.empty((nb, 6))
     tmp = np.empty(6)
     for i in range(nb):
@@ -498,26 +605,44 @@ def base_momentum(parent, jtype, placement, S, I6, q, v):
         force_to_parent(Rrel[i], prel[i], h[i], tmp)
         for k in range(6):
             h[parent[i], k] += tmp[k]
-    return h[0].copy()
+    for k in range(6):
+        out[k] = h[0, k]
+
+
+@njit(cache=True)
+def base_momentum(parent, jtype, placement, S, I6, q, v):
+    """h_b, in the base frame about its origin (THEORY §4)."""
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    V = np.empty((nb, 6))
+    cv = np.empty((nb, 6))
+    velocities(parent, S, Rrel, prel, v, V, cv)
+    out = np.empty(6)
+    base_momentum_from(parent, I6, Rrel, prel, V, out)
+    return out
 
 
 @njit(cache=True)
 def wrench_base_to_inertial(q, hb):
     """h_I = Ad_{g_ib0⁻¹}ᵀ h_b: about the inertial origin, inertial axes."""
-    R = quat_to_rot(q[3:7])
+    R = np.empty((3, 3))
+    quat_into(q, R)
     out = np.empty(6)
-    force_to_parent(R, q[0:3].copy(), hb, out)
+    force_to_parent(R, q[0:3], hb, out)
     return out
 
 
 @njit(cache=True)
 def wrench_inertial_to_base(q, hI):
     """h_b = Ad_{g_ib0}ᵀ h_I = [Rᵀ f; Rᵀ(n − p × f)]."""
-    R = quat_to_rot(q[3:7])
+    R = np.empty((3, 3))
+    quat_into(q, R)
     p = q[0:3]
     out = np.empty(6)
     f = hI[0:3]
-    n = hI[3:6].copy()
+    n = hI[3:6]
     pf = np.empty(3)
     _cross(p, f, pf)
     for k in range(3):
@@ -574,11 +699,7 @@ def generalized_jacobian(parent, jtype, placement, S, I6, q, body, offset, psi):
     Rrel = np.empty((nb, 3, 3))
     prel = np.empty((nb, 3))
     joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    Ic = I6.copy()
-    T66 = np.empty((6, 6))
-    X = np.empty((6, 6))
-    for i in range(nb - 1, 0, -1):
-        inertia_to_parent(Rrel[i], prel[i], Ic[i], Ic[parent[i]], T66, X)
+    Ic = composite_inertias(parent, I6, Rrel, prel)
     # RHS = [H_bm | Ad_{g_ib0}ᵀ Ψ]
     RHS = np.empty((6, n + 1))
     Fc = np.empty(6)
@@ -596,8 +717,7 @@ def generalized_jacobian(parent, jtype, placement, S, I6, q, body, offset, psi):
     hb = wrench_inertial_to_base(q, psi)
     for k in range(6):
         RHS[k, n] = hb[k]
-    Hbb = Ic[0].copy()
-    Y = cholesky_solve(Hbb, RHS)  # H_bb⁻¹ [H_bm | h_b]
+    Y = cholesky_solve(Ic[0], RHS)  # H_bb⁻¹ [H_bm | h_b]
     J = np.empty((6, nb + 5))
     _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
     Jg = np.empty((6, n))
@@ -617,7 +737,13 @@ def generalized_jacobian(parent, jtype, placement, S, I6, q, body, offset, psi):
 def generalized_inertia(parent, jtype, placement, S, I6, q):
     """M* = H_mm − H_bmᵀ H_bb⁻¹ H_bm (THEORY §4)."""
     H = crba(parent, jtype, placement, S, I6, q)
-    Hbb = H[:6, :6].copy()
-    Hbm = H[:6, 6:].copy()
-    Y = cholesky_solve(Hbb, Hbm)
-    return H[6:, 6:] - Hbm.T @ Y
+    Y = cholesky_solve(H[:6, :6].copy(), H[:6, 6:].copy())
+    n = H.shape[0] - 6
+    M = np.empty((n, n))
+    for r in range(n):
+        for c in range(n):
+            acc = H[6 + r, 6 + c]
+            for k in range(6):
+                acc -= H[k, 6 + r] * Y[k, c]
+            M[r, c] = acc
+    return M

@@ -11,61 +11,178 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..algorithms.kernels import cholesky_solve, crba, frame_drift, frame_jacobian, rnea
-from ..lie import hat3, vee3
+from ..algorithms.kernels import (
+    _frame_jacobian_from,
+    cholesky_solve,
+    crba_from,
+    drift_from,
+    joint_transforms,
+    mv3,
+    rnea_from,
+    velocities,
+)
 from .funnel import limits, performance, transform
 
 
 @njit(cache=True)
 def tool_dynamics(parent, jtype, placement, S, I6, gravity, q, v, body, offset):
-    """(V_t, a_t, A_t): V̇_t = a_t + A_t τ with A_t = J_t H⁻¹[0; I], a_t = −J_t H⁻¹ c + J̇_t ν (§5)."""
+    """(V_t, a_t, A_t): V̇_t = a_t + A_t τ with A_t = J_t H⁻¹[0; I], a_t = −J_t H⁻¹ c + J̇_t ν (§5).
+
+    One pass of the transforms and velocities feeds CRBA, RNEA (for c), the frame
+    Jacobian and the drift.
+    """
+    nb = parent.shape[0]
     nv = v.shape[0]
     n = nv - 6
-    H = crba(parent, jtype, placement, S, I6, q)
-    c = rnea(parent, jtype, placement, S, I6, gravity, q, v, np.zeros(nv), np.zeros(6))
-    J = frame_jacobian(parent, jtype, placement, S, q, body, offset)
-    drift = frame_drift(parent, jtype, placement, S, q, v, body, offset)
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    V = np.empty((nb, 6))
+    cv = np.empty((nb, 6))
+    velocities(parent, S, Rrel, prel, v, V, cv)
+    H = np.zeros((nv, nv))
+    crba_from(parent, S, I6, Rrel, prel, H)
     RHS = np.zeros((nv, n + 1))
-    RHS[:, 0] = c
+    c = np.empty(nv)
+    rnea_from(parent, S, I6, gravity, Rrel, prel, V, cv, np.zeros(nv), np.zeros(6), c)
+    for k in range(nv):
+        RHS[k, 0] = c[k]
     for j in range(n):
         RHS[6 + j, 1 + j] = 1.0
     X = cholesky_solve(H, RHS)
-    JX = J @ X
-    Vt = J @ v
-    a_t = drift - JX[:, 0]
-    A_t = JX[:, 1:].copy()
+    J = np.empty((6, nv))
+    _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
+    drift = np.empty(6)
+    drift_from(parent, Rrel, prel, cv, body, offset, drift)
+    Vt = np.empty(6)
+    a_t = np.empty(6)
+    A_t = np.empty((6, n))
+    for r in range(6):
+        acc_v = 0.0
+        acc_a = drift[r]
+        for k in range(nv):
+            acc_v += J[r, k] * v[k]
+            acc_a -= J[r, k] * X[k, 0]
+        Vt[r] = acc_v
+        a_t[r] = acc_a
+        for j in range(n):
+            acc = 0.0
+            for k in range(nv):
+                acc += J[r, k] * X[k, 1 + j]
+            A_t[r, j] = acc
     return Vt, a_t, A_t
 
 
 @njit(cache=True)
+def _mTm3(A, B, out):
+    """out = Aᵀ B (3×3)."""
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = A[0, r] * B[0, c] + A[1, r] * B[1, c] + A[2, r] * B[2, c]
+
+
+@njit(cache=True)
+def _mTv3(A, x, out):
+    for r in range(3):
+        out[r] = A[0, r] * x[0] + A[1, r] * x[1] + A[2, r] * x[2]
+
+
+@njit(cache=True)
+def _E_of(Re, E):
+    """E(R) = ½(tr(R) I − Rᵀ) (THEORY §6)."""
+    tr = Re[0, 0] + Re[1, 1] + Re[2, 2]
+    for r in range(3):
+        for c in range(3):
+            E[r, c] = -0.5 * Re[c, r]
+        E[r, r] += 0.5 * tr
+
+
+@njit(cache=True)
+def _cross3(a, b, out):
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@njit(cache=True)
 def se3_error(gt, Vt, gd, Vd, Vdd):
-    """(e, ė, Π, h) with ë = Π V̇_t + h, h = Π̇ V_t − ẇ_d (THEORY §6, Lee et al. 2010)."""
-    Rt = gt[:3, :3].copy()
-    Rd = gd[:3, :3].copy()
-    Re = Rd.T @ Rt
+    """(e, ė, Π, h) with ë = Π V̇_t + h, h = Π̇ V_t − ẇ_d (THEORY §6, Lee et al. 2010).
+
+    e = [p_t − p_d; ½(R_e − R_eᵀ)^∨], R_e = R_dᵀR_t; Π = diag(R_t, E(R_e));
+    ė = Π V_t − w_d, w_d = [ṗ_d; E R_eᵀ ω_d]; Ṙ_e = R_e ω̂_t − ω̂_d R_e.
+    """
+    Rt = gt[:3, :3]
+    Rd = gd[:3, :3]
+    Re = np.empty((3, 3))
+    _mTm3(Rd, Rt, Re)
     e = np.empty(6)
-    e[:3] = gt[:3, 3] - gd[:3, 3]
-    e[3:] = vee3(Re)  # ½(R_e − R_eᵀ)^∨ = sin φ · axis
-    I3 = np.eye(3)
-    E = 0.5 * ((Re[0, 0] + Re[1, 1] + Re[2, 2]) * I3 - Re.T)
-    vt, wt = Vt[:3].copy(), Vt[3:].copy()
-    vd, wd = Vd[:3].copy(), Vd[3:].copy()
-    vdd, wdd = Vdd[:3].copy(), Vdd[3:].copy()
-    Wt, Wd = hat3(wt), hat3(wd)
-    pd_dot = Rd @ vd
-    pd_ddot = Rd @ (vdd + Wd @ vd)
-    ReTwd = Re.T @ wd
+    for r in range(3):
+        e[r] = gt[r, 3] - gd[r, 3]
+    e[3] = 0.5 * (Re[2, 1] - Re[1, 2])
+    e[4] = 0.5 * (Re[0, 2] - Re[2, 0])
+    e[5] = 0.5 * (Re[1, 0] - Re[0, 1])
+    E = np.empty((3, 3))
+    _E_of(Re, E)
+    vt, wt = Vt[0:3], Vt[3:6]
+    vd, wd = Vd[0:3], Vd[3:6]
+    vdd, wdd = Vdd[0:3], Vdd[3:6]
+    t1 = np.empty(3)
+    t2 = np.empty(3)
+    pd_dot = np.empty(3)
+    mv3(Rd, vd, pd_dot)
+    _cross3(wd, vd, t1)
+    for r in range(3):
+        t1[r] += vdd[r]
+    pd_ddot = np.empty(3)
+    mv3(Rd, t1, pd_ddot)
+    ReTwd = np.empty(3)
+    _mTv3(Re, wd, ReTwd)
     Pi = np.zeros((6, 6))
-    Pi[:3, :3] = Rt
-    Pi[3:, 3:] = E
+    for r in range(3):
+        for c in range(3):
+            Pi[r, c] = Rt[r, c]
+            Pi[3 + r, 3 + c] = E[r, c]
     edot = np.empty(6)
-    edot[:3] = Rt @ vt - pd_dot
-    edot[3:] = E @ (wt - ReTwd)
-    Re_dot = Re @ Wt - Wd @ Re
-    E_dot = 0.5 * ((Re_dot[0, 0] + Re_dot[1, 1] + Re_dot[2, 2]) * I3 - Re_dot.T)
+    mv3(Rt, vt, t1)
+    for r in range(3):
+        edot[r] = t1[r] - pd_dot[r]
+        t2[r] = wt[r] - ReTwd[r]
+    mv3(E, t2, t1)
+    for r in range(3):
+        edot[3 + r] = t1[r]
+    # Ṙ_e = R_e ω̂_t − ω̂_d R_e, column-wise: (R_e ω̂_t)[:, c] = R_e (e_c × ...) → write explicitly
+    Red = np.empty((3, 3))
+    for r in range(3):
+        # row r of R_e ω̂_t = (R_e[r, :] × ... ) : (x ω̂)_c = Σ_k x_k ŵ[k, c] = (ω × x)_c... use ŵ entries
+        x0, x1, x2 = Re[r, 0], Re[r, 1], Re[r, 2]
+        Red[r, 0] = x1 * wt[2] - x2 * wt[1]
+        Red[r, 1] = -x0 * wt[2] + x2 * wt[0]
+        Red[r, 2] = x0 * wt[1] - x1 * wt[0]
+    for c in range(3):
+        y0, y1, y2 = Re[0, c], Re[1, c], Re[2, c]
+        Red[0, c] -= wd[1] * y2 - wd[2] * y1
+        Red[1, c] -= wd[2] * y0 - wd[0] * y2
+        Red[2, c] -= wd[0] * y1 - wd[1] * y0
+    Ed = np.empty((3, 3))
+    _E_of(Red, Ed)
     h = np.empty(6)
-    h[:3] = Rt @ (Wt @ vt) - pd_ddot
-    h[3:] = E_dot @ wt - (E_dot @ ReTwd + E @ (Re_dot.T @ wd) + E @ (Re.T @ wdd))
+    _cross3(wt, vt, t1)
+    mv3(Rt, t1, t2)
+    for r in range(3):
+        h[r] = t2[r] - pd_ddot[r]
+    # h_o = Ė ω_t − (Ė R_eᵀω_d + E Ṙ_eᵀ ω_d + E R_eᵀ ω̇_d)
+    a1 = np.empty(3)
+    for r in range(3):
+        a1[r] = wt[r] - ReTwd[r]
+    mv3(Ed, a1, t1)
+    _mTv3(Red, wd, t2)
+    b1 = np.empty(3)
+    _mTv3(Re, wdd, b1)
+    for r in range(3):
+        t2[r] += b1[r]
+    mv3(E, t2, b1)
+    for r in range(3):
+        h[3 + r] = t1[r] - b1[r]
     return e, edot, Pi, h
 
 
@@ -81,8 +198,6 @@ def task_terms(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt,
     if use_measured_twist:
         Vt = Vt_meas.copy()
     e6, ed6, Pi, h = se3_error(gt, Vt, gd, Vd, Vdd)
-    f6 = Pi @ a_t + h
-    B6 = Pi @ A_t
     m = sel.shape[0]
     n = A_t.shape[1]
     e = np.empty(m)
@@ -93,8 +208,16 @@ def task_terms(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt,
         i = sel[k]
         e[k] = e6[i]
         ed[k] = ed6[i]
-        fe[k] = f6[i]
-        Be[k] = B6[i]
+        blk = 0 if i < 3 else 3  # Π is block diagonal
+        acc = h[i]
+        for c in range(3):
+            acc += Pi[i, blk + c] * a_t[blk + c]
+        fe[k] = acc
+        for j in range(n):
+            acc = 0.0
+            for c in range(3):
+                acc += Pi[i, blk + c] * A_t[blk + c, j]
+            Be[k, j] = acc
     return e, ed, fe, Be, Vt
 
 
@@ -135,27 +258,85 @@ def surface_terms(e, ed, fe, Be, rho0, rho_inf, l, delta, sign, lam, t):
 
 
 @njit(cache=True)
+def sym_eig_extremes(A):
+    """(λ_min, λ_max) of a small symmetric matrix by cyclic Jacobi rotations.
+
+    Written here rather than LAPACK's because the task matrices are at most 6×6 and
+    sit in the per-sample path, where a LAPACK call costs more than the sweep.
+    """
+    m = A.shape[0]
+    B = A.copy()
+    for _ in range(30):
+        off = 0.0
+        for i in range(m):
+            for j in range(i + 1, m):
+                off += B[i, j] * B[i, j]
+        scale = 0.0
+        for i in range(m):
+            scale += B[i, i] * B[i, i]
+        if off <= 1e-30 * scale or off == 0.0:
+            break
+        for p_ in range(m):
+            for q_ in range(p_ + 1, m):
+                if B[p_, q_] == 0.0:
+                    continue
+                theta = (B[q_, q_] - B[p_, p_]) / (2.0 * B[p_, q_])
+                t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                c = 1.0 / np.sqrt(t * t + 1.0)
+                s_ = t * c
+                for k in range(m):
+                    bkp, bkq = B[k, p_], B[k, q_]
+                    B[k, p_] = c * bkp - s_ * bkq
+                    B[k, q_] = s_ * bkp + c * bkq
+                for k in range(m):
+                    bpk, bqk = B[p_, k], B[q_, k]
+                    B[p_, k] = c * bpk - s_ * bqk
+                    B[q_, k] = s_ * bpk + c * bqk
+    lo = B[0, 0]
+    hi = B[0, 0]
+    for i in range(1, m):
+        lo = min(lo, B[i, i])
+        hi = max(hi, B[i, i])
+    return lo, hi
+
+
+@njit(cache=True)
 def damped_solve(G, u, sigma_min_ratio, lam_max):
     """τ = Gᵀ(GGᵀ + λ²I)⁻¹ u, λ = 0 unless G is near singular (Nakamura & Hanafusa).
 
     Returns (τ, singular): ``singular`` when σ_min(G) < ratio·σ_max(G), where the
     damping λ² = (1 − (σ_min/σ_th)²) λ_max² (scaled by σ_max²) is switched on.
     """
-    m = G.shape[0]
-    A = G @ G.T
-    ev = np.linalg.eigvalsh(A)  # σ² of G, ascending
-    smax = np.sqrt(max(ev[m - 1], 0.0))
-    smin = np.sqrt(max(ev[0], 0.0))
+    m, n = G.shape
+    A = np.empty((m, m))
+    for r in range(m):
+        for c in range(r, m):
+            acc = 0.0
+            for k in range(n):
+                acc += G[r, k] * G[c, k]
+            A[r, c] = acc
+            A[c, r] = acc
+    ev_lo, ev_hi = sym_eig_extremes(A)  # σ² of G
+    smax = np.sqrt(max(ev_hi, 0.0))
+    smin = np.sqrt(max(ev_lo, 0.0))
     th = sigma_min_ratio * smax
     lam2 = 0.0
     singular = False
     if smin < th:
         singular = True
         lam2 = (1.0 - (smin / th) ** 2) * (lam_max * smax) ** 2
+        if lam2 <= 0.0:
+            lam2 = 1e-300
     for k in range(m):
         A[k, k] += lam2
-    y = np.linalg.solve(A, u)
-    return G.T @ y, singular
+    y = cholesky_solve(A, u.reshape(m, 1).copy())
+    tau = np.empty(n)
+    for k in range(n):
+        acc = 0.0
+        for r in range(m):
+            acc += G[r, k] * y[r, 0]
+        tau[k] = acc
+    return tau, singular
 
 
 @njit(cache=True)

@@ -53,11 +53,15 @@ class Circle(Trajectory):
         if not radius > 0:
             raise ControlError(f"trajectory circle: radius {radius}, expected > 0")
         self.radius, self.omega, self.phase = float(radius), float(omega), float(phase)
-        u = np.asarray(u, float)
-        w = np.asarray(w, float)
-        self.u = u / np.linalg.norm(u)
-        w = w - self.u * (self.u @ w)
-        self.w = w / np.linalg.norm(w)
+        u = np.asarray(u, float).reshape(3)
+        w = np.asarray(w, float).reshape(3)
+        nu = np.linalg.norm(u)
+        w_perp = w - u * (u @ w) / nu**2 if nu > 0 else w
+        if not (nu > 0 and np.linalg.norm(w_perp) > 1e-9 * max(1.0, np.linalg.norm(w))):
+            raise ControlError(f"trajectory circle: u = {u.tolist()} and w = {w.tolist()} do not span a "
+                               "plane, expected two non-parallel non-zero vectors")
+        self.u = u / nu
+        self.w = w_perp / np.linalg.norm(w_perp)
         self.R = _rotation(orientation)
 
     def sample(self, t):

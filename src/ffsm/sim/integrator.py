@@ -10,27 +10,53 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..algorithms.kernels import aba
-from ..lie import dexp_inv_se3, exp_se3, quat_to_rot, rot_to_quat
+from ..algorithms.kernels import aba_from, joint_transforms_pose, motion_cross, quat_into, rodrigues, velocities
+from ..lie import rot_to_quat
 
 
 @njit(cache=True)
-def _retract(q0, u, out):
-    """out = q0 ⊕ u: base g0 exp(û_b), joints Θ0 + u_Θ."""
-    g = np.eye(4)
-    g[:3, :3] = quat_to_rot(q0[3:7])
-    g[:3, 3] = q0[0:3]
-    g = g @ exp_se3(u[0:6].copy())
-    out[0:3] = g[:3, 3]
-    out[3:7] = rot_to_quat(g[:3, :3])
-    out[7:] = q0[7:] + u[6:]
+def exp_se3_into(u, R, p):
+    """(R, p) = exp(û): R = exp(ω̂), p = J_l(ω) v = v + b ω×v + c ω×(ω×v)."""
+    w = u[3:6]
+    rodrigues(w, R)
+    th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    if th2 < 1e-10:
+        b = 0.5 - th2 / 24.0
+        c = 1.0 / 6.0 - th2 / 120.0
+    else:
+        th = np.sqrt(th2)
+        b = (1.0 - np.cos(th)) / th2
+        c = (th - np.sin(th)) / (th2 * th)
+    v0, v1, v2 = u[0], u[1], u[2]
+    x0 = w[1] * v2 - w[2] * v1
+    x1 = w[2] * v0 - w[0] * v2
+    x2 = w[0] * v1 - w[1] * v0
+    y0 = w[1] * x2 - w[2] * x1
+    y1 = w[2] * x0 - w[0] * x2
+    y2 = w[0] * x1 - w[1] * x0
+    p[0] = v0 + b * x0 + c * y0
+    p[1] = v1 + b * x1 + c * y1
+    p[2] = v2 + b * x2 + c * y2
 
 
 @njit(cache=True)
-def _stage_rate(u, v, kq):
-    """kq = [dexp⁻¹_{−u_b}(V_b); Θ̇]."""
-    kq[0:6] = dexp_inv_se3(-u[0:6].copy(), v[0:6].copy())
-    kq[6:] = v[6:]
+def _compose(R0, p0, Ru, pu, R, p):
+    """(R, p) = (R0, p0)(Ru, pu)."""
+    for r in range(3):
+        p[r] = p0[r] + R0[r, 0] * pu[0] + R0[r, 1] * pu[1] + R0[r, 2] * pu[2]
+        for c in range(3):
+            R[r, c] = R0[r, 0] * Ru[0, c] + R0[r, 1] * Ru[1, c] + R0[r, 2] * Ru[2, c]
+
+
+@njit(cache=True)
+def dexp_inv_neg(u, V, out):
+    """out = dexp⁻¹_{−u}(V) = V + ½[u, V] + 1/12 [u, [u, V]] (exact to RKMK4's order)."""
+    a = np.empty(6)
+    b = np.empty(6)
+    motion_cross(u, V, a)
+    motion_cross(u, a, b)
+    for k in range(6):
+        out[k] = V[k] + 0.5 * a[k] + b[k] / 12.0
 
 
 @njit(cache=True)
@@ -40,29 +66,59 @@ def rkmk4_step(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h):
     Inputs that vary within the step (a disturbance τ_d(t)) are thus sampled where
     the RK4 stages need them, and the step keeps its fourth order.
     """
+    nb = parent.shape[0]
     nv = v.shape[0]
-    qs = np.empty_like(q)
+    R0 = np.empty((3, 3))
+    quat_into(q, R0)
+    p0 = q[0:3]
+    Ru = np.empty((3, 3))
+    pu = np.empty(3)
+    Rs = np.empty((3, 3))
+    ps = np.empty(3)
+    qs = q.copy()
     vs = np.empty(nv)
     u = np.zeros(nv)
     kq = np.empty((4, nv))
     kv = np.empty((4, nv))
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    Vb = np.empty((nb, 6))
+    cv = np.empty((nb, 6))
     coef = (0.0, 0.5, 0.5, 1.0)
     for s in range(4):
         if s == 0:
-            qs[:] = q
-            vs[:] = v
-        else:
-            c = coef[s] * h
             for k in range(nv):
-                u[k] = c * kq[s - 1, k]
-                vs[k] = v[k] + c * kv[s - 1, k]
-            _retract(q, u, qs)
-        _stage_rate(u, vs, kq[s])
+                vs[k] = v[k]
+            for r in range(3):
+                ps[r] = p0[r]
+                for c in range(3):
+                    Rs[r, c] = R0[r, c]
+        else:
+            c_ = coef[s] * h
+            for k in range(nv):
+                u[k] = c_ * kq[s - 1, k]
+                vs[k] = v[k] + c_ * kv[s - 1, k]
+            exp_se3_into(u, Ru, pu)
+            _compose(R0, p0, Ru, pu, Rs, ps)
+            for k in range(7, q.shape[0]):
+                qs[k] = q[k] + u[k - 1]
+        dexp_inv_neg(u[0:6], vs[0:6], kq[s, 0:6])
+        for k in range(6, nv):
+            kq[s, k] = vs[k]
         w = 0 if s == 0 else (1 if s < 3 else 2)
-        kv[s] = aba(parent, jtype, placement, S, I6, gravity, qs, vs, tau[w], fbase[w])
+        joint_transforms_pose(parent, jtype, placement, S, Rs, ps, qs, Rrel, prel)
+        velocities(parent, S, Rrel, prel, vs, Vb, cv)
+        aba_from(parent, S, I6, gravity, Rrel, prel, Vb, cv, tau[w], fbase[w], kv[s])
     for k in range(nv):
         u[k] = h / 6.0 * (kq[0, k] + 2.0 * kq[1, k] + 2.0 * kq[2, k] + kq[3, k])
+    exp_se3_into(u, Ru, pu)
+    _compose(R0, p0, Ru, pu, Rs, ps)
     qn = np.empty_like(q)
-    _retract(q, u, qn)
-    vn = v + h / 6.0 * (kv[0] + 2.0 * kv[1] + 2.0 * kv[2] + kv[3])
+    qn[0:3] = ps
+    qn[3:7] = rot_to_quat(Rs)
+    for k in range(7, q.shape[0]):
+        qn[k] = q[k] + u[k - 1]
+    vn = np.empty(nv)
+    for k in range(nv):
+        vn[k] = v[k] + h / 6.0 * (kv[0, k] + 2.0 * kv[1, k] + 2.0 * kv[2, k] + kv[3, k])
     return qn, vn

@@ -13,10 +13,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..algorithms.kernels import base_momentum, frame_world_pose, wrench_base_to_inertial
+from ..algorithms.kernels import base_momentum, frame_world_pose, mm3, quat_into, wrench_base_to_inertial
 from ..control.base import STATUS_NONFINITE, STATUS_OK
 from ..control.sample import control_sample
-from ..lie import exp_so3, quat_to_rot, rot_to_quat
+from ..lie import exp_so3, rot_to_quat
 from .integrator import rkmk4_step
 
 # stop reasons beyond the controller's own statuses
@@ -25,9 +25,14 @@ STATUS_PLANT_NONFINITE = 3
 
 @njit(cache=True)
 def _perturb_pose(g, dp, dth):
+    """g with its position moved by dp and its attitude by exp(dθ^) on the right."""
     out = g.copy()
-    out[:3, 3] = g[:3, 3] + dp
-    out[:3, :3] = g[:3, :3] @ exp_so3(dth)
+    Rn = np.empty((3, 3))
+    mm3(g[:3, :3], exp_so3(dth), Rn)
+    for r in range(3):
+        out[r, 3] = g[r, 3] + dp[r]
+        for c in range(3):
+            out[r, c] = Rn[r, c]
     return out
 
 
@@ -38,10 +43,20 @@ def measure(q, v, gt_true, noise_row, quant, n):
     noise_row = [base position 3, base attitude 3, Θ n, base twist 6, Θ̇ n, tool position 3,
     tool attitude 3], already scaled by the standard deviations; quant = [Θ step, Θ̇ step].
     """
+    noisy = False
+    for x in noise_row:
+        if x != 0.0:
+            noisy = True
+            break
+    if not noisy and quant[0] == 0.0 and quant[1] == 0.0:
+        return q.copy(), v.copy(), gt_true.copy()
     qm = q.copy()
     vm = v.copy()
     qm[0:3] += noise_row[0:3]
-    R = quat_to_rot(q[3:7]) @ exp_so3(noise_row[3:6].copy())
+    R0 = np.empty((3, 3))
+    quat_into(q, R0)
+    R = np.empty((3, 3))
+    mm3(R0, exp_so3(noise_row[3:6]), R)
     qm[3:7] = rot_to_quat(R)
     o = 6
     for j in range(n):
@@ -59,7 +74,7 @@ def measure(q, v, gt_true, noise_row, quant, n):
             w = np.round(w / quant[1]) * quant[1]
         vm[6 + j] = w
     o += n
-    gm = _perturb_pose(gt_true, noise_row[o:o + 3].copy(), noise_row[o + 3:o + 6].copy())
+    gm = _perturb_pose(gt_true, noise_row[o:o + 3], noise_row[o + 3:o + 6])
     return qm, vm, gm
 
 
@@ -104,7 +119,7 @@ def run_chunk(k0, k1, k_last,
         L_sig[k] = sig
         L_sing[k] = singular
         L_tool[k, :3] = gt_true[:3, 3]
-        L_tool[k, 3:] = rot_to_quat(gt_true[:3, :3].copy())
+        L_tool[k, 3:] = rot_to_quat(gt_true[:3, :3])
         L_mom[k] = wrench_base_to_inertial(q, base_momentum(pp, pj, pP, pS, pI, q, v))
         if k > 0 and status == STATUS_OK:
             # D as the residual of the controller's own s-dynamics (THEORY §8)

@@ -1,0 +1,176 @@
+"""Shared helpers of the benchmarks: timing, fresh-subprocess start-up, machine info, P2.
+
+Not a test: nothing here asserts a speed. The scripts print Markdown and can save
+the raw numbers as JSON (``--json PATH``); :mod:`run_all` turns them into
+``docs/benchmarks.md``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import timeit
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+TESTS = ROOT / "tests"
+
+
+def bridge_module():
+    """tests/pinocchio_bridge.py (how the same URDF is loaded in Pinocchio, joints mapped by name)."""
+    if str(TESTS) not in sys.path:
+        sys.path.insert(0, str(TESTS))
+    import pinocchio_bridge
+
+    return pinocchio_bridge
+
+
+# ----------------------------------------------------------------------------- timing
+def time_call(fn, repeat: int = 7, min_time: float = 0.05, warmup: int = 20) -> dict:
+    """Per-call time of ``fn()`` in seconds: ``warmup`` calls, then ``repeat`` timeit repeats.
+
+    Each repeat runs ``number`` calls, with ``number`` chosen (timeit's autorange, scaled)
+    so that a repeat lasts about ``min_time`` seconds. Returns the median and the best
+    (minimum) per-call time over the repeats, and the raw repeat times.
+    """
+    for _ in range(warmup):
+        fn()
+    t = timeit.Timer(fn)
+    number, elapsed = t.autorange()  # ≥ 0.2 s; scale down to about min_time per repeat
+    number = max(1, int(number * min_time / max(elapsed, 1e-9)))
+    raw = t.repeat(repeat=repeat, number=number)
+    per = np.array(raw) / number
+    return {"median": float(np.median(per)), "best": float(per.min()), "number": number,
+            "repeat": repeat, "per_call": per.tolist()}
+
+
+def time_pair(f, g, repeat: int = 7, min_time: float = 0.05, warmup: int = 20) -> tuple[dict, dict]:
+    """:func:`time_call` of two callables with their repeats interleaved (f, g, f, g, ...).
+
+    On a shared machine the load drifts; interleaving keeps the ratio f/g honest.
+    """
+    timers = []
+    for fn in (f, g):
+        for _ in range(warmup):
+            fn()
+        t = timeit.Timer(fn)
+        number, elapsed = t.autorange()
+        timers.append((t, max(1, int(number * min_time / max(elapsed, 1e-9)))))
+    raw = ([], [])
+    for _ in range(repeat):
+        for i, (t, number) in enumerate(timers):
+            raw[i].append(t.timeit(number) / number)
+    out = []
+    for (_, number), per in zip(timers, raw, strict=True):
+        per = np.array(per)
+        out.append({"median": float(np.median(per)), "best": float(per.min()), "number": number,
+                    "repeat": repeat, "per_call": per.tolist()})
+    return out[0], out[1]
+
+
+# ----------------------------------------------------------------------------- fresh processes
+def run_fresh(code: str, cache_dir: str | None = None, timeout: float = 900.0) -> dict:
+    """Run ``code`` in a fresh ``python -c`` and return the JSON it prints on its last line.
+
+    ``cache_dir`` sets NUMBA_CACHE_DIR, so that the compile-from-empty-cache and the
+    load-from-cache times are measured without touching the package's own cache.
+    """
+    env = dict(os.environ)
+    if cache_dir is not None:
+        env["NUMBA_CACHE_DIR"] = cache_dir
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=timeout, cwd=str(ROOT))
+    if out.returncode != 0:
+        raise RuntimeError(f"fresh subprocess failed ({out.returncode}):\n{out.stderr[-4000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def cold_and_cached(code: str) -> tuple[dict, dict]:
+    """(first run with an empty numba cache = compile, second run = cache load) of ``code``."""
+    with tempfile.TemporaryDirectory(prefix="ffsm-bench-numba-") as d:
+        cold = run_fresh(code, cache_dir=d)
+        cached = run_fresh(code, cache_dir=d)
+    return cold, cached
+
+
+# ----------------------------------------------------------------------------- where the numbers come from
+def _git(*args) -> str:
+    try:
+        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=str(ROOT),
+                              timeout=30).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+def machine_info() -> dict:
+    import numba
+    import pinocchio
+
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    kernels = ROOT / "src" / "ffsm" / "algorithms" / "kernels.py"
+    try:
+        ksha = hashlib.sha256(kernels.read_bytes()).hexdigest()[:12]
+    except OSError:
+        ksha = "?"
+    dirty = _git("status", "--porcelain", "--", "src")
+    return {
+        "cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+        "numpy": np.__version__, "numba": numba.__version__, "pinocchio": pinocchio.__version__,
+        "git_commit": _git("rev-parse", "--short", "HEAD"),
+        "src_modified": bool(dirty), "kernels_sha256": ksha,
+        "loadavg_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+    }
+
+
+def save_json(path: str | None, data: dict) -> None:
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(data, indent=1))
+
+
+def fmt_us(x: float) -> str:
+    """Seconds as µs with 3 significant figures."""
+    us = x * 1e6
+    return f"{us:.3g}" if us < 100 else f"{us:.0f}"
+
+
+# ----------------------------------------------------------------------------- benchmark P2 (THEORY §13)
+P2_THETA0 = (0.3, 1.2)
+P2_E0 = (-0.05, 0.05)
+P2_RADIUS, P2_OMEGA = 0.2, 0.5
+P2_FUNNEL = (0.1, 0.005, 1.0, 0.2)
+
+
+def p2_circle_center(model) -> np.ndarray:
+    """c of p_d(t) = c + 0.2 [cos 0.5t, sin 0.5t] such that e(0) = p_t(0) − p_d(0) = (−0.05, 0.05)."""
+    import ffsm
+
+    p_t = ffsm.frame_pose(model, model.configuration(np.array(P2_THETA0)), "tool")[:3, 3]
+    c = p_t.copy()
+    c[:2] -= np.array(P2_E0)
+    c[0] -= P2_RADIUS
+    return c
+
+
+def p2_nominal():
+    """(model, PP-ASTDO controller with default gains, circle trajectory, Θ0) of P2 nominal."""
+    import ffsm
+
+    model = ffsm.planar_2dof()
+    traj = ffsm.Circle(p2_circle_center(model), P2_RADIUS, P2_OMEGA)
+    ctrl = ffsm.PPASTDO(model, ffsm.Task.of("planar_position", "tool"), ffsm.Funnel(*P2_FUNNEL))
+    return model, ctrl, traj, np.array(P2_THETA0)

@@ -1,0 +1,28 @@
+"""Results of runs and studies: metrics (THEORY §14), files (API.md "Results") and figures.
+
+Reads the Dataset that :func:`ffsm.simulate` returns; nothing here reaches back
+into the simulator (STYLE.md: data flows one way).
+"""
+
+from .figures import (
+    animate,
+    comparison_figure,
+    plot_alpha,
+    plot_base,
+    plot_comparison,
+    plot_disturbance,
+    plot_errors,
+    plot_path,
+    plot_surface,
+    plot_torques,
+    save_run_figures,
+)
+from .io import export_csv, export_mat, read_result, write_metrics_json, write_result
+from .metrics import SUMMARY_COLUMNS, metrics, summary_row, write_summary
+
+__all__ = [
+    "metrics", "summary_row", "write_summary", "SUMMARY_COLUMNS",
+    "write_result", "read_result", "export_mat", "export_csv", "write_metrics_json",
+    "plot_errors", "plot_path", "plot_torques", "plot_base", "plot_surface", "plot_disturbance", "plot_alpha",
+    "save_run_figures", "comparison_figure", "plot_comparison", "animate",
+]

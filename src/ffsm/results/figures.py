@@ -1,0 +1,573 @@
+"""Figures of a run and of a study, from the Dataset that :func:`ffsm.simulate` returns.
+
+Every ``plot_*`` function returns a :class:`matplotlib.figure.Figure` drawn on an
+Agg canvas: no pyplot, no window, no global figure list to leak, safe in worker
+processes. ``save_run_figures`` writes a run's PNGs, ``plot_comparison`` the key
+figure of a study (every controller's error inside the funnel), ``animate`` a GIF
+of the arm, its drifting base and the funnel.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping
+from pathlib import Path
+
+import matplotlib as mpl
+import numpy as np
+import xarray as xr
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from .io import atomic_path
+from .metrics import funnel_rho, funnel_rho_inf, rotation_angle_from_initial
+
+STYLE = {
+    "font.size": 9, "axes.titlesize": 9, "axes.labelsize": 9, "legend.fontsize": 8,
+    "xtick.labelsize": 8, "ytick.labelsize": 8, "axes.grid": True, "grid.alpha": 0.3, "grid.linewidth": 0.6,
+    "axes.spines.top": False, "axes.spines.right": False, "legend.frameon": False, "lines.linewidth": 1.2,
+    "figure.dpi": 100, "savefig.dpi": 150, "savefig.bbox": "tight", "mathtext.fontset": "dejavusans",
+}
+FUNNEL_COLOR = "#9ecae1"
+ZOOM_FRACTION = 0.25  # the end-of-run panels show the last quarter (the window of rms_error_final)
+
+
+def _styled(fn):
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with mpl.rc_context(STYLE):
+            return fn(*args, **kwargs)
+
+    return wrapper
+
+
+def _figure(width: float, height: float, layout: str | None = "constrained") -> Figure:
+    fig = Figure(figsize=(width, height), layout=layout)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _unit(comp: str) -> str:
+    return "rad" if str(comp).startswith("r") else "m"
+
+
+def _label(symbol: str, comp: str, unit: str | None = None) -> str:
+    u = _unit(comp) if unit is None else unit
+    return f"${symbol}_{{{comp}}}$" + (f" [{u}]" if u else "")
+
+
+def _title(ds: xr.Dataset, what: str) -> str:
+    a = ds.attrs
+    parts = [what, str(a.get("controller", ""))]
+    status = a.get("status", "ok")
+    if status != "ok":
+        stop = a.get("stop_time")
+        parts.append(f"{status}" + (f" at t = {float(stop):.3f} s" if stop is not None else ""))
+    return " — ".join(p for p in parts if p)
+
+
+def _t(ds: xr.Dataset) -> np.ndarray:
+    return np.asarray(ds["time"].values, dtype=float)
+
+
+def _components(ds: xr.Dataset) -> list[str]:
+    return [str(c) for c in ds["component"].values]
+
+
+def _zoom_mask(t: np.ndarray, fraction: float = ZOOM_FRACTION) -> np.ndarray:
+    if t.size == 0:
+        return np.zeros(0, bool)
+    return t >= t[0] + (1.0 - fraction) * (t[-1] - t[0])
+
+
+def _mark_violation(ax, ds: xr.Dataset, comp: str) -> None:
+    a = ds.attrs
+    if a.get("status") == "funnel_violation" and str(a.get("violation_component")) == comp:
+        ax.plot([float(a["violation_time"])], [float(a["violation_error"])], "x", color="crimson", ms=7,
+                mew=2, label="violation", zorder=5)
+
+
+def _draw_funnel(ax, t, lo, hi, rho_inf=None, label=True) -> None:
+    ax.fill_between(t, lo, hi, color=FUNNEL_COLOR, alpha=0.45, lw=0, label="funnel" if label else None)
+    ax.plot(t, lo, color="#3182bd", lw=0.7)
+    ax.plot(t, hi, color="#3182bd", lw=0.7)
+    if rho_inf is not None and np.isfinite(rho_inf):
+        for s in (-1, 1):
+            ax.axhline(s * rho_inf, color="0.35", lw=0.8, ls="--",
+                       label=r"$\pm\rho_\infty$" if (label and s > 0) else None)
+
+
+def _zoom_limits(ax, *arrays, rho_inf=None) -> None:
+    vals = [np.abs(a[np.isfinite(a)]) for a in arrays if a.size]
+    top = max([float(v.max()) for v in vals if v.size] + [float(rho_inf or 0.0)])
+    if top > 0:
+        ax.set_ylim(-1.25 * top, 1.25 * top)
+
+
+# --------------------------------------------------------------------------- run figures
+
+
+@_styled
+def plot_errors(ds: xr.Dataset) -> Figure:
+    """Each task error e_k with its funnel (between ρ_lower and ρ_upper, THEORY §7), and a zoom on the last
+    quarter showing ±ρ∞."""
+    comps = _components(ds)
+    t = _t(ds)
+    e, lo, hi = ds["e"].values, ds["rho_lower"].values, ds["rho_upper"].values
+    rinf = funnel_rho_inf(ds)
+    z = _zoom_mask(t)
+    fig = _figure(7.0, 1.9 * len(comps) + 0.6)
+    axes = fig.subplots(len(comps), 2, squeeze=False, gridspec_kw={"width_ratios": [3, 1.2]})
+    for k, c in enumerate(comps):
+        ax, az = axes[k]
+        _draw_funnel(ax, t, lo[:, k], hi[:, k], rinf[k], label=(k == 0))
+        ax.plot(t, e[:, k], color="k", label="$e$" if k == 0 else None)
+        _mark_violation(ax, ds, c)
+        ax.set_ylabel(_label("e", c))
+        if t.size > 1:
+            ax.set_xlim(t[0], t[-1])
+        if z.any():
+            _draw_funnel(az, t[z], lo[z, k], hi[z, k], rinf[k], label=False)
+            az.plot(t[z], e[z, k], color="k")
+            _mark_violation(az, ds, c)
+            _zoom_limits(az, e[z, k], lo[z, k], hi[z, k], rho_inf=rinf[k])
+            if z.sum() > 1:
+                az.set_xlim(t[z][0], t[z][-1])
+            az.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
+        if k == 0:
+            ax.legend(loc="upper right", ncol=4)
+            az.set_title("end of run", loc="left")
+    axes[-1, 0].set_xlabel("time [s]")
+    axes[-1, 1].set_xlabel("time [s]")
+    fig.suptitle(_title(ds, "Tracking error in its funnel"))
+    return fig
+
+
+@_styled
+def plot_path(ds: xr.Dataset) -> Figure:
+    """The tool path against the desired one, in the inertial x-y plane (3-D runs are projected on x-y)."""
+    p, pd = ds["tool_position"].values, ds["desired_position"].values
+    fig = _figure(4.6, 4.4)
+    ax = fig.add_subplot()
+    ax.plot(pd[:, 0], pd[:, 1], ls="--", color="0.45", lw=1.0, label="desired")
+    ax.plot(p[:, 0], p[:, 1], color="C3", label="tool")
+    if len(p):
+        ax.plot(pd[0, 0], pd[0, 1], "o", mfc="none", color="0.45", label="desired start")
+        ax.plot(p[0, 0], p[0, 1], "o", color="C3", ms=4, label="tool start")
+        ax.plot(p[-1, 0], p[-1, 1], "s", color="C3", ms=4, label="tool end")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(loc="best")
+    ax.set_title(_title(ds, "Tool path (x-y)"))
+    return fig
+
+
+@_styled
+def plot_torques(ds: xr.Dataset) -> Figure:
+    """Joint torques τ(t); when the initial transient dwarfs the rest, a second panel shows the detail."""
+    t, tau = _t(ds), ds["tau"].values
+    joints = [str(j) for j in ds["joint"].values]
+    peak = float(np.max(np.abs(tau))) if tau.size else 0.0
+    lo, hi = (np.percentile(tau, [1, 99]) if tau.size else (0.0, 0.0))
+    span = max(abs(lo), abs(hi))
+    detail = bool(tau.size) and span > 0 and peak > 3.0 * span
+    fig = _figure(7.0, 4.6 if detail else 2.8)
+    axes = fig.subplots(2 if detail else 1, 1, squeeze=False, sharex=True)[:, 0]
+    for ax in axes:
+        for j, name in enumerate(joints):
+            ax.plot(t, tau[:, j], color=f"C{j}", lw=0.9, label=name)
+        ax.set_ylabel(r"$\tau$ [N m]")
+    axes[0].legend(loc="upper right", ncol=min(len(joints), 4))
+    if detail:
+        pad = 0.25 * (hi - lo) if hi > lo else 1.0
+        axes[1].set_ylim(lo - pad, hi + pad)
+        axes[1].set_title(f"detail (1–99 % range; peak |τ| = {peak:.3g} N m clipped)", loc="left")
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(_title(ds, "Joint torques"))
+    return fig
+
+
+def base_euler(quat_xyzw: np.ndarray) -> np.ndarray:
+    """(roll, pitch, yaw) in rad, Z-Y-X convention, yaw unwrapped, from quaternions (x, y, z, w)."""
+    from scipy.spatial.transform import Rotation
+
+    if len(quat_xyzw) == 0:
+        return np.zeros((0, 3))
+    ypr = Rotation.from_quat(quat_xyzw).as_euler("ZYX")
+    ypr = np.unwrap(ypr, axis=0)
+    return ypr[:, ::-1]
+
+
+@_styled
+def plot_base(ds: xr.Dataset) -> Figure:
+    """The base's drift: position of its frame (m) and attitude (Z-Y-X angles, angle from the start)."""
+    t, q = _t(ds), ds["q"].values
+    fig = _figure(7.0, 4.6)
+    ax_p, ax_a = fig.subplots(2, 1, sharex=True)
+    for i, name in enumerate("xyz"):
+        ax_p.plot(t, q[:, i], color=f"C{i}", label=name)
+    ax_p.set_ylabel("base position [m]")
+    ax_p.legend(loc="best", ncol=3)
+    rpy = np.degrees(base_euler(q[:, 3:7]))
+    for i, name in enumerate(("roll", "pitch", "yaw")):
+        ax_a.plot(t, rpy[:, i], color=f"C{i}", label=name)
+    if len(q):
+        ax_a.plot(t, np.degrees(rotation_angle_from_initial(q[:, 3:7])), color="k", ls=":", lw=1.0,
+                  label="angle from start")
+    ax_a.set_ylabel("base attitude [deg]")
+    ax_a.set_xlabel("time [s]")
+    ax_a.legend(loc="best", ncol=4)
+    fig.suptitle(_title(ds, "Base drift"))
+    return fig
+
+
+def _per_component(ds: xr.Dataset, series: Mapping[str, tuple[str, dict]], ylabel: str, what: str,
+                   zoom_after: float | None = None, symlog: bool = False) -> Figure:
+    """Rows per component; each row plots the named variables. With ``zoom_after``, a right-hand panel shows
+    t ≥ zoom_after."""
+    comps, t = _components(ds), _t(ds)
+    zmask = (t >= zoom_after) if zoom_after is not None else None
+    two = zmask is not None and zmask.sum() > 1 and zmask.sum() < t.size
+    fig = _figure(7.0, 1.8 * len(comps) + 0.6)
+    axes = fig.subplots(len(comps), 2 if two else 1, squeeze=False,
+                        gridspec_kw={"width_ratios": [3, 1.6]} if two else None)
+    for k, c in enumerate(comps):
+        for col, ax in enumerate(axes[k]):
+            sel = zmask if col == 1 else slice(None)
+            for var, (label, kw) in series.items():
+                if var in ds:
+                    first = k == 0 and col == 0
+                    ax.plot(t[sel], ds[var].values[sel, k], label=label if first else None, **kw)
+            if symlog and col == 0:
+                y = np.abs(np.concatenate([ds[v].values[:, k] for v in series if v in ds]))
+                tail = y[y.size // 2:] if y.size else y
+                lin = float(np.percentile(tail, 95)) if tail.size and np.any(tail > 0) else 1.0
+                ax.set_yscale("symlog", linthresh=max(lin, 1e-12))
+        axes[k, 0].set_ylabel(_label(ylabel, c, unit=""))
+        if two and k == 0:
+            axes[k, 1].set_title(f"t ≥ {zoom_after:g} s", loc="left")
+    if any(v in ds for v in series):
+        axes[0, 0].legend(loc="upper right", ncol=len(series))
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle(_title(ds, what))
+    return fig
+
+
+@_styled
+def plot_surface(ds: xr.Dataset) -> Figure:
+    """The switching surface s(t) per component (THEORY §8); symmetric-log scale so that the transient and the
+    sliding phase both show."""
+    return _per_component(ds, {"s": ("$s$", {"color": "C2"})}, "s", "Switching surface", symlog=True)
+
+
+@_styled
+def plot_disturbance(ds: xr.Dataset, zoom_after: float = 2.0) -> Figure:
+    """The lumped disturbance D (THEORY §8) and, for observer controllers, its estimate D̂ (THEORY §10); the
+    right-hand panels show t ≥ ``zoom_after`` (the window of the D̂ tracking metric)."""
+    series = {"D": ("$D$", {"color": "k", "lw": 1.0}),
+              "D_hat": (r"$\hat D$", {"color": "C1", "lw": 1.0, "ls": "--"})}
+    what = "Lumped disturbance and its estimate" if "D_hat" in ds else "Lumped disturbance"
+    return _per_component(ds, series, "D", what, zoom_after=zoom_after)
+
+
+@_styled
+def plot_alpha(ds: xr.Dataset) -> Figure:
+    """The adaptive super-twisting gain α(t) per component (THEORY §10)."""
+    t, comps = _t(ds), _components(ds)
+    fig = _figure(7.0, 2.8)
+    ax = fig.add_subplot()
+    for k, c in enumerate(comps):
+        ax.plot(t, ds["alpha"].values[:, k], color=f"C{k}", label=c)
+    ax.set_ylabel(r"$\alpha$")
+    ax.set_xlabel("time [s]")
+    ax.legend(loc="upper right", ncol=len(comps))
+    fig.suptitle(_title(ds, "Adaptive observer gain"))
+    return fig
+
+
+def save_figure(fig: Figure, path, dpi: float | None = None) -> Path:
+    """Save atomically (temporary file, then rename)."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi or STYLE["savefig.dpi"], bbox_inches="tight",
+                    format=path.suffix.lstrip(".") or "png")
+    return path
+
+
+def save_run_figures(ds: xr.Dataset, out_dir, dpi: float | None = None) -> list[Path]:
+    """Write a run's PNGs in ``out_dir``; return their paths.
+
+    errors, path, torques, base, surface, disturbance, and alpha when the controller
+    has an adaptive observer. A figure whose variables are missing is skipped.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plan = [
+        ("errors", plot_errors, ("e", "rho_upper", "rho_lower")),
+        ("path", plot_path, ("tool_position", "desired_position")),
+        ("torques", plot_torques, ("tau",)),
+        ("base", plot_base, ("q",)),
+        ("surface", plot_surface, ("s",)),
+        ("disturbance", plot_disturbance, ("D",)),
+        ("alpha", plot_alpha, ("alpha",)),
+    ]
+    written = []
+    if ds.sizes.get("time", 0) == 0:
+        return written
+    for name, fn, needs in plan:
+        if all(v in ds for v in needs):
+            written.append(save_figure(fn(ds), out_dir / f"{name}.png", dpi=dpi))
+    return written
+
+
+# --------------------------------------------------------------------------- study figure
+
+
+@_styled
+def comparison_figure(datasets: Mapping[str, xr.Dataset]) -> Figure:
+    """Every controller's e_k in one funnel per component, and a zoom on the last quarter (the key study
+    figure). The funnel drawn is that of the longest run (the runs of a study share it)."""
+    if not datasets:
+        raise ValueError("plot_comparison: no datasets given")
+    ref = max(datasets.values(), key=lambda d: d.sizes.get("time", 0))
+    comps, t = _components(ref), _t(ref)
+    lo, hi, rinf = ref["rho_lower"].values, ref["rho_upper"].values, funnel_rho_inf(ref)
+    z = _zoom_mask(t)
+    fig = _figure(7.2, 1.9 * len(comps) + 0.9)
+    axes = fig.subplots(len(comps), 2, squeeze=False, gridspec_kw={"width_ratios": [3, 1.2]})
+    for k, c in enumerate(comps):
+        ax, az = axes[k]
+        _draw_funnel(ax, t, lo[:, k], hi[:, k], rinf[k], label=(k == 0))
+        if z.any():
+            _draw_funnel(az, t[z], lo[z, k], hi[z, k], rinf[k], label=False)
+        zoom_vals = [lo[z, k], hi[z, k]]
+        for i, (name, ds) in enumerate(datasets.items()):
+            ti, ei = _t(ds), ds["e"].values[:, list(_components(ds)).index(c)]
+            color = f"C{i}"
+            failed = ds.attrs.get("status", "ok") != "ok"
+            label = f"{name} ({ds.attrs['status']})" if failed else name
+            ax.plot(ti, ei, color=color, lw=1.0, label=label if k == 0 else None)
+            zi = ti >= (t[z][0] if z.any() else ti[-1] if ti.size else 0.0)
+            az.plot(ti[zi], ei[zi], color=color, lw=1.0)
+            zoom_vals.append(ei[zi])
+            if failed and ti.size:
+                ax.plot(ti[-1], ei[-1], "x", color=color, ms=7, mew=2)
+        ax.set_ylabel(_label("e", c))
+        if t.size > 1:
+            ax.set_xlim(t[0], t[-1])
+        if z.sum() > 1:
+            az.set_xlim(t[z][0], t[z][-1])
+            _zoom_limits(az, *zoom_vals, rho_inf=rinf[k])
+            az.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
+        if k == 0:
+            az.set_title("end of run", loc="left")
+    axes[-1, 0].set_xlabel("time [s]")
+    axes[-1, 1].set_xlabel("time [s]")
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside lower center",
+               ncol=min(6, len(datasets) + 2))
+    fig.suptitle("Tracking error of each controller in the prescribed funnel")
+    return fig
+
+
+def plot_comparison(datasets: Mapping[str, xr.Dataset], out_path, dpi: float | None = None) -> Path:
+    """Write :func:`comparison_figure` of ``{label: Dataset}`` to ``out_path`` (format by extension)."""
+    return save_figure(comparison_figure(datasets), out_path, dpi=dpi)
+
+
+# --------------------------------------------------------------------------- animation
+
+
+def _base_box(model) -> tuple[np.ndarray, np.ndarray]:
+    """(centre, half-sides) of the base drawn as a box, in the base frame.
+
+    The uniform box with the base's mass and principal moments: side_i² = 6 (I_j + I_k − I_i)/m.
+    Falls back to a cube reaching the joints mounted on the base.
+    """
+    b = model.bodies[0]
+    I = np.diag(np.asarray(b.inertia, float))
+    sides2 = 6.0 * (I.sum() - 2.0 * I) / b.mass if b.mass > 0 else -np.ones(3)
+    if np.all(sides2 > 0) and np.all(np.isfinite(sides2)):
+        half = 0.5 * np.sqrt(sides2)
+    else:
+        reach = [np.linalg.norm(c.placement[:3, 3]) for c in model.bodies[1:] if c.parent == 0]
+        half = np.full(3, max(reach + [0.25]))
+    return np.asarray(b.com, float), half
+
+
+def _hull(points: np.ndarray) -> np.ndarray:
+    """Convex hull (counter-clockwise) of 2-D points, Andrew's monotone chain."""
+    pts = sorted({(round(float(x), 12), round(float(y), 12)) for x, y in points})
+    if len(pts) <= 2:
+        return np.asarray(pts)
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower, upper = [], []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    return np.asarray(lower[:-1] + upper[:-1])
+
+
+def _arm_geometry(model, q: np.ndarray, tool: str | None):
+    """Per frame: the base outline (x-y), the link segments [(P_a, P_b)] and the joint points, in the inertial
+    x-y plane."""
+    from ..algorithms import frame_pose
+
+    centre, half = _base_box(model)
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half + centre
+    names = model.body_names
+    tools = list(model.tool_names)
+    if tool is not None and tool not in tools and tool in model.frame_names:
+        tools.append(tool)
+    g = {name: frame_pose(model, q, name) for name in names + tools}
+    Rb, pb = g[names[0]][:3, :3], g[names[0]][:3, 3]
+    outline = _hull((corners @ Rb.T + pb)[:, :2])
+    P = {name: g[name][:3, 3][:2] for name in g}
+    segs = []
+    children = {i: [] for i in range(len(names))}
+    for i, body in enumerate(model.bodies[1:], start=1):
+        children[body.parent].append(i)
+        if body.parent >= 1:
+            segs.append((P[names[body.parent]], P[names[i]]))
+    for f in model.frames:
+        if f.name in P and f.body >= 1:
+            segs.append((P[names[f.body]], P[f.name]))
+    for i in range(1, len(names)):  # a leaf body without a tool: a stub to twice its CoM
+        if not children[i] and not any(f.body == i for f in model.frames):
+            gi = g[names[i]]
+            tip = (gi[:3, :3] @ (2.0 * np.asarray(model.bodies[i].com, float)) + gi[:3, 3])[:2]
+            segs.append((P[names[i]], tip))
+    joints = np.array([P[names[i]] for i in range(1, len(names))]) if len(names) > 1 else np.zeros((0, 2))
+    tip = P[tool] if tool in P else (P[tools[0]] if tools else None)
+    return outline, segs, joints, tip
+
+
+@_styled
+def animate(ds: xr.Dataset, model, out_path, fps: float = 20, duration: float | None = None, *,
+            dpi: float = 80, max_frames: int = 150, tool: str | None = "tool") -> Path:
+    """Write a GIF of the run: the arm on its drifting base following the path (x-y plane; 3-D models are
+    projected on it), and beside it the funnel of each component with the current error.
+
+    ``model`` is the model the logged q belongs to (the plant). The base is drawn as
+    the box of its mass and inertia, oriented by its attitude; links join the joint
+    origins (``frame_pose`` of each body) and the tool frame. ``duration`` (s of GIF)
+    defaults to max_frames/fps; frames are spread evenly over the logged time.
+    """
+    from matplotlib.animation import PillowWriter
+    from matplotlib.patches import Polygon
+
+    out_path = Path(out_path)
+    t = _t(ds)
+    if t.size == 0:
+        raise ValueError("animate: the dataset has no samples")
+    n_frames = max_frames if duration is None else int(round(duration * fps))
+    n_frames = int(max(2, min(max_frames, n_frames, t.size)))
+    if duration is not None:
+        fps = n_frames / duration  # keep the requested length when frames are capped
+    rows = np.unique(np.round(np.linspace(0, t.size - 1, n_frames)).astype(int))
+    q = ds["q"].values
+    tool_frame = tool if tool in model.frame_names else model.default_tool
+    geo = [_arm_geometry(model, q[r], tool_frame) for r in rows]
+    pd = ds["desired_position"].values[:, :2] if "desired_position" in ds else None
+    pt = ds["tool_position"].values[:, :2] if "tool_position" in ds else None
+
+    # fixed limits covering every frame
+    pts = [g[0] for g in geo] + [np.vstack([np.vstack(s) for s in g[1]]) for g in geo if g[1]]
+    if pd is not None:
+        pts.append(pd)
+    allp = np.vstack(pts)
+    lo_xy, hi_xy = allp.min(0), allp.max(0)
+    pad = 0.08 * float(np.max(hi_xy - lo_xy)) + 0.05
+    comps = _components(ds) if "e" in ds else []
+    m = len(comps)
+
+    fig = _figure(9.0, 4.4, layout=None)
+    gs = fig.add_gridspec(max(m, 1), 2, width_ratios=[1.25, 1], left=0.07, right=0.98, bottom=0.12, top=0.9,
+                          wspace=0.28, hspace=0.35)
+    ax = fig.add_subplot(gs[:, 0])
+    ax.set_xlim(lo_xy[0] - pad, hi_xy[0] + pad)
+    ax.set_ylim(lo_xy[1] - pad, hi_xy[1] + pad)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    if pd is not None:
+        ax.plot(pd[:, 0], pd[:, 1], ls="--", color="0.55", lw=1.0, label="desired")
+    base_patch = Polygon(geo[0][0], closed=True, fc="#c6dbef", ec="#08519c", lw=1.2, zorder=2)
+    ax.add_patch(base_patch)
+    base_trail, = ax.plot([], [], color="#08519c", lw=0.8, alpha=0.6, label="base")
+    link_lines = [ax.plot([], [], color="0.15", lw=3, solid_capstyle="round", zorder=3)[0]
+                  for _ in range(max(len(g[1]) for g in geo))]
+    joint_dots, = ax.plot([], [], "o", color="w", mec="0.15", ms=5, zorder=4)
+    trail, = ax.plot([], [], color="C3", lw=1.2, label="tool", zorder=3)
+    target, = ax.plot([], [], "+", color="C2", ms=9, mew=2, zorder=5, label="target")
+    ax.legend(loc="upper left", fontsize=7, ncol=2)
+    title = ax.set_title("")
+    base_xy = np.array([q[r, :2] for r in rows])
+
+    e_axes, e_trace, e_dot, e_vline = [], [], [], []
+    e = ds["e"].values if m else None
+    if m:
+        lo, hi = ds["rho_lower"].values, ds["rho_upper"].values
+        rinf = funnel_rho_inf(ds)
+        rho = funnel_rho(ds)
+        for k, c in enumerate(comps):
+            a = fig.add_subplot(gs[k, 1])
+            _draw_funnel(a, t, lo[:, k], hi[:, k], rinf[k], label=False)
+            a.plot(t, e[:, k], color="0.75", lw=0.8)
+            e_trace.append(a.plot([], [], color="k", lw=1.1)[0])
+            e_dot.append(a.plot([], [], "o", color="C3", ms=5, zorder=5)[0])
+            e_vline.append(a.axvline(t[0], color="C3", lw=0.6, alpha=0.6))
+            a.set_xlim(t[0], t[-1] if t[-1] > t[0] else t[0] + 1)
+            lim = 1.1 * max(float(np.max(rho[:, k])), float(np.max(np.abs(e[:, k]))))
+            a.set_ylim(-lim, lim)
+            a.set_ylabel(_label("e", c))
+            if k < m - 1:
+                a.tick_params(labelbottom=False)
+            e_axes.append(a)
+        e_axes[-1].set_xlabel("time [s]")
+        e_axes[0].set_title("error in its funnel", loc="left")
+    fig.suptitle(_title(ds, "Free-floating manipulator"), fontsize=10)
+
+    def draw(i: int) -> None:
+        r = rows[i]
+        outline, segs, joints, _ = geo[i]
+        base_patch.set_xy(outline)
+        base_trail.set_data(base_xy[: i + 1, 0], base_xy[: i + 1, 1])
+        for j, line in enumerate(link_lines):
+            if j < len(segs):
+                (x0, y0), (x1, y1) = segs[j]
+                line.set_data([x0, x1], [y0, y1])
+            else:
+                line.set_data([], [])
+        joint_dots.set_data(joints[:, 0], joints[:, 1])
+        if pt is not None:
+            trail.set_data(pt[: r + 1, 0], pt[: r + 1, 1])
+        if pd is not None:
+            target.set_data([pd[r, 0]], [pd[r, 1]])
+        title.set_text(f"t = {t[r]:.2f} s")
+        for k in range(m):
+            e_trace[k].set_data(t[: r + 1], e[: r + 1, k])
+            e_dot[k].set_data([t[r]], [e[r, k]])
+            e_vline[k].set_xdata([t[r], t[r]])
+
+    writer = PillowWriter(fps=fps)
+    with atomic_path(out_path) as tmp:
+        with writer.saving(fig, tmp, dpi):
+            for i in range(len(rows)):
+                draw(i)
+                writer.grab_frame()
+    return out_path
+
+
+__all__ = ["plot_errors", "plot_path", "plot_torques", "plot_base", "plot_surface", "plot_disturbance",
+           "plot_alpha", "save_run_figures", "save_figure", "comparison_figure", "plot_comparison", "animate",
+           "base_euler", "STYLE"]
