@@ -99,7 +99,7 @@ def _check_inertia(where: str, inertia: np.ndarray) -> None:
     if np.abs(I - I.T).max() > 1e-9 * scale:
         raise ModelError(f"{where}: inertia {_fmt(I)} is not symmetric")
     ev = np.linalg.eigvalsh(0.5 * (I + I.T))
-    if ev[0] <= 0.0:
+    if ev[0] <= 1e-12 * max(abs(ev[2]), 1e-300):
         raise ModelError(f"{where}: inertia is not positive definite (principal moments {_fmt(ev)})")
     if ev[0] + ev[1] < ev[2] * (1.0 - 1e-9):
         raise ModelError(

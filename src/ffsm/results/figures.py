@@ -178,6 +178,8 @@ def plot_torques(ds: xr.Dataset) -> Figure:
         for j, name in enumerate(joints):
             ax.plot(t, tau[:, j], color=f"C{j}", lw=0.9, label=name)
         ax.set_ylabel(r"$\tau$ [N m]")
+        if t.size > 1:
+            ax.set_xlim(t[0], t[-1])
     axes[0].legend(loc="upper right", ncol=min(len(joints), 4))
     if detail:
         pad = 0.25 * (hi - lo) if hi > lo else 1.0
@@ -212,6 +214,8 @@ def plot_base(ds: xr.Dataset) -> Figure:
     rpy = np.degrees(base_euler(q[:, 3:7]))
     for i, name in enumerate(("roll", "pitch", "yaw")):
         ax_a.plot(t, rpy[:, i], color=f"C{i}", label=name)
+    if t.size > 1:
+        ax_a.set_xlim(t[0], t[-1])
     if len(q):
         ax_a.plot(t, np.degrees(rotation_angle_from_initial(q[:, 3:7])), color="k", ls=":", lw=1.0,
                   label="angle from start")
@@ -223,12 +227,15 @@ def plot_base(ds: xr.Dataset) -> Figure:
 
 
 def _per_component(ds: xr.Dataset, series: Mapping[str, tuple[str, dict]], ylabel: str, what: str,
-                   zoom_after: float | None = None, symlog: bool = False) -> Figure:
-    """Rows per component; each row plots the named variables. With ``zoom_after``, a right-hand panel shows
-    t ≥ zoom_after."""
+                   zoom_after: float | None = None) -> Figure:
+    """Rows per component; each row plots the named variables (in order, the last on top). A right-hand
+    panel shows t ≥ ``zoom_after`` (default: the last quarter of the run)."""
     comps, t = _components(ds), _t(ds)
-    zmask = (t >= zoom_after) if zoom_after is not None else None
-    two = zmask is not None and zmask.sum() > 1 and zmask.sum() < t.size
+    if zoom_after is None:
+        zmask, ztitle = _zoom_mask(t), "end of run"
+    else:
+        zmask, ztitle = t >= zoom_after, f"t ≥ {zoom_after:g} s"
+    two = 1 < zmask.sum() < t.size
     fig = _figure(7.0, 1.8 * len(comps) + 0.6)
     axes = fig.subplots(len(comps), 2 if two else 1, squeeze=False,
                         gridspec_kw={"width_ratios": [3, 1.6]} if two else None)
@@ -239,14 +246,14 @@ def _per_component(ds: xr.Dataset, series: Mapping[str, tuple[str, dict]], ylabe
                 if var in ds:
                     first = k == 0 and col == 0
                     ax.plot(t[sel], ds[var].values[sel, k], label=label if first else None, **kw)
-            if symlog and col == 0:
-                y = np.abs(np.concatenate([ds[v].values[:, k] for v in series if v in ds]))
-                tail = y[y.size // 2:] if y.size else y
-                lin = float(np.percentile(tail, 95)) if tail.size and np.any(tail > 0) else 1.0
-                ax.set_yscale("symlog", linthresh=max(lin, 1e-12))
+            ts = t[sel]
+            if ts.size > 1:
+                ax.set_xlim(ts[0], ts[-1])
+            if col == 1:
+                ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
         axes[k, 0].set_ylabel(_label(ylabel, c, unit=""))
         if two and k == 0:
-            axes[k, 1].set_title(f"t ≥ {zoom_after:g} s", loc="left")
+            axes[k, 1].set_title(ztitle, loc="left")
     if any(v in ds for v in series):
         axes[0, 0].legend(loc="upper right", ncol=len(series))
     for ax in axes[-1]:
@@ -257,17 +264,17 @@ def _per_component(ds: xr.Dataset, series: Mapping[str, tuple[str, dict]], ylabe
 
 @_styled
 def plot_surface(ds: xr.Dataset) -> Figure:
-    """The switching surface s(t) per component (THEORY §8); symmetric-log scale so that the transient and the
-    sliding phase both show."""
-    return _per_component(ds, {"s": ("$s$", {"color": "C2"})}, "s", "Switching surface", symlog=True)
+    """The switching surface s(t) per component (THEORY §8), and the last quarter of the run (the sliding
+    phase) on its own scale."""
+    return _per_component(ds, {"s": ("$s$", {"color": "C2", "lw": 0.9})}, "s", "Switching surface")
 
 
 @_styled
 def plot_disturbance(ds: xr.Dataset, zoom_after: float = 2.0) -> Figure:
     """The lumped disturbance D (THEORY §8) and, for observer controllers, its estimate D̂ (THEORY §10); the
     right-hand panels show t ≥ ``zoom_after`` (the window of the D̂ tracking metric)."""
-    series = {"D": ("$D$", {"color": "k", "lw": 1.0}),
-              "D_hat": (r"$\hat D$", {"color": "C1", "lw": 1.0, "ls": "--"})}
+    series = {"D_hat": (r"$\hat D$", {"color": "C1", "lw": 0.7, "alpha": 0.8}),
+              "D": ("$D$", {"color": "k", "lw": 1.1})}
     what = "Lumped disturbance and its estimate" if "D_hat" in ds else "Lumped disturbance"
     return _per_component(ds, series, "D", what, zoom_after=zoom_after)
 
@@ -279,7 +286,11 @@ def plot_alpha(ds: xr.Dataset) -> Figure:
     fig = _figure(7.0, 2.8)
     ax = fig.add_subplot()
     for k, c in enumerate(comps):
-        ax.plot(t, ds["alpha"].values[:, k], color=f"C{k}", label=c)
+        ax.plot(t, ds["alpha"].values[:, k], color=f"C{k}", lw=0.8, label=c)
+    if np.all(ds["alpha"].values > 0):
+        ax.set_yscale("log")
+    if t.size > 1:
+        ax.set_xlim(t[0], t[-1])
     ax.set_ylabel(r"$\alpha$")
     ax.set_xlabel("time [s]")
     ax.legend(loc="upper right", ncol=len(comps))
@@ -451,6 +462,11 @@ def _arm_geometry(model, q: np.ndarray, tool: str | None):
     return outline, segs, joints, tip
 
 
+def _decimated(n: int, most: int = 2000) -> np.ndarray:
+    """Indices 0..n−1 thinned to at most ``most`` (for curves drawn in every frame)."""
+    return np.unique(np.round(np.linspace(0, n - 1, min(n, most))).astype(int)) if n else np.zeros(0, int)
+
+
 @_styled
 def animate(ds: xr.Dataset, model, out_path, fps: float = 20, duration: float | None = None, *,
             dpi: float = 80, max_frames: int = 150, tool: str | None = "tool") -> Path:
@@ -460,15 +476,24 @@ def animate(ds: xr.Dataset, model, out_path, fps: float = 20, duration: float | 
     ``model`` is the model the logged q belongs to (the plant). The base is drawn as
     the box of its mass and inertia, oriented by its attitude; links join the joint
     origins (``frame_pose`` of each body) and the tool frame. ``duration`` (s of GIF)
-    defaults to max_frames/fps; frames are spread evenly over the logged time.
+    defaults to frames/fps with at most ``max_frames`` frames spread evenly over
+    the logged time. The error panels use a symmetric-log scale, linear within ±ρ∞,
+    so that the funnel's opening and its steady state both show.
+
+    Frames are rendered by blitting on the Agg canvas (the static background is
+    drawn once) and written by Pillow with one shared palette — about ten times
+    faster and smaller than :class:`matplotlib.animation.PillowWriter`'s full
+    redraw of every frame.
     """
-    from matplotlib.animation import PillowWriter
     from matplotlib.patches import Polygon
+    from PIL import Image
 
     out_path = Path(out_path)
     t = _t(ds)
     if t.size == 0:
         raise ValueError("animate: the dataset has no samples")
+    if fps <= 0 or (duration is not None and duration <= 0):
+        raise ValueError(f"animate: fps = {fps} and duration = {duration} must be > 0")
     n_frames = max_frames if duration is None else int(round(duration * fps))
     n_frames = int(max(2, min(max_frames, n_frames, t.size)))
     if duration is not None:
@@ -479,65 +504,77 @@ def animate(ds: xr.Dataset, model, out_path, fps: float = 20, duration: float | 
     geo = [_arm_geometry(model, q[r], tool_frame) for r in rows]
     pd = ds["desired_position"].values[:, :2] if "desired_position" in ds else None
     pt = ds["tool_position"].values[:, :2] if "tool_position" in ds else None
+    thin = _decimated(t.size)
 
-    # fixed limits covering every frame
+    # fixed, square limits covering every frame
     pts = [g[0] for g in geo] + [np.vstack([np.vstack(s) for s in g[1]]) for g in geo if g[1]]
     if pd is not None:
         pts.append(pd)
     allp = np.vstack(pts)
-    lo_xy, hi_xy = allp.min(0), allp.max(0)
-    pad = 0.08 * float(np.max(hi_xy - lo_xy)) + 0.05
+    centre = 0.5 * (allp.min(0) + allp.max(0))
+    half = 0.5 * float(np.max(allp.max(0) - allp.min(0))) * 1.08 + 0.05
     comps = _components(ds) if "e" in ds else []
     m = len(comps)
 
-    fig = _figure(9.0, 4.4, layout=None)
-    gs = fig.add_gridspec(max(m, 1), 2, width_ratios=[1.25, 1], left=0.07, right=0.98, bottom=0.12, top=0.9,
-                          wspace=0.28, hspace=0.35)
+    fig = Figure(figsize=(9.0, 4.4), dpi=dpi)
+    canvas = FigureCanvasAgg(fig)
+    gs = fig.add_gridspec(max(m, 1), 2, width_ratios=[1.1, 1], left=0.07, right=0.98, bottom=0.12, top=0.9,
+                          wspace=0.3, hspace=0.35)
     ax = fig.add_subplot(gs[:, 0])
-    ax.set_xlim(lo_xy[0] - pad, hi_xy[0] + pad)
-    ax.set_ylim(lo_xy[1] - pad, hi_xy[1] + pad)
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     if pd is not None:
-        ax.plot(pd[:, 0], pd[:, 1], ls="--", color="0.55", lw=1.0, label="desired")
-    base_patch = Polygon(geo[0][0], closed=True, fc="#c6dbef", ec="#08519c", lw=1.2, zorder=2)
+        ax.plot(pd[thin, 0], pd[thin, 1], ls="--", color="0.55", lw=1.0, label="desired")
+    animated = []
+    base_patch = Polygon(geo[0][0], closed=True, fc="#c6dbef", ec="#08519c", lw=1.2, zorder=2, label="base")
     ax.add_patch(base_patch)
-    base_trail, = ax.plot([], [], color="#08519c", lw=0.8, alpha=0.6, label="base")
+    base_trail, = ax.plot([], [], color="#08519c", lw=0.8, alpha=0.6)
     link_lines = [ax.plot([], [], color="0.15", lw=3, solid_capstyle="round", zorder=3)[0]
                   for _ in range(max(len(g[1]) for g in geo))]
     joint_dots, = ax.plot([], [], "o", color="w", mec="0.15", ms=5, zorder=4)
     trail, = ax.plot([], [], color="C3", lw=1.2, label="tool", zorder=3)
     target, = ax.plot([], [], "+", color="C2", ms=9, mew=2, zorder=5, label="target")
     ax.legend(loc="upper left", fontsize=7, ncol=2)
-    title = ax.set_title("")
+    clock = ax.text(0.98, 0.02, "", transform=ax.transAxes, ha="right", va="bottom", fontsize=9)
+    animated += [base_patch, base_trail, *link_lines, joint_dots, trail, target, clock]
     base_xy = np.array([q[r, :2] for r in rows])
 
-    e_axes, e_trace, e_dot, e_vline = [], [], [], []
     e = ds["e"].values if m else None
+    e_trace, e_dot, e_vline = [], [], []
     if m:
         lo, hi = ds["rho_lower"].values, ds["rho_upper"].values
-        rinf = funnel_rho_inf(ds)
-        rho = funnel_rho(ds)
+        rinf, rho = funnel_rho_inf(ds), funnel_rho(ds)
+        e_axes = []
         for k, c in enumerate(comps):
             a = fig.add_subplot(gs[k, 1])
-            _draw_funnel(a, t, lo[:, k], hi[:, k], rinf[k], label=False)
-            a.plot(t, e[:, k], color="0.75", lw=0.8)
+            _draw_funnel(a, t[thin], lo[thin, k], hi[thin, k], rinf[k], label=False)
+            a.plot(t[thin], e[thin, k], color="0.75", lw=0.8)
             e_trace.append(a.plot([], [], color="k", lw=1.1)[0])
             e_dot.append(a.plot([], [], "o", color="C3", ms=5, zorder=5)[0])
             e_vline.append(a.axvline(t[0], color="C3", lw=0.6, alpha=0.6))
             a.set_xlim(t[0], t[-1] if t[-1] > t[0] else t[0] + 1)
-            lim = 1.1 * max(float(np.max(rho[:, k])), float(np.max(np.abs(e[:, k]))))
+            lim = 1.2 * max(float(np.max(rho[:, k])), float(np.max(np.abs(e[:, k]))))
+            if np.isfinite(rinf[k]) and 0 < rinf[k] < lim:
+                a.set_yscale("symlog", linthresh=float(rinf[k]), linscale=1.5)
             a.set_ylim(-lim, lim)
             a.set_ylabel(_label("e", c))
             if k < m - 1:
                 a.tick_params(labelbottom=False)
             e_axes.append(a)
         e_axes[-1].set_xlabel("time [s]")
-        e_axes[0].set_title("error in its funnel", loc="left")
+        e_axes[0].set_title("error in its funnel (linear within ±ρ∞)", loc="left")
+        animated += e_trace + e_dot + e_vline
     fig.suptitle(_title(ds, "Free-floating manipulator"), fontsize=10)
 
-    def draw(i: int) -> None:
+    for a in animated:
+        a.set_animated(True)
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
+
+    def frame(i: int) -> Image.Image:
         r = rows[i]
         outline, segs, joints, _ = geo[i]
         base_patch.set_xy(outline)
@@ -549,22 +586,27 @@ def animate(ds: xr.Dataset, model, out_path, fps: float = 20, duration: float | 
             else:
                 line.set_data([], [])
         joint_dots.set_data(joints[:, 0], joints[:, 1])
+        upto = np.append(thin[thin < r], r)
         if pt is not None:
-            trail.set_data(pt[: r + 1, 0], pt[: r + 1, 1])
+            trail.set_data(pt[upto, 0], pt[upto, 1])
         if pd is not None:
             target.set_data([pd[r, 0]], [pd[r, 1]])
-        title.set_text(f"t = {t[r]:.2f} s")
+        clock.set_text(f"t = {t[r]:.2f} s")
         for k in range(m):
-            e_trace[k].set_data(t[: r + 1], e[: r + 1, k])
+            e_trace[k].set_data(t[upto], e[upto, k])
             e_dot[k].set_data([t[r]], [e[r, k]])
             e_vline[k].set_xdata([t[r], t[r]])
+        canvas.restore_region(background)
+        for a in animated:
+            fig.draw_artist(a)
+        return Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3].copy())
 
-    writer = PillowWriter(fps=fps)
+    frames = [frame(i) for i in range(len(rows))]
+    palette = frames[0].quantize(colors=128, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+    frames = [palette] + [f.quantize(palette=palette, dither=Image.Dither.NONE) for f in frames[1:]]
     with atomic_path(out_path) as tmp:
-        with writer.saving(fig, tmp, dpi):
-            for i in range(len(rows)):
-                draw(i)
-                writer.grab_frame()
+        frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
+                       duration=max(1, int(round(1000.0 / fps))), loop=0)
     return out_path
 
 

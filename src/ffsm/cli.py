@@ -1,0 +1,227 @@
+"""The ``ffsm`` command (API.md "Scenario files and the command line").
+
+Exit codes: 0 success; 1 the run failed (a funnel violation, a non-finite state,
+an interruption — results up to the failure are written); 2 bad input (one line
+naming the file, the field and what is wrong; ``--debug`` shows the traceback).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from .errors import FfsmError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Free-floating space manipulators: simulate, reproduce the paper's study, sweep.")
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+_state = {"debug": False}
+
+
+def _fail(msg: str, code: int) -> None:
+    typer.echo(f"ffsm: {msg}", err=True)
+    raise typer.Exit(code)
+
+
+def _guard(fn):
+    """Turn ffsm's own errors into one line and exit code 2 (unless --debug)."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except typer.Exit:
+            raise
+        except FfsmError as exc:
+            if _state["debug"]:
+                raise
+            _fail(f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", EXIT_BAD_INPUT)
+        except KeyboardInterrupt:
+            _fail("interrupted", EXIT_FAILED)
+        except OSError as exc:
+            if _state["debug"]:
+                raise
+            _fail(f"error: {exc.filename or ''}: {exc.strerror or exc}", EXIT_BAD_INPUT)
+    return wrapper
+
+
+@app.callback()
+def _main(debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False) -> None:
+    _state["debug"] = debug
+
+
+def _status_line(r) -> str:
+    m = r.metrics
+    margin = m.get("funnel_margin")
+    rms = m.get("rms_error_final")
+    margin_s = "n/a" if margin is None else f"{margin:.3f}"
+    rms_s = "n/a" if rms is None else f"{rms:.3g}"
+    return f"{r.case:>14s}  {r.controller:<18s} {r.status:<17s} margin {margin_s:>7s}  rms_final {rms_s}"
+
+
+def _exit_for(results, required=None) -> None:
+    bad = [r for r in results if r.status != "ok" and (required is None or r.controller in required)]
+    if bad:
+        r = bad[0]
+        a = r.dataset.attrs
+        detail = f" at t = {a['violation_time']:.4g} s, component {a['violation_component']}" \
+            if "violation_time" in a else ""
+        _fail(f"run failed: {r.case}/{r.controller}: {r.status}{detail} (results up to the failure are written)",
+              EXIT_FAILED)
+
+
+@app.command()
+@_guard
+def run(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
+        out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")],
+        controller: Annotated[list[str] | None, typer.Option("--controller", "-c",
+                                                             help="Run only these controllers.")] = None,
+        seed: Annotated[int | None, typer.Option(help="Override the scenario's seed.")] = None,
+        horizon: Annotated[float | None, typer.Option(help="Override the horizon (s).")] = None,
+        figures: Annotated[bool, typer.Option(help="Write figures.")] = True,
+        animation: Annotated[bool, typer.Option(help="Write an animation (GIF) per run.")] = False) -> None:
+    """Run a scenario's controllers: DIR/result.nc, metrics.json, figures (one folder per controller
+    when the scenario has several)."""
+    from .scenario import check_start, load
+    from .study import run_case, run_study
+
+    case = load(scenario, seed=seed)
+    check_start(case)
+    kinds = controller or list(case.scenario.controllers)
+    for k in kinds:
+        case.controller(k)  # refuses an unknown controller before anything runs
+    fig = figures and case.scenario.output.figures
+    anim = animation or case.scenario.output.animation
+    if len(kinds) == 1:
+        results = [run_case(case, kinds[0], out, figures=fig, animation=anim, progress=True, horizon=horizon)]
+    else:
+        anims = [(case.name, k) for k in kinds] if anim else []
+        results = run_study([case], out, controllers=kinds, figures=fig, animate_runs=anims, progress=True,
+                            horizon=horizon)
+    for r in results:
+        typer.echo(_status_line(r))
+    typer.echo(f"written to {out}")
+    _exit_for(results)
+
+
+@app.command()
+@_guard
+def reproduce(out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("ffsm-study"),
+              horizon: Annotated[float | None, typer.Option(help="Shorter horizon for a quick look (s).")] = None,
+              animation: Annotated[bool, typer.Option(help="Write the GIF of PP-ASTDO, uncertain case.")] = True,
+              figures: Annotated[bool, typer.Option(help="Write figures.")] = True) -> None:
+    """The paper's 2-DOF study: P2 nominal and uncertain × PP-SMC, PP-ASTDO and three baselines.
+
+    Exit code 1 if either paper controller leaves its funnel; the baselines' results are reported.
+    """
+    from .study import PAPER_CONTROLLERS
+    from .study import reproduce as _reproduce
+
+    results = _reproduce(out, progress=True, animation=animation, horizon=horizon, figures=figures)
+    for r in results:
+        typer.echo(_status_line(r))
+    typer.echo(f"summary: {out / 'summary.md'}")
+    _exit_for(results, required=PAPER_CONTROLLERS)
+
+
+@app.command()
+@_guard
+def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.")],
+          tool: Annotated[list[str] | None, typer.Option(help="For a URDF: tool frame as NAME=LINK.")] = None) -> None:
+    """Validate a scenario or a URDF and print what was understood."""
+    if path.suffix.lower() == ".urdf":
+        from .model import load_urdf
+
+        tools = {}
+        for t in tool or []:
+            if "=" not in t:
+                raise FfsmError(f"--tool {t!r}: expected NAME=LINK")
+            k, v = t.split("=", 1)
+            tools[k] = v
+        m = load_urdf(path, tools=tools or None)
+        typer.echo(f"{path}: {m.n} joints, total mass {m.total_mass:.6g} kg")
+        typer.echo(f"  joints: {', '.join(m.joint_names)}")
+        typer.echo(f"  bodies: {', '.join(m.body_names)}")
+        typer.echo(f"  frames: {', '.join(m.frame_names)}")
+        return
+    from .scenario import check_start, load
+
+    case = load(path)
+    check_start(case)
+    sc = case.scenario
+    typer.echo(f"{path}: scenario {sc.meta.name!r}, seed {sc.seed}")
+    typer.echo(f"  nominal model: {case.nominal}")
+    typer.echo(f"  plant:         {case.plant}")
+    typer.echo(f"  task: {', '.join(case.task.names)} of frame {case.task.frame or case.nominal.default_tool!r}")
+    f = case.funnel
+    typer.echo(f"  funnel: rho0 {f.rho0.tolist()}, rho_inf {f.rho_inf.tolist()}, l {f.l.tolist()}, "
+               f"delta {f.delta.tolist()}")
+    typer.echo(f"  trajectory: {sc.trajectory.kind}; horizon {sc.timing.horizon} s, Ts {sc.timing.Ts} s")
+    for k in sc.controllers:
+        c = case.controller(k)
+        gains = ", ".join(f"{g}={v.tolist() if v.size > 1 else float(v[0]):g}" if v.size == 1 else f"{g}={v.tolist()}"
+                          for g, v in c.gain_values.items())
+        typer.echo(f"  controller {k}: {gains}")
+    typer.echo("ok")
+
+
+@app.command()
+@_guard
+def plot(result: Annotated[Path, typer.Argument(help="A result.nc file.")],
+         out: Annotated[Path | None, typer.Option("--out", "-o", help="Folder for the figures.")] = None) -> None:
+    """Figures of a stored run."""
+    from .results import read_result, save_run_figures
+
+    ds = _read(result)
+    paths = save_run_figures(ds, out or result.parent)
+    for p in paths:
+        typer.echo(str(p))
+
+
+@app.command()
+@_guard
+def export(result: Annotated[Path, typer.Argument(help="A result.nc file.")],
+           format: Annotated[str, typer.Option("--format", "-f", help="mat or csv")] = "mat",
+           out: Annotated[Path | None, typer.Option("--out", "-o", help="Output file.")] = None) -> None:
+    """Export a stored run to MATLAB .mat or CSV."""
+    from .results import export_csv, export_mat
+
+    if format not in ("mat", "csv"):
+        raise FfsmError(f"--format {format!r}: expected 'mat' or 'csv'")
+    ds = _read(result)
+    target = out or result.with_suffix(f".{format}")
+    (export_mat if format == "mat" else export_csv)(ds, target)
+    typer.echo(str(target))
+
+
+def _read(path: Path):
+    from .results import read_result
+
+    if not path.exists():
+        raise FfsmError(f"{path}: file does not exist")
+    try:
+        return read_result(path)
+    except (OSError, ValueError) as exc:
+        raise FfsmError(f"{path}: not a readable result file ({type(exc).__name__})") from None
+
+
+def main() -> None:
+    try:
+        app()
+    except SystemExit:
+        raise
+    except Exception:  # a bug, not bad input: keep the traceback for --debug, one line otherwise
+        if "--debug" in sys.argv:
+            raise
+        exc = sys.exc_info()[1]
+        typer.echo(f"ffsm: internal error: {type(exc).__name__}: {exc} (rerun with --debug for a traceback)", err=True)
+        sys.exit(EXIT_FAILED)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,248 @@
+"""Reading scenario files and turning them into the objects of a run (THEORY §12–13).
+
+Every error is one line: ``FILE: field.path: value ...: what was expected``.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydantic import ValidationError
+
+from ..algorithms import frame_pose
+from ..control import PPASTDO, PPSMC, Circle, Funnel, GJMComputedTorque, PointToPoint, SuperTwisting, Task, TaskSMC
+from ..control.base import Controller
+from ..control.trajectory import Trajectory
+from ..errors import FfsmError, ScenarioError
+from ..lie import exp_se3
+from ..model import load_urdf, planar_2dof
+from ..model.model import Model
+from ..sim.world import Disturbance, Sensors, Sinusoid
+from .schema import Scenario
+
+CONTROLLERS: dict[str, type[Controller]] = {
+    "PPSMC": PPSMC, "PPASTDO": PPASTDO, "GJMComputedTorque": GJMComputedTorque, "TaskSMC": TaskSMC,
+    "SuperTwisting": SuperTwisting,
+}
+
+
+def _short(value, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def format_validation_error(source: str, err: ValidationError) -> str:
+    """The first pydantic error as one line naming the file, the field path and the value."""
+    e = err.errors()[0]
+    loc = ".".join(str(x) for x in e["loc"] if not (isinstance(x, str) and x in ("circle", "point_to_point")))
+    msg = e["msg"]
+    if e["type"] == "extra_forbidden":
+        return f"{source}: {loc}: unknown key (value {_short(e.get('input'))})"
+    if e["type"] == "missing":
+        return f"{source}: {loc}: missing (required)"
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    return f"{source}: {loc or '(top level)'}: value {_short(e.get('input'))}: {msg}".replace("\n", " ")
+
+
+def parse(text: str, source: str = "<scenario>") -> Scenario:
+    """Validate TOML text as a :class:`Scenario` (raises :class:`ScenarioError`, one line)."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    try:
+        return Scenario.model_validate(raw)
+    except ValidationError as exc:
+        raise ScenarioError(format_validation_error(source, exc)) from None
+
+
+@dataclass
+class Case:
+    """Everything a run needs, built from a scenario file."""
+
+    scenario: Scenario
+    text: str
+    source: str
+    base_dir: Path
+    nominal: Model
+    plant: Model
+    task: Task
+    funnel: Funnel
+    trajectory: Trajectory
+    disturbance: Disturbance
+    sensors: Sensors
+    sim_kwargs: dict = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return self.scenario.meta.name
+
+    def controller(self, kind: str, nominal: Model | None = None) -> Controller:
+        """A controller of this case, built from the nominal model with the scenario's gains."""
+        spec = self.scenario.controllers.get(kind)
+        if spec is None:
+            raise ScenarioError(f"{self.source}: controllers: no table [controllers.{kind}] "
+                                f"(the scenario has {', '.join(self.scenario.controllers)})")
+        gains = dict(spec.gains)
+        try:
+            return CONTROLLERS[kind](nominal or self.nominal, self.task, self.funnel, tau_max=spec.tau_max, **gains)
+        except FfsmError as exc:
+            raise ScenarioError(f"{self.source}: controllers.{kind}: {exc}") from None
+
+
+def check_start(case: Case) -> None:
+    """Refuse an initial error outside the funnel before anything runs (THEORY §7)."""
+    from ..control.base import Desired, Measurement
+    from ..sim.world import initial_state
+
+    kw = case.sim_kwargs
+    q0, v0 = initial_state(case.plant, kw["theta0"], kw["dtheta0"], kw["momentum0"], kw["base_position"],
+                           kw["base_quaternion"])
+    g0 = frame_pose(case.plant, q0, case.task.frame)
+    for kind in case.scenario.controllers:
+        c = case.controller(kind)
+        try:
+            c.reset(0.0, Measurement(q0, v0, g0), Desired(*case.trajectory.sample(0.0)))
+        except FfsmError as exc:
+            raise ScenarioError(f"{case.source}: funnel: {exc}") from None
+
+
+def build_model(sc: Scenario, source: str, base_dir: Path) -> Model:
+    m = sc.model
+    try:
+        if m.builtin == "planar_2dof":
+            model = planar_2dof(**m.params)
+        else:
+            path = Path(m.urdf)
+            if not path.is_absolute():
+                path = base_dir / path
+            if not path.exists():
+                raise ScenarioError(f"{source}: model.urdf: file {str(path)!r} does not exist")
+            model = load_urdf(path, tools=dict(m.tools) or None)
+    except TypeError as exc:
+        raise ScenarioError(f"{source}: model.params: {exc}") from None
+    except ScenarioError:
+        raise
+    except FfsmError as exc:
+        raise ScenarioError(f"{source}: model: {exc}") from None
+    if any(m.gravity):
+        model.gravity = np.asarray(m.gravity, float)
+        model = Model(model.bodies, model.frames, model.gravity, model.name, model.default_tool)
+    return model
+
+
+def build_plant(sc: Scenario, nominal: Model, source: str, seed: int | None = None) -> Model:
+    p = sc.plant
+    kw = {}
+    for name in ("mass", "inertia", "length", "com", "joint_offset"):
+        v = getattr(p, name)
+        if v is not None:
+            kw[name] = v
+    if p.random is not None:
+        rnd = {k: getattr(p.random, k) for k in ("mass", "inertia", "length") if getattr(p.random, k) is not None}
+        kw.update(random=rnd, distribution=p.random.distribution, seed=sc.seed if seed is None else seed)
+    if not kw:
+        return nominal
+    try:
+        return nominal.perturbed(**kw, name=f"{nominal.name}~plant")
+    except FfsmError as exc:
+        raise ScenarioError(f"{source}: plant: {exc}") from None
+
+
+def build_trajectory(sc: Scenario, plant: Model, task: Task, source: str) -> Trajectory:
+    ini, tr = sc.initial, sc.trajectory
+    q0 = plant.configuration(ini.theta, ini.base_position, ini.base_quaternion)
+    g0 = frame_pose(plant, q0, task.frame)
+    if tr.kind == "circle":
+        u, w = np.asarray(tr.plane_u, float), np.asarray(tr.plane_w, float)
+        if tr.center is not None:
+            center = np.asarray(tr.center, float)
+        else:
+            e0 = np.zeros(3)
+            err = np.asarray(tr.initial_error, float)
+            if err.size > 3:
+                raise ScenarioError(f"{source}: trajectory.initial_error: {err.size} values, expected ≤ 3 "
+                                    "(position components)")
+            e0[: err.size] = err
+            # p_d(0) = p_t(0) − e(0), and p_d(0) = c + r (cos φ u + sin φ w)
+            un = u / np.linalg.norm(u)
+            wn = w - un * (un @ w)
+            wn /= np.linalg.norm(wn)
+            center = g0[:3, 3] - e0 - tr.radius * (np.cos(tr.phase) * un + np.sin(tr.phase) * wn)
+        return Circle(center, tr.radius, tr.omega, tr.phase, u, w, orientation=g0[:3, :3])
+    # point to point: start so that e(0) is the requested initial error
+    e0 = np.asarray(tr.initial_error, float)
+    start = g0.copy()
+    start[:3, 3] = g0[:3, 3] - e0[:3]
+    start[:3, :3] = g0[:3, :3] @ exp_se3(np.concatenate([np.zeros(3), -e0[3:]]))[:3, :3]
+    goal = start @ exp_se3(np.concatenate([np.zeros(3), np.asarray(tr.rotation, float)]))
+    goal[:3, 3] = start[:3, 3] + np.asarray(tr.displacement, float)
+    return PointToPoint(start, goal, tr.duration, tr.t0)
+
+
+def _sinusoid(spec) -> Sinusoid | None:
+    if spec is None:
+        return None
+    return Sinusoid(np.asarray(spec.amplitude, float), np.asarray(spec.omega, float), np.asarray(spec.phase, float))
+
+
+def build(text: str, source: str = "<scenario>", base_dir: Path | None = None, seed: int | None = None) -> Case:
+    """A :class:`Case` from scenario text; ``seed`` overrides the file's (a sweep's draws)."""
+    sc = parse(text, source)
+    base_dir = Path(base_dir or ".")
+    nominal = build_model(sc, source, base_dir)
+    plant = build_plant(sc, nominal, source, seed)
+    try:
+        task = Task.of(sc.task.components, sc.task.frame)
+        task.check_model(nominal)
+        funnel = Funnel(sc.funnel.rho0, sc.funnel.rho_inf, sc.funnel.l, sc.funnel.delta).for_task(task.m)
+    except FfsmError as exc:
+        raise ScenarioError(f"{source}: {'task' if 'task' in str(exc) or 'frame' in str(exc) else 'funnel'}: {exc}") from None
+    if len(sc.initial.theta) != nominal.n:
+        raise ScenarioError(f"{source}: initial.theta: {len(sc.initial.theta)} values, expected {nominal.n} "
+                            f"(joints {', '.join(nominal.joint_names)})")
+    for name in ("dtheta",):
+        v = getattr(sc.initial, name)
+        if v is not None and len(v) != nominal.n:
+            raise ScenarioError(f"{source}: initial.{name}: {len(v)} values, expected {nominal.n}")
+    try:
+        trajectory = build_trajectory(sc, plant, task, source)
+        disturbance = Disturbance(_sinusoid(sc.disturbance.joint_torque), _sinusoid(sc.disturbance.base_wrench))
+        sensors = Sensors(**sc.sensors.model_dump())
+    except ScenarioError:
+        raise
+    except FfsmError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    for what, spec, size in (("joint_torque", sc.disturbance.joint_torque, nominal.n),
+                             ("base_wrench", sc.disturbance.base_wrench, 6)):
+        if spec is not None:
+            for fld in ("amplitude", "omega", "phase"):
+                val = np.atleast_1d(np.asarray(getattr(spec, fld), float))
+                if val.size not in (1, size):
+                    raise ScenarioError(f"{source}: disturbance.{what}.{fld}: {val.size} values, expected 1 or {size}")
+    ini = sc.initial
+    sim_kwargs = dict(horizon=sc.timing.horizon, Ts=sc.timing.Ts, substeps=sc.timing.substeps,
+                      theta0=np.asarray(ini.theta, float),
+                      dtheta0=None if ini.dtheta is None else np.asarray(ini.dtheta, float),
+                      momentum0=None if ini.momentum is None else np.asarray(ini.momentum, float),
+                      base_position=tuple(ini.base_position), base_quaternion=tuple(ini.base_quaternion),
+                      disturbance=disturbance, sensors=sensors, log_every=sc.output.log_every,
+                      seed=sc.seed if seed is None else seed)
+    return Case(sc, text, source, base_dir, nominal, plant, task, funnel, trajectory, disturbance, sensors,
+                sim_kwargs)
+
+
+def load(path: str | Path, seed: int | None = None) -> Case:
+    """A :class:`Case` from a scenario file (relative paths in it resolve against its folder)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: file does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot be read: {exc}") from None
+    return build(text, str(path), path.resolve().parent, seed)

@@ -1,0 +1,192 @@
+"""The scenario file format (TOML), validated with pydantic (API.md "Scenario files").
+
+Unknown keys are errors everywhere. A scenario is one *case* — model, plant
+uncertainty, disturbances, sensors, initial state, trajectory, task, funnel, timing,
+seed — and the set of controllers to run on it, each with its gains.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Vec4 = Annotated[list[float], Field(min_length=4, max_length=4)]
+Vec6 = Annotated[list[float], Field(min_length=6, max_length=6)]
+PerBody = float | list[float] | dict[str, float]
+PerBodyVec = Vec3 | list[Vec3] | dict[str, Vec3]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
+
+
+class Meta(Strict):
+    name: str = "scenario"
+    description: str = ""
+
+
+class ModelSpec(Strict):
+    builtin: Literal["planar_2dof"] | None = None
+    urdf: str | None = None
+    params: dict[str, float | list[float]] = Field(default_factory=dict,
+                                                   description="arguments of the built-in builder")
+    tools: dict[str, str] = Field(default_factory=dict, description="tool frame name → URDF link")
+    gravity: Vec3 = [0.0, 0.0, 0.0]
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        if (self.builtin is None) == (self.urdf is None):
+            raise ValueError("give exactly one of builtin = 'planar_2dof' or urdf = 'PATH'")
+        return self
+
+
+class RandomSpec(Strict):
+    mass: float | None = Field(None, ge=0.0, lt=1.0)
+    inertia: float | None = Field(None, ge=0.0, lt=1.0)
+    length: float | None = Field(None, ge=0.0, lt=1.0)
+    distribution: Literal["uniform", "normal"] = "uniform"
+
+
+class PlantSpec(Strict):
+    """The true plant: the nominal model with these factors and offsets (THEORY §12)."""
+
+    mass: PerBody | None = None
+    inertia: PerBody | None = None
+    length: PerBody | None = None
+    com: PerBodyVec | None = None
+    joint_offset: PerBodyVec | None = None
+    random: RandomSpec | None = None
+
+    @field_validator("mass", "inertia", "length")
+    @classmethod
+    def _positive(cls, v):
+        vals = v.values() if isinstance(v, dict) else (v if isinstance(v, list) else [v] if v is not None else [])
+        for x in vals:
+            if not x > 0:
+                raise ValueError(f"factor {x} must be > 0")
+        return v
+
+
+class InitialSpec(Strict):
+    theta: list[float]
+    dtheta: list[float] | None = None
+    momentum: Vec6 | None = None
+    base_position: Vec3 = [0.0, 0.0, 0.0]
+    base_quaternion: Vec4 = [0.0, 0.0, 0.0, 1.0]
+
+    @field_validator("base_quaternion")
+    @classmethod
+    def _unit(cls, q):
+        n = math.sqrt(sum(x * x for x in q))
+        if n < 1e-9:
+            raise ValueError("quaternion has zero norm")
+        return q
+
+
+class SinusoidSpec(Strict):
+    amplitude: float | list[float]
+    omega: float | list[float] = 1.0
+    phase: float | list[float] = 0.0
+
+
+class DisturbanceSpec(Strict):
+    joint_torque: SinusoidSpec | None = None
+    base_wrench: SinusoidSpec | None = None
+
+
+class SensorSpec(Strict):
+    base_position: float = Field(0.0, ge=0.0)
+    base_attitude: float = Field(0.0, ge=0.0)
+    joint_position: float = Field(0.0, ge=0.0)
+    base_twist: float = Field(0.0, ge=0.0)
+    joint_velocity: float = Field(0.0, ge=0.0)
+    tool_position: float = Field(0.0, ge=0.0)
+    tool_attitude: float = Field(0.0, ge=0.0)
+    joint_position_step: float = Field(0.0, ge=0.0)
+    joint_velocity_step: float = Field(0.0, ge=0.0)
+    tool_pose: Literal["camera", "nominal"] = "camera"
+
+
+class CircleSpec(Strict):
+    kind: Literal["circle"]
+    radius: float = Field(gt=0.0)
+    omega: float
+    phase: float = 0.0
+    plane_u: Vec3 = [1.0, 0.0, 0.0]
+    plane_w: Vec3 = [0.0, 1.0, 0.0]
+    center: Vec3 | None = None
+    initial_error: list[float] | None = Field(
+        None, description="choose the centre so that e(0) equals this (position components)")
+
+    @model_validator(mode="after")
+    def _center(self):
+        if (self.center is None) == (self.initial_error is None):
+            raise ValueError("give exactly one of center or initial_error")
+        return self
+
+
+class PointToPointSpec(Strict):
+    kind: Literal["point_to_point"]
+    displacement: Vec3 = [0.0, 0.0, 0.0]
+    rotation: Vec3 = Field([0.0, 0.0, 0.0], description="rotation vector (rad) of the goal, tool frame")
+    duration: float = Field(gt=0.0)
+    t0: float = Field(0.0, ge=0.0)
+    initial_error: Vec6 = Field([0.0] * 6, description="e(0): [position (m); orientation rotation vector (rad)]")
+
+
+class TaskSpec(Strict):
+    components: str | list[str] = "pose"
+    frame: str | None = None
+
+
+class FunnelSpec(Strict):
+    rho0: float | list[float]
+    rho_inf: float | list[float]
+    l: float | list[float] = 1.0
+    delta: float | list[float] = 0.2
+
+
+ControllerKind = Literal["PPSMC", "PPASTDO", "GJMComputedTorque", "TaskSMC", "SuperTwisting"]
+
+
+class ControllerSpec(Strict):
+    gains: dict[str, float | list[float]] = Field(default_factory=dict)
+    tau_max: float | list[float] | None = None
+
+
+class TimingSpec(Strict):
+    horizon: float = Field(20.0, gt=0.0)
+    Ts: float = Field(1e-3, gt=0.0)
+    substeps: int | None = Field(None, ge=1)
+
+
+class OutputSpec(Strict):
+    log_every: int = Field(1, ge=1)
+    figures: bool = True
+    animation: bool = False
+
+
+class Scenario(Strict):
+    meta: Meta = Field(default_factory=Meta)
+    seed: int = 0
+    model: ModelSpec
+    plant: PlantSpec = Field(default_factory=PlantSpec)
+    initial: InitialSpec
+    disturbance: DisturbanceSpec = Field(default_factory=DisturbanceSpec)
+    sensors: SensorSpec = Field(default_factory=SensorSpec)
+    trajectory: Annotated[CircleSpec | PointToPointSpec, Field(discriminator="kind")]
+    task: TaskSpec = Field(default_factory=TaskSpec)
+    funnel: FunnelSpec
+    controllers: dict[ControllerKind, ControllerSpec]
+    timing: TimingSpec = Field(default_factory=TimingSpec)
+    output: OutputSpec = Field(default_factory=OutputSpec)
+
+    @field_validator("controllers")
+    @classmethod
+    def _some(cls, v):
+        if not v:
+            raise ValueError("at least one controller table, e.g. [controllers.PPASTDO]")
+        return v

@@ -1,0 +1,126 @@
+"""Runs and studies: a scenario's controllers run, written out, summarized (API.md "Results").
+
+``run_case`` is one (case, controller) run with its result files; ``run_study`` is a
+set of scenario files × their controllers with ``summary.csv``/``summary.md``;
+``reproduce`` is the paper's 2-DOF study (THEORY §13) on the shipped scenarios.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import xarray as xr
+
+from .results import (
+    animate,
+    metrics,
+    plot_comparison,
+    save_run_figures,
+    summary_row,
+    write_metrics_json,
+    write_result,
+    write_summary,
+)
+from .scenario import Case, load
+from .sim import simulate
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+STUDY_SCENARIOS = ("p2_nominal.toml", "p2_uncertain.toml")
+PAPER_CONTROLLERS = ("PPSMC", "PPASTDO")
+
+
+@dataclass
+class RunResult:
+    case: str
+    controller: str
+    dataset: xr.Dataset
+    metrics: dict
+    out_dir: Path | None
+
+    @property
+    def status(self) -> str:
+        return self.dataset.attrs["status"]
+
+
+def simulate_case(case: Case, kind: str, *, progress: bool = False, horizon: float | None = None) -> xr.Dataset:
+    """One run of a case with one of its controllers; the scenario text is stored with the result."""
+    kw = dict(case.sim_kwargs)
+    if horizon is not None:
+        kw["horizon"] = horizon
+    attrs = {"scenario": case.text, "case": case.name, "scenario_source": case.source}
+    return simulate(case.plant, case.controller(kind), case.trajectory, progress=progress, attrs=attrs, **kw)
+
+
+def write_run(ds: xr.Dataset, case: Case, out_dir: Path, *, figures: bool = True, animation: bool = False) -> dict:
+    """result.nc, metrics.json and figures of one run in ``out_dir``; returns the metrics."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_result(ds, out_dir / "result.nc")
+    m = metrics(ds)
+    write_metrics_json(m, out_dir / "metrics.json")
+    if figures:
+        save_run_figures(ds, out_dir)
+    if animation:
+        animate(ds, case.plant, out_dir / "animation.gif")
+    return m
+
+
+def run_case(case: Case, kind: str, out_dir: Path | None, *, figures: bool = True, animation: bool = False,
+             progress: bool = False, horizon: float | None = None) -> RunResult:
+    ds = simulate_case(case, kind, progress=progress, horizon=horizon)
+    if out_dir is None:
+        return RunResult(case.name, kind, ds, metrics(ds), None)
+    m = write_run(ds, case, out_dir, figures=figures, animation=animation)
+    return RunResult(case.name, kind, ds, m, out_dir)
+
+
+def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | None = None, figures: bool = True,
+              animate_runs: Sequence[tuple[str, str]] = (), progress: bool = False,
+              horizon: float | None = None) -> list[RunResult]:
+    """Every case × controller; per run a folder ``out/CASE/CONTROLLER``; summary.csv/.md in ``out``.
+
+    Each case also gets ``comparison.png`` (its controllers' errors in the funnel).
+    """
+    out = Path(out)
+    results: list[RunResult] = []
+    cases = list(cases)
+    jobs = [(c, k) for c in cases for k in (controllers or list(c.scenario.controllers))]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), unit="run", desc="study")
+    try:
+        for case, kind in jobs:
+            if bar is not None:
+                bar.set_postfix_str(f"{case.name} / {kind}")
+            anim = (case.name, kind) in animate_runs
+            results.append(run_case(case, kind, out / case.name / kind, figures=figures, animation=anim,
+                                    progress=False, horizon=horizon))
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+        if results:
+            write_summary([summary_row(r.case, r.controller, r.metrics) for r in results], out)
+            if figures:
+                for case in cases:
+                    runs = {r.controller: r.dataset for r in results if r.case == case.name}
+                    if runs:
+                        plot_comparison(runs, out / case.name / "comparison.png")
+    return results
+
+
+def reproduce(out: Path, *, progress: bool = False, animation: bool = True, horizon: float | None = None,
+              figures: bool = True) -> list[RunResult]:
+    """The paper's 2-DOF study: P2 nominal and uncertain × PP-SMC, PP-ASTDO and the three baselines."""
+    cases = [load(SCENARIO_DIR / name) for name in STUDY_SCENARIOS]
+    anim = [("p2_uncertain", "PPASTDO")] if animation else []
+    results = run_study(cases, out, figures=figures, animate_runs=anim, progress=progress, horizon=horizon)
+    if figures:
+        unc = {r.controller: r.dataset for r in results if r.case == "p2_uncertain"}
+        if unc:
+            plot_comparison(unc, Path(out) / "key_figure.png")
+    return results
