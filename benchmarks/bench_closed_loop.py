@@ -246,7 +246,8 @@ def ffsm_runs(runs: int) -> dict:
         walls.append(time.perf_counter() - t)
         loops.append(float(ds.attrs["wall_time_s"]))
     return {"wall": walls, "loop": loops, "first_short_call": first, "status": ds.attrs["status"],
-            "substeps": int(ds.attrs["substeps"]), "e": ds["e"].values, "tool_position": ds["tool_position"].values}
+            "substeps": int(ds.attrs["substeps"]), "e": ds["e"].values,
+            "tool_position": ds["tool_position"].values}
 
 
 STARTUP_CODE = r"""

@@ -159,8 +159,8 @@ def markdown(res: dict) -> str:
     for m in res["models"]:
         for key, fname, pname in ALGORITHMS:
             a = m["algorithms"][key]
-            rows.append(f"| {m['model']} | {m['n']} | `{fname}` vs `{pname}` | {fmt_us(a['ffsm']['median'])} | "
-                        f"{fmt_us(a['pin']['median'])} | {a['ratio']:.2f} |")
+            rows.append(f"| {m['model']} | {m['n']} | `{fname}` vs `{pname}` | "
+                        f"{fmt_us(a['ffsm']['median'])} | {fmt_us(a['pin']['median'])} | {a['ratio']:.2f} |")
     parts = [f"Median per-call time from Python (µs; timeit, {res['repeat']} repeats of "
              f"≈{res['min_time'] * 1e3:.0f} ms each after 20 warm-up calls, ffsm and Pinocchio repeats "
              "interleaved; zero gravity; same random state for both).", "", *rows, ""]

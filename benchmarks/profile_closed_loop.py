@@ -73,7 +73,7 @@ def python_profile(model, ctrl, traj, th0) -> list[dict]:
     st = pstats.Stats(pr)
     total = max(v[3] for v in st.stats.values())
     rows = []
-    for (file, line, func), (_cc, nc, tt, ct, _callers) in st.stats.items():
+    for (file, _line, func), (_cc, nc, tt, ct, _callers) in st.stats.items():
         if "ffsm" not in file:
             continue
         rows.append({"function": f"{Path(file).parent.name}/{Path(file).name}:{func}", "calls": nc,
@@ -134,13 +134,14 @@ def kernel_breakdown(model, ctrl, traj, th0) -> dict:
             a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, np.zeros(model.nv), z6), 1, 3),
         ("frame_jacobian", AK, "frame_jacobian", lambda: (a.parent, a.jtype, a.placement, a.S, q, body, off),
          1, 3),
-        ("frame_drift", AK, "frame_drift", lambda: (a.parent, a.jtype, a.placement, a.S, q, v, body, off), 1, 3),
+        ("frame_drift", AK, "frame_drift", lambda: (a.parent, a.jtype, a.placement, a.S, q, v, body, off),
+         1, 3),
         ("cholesky_solve (H X = [c, E])", AK, "cholesky_solve", lambda: (H, rhs), 1, 3),
         ("se3_error", CK, "se3_error", lambda: (gt, z6 + 0.01, gd, Vd, Vdd), 1, 2),
         ("surface_terms (ε, s, F, G)", CK, "surface_terms", lambda: (
             e, ed, fe, Be, fn.rho0, fn.rho_inf, fn.l, fn.delta, ctrl.sign, ctrl.lam, t), 1, 1),
-        ("damped_solve (eigvalsh + solve)", CK, "damped_solve", lambda: (G, u, ctrl.common[0], ctrl.common[1]),
-         1, 1),
+        ("damped_solve (eigvalsh + solve)", CK, "damped_solve",
+         lambda: (G, u, ctrl.common[0], ctrl.common[1]), 1, 1),
         ("rkmk4_step (plant, 4 ABA)", "ffsm.sim.integrator", "rkmk4_step", lambda: (
             a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, np.tile(tau, (3, 1)),
             np.zeros((3, 6)), TS / nsub), nsub, 0),
@@ -160,7 +161,8 @@ def kernel_breakdown(model, ctrl, traj, th0) -> dict:
         except Exception as exc:  # renamed or re-signed by an optimization: skip it
             print(f"  {name}: n/a ({type(exc).__name__})", file=sys.stderr)
             sec = None
-        rows.append({"label": label, "function": f"{mod}.{name}", "us_per_call": None if sec is None else sec * 1e6,
+        rows.append({"label": label, "function": f"{mod}.{name}",
+                     "us_per_call": None if sec is None else sec * 1e6,
                      "calls_per_sample": per_sample, "level": level,
                      "us_per_sample": None if sec is None else sec * 1e6 * per_sample})
     return {"loop_us_per_sample": loop_per_sample * 1e6, "nsub": nsub, "rows": rows}
@@ -183,8 +185,9 @@ def markdown(res: dict) -> str:
         if r["us_per_call"] is None:
             lines.append(f"| {pad}`{r['label']}` | n/a | {r['calls_per_sample']} | n/a | |")
             continue
+        share = 100 * r["us_per_sample"] / kb["loop_us_per_sample"]
         lines.append(f"| {pad}{r['label']} | {r['us_per_call']:.2f} | {r['calls_per_sample']} | "
-                     f"{r['us_per_sample']:.2f} | {100 * r['us_per_sample'] / kb['loop_us_per_sample']:.0f} % |")
+                     f"{r['us_per_sample']:.2f} | {share:.0f} % |")
     return "\n".join(lines) + "\n"
 
 

@@ -175,7 +175,7 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
 def plot(result: Annotated[Path, typer.Argument(help="A result.nc file.")],
          out: Annotated[Path | None, typer.Option("--out", "-o", help="Folder for the figures.")] = None) -> None:
     """Figures of a stored run."""
-    from .results import read_result, save_run_figures
+    from .results import save_run_figures
 
     ds = _read(result)
     paths = save_run_figures(ds, out or result.parent)

@@ -57,7 +57,9 @@ class Controller:
     logged s and by the funnel controllers for control), ``tau_max`` (actuator
     saturation |τ_k| ≤ τ_max, scalar or per joint; None = none), ``sigma_ratio``
     and ``damping`` (the damped pseudo-inverse switches on when σ_min(Ĝ) <
-    sigma_ratio·σ_max(Ĝ), with λ_max = damping·σ_max).
+    sigma_ratio·σ_max(Ĝ), with λ_max = damping·σ_max), ``null_damping`` (k_n ≥ 0, N·m·s/rad: when
+    n > m, τ += −k_n (I − Ĝ⁺Ĝ) Θ̇ damps the self-motion that the task leaves free and that the
+    minimum-norm Ĝ⁺u alone lets grow; 0 = off, the default).
     """
 
     kind: ClassVar[int] = 0
@@ -66,7 +68,7 @@ class Controller:
     state_size_per_component: ClassVar[int] = 0
 
     def __init__(self, model: Model, task: Task, funnel: Funnel, *, lam=30.0, tau_max=None,
-                 sigma_ratio: float = 1e-3, damping: float = 0.05, **gains):
+                 sigma_ratio: float = 1e-3, damping: float = 0.05, null_damping: float = 0.0, **gains):
         task.check_model(model)
         self.model, self.task = model, task
         self.funnel = funnel.for_task(task.m)
@@ -89,7 +91,9 @@ class Controller:
         if not (0 < sigma_ratio < 1) or not (0 < damping):
             raise ControlError(f"{type(self).__name__}: sigma_ratio {sigma_ratio} must be in (0, 1) "
                                f"and damping {damping} > 0")
-        self.common = np.array([sigma_ratio, damping])
+        if not (np.isfinite(null_damping) and null_damping >= 0):
+            raise ControlError(f"{type(self).__name__}: null_damping {null_damping} must be finite and ≥ 0")
+        self.common = np.array([sigma_ratio, damping, float(null_damping)])
         self.body, self.offset = model.frame(task.frame)
         self.state = np.zeros(1 + self.state_size_per_component * m)
         self.sign = np.ones(m)

@@ -27,7 +27,11 @@ def _finite(x):
 def control_sample(kind, params, common, tau_max, state, parent, jtype, placement, S, I6, gravity,
                    body, offset, sel, rho0, rho_inf, l, delta, sign, lam, t, Ts, q, v, gt, Vt_meas,
                    use_measured_twist, gd, Vd, Vdd, tau, sig):
-    """Fill τ (n) and the signal rows sig[8, m]; return (status, singular)."""
+    """Fill τ (n) and the signal rows sig[8, m]; return (status, singular).
+
+    ``kind`` 0 is an external controller: τ comes in already and is only saturated and
+    used for the s-dynamics terms.
+    """
     m = sel.shape[0]
     e, ed, fe, Be, Vt = task_terms(parent, jtype, placement, S, I6, gravity, q, v, body, offset,
                                    gt, gd, Vd, Vdd, sel, Vt_meas, use_measured_twist)
@@ -36,7 +40,8 @@ def control_sample(kind, params, common, tau_max, state, parent, jtype, placemen
     sig[0] = e
     sig[1] = ed
     sig[7] = margin
-    tau[:] = 0.0
+    if kind != 0:
+        tau[:] = 0.0
     if not (_finite(e) and _finite(ed) and _finite(fe) and _finite(Be)):
         return STATUS_NONFINITE, False
     if margin.min() <= 0.0:
@@ -62,6 +67,13 @@ def control_sample(kind, params, common, tau_max, state, parent, jtype, placemen
     elif kind == baselines.KIND_SUPER_TWISTING:
         u = baselines.super_twisting_step(params, state, Ts, s, F, m)
         tau[:], singular = damped_solve(G, u, ratio, damp)
+    if common[2] > 0.0 and tau.shape[0] > m and kind != 0:
+        # n > m: damp the self-motion the task leaves free, τ += −k_n (I − Ĝ⁺Ĝ) Θ̇ (Hsu, Hauser &
+        # Sastry 1989); the minimum-norm Ĝ⁺u alone lets it grow without bound
+        Gm = Be if (kind == baselines.KIND_GJM or kind == baselines.KIND_TASK_SMC) else G
+        thd = v[6:].copy()
+        proj, _ = damped_solve(Gm, Gm @ thd, ratio, damp)
+        tau[:] = tau - common[2] * (thd - proj)
     for j in range(tau.shape[0]):
         if tau_max[j] > 0.0:
             tau[j] = min(tau_max[j], max(-tau_max[j], tau[j]))

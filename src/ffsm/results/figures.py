@@ -14,6 +14,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import matplotlib as mpl
+import matplotlib.ticker  # noqa: F401  (mpl.ticker)
 import numpy as np
 import xarray as xr
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -298,11 +299,11 @@ def plot_alpha(ds: xr.Dataset) -> Figure:
     return fig
 
 
-def save_figure(fig: Figure, path, dpi: float | None = None) -> Path:
-    """Save atomically (temporary file, then rename)."""
+def save_figure(fig: Figure, path, dpi: float | None = None, tight: bool = True) -> Path:
+    """Save atomically (temporary file, then rename); ``tight`` crops to the drawn area."""
     path = Path(path)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=dpi or STYLE["savefig.dpi"], bbox_inches="tight",
+        fig.savefig(tmp, dpi=dpi or STYLE["savefig.dpi"], bbox_inches="tight" if tight else None,
                     format=path.suffix.lstrip(".") or "png")
     return path
 
@@ -559,7 +560,12 @@ def animate(ds: xr.Dataset, model, out_path, fps: float = 20, duration: float | 
             lim = 1.2 * max(float(np.max(rho[:, k])), float(np.max(np.abs(e[:, k]))))
             if np.isfinite(rinf[k]) and 0 < rinf[k] < lim:
                 a.set_yscale("symlog", linthresh=float(rinf[k]), linscale=1.5)
+                decades = 10.0 ** np.arange(np.ceil(np.log10(rinf[k])), np.floor(np.log10(lim)) + 1)
+                a.set_yticks(np.concatenate([-decades[::-1], [0.0], decades]))
+                a.yaxis.set_major_formatter(mpl.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+                a.yaxis.set_minor_locator(mpl.ticker.NullLocator())
             a.set_ylim(-lim, lim)
+            _mark_violation(a, ds, c)
             a.set_ylabel(_label("e", c))
             if k < m - 1:
                 a.tick_params(labelbottom=False)

@@ -13,7 +13,17 @@ import numpy as np
 from pydantic import ValidationError
 
 from ..algorithms import frame_pose
-from ..control import PPASTDO, PPSMC, Circle, Funnel, GJMComputedTorque, PointToPoint, SuperTwisting, Task, TaskSMC
+from ..control import (
+    PPASTDO,
+    PPSMC,
+    Circle,
+    Funnel,
+    GJMComputedTorque,
+    PointToPoint,
+    SuperTwisting,
+    Task,
+    TaskSMC,
+)
 from ..control.base import Controller
 from ..control.trajectory import Trajectory
 from ..errors import FfsmError, ScenarioError
@@ -199,9 +209,12 @@ def build(text: str, source: str = "<scenario>", base_dir: Path | None = None, s
     try:
         task = Task.of(sc.task.components, sc.task.frame)
         task.check_model(nominal)
+    except FfsmError as exc:
+        raise ScenarioError(f"{source}: task: {exc}") from None
+    try:
         funnel = Funnel(sc.funnel.rho0, sc.funnel.rho_inf, sc.funnel.l, sc.funnel.delta).for_task(task.m)
     except FfsmError as exc:
-        raise ScenarioError(f"{source}: {'task' if 'task' in str(exc) or 'frame' in str(exc) else 'funnel'}: {exc}") from None
+        raise ScenarioError(f"{source}: funnel: {exc}") from None
     if len(sc.initial.theta) != nominal.n:
         raise ScenarioError(f"{source}: initial.theta: {len(sc.initial.theta)} values, expected {nominal.n} "
                             f"(joints {', '.join(nominal.joint_names)})")

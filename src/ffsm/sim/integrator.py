@@ -10,7 +10,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..algorithms.kernels import aba_from, joint_transforms_pose, motion_cross, quat_into, rodrigues, velocities
+from ..algorithms.kernels import (
+    aba_from,
+    joint_transforms_pose,
+    motion_cross,
+    quat_into,
+    rodrigues,
+    velocities,
+)
 from ..lie import rot_to_quat
 
 

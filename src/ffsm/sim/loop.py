@@ -79,6 +79,19 @@ def measure(q, v, gt_true, noise_row, quant, n):
 
 
 @njit(cache=True)
+def sense(pp, pj, pP, pS, p_body, p_off, nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant,
+          tool_from_nominal):
+    """(true tool pose, q̂, ν̂, ĝ_t) at a sample: the camera sees the plant's tool, or the
+    controller computes it from its nominal kinematics at q̂ (THEORY §12)."""
+    n = pp.shape[0] - 1
+    gt_true = frame_world_pose(pp, pj, pP, pS, q, p_body, p_off)
+    qm, vm, gm = measure(q, v, gt_true, noise_row, quant, n)
+    if tool_from_nominal:
+        gm = frame_world_pose(nparent, njtype, nP, nS, qm, n_body, n_off)
+    return gt_true, qm, vm, gm
+
+
+@njit(cache=True)
 def run_chunk(k0, k1, k_last,
               # plant
               pp, pj, pP, pS, pI, pg, p_body, p_off,
@@ -87,10 +100,12 @@ def run_chunk(k0, k1, k_last,
               # controller
               kind, params, common, tau_max, cstate, sel, rho0, rho_inf, l, delta, sign, lam,
               # world
-              Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, state_q, state_v,
+              Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, state_q, state_v, tau_ext,
               # logs (rows k = 0..K)
               L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing):
     """Samples k0 ≤ k < k1 (k_last: the final sample). Returns (status, k): status 0 = reached k1.
+
+    ``kind`` 0 is an external controller: its torques come in ``tau_ext[k]``.
 
     Row k of the logs is complete (D included) once sample k + 1 has run.
     """
@@ -105,10 +120,10 @@ def run_chunk(k0, k1, k_last,
         q = state_q
         v = state_v
         t = k * Ts
-        gt_true = frame_world_pose(pp, pj, pP, pS, q, p_body, p_off)
-        qm, vm, gm = measure(q, v, gt_true, noise[k], quant, n)
-        if tool_from_nominal:
-            gm = frame_world_pose(nparent, njtype, nP, nS, qm, n_body, n_off)
+        gt_true, qm, vm, gm = sense(pp, pj, pP, pS, p_body, p_off, nparent, njtype, nP, nS, n_body, n_off,
+                                    q, v, noise[k], quant, tool_from_nominal)
+        if kind == 0:
+            tau[:] = tau_ext[k]  # an external (Python) controller's torque for this sample
         status, singular = control_sample(
             kind, params, common, tau_max, cstate, nparent, njtype, nP, nS, nI, ng, n_body, n_off, sel,
             rho0, rho_inf, l, delta, sign, lam, t, Ts, qm, vm, gm, zero_tw, False, gd[k], Vd[k], Vdd[k],
@@ -149,4 +164,4 @@ def run_chunk(k0, k1, k_last,
     return STATUS_OK, k1
 
 
-__all__ = ["run_chunk", "measure", "STATUS_PLANT_NONFINITE", "STATUS_NONFINITE"]
+__all__ = ["run_chunk", "sense", "measure", "STATUS_PLANT_NONFINITE", "STATUS_NONFINITE"]

@@ -9,11 +9,19 @@ import numpy as np
 import xarray as xr
 
 from ..algorithms import frame_pose
-from ..control.base import SIGNALS, STATUS_NONFINITE, STATUS_OK, STATUS_VIOLATION, Controller, Desired, Measurement
+from ..control.base import (
+    SIGNALS,
+    STATUS_NONFINITE,
+    STATUS_OK,
+    STATUS_VIOLATION,
+    Controller,
+    Desired,
+    Measurement,
+)
 from ..control.trajectory import Trajectory
 from ..errors import ControlError
 from ..model.model import Model
-from .loop import STATUS_PLANT_NONFINITE, measure, run_chunk
+from .loop import STATUS_PLANT_NONFINITE, measure, run_chunk, sense
 from .world import Disturbance, Sensors, initial_state
 
 STATUS_NAMES = {STATUS_OK: "ok", STATUS_VIOLATION: "funnel_violation", STATUS_NONFINITE: "nonfinite_control",
@@ -30,6 +38,47 @@ class Event:
     component: str | None = None
     margin: float | None = None
     error: float | None = None
+
+
+class _External:
+    """A user controller seen by the compiled loop as kind 0: the loop logs its funnel
+    signals (e, s, margin, D …) with the user's task, funnel and nominal model."""
+
+    kind = 0
+    has_observer = False
+    params = np.zeros(0)
+    common = np.array([1e-3, 0.05])
+
+    def __init__(self, user):
+        for attr in ("task", "funnel", "model"):
+            if not hasattr(user, attr):
+                raise ControlError(f"simulate: controller {type(user).__name__} has no attribute {attr!r}; a user "
+                                   "controller needs task, funnel and model (its nominal model), reset() and step()")
+        self.user = user
+        self.task, self.model = user.task, user.model
+        self.funnel = user.funnel.for_task(self.task.m)
+        self.lam = np.broadcast_to(np.asarray(getattr(user, "lam", 30.0), float), (self.task.m,)).copy()
+        tm = getattr(user, "tau_max", None)
+        self.tau_max = np.zeros(self.model.n) if tm is None else np.broadcast_to(np.asarray(tm, float),
+                                                                                  (self.model.n,)).copy()
+        self.state = np.zeros(1)
+        self.sign = np.ones(self.task.m)
+        self.name = getattr(user, "name", type(user).__name__)
+        self.gain_values = {}
+
+    def reset(self, t, meas, desired):
+        from ..control.kernels import se3_error
+
+        e0 = se3_error(np.asarray(meas.g_tool, float), np.zeros(6), *map(np.asarray, desired))[0][self.task.index]
+        self.sign = self.funnel.check_initial(e0, self.task.names)
+        self.user.reset(t, meas, desired)
+
+    def step(self, t, meas, desired, Ts):
+        tau = np.asarray(self.user.step(t, meas, desired, Ts), dtype=float).reshape(-1)
+        if tau.shape != (self.model.n,) or not np.all(np.isfinite(tau)):
+            raise ControlError(f"simulate: controller {self.name} returned τ = {tau.tolist()} at t = {t:g} s; "
+                               f"expected {self.model.n} finite values")
+        return tau
 
 
 def default_substeps(Ts: float) -> int:
@@ -60,6 +109,8 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     sensors = sensors or Sensors()
     rng = np.random.default_rng(seed)
     n = plant.n
+    if not isinstance(controller, Controller):
+        controller = _External(controller)
     if controller.model.n != n:
         raise ControlError(f"simulate: the controller's model has {controller.model.n} joints, the plant {n}")
     theta0 = np.zeros(n) if theta0 is None else theta0
@@ -100,20 +151,33 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
         from tqdm import tqdm
 
         bar = tqdm(total=K + 1, unit="sample", desc=f"{c.name}", leave=False)
+    external = c.kind == 0
+    tau_ext = np.zeros((K + 1 if external else 1, n))
+    nominal_tool = sensors.tool_pose == "nominal"
+    chunk = 1 if external else _CHUNK
+
+    def advance(k0, k1):
+        return run_chunk(
+            k0, k1, K, pa.parent, pa.jtype, pa.placement, pa.S, pa.I6, pa.gravity, p_body, p_off,
+            na.parent, na.jtype, na.placement, na.S, na.I6, na.gravity, n_body, n_off,
+            c.kind, c.params, c.common, c.tau_max, c.state, c.task.index, c.funnel.rho0,
+            c.funnel.rho_inf, c.funnel.l, c.funnel.delta, c.sign, c.lam,
+            Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, nominal_tool,
+            state_q, state_v, tau_ext, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing)
+
     wall0 = _time.perf_counter()
     try:
-        for k0 in range(0, K + 1, _CHUNK):
-            k1 = min(K + 1, k0 + _CHUNK)
-            status, k_stop = run_chunk(
-                k0, k1, K, pa.parent, pa.jtype, pa.placement, pa.S, pa.I6, pa.gravity, p_body, p_off,
-                na.parent, na.jtype, na.placement, na.S, na.I6, na.gravity, n_body, n_off,
-                c.kind, c.params, c.common, c.tau_max, c.state, c.task.index, c.funnel.rho0,
-                c.funnel.rho_inf, c.funnel.l, c.funnel.delta, c.sign, c.lam,
-                Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, sensors.tool_pose == "nominal",
-                state_q, state_v, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing)
+        for k0 in range(0, K + 1, chunk):
+            k1 = min(K + 1, k0 + chunk)
+            if external:  # a Python controller: one sample at a time, measured exactly as the loop does
+                _, qk, vk, gk = sense(pa.parent, pa.jtype, pa.placement, pa.S, p_body, p_off, na.parent, na.jtype,
+                                      na.placement, na.S, n_body, n_off, state_q, state_v, noise[k0], quant,
+                                      nominal_tool)
+                tau_ext[k0] = c.step(k0 * Ts, Measurement(qk, vk, gk), Desired(gd[k0], Vd[k0], Vdd[k0]), Ts)
+            status, k_stop = advance(k0, k1)
             done_k = k_stop
-            if bar is not None:
-                bar.update(k1 - k0)
+            if bar is not None and (not external or k1 % _CHUNK == 0):
+                bar.update(k1 - k0 if not external else _CHUNK)
             if status != STATUS_OK:
                 break
     except KeyboardInterrupt:
