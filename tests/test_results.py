@@ -56,7 +56,7 @@ def synthetic(observer: bool = True, with_margin: bool = False) -> xr.Dataset:
     lo = np.where(sign > 0, -DELTA, -1.0) * rho[:, None]
     hi = np.where(sign > 0, 1.0, DELTA) * rho[:, None]
     tau = np.stack([np.sin(t), 2 * np.sin(t)], -1)
-    rot = Rotation.from_euler("x", PHI0) * Rotation.from_euler("z", 0.3 * np.sin(t))
+    rot = Rotation.from_euler("x", PHI0) * Rotation.from_euler("z", 0.3 * np.sin(t)[:, None])
     q = np.zeros((N, 9))
     q[:, 3:7] = rot.as_quat()  # (x, y, z, w)
     q[:, 0] = 0.01 * t
@@ -284,7 +284,8 @@ def test_csv_export(run, tmp_path):
     np.testing.assert_array_equal(table["q[qw]"], ds.q.sel(q_index="qw").values)
     np.testing.assert_array_equal(table["tau[joint1]"], ds.tau.sel(joint="joint1").values)
     np.testing.assert_array_equal(table["singular"], ds.singular.values)
-    expected = 1 + sum(int(np.prod([ds.sizes[d] for d in v.dims if d != "time"])) for v in ds.data_vars.values())
+    widths = [int(np.prod([ds.sizes[d] for d in v.dims if d != "time"])) for v in ds.data_vars.values()]
+    expected = 1 + sum(widths)
     assert table.shape[1] == expected
 
 
@@ -302,9 +303,9 @@ def test_run_figures(run, tmp_path):
         with Image.open(p) as im:
             assert im.format == "PNG" and im.size[0] > 200
 
-    # without an observer there is no alpha.png
-    no_obs = ds.drop_vars(["D_hat", "alpha"])
-    assert "alpha.png" not in [p.name for p in save_run_figures(no_obs, tmp_path / "fig2", dpi=40)]
+    # without an observer there is no alpha.png; figures whose variables are missing are skipped
+    part = ds[["e", "rho_upper", "rho_lower", "D"]]
+    assert [p.name for p in save_run_figures(part, tmp_path / "fig2", dpi=40)] == ["errors.png", "disturbance.png"]
 
     # an untrimmed figure has exactly figsize × dpi pixels (plot_path is 4.6 × 4.4 in)
     path = save_figure(plot_path(ds), tmp_path / "path_full.png", dpi=100, tight=False)

@@ -30,7 +30,7 @@ def _cross(a, b, out):
     out[2] = a[0] * b[1] - a[1] * b[0]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def motion_to_child(R, p, V, out):
     """out = Ad_{g⁻¹} V for g = (R, p)."""
     w0, w1, w2 = V[3], V[4], V[5]
@@ -43,7 +43,7 @@ def motion_to_child(R, p, V, out):
         out[3 + k] = R[0, k] * w0 + R[1, k] * w1 + R[2, k] * w2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def force_to_parent(R, p, F, out):
     """out = Ad_{g⁻¹}ᵀ F for g = (R, p): a child's wrench in the parent's frame."""
     f0 = R[0, 0] * F[0] + R[0, 1] * F[1] + R[0, 2] * F[2]
@@ -60,7 +60,7 @@ def force_to_parent(R, p, F, out):
     out[5] = n2 + p[0] * f1 - p[1] * f0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def motion_cross(V, W, out):
     """out = ad_V W = [ω × w_v + v × w_ω; ω × w_ω]."""
     v0, v1, v2, w0, w1, w2 = V[0], V[1], V[2], V[3], V[4], V[5]
@@ -72,7 +72,7 @@ def motion_cross(V, W, out):
     out[5] = w0 * W[4] - w1 * W[3]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def force_cross(V, F, out):
     """out = V ×* F = −ad_Vᵀ F = [ω × f; ω × n + v × f]."""
     v0, v1, v2, w0, w1, w2 = V[0], V[1], V[2], V[3], V[4], V[5]
@@ -84,7 +84,7 @@ def force_cross(V, F, out):
     out[5] = w0 * F[4] - w1 * F[3] + v0 * F[1] - v1 * F[0]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _matvec6(M, x, out):
     for r in range(6):
         acc = 0.0
@@ -134,7 +134,7 @@ def inertia_to_parent(R, p, I, out):
 
 # ----------------------------------------------------------------------------- 3×3 helpers
 # Explicit loops: numba's ``@`` on 3×3 arrays calls BLAS, which costs more than the product.
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def mm3(A, B, out):
     """out = A B (3×3)."""
     for r in range(3):
@@ -143,7 +143,7 @@ def mm3(A, B, out):
             out[r, c] = a0 * B[0, c] + a1 * B[1, c] + a2 * B[2, c]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def mv3(A, x, out):
     """out = A x (3×3 · 3)."""
     x0, x1, x2 = x[0], x[1], x[2]

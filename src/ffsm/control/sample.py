@@ -67,7 +67,7 @@ def control_sample(kind, params, common, tau_max, state, parent, jtype, placemen
     elif kind == baselines.KIND_SUPER_TWISTING:
         u = baselines.super_twisting_step(params, state, Ts, s, F, m)
         tau[:], singular = damped_solve(G, u, ratio, damp)
-    if common[2] > 0.0 and tau.shape[0] > m and kind != 0:
+    if kind != 0 and tau.shape[0] > m and common.shape[0] > 2 and common[2] > 0.0:
         # n > m: damp the self-motion the task leaves free, τ += −k_n (I − Ĝ⁺Ĝ) Θ̇ (Hsu, Hauser &
         # Sastry 1989); the minimum-norm Ĝ⁺u alone lets it grow without bound
         Gm = Be if (kind == baselines.KIND_GJM or kind == baselines.KIND_TASK_SMC) else G

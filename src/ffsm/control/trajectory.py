@@ -64,6 +64,20 @@ class Circle(Trajectory):
         self.w = w_perp / np.linalg.norm(w_perp)
         self.R = _rotation(orientation)
 
+    def sample_many(self, times):
+        t = np.asarray(times, dtype=float)
+        a = self.omega * t + self.phase
+        c, s = np.cos(a)[:, None], np.sin(a)[:, None]
+        r, W = self.radius, self.omega
+        G = np.broadcast_to(np.eye(4), (t.size, 4, 4)).copy()
+        G[:, :3, :3] = self.R
+        G[:, :3, 3] = self.center + r * (c * self.u + s * self.w)
+        V = np.zeros((t.size, 6))
+        A = np.zeros((t.size, 6))
+        V[:, :3] = (r * W * (-s * self.u + c * self.w)) @ self.R  # Rᵀ ṗ, row-wise
+        A[:, :3] = (-r * W * W * (c * self.u + s * self.w)) @ self.R
+        return G, V, A
+
     def sample(self, t):
         a = self.omega * t + self.phase
         c, s = np.cos(a), np.sin(a)
@@ -79,6 +93,29 @@ class Circle(Trajectory):
         V[:3] = self.R.T @ pd  # ω_d = 0: V̇_d = [Rᵀ p̈; 0]
         A[:3] = self.R.T @ pdd
         return g, V, A
+
+
+def _exp_se3_batch(U: np.ndarray) -> np.ndarray:
+    """exp(Û) for a stack of twists (k, 6), vectorized Rodrigues and left Jacobian."""
+    v, w = U[:, :3], U[:, 3:]
+    th2 = np.einsum("ij,ij->i", w, w)
+    th = np.sqrt(th2)
+    small = th < 1e-6
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th2 / 6.0, np.sin(ths) / ths)
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / ths**2)
+    c = np.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - np.sin(ths)) / ths**3)
+    W = np.zeros((U.shape[0], 3, 3))
+    W[:, 0, 1], W[:, 0, 2], W[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    W[:, 1, 0], W[:, 2, 0], W[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    W2 = W @ W
+    eye = np.eye(3)
+    G = np.zeros((U.shape[0], 4, 4))
+    G[:, :3, :3] = eye + a[:, None, None] * W + b[:, None, None] * W2
+    Jl = eye + b[:, None, None] * W + c[:, None, None] * W2
+    G[:, :3, 3] = np.einsum("kij,kj->ki", Jl, v)
+    G[:, 3, 3] = 1.0
+    return G
 
 
 def quintic(tau: float) -> tuple[float, float, float]:
@@ -110,6 +147,14 @@ class PointToPoint(Trajectory):
         if np.linalg.norm(self.X[3:]) > np.pi - 1e-6:
             raise ControlError("trajectory point_to_point: start and goal are a half-turn apart; the geodesic "
                                "is not unique")
+
+    def sample_many(self, times):
+        tau = np.clip((np.asarray(times, dtype=float) - self.t0) / self.T, 0.0, 1.0)
+        s = tau**3 * (10 - 15 * tau + 6 * tau**2)
+        sd = 30 * tau**2 * (1 - tau) ** 2
+        sdd = 60 * tau * (1 - tau) * (1 - 2 * tau)
+        G = self.g0 @ _exp_se3_batch(s[:, None] * self.X)
+        return G, (sd / self.T)[:, None] * self.X, (sdd / self.T**2)[:, None] * self.X
 
     def sample(self, t):
         s, sd, sdd = quintic((t - self.t0) / self.T)

@@ -136,10 +136,13 @@ def plot_errors(ds: xr.Dataset) -> Figure:
                 az.set_xlim(t[z][0], t[z][-1])
             az.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
         if k == 0:
-            ax.legend(loc="upper right", ncol=4)
             az.set_title("end of run", loc="left")
     axes[-1, 0].set_xlabel("time [s]")
     axes[-1, 1].set_xlabel("time [s]")
+    handles = {}
+    for a in axes[:, 0]:
+        handles.update(zip(*a.get_legend_handles_labels()[::-1], strict=True))
+    fig.legend(list(handles.values()), list(handles), loc="outside lower center", ncol=len(handles))
     fig.suptitle(_title(ds, "Tracking error in its funnel"))
     return fig
 

@@ -13,11 +13,13 @@ from __future__ import annotations
 import ast
 import csv
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
+
+from .io import atomic_path
 
 #: columns of summary.csv, in order (API.md "Results"), then the extra ones this module adds
 SUMMARY_COLUMNS = (
@@ -342,8 +344,6 @@ def write_summary(rows: Iterable[Mapping], out_dir) -> tuple[Path, Path]:
     Columns: those of :data:`SUMMARY_COLUMNS`, then :data:`EXTRA_COLUMNS`, then any
     other key the rows carry. A missing value is an empty CSV cell and "—" in Markdown.
     """
-    from .io import atomic_path
-
     rows = [dict(r) for r in rows]
     cols: list[str] = list(SUMMARY_COLUMNS + EXTRA_COLUMNS)
     for r in rows:
@@ -356,7 +356,8 @@ def write_summary(rows: Iterable[Mapping], out_dir) -> tuple[Path, Path]:
         w = csv.writer(fh)
         w.writerow(cols)
         for r in rows:
-            w.writerow(["" if _f_or_keep(r.get(c)) is None else _f_or_keep(r.get(c)) for c in cols])
+            cells = [_f_or_keep(r.get(c)) for c in cols]
+            w.writerow(["" if v is None else v for v in cells])
 
     lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" if c in ("case", "controller", "status")
                                                              else "---:" for c in cols) + "|"]
@@ -388,6 +389,6 @@ def worst_components(metrics: Mapping) -> dict[str, str | None]:
     return out
 
 
-__all__: Sequence[str] = ["metrics", "summary_row", "write_summary", "settling_time", "rms_last_quarter",
+__all__ = ["metrics", "summary_row", "write_summary", "settling_time", "rms_last_quarter",
                           "rotation_angle_from_initial", "funnel_rho", "funnel_rho_inf", "funnel_sign",
                           "worst_components", "SUMMARY_COLUMNS", "EXTRA_COLUMNS"]

@@ -169,6 +169,91 @@ class OutputSpec(Strict):
     animation: bool = False
 
 
+# --------------------------------------------------------------------------- [sweep]: Monte Carlo draws
+
+
+class Distribution(Strict):
+    """uniform(low, high), or normal(mean, std) optionally clipped to [low, high]."""
+
+    distribution: Literal["uniform", "normal"] = "uniform"
+    low: float | None = None
+    high: float | None = None
+    mean: float | None = None
+    std: float | None = Field(None, gt=0.0)
+
+    @model_validator(mode="after")
+    def _complete(self):
+        if self.distribution == "uniform":
+            if self.low is None or self.high is None:
+                raise ValueError("a uniform distribution needs low and high")
+            if self.mean is not None or self.std is not None:
+                raise ValueError("mean and std are for distribution = 'normal'; a uniform one has low and high")
+        elif self.std is None:
+            raise ValueError("a normal distribution needs std (and optionally mean, low, high to clip)")
+        if self.low is not None and self.high is not None and not self.low < self.high:
+            raise ValueError(f"low = {self.low} must be < high = {self.high}")
+        return self
+
+
+class FactorDistribution(Distribution):
+    """A relative factor on a nominal value (mean 1 if normal); it must stay > 0."""
+
+    @model_validator(mode="after")
+    def _positive(self):
+        if self.low is None or not self.low > 0:
+            hint = "" if self.distribution == "uniform" else " (a normal factor needs low > 0 to clip it)"
+            raise ValueError(f"a factor must stay > 0: low = {self.low}, expected > 0{hint}")
+        if self.high is not None and not self.high > 0:
+            raise ValueError(f"a factor must stay > 0: high = {self.high}, expected > 0")
+        return self
+
+
+class AmplitudeDistribution(Distribution):
+    """A factor on the disturbance amplitudes (mean 1 if normal); ≥ 0 (0 = no disturbance)."""
+
+    @model_validator(mode="after")
+    def _nonnegative(self):
+        if self.low is None or not self.low >= 0:
+            hint = "" if self.distribution == "uniform" else " (a normal factor needs low ≥ 0 to clip it)"
+            raise ValueError(f"an amplitude factor must stay ≥ 0: low = {self.low}, expected ≥ 0{hint}")
+        return self
+
+
+class JointOffsetDistribution(Distribution):
+    """An additive offset (rad or m) on Θ0, drawn per joint (mean 0 if normal)."""
+
+    joints: list[str] | None = Field(None, min_length=1, description="joints to vary (default: all)")
+
+
+Axis6 = Literal["fx", "fy", "fz", "nx", "ny", "nz"]
+
+
+class MomentumOffsetDistribution(Distribution):
+    """An additive offset on the components of Ψ0 = [linear; angular] (N s, N m s; mean 0 if normal)."""
+
+    components: list[Axis6] | None = Field(None, min_length=1,
+                                           description="components of Ψ0 to vary (default: all six)")
+
+
+class SweepSpec(Strict):
+    """What ``ffsm sweep`` draws per sample (THEORY §12); each class independently per body/joint/component.
+
+    mass, inertia, length: factors on the nominal model's values (length: links 1..n,
+    the base's mounts unchanged), multiplying any explicit [plant] values;
+    disturbance_amplitude: one factor on every disturbance amplitude; theta0 and
+    momentum: offsets added to [initial]. ``seed``: the sweep's seed (default: the
+    scenario's).
+    """
+
+    seed: int | None = None
+    mass: FactorDistribution | None = None
+    inertia: FactorDistribution | None = None
+    length: FactorDistribution | None = None
+    disturbance_amplitude: AmplitudeDistribution | None = None
+    theta0: JointOffsetDistribution | None = None
+    momentum: MomentumOffsetDistribution | None = None
+
+
 class Scenario(Strict):
     meta: Meta = Field(default_factory=Meta)
     seed: int = 0
@@ -183,6 +268,7 @@ class Scenario(Strict):
     controllers: dict[ControllerKind, ControllerSpec]
     timing: TimingSpec = Field(default_factory=TimingSpec)
     output: OutputSpec = Field(default_factory=OutputSpec)
+    sweep: SweepSpec | None = None
 
     @field_validator("controllers")
     @classmethod

@@ -82,8 +82,9 @@ class _External:
 
 
 def default_substeps(Ts: float) -> int:
-    """Substeps per sample so that h = T_s/N ≤ 0.5 ms (tool positions within 1e-6 m of a 20× finer run)."""
-    return max(1, int(np.ceil(Ts / 5e-4 - 1e-9)))
+    """Substeps per sample so that h = T_s/N ≤ 1 ms: on P2 the tool positions then agree with a 20× finer
+    run to ~1e-12 m (the bound tested is 1e-6 m)."""
+    return max(1, int(np.ceil(Ts / 1e-3 - 1e-9)))
 
 
 def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, horizon: float = 20.0,
