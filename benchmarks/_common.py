@@ -92,11 +92,32 @@ def run_fresh(code: str, cache_dir: str | None = None, timeout: float = 900.0) -
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def cold_and_cached(code: str) -> tuple[dict, dict]:
-    """(first run with an empty numba cache = compile, second run = cache load) of ``code``."""
-    with tempfile.TemporaryDirectory(prefix="ffsm-bench-numba-") as d:
-        cold = run_fresh(code, cache_dir=d)
-        cached = run_fresh(code, cache_dir=d)
+def source_fingerprint() -> str:
+    """A hash of the package's sources: numba's cache is invalid once any of them changes."""
+    h = hashlib.sha256()
+    for p in sorted((ROOT / "src" / "ffsm").rglob("*.py")):
+        try:
+            h.update(str(p).encode() + p.read_bytes())
+        except OSError:
+            pass
+    return h.hexdigest()
+
+
+def cold_and_cached(code: str, attempts: int = 3) -> tuple[dict, dict]:
+    """(first run with an empty numba cache = compile, second run = cache load) of ``code``.
+
+    If the sources change between the two runs (someone editing the package), the
+    second run recompiles instead of loading; the pair is then measured again, and
+    flagged with ``"sources_changed": True`` if that keeps happening.
+    """
+    for _ in range(attempts):
+        before = source_fingerprint()
+        with tempfile.TemporaryDirectory(prefix="ffsm-bench-numba-") as d:
+            cold = run_fresh(code, cache_dir=d)
+            cached = run_fresh(code, cache_dir=d)
+        if source_fingerprint() == before:
+            return cold, cached
+    cached["sources_changed"] = True
     return cold, cached
 
 
@@ -140,6 +161,17 @@ def save_json(path: str | None, data: dict) -> None:
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_text(json.dumps(data, indent=1))
+
+
+def startup_table(s: dict, first_col: str) -> list[str]:
+    """Markdown rows of a :func:`cold_and_cached` result {"cold": ..., "cached": ...}."""
+    t = [f"| {first_col} | empty numba cache (compile) | cached (load) |", "|---|---:|---:|"]
+    for k, v in s["cold"].items():
+        t.append(f"| {k} | {v:.2f} s | {s['cached'].get(k, float('nan')):.3f} s |")
+    if s["cached"].get("sources_changed"):
+        t += ["", "**The package's sources changed during this measurement (concurrent edits): the cached "
+              "column may include recompilation.**"]
+    return t
 
 
 def fmt_us(x: float) -> str:

@@ -45,6 +45,7 @@ from _common import (  # noqa: E402
     p2_circle_center,
     p2_nominal,
     save_json,
+    startup_table,
 )
 
 HORIZON = 20.0
@@ -360,10 +361,7 @@ def markdown(res: dict) -> str:
              "Sanity check (both implement THEORY §6–10; the naive plant integrator is RK4 through "
              "`pin.integrate`, ffsm's is RKMK4):", "", *agree, ""]
     if res.get("startup"):
-        s = res["startup"]
-        t = ["| fresh `python -c` | empty numba cache (compile) | cached (load) |", "|---|---:|---:|"]
-        for k in s["cold"]:
-            t.append(f"| {k} | {s['cold'][k]:.2f} s | {s['cached'].get(k, float('nan')):.2f} s |")
+        t = startup_table(res["startup"], "fresh `python -c`")
         parts += ["ffsm's first call in a fresh process (NUMBA_CACHE_DIR set to a new temporary directory, "
                   "run twice; first-call overhead = 1st − 2nd simulate):", "", *t, ""]
     return "\n".join(parts)

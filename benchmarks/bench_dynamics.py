@@ -34,7 +34,15 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import bridge_module, cold_and_cached, fmt_us, machine_info, save_json, time_pair  # noqa: E402
+from _common import (  # noqa: E402
+    bridge_module,
+    cold_and_cached,
+    fmt_us,
+    machine_info,
+    save_json,
+    startup_table,
+    time_pair,
+)
 
 ALGORITHMS = [
     # (key, ffsm name, Pinocchio name)
@@ -172,10 +180,7 @@ def markdown(res: dict) -> str:
                      f"{a28['pin']['median'] / a7['pin']['median']:.2f} |")
         parts += ["Growth from n = 7 (the arm, a chain) to n = 28 (a random branched tree):", "", *g, ""]
     if res.get("startup"):
-        s = res["startup"]
-        t = ["| fresh `python -c` (arm7) | empty numba cache (compile) | cached (load) |", "|---|---:|---:|"]
-        for k in s["cold"]:
-            t.append(f"| {k} | {s['cold'][k]:.2f} s | {s['cached'].get(k, float('nan')):.3f} s |")
+        t = startup_table(res["startup"], "fresh `python -c` (arm7)")
         parts += ["First-call cost of ffsm in a fresh process (each algorithm in turn, so later ones reuse "
                   "kernels the earlier ones compiled; NUMBA_CACHE_DIR set to a new temporary directory, "
                   "run twice):", "", *t, ""]

@@ -282,6 +282,13 @@ def metrics(ds: xr.Dataset) -> dict:
         tau = ds["tau"].values
         energy = [_trapezoid(tau[:, j] ** 2, t) for j in range(tau.shape[1])]
         tv = np.sum(np.abs(np.diff(tau, axis=0)), axis=0) if t.size > 1 else np.zeros(tau.shape[1])
+        # the simulator's full-rate values, when present: logging every k-th sample hides chattering
+        full_tv = _parse_list(ds.attrs.get("total_variation_per_joint"))
+        full_energy = _parse_list(ds.attrs.get("control_energy_per_joint"))
+        if full_tv is not None and full_tv.size == tau.shape[1]:
+            tv = full_tv
+        if full_energy is not None and full_energy.size == tau.shape[1]:
+            energy = list(full_energy)
         per_joint["control_energy"] = {jn: _f(energy[j]) for j, jn in enumerate(joints)}
         per_joint["total_variation"] = {jn: _f(tv[j]) for j, jn in enumerate(joints)}
         out["control_energy"] = _f(sum(energy))

@@ -257,7 +257,14 @@ def _dataset(plant, c, t, rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_si
         "status": "ok" if event is None else event.kind, "wall_time_s": float(wall),
         "momentum0": momentum0.tolist(), "funnel_sign": c.sign.tolist(), "singular_samples": int(L_sing[rows].sum()),
         "gains": repr({k: v.tolist() for k, v in c.gain_values.items()}),
+        "funnel_rho0": c.funnel.rho0.tolist(), "funnel_rho_inf": c.funnel.rho_inf.tolist(),
+        "funnel_l": c.funnel.l.tolist(), "funnel_delta": c.funnel.delta.tolist(),
     }
+    # effort at the full sample rate, whatever log_every is (THEORY §14: chattering shows in Σ|Δτ|)
+    full = L_tau[: rows[-1] + 1] if rows.size else L_tau[:0]
+    if full.shape[0] > 1:
+        a["total_variation_per_joint"] = np.abs(np.diff(full, axis=0)).sum(axis=0).tolist()
+        a["control_energy_per_joint"] = (0.5 * Ts * (full[1:] ** 2 + full[:-1] ** 2).sum(axis=0)).tolist()
     if event is not None:
         a["stop_time"] = float(event.time)
         if event.component is not None:
