@@ -87,15 +87,22 @@ def test_circle_tilted_plane_and_attitude_body_frame():
     _check_consistent(c, np.linspace(0.0, 6.0, 9))
 
 
-def test_circle_sample_many_equals_sample():
-    c = Circle([0, 0, 0], 0.2, 0.5)
-    times = np.linspace(0, 3, 5)
-    G, V, A = c.sample_many(times)
+def _check_sample_many(traj, times):
+    """The simulator samples the whole grid at once (``sample_many``): it must equal ``sample``."""
+    G, V, A = traj.sample_many(times)
+    assert G.shape == (len(times), 4, 4) and V.shape == A.shape == (len(times), 6)
     for k, t in enumerate(times):
-        g, v, a = c.sample(t)
-        np.testing.assert_array_equal(G[k], g)
-        np.testing.assert_array_equal(V[k], v)
-        np.testing.assert_array_equal(A[k], a)
+        g, v, a = traj.sample(float(t))
+        np.testing.assert_allclose(G[k], g, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(V[k], v, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(A[k], a, rtol=0, atol=1e-13)
+
+
+def test_circle_sample_many_equals_sample():
+    _check_sample_many(Circle([0, 0, 0], 0.2, 0.5), np.linspace(0, 3, 5))
+    R = Rotation.from_rotvec([0.4, -0.7, 1.1]).as_matrix()
+    _check_sample_many(Circle([0.3, -0.2, 1.0], 0.35, 1.3, phase=0.2, u=(1.0, 1.0, 0.0), w=(0.0, 1.0, 2.0),
+                              orientation=R), np.linspace(-1, 6, 15))
 
 
 @pytest.mark.parametrize("radius", [0.0, -0.1, float("nan")])
@@ -163,6 +170,17 @@ def test_point_to_point_derivatives_consistent():
         for dt in (-1e-6, 1e-6):
             _, V, A = traj.sample(t + dt)
             assert np.abs(V).max() < 1e-9 and np.abs(A).max() < 1e-4
+
+
+def test_point_to_point_sample_many_equals_sample():
+    g0, g1 = _p2p_poses()
+    times = np.concatenate([[-1.0, 0.5], np.linspace(0.5, 3.0, 21), [3.0, 7.0]])
+    _check_sample_many(PointToPoint(g0, g1, duration=2.5, t0=0.5), times)
+    # a pure translation (ω = 0: the small-angle branch of the batch exponential)
+    _check_sample_many(PointToPoint(g0, _pose(g0[:3, :3], [1.0, 2.0, 3.0]), duration=2.0), np.linspace(0, 2, 9))
+    # a tiny rotation
+    tiny = _pose(g0[:3, :3] @ Rotation.from_rotvec([1e-8, 0, 2e-8]).as_matrix(), [0.5, 0.0, 0.1])
+    _check_sample_many(PointToPoint(g0, tiny, duration=1.0), np.linspace(0, 1, 7))
 
 
 def test_point_to_point_refuses_bad_input():

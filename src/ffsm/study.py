@@ -17,6 +17,7 @@ from .results import (
     animate,
     metrics,
     plot_comparison,
+    plot_normalized,
     save_run_figures,
     summary_row,
     write_metrics_json,
@@ -122,5 +123,5 @@ def reproduce(out: Path, *, progress: bool = False, animation: bool = True, hori
     if figures:
         unc = {r.controller: r.dataset for r in results if r.case == "p2_uncertain"}
         if unc:
-            plot_comparison(unc, Path(out) / "key_figure.png")
+            plot_normalized(unc, Path(out) / "key_figure.png")
     return results

@@ -7,11 +7,13 @@ into the simulator (STYLE.md: data flows one way).
 from .figures import (
     animate,
     comparison_figure,
+    normalized_figure,
     plot_alpha,
     plot_base,
     plot_comparison,
     plot_disturbance,
     plot_errors,
+    plot_normalized,
     plot_path,
     plot_surface,
     plot_torques,
@@ -24,5 +26,6 @@ __all__ = [
     "metrics", "summary_row", "write_summary", "SUMMARY_COLUMNS",
     "write_result", "read_result", "export_mat", "export_csv", "write_metrics_json",
     "plot_errors", "plot_path", "plot_torques", "plot_base", "plot_surface", "plot_disturbance", "plot_alpha",
-    "save_run_figures", "comparison_figure", "plot_comparison", "animate",
+    "save_run_figures", "comparison_figure", "plot_comparison", "normalized_figure", "plot_normalized",
+    "animate",
 ]

@@ -391,6 +391,51 @@ def plot_comparison(datasets: Mapping[str, xr.Dataset], out_path, dpi: float | N
     return save_figure(comparison_figure(datasets), out_path, dpi=dpi)
 
 
+@_styled
+def normalized_figure(datasets: Mapping[str, xr.Dataset]) -> Figure:
+    """z_k = e_k/ρ_k(t) of every controller against the fixed bounds (−δ, 1) or (−1, δ) (THEORY §7).
+
+    In these coordinates the funnel is a band of constant width, so the margin each
+    controller keeps is visible over the whole run; the time axis is logarithmic so
+    that the first tenths of a second and the steady state share one figure.
+    """
+    if not datasets:
+        raise ValueError("plot_normalized: no datasets given")
+    ref = max(datasets.values(), key=lambda d: d.sizes.get("time", 0))
+    comps = _components(ref)
+    fig = _figure(7.2, 1.7 * len(comps) + 0.9)
+    axes = fig.subplots(len(comps), 1, squeeze=False)[:, 0]
+    for k, c in enumerate(comps):
+        ax = axes[k]
+        rho = funnel_rho(ref)[:, k]
+        lo = float(ref["rho_lower"].values[0, k] / rho[0])
+        hi = float(ref["rho_upper"].values[0, k] / rho[0])
+        ax.axhspan(lo, hi, color=FUNNEL_COLOR, alpha=0.45, lw=0, label="funnel" if k == 0 else None)
+        ax.axhline(0.0, color="0.4", lw=0.6)
+        for i, (name, ds) in enumerate(datasets.items()):
+            t = _t(ds)
+            j = list(_components(ds)).index(c)
+            z = ds["e"].values[:, j] / funnel_rho(ds)[:, j]
+            keep = t > 0
+            failed = ds.attrs.get("status", "ok") != "ok"
+            label = f"{name} ({ds.attrs['status']})" if failed else name
+            ax.plot(t[keep], z[keep], color=f"C{i}", lw=1.0, label=label if k == 0 else None)
+            if failed and keep.any():
+                ax.plot(t[keep][-1], z[keep][-1], "x", color=f"C{i}", ms=7, mew=2)
+        ax.set_xscale("log")
+        ax.set_ylim(lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo))
+        ax.set_ylabel(f"$e_{{{c}}}/\\rho_{{{c}}}$")
+    axes[-1].set_xlabel("time [s] (log scale)")
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncol=min(6, len(datasets) + 1))
+    fig.suptitle("Normalized tracking error e/ρ: the funnel is the shaded band")
+    return fig
+
+
+def plot_normalized(datasets: Mapping[str, xr.Dataset], out_path, dpi: float | None = None) -> Path:
+    """Write :func:`normalized_figure` of ``{label: Dataset}`` to ``out_path``."""
+    return save_figure(normalized_figure(datasets), out_path, dpi=dpi)
+
+
 # --------------------------------------------------------------------------- animation
 
 

@@ -5,6 +5,7 @@ Every error is one line: ``FILE: field.path: value ...: what was expected``.
 
 from __future__ import annotations
 
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,10 +45,19 @@ def _short(value, limit: int = 60) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+_NOT_A_FIELD = re.compile(r"^(circle|point_to_point|float|int|str|bool|\[key\]|(list|dict|tuple)\[.*\])$")
+_FUNNEL_PARAM = re.compile(r"\b(rho0|rho_inf|l|delta)\b (=|has)")
+
+
 def format_validation_error(source: str, err: ValidationError) -> str:
     """The first pydantic error as one line naming the file, the field path and the value."""
     e = err.errors()[0]
-    loc = ".".join(str(x) for x in e["loc"] if not (isinstance(x, str) and x in ("circle", "point_to_point")))
+    # pydantic's loc also names union members ("float", "list[float]"), the tagged-union tag and
+    # "[key]" for a bad dict key: only the field path is the user's
+    loc = ".".join(str(x) for x in e["loc"] if not (isinstance(x, str) and _NOT_A_FIELD.match(x)))
+    if e["type"] == "union_tag_invalid":  # e.g. trajectory.kind = "spiral": name the tag's field
+        loc = f"{loc}.{str(e['ctx']['discriminator']).strip(chr(39))}"
+        return f"{source}: {loc}: value {_short(e['ctx']['tag'])}: expected one of {e['ctx']['expected_tags']}"
     msg = e["msg"]
     if e["type"] == "extra_forbidden":
         return f"{source}: {loc}: unknown key (value {_short(e.get('input'))})"
@@ -101,7 +111,12 @@ class Case:
         try:
             return CONTROLLERS[kind](nominal or self.nominal, self.task, self.funnel, tau_max=spec.tau_max, **gains)
         except FfsmError as exc:
-            raise ScenarioError(f"{self.source}: controllers.{kind}: {exc}") from None
+            # name the gain's own field where the message says which one
+            msg, where = str(exc), f"controllers.{kind}"
+            hit = re.search(r"unknown gain\(s\) \['(\w+)'", msg) or re.search(r"\bgain (\w+) ", msg)
+            if hit:
+                where += ".tau_max" if hit.group(1) == "tau_max" else f".gains.{hit.group(1)}"
+            raise ScenarioError(f"{self.source}: {where}: {msg}") from None
 
 
 def check_start(case: Case) -> None:
@@ -210,11 +225,13 @@ def build(text: str, source: str = "<scenario>", base_dir: Path | None = None, s
         task = Task.of(sc.task.components, sc.task.frame)
         task.check_model(nominal)
     except FfsmError as exc:
-        raise ScenarioError(f"{source}: task: {exc}") from None
+        where = "task.frame" if "frame" in str(exc) else "task.components"
+        raise ScenarioError(f"{source}: {where}: {exc}") from None
     try:
         funnel = Funnel(sc.funnel.rho0, sc.funnel.rho_inf, sc.funnel.l, sc.funnel.delta).for_task(task.m)
     except FfsmError as exc:
-        raise ScenarioError(f"{source}: funnel: {exc}") from None
+        hit = _FUNNEL_PARAM.search(str(exc))  # the first parameter the message names is the offender
+        raise ScenarioError(f"{source}: funnel{'.' + hit.group(1) if hit else ''}: {exc}") from None
     if len(sc.initial.theta) != nominal.n:
         raise ScenarioError(f"{source}: initial.theta: {len(sc.initial.theta)} values, expected {nominal.n} "
                             f"(joints {', '.join(nominal.joint_names)})")
