@@ -175,9 +175,9 @@ def startup_table(s: dict, first_col: str) -> list[str]:
 
 
 def fmt_us(x: float) -> str:
-    """Seconds as µs with 3 significant figures."""
+    """Seconds as µs: 2 decimals below 10 µs, 1 below 100 µs, none above."""
     us = x * 1e6
-    return f"{us:.3g}" if us < 100 else f"{us:.0f}"
+    return f"{us:.2f}" if us < 10 else (f"{us:.1f}" if us < 100 else f"{us:.0f}")
 
 
 # ----------------------------------------------------------------------------- benchmark P2 (THEORY §13)

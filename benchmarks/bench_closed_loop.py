@@ -331,7 +331,7 @@ def markdown(res: dict) -> str:
     ok = lambda c: "yes" if c else "**no**"
     rows = [
         "| one 20 s P2 run (PP-ASTDO, Ts = 1 ms, "
-        f"{sc['substeps']} substeps) | wall time | per sample |", "|---|---:|---:|",
+        f"{sc['substeps']} substep(s) per sample) | wall time | per sample |", "|---|---:|---:|",
         f"| `ffsm.simulate` (whole call, median of {len(f['wall_runs'])}) | {f['wall_median']:.3f} s | "
         f"{f['wall_median'] / (sc['horizon'] / sc['Ts']) * 1e6:.1f} µs |",
         f"| `ffsm.simulate`, compiled loop only (`attrs['wall_time_s']`) | {f['loop_median']:.3f} s | "

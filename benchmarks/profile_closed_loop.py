@@ -86,8 +86,11 @@ def kernel_breakdown(model, ctrl, traj, th0) -> dict:
     import ffsm
     from ffsm.sim.simulate import default_substeps
 
-    ds = ffsm.simulate(model, ctrl, traj, horizon=HORIZON, Ts=TS, theta0=th0)
-    loop_per_sample = float(ds.attrs["wall_time_s"]) / (HORIZON / TS)
+    loops = []
+    for _ in range(3):  # the best of 3: the machine may be shared
+        ds = ffsm.simulate(model, ctrl, traj, horizon=HORIZON, Ts=TS, theta0=th0)
+        loops.append(float(ds.attrs["wall_time_s"]))
+    loop_per_sample = min(loops) / (HORIZON / TS)
     nsub = default_substeps(TS)
     k = len(ds.time) // 2
     q = np.ascontiguousarray(ds.q.values[k])
@@ -145,8 +148,8 @@ def kernel_breakdown(model, ctrl, traj, th0) -> dict:
         ("rkmk4_step (plant, 4 ABA)", "ffsm.sim.integrator", "rkmk4_step", lambda: (
             a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, np.tile(tau, (3, 1)),
             np.zeros((3, 6)), TS / nsub), nsub, 0),
-        ("aba", AK, "aba", lambda: (a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, tau, z6),
-         4 * nsub, 1),
+        ("aba alone, for reference (a substep runs 4 ABA stages)", AK, "aba",
+         lambda: (a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, tau, z6), 4 * nsub, -1),
         ("frame_world_pose (true tool pose)", AK, "frame_world_pose", lambda: (
             a.parent, a.jtype, a.placement, a.S, q, body, off), 1, 0),
         ("base_momentum (logged momentum)", AK, "base_momentum", lambda: (
@@ -175,19 +178,21 @@ def markdown(res: dict) -> str:
     for r in py:
         lines.append(f"| `{r['function']}` | {r['calls']} | {r['cumtime']:.3f} | {100 * r['share']:.0f} % |")
     lines += ["", f"Inside the compiled loop: {kb['loop_us_per_sample']:.1f} µs per sample measured "
-              f"({kb['nsub']} substeps). Kernels timed from compiled code at a state of the run "
-              "(rows marked · are parts of the row above them; the sum of the top-level rows "
+              f"(best of 3 runs; {kb['nsub']} substep(s) per sample). Kernels timed from compiled code at a "
+              "state of the run (rows marked · are parts of the row above them; the sum of the top-level rows "
               "less than the loop's time is the loop's own work: logging, copies, checks):", "",
               "| kernel | µs per call | calls per sample | µs per sample | share of the loop |",
               "|---|---:|---:|---:|---:|"]
     for r in kb["rows"]:
-        pad = "· " * r["level"]
+        pad = "· " * max(r["level"], 0)
         if r["us_per_call"] is None:
             lines.append(f"| {pad}`{r['label']}` | n/a | {r['calls_per_sample']} | n/a | |")
             continue
-        share = 100 * r["us_per_sample"] / kb["loop_us_per_sample"]
+        share = f"{100 * r['us_per_sample'] / kb['loop_us_per_sample']:.0f} %"
+        if r["level"] < 0:  # a reference row, not a part of the loop
+            share = f"({share})"
         lines.append(f"| {pad}{r['label']} | {r['us_per_call']:.2f} | {r['calls_per_sample']} | "
-                     f"{r['us_per_sample']:.2f} | {share:.0f} % |")
+                     f"{r['us_per_sample']:.2f} | {share} |")
     return "\n".join(lines) + "\n"
 
 

@@ -2,6 +2,10 @@
 
 from importlib.metadata import PackageNotFoundError, version
 
+from . import _cache
+
+CACHE_DIR = _cache.configure()  # before any compiled module is imported
+
 from .algorithms import (
     base_momentum,
     bias_force,

@@ -131,6 +131,57 @@ def reproduce(out: Annotated[Path, typer.Option("--out", "-o", help="Output fold
 
 @app.command()
 @_guard
+def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its [sweep] or [plant.random]).")],
+          samples: Annotated[int, typer.Option("--samples", "-n", help="Number of samples (plants drawn).")],
+          out: Annotated[Path, typer.Option("--out", "-o", help="Output folder (rerun to resume).")],
+          workers: Annotated[int | None, typer.Option("--workers", "-j",
+                                                      help="Local worker processes [default: every core].")] = None,
+          scheduler: Annotated[str | None, typer.Option(help="Address of a Dask scheduler to run on instead, "
+                                                             "e.g. tcp://host:8786.")] = None,
+          controllers: Annotated[list[str] | None, typer.Option(
+              "--controllers", "--controller", "-c",
+              help="Run only these controllers (repeat, or comma-separated) [default: all of the scenario's].")]
+          = None,
+          seed: Annotated[int | None, typer.Option(help="Override the sweep's seed.")] = None,
+          horizon: Annotated[float | None, typer.Option(help="Override the horizon (s).")] = None,
+          csv: Annotated[bool, typer.Option("--csv", help="Also write the table as sweep.csv.")] = False,
+          keep_results: Annotated[bool, typer.Option("--keep-results",
+                                                     help="Write every run's result.nc (default: failed runs "
+                                                          "only).")] = False,
+          figures: Annotated[bool, typer.Option(help="Write figures.")] = True,
+          progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True) -> None:
+    """Monte Carlo robustness sweep: N drawn plants × the controllers, one row each in DIR/sweep.parquet,
+    with DIR/summary.md and figures. Resumable: rerunning the same command skips what is stored.
+
+    Exit code 1 if the sweep did not finish (interrupted, or samples whose runs errored or killed their
+    worker); funnel violations are results, reported in the summary.
+    """
+    from .sweep import run_sweep, wilson_interval
+
+    kinds = [k.strip() for c in controllers or [] for k in c.split(",") if k.strip()] or None
+    r = run_sweep(scenario, out, samples, controllers=kinds, workers=workers, scheduler=scheduler, horizon=horizon,
+                  seed=seed, csv=csv, keep_results=keep_results, figures=figures, progress=progress)
+    t = r.table
+    typer.echo(f"{r.samples} samples: {r.skipped} stored already, {r.ran} run now in {r.wall_time:.1f} s")
+    for k in r.controllers:
+        d = t[t["controller"] == k]
+        n, kept = len(d), int((d["status"] == "ok").sum())
+        lo, hi = wilson_interval(kept, n)
+        marg = d["funnel_margin"].min()
+        worst = "" if d.empty or marg != marg else \
+            f"  worst margin {marg:.3f} (sample {int(d.loc[d['funnel_margin'].idxmin(), 'sample'])})"
+        typer.echo(f"  {k:<18s} funnel kept {kept}/{n} = {100 * kept / max(n, 1):.1f} % "
+                   f"[{100 * lo:.1f}, {100 * hi:.1f}] (95 % Wilson){worst}")
+    typer.echo(f"written to {out} (sweep.parquet, summary.md)")
+    if r.interrupted:
+        _fail(f"sweep interrupted: {r.missing} runs to go; rerun the same command to finish", EXIT_FAILED)
+    if r.missing:
+        _fail(f"sweep incomplete: {r.missing} runs errored or killed their worker (see {out / 'summary.md'}); "
+              "rerun to retry them", EXIT_FAILED)
+
+
+@app.command()
+@_guard
 def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.")],
           tool: Annotated[list[str] | None, typer.Option(help="For a URDF: tool frame as NAME=LINK.")] = None) -> None:
     """Validate a scenario or a URDF and print what was understood."""
@@ -216,9 +267,13 @@ def main() -> None:
     except SystemExit:
         raise
     except Exception:  # a bug, not bad input: keep the traceback for --debug, one line otherwise
-        if "--debug" in sys.argv:
-            raise
         exc = sys.exc_info()[1]
+        if "--debug" in sys.argv:
+            import traceback
+
+            traceback.print_exc()
+            # --debug re-raises the errors _guard maps to bad input, to show where they came from: still code 2
+            sys.exit(EXIT_BAD_INPUT if isinstance(exc, (FfsmError, OSError)) else EXIT_FAILED)
         typer.echo(f"ffsm: internal error: {type(exc).__name__}: {exc} (rerun with --debug for a traceback)", err=True)
         sys.exit(EXIT_FAILED)
 

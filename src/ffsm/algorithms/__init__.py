@@ -20,7 +20,13 @@ __all__ = [
 ]
 
 
+_F64 = np.dtype(np.float64)
+
+
 def _vec(model: Model, x, size: int, what: str) -> np.ndarray:
+    # fast path: already a contiguous float64 vector of the right size (the common case in loops)
+    if type(x) is np.ndarray and x.dtype is _F64 and x.shape == (size,) and x.flags.c_contiguous:
+        return x
     a = np.ascontiguousarray(x, dtype=np.float64)
     if a.shape != (size,):
         raise ModelError(f"model {model.name!r}: {what} has shape {a.shape}, expected ({size},)")

@@ -93,43 +93,80 @@ def _matvec6(M, x, out):
         out[r] = acc
 
 
+# 3×3 matrices as 9-tuples (row-major) stay in registers: no heap allocation in the hot loops.
+@njit(cache=True, inline="always")
+def _blk(M, r, c):
+    return (M[r, c], M[r, c + 1], M[r, c + 2], M[r + 1, c], M[r + 1, c + 1], M[r + 1, c + 2],
+            M[r + 2, c], M[r + 2, c + 1], M[r + 2, c + 2])
+
+
+@njit(cache=True, inline="always")
+def _mul(a, b):
+    return (a[0] * b[0] + a[1] * b[3] + a[2] * b[6], a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
+            a[0] * b[2] + a[1] * b[5] + a[2] * b[8],
+            a[3] * b[0] + a[4] * b[3] + a[5] * b[6], a[3] * b[1] + a[4] * b[4] + a[5] * b[7],
+            a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
+            a[6] * b[0] + a[7] * b[3] + a[8] * b[6], a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
+            a[6] * b[2] + a[7] * b[5] + a[8] * b[8])
+
+
+@njit(cache=True, inline="always")
+def _mul_t(a, b):
+    """a bᵀ."""
+    return (a[0] * b[0] + a[1] * b[1] + a[2] * b[2], a[0] * b[3] + a[1] * b[4] + a[2] * b[5],
+            a[0] * b[6] + a[1] * b[7] + a[2] * b[8],
+            a[3] * b[0] + a[4] * b[1] + a[5] * b[2], a[3] * b[3] + a[4] * b[4] + a[5] * b[5],
+            a[3] * b[6] + a[4] * b[7] + a[5] * b[8],
+            a[6] * b[0] + a[7] * b[1] + a[8] * b[2], a[6] * b[3] + a[7] * b[4] + a[8] * b[5],
+            a[6] * b[6] + a[7] * b[7] + a[8] * b[8])
+
+
+@njit(cache=True, inline="always")
+def _tr(a):
+    return (a[0], a[3], a[6], a[1], a[4], a[7], a[2], a[5], a[8])
+
+
+@njit(cache=True, inline="always")
+def _mul_skew(a, p0, p1, p2):
+    """a p̂ with p̂ = [[0, −p2, p1], [p2, 0, −p0], [−p1, p0, 0]]."""
+    return (a[1] * p2 - a[2] * p1, a[2] * p0 - a[0] * p2, a[0] * p1 - a[1] * p0,
+            a[4] * p2 - a[5] * p1, a[5] * p0 - a[3] * p2, a[3] * p1 - a[4] * p0,
+            a[7] * p2 - a[8] * p1, a[8] * p0 - a[6] * p2, a[6] * p1 - a[7] * p0)
+
+
+@njit(cache=True, inline="always")
+def _skew_mul(p0, p1, p2, a):
+    """p̂ a."""
+    return (p1 * a[6] - p2 * a[3], p1 * a[7] - p2 * a[4], p1 * a[8] - p2 * a[5],
+            p2 * a[0] - p0 * a[6], p2 * a[1] - p0 * a[7], p2 * a[2] - p0 * a[8],
+            p0 * a[3] - p1 * a[0], p0 * a[4] - p1 * a[1], p0 * a[5] - p1 * a[2])
+
+
 @njit(cache=True)
 def inertia_to_parent(R, p, I, out):
     """out += Xᵀ I X with X = Ad_{g⁻¹}: a child's (articulated) inertia in the parent frame.
 
-    With I = [[A, B], [Bᵀ, C]] rotated to M = diag(R) I diag(R)ᵀ and P = [[1, −p̂], [0, 1]]:
-    Pᵀ M P = [[A', B' − A'p̂], [p̂A' + B'ᵀ, C' − B'ᵀp̂ + p̂B' − p̂A'p̂]] (blocks of 3).
+    With the symmetric I = [[A, B], [Bᵀ, C]] rotated to A' = RARᵀ, B' = RBRᵀ, C' = RCRᵀ
+    and P = [[1, −p̂], [0, 1]]: Xᵀ I X = Pᵀ M P =
+    [[A', B' − A'p̂], [(B' − A'p̂)ᵀ, C' − B'ᵀp̂ + p̂B' − p̂A'p̂]] (blocks of 3).
     """
-    M = np.empty((6, 6))
-    T = np.empty((3, 3))
-    for bi in range(2):
-        for bj in range(2):
-            # T = R I_blk
-            for r in range(3):
-                for c in range(3):
-                    T[r, c] = (R[r, 0] * I[3 * bi + 0, 3 * bj + c] + R[r, 1] * I[3 * bi + 1, 3 * bj + c]
-                               + R[r, 2] * I[3 * bi + 2, 3 * bj + c])
-            for r in range(3):
-                for c in range(3):
-                    M[3 * bi + r, 3 * bj + c] = T[r, 0] * R[c, 0] + T[r, 1] * R[c, 1] + T[r, 2] * R[c, 2]
+    Rt = _blk(R, 0, 0)
+    A = _mul_t(_mul(Rt, _blk(I, 0, 0)), Rt)
+    B = _mul_t(_mul(Rt, _blk(I, 0, 3)), Rt)
+    C = _mul_t(_mul(Rt, _blk(I, 3, 3)), Rt)
     p0, p1, p2 = p[0], p[1], p[2]
-    # N = M P: right block columns get −(left block) p̂; p̂ᵀ... X p̂ column-wise: (X p̂)[:, c]
-    N = M.copy()
-    for r in range(6):
-        x0, x1, x2 = M[r, 0], M[r, 1], M[r, 2]
-        # (row · p̂): p̂ = [[0, −p2, p1], [p2, 0, −p0], [−p1, p0, 0]]
-        N[r, 3] -= x1 * p2 - x2 * p1
-        N[r, 4] -= -x0 * p2 + x2 * p0
-        N[r, 5] -= x0 * p1 - x1 * p0
-    # out += Pᵀ N: lower block rows get + p̂ (upper block rows)
-    for c in range(6):
-        y0, y1, y2 = N[0, c], N[1, c], N[2, c]
-        out[0, c] += y0
-        out[1, c] += y1
-        out[2, c] += y2
-        out[3, c] += N[3, c] + (-p2 * y1 + p1 * y2)
-        out[4, c] += N[4, c] + (p2 * y0 - p0 * y2)
-        out[5, c] += N[5, c] + (-p1 * y0 + p0 * y1)
+    Ap = _mul_skew(A, p0, p1, p2)
+    BTp = _mul_skew(_tr(B), p0, p1, p2)
+    pB = _skew_mul(p0, p1, p2, B)
+    pAp = _skew_mul(p0, p1, p2, Ap)
+    for r in range(3):
+        for c in range(3):
+            k = 3 * r + c
+            out[r, c] += A[k]
+            tr_ = B[k] - Ap[k]
+            out[r, 3 + c] += tr_
+            out[3 + c, r] += tr_
+            out[3 + r, 3 + c] += C[k] - BTp[k] + pB[k] - pAp[k]
 
 
 # ----------------------------------------------------------------------------- 3×3 helpers
@@ -171,31 +208,36 @@ def quat_into(qv, R):
 # ----------------------------------------------------------------------------- kinematics
 @njit(cache=True)
 def joint_transforms_pose(parent, jtype, placement, S, R0, p0, q, Rrel, prel):
-    """g_λ(i),i(θ_i) = placement_i e^{Ŷ_i θ_i} for i ≥ 1 (Θ read from q[7:]); index 0 = (R0, p0)."""
+    """g_λ(i),i(θ_i) = placement_i e^{Ŷ_i θ_i} for i ≥ 1 (Θ read from q[7:]); index 0 = (R0, p0).
+
+    Revolute about the unit axis a: e^{âθ} = cosθ I + sinθ â + (1 − cosθ) a aᵀ.
+    """
     nb = parent.shape[0]
-    w = np.empty(3)
-    Rj = np.empty((3, 3))
     for r in range(3):
         prel[0, r] = p0[r]
         for c in range(3):
             Rrel[0, r, c] = R0[r, c]
     for i in range(1, nb):
         th = q[6 + i]
-        P = placement[i]
         if jtype[i] == REVOLUTE:
-            w[0] = S[i, 3] * th
-            w[1] = S[i, 4] * th
-            w[2] = S[i, 5] * th
-            rodrigues(w, Rj)
+            x, y, z = S[i, 3], S[i, 4], S[i, 5]
+            cth, sth = np.cos(th), np.sin(th)
+            v = 1.0 - cth
+            Rj = (cth + v * x * x, v * x * y - sth * z, v * x * z + sth * y,
+                  v * x * y + sth * z, cth + v * y * y, v * y * z - sth * x,
+                  v * x * z - sth * y, v * y * z + sth * x, cth + v * z * z)
+            P = _blk(placement[i], 0, 0)
+            M = _mul(P, Rj)
             for r in range(3):
+                prel[i, r] = placement[i, r, 3]
                 for c in range(3):
-                    Rrel[i, r, c] = P[r, 0] * Rj[0, c] + P[r, 1] * Rj[1, c] + P[r, 2] * Rj[2, c]
-                prel[i, r] = P[r, 3]
+                    Rrel[i, r, c] = M[3 * r + c]
         else:
             for r in range(3):
                 for c in range(3):
-                    Rrel[i, r, c] = P[r, c]
-                prel[i, r] = P[r, 3] + (P[r, 0] * S[i, 0] + P[r, 1] * S[i, 1] + P[r, 2] * S[i, 2]) * th
+                    Rrel[i, r, c] = placement[i, r, c]
+                prel[i, r] = placement[i, r, 3] + (placement[i, r, 0] * S[i, 0] + placement[i, r, 1] * S[i, 1]
+                                                   + placement[i, r, 2] * S[i, 2]) * th
 
 
 @njit(cache=True)
