@@ -279,17 +279,23 @@ def main(argv=None) -> dict:
     ap.add_argument("--md", metavar="PATH", help="also write the Markdown tables to PATH")
     ap.add_argument("--naive-horizon", type=float, default=HORIZON,
                     help="horizon of the timed naive run, scaled to 20 s (default 20: no scaling)")
-    ap.add_argument("--runs", type=int, default=5, help="timed ffsm.simulate runs (median reported)")
+    ap.add_argument("--runs", type=int, default=6,
+                    help="timed ffsm.simulate runs, half before and half after the naive run (median reported)")
     ap.add_argument("--no-startup", action="store_true", help="skip the fresh-subprocess first-call timing")
     args = ap.parse_args(argv)
 
     from ffsm.sim.simulate import default_substeps
 
     print("  ffsm.simulate ...", file=sys.stderr)
-    f = ffsm_runs(args.runs)
+    f = ffsm_runs(max(1, args.runs // 2))
     print("  naive Pinocchio loop ...", file=sys.stderr)
     naive_closed_loop(0.05)  # warm-up (imports, first calls)
     nv = naive_closed_loop(args.naive_horizon)
+    if args.runs > 1:  # the other half after it: load drift on a shared machine hits both alike
+        print("  ffsm.simulate again ...", file=sys.stderr)
+        f2 = ffsm_runs(args.runs - args.runs // 2)
+        f["wall"] += f2["wall"]
+        f["loop"] += f2["loop"]
     k = nv["samples"]
     dp = np.abs(f["tool_position"][:k] - nv["tool_position"]).max()
     res = {
@@ -332,7 +338,8 @@ def markdown(res: dict) -> str:
     rows = [
         "| one 20 s P2 run (PP-ASTDO, Ts = 1 ms, "
         f"{sc['substeps']} substep(s) per sample) | wall time | per sample |", "|---|---:|---:|",
-        f"| `ffsm.simulate` (whole call, median of {len(f['wall_runs'])}) | {f['wall_median']:.3f} s | "
+        f"| `ffsm.simulate` (whole call, median of {len(f['wall_runs'])}; best {f['wall_best']:.3f} s) | "
+        f"{f['wall_median']:.3f} s | "
         f"{f['wall_median'] / (sc['horizon'] / sc['Ts']) * 1e6:.1f} µs |",
         f"| `ffsm.simulate`, compiled loop only (`attrs['wall_time_s']`) | {f['loop_median']:.3f} s | "
         f"{f['loop_median'] / (sc['horizon'] / sc['Ts']) * 1e6:.1f} µs |",

@@ -69,8 +69,9 @@ def render(json_dir: Path) -> str:
         f"benchmark started: {loads} (a shared machine: absolute times are noisy, ratios less so).",
         "",
         f"Headline: one 20 s P2 closed-loop run takes **{f['wall_median']:.2f} s** with `ffsm.simulate` "
-        f"(target ≤ {bench_closed_loop.TARGET_WALL} s) and is **{speed:.1f}×** faster than the plain "
-        f"Python + Pinocchio loop (target ≥ {bench_closed_loop.TARGET_SPEEDUP:g}×).",
+        f"(median; best {f['wall_best']:.2f} s; target ≤ {bench_closed_loop.TARGET_WALL} s) and is "
+        f"**{speed:.1f}×** faster than the plain Python + Pinocchio loop "
+        f"(target ≥ {bench_closed_loop.TARGET_SPEEDUP:g}×).",
         "",
         "## How to rerun",
         "",

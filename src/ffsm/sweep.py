@@ -73,7 +73,7 @@ METRIC_COLUMNS = SUMMARY_COLUMNS[3:] + EXTRA_COLUMNS + ("violation_time", "viola
 RETRY_STATUSES = ("error", "worker_crash")
 #: a run refused before it started (e.g. a drawn initial error outside the funnel): a result, not retried
 STATUS_REFUSED = "refused"
-_CRASH_ENV = "_FFSM_SWEEP_TEST_CRASH"  # test hook: "DIR:k1,k2" — sample k kills its worker on its first attempt
+_CRASH_ENV = "_FFSM_SWEEP_TEST_CRASH"  # test hook "DIR:k1,k2": sample k kills its worker once (":k": always)
 _DELAY_ENV = "_FFSM_SWEEP_TEST_DELAY"  # test hook: seconds of sleep per sample (to kill a sweep part-way)
 _MAX_CRASHES = 2  # a sample that kills its worker this many times, alone, is stored as worker_crash
 
@@ -306,6 +306,8 @@ def _test_hooks(i: int) -> None:
     if crash:
         folder, _, which = crash.rpartition(":")
         if str(i) in which.split(","):
+            if not folder:  # no marker folder: on every attempt
+                os._exit(70)
             marker = Path(folder) / f"crashed-{i}"
             if not marker.exists():
                 marker.touch()
@@ -659,44 +661,53 @@ def _execute(todo: deque, job, case: Case, kinds, out: Path, schema, workers, sc
     inflight: dict[cf.Future, tuple[int, tuple[str, ...]]] = {}
     quarantine: deque = deque()  # in flight when a worker died: rerun one at a time to find the culprit
     crashes: dict[int, int] = {}
-    ran, interrupted, failed = 0, False, 0
+    counts = {"ran": 0, "not_ok": 0}
+
+    def collect(fut: cf.Future, i: int, ks: tuple[str, ...], alone: bool) -> bool:
+        """Store a finished task's sample; False if its worker pool died under it (the task is requeued)."""
+        try:
+            res = fut.result()
+        except BrokenProcessPool:
+            if alone:  # it was the only task in flight: it killed its worker
+                crashes[i] = crashes.get(i, 0) + 1
+            if crashes.get(i, 0) < _MAX_CRASHES:
+                quarantine.append((i, ks))
+                return False
+            res = _crash_result(job(i, ks), f"killed its worker process {crashes[i]} times")
+        except Exception as exc:
+            if type(exc).__name__ != "KilledWorker":  # Dask gave up on it: its workers kept dying
+                raise
+            res = _crash_result(job(i, ks), f"Dask: {exc}"[:500])
+        _store(out, res, schema)
+        counts["ran"] += 1
+        counts["not_ok"] += sum(r["status"] != "ok" for r in res["rows"])
+        if bar is not None:
+            bar.set_postfix_str(f"not ok {counts['not_ok']}", refresh=False)
+            bar.update(1)
+        return True
+
+    interrupted = False
     try:
         while todo or quarantine or inflight:
+            broken = False
             window = 1 if quarantine else 2 * runner.capacity
             src = quarantine if quarantine else todo
             while src and len(inflight) < window:
-                i, ks = src.popleft()
-                inflight[runner.executor.submit(run_sample, job(i, ks))] = (i, ks)
-            alone = len(inflight) == 1
-            finished, _ = cf.wait(list(inflight), return_when=cf.FIRST_COMPLETED)
-            broken = False
-            for fut in sorted(finished, key=lambda f: inflight[f][0]):
-                i, ks = inflight.pop(fut)
                 try:
-                    res = fut.result()
+                    fut = runner.executor.submit(run_sample, job(*src[0]))
                 except BrokenProcessPool:
                     broken = True
-                    if alone:  # it was the only task: it killed its worker
-                        crashes[i] = crashes.get(i, 0) + 1
-                    if crashes.get(i, 0) < _MAX_CRASHES:
-                        quarantine.append((i, ks))
-                        continue
-                    res = _crash_result(job(i, ks), f"killed its worker process {crashes[i]} times")
-                except Exception as exc:
-                    if type(exc).__name__ != "KilledWorker":
-                        raise
-                    res = _crash_result(job(i, ks), f"Dask: {exc}"[:500])
-                _store(out, res, schema)
-                ran += 1
-                failed += sum(r["status"] != "ok" for r in res["rows"])
-                if bar is not None:
-                    bar.set_postfix_str(f"not ok {failed}", refresh=False)
-                    bar.update(1)
-            if broken:  # every other task of the dead pool fails too: collect them, start a new pool
-                for fut, (i, ks) in sorted(inflight.items(), key=lambda kv: kv[1][0]):
-                    with contextlib.suppress(BaseException):
-                        fut.result()
-                    quarantine.append((i, ks))
+                    break
+                inflight[fut] = src.popleft()
+            if not broken:
+                alone = len(inflight) == 1
+                finished, _ = cf.wait(list(inflight), return_when=cf.FIRST_COMPLETED)
+                for fut in sorted(finished, key=lambda f: inflight[f][0]):
+                    broken |= not collect(fut, *inflight.pop(fut), alone)
+            if broken:  # the other tasks of a dead pool fail too: store those that finished, requeue the rest
+                cf.wait(list(inflight))
+                for fut in sorted(inflight, key=lambda f: inflight[f][0]):
+                    collect(fut, *inflight[fut], False)
                 inflight.clear()
                 runner.rebuild()
     except KeyboardInterrupt:
@@ -707,7 +718,7 @@ def _execute(todo: deque, job, case: Case, kinds, out: Path, schema, workers, sc
         runner.close(cancel=True)
         if bar is not None:
             bar.close()
-    return ran, interrupted
+    return counts["ran"], interrupted
 
 
 def _crash_result(job: Job, message: str) -> dict:
@@ -896,25 +907,27 @@ def _figures(df, kinds, stats, plan: Plan, out: Path) -> dict:
         ax.bar(x, rate, color=[colors[k] for k in kinds], alpha=0.8)
         ax.errorbar(x, rate, yerr=[lo, hi], fmt="none", ecolor="k", capsize=4, lw=1)
         for xi, s in zip(x, stats, strict=True):
-            ax.annotate(f"{s['kept']}/{s['runs']}", (xi, 2), ha="center", fontsize=7, color="white")
+            ax.annotate(f"{s['kept']}/{s['runs']}", (xi, 100 * s["ci_high"] + 2), ha="center", fontsize=7)
         ax.set_xticks(x, kinds, rotation=20 if len(kinds) > 2 else 0)
-        ax.set_ylim(0, 105)
+        ax.set_ylim(0, 112)
         ax.set_ylabel("funnel kept [%]")
         ax.set_title("funnel-keeping rate (95 % Wilson interval)")
         paths["funnel_rate"] = save(fig, "funnel_rate.png")
 
-        for col, name, label, log in (("funnel_margin", "margin_hist.png", "funnel margin", False),
-                                      ("rms_error_final", "rms_final_hist.png", "final RMS error [m or rad]", True)):
+        # the final RMS error of a run stopped by a violation is not comparable: kept runs only
+        for col, name, label, log, sel in (
+                ("funnel_margin", "margin_hist.png", "funnel margin", False, df["status"].notna()),
+                ("rms_error_final", "rms_final_hist.png", "final RMS error [m or rad]", True, _kept(df))):
             fig = figure(4.8, 2.8)
             ax = fig.add_subplot()
-            vals = df[col].dropna().to_numpy(float)
+            vals = df.loc[sel, col].dropna().to_numpy(float)
             if log:
                 vals = vals[vals > 0]
             if vals.size:
                 edges = (np.geomspace(vals.min(), vals.max(), 31) if log and vals.max() > vals.min()
                          else np.linspace(vals.min(), vals.max(), 31) if vals.max() > vals.min() else 10)
                 for k in kinds:
-                    v = df.loc[df["controller"] == k, col].dropna().to_numpy(float)
+                    v = df.loc[sel & (df["controller"] == k), col].dropna().to_numpy(float)
                     v = v[v > 0] if log else v
                     ax.hist(v, bins=edges, histtype="step", lw=1.3, color=colors[k], label=f"{k} ({v.size})")
                 if log:
@@ -924,7 +937,8 @@ def _figures(df, kinds, stats, plan: Plan, out: Path) -> dict:
                 ax.legend()
             ax.set_xlabel(label)
             ax.set_ylabel("runs")
-            ax.set_title(f"distribution of the {label.split(' [')[0]}")
+            what = label.split(" [")[0]
+            ax.set_title(f"distribution of the {what}" + (" (runs that kept the funnel)" if log else ""))
             paths[name.removesuffix(".png")] = save(fig, name)
 
         params = plan.columns
