@@ -128,13 +128,14 @@ def naive_closed_loop(horizon: float, Ts: float = TS, nsub: int | None = None) -
         vt, wt, vd, wd, vdd, wdd = V_t[:3], V_t[3:], V_d[:3], V_d[3:], Vdot_d[:3], Vdot_d[3:]
         Re = Rd.T @ Rt
         E = 0.5 * (np.trace(Re) * np.eye(3) - Re.T)
-        Re_dot = Re @ hat(wt) - hat(wd) @ Re
+        Wt, Wd = hat(wt), hat(wd)  # (np.cross is ~10× slower than this on 3-vectors)
+        Re_dot = Re @ Wt - Wd @ Re
         E_dot = 0.5 * (np.trace(Re_dot) * np.eye(3) - Re_dot.T)
         Pi = np.zeros((6, 6))
         Pi[:3, :3], Pi[3:, 3:] = Rt, E
         e = np.concatenate([pt - pd, 0.5 * vee(Re - Re.T)])
         edot = np.concatenate([Rt @ vt - Rd @ vd, E @ (wt - Re.T @ wd)])
-        h = np.concatenate([Rt @ np.cross(wt, vt) - Rd @ (vdd + np.cross(wd, vd)),
+        h = np.concatenate([Rt @ (Wt @ vt) - Rd @ (vdd + Wd @ vd),
                             E_dot @ wt - E_dot @ Re.T @ wd - E @ Re_dot.T @ wd - E @ Re.T @ wdd])
         return e, edot, Pi, h
 

@@ -16,16 +16,30 @@ from ..errors import ControlError
 
 @njit(cache=True)
 def performance(rho0, rho_inf, l, t):
-    """(ρ, ρ̇, ρ̈) at time t for arrays of parameters."""
-    d = (rho0 - rho_inf) * np.exp(-l * t)
-    return d + rho_inf, -l * d, l * l * d
+    """(ρ, ρ̇, ρ̈) at time t for arrays of parameters (scalar loops: no array temporaries)."""
+    m = rho0.shape[0]
+    rho = np.empty(m)
+    rhod = np.empty(m)
+    rhodd = np.empty(m)
+    for k in range(m):
+        d = (rho0[k] - rho_inf[k]) * np.exp(-l[k] * t)
+        rho[k] = d + rho_inf[k]
+        rhod[k] = -l[k] * d
+        rhodd[k] = l[k] * l[k] * d
+    return rho, rhod, rhodd
 
 
 @njit(cache=True)
 def limits(delta, sign):
     """(z_lo, z_hi): (−δ, 1) where e(0) ≥ 0 (sign = +1), (−1, δ) otherwise."""
-    lo = np.where(sign > 0, -delta, -1.0)
-    hi = np.where(sign > 0, 1.0, delta)
+    m = delta.shape[0]
+    lo = np.empty(m)
+    hi = np.empty(m)
+    for k in range(m):
+        if sign[k] > 0:
+            lo[k], hi[k] = -delta[k], 1.0
+        else:
+            lo[k], hi[k] = -1.0, delta[k]
     return lo, hi
 
 
@@ -68,8 +82,11 @@ def inverse_transform(eps, delta, sign):
 def funnel_margin(e, rho, delta, sign):
     """min(e − lower, upper − e)/ρ per component: > 0 inside the funnel, ≤ 0 on or outside it."""
     lo, hi = limits(delta, sign)
-    z = e / rho
-    return np.minimum(z - lo, hi - z)
+    out = np.empty(e.shape[0])
+    for k in range(e.shape[0]):
+        z = e[k] / rho[k]
+        out[k] = min(z - lo[k], hi[k] - z)
+    return out
 
 
 class Funnel:

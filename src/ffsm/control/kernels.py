@@ -21,7 +21,7 @@ from ..algorithms.kernels import (
     rnea_from,
     velocities,
 )
-from .funnel import limits, performance, transform
+from .funnel import limits, transform
 
 
 @njit(cache=True)
@@ -240,20 +240,30 @@ def surface_terms(e, ed, fe, Be, rho0, rho_inf, l, delta, sign, lam, t):
     F = ṙ(ė − ρ̇e/ρ) + r(f_e − (ρ̈/ρ − ρ̇²/ρ²)e − (ρ̇/ρ)ė) + Λε̇, G = r ⊙ B_e.
     The caller checks :func:`inside` first.
     """
-    rho, rhod, rhodd = performance(rho0, rho_inf, l, t)
-    z = e / rho
-    eps, d1, d2 = transform(z, delta, sign)
-    r = d1 / rho
-    zd = (ed - rhod * z) / rho
-    rd = d2 * zd / rho - d1 * rhod / (rho * rho)
-    w = ed - rhod * e / rho
-    epsd = r * w
-    s = epsd + lam * eps
-    F = rd * w + r * (fe - (rhodd / rho - rhod * rhod / (rho * rho)) * e - (rhod / rho) * ed) + lam * epsd
     m, n = Be.shape
+    z = np.empty(m)
+    for k in range(m):
+        z[k] = e[k] / ((rho0[k] - rho_inf[k]) * np.exp(-l[k] * t) + rho_inf[k])
+    eps, d1, d2 = transform(z, delta, sign)
+    epsd = np.empty(m)
+    s = np.empty(m)
+    F = np.empty(m)
     G = np.empty((m, n))
     for k in range(m):
-        G[k] = r[k] * Be[k]
+        dk = (rho0[k] - rho_inf[k]) * np.exp(-l[k] * t)
+        rho = dk + rho_inf[k]
+        rhod = -l[k] * dk
+        rhodd = l[k] * l[k] * dk
+        r = d1[k] / rho
+        zd = (ed[k] - rhod * z[k]) / rho
+        rd = d2[k] * zd / rho - d1[k] * rhod / (rho * rho)
+        w = ed[k] - rhod * e[k] / rho
+        epsd[k] = r * w
+        s[k] = epsd[k] + lam[k] * eps[k]
+        F[k] = (rd * w + r * (fe[k] - (rhodd / rho - rhod * rhod / (rho * rho)) * e[k] - (rhod / rho) * ed[k])
+                + lam[k] * epsd[k])
+        for j in range(n):
+            G[k, j] = r * Be[k, j]
     return eps, epsd, s, F, G
 
 

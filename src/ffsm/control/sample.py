@@ -24,6 +24,16 @@ def _finite(x):
 
 
 @njit(cache=True)
+def _matvec(A, x):
+    """A x for small matrices (numba's ``@`` calls BLAS, slower than the loop at this size)."""
+    out = np.zeros(A.shape[0])
+    for r in range(A.shape[0]):
+        for c in range(A.shape[1]):
+            out[r] += A[r, c] * x[c]
+    return out
+
+
+@njit(cache=True)
 def control_sample(kind, params, common, tau_max, state, parent, jtype, placement, S, I6, gravity,
                    body, offset, sel, rho0, rho_inf, l, delta, sign, lam, t, Ts, q, v, gt, Vt_meas,
                    use_measured_twist, gd, Vd, Vdd, tau, sig):
@@ -72,12 +82,12 @@ def control_sample(kind, params, common, tau_max, state, parent, jtype, placemen
         # Sastry 1989); the minimum-norm Ĝ⁺u alone lets it grow without bound
         Gm = Be if (kind == baselines.KIND_GJM or kind == baselines.KIND_TASK_SMC) else G
         thd = v[6:].copy()
-        proj, _ = damped_solve(Gm, Gm @ thd, ratio, damp)
+        proj, _ = damped_solve(Gm, _matvec(Gm, thd), ratio, damp)
         tau[:] = tau - common[2] * (thd - proj)
     for j in range(tau.shape[0]):
         if tau_max[j] > 0.0:
             tau[j] = min(tau_max[j], max(-tau_max[j], tau[j]))
-    sdot_hat = F + G @ tau
+    sdot_hat = F + _matvec(G, tau)
     if kind == ppastdo.KIND:
         ppastdo.advance(params, state, Ts, s, sdot_hat, Dhat, m)
         sig[6] = state[1 + 2 * m:1 + 3 * m]
