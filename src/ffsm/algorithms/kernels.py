@@ -16,8 +16,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..lie import exp_so3_into as rodrigues
-
 REVOLUTE = 0
 PRISMATIC = 1
 
