@@ -15,9 +15,9 @@ from ..algorithms.kernels import (
     joint_transforms_pose,
     motion_cross,
     quat_into,
-    rodrigues,
     velocities,
 )
+from ..lie import exp_so3_into as rodrigues
 from ..lie import rot_to_quat
 
 
