@@ -20,7 +20,11 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-TESTS = ROOT / "tests"
+# ``run_all.py --snapshot REV`` measures a clean copy of src/ and tests/ at a commit
+# (on PYTHONPATH, ahead of the editable install); otherwise the working tree.
+CODE_ROOT = Path(os.environ.get("FFSM_BENCH_ROOT") or ROOT)
+SNAPSHOT_REV = os.environ.get("FFSM_BENCH_REV") or None
+TESTS = CODE_ROOT / "tests"
 
 
 def bridge_module():
@@ -95,7 +99,7 @@ def run_fresh(code: str, cache_dir: str | None = None, timeout: float = 900.0) -
 def source_fingerprint() -> str:
     """A hash of the package's sources: numba's cache is invalid once any of them changes."""
     h = hashlib.sha256()
-    for p in sorted((ROOT / "src" / "ffsm").rglob("*.py")):
+    for p in sorted((CODE_ROOT / "src" / "ffsm").rglob("*.py")):
         try:
             h.update(str(p).encode() + p.read_bytes())
         except OSError:
@@ -142,16 +146,21 @@ def machine_info() -> dict:
                 break
     except OSError:
         pass
-    kernels = ROOT / "src" / "ffsm" / "algorithms" / "kernels.py"
+    import ffsm
+
+    kernels = CODE_ROOT / "src" / "ffsm" / "algorithms" / "kernels.py"
     try:
         ksha = hashlib.sha256(kernels.read_bytes()).hexdigest()[:12]
     except OSError:
         ksha = "?"
-    dirty = _git("status", "--porcelain", "--", "src")
+    if SNAPSHOT_REV:
+        commit, dirty = _git("rev-parse", "--short", SNAPSHOT_REV), ""
+    else:
+        commit, dirty = _git("rev-parse", "--short", "HEAD"), _git("status", "--porcelain", "--", "src")
     return {
         "cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
         "numpy": np.__version__, "numba": numba.__version__, "pinocchio": pinocchio.__version__,
-        "git_commit": _git("rev-parse", "--short", "HEAD"),
+        "git_commit": commit, "snapshot": bool(SNAPSHOT_REV), "ffsm_file": str(Path(ffsm.__file__).parent),
         "src_modified": bool(dirty), "kernels_sha256": ksha,
         "loadavg_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
     }

@@ -12,9 +12,13 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import io
 import json
+import os
 import subprocess
 import sys
+import tarfile
+import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -33,8 +37,33 @@ RUNS = [
 ]
 
 
-def run(json_dir: Path, quick: bool, profile: bool, naive_horizon: float | None) -> None:
+def snapshot(rev: str) -> tuple[dict, str]:
+    """Environment for measuring a clean copy of src/ and tests/ at ``rev`` (read-only for git).
+
+    The copy lives in the temporary directory under the commit's hash and is reused, so
+    its numba cache survives between runs.
+    """
+    sha = subprocess.run(["git", "rev-parse", rev], capture_output=True, text=True, check=True,
+                         cwd=str(ROOT)).stdout.strip()
+    dest = Path(tempfile.gettempdir()) / f"ffsm-bench-src-{sha[:12]}"
+    if not (dest / "src" / "ffsm" / "__init__.py").exists():
+        tar = subprocess.run(["git", "archive", "--format=tar", sha, "src", "tests"], capture_output=True,
+                             check=True, cwd=str(ROOT)).stdout
+        with tarfile.open(fileobj=io.BytesIO(tar)) as tf:
+            tf.extractall(dest, filter="data")
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(dest / "src")] + [p for p in [env.get("PYTHONPATH")] if p])
+    env["FFSM_BENCH_ROOT"] = str(dest)
+    env["FFSM_BENCH_REV"] = sha
+    return env, sha
+
+
+def run(json_dir: Path, quick: bool, profile: bool, naive_horizon: float | None, rev: str | None = None) -> None:
     json_dir.mkdir(parents=True, exist_ok=True)
+    env = None
+    if rev:
+        env, sha = snapshot(rev)
+        print(f"measuring a snapshot of {rev} ({sha[:12]}) in {env['FFSM_BENCH_ROOT']}", file=sys.stderr)
     for name, script, quick_args in RUNS:
         if name == "profile" and not profile:
             (json_dir / "profile.json").unlink(missing_ok=True)  # no stale profile on the page
@@ -45,7 +74,7 @@ def run(json_dir: Path, quick: bool, profile: bool, naive_horizon: float | None)
         if name == "closed_loop" and naive_horizon is not None:
             cmd += ["--naive-horizon", str(naive_horizon)]
         print(f"$ {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
-        subprocess.run(cmd, check=True, cwd=str(ROOT), stdout=subprocess.DEVNULL)
+        subprocess.run(cmd, check=True, cwd=str(ROOT), stdout=subprocess.DEVNULL, env=env)
 
 
 def render(json_dir: Path) -> str:
@@ -56,6 +85,8 @@ def render(json_dir: Path) -> str:
     mtime = (json_dir / "closed_loop.json").stat().st_mtime
     date = _dt.datetime.fromtimestamp(mtime).strftime("%Y-%m-%d %H:%M")
     dirty = " with uncommitted changes under src/" if mi["src_modified"] else ""
+    if mi.get("snapshot"):
+        dirty = " (a clean snapshot of the commit, `run_all.py --snapshot`)"
     src = f"commit `{mi['git_commit']}`{dirty}, `algorithms/kernels.py` sha256 `{mi['kernels_sha256']}…`"
     loads = ", ".join(f"{x['machine'].get('loadavg_1min', float('nan')):.1f}" for x in (cl, dy, pr) if x)
     f, speed = cl["ffsm"], cl["speedup"]
@@ -82,8 +113,9 @@ def render(json_dir: Path) -> str:
         "python benchmarks/run_all.py               # all three, then rewrites this page",
         "```",
         "",
-        "Use the project's interpreter (`/work/venv/bin/python` here). `run_all.py --quick` is a rougher, "
-        "faster pass; `--render-only` rebuilds the page from the JSON in benchmarks/results/.",
+        "Use the project's interpreter (`/work/venv/bin/python` here). `run_all.py --snapshot HEAD` measures "
+        "a clean copy of a commit rather than the working tree; `--quick` is a rougher, faster pass; "
+        "`--render-only` rebuilds the page from the JSON in benchmarks/results/.",
         "",
         "## Closed loop: P2, PP-ASTDO, 20 s",
         "",
@@ -124,9 +156,11 @@ def main(argv=None) -> None:
     ap.add_argument("--json-dir", type=Path, default=HERE / "results")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks.md")
     ap.add_argument("--render-only", action="store_true", help="rebuild the page from the saved JSON")
+    ap.add_argument("--snapshot", metavar="REV", help="measure a clean copy of src/ at a commit (e.g. HEAD) "
+                    "instead of the working tree, which someone may be editing")
     args = ap.parse_args(argv)
     if not args.render_only:
-        run(args.json_dir, args.quick, not args.no_profile, args.naive_horizon)
+        run(args.json_dir, args.quick, not args.no_profile, args.naive_horizon, args.snapshot)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(render(args.json_dir))
     print(f"wrote {args.out}", file=sys.stderr)
