@@ -221,15 +221,15 @@ def naive_closed_loop(horizon: float, Ts: float = TS, nsub: int | None = None) -
 
     K = int(round(horizon / Ts))
     log_e, log_p, log_tau = np.zeros((K, m)), np.zeros((K, 3)), np.zeros((K, n))
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     for k in range(K):
         tau, e, p = control(k * Ts, q, v)
         log_e[k], log_p[k], log_tau[k] = e, p, tau
         tau_full = B @ tau
         for _ in range(nsub):
             q, v = rk4(q, v, tau_full, h)
-    wall = time.perf_counter() - wall0
-    return {"wall": wall, "horizon": horizon, "samples": K, "nsub": nsub, "e": log_e,
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    return {"wall": wall, "cpu": cpu, "horizon": horizon, "samples": K, "nsub": nsub, "e": log_e,
             "tool_position": log_p, "tau": log_tau, "e0": e0}
 
 
@@ -241,13 +241,14 @@ def ffsm_runs(runs: int) -> dict:
     t = time.perf_counter()
     ffsm.simulate(model, ctrl, traj, horizon=0.01, Ts=TS, theta0=th0)  # compile / load the cache
     first = time.perf_counter() - t
-    walls, loops, ds = [], [], None
+    walls, cpus, loops, ds = [], [], [], None
     for _ in range(runs):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         ds = ffsm.simulate(model, ctrl, traj, horizon=HORIZON, Ts=TS, theta0=th0)
         walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
         loops.append(float(ds.attrs["wall_time_s"]))
-    return {"wall": walls, "loop": loops, "first_short_call": first, "status": ds.attrs["status"],
+    return {"wall": walls, "cpu": cpus, "loop": loops, "first_short_call": first, "status": ds.attrs["status"],
             "substeps": int(ds.attrs["substeps"]), "e": ds["e"].values,
             "tool_position": ds["tool_position"].values}
 
@@ -296,6 +297,7 @@ def main(argv=None) -> dict:
         print("  ffsm.simulate again ...", file=sys.stderr)
         f2 = ffsm_runs(args.runs - args.runs // 2)
         f["wall"] += f2["wall"]
+        f["cpu"] += f2["cpu"]
         f["loop"] += f2["loop"]
     k = nv["samples"]
     dp = np.abs(f["tool_position"][:k] - nv["tool_position"]).max()
@@ -305,11 +307,13 @@ def main(argv=None) -> dict:
             "substeps": default_substeps(TS), "horizon": HORIZON, "e0": list(P2_E0)},
         "ffsm": {"wall_median": float(np.median(f["wall"])), "wall_best": float(np.min(f["wall"])),
                  "wall_runs": f["wall"], "loop_median": float(np.median(f["loop"])),
+                 "cpu_median": float(np.median(f["cpu"])), "cpu_runs": f["cpu"],
                  "first_short_call": f["first_short_call"], "status": f["status"], "substeps": f["substeps"],
                  "final_error": f["e"][-1].tolist(), "error_at_naive_end": f["e"][k - 1].tolist(),
                  "max_abs_error_last_quarter": float(np.abs(f["e"][k - k // 4:k]).max())},
         "naive": {"wall_measured": nv["wall"], "horizon_measured": nv["horizon"],
                   "wall_20s": nv["wall"] * HORIZON / nv["horizon"], "scaled": nv["horizon"] != HORIZON,
+                  "cpu_measured": nv["cpu"], "cpu_20s": nv["cpu"] * HORIZON / nv["horizon"],
                   "per_sample_us": nv["wall"] / k * 1e6, "substeps": nv["nsub"],
                   "final_error": nv["e"][-1].tolist(),
                   "max_abs_error_last_quarter": float(np.abs(nv["e"][k - k // 4:]).max())},
@@ -336,16 +340,22 @@ def markdown(res: dict) -> str:
     scaled = (f" (measured on {nv['horizon_measured']:g} s: {nv['wall_measured']:.2f} s, scaled ×"
               f"{sc['horizon'] / nv['horizon_measured']:g})") if nv["scaled"] else ""
     ok = lambda c: "yes" if c else "**no**"
+    K = sc["horizon"] / sc["Ts"]
+    cpu_f = f.get("cpu_median")
+    cpu_n = nv.get("cpu_20s")
+    cpu = lambda x, d: "" if x is None else f"{x:.{d}f} s"
     rows = [
         "| one 20 s P2 run (PP-ASTDO, Ts = 1 ms, "
-        f"{sc['substeps']} substep(s) per sample) | wall time | per sample |", "|---|---:|---:|",
+        f"{sc['substeps']} substep(s) per sample) | wall time | CPU time | wall per sample |",
+        "|---|---:|---:|---:|",
         f"| `ffsm.simulate` (whole call, median of {len(f['wall_runs'])}; best {f['wall_best']:.3f} s) | "
-        f"{f['wall_median']:.3f} s | "
-        f"{f['wall_median'] / (sc['horizon'] / sc['Ts']) * 1e6:.1f} µs |",
-        f"| `ffsm.simulate`, compiled loop only (`attrs['wall_time_s']`) | {f['loop_median']:.3f} s | "
-        f"{f['loop_median'] / (sc['horizon'] / sc['Ts']) * 1e6:.1f} µs |",
-        f"| naive Python + Pinocchio loop{scaled} | {nv['wall_20s']:.2f} s | {nv['per_sample_us']:.0f} µs |",
-        f"| **speed-up** naive / ffsm | **{res['speedup']:.1f}×** | |",
+        f"{f['wall_median']:.3f} s | {cpu(cpu_f, 3)} | {f['wall_median'] / K * 1e6:.1f} µs |",
+        f"| `ffsm.simulate`, compiled loop only (`attrs['wall_time_s']`) | {f['loop_median']:.3f} s | | "
+        f"{f['loop_median'] / K * 1e6:.1f} µs |",
+        f"| naive Python + Pinocchio loop{scaled} | {nv['wall_20s']:.2f} s | {cpu(cpu_n, 2)} | "
+        f"{nv['per_sample_us']:.0f} µs |",
+        f"| **speed-up** naive / ffsm | **{res['speedup']:.1f}×** | "
+        + ("" if cpu_f is None or cpu_n is None else f"{cpu_n / cpu_f:.1f}×") + " | |",
     ]
     targets = [
         "| target (issue) | measured | met |", "|---|---:|---|",

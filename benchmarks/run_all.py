@@ -100,7 +100,8 @@ def render(json_dir: Path) -> str:
         f"benchmark started: {loads} (a shared machine: absolute times are noisy, ratios less so).",
         "",
         f"Headline: one 20 s P2 closed-loop run takes **{f['wall_median']:.2f} s** with `ffsm.simulate` "
-        f"(median; best {f['wall_best']:.2f} s; target ≤ {bench_closed_loop.TARGET_WALL} s) and is "
+        f"(median wall time; best {f['wall_best']:.2f} s; CPU time {f.get('cpu_median', float('nan')):.2f} s; "
+        f"target ≤ {bench_closed_loop.TARGET_WALL} s wall) and is "
         f"**{speed:.1f}×** faster than the plain Python + Pinocchio loop "
         f"(target ≥ {bench_closed_loop.TARGET_SPEEDUP:g}×).",
         "",
@@ -131,7 +132,9 @@ def render(json_dir: Path) -> str:
         "",
         "- Per-call times: `timeit`, warm-up calls first, then several repeats of a fixed number of calls; "
         "the median per-call time over the repeats is shown (the JSON also has the best). ffsm and Pinocchio "
-        "repeats are interleaved so that load drift on the machine affects both alike.",
+        "repeats are interleaved so that load drift on the machine affects both alike. The closed-loop runs "
+        "report wall time (what the targets are about) and the process's CPU time, which other processes on "
+        "a busy machine inflate less.",
         "- Both libraries are called from Python with inputs prepared beforehand in each one's layout "
         "(Pinocchio's continuous joints take (cos θ, sin θ)); each pair is checked to agree before it is "
         "timed. ffsm's times include its thin Python layer (shape checks) and numba's dispatch.",

@@ -16,7 +16,7 @@ from numba import njit
 
 __all__ = [
     "hat3", "vee3", "exp_so3_into", "hat6", "vee6", "exp_so3", "log_so3", "exp_se3", "log_se3",
-    "inv_se3", "Ad", "Ad_inv", "ad", "dexp_inv_se3", "quat_to_rot", "rot_to_quat",
+    "inv_se3", "Ad", "Ad_inv", "ad", "dexp_inv_se3", "quat_to_rot", "quat_to_rot_into", "rot_to_quat",
     "pose", "rot_error_vee",
 ]
 
@@ -243,12 +243,10 @@ def dexp_inv_se3(u, V):
 
 
 @njit(cache=True)
-def quat_to_rot(qxyzw):
-    """Rotation matrix of a quaternion (x, y, z, w); normalizes its input."""
-    x, y, z, w = qxyzw[0], qxyzw[1], qxyzw[2], qxyzw[3]
-    n = np.sqrt(x * x + y * y + z * z + w * w)
-    x, y, z, w = x / n, y / n, z / n, w / n
-    R = np.empty((3, 3))
+def quat_to_rot_into(x, y, z, w, R):
+    """R ← the rotation of the quaternion (x, y, z, w), normalized here."""
+    n = 1.0 / np.sqrt(x * x + y * y + z * z + w * w)
+    x, y, z, w = x * n, y * n, z * n, w * n
     R[0, 0] = 1 - 2 * (y * y + z * z)
     R[0, 1] = 2 * (x * y - z * w)
     R[0, 2] = 2 * (x * z + y * w)
@@ -258,6 +256,13 @@ def quat_to_rot(qxyzw):
     R[2, 0] = 2 * (x * z - y * w)
     R[2, 1] = 2 * (y * z + x * w)
     R[2, 2] = 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True)
+def quat_to_rot(qxyzw):
+    """Rotation matrix of a quaternion (x, y, z, w); normalizes its input."""
+    R = np.empty((3, 3))
+    quat_to_rot_into(qxyzw[0], qxyzw[1], qxyzw[2], qxyzw[3], R)
     return R
 
 

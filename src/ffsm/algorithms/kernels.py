@@ -16,6 +16,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..lie import quat_to_rot_into
+
 REVOLUTE = 0
 PRISMATIC = 1
 
@@ -188,19 +190,8 @@ def mv3(A, x, out):
 
 @njit(cache=True)
 def quat_into(qv, R):
-    """R from the quaternion (x, y, z, w) stored in qv[3:7] (normalized here)."""
-    x, y, z, w = qv[3], qv[4], qv[5], qv[6]
-    n = 1.0 / np.sqrt(x * x + y * y + z * z + w * w)
-    x, y, z, w = x * n, y * n, z * n, w * n
-    R[0, 0] = 1 - 2 * (y * y + z * z)
-    R[0, 1] = 2 * (x * y - z * w)
-    R[0, 2] = 2 * (x * z + y * w)
-    R[1, 0] = 2 * (x * y + z * w)
-    R[1, 1] = 1 - 2 * (x * x + z * z)
-    R[1, 2] = 2 * (y * z - x * w)
-    R[2, 0] = 2 * (x * z - y * w)
-    R[2, 1] = 2 * (y * z + x * w)
-    R[2, 2] = 1 - 2 * (x * x + y * y)
+    """R from the quaternion (x, y, z, w) stored in qv[3:7] (the base of q, THEORY §1)."""
+    quat_to_rot_into(qv[3], qv[4], qv[5], qv[6], R)
 
 
 # ----------------------------------------------------------------------------- kinematics
@@ -278,6 +269,19 @@ def velocities(parent, S, Rrel, prel, v, V, cvel):
             cvel[i, k] *= qd
 
 
+@njit(cache=True)
+def kinematics(parent, jtype, placement, S, q, v):
+    """(Rrel, prel, V, cvel): the joint transforms and body velocities every algorithm starts from."""
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    V = np.empty((nb, 6))
+    cv = np.empty((nb, 6))
+    velocities(parent, S, Rrel, prel, v, V, cv)
+    return Rrel, prel, V, cv
+
+
 # ----------------------------------------------------------------------------- RNEA
 @njit(cache=True)
 def rnea_from(parent, S, I6, gravity, Rrel, prel, V, cv, a, fext_base, out):
@@ -323,12 +327,7 @@ def rnea_from(parent, S, I6, gravity, Rrel, prel, V, cv, a, fext_base, out):
 def rnea(parent, jtype, placement, S, I6, gravity, q, v, a, fext_base):
     """Inverse dynamics H a + c − [F_base; 0] (THEORY §5)."""
     nb = parent.shape[0]
-    Rrel = np.empty((nb, 3, 3))
-    prel = np.empty((nb, 3))
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    V = np.empty((nb, 6))
-    cv = np.empty((nb, 6))
-    velocities(parent, S, Rrel, prel, v, V, cv)
+    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
     out = np.empty(nb + 5)
     rnea_from(parent, S, I6, gravity, Rrel, prel, V, cv, a, fext_base, out)
     return out
@@ -484,12 +483,7 @@ def aba_from(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out):
 def aba(parent, jtype, placement, S, I6, gravity, q, v, tau, fext_base):
     """Forward dynamics ν̇ of the free-floating tree (THEORY §5)."""
     nb = parent.shape[0]
-    Rrel = np.empty((nb, 3, 3))
-    prel = np.empty((nb, 3))
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    V = np.empty((nb, 6))
-    cv = np.empty((nb, 6))
-    velocities(parent, S, Rrel, prel, v, V, cv)
+    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
     out = np.empty(nb + 5)
     aba_from(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out)
     return out
@@ -605,13 +599,7 @@ def drift_from(parent, Rrel, prel, cv, body, offset, out):
 @njit(cache=True)
 def frame_drift(parent, jtype, placement, S, q, v, body, offset):
     """J̇_t ν of a frame (THEORY §3)."""
-    nb = parent.shape[0]
-    Rrel = np.empty((nb, 3, 3))
-    prel = np.empty((nb, 3))
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    V = np.empty((nb, 6))
-    cv = np.empty((nb, 6))
-    velocities(parent, S, Rrel, prel, v, V, cv)
+    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
     out = np.empty(6)
     drift_from(parent, Rrel, prel, cv, body, offset, out)
     return out
@@ -620,13 +608,7 @@ def frame_drift(parent, jtype, placement, S, q, v, body, offset):
 @njit(cache=True)
 def frame_twist(parent, jtype, placement, S, q, v, body, offset):
     """Body twist of a frame, V_t = J_t ν."""
-    nb = parent.shape[0]
-    Rrel = np.empty((nb, 3, 3))
-    prel = np.empty((nb, 3))
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    V = np.empty((nb, 6))
-    cv = np.empty((nb, 6))
-    velocities(parent, S, Rrel, prel, v, V, cv)
+    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
     out = np.empty(6)
     motion_to_child(offset[:3, :3], offset[:3, 3], V[body], out)
     return out
@@ -652,13 +634,7 @@ def base_momentum_from(parent, I6, Rrel, prel, V, out):
 @njit(cache=True)
 def base_momentum(parent, jtype, placement, S, I6, q, v):
     """h_b, in the base frame about its origin (THEORY §4)."""
-    nb = parent.shape[0]
-    Rrel = np.empty((nb, 3, 3))
-    prel = np.empty((nb, 3))
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    V = np.empty((nb, 6))
-    cv = np.empty((nb, 6))
-    velocities(parent, S, Rrel, prel, v, V, cv)
+    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
     out = np.empty(6)
     base_momentum_from(parent, I6, Rrel, prel, V, out)
     return out

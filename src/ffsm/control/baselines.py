@@ -12,6 +12,7 @@ import numpy as np
 from numba import njit
 
 from .base import Controller, FunnelController, Gain
+from .kernels import switch
 
 KIND_GJM, KIND_TASK_SMC, KIND_SUPER_TWISTING = 3, 4, 5
 
@@ -32,11 +33,7 @@ def task_smc_step(params, e, ed, fe, m):
     sc = ed + lc * e
     u = np.empty(m)
     for k in range(m):
-        if phi[k] > 0:
-            sw = min(1.0, max(-1.0, sc[k] / phi[k]))
-        else:
-            sw = 1.0 if sc[k] > 0 else (-1.0 if sc[k] < 0 else 0.0)
-        u[k] = -fe[k] - lc[k] * ed[k] - K[k] * sc[k] - eta[k] * sw
+        u[k] = -fe[k] - lc[k] * ed[k] - K[k] * sc[k] - eta[k] * switch(sc[k], phi[k])
     return u
 
 

@@ -16,10 +16,9 @@ from ..algorithms.kernels import (
     cholesky_solve,
     crba_from,
     drift_from,
-    joint_transforms,
+    kinematics,
     mv3,
     rnea_from,
-    velocities,
 )
 from .funnel import limits, transform
 
@@ -31,15 +30,9 @@ def tool_dynamics(parent, jtype, placement, S, I6, gravity, q, v, body, offset):
     One pass of the transforms and velocities feeds CRBA, RNEA (for c), the frame
     Jacobian and the drift.
     """
-    nb = parent.shape[0]
     nv = v.shape[0]
     n = nv - 6
-    Rrel = np.empty((nb, 3, 3))
-    prel = np.empty((nb, 3))
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    V = np.empty((nb, 6))
-    cv = np.empty((nb, 6))
-    velocities(parent, S, Rrel, prel, v, V, cv)
+    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
     H = np.zeros((nv, nv))
     crba_from(parent, S, I6, Rrel, prel, H)
     RHS = np.zeros((nv, n + 1))
@@ -347,6 +340,14 @@ def damped_solve(G, u, sigma_min_ratio, lam_max):
             acc += G[r, k] * y[r, 0]
         tau[k] = acc
     return tau, singular
+
+
+@njit(cache=True)
+def switch(s, phi):
+    """sgn(s), or sat(s/φ) inside a boundary layer φ > 0 (THEORY §9)."""
+    if phi > 0.0:
+        return min(1.0, max(-1.0, s / phi))
+    return 1.0 if s > 0 else (-1.0 if s < 0 else 0.0)
 
 
 @njit(cache=True)

@@ -10,6 +10,7 @@ import numpy as np
 from numba import njit
 
 from .base import FunnelController, Gain
+from .kernels import switch
 
 KIND = 1
 
@@ -22,11 +23,7 @@ def step(params, state, Ts, s, F, m):
     phi = params[2 * m:3 * m]
     u = np.empty(m)
     for k in range(m):
-        if phi[k] > 0.0:
-            sw = min(1.0, max(-1.0, s[k] / phi[k]))
-        else:
-            sw = 1.0 if s[k] > 0 else (-1.0 if s[k] < 0 else 0.0)
-        u[k] = -F[k] - K[k] * s[k] - eta[k] * sw
+        u[k] = -F[k] - K[k] * s[k] - eta[k] * switch(s[k], phi[k])
     return u
 
 
