@@ -215,8 +215,7 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
     typer.echo(f"  trajectory: {sc.trajectory.kind}; horizon {sc.timing.horizon} s, Ts {sc.timing.Ts} s")
     for k in sc.controllers:
         c = case.controller(k)
-        gains = ", ".join(f"{g}={v.tolist() if v.size > 1 else float(v[0]):g}" if v.size == 1 else f"{g}={v.tolist()}"
-                          for g, v in c.gain_values.items())
+        gains = ", ".join(f"{g}={_compact(v)}" for g, v in c.gain_values.items())
         typer.echo(f"  controller {k}: {gains}")
     typer.echo("ok")
 
@@ -248,6 +247,11 @@ def export(result: Annotated[Path, typer.Argument(help="A result.nc file.")],
     target = out or result.with_suffix(f".{format}")
     (export_mat if format == "mat" else export_csv)(ds, target)
     typer.echo(str(target))
+
+
+def _compact(v) -> str:
+    """A gain for display: one number when every component has the same value."""
+    return f"{float(v[0]):g}" if v.size and (v == v[0]).all() else "[" + ", ".join(f"{x:g}" for x in v) + "]"
 
 
 def _read(path: Path):
