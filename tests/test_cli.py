@@ -106,7 +106,7 @@ def test_check_scenario(runner):
     assert "rho0 [0.1, 0.1], rho_inf [0.005, 0.005]" in text
     for k in ("PPSMC", "PPASTDO", "GJMComputedTorque", "TaskSMC", "SuperTwisting"):
         assert f"controller {k}:" in text
-    assert "eta=[600.0, 600.0]" in text  # the file's gains, not the defaults
+    assert "eta=600" in text  # the file's gains, not the defaults
 
 
 def test_check_urdf(runner, work):
