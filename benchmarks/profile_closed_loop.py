@@ -179,8 +179,9 @@ def markdown(res: dict) -> str:
         lines.append(f"| `{r['function']}` | {r['calls']} | {r['cumtime']:.3f} | {100 * r['share']:.0f} % |")
     lines += ["", f"Inside the compiled loop: {kb['loop_us_per_sample']:.1f} µs per sample measured "
               f"(best of 3 runs; {kb['nsub']} substep(s) per sample). Kernels timed from compiled code at a "
-              "state of the run (rows marked · are parts of the row above them; the sum of the top-level rows "
-              "less than the loop's time is the loop's own work: logging, copies, checks):", "",
+              "state of the run. Rows marked · are what the row above computes, each timed on its own (a fused "
+              "caller that shares passes between them can take less than their sum); the loop's time less the "
+              "top-level rows is the loop's own work (logging, copies, checks):", "",
               "| kernel | µs per call | calls per sample | µs per sample | share of the loop |",
               "|---|---:|---:|---:|---:|"]
     for r in kb["rows"]:

@@ -13,7 +13,15 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..algorithms.kernels import base_momentum, frame_world_pose, mm3, quat_into, wrench_base_to_inertial
+from ..algorithms.kernels import (
+    base_momentum_from,
+    frame_pose_from,
+    frame_world_pose,
+    kinematics,
+    mm3,
+    quat_into,
+    wrench_base_to_inertial,
+)
 from ..control.base import STATUS_NONFINITE, STATUS_OK
 from ..control.sample import control_sample
 from ..lie import exp_so3, rot_to_quat
@@ -79,12 +87,24 @@ def measure(q, v, gt_true, noise_row, quant, n):
 
 
 @njit(cache=True)
+def plant_outputs(pp, pj, pP, pS, pI, p_body, p_off, q, v):
+    """(true tool pose, inertial momentum h_I) of the plant from one kinematics pass."""
+    Rrel, prel, V, _ = kinematics(pp, pj, pP, pS, q, v)
+    gt = np.empty((4, 4))
+    frame_pose_from(pp, Rrel, prel, p_body, p_off, gt)
+    hb = np.empty(6)
+    base_momentum_from(pp, pI, Rrel, prel, V, hb)
+    return gt, wrench_base_to_inertial(q, hb)
+
+
+@njit(cache=True)
 def sense(pp, pj, pP, pS, p_body, p_off, nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant,
-          tool_from_nominal):
+          tool_from_nominal, gt_true=None):
     """(true tool pose, q̂, ν̂, ĝ_t) at a sample: the camera sees the plant's tool, or the
     controller computes it from its nominal kinematics at q̂ (THEORY §12)."""
     n = pp.shape[0] - 1
-    gt_true = frame_world_pose(pp, pj, pP, pS, q, p_body, p_off)
+    if gt_true is None:
+        gt_true = frame_world_pose(pp, pj, pP, pS, q, p_body, p_off)
     qm, vm, gm = measure(q, v, gt_true, noise_row, quant, n)
     if tool_from_nominal:
         gm = frame_world_pose(nparent, njtype, nP, nS, qm, n_body, n_off)
@@ -120,8 +140,9 @@ def run_chunk(k0, k1, k_last,
         q = state_q
         v = state_v
         t = k * Ts
+        gt_plant, h_inertial = plant_outputs(pp, pj, pP, pS, pI, p_body, p_off, q, v)
         gt_true, qm, vm, gm = sense(pp, pj, pP, pS, p_body, p_off, nparent, njtype, nP, nS, n_body, n_off,
-                                    q, v, noise[k], quant, tool_from_nominal)
+                                    q, v, noise[k], quant, tool_from_nominal, gt_plant)
         if kind == 0:
             tau[:] = tau_ext[k]  # an external (Python) controller's torque for this sample
         status, singular = control_sample(
@@ -135,7 +156,7 @@ def run_chunk(k0, k1, k_last,
         L_sing[k] = singular
         L_tool[k, :3] = gt_true[:3, 3]
         L_tool[k, 3:] = rot_to_quat(gt_true[:3, :3])
-        L_mom[k] = wrench_base_to_inertial(q, base_momentum(pp, pj, pP, pS, pI, q, v))
+        L_mom[k] = h_inertial
         if k > 0 and status == STATUS_OK:
             # D as the residual of the controller's own s-dynamics (THEORY §8)
             for c in range(m):
