@@ -59,7 +59,7 @@ def _status_line(r) -> str:
     m = r.metrics
     margin = m.get("funnel_margin")
     rms = m.get("rms_error_final")
-    margin_s = "n/a" if margin is None else f"{margin:.3f}"
+    margin_s = "n/a" if margin is None else f"{margin:.3g}"
     rms_s = "n/a" if rms is None else f"{rms:.3g}"
     return f"{r.case:>14s}  {r.controller:<18s} {r.status:<17s} margin {margin_s:>7s}  rms_final {rms_s}"
 

@@ -142,7 +142,7 @@ def _skew_mul(p0, p1, p2, a):
             p0 * a[3] - p1 * a[0], p0 * a[4] - p1 * a[1], p0 * a[5] - p1 * a[2])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def inertia_to_parent(R, p, I, out):
     """out += Xᵀ I X with X = Ad_{g⁻¹}: a child's (articulated) inertia in the parent frame.
 
@@ -188,7 +188,7 @@ def mv3(A, x, out):
         out[r] = A[r, 0] * x0 + A[r, 1] * x1 + A[r, 2] * x2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def quat_into(qv, R):
     """R from the quaternion (x, y, z, w) stored in qv[3:7] (the base of q, THEORY §1)."""
     quat_to_rot_into(qv[3], qv[4], qv[5], qv[6], R)
@@ -390,7 +390,7 @@ def crba(parent, jtype, placement, S, I6, q):
 
 
 # ----------------------------------------------------------------------------- ABA
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _solve6_spd(A, b, out):
     """out = A⁻¹ b for a 6×6 SPD matrix (Cholesky, no pivoting)."""
     L = np.zeros((6, 6))

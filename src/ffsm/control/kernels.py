@@ -66,7 +66,7 @@ def tool_dynamics(parent, jtype, placement, S, I6, gravity, q, v, body, offset):
     return Vt, a_t, A_t
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _mTm3(A, B, out):
     """out = Aᵀ B (3×3)."""
     for r in range(3):
@@ -74,13 +74,13 @@ def _mTm3(A, B, out):
             out[r, c] = A[0, r] * B[0, c] + A[1, r] * B[1, c] + A[2, r] * B[2, c]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _mTv3(A, x, out):
     for r in range(3):
         out[r] = A[0, r] * x[0] + A[1, r] * x[1] + A[2, r] * x[2]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _E_of(Re, E):
     """E(R) = ½(tr(R) I − Rᵀ) (THEORY §6)."""
     tr = Re[0, 0] + Re[1, 1] + Re[2, 2]
@@ -90,7 +90,7 @@ def _E_of(Re, E):
         E[r, r] += 0.5 * tr
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _cross3(a, b, out):
     out[0] = a[1] * b[2] - a[2] * b[1]
     out[1] = a[2] * b[0] - a[0] * b[2]
@@ -342,7 +342,7 @@ def damped_solve(G, u, sigma_min_ratio, lam_max):
     return tau, singular
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def switch(s, phi):
     """sgn(s), or sat(s/φ) inside a boundary layer φ > 0 (THEORY §9)."""
     if phi > 0.0:
