@@ -169,7 +169,7 @@ def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its
         lo, hi = wilson_interval(kept, n)
         marg = d["funnel_margin"].min()
         worst = "" if d.empty or marg != marg else \
-            f"  worst margin {marg:.3f} (sample {int(d.loc[d['funnel_margin'].idxmin(), 'sample'])})"
+            f"  worst margin {marg:.3g} (sample {int(d.loc[d['funnel_margin'].idxmin(), 'sample'])})"
         typer.echo(f"  {k:<18s} funnel kept {kept}/{n} = {100 * kept / max(n, 1):.1f} % "
                    f"[{100 * lo:.1f}, {100 * hi:.1f}] (95 % Wilson){worst}")
     typer.echo(f"written to {out} (sweep.parquet, summary.md)")

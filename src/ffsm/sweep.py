@@ -45,6 +45,7 @@ import hashlib
 import json
 import math
 import os
+import sys
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -371,11 +372,19 @@ def run_sample(job: Job) -> dict:
     return {"sample": job.sample, "rows": rows, "datasets": keep}
 
 
-def _worker_init() -> None:
-    """Pool workers leave Ctrl-C to the parent, which stops the sweep and keeps what is stored."""
+def _worker_init(parent: int) -> None:
+    """Pool workers leave Ctrl-C to the parent, which stops the sweep and keeps what is stored, and die
+    with it (a SIGKILLed sweep leaves no orphan workers; on Linux, through PR_SET_PDEATHSIG)."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
+        if os.getppid() != parent:  # the parent died before prctl took effect
+            os._exit(0)
 
 
 def _warm(case: Case, controllers: Sequence[str]) -> None:
@@ -504,14 +513,16 @@ class _Pool:
         import multiprocessing as mp
 
         self.workers = workers
-        methods = mp.get_all_start_methods()
-        self.ctx = mp.get_context("fork" if "fork" in methods else None)
+        # fork where it is safe and cheap (Linux): the workers inherit the loaded kernels
+        linux = sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
+        self.ctx = mp.get_context("fork" if linux else None)
         if self.ctx.get_start_method() == "fork":
             _warm(case, controllers)  # forked workers inherit the loaded kernels
         self.executor = self._new()
 
     def _new(self) -> cf.Executor:
-        return cf.ProcessPoolExecutor(self.workers, mp_context=self.ctx, initializer=_worker_init)
+        return cf.ProcessPoolExecutor(self.workers, mp_context=self.ctx, initializer=_worker_init,
+                                      initargs=(os.getpid(),))
 
     @property
     def capacity(self) -> int:
@@ -963,7 +974,8 @@ def _figures(df, kinds, stats, plan: Plan, out: Path) -> dict:
                     ax.set_ylabel("funnel margin")
             for j in range(len(params), nrow * ncol):
                 axes[j // ncol][j % ncol].set_visible(False)
-            axes[0][0].legend(markerscale=2)
+            handles, labels = axes[0][0].get_legend_handles_labels()
+            fig.legend(handles, labels, loc="outside lower center", ncol=len(kinds), markerscale=2.5)
             fig.suptitle("funnel margin against each drawn parameter (× = not ok)")
             paths["margin_vs_parameters"] = save(fig, "margin_vs_parameters.png")
     return paths
