@@ -224,6 +224,10 @@ class Model:
                     S[i, :3] = b.axis
             I6[i] = spatial_inertia(b.mass, b.com, b.inertia)
         self.arrays = ModelArrays(parent, jtype, placement, S, I6, self.gravity.copy())
+        # sizes as plain attributes: the algorithms' thin layer reads them on every call
+        self.n = nb - 1  # number of joints
+        self.nq = 7 + self.n  # q = [p0, quat xyzw, Θ]
+        self.nv = 6 + self.n  # ν = [v_b, ω_b, Θ̇]
         # all frames: the bodies' link frames, then the tools
         self._frame_index: dict[str, tuple[int, np.ndarray]] = {}
         for i, b in enumerate(self.bodies):
@@ -232,18 +236,6 @@ class Model:
             self._frame_index[f.name] = (f.body, f.offset)
 
     # ------------------------------------------------------------------ properties
-    @property
-    def n(self) -> int:
-        """Number of joints."""
-        return len(self.bodies) - 1
-
-    @property
-    def nq(self) -> int:
-        return 7 + self.n
-
-    @property
-    def nv(self) -> int:
-        return 6 + self.n
 
     @property
     def joint_names(self) -> list[str]:
