@@ -114,7 +114,8 @@ def render(json_dir: Path) -> str:
         "python benchmarks/run_all.py               # all three, then rewrites this page",
         "```",
         "",
-        "Use the project's interpreter (`/work/venv/bin/python` here). `run_all.py --snapshot HEAD` measures "
+        "Use the interpreter ffsm is installed in, with its test extra (`pip install -e '.[test]'`: "
+        "Pinocchio). `run_all.py --snapshot HEAD` measures "
         "a clean copy of a commit rather than the working tree; `--quick` is a rougher, faster pass; "
         "`--render-only` rebuilds the page from the JSON in benchmarks/results/.",
         "",
