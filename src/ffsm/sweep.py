@@ -59,7 +59,7 @@ from .results import metrics, summary_row, write_result
 from .results.io import atomic_path
 from .results.metrics import EXTRA_COLUMNS, SUMMARY_COLUMNS
 from .scenario import Case, build, check_start
-from .scenario.load import build_trajectory
+from .scenario.load import build_trajectory, read_text
 from .scenario.schema import AmplitudeDistribution, Distribution, FactorDistribution
 from .sim import simulate
 from .sim.world import Disturbance
@@ -609,12 +609,7 @@ def run_sweep(scenario, out, samples: int, *, controllers: Sequence[str] | None 
     """
     t_start = time.perf_counter()
     path = Path(scenario)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: file does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: cannot be read: {exc}") from None
+    text = read_text(path)
     base_dir = str(path.resolve().parent)
     case = build(text, str(path), Path(base_dir))
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:

@@ -266,13 +266,18 @@ def build(text: str, source: str = "<scenario>", base_dir: Path | None = None, s
                 sim_kwargs)
 
 
-def load(path: str | Path, seed: int | None = None) -> Case:
-    """A :class:`Case` from a scenario file (relative paths in it resolve against its folder)."""
+def read_text(path: str | Path) -> str:
+    """A scenario file's text, or one line saying why it cannot be read."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ScenarioError(f"{path}: file does not exist") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{path}: cannot be read: {exc}") from None
-    return build(text, str(path), path.resolve().parent, seed)
+
+
+def load(path: str | Path, seed: int | None = None) -> Case:
+    """A :class:`Case` from a scenario file (relative paths in it resolve against its folder)."""
+    path = Path(path)
+    return build(read_text(path), str(path), path.resolve().parent, seed)
