@@ -14,6 +14,7 @@ from .figures import (
     plot_disturbance,
     plot_errors,
     plot_normalized,
+    plot_observer_error,
     plot_path,
     plot_surface,
     plot_torques,
@@ -25,7 +26,8 @@ from .metrics import SUMMARY_COLUMNS, metrics, summary_row, write_summary
 __all__ = [
     "metrics", "summary_row", "write_summary", "SUMMARY_COLUMNS",
     "write_result", "read_result", "export_mat", "export_csv", "write_metrics_json",
-    "plot_errors", "plot_path", "plot_torques", "plot_base", "plot_surface", "plot_disturbance", "plot_alpha",
+    "plot_errors", "plot_path", "plot_torques", "plot_base", "plot_surface", "plot_disturbance",
+    "plot_observer_error", "plot_alpha",
     "save_run_figures", "comparison_figure", "plot_comparison", "normalized_figure", "plot_normalized",
     "animate",
 ]

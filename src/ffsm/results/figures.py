@@ -277,10 +277,18 @@ def plot_surface(ds: xr.Dataset) -> Figure:
 def plot_disturbance(ds: xr.Dataset, zoom_after: float = 2.0) -> Figure:
     """The lumped disturbance D (THEORY §8) and, for observer controllers, its estimate D̂ (THEORY §10); the
     right-hand panels show t ≥ ``zoom_after`` (the window of the D̂ tracking metric)."""
-    series = {"D_hat": (r"$\hat D$", {"color": "C1", "lw": 0.7, "alpha": 0.8}),
-              "D": ("$D$", {"color": "k", "lw": 1.1})}
+    series = {"D": ("$D$", {"color": "k", "lw": 1.4}),
+              "D_hat": (r"$\hat D$", {"color": "C1", "lw": 1.0, "ls": "--"})}
     what = "Lumped disturbance and its estimate" if "D_hat" in ds else "Lumped disturbance"
     return _per_component(ds, series, "D", what, zoom_after=zoom_after)
+
+
+@_styled
+def plot_observer_error(ds: xr.Dataset, zoom_after: float = 2.0) -> Figure:
+    """D̂ − D, the observer's tracking error (THEORY §10), which the D/D̂ figure cannot show at its scale."""
+    err = ds.assign(D_error=ds["D_hat"] - ds["D"])
+    series = {"D_error": (r"$\hat D - D$", {"color": "C3", "lw": 0.8})}
+    return _per_component(err, series, r"\hat D - D", "Observer error", zoom_after=zoom_after)
 
 
 @_styled
@@ -326,6 +334,7 @@ def save_run_figures(ds: xr.Dataset, out_dir, dpi: float | None = None) -> list[
         ("base", plot_base, ("q",)),
         ("surface", plot_surface, ("s",)),
         ("disturbance", plot_disturbance, ("D",)),
+        ("observer_error", plot_observer_error, ("D", "D_hat")),
         ("alpha", plot_alpha, ("alpha",)),
     ]
     written = []
