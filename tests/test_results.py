@@ -297,7 +297,7 @@ def test_run_figures(run, tmp_path):
     paths = save_run_figures(ds, tmp_path / "fig", dpi=60)
     names = sorted(p.name for p in paths)
     assert names == sorted(["errors.png", "path.png", "torques.png", "base.png", "surface.png",
-                            "disturbance.png", "alpha.png"])
+                            "disturbance.png", "observer_error.png", "alpha.png"])
     for p in paths:
         assert p.stat().st_size > 2000
         with Image.open(p) as im:
