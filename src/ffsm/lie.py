@@ -16,7 +16,8 @@ from numba import njit
 
 __all__ = [
     "hat3", "vee3", "exp_so3_into", "hat6", "vee6", "exp_so3", "log_so3", "exp_se3", "log_se3",
-    "inv_se3", "Ad", "Ad_inv", "ad", "dexp_inv_se3", "quat_to_rot", "quat_to_rot_into", "rot_to_quat",
+    "inv_se3", "Ad", "Ad_inv", "ad", "bracket_into", "dexp_inv_se3", "dexp_inv_se3_into",
+    "quat_to_rot", "quat_to_rot_into", "rot_to_quat",
     "pose", "rot_error_vee",
 ]
 
@@ -231,15 +232,38 @@ def ad(V):
     return out
 
 
+@njit(cache=True, inline="always")
+def bracket_into(V, W, out):
+    """out = ad_V W = [V, W] = [ω × w_v + v × w_ω; ω × w_ω], without the 6×6 matrix."""
+    v0, v1, v2, w0, w1, w2 = V[0], V[1], V[2], V[3], V[4], V[5]
+    out[0] = w1 * W[2] - w2 * W[1] + v1 * W[5] - v2 * W[4]
+    out[1] = w2 * W[0] - w0 * W[2] + v2 * W[3] - v0 * W[5]
+    out[2] = w0 * W[1] - w1 * W[0] + v0 * W[4] - v1 * W[3]
+    out[3] = w1 * W[5] - w2 * W[4]
+    out[4] = w2 * W[3] - w0 * W[5]
+    out[5] = w0 * W[4] - w1 * W[3]
+
+
 @njit(cache=True)
-def dexp_inv_se3(u, V):
-    """dexp⁻¹_u(V) truncated after two brackets: V − ½[u,V] + 1/12 [u,[u,V]].
+def dexp_inv_se3_into(u, V, out):
+    """out = dexp⁻¹_u(V) truncated after two brackets: V − ½[u,V] + 1/12 [u,[u,V]].
 
     This truncation is exact to the order RKMK4 needs (B_3 = 0, Iserles et al.).
     """
-    a = ad(u)
-    aV = a @ V
-    return V - 0.5 * aV + (a @ aV) / 12.0
+    a = np.empty(6)
+    b = np.empty(6)
+    bracket_into(u, V, a)
+    bracket_into(u, a, b)
+    for k in range(6):
+        out[k] = V[k] - 0.5 * a[k] + b[k] / 12.0
+
+
+@njit(cache=True)
+def dexp_inv_se3(u, V):
+    """dexp⁻¹_u(V) (see :func:`dexp_inv_se3_into`)."""
+    out = np.empty(6)
+    dexp_inv_se3_into(u, V, out)
+    return out
 
 
 @njit(cache=True)

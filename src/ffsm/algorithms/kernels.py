@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..lie import bracket_into as motion_cross  # out = ad_V W
 from ..lie import quat_to_rot_into
 
 REVOLUTE = 0
@@ -58,18 +59,6 @@ def force_to_parent(R, p, F, out):
     out[3] = n0 + p[1] * f2 - p[2] * f1
     out[4] = n1 + p[2] * f0 - p[0] * f2
     out[5] = n2 + p[0] * f1 - p[1] * f0
-
-
-@njit(cache=True, inline="always")
-def motion_cross(V, W, out):
-    """out = ad_V W = [ω × w_v + v × w_ω; ω × w_ω]."""
-    v0, v1, v2, w0, w1, w2 = V[0], V[1], V[2], V[3], V[4], V[5]
-    out[0] = w1 * W[2] - w2 * W[1] + v1 * W[5] - v2 * W[4]
-    out[1] = w2 * W[0] - w0 * W[2] + v2 * W[3] - v0 * W[5]
-    out[2] = w0 * W[1] - w1 * W[0] + v0 * W[4] - v1 * W[3]
-    out[3] = w1 * W[5] - w2 * W[4]
-    out[4] = w2 * W[3] - w0 * W[5]
-    out[5] = w0 * W[4] - w1 * W[3]
 
 
 @njit(cache=True, inline="always")

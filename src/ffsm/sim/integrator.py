@@ -13,12 +13,11 @@ from numba import njit
 from ..algorithms.kernels import (
     aba_from,
     joint_transforms_pose,
-    motion_cross,
     quat_into,
     velocities,
 )
+from ..lie import dexp_inv_se3_into, rot_to_quat
 from ..lie import exp_so3_into as rodrigues
-from ..lie import rot_to_quat
 
 
 @njit(cache=True)
@@ -56,17 +55,6 @@ def _compose(R0, p0, Ru, pu, R, p):
 
 
 @njit(cache=True)
-def dexp_inv_neg(u, V, out):
-    """out = dexp⁻¹_{−u}(V) = V + ½[u, V] + 1/12 [u, [u, V]] (exact to RKMK4's order)."""
-    a = np.empty(6)
-    b = np.empty(6)
-    motion_cross(u, V, a)
-    motion_cross(u, a, b)
-    for k in range(6):
-        out[k] = V[k] + 0.5 * a[k] + b[k] / 12.0
-
-
-@njit(cache=True)
 def rkmk4_step(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h):
     """One RKMK4 step of (q, ν); τ (3, n) and F_base (3, 6) at the step's start, middle and end.
 
@@ -85,6 +73,7 @@ def rkmk4_step(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h):
     qs = q.copy()
     vs = np.empty(nv)
     u = np.zeros(nv)
+    negu = np.empty(6)
     kq = np.empty((4, nv))
     kv = np.empty((4, nv))
     Rrel = np.empty((nb, 3, 3))
@@ -109,7 +98,9 @@ def rkmk4_step(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h):
             _compose(R0, p0, Ru, pu, Rs, ps)
             for k in range(7, q.shape[0]):
                 qs[k] = q[k] + u[k - 1]
-        dexp_inv_neg(u[0:6], vs[0:6], kq[s, 0:6])
+        for k in range(6):
+            negu[k] = -u[k]
+        dexp_inv_se3_into(negu, vs[0:6], kq[s, 0:6])  # u̇ = dexp⁻¹_{−u}(V_b)
         for k in range(6, nv):
             kq[s, k] = vs[k]
         w = 0 if s == 0 else (1 if s < 3 else 2)
