@@ -1,0 +1,72 @@
+"""Composite rigid bodies: the joint-space inertia H (THEORY §4).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .kinematics import (
+    joint_transforms,
+)
+from .spatial import (
+    _matvec6,
+    force_to_parent,
+    inertia_to_parent,
+)
+
+
+# ----------------------------------------------------------------------------- CRBA
+@njit(cache=True)
+def composite_inertias(parent, I6, Rrel, prel):
+    """Ic_i = M_i + Σ_children Xᵀ Ic_c X; Ic_0 = H_bb (THEORY §4)."""
+    nb = parent.shape[0]
+    Ic = I6.copy()
+    for i in range(nb - 1, 0, -1):
+        inertia_to_parent(Rrel[i], prel[i], Ic[i], Ic[parent[i]])
+    return Ic
+
+
+@njit(cache=True)
+def crba_from(parent, S, I6, Rrel, prel, H):
+    """H (nv×nv) by composite rigid bodies (Featherstone), from precomputed transforms."""
+    nb = parent.shape[0]
+    Ic = composite_inertias(parent, I6, Rrel, prel)
+    for r in range(6):
+        for c in range(6):
+            H[r, c] = Ic[0, r, c]
+    Fc = np.empty(6)
+    Fp = np.empty(6)
+    for i in range(1, nb):
+        _matvec6(Ic[i], S[i], Fc)
+        ii = 5 + i
+        acc = 0.0
+        for k in range(6):
+            acc += S[i, k] * Fc[k]
+        H[ii, ii] = acc
+        j = i
+        while parent[j] > 0:
+            force_to_parent(Rrel[j], prel[j], Fc, Fp)
+            j = parent[j]
+            acc = 0.0
+            for k in range(6):
+                Fc[k] = Fp[k]
+                acc += S[j, k] * Fp[k]
+            H[ii, 5 + j] = acc
+            H[5 + j, ii] = acc
+        force_to_parent(Rrel[j], prel[j], Fc, Fp)
+        for k in range(6):
+            H[k, ii] = Fp[k]
+            H[ii, k] = Fp[k]
+
+
+@njit(cache=True)
+def crba(parent, jtype, placement, S, I6, q):
+    """Joint-space inertia H (THEORY §4)."""
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    H = np.zeros((nb + 5, nb + 5))
+    crba_from(parent, S, I6, Rrel, prel, H)
+    return H

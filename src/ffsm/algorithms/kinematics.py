@@ -1,0 +1,232 @@
+"""Kinematics of the free-floating tree (THEORY §2–3): joint transforms, body velocities, frame
+poses, frame Jacobians and the drift J̇ν.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..lie import bracket_into as motion_cross  # ad_V W
+from ..model.model import REVOLUTE
+from .spatial import (
+    _blk,
+    _mul,
+    mm3,
+    motion_to_child,
+    mv3,
+    quat_into,
+)
+
+
+# ----------------------------------------------------------------------------- kinematics
+@njit(cache=True)
+def joint_transforms_pose(parent, jtype, placement, S, R0, p0, q, Rrel, prel):
+    """g_λ(i),i(θ_i) = placement_i e^{Ŷ_i θ_i} for i ≥ 1 (Θ read from q[7:]); index 0 = (R0, p0).
+
+    Revolute about the unit axis a: e^{âθ} = cosθ I + sinθ â + (1 − cosθ) a aᵀ.
+    """
+    nb = parent.shape[0]
+    for r in range(3):
+        prel[0, r] = p0[r]
+        for c in range(3):
+            Rrel[0, r, c] = R0[r, c]
+    for i in range(1, nb):
+        th = q[6 + i]
+        if jtype[i] == REVOLUTE:
+            x, y, z = S[i, 3], S[i, 4], S[i, 5]
+            cth, sth = np.cos(th), np.sin(th)
+            v = 1.0 - cth
+            Rj = (cth + v * x * x, v * x * y - sth * z, v * x * z + sth * y,
+                  v * x * y + sth * z, cth + v * y * y, v * y * z - sth * x,
+                  v * x * z - sth * y, v * y * z + sth * x, cth + v * z * z)
+            P = _blk(placement[i], 0, 0)
+            M = _mul(P, Rj)
+            for r in range(3):
+                prel[i, r] = placement[i, r, 3]
+                for c in range(3):
+                    Rrel[i, r, c] = M[3 * r + c]
+        else:
+            for r in range(3):
+                for c in range(3):
+                    Rrel[i, r, c] = placement[i, r, c]
+                prel[i, r] = placement[i, r, 3] + (placement[i, r, 0] * S[i, 0] + placement[i, r, 1] * S[i, 1]
+                                                   + placement[i, r, 2] * S[i, 2]) * th
+
+
+@njit(cache=True)
+def joint_transforms(parent, jtype, placement, S, q, Rrel, prel):
+    """As :func:`joint_transforms_pose` with the base pose read from q = [p0, quat, Θ]."""
+    R0 = np.empty((3, 3))
+    quat_into(q, R0)
+    joint_transforms_pose(parent, jtype, placement, S, R0, q[0:3], q, Rrel, prel)
+
+
+@njit(cache=True)
+def world_poses(parent, Rrel, prel, oR, op):
+    """Poses of the link frames in the inertial frame from the relative ones."""
+    nb = parent.shape[0]
+    oR[0] = Rrel[0]
+    op[0] = prel[0]
+    tmp = np.empty(3)
+    for i in range(1, nb):
+        lam = parent[i]
+        mm3(oR[lam], Rrel[i], oR[i])
+        mv3(oR[lam], prel[i], tmp)
+        for r in range(3):
+            op[i, r] = tmp[r] + op[lam, r]
+
+
+@njit(cache=True)
+def velocities(parent, S, Rrel, prel, v, V, cvel):
+    """Body twists V_i = X_i V_λ(i) + Y_i θ̇_i (THEORY §3) and cvel_i = ad_{V_i} Y_i θ̇_i."""
+    nb = parent.shape[0]
+    for k in range(6):
+        V[0, k] = v[k]
+        cvel[0, k] = 0.0
+    for i in range(1, nb):
+        motion_to_child(Rrel[i], prel[i], V[parent[i]], V[i])
+        qd = v[5 + i]
+        for k in range(6):
+            V[i, k] += S[i, k] * qd
+        motion_cross(V[i], S[i], cvel[i])
+        for k in range(6):
+            cvel[i, k] *= qd
+
+
+@njit(cache=True)
+def kinematics(parent, jtype, placement, S, q, v):
+    """(Rrel, prel, V, cvel): the joint transforms and body velocities every algorithm starts from."""
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    V = np.empty((nb, 6))
+    cv = np.empty((nb, 6))
+    velocities(parent, S, Rrel, prel, v, V, cv)
+    return Rrel, prel, V, cv
+
+
+# ----------------------------------------------------------------------------- frames
+@njit(cache=True)
+def frame_pose_from(parent, Rrel, prel, body, offset, g):
+    """g ← 4×4 pose in the inertial frame of a frame fixed to ``body``."""
+    R = np.empty((3, 3))
+    Rn = np.empty((3, 3))
+    p = np.empty(3)
+    pn = np.empty(3)
+    for r in range(3):
+        p[r] = offset[r, 3]
+        for c in range(3):
+            R[r, c] = offset[r, c]
+    j = body
+    while j >= 0:
+        mv3(Rrel[j], p, pn)
+        mm3(Rrel[j], R, Rn)
+        for r in range(3):
+            p[r] = pn[r] + prel[j, r]
+            for c in range(3):
+                R[r, c] = Rn[r, c]
+        j = parent[j]
+    for r in range(3):
+        g[r, 3] = p[r]
+        g[3, r] = 0.0
+        for c in range(3):
+            g[r, c] = R[r, c]
+    g[3, 3] = 1.0
+
+
+@njit(cache=True)
+def frame_world_pose(parent, jtype, placement, S, q, body, offset):
+    """4×4 pose g_i,frame in the inertial frame of a frame fixed to ``body``."""
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    g = np.empty((4, 4))
+    frame_pose_from(parent, Rrel, prel, body, offset, g)
+    return g
+
+
+@njit(cache=True)
+def _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J):
+    """J ← the 6×nv body Jacobian of a frame (THEORY §3): [Ad_{g_b0,t⁻¹}, J_m].
+
+    Pose of the frame relative to each ancestor j, built from the frame upwards:
+    g_j,t = g_j,body · offset. Column of joint j: Ad_{g_j,t⁻¹} Y_j.
+    """
+    R = np.empty((3, 3))
+    Rn = np.empty((3, 3))
+    p = np.empty(3)
+    pn = np.empty(3)
+    for r in range(3):
+        p[r] = offset[r, 3]
+        for c in range(3):
+            R[r, c] = offset[r, c]
+    for r in range(6):
+        for c in range(J.shape[1]):
+            J[r, c] = 0.0
+    col = np.empty(6)
+    e = np.zeros(6)
+    j = body
+    while True:
+        if j == 0:
+            # base columns: Ad_{g_b0,t⁻¹} applied to the unit twists
+            for k in range(6):
+                e[k] = 1.0
+                motion_to_child(R, p, e, col)
+                e[k] = 0.0
+                for r in range(6):
+                    J[r, k] = col[r]
+            break
+        motion_to_child(R, p, S[j], col)
+        for r in range(6):
+            J[r, 5 + j] = col[r]
+        mv3(Rrel[j], p, pn)
+        mm3(Rrel[j], R, Rn)
+        for r in range(3):
+            p[r] = pn[r] + prel[j, r]
+            for c in range(3):
+                R[r, c] = Rn[r, c]
+        j = parent[j]
+
+
+@njit(cache=True)
+def frame_jacobian(parent, jtype, placement, S, q, body, offset):
+    nb = parent.shape[0]
+    Rrel = np.empty((nb, 3, 3))
+    prel = np.empty((nb, 3))
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    J = np.empty((6, nb + 5))
+    _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
+    return J
+
+
+@njit(cache=True)
+def drift_from(parent, Rrel, prel, cv, body, offset, out):
+    """out ← J̇_t ν: the frame's body acceleration when ν̇ = 0, RNEA's forward pass (THEORY §3)."""
+    nb = parent.shape[0]
+    A = np.zeros((nb, 6))
+    for i in range(1, nb):
+        motion_to_child(Rrel[i], prel[i], A[parent[i]], A[i])
+        for k in range(6):
+            A[i, k] += cv[i, k]
+    motion_to_child(offset[:3, :3], offset[:3, 3], A[body], out)
+
+
+@njit(cache=True)
+def frame_drift(parent, jtype, placement, S, q, v, body, offset):
+    """J̇_t ν of a frame (THEORY §3)."""
+    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
+    out = np.empty(6)
+    drift_from(parent, Rrel, prel, cv, body, offset, out)
+    return out
+
+
+@njit(cache=True)
+def frame_twist(parent, jtype, placement, S, q, v, body, offset):
+    """Body twist of a frame, V_t = J_t ν."""
+    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
+    out = np.empty(6)
+    motion_to_child(offset[:3, :3], offset[:3, 3], V[body], out)
+    return out

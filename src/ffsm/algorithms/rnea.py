@@ -1,0 +1,68 @@
+"""Recursive Newton–Euler: inverse dynamics H a + c (THEORY §5).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .kinematics import (
+    kinematics,
+)
+from .spatial import (
+    _matvec6,
+    force_cross,
+    force_to_parent,
+    motion_to_child,
+)
+
+
+# ----------------------------------------------------------------------------- RNEA
+@njit(cache=True)
+def rnea_from(parent, S, I6, gravity, Rrel, prel, V, cv, a, fext_base, out):
+    """out = H a + c − [F_base; 0] from precomputed transforms and velocities (Featherstone's RNEA).
+
+    Gravity enters as a fictitious base acceleration −R_ib0ᵀ g.
+    """
+    nb = parent.shape[0]
+    A = np.empty((nb, 6))
+    F = np.empty((nb, 6))
+    tmp = np.empty(6)
+    h = np.empty(6)
+    R0 = Rrel[0]
+    for k in range(6):
+        A[0, k] = a[k]
+    for k in range(3):
+        A[0, k] -= R0[0, k] * gravity[0] + R0[1, k] * gravity[1] + R0[2, k] * gravity[2]
+    for i in range(nb):
+        if i > 0:
+            motion_to_child(Rrel[i], prel[i], A[parent[i]], A[i])
+            ai = a[5 + i]
+            for k in range(6):
+                A[i, k] += S[i, k] * ai + cv[i, k]
+        _matvec6(I6[i], A[i], F[i])
+        _matvec6(I6[i], V[i], tmp)
+        force_cross(V[i], tmp, h)
+        for k in range(6):
+            F[i, k] += h[k]
+    for i in range(nb - 1, 0, -1):
+        acc = 0.0
+        for k in range(6):
+            acc += S[i, k] * F[i, k]
+        out[5 + i] = acc
+        force_to_parent(Rrel[i], prel[i], F[i], tmp)
+        lam = parent[i]
+        for k in range(6):
+            F[lam, k] += tmp[k]
+    for k in range(6):
+        out[k] = F[0, k] - fext_base[k]
+
+
+@njit(cache=True)
+def rnea(parent, jtype, placement, S, I6, gravity, q, v, a, fext_base):
+    """Inverse dynamics H a + c − [F_base; 0] (THEORY §5)."""
+    nb = parent.shape[0]
+    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
+    out = np.empty(nb + 5)
+    rnea_from(parent, S, I6, gravity, Rrel, prel, V, cv, a, fext_base, out)
+    return out
