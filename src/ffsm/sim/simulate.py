@@ -8,7 +8,6 @@ from dataclasses import dataclass
 import numpy as np
 import xarray as xr
 
-from ..algorithms import frame_pose
 from ..control.base import (
     SIGNALS,
     STATUS_NONFINITE,
@@ -21,7 +20,7 @@ from ..control.base import (
 from ..control.trajectory import Trajectory
 from ..errors import ControlError
 from ..model.model import Model
-from .loop import STATUS_PLANT_NONFINITE, measure, run_chunk, sense
+from .loop import STATUS_PLANT_NONFINITE, run_chunk, sense
 from .world import Disturbance, Sensors, initial_state
 
 STATUS_NAMES = {STATUS_OK: "ok", STATUS_VIOLATION: "funnel_violation", STATUS_NONFINITE: "nonfinite_control",
@@ -127,11 +126,17 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     n_body, n_off = nominal.frame(controller.task.frame)
     m = controller.task.m
 
+    pa, na = plant.arrays, nominal.arrays
+    nominal_tool = sensors.tool_pose == "nominal"
+
+    def measured(k, q, v):
+        """What the controller sees at sample k, exactly as the compiled loop measures it."""
+        _, qk, vk, gk = sense(pa.parent, pa.jtype, pa.placement, pa.S, p_body, p_off, na.parent, na.jtype,
+                              na.placement, na.S, n_body, n_off, q, v, noise[k], quant, nominal_tool)
+        return Measurement(qk, vk, gk)
+
     # first measurement: reset (refuses an initial error outside the funnel)
-    qm, vm, gm = measure(q0, v0, frame_pose(plant, q0, controller.task.frame), noise[0], quant, n)
-    if sensors.tool_pose == "nominal":
-        gm = frame_pose(nominal, qm, controller.task.frame)
-    controller.reset(0.0, Measurement(qm, vm, gm), Desired(gd[0], Vd[0], Vdd[0]))
+    controller.reset(0.0, measured(0, q0, v0), Desired(gd[0], Vd[0], Vdd[0]))
 
     L_q = np.zeros((K + 1, plant.nq))
     L_v = np.zeros((K + 1, plant.nv))
@@ -142,7 +147,6 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     L_tool = np.zeros((K + 1, 7))
     L_sing = np.zeros(K + 1, dtype=np.bool_)
     state_q, state_v = q0.copy(), v0.copy()
-    pa, na = plant.arrays, nominal.arrays
     c = controller
     status, k_stop = STATUS_OK, K + 1
     interrupted = False
@@ -154,7 +158,6 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
         bar = tqdm(total=K + 1, unit="sample", desc=f"{c.name}", leave=False)
     external = c.kind == 0
     tau_ext = np.zeros((K + 1 if external else 1, n))
-    nominal_tool = sensors.tool_pose == "nominal"
     chunk = 1 if external else _CHUNK
 
     def advance(k0, k1):
@@ -170,11 +173,8 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     try:
         for k0 in range(0, K + 1, chunk):
             k1 = min(K + 1, k0 + chunk)
-            if external:  # a Python controller: one sample at a time, measured exactly as the loop does
-                _, qk, vk, gk = sense(pa.parent, pa.jtype, pa.placement, pa.S, p_body, p_off, na.parent, na.jtype,
-                                      na.placement, na.S, n_body, n_off, state_q, state_v, noise[k0], quant,
-                                      nominal_tool)
-                tau_ext[k0] = c.step(k0 * Ts, Measurement(qk, vk, gk), Desired(gd[k0], Vd[k0], Vdd[k0]), Ts)
+            if external:  # a Python controller: one sample at a time
+                tau_ext[k0] = c.step(k0 * Ts, measured(k0, state_q, state_v), Desired(gd[k0], Vd[k0], Vdd[k0]), Ts)
             status, k_stop = advance(k0, k1)
             done_k = k_stop
             if bar is not None and (not external or k1 % _CHUNK == 0):
