@@ -8,7 +8,13 @@ from .ppsmc import PPSMC
 from .task import Task
 from .trajectory import Circle, FunctionTrajectory, PointToPoint, Trajectory
 
+#: every built-in controller by name (what scenario files and the command line accept)
+CONTROLLERS: dict[str, type[Controller]] = {
+    cls.__name__: cls for cls in (PPSMC, PPASTDO, GJMComputedTorque, TaskSMC, SuperTwisting)
+}
+
 __all__ = [
+    "CONTROLLERS",
     "Controller", "Desired", "Measurement", "UserController", "Funnel", "Task", "PPSMC", "PPASTDO",
     "GJMComputedTorque", "TaskSMC", "SuperTwisting", "Trajectory", "Circle", "PointToPoint",
     "FunctionTrajectory",

@@ -15,15 +15,11 @@ from pydantic import ValidationError
 
 from ..algorithms import frame_pose
 from ..control import (
-    PPASTDO,
-    PPSMC,
+    CONTROLLERS,
     Circle,
     Funnel,
-    GJMComputedTorque,
     PointToPoint,
-    SuperTwisting,
     Task,
-    TaskSMC,
 )
 from ..control.base import Controller
 from ..control.trajectory import Trajectory
@@ -33,11 +29,6 @@ from ..model import load_urdf, planar_2dof
 from ..model.model import Model
 from ..sim.world import Disturbance, Sensors, Sinusoid
 from .schema import Scenario
-
-CONTROLLERS: dict[str, type[Controller]] = {
-    "PPSMC": PPSMC, "PPASTDO": PPASTDO, "GJMComputedTorque": GJMComputedTorque, "TaskSMC": TaskSMC,
-    "SuperTwisting": SuperTwisting,
-}
 
 
 def _short(value, limit: int = 60) -> str:

@@ -12,6 +12,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from ..control import CONTROLLERS
+
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Vec4 = Annotated[list[float], Field(min_length=4, max_length=4)]
 Vec6 = Annotated[list[float], Field(min_length=6, max_length=6)]
@@ -149,7 +151,7 @@ class FunnelSpec(Strict):
     delta: float | list[float] = 0.2
 
 
-ControllerKind = Literal["PPSMC", "PPASTDO", "GJMComputedTorque", "TaskSMC", "SuperTwisting"]
+ControllerKind = Literal[tuple(CONTROLLERS)]  # the built-in controllers, by name
 
 
 class ControllerSpec(Strict):
