@@ -7,7 +7,7 @@ import numpy as np
 from numba import njit
 
 from .kinematics import (
-    joint_transforms,
+    transforms,
 )
 from .spatial import (
     _matvec6,
@@ -64,9 +64,7 @@ def crba_from(parent, S, I6, Rrel, prel, H):
 def crba(parent, jtype, placement, S, I6, q):
     """Joint-space inertia H (THEORY §4)."""
     nb = parent.shape[0]
-    Rrel = np.empty((nb, 3, 3))
-    prel = np.empty((nb, 3))
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    Rrel, prel = transforms(parent, jtype, placement, S, q)
     H = np.zeros((nb + 5, nb + 5))
     crba_from(parent, S, I6, Rrel, prel, H)
     return H

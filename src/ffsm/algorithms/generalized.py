@@ -12,7 +12,7 @@ from .crba import (
 )
 from .kinematics import (
     _frame_jacobian_from,
-    joint_transforms,
+    transforms,
 )
 from .momentum import (
     wrench_inertial_to_base,
@@ -67,9 +67,7 @@ def generalized_jacobian(parent, jtype, placement, S, I6, q, body, offset, psi):
     """
     nb = parent.shape[0]
     n = nb - 1
-    Rrel = np.empty((nb, 3, 3))
-    prel = np.empty((nb, 3))
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    Rrel, prel = transforms(parent, jtype, placement, S, q)
     Ic = composite_inertias(parent, I6, Rrel, prel)
     # RHS = [H_bm | Ad_{g_ib0}ᵀ Ψ]
     RHS = np.empty((6, n + 1))

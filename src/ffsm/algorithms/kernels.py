@@ -42,6 +42,7 @@ from .kinematics import (  # noqa: F401
     joint_transforms,
     joint_transforms_pose,
     kinematics,
+    transforms,
     velocities,
     world_poses,
 )

@@ -95,12 +95,20 @@ def velocities(parent, S, Rrel, prel, v, V, cvel):
 
 
 @njit(cache=True)
-def kinematics(parent, jtype, placement, S, q, v):
-    """(Rrel, prel, V, cvel): the joint transforms and body velocities every algorithm starts from."""
+def transforms(parent, jtype, placement, S, q):
+    """(Rrel, prel): the joint transforms g_λ(i),i(θ_i) of every body, base pose at index 0."""
     nb = parent.shape[0]
     Rrel = np.empty((nb, 3, 3))
     prel = np.empty((nb, 3))
     joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    return Rrel, prel
+
+
+@njit(cache=True)
+def kinematics(parent, jtype, placement, S, q, v):
+    """(Rrel, prel, V, cvel): the joint transforms and body velocities every algorithm starts from."""
+    nb = parent.shape[0]
+    Rrel, prel = transforms(parent, jtype, placement, S, q)
     V = np.empty((nb, 6))
     cv = np.empty((nb, 6))
     velocities(parent, S, Rrel, prel, v, V, cv)
@@ -108,6 +116,26 @@ def kinematics(parent, jtype, placement, S, q, v):
 
 
 # ----------------------------------------------------------------------------- frames
+@njit(cache=True, inline="always")
+def _start_at(offset, R, p):
+    """(R, p) ← a frame's offset in its body's link frame."""
+    for r in range(3):
+        p[r] = offset[r, 3]
+        for c in range(3):
+            R[r, c] = offset[r, c]
+
+
+@njit(cache=True, inline="always")
+def _to_parent(Rrel, prel, j, R, p, Rn, pn):
+    """(R, p) ← g_λ(j),j (R, p): a pose known in body j's frame, now in its parent's."""
+    mv3(Rrel[j], p, pn)
+    mm3(Rrel[j], R, Rn)
+    for r in range(3):
+        p[r] = pn[r] + prel[j, r]
+        for c in range(3):
+            R[r, c] = Rn[r, c]
+
+
 @njit(cache=True)
 def frame_pose_from(parent, Rrel, prel, body, offset, g):
     """g ← 4×4 pose in the inertial frame of a frame fixed to ``body``."""
@@ -115,18 +143,10 @@ def frame_pose_from(parent, Rrel, prel, body, offset, g):
     Rn = np.empty((3, 3))
     p = np.empty(3)
     pn = np.empty(3)
-    for r in range(3):
-        p[r] = offset[r, 3]
-        for c in range(3):
-            R[r, c] = offset[r, c]
+    _start_at(offset, R, p)
     j = body
     while j >= 0:
-        mv3(Rrel[j], p, pn)
-        mm3(Rrel[j], R, Rn)
-        for r in range(3):
-            p[r] = pn[r] + prel[j, r]
-            for c in range(3):
-                R[r, c] = Rn[r, c]
+        _to_parent(Rrel, prel, j, R, p, Rn, pn)
         j = parent[j]
     for r in range(3):
         g[r, 3] = p[r]
@@ -139,10 +159,7 @@ def frame_pose_from(parent, Rrel, prel, body, offset, g):
 @njit(cache=True)
 def frame_world_pose(parent, jtype, placement, S, q, body, offset):
     """4×4 pose g_i,frame in the inertial frame of a frame fixed to ``body``."""
-    nb = parent.shape[0]
-    Rrel = np.empty((nb, 3, 3))
-    prel = np.empty((nb, 3))
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    Rrel, prel = transforms(parent, jtype, placement, S, q)
     g = np.empty((4, 4))
     frame_pose_from(parent, Rrel, prel, body, offset, g)
     return g
@@ -159,10 +176,7 @@ def _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J):
     Rn = np.empty((3, 3))
     p = np.empty(3)
     pn = np.empty(3)
-    for r in range(3):
-        p[r] = offset[r, 3]
-        for c in range(3):
-            R[r, c] = offset[r, c]
+    _start_at(offset, R, p)
     for r in range(6):
         for c in range(J.shape[1]):
             J[r, c] = 0.0
@@ -182,21 +196,14 @@ def _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J):
         motion_to_child(R, p, S[j], col)
         for r in range(6):
             J[r, 5 + j] = col[r]
-        mv3(Rrel[j], p, pn)
-        mm3(Rrel[j], R, Rn)
-        for r in range(3):
-            p[r] = pn[r] + prel[j, r]
-            for c in range(3):
-                R[r, c] = Rn[r, c]
+        _to_parent(Rrel, prel, j, R, p, Rn, pn)
         j = parent[j]
 
 
 @njit(cache=True)
 def frame_jacobian(parent, jtype, placement, S, q, body, offset):
     nb = parent.shape[0]
-    Rrel = np.empty((nb, 3, 3))
-    prel = np.empty((nb, 3))
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    Rrel, prel = transforms(parent, jtype, placement, S, q)
     J = np.empty((6, nb + 5))
     _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
     return J
