@@ -43,6 +43,14 @@ SIGNALS = ("e", "edot", "epsilon", "s", "sdot_hat", "D_hat", "alpha", "margin")
 STATUS_OK, STATUS_VIOLATION, STATUS_NONFINITE = 0, 1, 2
 
 
+def funnel_sign_at_start(task: Task, funnel: Funnel, meas: Measurement, desired: Desired) -> np.ndarray:
+    """The funnel's sides from the first measurement's e(0) (THEORY §7); refuses e(0) outside the funnel."""
+    from .kernels import se3_error
+
+    e6 = se3_error(np.asarray(meas.g_tool, float), np.zeros(6), *map(np.asarray, desired))[0]
+    return funnel.check_initial(e6[task.index], task.names)
+
+
 @dataclass(frozen=True)
 class Gain:
     name: str
@@ -113,19 +121,12 @@ class Controller:
         return type(self).__name__
 
     # ------------------------------------------------------------------ life cycle
-    def initial_error(self, meas: Measurement, desired: Desired) -> np.ndarray:
-        from .kernels import se3_error
-
-        e6 = se3_error(np.asarray(meas.g_tool, float), np.zeros(6), *map(np.asarray, desired))[0]
-        return e6[self.task.index]
-
     def reset(self, t: float, meas: Measurement, desired: Desired) -> None:
         """Start from the first measurement: fix the funnel's sides from e(0) and clear the state.
 
         Refuses an initial error outside the funnel (THEORY §7).
         """
-        e0 = self.initial_error(meas, desired)
-        self.sign = self.funnel.check_initial(e0, self.task.names)
+        self.sign = funnel_sign_at_start(self.task, self.funnel, meas, desired)
         self.t0 = float(t)
         self.state[:] = 0.0
 

@@ -16,6 +16,7 @@ from ..control.base import (
     Controller,
     Desired,
     Measurement,
+    funnel_sign_at_start,
 )
 from ..control.trajectory import Trajectory
 from ..errors import ControlError
@@ -66,10 +67,7 @@ class _External:
         self.gain_values = {}
 
     def reset(self, t, meas, desired):
-        from ..control.kernels import se3_error
-
-        e0 = se3_error(np.asarray(meas.g_tool, float), np.zeros(6), *map(np.asarray, desired))[0][self.task.index]
-        self.sign = self.funnel.check_initial(e0, self.task.names)
+        self.sign = funnel_sign_at_start(self.task, self.funnel, meas, desired)
         self.user.reset(t, meas, desired)
 
     def step(self, t, meas, desired, Ts):
