@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import time as _time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import xarray as xr
 
 from ..control.base import (
     SIGNALS,
@@ -23,6 +23,9 @@ from ..errors import ControlError
 from ..model.model import Model
 from .loop import STATUS_PLANT_NONFINITE, run_chunk, sense
 from .world import Disturbance, Sensors, initial_state
+
+if TYPE_CHECKING:  # xarray (with pandas) costs ~0.4 s to import: only a run's output needs it
+    import xarray as xr
 
 STATUS_NAMES = {STATUS_OK: "ok", STATUS_VIOLATION: "funnel_violation", STATUS_NONFINITE: "nonfinite_control",
                 STATUS_PLANT_NONFINITE: "nonfinite_state"}
@@ -243,6 +246,8 @@ def _dataset(plant, c, t, rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_si
         "v_index": ["vx", "vy", "vz", "wx", "wy", "wz"] + plant.joint_names,
         "axis6": ["fx", "fy", "fz", "nx", "ny", "nz"], "axis3": ["x", "y", "z"], "axis4": ["qx", "qy", "qz", "qw"],
     }
+    import xarray as xr
+
     ds = xr.Dataset(data, coords=coords)
     ds["time"].attrs["units"] = "s"
     ds["tau"].attrs["units"] = "N m (or N for prismatic joints)"
