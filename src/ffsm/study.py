@@ -45,13 +45,15 @@ class RunResult:
         return self.dataset.attrs["status"]
 
 
-def simulate_case(case: Case, kind: str, *, progress: bool = False, horizon: float | None = None) -> xr.Dataset:
-    """One run of a case with one of its controllers; the scenario text is stored with the result."""
+def simulate_case(case: Case, kind: str, *, progress: bool = False, horizon: float | None = None,
+                  attrs: dict | None = None) -> xr.Dataset:
+    """One run of a case with one of its controllers; the scenario text (and ``attrs``) is stored with the
+    result."""
     kw = dict(case.sim_kwargs)
     if horizon is not None:
         kw["horizon"] = horizon
-    attrs = {"scenario": case.text, "case": case.name, "scenario_source": case.source}
-    return simulate(case.plant, case.controller(kind), case.trajectory, progress=progress, attrs=attrs, **kw)
+    stored = {"scenario": case.text, "case": case.name, "scenario_source": case.source, **(attrs or {})}
+    return simulate(case.plant, case.controller(kind), case.trajectory, progress=progress, attrs=stored, **kw)
 
 
 def write_run(ds: xr.Dataset, case: Case, out_dir: Path, *, figures: bool = True, animation: bool = False) -> dict:

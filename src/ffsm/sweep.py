@@ -55,6 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import FfsmError, ScenarioError
+from .model.perturb import per_body
 from .results import metrics, summary_row, write_result
 from .results.io import atomic_path
 from .results.metrics import EXTRA_COLUMNS, SUMMARY_COLUMNS
@@ -63,6 +64,7 @@ from .scenario.load import build_trajectory, read_text
 from .scenario.schema import AmplitudeDistribution, Distribution, FactorDistribution
 from .sim import simulate
 from .sim.world import Disturbance
+from .study import simulate_case
 
 #: parameter classes, in the order of the table's columns; the number is the class's spawn-key tail
 CLASSES = ("mass", "inertia", "length", "disturbance_amplitude", "theta0", "momentum")
@@ -202,22 +204,6 @@ def plan_of(case: Case, seed: int | None = None) -> Plan:
     return Plan(int(sweep_seed), tuple(draws), " and ".join(origin) or "[sweep]")
 
 
-def _explicit_factors(model, value, links_only: bool) -> np.ndarray:
-    """An explicit [plant] factor (scalar, list over bodies, or {body: factor}) per body."""
-    nb = len(model.bodies)
-    out = np.ones(nb)
-    if value is None:
-        return out
-    if isinstance(value, dict):
-        for k, v in value.items():
-            out[model.body_names.index(k)] = v
-    elif isinstance(value, (list, tuple)):
-        out[:] = value
-    else:
-        out[1 if links_only else 0:] = value
-    return out
-
-
 def sample_case(case: Case, plan: Plan, i: int) -> Case:
     """The case of sample ``i``: its plant, initial state, trajectory, disturbance and run seed.
 
@@ -234,7 +220,7 @@ def sample_case(case: Case, plan: Plan, i: int) -> Case:
         explicit = getattr(sc.plant, c)
         if explicit is None and c not in values:
             continue
-        f = _explicit_factors(nominal, explicit, links_only=(c == "length"))
+        f = per_body(nominal, c, explicit, 1.0, False, c == "length")
         if c in values:
             f[list(by_cls[c].index)] *= values[c]
         kw[c] = f
@@ -344,14 +330,10 @@ def run_sample(job: Job) -> dict:
         rows = [_empty_row(job, k, seed, values, STATUS_REFUSED, msg) for k in job.controllers]
         return {"sample": job.sample, "rows": rows, "datasets": {}}
     draws = json.dumps({k: round(v, 15) for k, v in values.items()})
-    kw = dict(case_i.sim_kwargs)
-    if job.horizon is not None:
-        kw["horizon"] = job.horizon
+    attrs = {"sweep_sample": job.sample, "sweep_seed": plan.seed, "sweep_draws": draws}
     for kind in job.controllers:
-        attrs = {"scenario": case.text, "case": case.name, "scenario_source": case.source,
-                 "sweep_sample": job.sample, "sweep_seed": plan.seed, "sweep_draws": draws}
         try:
-            ds = simulate(case_i.plant, case_i.controller(kind), case_i.trajectory, attrs=attrs, **kw)
+            ds = simulate_case(case_i, kind, horizon=job.horizon, attrs=attrs)
         except FfsmError as exc:  # refused before it started: e.g. e(0) outside the funnel
             rows.append(_empty_row(job, kind, seed, values, STATUS_REFUSED, str(exc).splitlines()[0]))
             continue

@@ -31,7 +31,8 @@ from .model import Model
 _CLASSES = ("mass", "inertia", "com", "length", "joint_offset")
 
 
-def _per_body(model: Model, cls: str, value, default, vector: bool, links_only_scalar: bool) -> np.ndarray:
+def per_body(model: Model, cls: str, value, default, vector: bool, links_only_scalar: bool) -> np.ndarray:
+    """One value of a parameter class per body, from a scalar, a sequence over bodies or {body name: value}."""
     nb = len(model.bodies)
     shape = (nb, 3) if vector else (nb,)
     out = np.full(shape, default, dtype=float)
@@ -68,11 +69,11 @@ def perturbed(
     name: str | None = None,
 ) -> Model:
     """A new model: this one with its parameters scaled or offset (module docstring)."""
-    mf = _per_body(model, "mass", mass, 1.0, False, False)
-    jf = _per_body(model, "inertia", inertia, 1.0, False, False)
-    dc = _per_body(model, "com", com, 0.0, True, False)
-    lf = _per_body(model, "length", length, 1.0, False, True)
-    dj = _per_body(model, "joint_offset", joint_offset, 0.0, True, True)
+    mf = per_body(model, "mass", mass, 1.0, False, False)
+    jf = per_body(model, "inertia", inertia, 1.0, False, False)
+    dc = per_body(model, "com", com, 0.0, True, False)
+    lf = per_body(model, "length", length, 1.0, False, True)
+    dj = per_body(model, "joint_offset", joint_offset, 0.0, True, True)
     if random:
         rng = np.random.default_rng(seed)
         nb = len(model.bodies)
