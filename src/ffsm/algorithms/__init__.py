@@ -1,7 +1,18 @@
 """The algorithms of the public surface (API.md "Algorithms"): free functions, model first.
 
-A thin typed layer over the compiled kernels of :mod:`ffsm.algorithms.kernels`.
-Shapes are checked here, once, where the values enter; the kernels trust them.
+A thin layer over the compiled entry points of :mod:`ffsm.algorithms.entry`, built so that
+a call costs little more than the arithmetic (docs/benchmarks.md):
+
+- fast path: the arguments go straight to the entry point, which checks their sizes and
+  finiteness itself and returns False when one is wrong; the entry points compile only for
+  float64 C-contiguous arrays, so any other argument type raises TypeError at the call;
+- checked path, taken on either of those: each argument is converted to a float64 array
+  (a list, an int array, a strided view are fine) or refused with one line naming it, its
+  value and what was expected, and the call is made again.
+
+``out``, where a function takes it: an array to write the result into (and return) instead
+of a new one, for loops that call these many times. It must be a writeable C-contiguous
+float64 array of the result's shape; it is overwritten on every call.
 """
 
 from __future__ import annotations
@@ -11,6 +22,7 @@ import numpy as np
 from ..errors import ModelError
 from ..lie import exp_se3, quat_to_rot, rot_to_quat
 from ..model.model import Model
+from . import entry as _e
 from . import kernels as _k
 
 __all__ = [
@@ -22,15 +34,28 @@ __all__ = [
 
 _F64 = np.dtype(np.float64)
 
+# The entry points compile only through :func:`_checked`, for the argument types it
+# produces; elsewhere an unexpected type is a TypeError that sends the call there.
+# (numba's public disable_compile() refuses a dispatcher with no signature yet.)
+for _entry in _e.ENTRY_POINTS:
+    _entry._can_compile = False
+
 
 def _vec(model: Model, x, size: int, what: str) -> np.ndarray:
-    # fast path: already a contiguous float64 vector of the right size (the common case in loops)
-    if type(x) is np.ndarray and x.dtype is _F64 and x.shape == (size,) and x.flags.c_contiguous:
-        return x
-    a = np.ascontiguousarray(x, dtype=np.float64)
-    if a.shape != (size,):
-        raise ModelError(f"model {model.name!r}: {what} has shape {a.shape}, expected ({size},)")
-    return a
+    """x as a finite float64 C-contiguous vector of ``size`` entries, or one clear error."""
+    if not (x.__class__ is np.ndarray and x.dtype is _F64 and x.shape == (size,) and x.flags.c_contiguous
+            and x.flags.writeable):
+        try:
+            x = np.array(x, dtype=np.float64, order="C")  # a copy: the caller's array is never written
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"model {model.name!r}: {what} is not a vector of numbers ({exc}), "
+                             f"expected {size} numbers") from None
+        if x.shape != (size,):
+            raise ModelError(f"model {model.name!r}: {what} has shape {x.shape}, expected ({size},)")
+    bad = np.flatnonzero(~np.isfinite(x))
+    if bad.size:
+        raise ModelError(f"model {model.name!r}: {what}[{bad[0]}] is {x[bad[0]]}, expected a finite number")
+    return x
 
 
 def _q(model, q):
@@ -39,6 +64,27 @@ def _q(model, q):
 
 def _v(model, v):
     return _vec(model, v, model.nv, "v")
+
+
+def _out(model: Model, out, shape: tuple) -> np.ndarray:
+    """A caller's output array, checked: it is written in place, so it must be exactly that."""
+    if not (out.__class__ is np.ndarray and out.dtype is _F64 and out.shape == shape and out.flags.c_contiguous
+            and out.flags.writeable):
+        what = f"{type(out).__name__} of dtype {getattr(out, 'dtype', None)} and shape {getattr(out, 'shape', None)}"
+        raise ModelError(f"model {model.name!r}: out is a {what}, expected a writeable C-contiguous float64 "
+                         f"array of shape {shape}")
+    return out
+
+
+def _checked(kernel, *args):
+    """Call an entry point with checked arguments (compiling it for them if needed)."""
+    kernel.disable_compile(False)
+    try:
+        ok = kernel(*args)
+    finally:
+        kernel.disable_compile(True)
+    if not ok:  # every argument was checked above: an entry point and its checks disagree
+        raise RuntimeError(f"ffsm: {kernel.__name__} refused arguments its Python layer accepted")
 
 
 def integrate(model: Model, q, v, dt: float = 1.0) -> np.ndarray:
@@ -71,71 +117,127 @@ def difference(model: Model, q0, q1) -> np.ndarray:
 def frame_pose(model: Model, q, frame: str | None = None) -> np.ndarray:
     """4×4 pose g_i,frame of a named frame in the inertial frame."""
     body, off = model.frame(frame)
-    a = model.arrays
-    return _k.frame_world_pose(a.parent, a.jtype, a.placement, a.S, _q(model, q), body, off)
+    p = model.packed
+    g = np.empty((4, 4))
+    try:
+        if _e.frame_pose(p.ints, p.floats, q, body, off, g):
+            return g
+    except TypeError:
+        pass
+    _checked(_e.frame_pose, p.ints, p.floats, _q(model, q), body, off, g)
+    return g
 
 
-def frame_jacobian(model: Model, q, frame: str | None = None) -> np.ndarray:
+def frame_jacobian(model: Model, q, frame: str | None = None, out=None) -> np.ndarray:
     """6×nv Jacobian J_t = [J_b, J_m] in the frame's body frame: V_frame = J_t ν (THEORY §3)."""
     body, off = model.frame(frame)
-    a = model.arrays
-    return _k.frame_jacobian(a.parent, a.jtype, a.placement, a.S, _q(model, q), body, off)
+    p = model.packed
+    J = np.empty((6, model.nv)) if out is None else out
+    try:
+        if _e.frame_jacobian(p.ints, p.floats, q, body, off, J):
+            return J
+    except TypeError:
+        pass
+    _checked(_e.frame_jacobian, p.ints, p.floats, _q(model, q), body, off, _out(model, J, (6, model.nv)))
+    return J
 
 
 def frame_twist(model: Model, q, v, frame: str | None = None) -> np.ndarray:
     """Body twist V_frame = J_t ν of a frame."""
     body, off = model.frame(frame)
-    a = model.arrays
-    return _k.frame_twist(a.parent, a.jtype, a.placement, a.S, _q(model, q), _v(model, v), body, off)
+    p = model.packed
+    out = np.empty(6)
+    try:
+        if _e.frame_twist(p.ints, p.floats, q, v, body, off, out):
+            return out
+    except TypeError:
+        pass
+    _checked(_e.frame_twist, p.ints, p.floats, _q(model, q), _v(model, v), body, off, out)
+    return out
 
 
 def frame_drift(model: Model, q, v, frame: str | None = None) -> np.ndarray:
     """J̇_t ν: the frame's body acceleration when ν̇ = 0 (THEORY §3)."""
     body, off = model.frame(frame)
-    a = model.arrays
-    return _k.frame_drift(a.parent, a.jtype, a.placement, a.S, _q(model, q), _v(model, v), body, off)
+    p = model.packed
+    out = np.empty(6)
+    try:
+        if _e.frame_drift(p.ints, p.floats, q, v, body, off, out):
+            return out
+    except TypeError:
+        pass
+    _checked(_e.frame_drift, p.ints, p.floats, _q(model, q), _v(model, v), body, off, out)
+    return out
 
 
-def mass_matrix(model: Model, q) -> np.ndarray:
+def mass_matrix(model: Model, q, out=None) -> np.ndarray:
     """H(q), nv×nv (CRBA)."""
-    a = model.arrays
-    return _k.crba(a.parent, a.jtype, a.placement, a.S, a.I6, _q(model, q))
+    p = model.packed
+    H = np.empty((model.nv, model.nv)) if out is None else out
+    try:
+        if _e.crba(p.ints, p.floats, q, H):
+            return H
+    except TypeError:
+        pass
+    _checked(_e.crba, p.ints, p.floats, _q(model, q), _out(model, H, (model.nv, model.nv)))
+    return H
 
 
-_ZERO6 = np.zeros(6)
-
-
-def inverse_dynamics(model: Model, q, v, a_, f_base=None) -> np.ndarray:
+def inverse_dynamics(model: Model, q, v, a_, f_base=None, out=None) -> np.ndarray:
     """H ν̇ + c − [F_base; 0] (RNEA). With ``f_base`` None this is H a + c."""
-    m = model.arrays
-    fb = _ZERO6 if f_base is None else _vec(model, f_base, 6, "f_base")
-    return _k.rnea(m.parent, m.jtype, m.placement, m.S, m.I6, m.gravity, _q(model, q), _v(model, v),
-                   _v(model, a_), fb)
+    p = model.packed
+    r = np.empty(model.nv) if out is None else out
+    try:
+        if _e.rnea(p.ints, p.floats, q, v, a_, f_base, r):
+            return r
+    except TypeError:
+        pass
+    fb = None if f_base is None else _vec(model, f_base, 6, "f_base")
+    _checked(_e.rnea, p.ints, p.floats, _q(model, q), _v(model, v), _vec(model, a_, model.nv, "a"), fb,
+             _out(model, r, (model.nv,)))
+    return r
 
 
-def bias_force(model: Model, q, v) -> np.ndarray:
+def bias_force(model: Model, q, v, out=None) -> np.ndarray:
     """c(q, ν): Coriolis, centrifugal (and gravity if the model has one)."""
-    return inverse_dynamics(model, q, v, np.zeros(model.nv))
+    return inverse_dynamics(model, q, v, np.zeros(model.nv), out=out)
 
 
-def forward_dynamics(model: Model, q, v, tau, f_base=None) -> np.ndarray:
+def forward_dynamics(model: Model, q, v, tau, f_base=None, out=None) -> np.ndarray:
     """ν̇ from H ν̇ + c = [F_base; τ] (THEORY §5), O(n) articulated-body algorithm."""
-    m = model.arrays
-    fb = _ZERO6 if f_base is None else _vec(model, f_base, 6, "f_base")
-    return _k.aba(m.parent, m.jtype, m.placement, m.S, m.I6, m.gravity, _q(model, q), _v(model, v),
-                  _vec(model, tau, model.n, "tau"), fb)
+    p = model.packed
+    a_ = np.empty(model.nv) if out is None else out
+    try:
+        if _e.aba(p.ints, p.floats, q, v, tau, f_base, a_):
+            return a_
+    except TypeError:
+        pass
+    fb = None if f_base is None else _vec(model, f_base, 6, "f_base")
+    _checked(_e.aba, p.ints, p.floats, _q(model, q), _v(model, v), _vec(model, tau, model.n, "tau"), fb,
+             _out(model, a_, (model.nv,)))
+    return a_
 
 
 def base_momentum(model: Model, q, v) -> np.ndarray:
     """h_b = H_bb V_b + H_bm Θ̇, in the base frame about its origin (THEORY §4)."""
-    m = model.arrays
-    return _k.base_momentum(m.parent, m.jtype, m.placement, m.S, m.I6, _q(model, q), _v(model, v))
+    p = model.packed
+    out = np.empty(6)
+    try:
+        if _e.base_momentum(p.ints, p.floats, q, v, out):
+            return out
+    except TypeError:
+        pass
+    _checked(_e.base_momentum, p.ints, p.floats, _q(model, q), _v(model, v), out)
+    return out
 
 
 def momentum(model: Model, q, v) -> np.ndarray:
     """h_I = [linear; angular] in the inertial frame, about its origin (THEORY §4)."""
     q = _q(model, q)
     return _k.wrench_base_to_inertial(q, base_momentum(model, q, v))
+
+
+_ZERO6 = np.zeros(6)
 
 
 def kinetic_energy(model: Model, q, v) -> float:
@@ -151,14 +253,29 @@ def generalized_jacobian(model: Model, q, frame: str | None = None, momentum=Non
     inertial momentum (zero if None).
     """
     body, off = model.frame(frame)
-    m = model.arrays
-    psi = _ZERO6 if momentum is None else _vec(model, momentum, 6, "momentum")
-    return _k.generalized_jacobian(m.parent, m.jtype, m.placement, m.S, m.I6, _q(model, q), body, off, psi)
+    p = model.packed
+    psi = _ZERO6 if momentum is None else momentum
+    Jg, drift = np.empty((6, model.n)), np.empty(6)
+    try:
+        if _e.generalized_jacobian(p.ints, p.floats, q, body, off, psi, Jg, drift):
+            return Jg, drift
+    except TypeError:
+        pass
+    _checked(_e.generalized_jacobian, p.ints, p.floats, _q(model, q), body, off, _vec(model, psi, 6, "momentum"),
+             Jg, drift)
+    return Jg, drift
 
 
 def generalized_inertia(model: Model, q) -> np.ndarray:
     """M* = H_mm − H_bmᵀ H_bb⁻¹ H_bm, n×n (THEORY §4)."""
-    m = model.arrays
-    return _k.generalized_inertia(m.parent, m.jtype, m.placement, m.S, m.I6, _q(model, q))
+    p = model.packed
+    M = np.empty((model.n, model.n))
+    try:
+        if _e.generalized_inertia(p.ints, p.floats, q, M):
+            return M
+    except TypeError:
+        pass
+    _checked(_e.generalized_inertia, p.ints, p.floats, _q(model, q), M)
+    return M
 
 

@@ -6,9 +6,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .kinematics import (
-    kinematics,
-)
 from .spatial import (
     _matvec6,
     force_cross,
@@ -106,13 +103,3 @@ def aba_from(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out):
         out[5 + i] = qdd
         for k in range(6):
             A[i, k] += S[i, k] * qdd
-
-
-@njit(cache=True)
-def aba(parent, jtype, placement, S, I6, gravity, q, v, tau, fext_base):
-    """Forward dynamics ν̇ of the free-floating tree (THEORY §5)."""
-    nb = parent.shape[0]
-    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
-    out = np.empty(nb + 5)
-    aba_from(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out)
-    return out

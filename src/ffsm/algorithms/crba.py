@@ -6,9 +6,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .kinematics import (
-    transforms,
-)
 from .spatial import (
     _matvec6,
     force_to_parent,
@@ -58,13 +55,3 @@ def crba_from(parent, S, I6, Rrel, prel, H):
         for k in range(6):
             H[k, ii] = Fp[k]
             H[ii, k] = Fp[k]
-
-
-@njit(cache=True)
-def crba(parent, jtype, placement, S, I6, q):
-    """Joint-space inertia H (THEORY §4)."""
-    nb = parent.shape[0]
-    Rrel, prel = transforms(parent, jtype, placement, S, q)
-    H = np.zeros((nb + 5, nb + 5))
-    crba_from(parent, S, I6, Rrel, prel, H)
-    return H

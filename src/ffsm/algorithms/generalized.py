@@ -8,7 +8,7 @@ from numba import njit
 
 from .crba import (
     composite_inertias,
-    crba,
+    crba_from,
 )
 from .kinematics import (
     _frame_jacobian_from,
@@ -59,8 +59,8 @@ def cholesky_solve(A, B):
 
 
 @njit(cache=True)
-def generalized_jacobian(parent, jtype, placement, S, I6, q, body, offset, psi):
-    """J_g = J_m − J_b H_bb⁻¹ H_bm and drift J_b H_bb⁻¹ Ad_{g_ib0}ᵀ Ψ (THEORY §4).
+def generalized_jacobian_into(parent, jtype, placement, S, I6, q, body, offset, psi, Jg, drift):
+    """(Jg, drift) ← J_g = J_m − J_b H_bb⁻¹ H_bm and J_b H_bb⁻¹ Ad_{g_ib0}ᵀ Ψ (THEORY §4).
 
     H_bb and H_bm come from the composite inertias alone (the first six rows of
     CRBA), so this costs one backward pass, not a full H.
@@ -89,30 +89,30 @@ def generalized_jacobian(parent, jtype, placement, S, I6, q, body, offset, psi):
     Y = cholesky_solve(Ic[0], RHS)  # H_bb⁻¹ [H_bm | h_b]
     J = np.empty((6, nb + 5))
     _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
-    Jg = np.empty((6, n))
-    drift = np.zeros(6)
     for r in range(6):
         for c in range(n):
             acc = J[r, 6 + c]
             for k in range(6):
                 acc -= J[r, k] * Y[k, c]
             Jg[r, c] = acc
+        acc = 0.0
         for k in range(6):
-            drift[r] += J[r, k] * Y[k, n]
-    return Jg, drift
+            acc += J[r, k] * Y[k, n]
+        drift[r] = acc
 
 
 @njit(cache=True)
-def generalized_inertia(parent, jtype, placement, S, I6, q):
-    """M* = H_mm − H_bmᵀ H_bb⁻¹ H_bm (THEORY §4)."""
-    H = crba(parent, jtype, placement, S, I6, q)
+def generalized_inertia_into(parent, jtype, placement, S, I6, q, M):
+    """M ← M* = H_mm − H_bmᵀ H_bb⁻¹ H_bm (THEORY §4)."""
+    nv = parent.shape[0] + 5
+    Rrel, prel = transforms(parent, jtype, placement, S, q)
+    H = np.zeros((nv, nv))
+    crba_from(parent, S, I6, Rrel, prel, H)
     Y = cholesky_solve(H[:6, :6].copy(), H[:6, 6:].copy())
-    n = H.shape[0] - 6
-    M = np.empty((n, n))
+    n = nv - 6
     for r in range(n):
         for c in range(n):
             acc = H[6 + r, 6 + c]
             for k in range(6):
                 acc -= H[k, 6 + r] * Y[k, c]
             M[r, c] = acc
-    return M

@@ -4,7 +4,8 @@ algorithm (spatial, kinematics, rnea, crba, aba, momentum, generalized), gathere
 All quantities are in body (link-frame) coordinates with twists [v; ω]. Index 0 is
 the base with the free-flyer layout of THEORY §1: q = [p0, quat xyzw, Θ],
 ν = [v_b, ω_b, Θ̇]. Arguments ``parent, jtype, placement, S, I6, gravity`` are the
-fields of :class:`ffsm.model.ModelArrays`.
+fields of :class:`ffsm.model.ModelArrays`. The entry points the Python layer calls, which
+take the model packed in two arrays, are in :mod:`ffsm.algorithms.entry`.
 
 Notation (Featherstone 2008, in [v; ω] order): for body i with parent λ(i) and the
 relative pose g = g_λ(i),i(θ_i) = (R, p),
@@ -18,42 +19,36 @@ from ..lie import bracket_into as motion_cross  # noqa: F401  (ad_V W)
 from ..model.model import PRISMATIC, REVOLUTE  # noqa: F401  (joint codes)
 from .aba import (  # noqa: F401
     _solve6_spd,
-    aba,
     aba_from,
 )
 from .crba import (  # noqa: F401
     composite_inertias,
-    crba,
     crba_from,
 )
 from .generalized import (  # noqa: F401
     cholesky_solve,
-    generalized_inertia,
-    generalized_jacobian,
+    generalized_inertia_into,
+    generalized_jacobian_into,
 )
 from .kinematics import (  # noqa: F401
     _frame_jacobian_from,
     drift_from,
-    frame_drift,
-    frame_jacobian,
     frame_pose_from,
-    frame_twist,
     frame_world_pose,
     joint_transforms,
     joint_transforms_pose,
     kinematics,
     transforms,
+    unpack,
     velocities,
     world_poses,
 )
 from .momentum import (  # noqa: F401
-    base_momentum,
     base_momentum_from,
     wrench_base_to_inertial,
     wrench_inertial_to_base,
 )
 from .rnea import (  # noqa: F401
-    rnea,
     rnea_from,
 )
 from .spatial import (  # noqa: F401

@@ -19,6 +19,16 @@ from .spatial import (
 )
 
 
+# ----------------------------------------------------------------------------- the packed model
+@njit(cache=True, inline="always")
+def unpack(ints, floats):
+    """(parent, jtype, placement, S, I6, gravity) as views into the two buffers of
+    :class:`ffsm.model.PackedModel`, the form in which the entry points take the model."""
+    nb = ints.shape[0] // 2
+    return (ints[:nb], ints[nb:], floats[:16 * nb].reshape((nb, 4, 4)), floats[16 * nb:22 * nb].reshape((nb, 6)),
+            floats[22 * nb:58 * nb].reshape((nb, 6, 6)), floats[58 * nb:58 * nb + 3])
+
+
 # ----------------------------------------------------------------------------- kinematics
 @njit(cache=True)
 def joint_transforms_pose(parent, jtype, placement, S, R0, p0, q, Rrel, prel):
@@ -201,15 +211,6 @@ def _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J):
 
 
 @njit(cache=True)
-def frame_jacobian(parent, jtype, placement, S, q, body, offset):
-    nb = parent.shape[0]
-    Rrel, prel = transforms(parent, jtype, placement, S, q)
-    J = np.empty((6, nb + 5))
-    _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
-    return J
-
-
-@njit(cache=True)
 def drift_from(parent, Rrel, prel, cv, body, offset, out):
     """out ← J̇_t ν: the frame's body acceleration when ν̇ = 0, RNEA's forward pass (THEORY §3)."""
     nb = parent.shape[0]
@@ -219,21 +220,3 @@ def drift_from(parent, Rrel, prel, cv, body, offset, out):
         for k in range(6):
             A[i, k] += cv[i, k]
     motion_to_child(offset[:3, :3], offset[:3, 3], A[body], out)
-
-
-@njit(cache=True)
-def frame_drift(parent, jtype, placement, S, q, v, body, offset):
-    """J̇_t ν of a frame (THEORY §3)."""
-    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
-    out = np.empty(6)
-    drift_from(parent, Rrel, prel, cv, body, offset, out)
-    return out
-
-
-@njit(cache=True)
-def frame_twist(parent, jtype, placement, S, q, v, body, offset):
-    """Body twist of a frame, V_t = J_t ν."""
-    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
-    out = np.empty(6)
-    motion_to_child(offset[:3, :3], offset[:3, 3], V[body], out)
-    return out

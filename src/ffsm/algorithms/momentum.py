@@ -6,9 +6,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .kinematics import (
-    kinematics,
-)
 from .spatial import (
     _cross,
     _matvec6,
@@ -32,15 +29,6 @@ def base_momentum_from(parent, I6, Rrel, prel, V, out):
             h[parent[i], k] += tmp[k]
     for k in range(6):
         out[k] = h[0, k]
-
-
-@njit(cache=True)
-def base_momentum(parent, jtype, placement, S, I6, q, v):
-    """h_b, in the base frame about its origin (THEORY §4)."""
-    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
-    out = np.empty(6)
-    base_momentum_from(parent, I6, Rrel, prel, V, out)
-    return out
 
 
 @njit(cache=True)

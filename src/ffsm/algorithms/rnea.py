@@ -6,9 +6,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .kinematics import (
-    kinematics,
-)
 from .spatial import (
     _matvec6,
     force_cross,
@@ -56,13 +53,3 @@ def rnea_from(parent, S, I6, gravity, Rrel, prel, V, cv, a, fext_base, out):
             F[lam, k] += tmp[k]
     for k in range(6):
         out[k] = F[0, k] - fext_base[k]
-
-
-@njit(cache=True)
-def rnea(parent, jtype, placement, S, I6, gravity, q, v, a, fext_base):
-    """Inverse dynamics H a + c − [F_base; 0] (THEORY §5)."""
-    nb = parent.shape[0]
-    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
-    out = np.empty(nb + 5)
-    rnea_from(parent, S, I6, gravity, Rrel, prel, V, cv, a, fext_base, out)
-    return out

@@ -69,6 +69,30 @@ class ModelArrays(NamedTuple):
     gravity: np.ndarray  # (3,) inertial gravity (zero in orbit)
 
 
+class PackedModel(NamedTuple):
+    """The same arrays in two flat buffers, so that a call from Python unboxes two model
+    arguments instead of six (each array argument costs the compiled call about 50 ns).
+
+    ints = [parent, jtype] (2 nb), floats = [placement, S, I6, gravity] (58 nb + 3); the
+    fields of :class:`ModelArrays` are views into them. ``ffsm.algorithms.kernels.unpack``
+    reads them back inside compiled code.
+    """
+
+    ints: np.ndarray
+    floats: np.ndarray
+
+
+def pack(parent, jtype, placement, S, I6, gravity) -> tuple[PackedModel, ModelArrays]:
+    """(packed buffers, ModelArrays of views into them) from the model's arrays."""
+    nb = parent.shape[0]
+    ints = np.concatenate([parent, jtype]).astype(np.int64)
+    floats = np.concatenate([placement.ravel(), S.ravel(), I6.ravel(), gravity]).astype(np.float64)
+    arrays = ModelArrays(ints[:nb], ints[nb:], floats[:16 * nb].reshape(nb, 4, 4),
+                         floats[16 * nb:22 * nb].reshape(nb, 6), floats[22 * nb:58 * nb].reshape(nb, 6, 6),
+                         floats[58 * nb:])
+    return PackedModel(ints, floats), arrays
+
+
 def spatial_inertia(mass: float, com: np.ndarray, inertia_c: np.ndarray) -> np.ndarray:
     """Spatial inertia in a frame whose origin is ``-com`` from the CoM, [v; ω] order.
 
@@ -223,7 +247,7 @@ class Model:
                 else:
                     S[i, :3] = b.axis
             I6[i] = spatial_inertia(b.mass, b.com, b.inertia)
-        self.arrays = ModelArrays(parent, jtype, placement, S, I6, self.gravity.copy())
+        self.packed, self.arrays = pack(parent, jtype, placement, S, I6, self.gravity)
         # sizes as plain attributes: the algorithms' thin layer reads them on every call
         self.n = nb - 1  # number of joints
         self.nq = 7 + self.n  # q = [p0, quat xyzw, Θ]

@@ -1,0 +1,188 @@
+"""The compiled entry points of the public algorithms, called from Python once per call.
+
+A call from Python into compiled code costs about 0.15 µs plus about 50 ns per array
+argument, and a returned array about 0.3 µs more: on P2 that is as much as the
+arithmetic. So each entry point
+- takes the model packed in two arrays, ``ints, floats`` (:class:`ffsm.model.PackedModel`,
+  opened by :func:`ffsm.algorithms.kinematics.unpack`);
+- writes its results into arrays the caller allocated;
+- checks what the Python layer no longer checks on its fast path: the sizes of its
+  arguments and that the inputs are finite. It returns False, without writing, when they
+  are not; the Python layer then finds and names the argument at fault.
+
+Argument *types* are checked by the dispatcher itself: :mod:`ffsm.algorithms` lets these
+functions compile only for float64 C-contiguous arrays, so anything else (a list, an int
+array, a strided view) takes the Python layer's checked path instead of compiling a
+specialisation of its own.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .aba import aba_from
+from .crba import crba_from
+from .generalized import generalized_inertia_into, generalized_jacobian_into
+from .kinematics import (
+    _frame_jacobian_from,
+    drift_from,
+    frame_pose_from,
+    kinematics,
+    transforms,
+    unpack,
+)
+from .momentum import base_momentum_from
+from .rnea import rnea_from
+from .spatial import motion_to_child
+
+
+@njit(cache=True, inline="always")
+def _finite(x):
+    for i in range(x.shape[0]):
+        if not np.isfinite(x[i]):
+            return False
+    return True
+
+
+@njit(cache=True, inline="always")
+def _q_ok(ints, q):
+    """q has the model's size, nq = nb + 6, and is finite."""
+    return q.shape[0] == ints.shape[0] // 2 + 6 and _finite(q)
+
+
+@njit(cache=True, inline="always")
+def _qv_ok(ints, q, v):
+    """As :func:`_q_ok`, and ν has nv = nb + 5 finite entries."""
+    return _q_ok(ints, q) and v.shape[0] == ints.shape[0] // 2 + 5 and _finite(v)
+
+
+@njit(cache=True)
+def crba(ints, floats, q, H):
+    """H ← the joint-space inertia (THEORY §4)."""
+    nv = ints.shape[0] // 2 + 5
+    if not (_q_ok(ints, q) and H.shape[0] == nv and H.shape[1] == nv):
+        return False
+    parent, jtype, placement, S, I6, _ = unpack(ints, floats)
+    Rrel, prel = transforms(parent, jtype, placement, S, q)
+    for r in range(nv):
+        for c in range(nv):
+            H[r, c] = 0.0
+    crba_from(parent, S, I6, Rrel, prel, H)
+    return True
+
+
+@njit(cache=True)
+def rnea(ints, floats, q, v, a, fext_base, out):
+    """out ← inverse dynamics H a + c − [F_base; 0] (THEORY §5); ``fext_base`` None is zero."""
+    nv = ints.shape[0] // 2 + 5
+    if fext_base is None:
+        fb = np.zeros(6)
+    else:
+        fb = fext_base
+    if not (_qv_ok(ints, q, v) and a.shape[0] == nv and _finite(a) and out.shape[0] == nv and fb.shape[0] == 6
+            and _finite(fb)):
+        return False
+    parent, jtype, placement, S, I6, gravity = unpack(ints, floats)
+    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
+    rnea_from(parent, S, I6, gravity, Rrel, prel, V, cv, a, fb, out)
+    return True
+
+
+@njit(cache=True)
+def aba(ints, floats, q, v, tau, fext_base, out):
+    """out ← forward dynamics ν̇ (THEORY §5), articulated bodies; ``fext_base`` None is zero."""
+    nv = ints.shape[0] // 2 + 5
+    if fext_base is None:
+        fb = np.zeros(6)
+    else:
+        fb = fext_base
+    if not (_qv_ok(ints, q, v) and tau.shape[0] == nv - 6 and _finite(tau) and out.shape[0] == nv
+            and fb.shape[0] == 6 and _finite(fb)):
+        return False
+    parent, jtype, placement, S, I6, gravity = unpack(ints, floats)
+    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
+    aba_from(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fb, out)
+    return True
+
+
+@njit(cache=True)
+def frame_pose(ints, floats, q, body, offset, g):
+    """g ← the 4×4 pose in the inertial frame of a frame fixed to ``body`` (THEORY §3)."""
+    if not (_q_ok(ints, q) and g.shape[0] == 4 and g.shape[1] == 4):
+        return False
+    parent, jtype, placement, S, _, _ = unpack(ints, floats)
+    Rrel, prel = transforms(parent, jtype, placement, S, q)
+    frame_pose_from(parent, Rrel, prel, body, offset, g)
+    return True
+
+
+@njit(cache=True)
+def frame_jacobian(ints, floats, q, body, offset, J):
+    """J ← the 6×nv body Jacobian of a frame (THEORY §3)."""
+    if not (_q_ok(ints, q) and J.shape[0] == 6 and J.shape[1] == q.shape[0] - 1):
+        return False
+    parent, jtype, placement, S, _, _ = unpack(ints, floats)
+    Rrel, prel = transforms(parent, jtype, placement, S, q)
+    _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
+    return True
+
+
+@njit(cache=True)
+def frame_twist(ints, floats, q, v, body, offset, out):
+    """out ← the body twist of a frame, V_t = J_t ν (THEORY §3)."""
+    if not (_qv_ok(ints, q, v) and out.shape[0] == 6):
+        return False
+    parent, jtype, placement, S, _, _ = unpack(ints, floats)
+    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
+    motion_to_child(offset[:3, :3], offset[:3, 3], V[body], out)
+    return True
+
+
+@njit(cache=True)
+def frame_drift(ints, floats, q, v, body, offset, out):
+    """out ← J̇_t ν of a frame: its body acceleration when ν̇ = 0 (THEORY §3)."""
+    if not (_qv_ok(ints, q, v) and out.shape[0] == 6):
+        return False
+    parent, jtype, placement, S, _, _ = unpack(ints, floats)
+    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
+    drift_from(parent, Rrel, prel, cv, body, offset, out)
+    return True
+
+
+@njit(cache=True)
+def base_momentum(ints, floats, q, v, out):
+    """out ← h_b, in the base frame about its origin (THEORY §4)."""
+    if not (_qv_ok(ints, q, v) and out.shape[0] == 6):
+        return False
+    parent, jtype, placement, S, I6, _ = unpack(ints, floats)
+    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
+    base_momentum_from(parent, I6, Rrel, prel, V, out)
+    return True
+
+
+@njit(cache=True)
+def generalized_jacobian(ints, floats, q, body, offset, psi, Jg, drift):
+    """(Jg, drift) ← J_g and its momentum drift (THEORY §4)."""
+    n = ints.shape[0] // 2 - 1
+    if not (_q_ok(ints, q) and psi.shape[0] == 6 and _finite(psi) and Jg.shape[0] == 6
+            and Jg.shape[1] == n and drift.shape[0] == 6):
+        return False
+    parent, jtype, placement, S, I6, _ = unpack(ints, floats)
+    generalized_jacobian_into(parent, jtype, placement, S, I6, q, body, offset, psi, Jg, drift)
+    return True
+
+
+@njit(cache=True)
+def generalized_inertia(ints, floats, q, M):
+    """M ← M* = H_mm − H_bmᵀ H_bb⁻¹ H_bm (THEORY §4)."""
+    n = ints.shape[0] // 2 - 1
+    if not (_q_ok(ints, q) and M.shape[0] == n and M.shape[1] == n):
+        return False
+    parent, jtype, placement, S, I6, _ = unpack(ints, floats)
+    generalized_inertia_into(parent, jtype, placement, S, I6, q, M)
+    return True
+
+
+ENTRY_POINTS = (crba, rnea, aba, frame_pose, frame_jacobian, frame_twist, frame_drift, base_momentum,
+                generalized_jacobian, generalized_inertia)
