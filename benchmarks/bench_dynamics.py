@@ -16,6 +16,9 @@ Pinocchio's layout once, outside the timing:
   J_g = J_m − J_b H_bb⁻¹ H_bm (THEORY §4), for the deepest body (the tool on P2 and the arm)
 - ``ffsm.inverse_dynamics``     vs ``pin.rnea``
 
+For the first, second and fourth, ffsm is also timed writing into a preallocated array
+(``out=``), as Pinocchio writes into its ``Data``.
+
 Each result is checked against the other before it is timed. Timing: timeit, 20
 warm-up calls, 7 repeats of about 50 ms each, ffsm's and Pinocchio's repeats
 interleaved; the table shows the median per-call time over the repeats (the JSON
@@ -107,6 +110,15 @@ def bench_model(name: str, repeat: int, min_time: float) -> dict:
         "gj": (lambda: ffsm.generalized_jacobian(model, q, frame), pin_gj),
         "id": (lambda: ffsm.inverse_dynamics(model, q, v, acc), lambda: pin.rnea(pm, pd, qp, vp, accp)),
     }
+    H, nu = np.empty((model.nv, model.nv)), np.empty(model.nv)
+    calls_out = {
+        "fd": lambda: ffsm.forward_dynamics(model, q, v, tau, out=nu),
+        "crba": lambda: ffsm.mass_matrix(model, q, out=H),
+        "id": lambda: ffsm.inverse_dynamics(model, q, v, acc, out=nu),
+    }
+    for key, f in calls_out.items():
+        if not np.array_equal(f(), calls[key][0]()):
+            print(f"warning: {name} {key}: the out= form differs", file=sys.stderr)
     # the two sides compute the same thing (Pinocchio's results mapped to ffsm's order)
     jcols = br.v_index[6:] - 6
     agree = {
@@ -124,10 +136,16 @@ def bench_model(name: str, repeat: int, min_time: float) -> dict:
                   file=sys.stderr)
         f_ffsm, f_pin = calls[key]
         tf, tp = time_pair(f_ffsm, f_pin, repeat=repeat, min_time=min_time)
-        out["algorithms"][key] = {"ffsm_name": fname, "pin_name": pname, "ffsm": tf, "pin": tp,
-                                  "ratio": tf["median"] / tp["median"], "rel_err": err}
-        print(f"  {name:7s} n={model.n:2d} {fname:21s} ffsm {fmt_us(tf['median']):>6s} µs   "
-              f"pin {fmt_us(tp['median']):>6s} µs   ratio {tf['median'] / tp['median']:.2f}", file=sys.stderr)
+        rec = {"ffsm_name": fname, "pin_name": pname, "ffsm": tf, "pin": tp,
+               "ratio": tf["median"] / tp["median"], "rel_err": err}
+        line = (f"  {name:7s} n={model.n:2d} {fname:21s} ffsm {fmt_us(tf['median']):>6s} µs   "
+                f"pin {fmt_us(tp['median']):>6s} µs   ratio {tf['median'] / tp['median']:.2f}")
+        if key in calls_out:
+            to, tp2 = time_pair(calls_out[key], f_pin, repeat=repeat, min_time=min_time)
+            rec.update(ffsm_out=to, pin_out=tp2, ratio_out=to["median"] / tp2["median"])
+            line += f"   out= {fmt_us(to['median']):>6s} µs ratio {rec['ratio_out']:.2f}"
+        out["algorithms"][key] = rec
+        print(line, file=sys.stderr)
     return out
 
 
@@ -161,24 +179,33 @@ def bench_startup() -> dict:
 
 # ----------------------------------------------------------------------------- report
 def markdown(res: dict) -> str:
-    rows = ["| model | n | algorithm (ffsm vs Pinocchio) | ffsm µs | Pinocchio µs | ffsm/Pinocchio |",
-            "|---|---:|---|---:|---:|---:|"]
+    rows = ["| model | n | algorithm (ffsm vs Pinocchio) | ffsm µs | Pinocchio µs | ffsm/Pinocchio "
+            "| ffsm `out=` µs | `out=`/Pinocchio |",
+            "|---|---:|---|---:|---:|---:|---:|---:|"]
     by = {m["model"]: m for m in res["models"]}
     for m in res["models"]:
         for key, fname, pname in ALGORITHMS:
             a = m["algorithms"][key]
+            o = (f"{fmt_us(a['ffsm_out']['median'])} | {a['ratio_out']:.2f}" if "ratio_out" in a else "— | —")
             rows.append(f"| {m['model']} | {m['n']} | `{fname}` vs `{pname}` | "
-                        f"{fmt_us(a['ffsm']['median'])} | {fmt_us(a['pin']['median'])} | {a['ratio']:.2f} |")
+                        f"{fmt_us(a['ffsm']['median'])} | {fmt_us(a['pin']['median'])} | {a['ratio']:.2f} | {o} |")
     parts = [f"Median per-call time from Python (µs; timeit, {res['repeat']} repeats of "
              f"≈{res['min_time'] * 1e3:.0f} ms each after 20 warm-up calls, ffsm and Pinocchio repeats "
-             "interleaved; zero gravity; same random state for both).", "", *rows, ""]
+             "interleaved; zero gravity; same random state for both). `out=`: ffsm writing into a "
+             "preallocated array, as Pinocchio writes into its `Data` (timed in a second interleaved pair, "
+             "so its Pinocchio time, in the JSON, differs slightly).", "", *rows, ""]
     if "arm7" in by and "tree28" in by:
-        g = ["| algorithm | ffsm time(28)/time(7) | Pinocchio time(28)/time(7) |", "|---|---:|---:|"]
+        g = ["| algorithm | ffsm time(28)/time(7) | Pinocchio time(28)/time(7) | ffsm µs per added joint "
+             "| Pinocchio µs per added joint |", "|---|---:|---:|---:|---:|"]
         for key, fname, pname in ALGORITHMS:
             a7, a28 = by["arm7"]["algorithms"][key], by["tree28"]["algorithms"][key]
-            g.append(f"| `{fname}` / `{pname}` | {a28['ffsm']['median'] / a7['ffsm']['median']:.2f} | "
-                     f"{a28['pin']['median'] / a7['pin']['median']:.2f} |")
-        parts += ["Growth from n = 7 (the arm, a chain) to n = 28 (a random branched tree):", "", *g, ""]
+            f7, f28, p7, p28 = (a7["ffsm"]["median"], a28["ffsm"]["median"], a7["pin"]["median"],
+                                a28["pin"]["median"])
+            g.append(f"| `{fname}` / `{pname}` | {f28 / f7:.2f} | {p28 / p7:.2f} | {(f28 - f7) / 21 * 1e6:.3f} | "
+                     f"{(p28 - p7) / 21 * 1e6:.3f} |")
+        parts += ["Growth from n = 7 (the arm, a chain) to n = 28 (a random branched tree), as a ratio and as "
+                  "the slope (t(28) − t(7)) / 21. A ratio mixes the fixed cost of a call with the cost per "
+                  "joint; the slope is the cost per joint alone.", "", *g, ""]
     if res.get("startup"):
         t = startup_table(res["startup"], "fresh `python -c` (arm7)")
         parts += ["First-call cost of ffsm in a fresh process (each algorithm in turn, so later ones reuse "

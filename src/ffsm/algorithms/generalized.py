@@ -20,6 +20,8 @@ from .momentum import (
 from .spatial import (
     _matvec6,
     force_to_parent,
+    mm3,
+    mv3,
 )
 
 
@@ -63,26 +65,35 @@ def generalized_jacobian_into(parent, jtype, placement, S, I6, q, body, offset, 
     """(Jg, drift) ← J_g = J_m − J_b H_bb⁻¹ H_bm and J_b H_bb⁻¹ Ad_{g_ib0}ᵀ Ψ (THEORY §4).
 
     H_bb and H_bm come from the composite inertias alone (the first six rows of
-    CRBA), so this costs one backward pass, not a full H.
+    CRBA), so this costs one backward pass, not a full H; column i of H_bm is
+    Ad_{g_b0,i⁻¹}ᵀ Ic_i Y_i, with each body's pose g_b0,i relative to the base found in one
+    forward pass, so the whole is O(n) for any tree.
     """
     nb = parent.shape[0]
     n = nb - 1
     Rrel, prel = transforms(parent, jtype, placement, S, q)
     Ic = composite_inertias(parent, I6, Rrel, prel)
+    # poses relative to the base: (Rb, pb)_i = (Rb, pb)_λ(i) g_λ(i),i, identity at the base
+    Rb = np.empty((nb, 3, 3))
+    pb = np.zeros((nb, 3))
+    for r in range(3):
+        for c in range(3):
+            Rb[0, r, c] = 1.0 if r == c else 0.0
+    for i in range(1, nb):
+        lam = parent[i]
+        mm3(Rb[lam], Rrel[i], Rb[i])
+        mv3(Rb[lam], prel[i], pb[i])
+        for r in range(3):
+            pb[i, r] += pb[lam, r]
     # RHS = [H_bm | Ad_{g_ib0}ᵀ Ψ]
     RHS = np.empty((6, n + 1))
     Fc = np.empty(6)
     Fp = np.empty(6)
     for i in range(1, nb):
         _matvec6(Ic[i], S[i], Fc)
-        j = i
-        while j > 0:
-            force_to_parent(Rrel[j], prel[j], Fc, Fp)
-            for k in range(6):
-                Fc[k] = Fp[k]
-            j = parent[j]
+        force_to_parent(Rb[i], pb[i], Fc, Fp)
         for k in range(6):
-            RHS[k, i - 1] = Fc[k]
+            RHS[k, i - 1] = Fp[k]
     hb = wrench_inertial_to_base(q, psi)
     for k in range(6):
         RHS[k, n] = hb[k]
