@@ -154,3 +154,28 @@ def test_out_is_written_in_place_and_checked(arm):
             ffsm.mass_matrix(arm, q, out=bad)
         msg = str(exc.value)
         assert "\n" not in msg and "out is a" in msg and f"shape ({arm.nv}, {arm.nv})" in msg, msg
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 30])
+def test_entry_points_stay_inside_their_scratch(n):
+    """The entry points write their temporaries in the packed model's scratch, through views
+    that are not bounds-checked: they must stay inside what scratch_needed promises, and that
+    must fit in the space the model reserves."""
+    from ffsm.model.model import SCRATCH_PER_BODY
+    from ffsm.model.urdf import load_urdf_string
+    from ffsm.testing import random_tree_urdf
+
+    model = load_urdf_string(random_tree_urdf(11 + n, n))
+    nb = model.n + 1
+    need = entry.scratch_needed(nb)
+    assert need <= SCRATCH_PER_BODY * nb
+    floats = model.packed.floats
+    start = 58 * nb + 3
+    assert floats.size == start + SCRATCH_PER_BODY * nb
+    floats[start:] = 12345.0
+    q, v, tau, a = _state(model)
+    for name, f in CALLS.items():
+        if "tool" in model.frame_names or not (name.startswith("frame") or name.startswith("generalized")):
+            f(model, q, v, tau, a)
+    assert np.all(floats[start + need:] == 12345.0)
+    assert np.any(floats[start:start + need] != 12345.0)

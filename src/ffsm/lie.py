@@ -266,7 +266,7 @@ def dexp_inv_se3(u, V):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def quat_to_rot_into(x, y, z, w, R):
     """R ← the rotation of the quaternion (x, y, z, w), normalized here."""
     n = 1.0 / np.sqrt(x * x + y * y + z * z + w * w)

@@ -14,26 +14,43 @@ from .spatial import (
 
 
 # ----------------------------------------------------------------------------- CRBA
-@njit(cache=True)
-def composite_inertias(parent, I6, Rrel, prel):
-    """Ic_i = M_i + Σ_children Xᵀ Ic_c X; Ic_0 = H_bb (THEORY §4)."""
+@njit(cache=True, inline="always")
+def composite_inertias_into(parent, I6, Rrel, prel, Ic):
+    """Ic ← Ic_i = M_i + Σ_children Xᵀ Ic_c X; Ic_0 = H_bb (THEORY §4)."""
     nb = parent.shape[0]
-    Ic = I6.copy()
+    for i in range(nb):
+        for r in range(6):
+            for c in range(6):
+                Ic[i, r, c] = I6[i, r, c]
     for i in range(nb - 1, 0, -1):
         inertia_to_parent(Rrel[i], prel[i], Ic[i], Ic[parent[i]])
+
+
+@njit(cache=True)
+def composite_inertias(parent, I6, Rrel, prel):
+    """:func:`composite_inertias_into` into a new array."""
+    Ic = np.empty_like(I6)
+    composite_inertias_into(parent, I6, Rrel, prel, Ic)
     return Ic
 
 
 @njit(cache=True)
 def crba_from(parent, S, I6, Rrel, prel, H):
     """H (nv×nv) by composite rigid bodies (Featherstone), from precomputed transforms."""
+    crba_into(parent, S, I6, Rrel, prel, H, np.empty_like(I6), np.empty((2, 6)))
+
+
+@njit(cache=True, inline="always")
+def crba_into(parent, S, I6, Rrel, prel, H, Ic, F2):
+    """:func:`crba_from` with its temporaries given: Ic (nb, 6, 6) and F2 (2, 6). Entries of H
+    outside the tree's ancestor pairs are not written (zero them first)."""
     nb = parent.shape[0]
-    Ic = composite_inertias(parent, I6, Rrel, prel)
+    composite_inertias_into(parent, I6, Rrel, prel, Ic)
     for r in range(6):
         for c in range(6):
             H[r, c] = Ic[0, r, c]
-    Fc = np.empty(6)
-    Fp = np.empty(6)
+    Fc = F2[0]
+    Fp = F2[1]
     for i in range(1, nb):
         _matvec6(Ic[i], S[i], Fc)
         ii = 5 + i

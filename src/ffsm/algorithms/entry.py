@@ -22,19 +22,39 @@ import numpy as np
 from numba import njit
 
 from .aba import aba_from
-from .crba import crba_from
+from .crba import crba_into
 from .generalized import generalized_inertia_into, generalized_jacobian_into
 from .kinematics import (
     _frame_jacobian_from,
     drift_from,
     frame_pose_from,
+    joint_transforms,
     kinematics,
     transforms,
     unpack,
+    velocities,
 )
 from .momentum import base_momentum_from
-from .rnea import rnea_from
+from .rnea import rnea_into
 from .spatial import motion_to_child
+from .views import view
+
+
+def scratch_needed(nb: int) -> int:
+    """Floats of scratch the entry points use on a tree of nb bodies: the kinematics (24 nb),
+    then CRBA's composite inertias and two wrenches (36 nb + 12) or RNEA's accelerations,
+    wrenches and two more (12 nb + 12). ``ffsm.model.SCRATCH_PER_BODY`` nb must cover it."""
+    return 24 * nb + max(36 * nb + 12, 12 * nb + 12)
+
+
+@njit(cache=True, inline="always")
+def _scratch(ints, floats):
+    """(Rrel, prel, V, cv, o): the kinematics' arrays in the packed model's scratch space
+    (:class:`ffsm.model.PackedModel`), and the offset in ``floats`` of the 72 nb floats left."""
+    nb = ints.shape[0] // 2
+    o = 58 * nb + 3
+    return (view(floats, o, (nb, 3, 3)), view(floats, o + 9 * nb, (nb, 3)), view(floats, o + 12 * nb, (nb, 6)),
+            view(floats, o + 18 * nb, (nb, 6)), o + 24 * nb)
 
 
 @njit(cache=True, inline="always")
@@ -64,11 +84,13 @@ def crba(ints, floats, q, H):
     if not (_q_ok(ints, q) and H.shape[0] == nv and H.shape[1] == nv):
         return False
     parent, jtype, placement, S, I6, _ = unpack(ints, floats)
-    Rrel, prel = transforms(parent, jtype, placement, S, q)
+    Rrel, prel, _, _, o = _scratch(ints, floats)
+    nb = nv - 5
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
     for r in range(nv):
         for c in range(nv):
             H[r, c] = 0.0
-    crba_from(parent, S, I6, Rrel, prel, H)
+    crba_into(parent, S, I6, Rrel, prel, H, view(floats, o, (nb, 6, 6)), view(floats, o + 36 * nb, (2, 6)))
     return True
 
 
@@ -84,8 +106,12 @@ def rnea(ints, floats, q, v, a, fext_base, out):
             and _finite(fb)):
         return False
     parent, jtype, placement, S, I6, gravity = unpack(ints, floats)
-    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
-    rnea_from(parent, S, I6, gravity, Rrel, prel, V, cv, a, fb, out)
+    Rrel, prel, V, cv, o = _scratch(ints, floats)
+    nb = nv - 5
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    velocities(parent, S, Rrel, prel, v, V, cv)
+    rnea_into(parent, S, I6, gravity, Rrel, prel, V, cv, a, fb, out, view(floats, o, (nb, 6)),
+              view(floats, o + 6 * nb, (nb, 6)), view(floats, o + 12 * nb, (2, 6)))
     return True
 
 

@@ -17,6 +17,7 @@ from .spatial import (
     mv3,
     quat_into,
 )
+from .views import view
 
 
 # ----------------------------------------------------------------------------- the packed model
@@ -25,12 +26,12 @@ def unpack(ints, floats):
     """(parent, jtype, placement, S, I6, gravity) as views into the two buffers of
     :class:`ffsm.model.PackedModel`, the form in which the entry points take the model."""
     nb = ints.shape[0] // 2
-    return (ints[:nb], ints[nb:], floats[:16 * nb].reshape((nb, 4, 4)), floats[16 * nb:22 * nb].reshape((nb, 6)),
-            floats[22 * nb:58 * nb].reshape((nb, 6, 6)), floats[58 * nb:58 * nb + 3])
+    return (view(ints, 0, (nb,)), view(ints, nb, (nb,)), view(floats, 0, (nb, 4, 4)), view(floats, 16 * nb, (nb, 6)),
+            view(floats, 22 * nb, (nb, 6, 6)), view(floats, 58 * nb, (3,)))
 
 
 # ----------------------------------------------------------------------------- kinematics
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def joint_transforms_pose(parent, jtype, placement, S, R0, p0, q, Rrel, prel):
     """g_λ(i),i(θ_i) = placement_i e^{Ŷ_i θ_i} for i ≥ 1 (Θ read from q[7:]); index 0 = (R0, p0).
 
@@ -64,12 +65,11 @@ def joint_transforms_pose(parent, jtype, placement, S, R0, p0, q, Rrel, prel):
                                                    + placement[i, r, 2] * S[i, 2]) * th
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def joint_transforms(parent, jtype, placement, S, q, Rrel, prel):
     """As :func:`joint_transforms_pose` with the base pose read from q = [p0, quat, Θ]."""
-    R0 = np.empty((3, 3))
-    quat_into(q, R0)
-    joint_transforms_pose(parent, jtype, placement, S, R0, q[0:3], q, Rrel, prel)
+    quat_into(q, Rrel[0])  # the base's rotation straight into its slot: no temporary
+    joint_transforms_pose(parent, jtype, placement, S, Rrel[0], q[0:3], q, Rrel, prel)
 
 
 @njit(cache=True)
@@ -87,7 +87,7 @@ def world_poses(parent, Rrel, prel, oR, op):
             op[i, r] = tmp[r] + op[lam, r]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def velocities(parent, S, Rrel, prel, v, V, cvel):
     """Body twists V_i = X_i V_λ(i) + Y_i θ̇_i (THEORY §3) and cvel_i = ad_{V_i} Y_i θ̇_i."""
     nb = parent.shape[0]

@@ -22,10 +22,16 @@ def rnea_from(parent, S, I6, gravity, Rrel, prel, V, cv, a, fext_base, out):
     Gravity enters as a fictitious base acceleration −R_ib0ᵀ g.
     """
     nb = parent.shape[0]
-    A = np.empty((nb, 6))
-    F = np.empty((nb, 6))
-    tmp = np.empty(6)
-    h = np.empty(6)
+    rnea_into(parent, S, I6, gravity, Rrel, prel, V, cv, a, fext_base, out, np.empty((nb, 6)),
+              np.empty((nb, 6)), np.empty((2, 6)))
+
+
+@njit(cache=True, inline="always")
+def rnea_into(parent, S, I6, gravity, Rrel, prel, V, cv, a, fext_base, out, A, F, T2):
+    """:func:`rnea_from` with its temporaries given: A, F (nb, 6) and T2 (2, 6)."""
+    nb = parent.shape[0]
+    tmp = T2[0]
+    h = T2[1]
     R0 = Rrel[0]
     for k in range(6):
         A[0, k] = a[k]

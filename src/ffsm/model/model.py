@@ -73,23 +73,30 @@ class PackedModel(NamedTuple):
     """The same arrays in two flat buffers, so that a call from Python unboxes two model
     arguments instead of six (each array argument costs the compiled call about 50 ns).
 
-    ints = [parent, jtype] (2 nb), floats = [placement, S, I6, gravity] (58 nb + 3); the
-    fields of :class:`ModelArrays` are views into them. ``ffsm.algorithms.kernels.unpack``
-    reads them back inside compiled code.
+    ints = [parent, jtype] (2 nb); floats = [placement, S, I6, gravity] (58 nb + 3), then
+    scratch space for the entry points' temporaries (``SCRATCH_PER_BODY`` nb), so that a call
+    allocates nothing but its result. The fields of :class:`ModelArrays` are views into
+    them; ``ffsm.algorithms.kinematics.unpack`` reads them back inside compiled code. The
+    scratch is safe because the compiled kernels hold the interpreter lock: two threads
+    cannot run them on one model at once.
     """
 
     ints: np.ndarray
     floats: np.ndarray
 
 
+SCRATCH_PER_BODY = 96  # ≥ what ffsm.algorithms.entry's largest temporaries need (tested)
+
+
 def pack(parent, jtype, placement, S, I6, gravity) -> tuple[PackedModel, ModelArrays]:
     """(packed buffers, ModelArrays of views into them) from the model's arrays."""
     nb = parent.shape[0]
     ints = np.concatenate([parent, jtype]).astype(np.int64)
-    floats = np.concatenate([placement.ravel(), S.ravel(), I6.ravel(), gravity]).astype(np.float64)
+    floats = np.concatenate([placement.ravel(), S.ravel(), I6.ravel(), gravity,
+                             np.zeros(SCRATCH_PER_BODY * nb)]).astype(np.float64)
     arrays = ModelArrays(ints[:nb], ints[nb:], floats[:16 * nb].reshape(nb, 4, 4),
                          floats[16 * nb:22 * nb].reshape(nb, 6), floats[22 * nb:58 * nb].reshape(nb, 6, 6),
-                         floats[58 * nb:])
+                         floats[58 * nb:58 * nb + 3])
     return PackedModel(ints, floats), arrays
 
 
