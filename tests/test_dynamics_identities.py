@@ -337,3 +337,32 @@ def test_momentum_conserved_under_joint_torques(model, seed):
     a = ffsm.forward_dynamics(model, q, v, tau, f_base=F)
     dh = (hI(h) - hI(-h)) / (2 * h)
     _close(dh, np.linalg.inv(_Ad(_g_ib0(model, q))).T @ F, 1e-6)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_rigid_inertia_transform_equals_general_one(seed):
+    """CRBA's cheaper transform of composite inertias (rigid-body form) equals Xᵀ I X, and a
+    sum of rigid inertias (a composite) keeps the form it relies on."""
+    from numba import njit
+
+    from ffsm.algorithms.spatial import inertia_to_parent, rigid_inertia_to_parent
+    from ffsm.model.model import spatial_inertia
+
+    general, rigid = njit(inertia_to_parent.py_func), njit(rigid_inertia_to_parent.py_func)
+    rng = np.random.default_rng(seed)
+    composite = np.zeros((6, 6))
+    for _ in range(3):
+        A = rng.normal(size=(3, 3))
+        composite += spatial_inertia(rng.uniform(0.1, 5.0), rng.normal(size=3), A @ A.T + 0.1 * np.eye(3))
+    R = Rotation.random(random_state=seed).as_matrix()
+    p = rng.normal(size=3)
+    X = np.zeros((6, 6))  # Ad_{g⁻¹} for g = (R, p), [v; ω] order
+    X[:3, :3] = R.T
+    X[:3, 3:] = R.T @ np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]]).T
+    X[3:, 3:] = R.T
+    start = rng.normal(size=(6, 6))
+    a, b = start.copy(), start.copy()
+    general(R, p, composite, a)
+    rigid(R, p, composite, b)
+    np.testing.assert_allclose(a - start, X.T @ composite @ X, rtol=0, atol=1e-12 * np.abs(composite).max())
+    np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * np.abs(a).max())

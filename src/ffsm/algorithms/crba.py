@@ -9,7 +9,7 @@ from numba import njit
 from .spatial import (
     _matvec6,
     force_to_parent,
-    inertia_to_parent,
+    rigid_inertia_to_parent,
 )
 
 
@@ -22,8 +22,8 @@ def composite_inertias_into(parent, I6, Rrel, prel, Ic):
         for r in range(6):
             for c in range(6):
                 Ic[i, r, c] = I6[i, r, c]
-    for i in range(nb - 1, 0, -1):
-        inertia_to_parent(Rrel[i], prel[i], Ic[i], Ic[parent[i]])
+    for i in range(nb - 1, 0, -1):  # composites of rigid bodies are of rigid-body form
+        rigid_inertia_to_parent(Rrel[i], prel[i], Ic[i], Ic[parent[i]])
 
 
 @njit(cache=True)

@@ -67,4 +67,5 @@ from .spatial import (  # noqa: F401
     motion_to_child,
     mv3,
     quat_into,
+    rigid_inertia_to_parent,
 )

@@ -147,6 +147,53 @@ def inertia_to_parent(R, p, I, out):
             out[3 + r, 3 + c] += C[k] - BTp[k] + pB[k] - pAp[k]
 
 
+@njit(cache=True, inline="always")
+def rigid_inertia_to_parent(R, p, I, out):
+    """out += Xᵀ I X as :func:`inertia_to_parent`, for I of rigid-body form (a body's or a
+    composite's: I = [[m 1, −ĥ], [ĥ, I_o]], h = m c): about half the arithmetic.
+
+    With y = R h, the parent-frame blocks are m 1, ĥ' for h' = y + m p, and
+    I_o' = R I_o Rᵀ − (p yᵀ + y pᵀ − 2 (y·p) 1) − m (p pᵀ − |p|² 1)
+    (from âb̂ = b aᵀ − (a·b) 1 and the parallel-axis theorem).
+    """
+    m = I[0, 0]
+    h0, h1, h2 = I[5, 1], I[3, 2], I[4, 0]
+    y0 = R[0, 0] * h0 + R[0, 1] * h1 + R[0, 2] * h2
+    y1 = R[1, 0] * h0 + R[1, 1] * h1 + R[1, 2] * h2
+    y2 = R[2, 0] * h0 + R[2, 1] * h1 + R[2, 2] * h2
+    p0, p1, p2 = p[0], p[1], p[2]
+    # T = R I_o (3×3), then the upper triangle of T Rᵀ
+    T = _mul(_blk(R, 0, 0), _blk(I, 3, 3))
+    yp = 2.0 * (y0 * p0 + y1 * p1 + y2 * p2) + m * (p0 * p0 + p1 * p1 + p2 * p2)
+    y = (y0, y1, y2)
+    pp = (p0, p1, p2)
+    for r in range(3):
+        for c in range(r, 3):
+            v = T[3 * r] * R[c, 0] + T[3 * r + 1] * R[c, 1] + T[3 * r + 2] * R[c, 2]
+            v -= pp[r] * y[c] + y[r] * pp[c] + m * pp[r] * pp[c]
+            if r == c:
+                v += yp
+            out[3 + r, 3 + c] += v
+            if r != c:
+                out[3 + c, 3 + r] += v
+    hp0, hp1, hp2 = y0 + m * p0, y1 + m * p1, y2 + m * p2
+    for k in range(3):
+        out[k, k] += m
+    # top-right −ĥ', bottom-left ĥ'
+    out[0, 4] += hp2
+    out[0, 5] -= hp1
+    out[1, 3] -= hp2
+    out[1, 5] += hp0
+    out[2, 3] += hp1
+    out[2, 4] -= hp0
+    out[4, 0] += hp2
+    out[5, 0] -= hp1
+    out[3, 1] -= hp2
+    out[5, 1] += hp0
+    out[3, 2] += hp1
+    out[4, 2] -= hp0
+
+
 # ----------------------------------------------------------------------------- 3×3 helpers
 # Explicit loops: numba's ``@`` on 3×3 arrays calls BLAS, which costs more than the product.
 @njit(cache=True, inline="always")
