@@ -206,6 +206,18 @@ def markdown(res: dict) -> str:
         parts += ["Growth from n = 7 (the arm, a chain) to n = 28 (a random branched tree), as a ratio and as "
                   "the slope (t(28) − t(7)) / 21. A ratio mixes the fixed cost of a call with the cost per "
                   "joint; the slope is the cost per joint alone.", "", *g, ""]
+    if "arm7" in by and "tree28" in by:
+        worst = max((a["ratio"], m["model"], a["ffsm_name"]) for m in res["models"]
+                     for a in m["algorithms"].values())
+        slower = [a7["ffsm_name"] for a7, a28 in ((by["arm7"]["algorithms"][k], by["tree28"]["algorithms"][k])
+                                                  for k, _, _ in ALGORITHMS)
+                  if a28["ffsm"]["median"] - a7["ffsm"]["median"] > a28["pin"]["median"] - a7["pin"]["median"]]
+        parts += ["| target (issue) | measured | met |", "|---|---|---|",
+                  f"| every algorithm ≤ 2× Pinocchio per call from Python, every model | worst {worst[0]:.2f}× "
+                  f"(`{worst[2]}`, {worst[1]}) | {'yes' if worst[0] <= 2.0 else '**no**'} |",
+                  "| cost growing no faster than Pinocchio's with n (cost per added joint, n = 7 → 28) | "
+                  + (f"higher for {', '.join(f'`{x}`' for x in slower)}" if slower else "lower for every algorithm")
+                  + f" | {'**no**' if slower else 'yes'} |", ""]
     if res.get("startup"):
         t = startup_table(res["startup"], "fresh `python -c` (arm7)")
         parts += ["First-call cost of ffsm in a fresh process (each algorithm in turn, so later ones reuse "

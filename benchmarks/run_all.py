@@ -138,7 +138,8 @@ def render(json_dir: Path) -> str:
         "a busy machine inflate less.",
         "- Both libraries are called from Python with inputs prepared beforehand in each one's layout "
         "(Pinocchio's continuous joints take (cos θ, sin θ)); each pair is checked to agree before it is "
-        "timed. ffsm's times include its thin Python layer (shape checks) and numba's dispatch.",
+        "timed. ffsm's times include its thin Python layer, numba's dispatch and the entry points' checks of "
+        "sizes and finiteness.",
         "- The Pinocchio generalized Jacobian is what a user writes: `pin.crba`, "
         "`pin.computeFrameJacobian(..., LOCAL)` and `np.linalg.solve` for J_m − J_b H_bb⁻¹ H_bm.",
         "- First-call costs run in fresh `python -c` processes with `NUMBA_CACHE_DIR` pointing at a new "

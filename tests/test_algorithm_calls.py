@@ -177,5 +177,6 @@ def test_entry_points_stay_inside_their_scratch(n):
     for name, f in CALLS.items():
         if "tool" in model.frame_names or not (name.startswith("frame") or name.startswith("generalized")):
             f(model, q, v, tau, a)
-    assert np.all(floats[start + need:] == 12345.0)
-    assert np.any(floats[start:start + need] != 12345.0)
+    # the zero base wrench lives in the last 6 floats, the rest from the start of the scratch
+    assert np.all(floats[start + need - 6:-6] == 12345.0)
+    assert np.any(floats[start:start + need - 6] != 12345.0) and np.all(floats[-6:] == 0.0)

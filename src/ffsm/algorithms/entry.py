@@ -43,8 +43,9 @@ from .views import view
 def scratch_needed(nb: int) -> int:
     """Floats of scratch the entry points use on a tree of nb bodies: the kinematics (24 nb),
     then CRBA's composite inertias and two wrenches (36 nb + 12) or RNEA's accelerations,
-    wrenches and two more (12 nb + 12). ``ffsm.model.SCRATCH_PER_BODY`` nb must cover it."""
-    return 24 * nb + max(36 * nb + 12, 12 * nb + 12)
+    wrenches and two more (12 nb + 12); and a zero wrench in the last 6 floats.
+    ``ffsm.model.SCRATCH_PER_BODY`` nb must cover it."""
+    return 24 * nb + max(36 * nb + 12, 12 * nb + 12) + 6
 
 
 @njit(cache=True, inline="always")
@@ -55,6 +56,15 @@ def _scratch(ints, floats):
     o = 58 * nb + 3
     return (view(floats, o, (nb, 3, 3)), view(floats, o + 9 * nb, (nb, 3)), view(floats, o + 12 * nb, (nb, 6)),
             view(floats, o + 18 * nb, (nb, 6)), o + 24 * nb)
+
+
+@njit(cache=True, inline="always")
+def _zero_wrench(ints, floats):
+    """A zero 6-vector in the last 6 floats of the scratch (no allocation)."""
+    z = view(floats, floats.shape[0] - 6, (6,))
+    for k in range(6):
+        z[k] = 0.0
+    return z
 
 
 @njit(cache=True, inline="always")
@@ -99,7 +109,7 @@ def rnea(ints, floats, q, v, a, fext_base, out):
     """out ← inverse dynamics H a + c − [F_base; 0] (THEORY §5); ``fext_base`` None is zero."""
     nv = ints.shape[0] // 2 + 5
     if fext_base is None:
-        fb = np.zeros(6)
+        fb = _zero_wrench(ints, floats)
     else:
         fb = fext_base
     if not (_qv_ok(ints, q, v) and a.shape[0] == nv and _finite(a) and out.shape[0] == nv and fb.shape[0] == 6
@@ -120,7 +130,7 @@ def aba(ints, floats, q, v, tau, fext_base, out):
     """out ← forward dynamics ν̇ (THEORY §5), articulated bodies; ``fext_base`` None is zero."""
     nv = ints.shape[0] // 2 + 5
     if fext_base is None:
-        fb = np.zeros(6)
+        fb = _zero_wrench(ints, floats)
     else:
         fb = fext_base
     if not (_qv_ok(ints, q, v) and tau.shape[0] == nv - 6 and _finite(tau) and out.shape[0] == nv
