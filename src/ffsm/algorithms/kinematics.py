@@ -57,9 +57,8 @@ def joint_transforms_pose(parent, jtype, placement, S, R0, p0, q, Rrel, prel):
 @njit(cache=True)
 def joint_transforms(parent, jtype, placement, S, q, Rrel, prel):
     """As :func:`joint_transforms_pose` with the base pose read from q = [p0, quat, Θ]."""
-    R0 = np.empty((3, 3))
-    quat_into(q, R0)
-    joint_transforms_pose(parent, jtype, placement, S, R0, q[0:3], q, Rrel, prel)
+    quat_into(q, Rrel[0])  # the base's rotation straight into its slot: no temporary
+    joint_transforms_pose(parent, jtype, placement, S, Rrel[0], q[0:3], q, Rrel, prel)
 
 
 @njit(cache=True)
@@ -105,13 +104,23 @@ def transforms(parent, jtype, placement, S, q):
 
 
 @njit(cache=True)
+def kinematics_workspace(nb):
+    """(Rrel, prel, V, cvel) arrays for :func:`kinematics_into` on a tree of nb bodies."""
+    return np.empty((nb, 3, 3)), np.empty((nb, 3)), np.empty((nb, 6)), np.empty((nb, 6))
+
+
+@njit(cache=True)
+def kinematics_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv):
+    """:func:`kinematics` into preallocated arrays (allocation-free, for the per-sample loop)."""
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    velocities(parent, S, Rrel, prel, v, V, cv)
+
+
+@njit(cache=True)
 def kinematics(parent, jtype, placement, S, q, v):
     """(Rrel, prel, V, cvel): the joint transforms and body velocities every algorithm starts from."""
-    nb = parent.shape[0]
-    Rrel, prel = transforms(parent, jtype, placement, S, q)
-    V = np.empty((nb, 6))
-    cv = np.empty((nb, 6))
-    velocities(parent, S, Rrel, prel, v, V, cv)
+    Rrel, prel, V, cv = kinematics_workspace(parent.shape[0])
+    kinematics_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv)
     return Rrel, prel, V, cv
 
 

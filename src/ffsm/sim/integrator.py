@@ -10,12 +10,13 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..algorithms.aba import aba_workspace, aba_ws
 from ..algorithms.kernels import (
-    aba_from,
     joint_transforms_pose,
     quat_into,
     velocities,
 )
+from ..algorithms.kinematics import kinematics_workspace
 from ..lie import dexp_inv_se3_into, rot_to_quat
 from ..lie import exp_so3_into as rodrigues
 
@@ -55,31 +56,39 @@ def _compose(R0, p0, Ru, pu, R, p):
 
 
 @njit(cache=True)
-def rkmk4_step(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h):
-    """One RKMK4 step of (q, ν); τ (3, n) and F_base (3, 6) at the step's start, middle and end.
+def rkmk4_workspace(nb, nq, nv):
+    """The temporaries of :func:`rkmk4_step_into` for a tree of nb bodies: allocate once per run.
+
+    (kinematics, ABA, stage) where kinematics = (Rrel, prel, V, cvel) holds, after a
+    step, the last stage's; a caller may fill it at (q, ν) itself and let the step skip
+    its first pass (``stage0_ready``).
+    """
+    stage = (np.empty((3, 3, 3)), np.empty((2, 3)), np.empty(nq), np.empty(nv), np.empty(nv), np.empty(6),
+             np.empty((4, nv)), np.empty((4, nv)))
+    return kinematics_workspace(nb), aba_workspace(nb), stage
+
+
+@njit(cache=True)
+def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h, ws, qn, vn,
+                    stage0_ready=False):
+    """One RKMK4 step of (q, ν) into (qn, νn), which may be q and ν themselves; τ (3, n) and
+    F_base (3, 6) at the step's start, middle and end.
 
     Inputs that vary within the step (a disturbance τ_d(t)) are thus sampled where
-    the RK4 stages need them, and the step keeps its fourth order.
+    the RK4 stages need them, and the step keeps its fourth order. ``ws`` is from
+    :func:`rkmk4_workspace`; with ``stage0_ready`` its kinematics already hold
+    :func:`kinematics_into` at (q, ν), the first stage's.
     """
-    nb = parent.shape[0]
+    (Rrel, prel, Vb, cv), aba_tmp, (R3, p3, qs, vs, u, negu, kq, kv) = ws
     nv = v.shape[0]
-    R0 = np.empty((3, 3))
+    R0, Ru, Rs = R3[0], R3[1], R3[2]
+    pu, ps = p3[0], p3[1]
     quat_into(q, R0)
     p0 = q[0:3]
-    Ru = np.empty((3, 3))
-    pu = np.empty(3)
-    Rs = np.empty((3, 3))
-    ps = np.empty(3)
-    qs = q.copy()
-    vs = np.empty(nv)
-    u = np.zeros(nv)
-    negu = np.empty(6)
-    kq = np.empty((4, nv))
-    kv = np.empty((4, nv))
-    Rrel = np.empty((nb, 3, 3))
-    prel = np.empty((nb, 3))
-    Vb = np.empty((nb, 6))
-    cv = np.empty((nb, 6))
+    for k in range(q.shape[0]):
+        qs[k] = q[k]
+    for k in range(nv):
+        u[k] = 0.0
     coef = (0.0, 0.5, 0.5, 1.0)
     for s in range(4):
         if s == 0:
@@ -104,19 +113,28 @@ def rkmk4_step(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h):
         for k in range(6, nv):
             kq[s, k] = vs[k]
         w = 0 if s == 0 else (1 if s < 3 else 2)
-        joint_transforms_pose(parent, jtype, placement, S, Rs, ps, qs, Rrel, prel)
-        velocities(parent, S, Rrel, prel, vs, Vb, cv)
-        aba_from(parent, S, I6, gravity, Rrel, prel, Vb, cv, tau[w], fbase[w], kv[s])
+        if s > 0 or not stage0_ready:
+            joint_transforms_pose(parent, jtype, placement, S, Rs, ps, qs, Rrel, prel)
+            velocities(parent, S, Rrel, prel, vs, Vb, cv)
+        aba_ws(parent, S, I6, gravity, Rrel, prel, Vb, cv, tau[w], fbase[w], kv[s], aba_tmp)
     for k in range(nv):
         u[k] = h / 6.0 * (kq[0, k] + 2.0 * kq[1, k] + 2.0 * kq[2, k] + kq[3, k])
     exp_se3_into(u, Ru, pu)
     _compose(R0, p0, Ru, pu, Rs, ps)
-    qn = np.empty_like(q)
-    qn[0:3] = ps
-    qn[3:7] = rot_to_quat(Rs)
     for k in range(7, q.shape[0]):
         qn[k] = q[k] + u[k - 1]
-    vn = np.empty(nv)
+    for k in range(3):
+        qn[k] = ps[k]  # after every read of p0 = q[0:3]: qn may be q
+    qn[3:7] = rot_to_quat(Rs)
     for k in range(nv):
         vn[k] = v[k] + h / 6.0 * (kv[0, k] + 2.0 * kv[1, k] + 2.0 * kv[2, k] + kv[3, k])
+
+
+@njit(cache=True)
+def rkmk4_step(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h):
+    """One RKMK4 step of (q, ν) (see :func:`rkmk4_step_into`); returns the new (q, ν)."""
+    ws = rkmk4_workspace(parent.shape[0], q.shape[0], v.shape[0])
+    qn = np.empty_like(q)
+    vn = np.empty_like(v)
+    rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h, ws, qn, vn)
     return qn, vn

@@ -22,10 +22,11 @@ from ..algorithms.kernels import (
     quat_into,
     wrench_base_to_inertial,
 )
+from ..algorithms.kinematics import kinematics_into
 from ..control.base import STATUS_NONFINITE, STATUS_OK
 from ..control.sample import control_sample
 from ..lie import exp_so3, rot_to_quat
-from .integrator import rkmk4_step
+from .integrator import rkmk4_step_into, rkmk4_workspace
 
 # stop reasons beyond the controller's own statuses
 STATUS_PLANT_NONFINITE = 3
@@ -87,14 +88,21 @@ def measure(q, v, gt_true, noise_row, quant, n):
 
 
 @njit(cache=True)
+def plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt):
+    """gt ← the true tool pose; returns the inertial momentum h_I, both from the plant's kinematics
+    at (q, ν)."""
+    frame_pose_from(pp, Rrel, prel, p_body, p_off, gt)
+    hb = np.empty(6)
+    base_momentum_from(pp, pI, Rrel, prel, V, hb)
+    return wrench_base_to_inertial(q, hb)
+
+
+@njit(cache=True)
 def plant_outputs(pp, pj, pP, pS, pI, p_body, p_off, q, v):
     """(true tool pose, inertial momentum h_I) of the plant from one kinematics pass."""
     Rrel, prel, V, _ = kinematics(pp, pj, pP, pS, q, v)
     gt = np.empty((4, 4))
-    frame_pose_from(pp, Rrel, prel, p_body, p_off, gt)
-    hb = np.empty(6)
-    base_momentum_from(pp, pI, Rrel, prel, V, hb)
-    return gt, wrench_base_to_inertial(q, hb)
+    return gt, plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt)
 
 
 @njit(cache=True)
@@ -136,11 +144,18 @@ def run_chunk(k0, k1, k_last,
     sig = np.zeros((8, m))
     tau_st = np.empty((3, n))
     zero_tw = np.zeros(6)
+    rk_ws = rkmk4_workspace(n + 1, state_q.shape[0], state_v.shape[0])
+    Rrel, prel, V, cv = rk_ws[0]
+    gt_plant = np.empty((4, 4))
+    qn = np.empty_like(state_q)
+    vn = np.empty_like(state_v)
     for k in range(k0, k1):
         q = state_q
         v = state_v
         t = k * Ts
-        gt_plant, h_inertial = plant_outputs(pp, pj, pP, pS, pI, p_body, p_off, q, v)
+        # the plant's kinematics at (q, ν): the logged outputs, and the first RKMK4 stage's
+        kinematics_into(pp, pj, pP, pS, q, v, Rrel, prel, V, cv)
+        h_inertial = plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt_plant)
         gt_true, qm, vm, gm = sense(pp, pj, pP, pS, p_body, p_off, nparent, njtype, nP, nS, n_body, n_off,
                                     q, v, noise[k], quant, tool_from_nominal, gt_plant)
         if kind == 0:
@@ -170,18 +185,21 @@ def run_chunk(k0, k1, k_last,
             for w in range(3):
                 for j in range(n):
                     tau_st[w, j] = tau[j] + taud[k, i, w, j]
-            q, v = rkmk4_step(pp, pj, pP, pS, pI, pg, q, v, tau_st, fbase[k, i], h)
+            if i == 0:
+                rkmk4_step_into(pp, pj, pP, pS, pI, pg, q, v, tau_st, fbase[k, i], h, rk_ws, qn, vn, True)
+            else:
+                rkmk4_step_into(pp, pj, pP, pS, pI, pg, qn, vn, tau_st, fbase[k, i], h, rk_ws, qn, vn)
         ok = True
-        for x in q:
+        for x in qn:
             if not np.isfinite(x):
                 ok = False
-        for x in v:
+        for x in vn:
             if not np.isfinite(x):
                 ok = False
         if not ok:
             return STATUS_PLANT_NONFINITE, k
-        state_q[:] = q
-        state_v[:] = v
+        state_q[:] = qn
+        state_v[:] = vn
     return STATUS_OK, k1
 
 
