@@ -14,6 +14,7 @@ import ffsm
 from ffsm.algorithms import kernels as K
 from ffsm.algorithms.aba import aba_workspace, aba_ws
 from ffsm.algorithms.kinematics import kinematics_into, kinematics_workspace
+from ffsm.control.kernels import tool_dynamics, tool_dynamics_workspace, tool_dynamics_ws
 from ffsm.model.urdf import load_urdf_string
 from ffsm.sim.integrator import rkmk4_step, rkmk4_step_into, rkmk4_workspace
 from ffsm.testing import random_tree_urdf
@@ -83,3 +84,32 @@ def test_rkmk4_step_into_equals_rkmk4_step(model):
         rkmk4_step_into(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, qi, vi, tau, fb, h, ws, qi, vi, True)
         np.testing.assert_array_equal(qi, want_q)
         np.testing.assert_array_equal(vi, want_v)
+
+
+@pytest.mark.parametrize("gravity", [False, True])
+def test_tool_dynamics_equals_the_crba_cholesky_form(model, gravity):
+    """V̇_t = a_t + A_t τ from ABA passes equals J_t H⁻¹([0; τ] − c) + J̇_t ν (THEORY §5), every frame."""
+    a = model.arrays
+    g = np.array([0.3, -9.81, 1.2]) if gravity else a.gravity
+    nb = a.parent.shape[0]
+    ws = tool_dynamics_workspace(nb)
+    Vt, a_t, A_t = np.empty(6), np.empty(6), np.empty((6, model.n))
+    z6 = np.zeros(6)
+    for _, q, v in _states(model, count=3):
+        H = K.crba(a.parent, a.jtype, a.placement, a.S, a.I6, q)
+        c = K.rnea(a.parent, a.jtype, a.placement, a.S, a.I6, g, q, v, np.zeros(model.nv), z6)
+        E = np.zeros((model.nv, model.n))
+        E[6:] = np.eye(model.n)
+        for fr in model.frames:
+            J = K.frame_jacobian(a.parent, a.jtype, a.placement, a.S, q, fr.body, fr.offset)
+            drift = K.frame_drift(a.parent, a.jtype, a.placement, a.S, q, v, fr.body, fr.offset)
+            tool_dynamics_ws(a.parent, a.jtype, a.placement, a.S, a.I6, g, q, v, fr.body, fr.offset, Vt, a_t, A_t,
+                             ws)
+            np.testing.assert_allclose(Vt, J @ v, rtol=0, atol=1e-12 * (1 + np.abs(J @ v).max()))
+            want_a = drift - J @ np.linalg.solve(H, c)
+            want_A = J @ np.linalg.solve(H, E)
+            np.testing.assert_allclose(a_t, want_a, rtol=0, atol=1e-10 * (1 + np.abs(want_a).max()))
+            np.testing.assert_allclose(A_t, want_A, rtol=0, atol=1e-10 * (1 + np.abs(want_A).max()))
+            got = tool_dynamics(a.parent, a.jtype, a.placement, a.S, a.I6, g, q, v, fr.body, fr.offset)
+            for x, y in zip(got, (Vt, a_t, A_t), strict=True):
+                np.testing.assert_array_equal(x, y)

@@ -17,7 +17,7 @@ from numba import njit
 __all__ = [
     "hat3", "vee3", "exp_so3_into", "hat6", "vee6", "exp_so3", "log_so3", "exp_se3", "log_se3",
     "inv_se3", "Ad", "Ad_inv", "ad", "bracket_into", "dexp_inv_se3", "dexp_inv_se3_into",
-    "quat_to_rot", "quat_to_rot_into", "rot_to_quat",
+    "quat_to_rot", "quat_to_rot_into", "rot_to_quat", "rot_to_quat_into",
     "pose", "rot_error_vee",
 ]
 
@@ -65,7 +65,7 @@ def vee6(X):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def exp_so3_into(w, R):
     """R ← exp(ŵ) = I + a ŵ + b ŵ², a = sinθ/θ, b = (1 − cosθ)/θ², written entrywise
     (ŵ² = w wᵀ − θ² I), without temporaries."""
@@ -233,27 +233,35 @@ def ad(V):
 
 
 @njit(cache=True, inline="always")
+def _bracket(V, W):
+    """ad_V W = [V, W] = [ω × w_v + v × w_ω; ω × w_ω] as a 6-tuple (V, W arrays or tuples)."""
+    v0, v1, v2, w0, w1, w2 = V[0], V[1], V[2], V[3], V[4], V[5]
+    return (w1 * W[2] - w2 * W[1] + v1 * W[5] - v2 * W[4],
+            w2 * W[0] - w0 * W[2] + v2 * W[3] - v0 * W[5],
+            w0 * W[1] - w1 * W[0] + v0 * W[4] - v1 * W[3],
+            w1 * W[5] - w2 * W[4],
+            w2 * W[3] - w0 * W[5],
+            w0 * W[4] - w1 * W[3])
+
+
+@njit(cache=True, inline="always")
 def bracket_into(V, W, out):
     """out = ad_V W = [V, W] = [ω × w_v + v × w_ω; ω × w_ω], without the 6×6 matrix."""
-    v0, v1, v2, w0, w1, w2 = V[0], V[1], V[2], V[3], V[4], V[5]
-    out[0] = w1 * W[2] - w2 * W[1] + v1 * W[5] - v2 * W[4]
-    out[1] = w2 * W[0] - w0 * W[2] + v2 * W[3] - v0 * W[5]
-    out[2] = w0 * W[1] - w1 * W[0] + v0 * W[4] - v1 * W[3]
-    out[3] = w1 * W[5] - w2 * W[4]
-    out[4] = w2 * W[3] - w0 * W[5]
-    out[5] = w0 * W[4] - w1 * W[3]
+    b = _bracket(V, W)
+    for k in range(6):
+        out[k] = b[k]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def dexp_inv_se3_into(u, V, out):
     """out = dexp⁻¹_u(V) truncated after two brackets: V − ½[u,V] + 1/12 [u,[u,V]].
 
     This truncation is exact to the order RKMK4 needs (B_3 = 0, Iserles et al.).
+    Allocation-free (``_nrt=False``: no reference counting either), as every kernel of
+    the per-sample loop.
     """
-    a = np.empty(6)
-    b = np.empty(6)
-    bracket_into(u, V, a)
-    bracket_into(u, a, b)
+    a = _bracket(u, V)
+    b = _bracket(u, a)
     for k in range(6):
         out[k] = V[k] - 0.5 * a[k] + b[k] / 12.0
 
@@ -266,7 +274,7 @@ def dexp_inv_se3(u, V):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def quat_to_rot_into(x, y, z, w, R):
     """R ← the rotation of the quaternion (x, y, z, w), normalized here."""
     n = 1.0 / np.sqrt(x * x + y * y + z * z + w * w)
@@ -290,10 +298,9 @@ def quat_to_rot(qxyzw):
     return R
 
 
-@njit(cache=True)
-def rot_to_quat(R):
-    """Unit quaternion (x, y, z, w), w ≥ 0, of a rotation matrix (Shepperd's method)."""
-    q = np.empty(4)
+@njit(cache=True, _nrt=False)
+def rot_to_quat_into(R, q):
+    """q ← the unit quaternion (x, y, z, w), w ≥ 0, of a rotation matrix (Shepperd's method)."""
     tr = R[0, 0] + R[1, 1] + R[2, 2]
     if tr > 0.0:
         s = np.sqrt(tr + 1.0) * 2.0
@@ -320,8 +327,19 @@ def rot_to_quat(R):
         q[1] = (R[1, 2] + R[2, 1]) / s
         q[2] = 0.25 * s
     if q[3] < 0.0:
-        q = -q
-    return q / np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        for k in range(4):
+            q[k] = -q[k]
+    n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    for k in range(4):
+        q[k] = q[k] / n
+
+
+@njit(cache=True)
+def rot_to_quat(R):
+    """Unit quaternion (x, y, z, w), w ≥ 0, of a rotation matrix (Shepperd's method)."""
+    q = np.empty(4)
+    rot_to_quat_into(R, q)
+    return q
 
 
 @njit(cache=True)

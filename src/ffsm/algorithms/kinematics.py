@@ -20,7 +20,7 @@ from .spatial import (
 
 
 # ----------------------------------------------------------------------------- kinematics
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def joint_transforms_pose(parent, jtype, placement, S, R0, p0, q, Rrel, prel):
     """g_λ(i),i(θ_i) = placement_i e^{Ŷ_i θ_i} for i ≥ 1 (Θ read from q[7:]); index 0 = (R0, p0).
 
@@ -54,7 +54,7 @@ def joint_transforms_pose(parent, jtype, placement, S, R0, p0, q, Rrel, prel):
                                                    + placement[i, r, 2] * S[i, 2]) * th
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def joint_transforms(parent, jtype, placement, S, q, Rrel, prel):
     """As :func:`joint_transforms_pose` with the base pose read from q = [p0, quat, Θ]."""
     quat_into(q, Rrel[0])  # the base's rotation straight into its slot: no temporary
@@ -76,7 +76,7 @@ def world_poses(parent, Rrel, prel, oR, op):
             op[i, r] = tmp[r] + op[lam, r]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def velocities(parent, S, Rrel, prel, v, V, cvel):
     """Body twists V_i = X_i V_λ(i) + Y_i θ̇_i (THEORY §3) and cvel_i = ad_{V_i} Y_i θ̇_i."""
     nb = parent.shape[0]
@@ -109,7 +109,7 @@ def kinematics_workspace(nb):
     return np.empty((nb, 3, 3)), np.empty((nb, 3)), np.empty((nb, 6)), np.empty((nb, 6))
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def kinematics_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv):
     """:func:`kinematics` into preallocated arrays (allocation-free, for the per-sample loop)."""
     joint_transforms(parent, jtype, placement, S, q, Rrel, prel)

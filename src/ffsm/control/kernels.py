@@ -11,58 +11,82 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..algorithms.aba import aba_accelerations, aba_inertias, aba_workspace, velocity_bias
 from ..algorithms.kernels import (
-    _frame_jacobian_from,
     cholesky_solve,
-    crba_from,
-    drift_from,
-    kinematics,
+    motion_to_child,
     mv3,
-    rnea_from,
 )
+from ..algorithms.kinematics import kinematics_into, kinematics_workspace
 from .funnel import limits, transform
 
 
 @njit(cache=True)
-def tool_dynamics(parent, jtype, placement, S, I6, gravity, q, v, body, offset):
-    """(V_t, a_t, A_t): V̇_t = a_t + A_t τ with A_t = J_t H⁻¹[0; I], a_t = −J_t H⁻¹ c + J̇_t ν (§5).
+def tool_dynamics_workspace(nb):
+    """The temporaries of :func:`tool_dynamics_ws` for a tree of nb bodies."""
+    return kinematics_workspace(nb), aba_workspace(nb), (np.zeros((nb, 6)), np.empty(nb - 1), np.empty(nb + 5),
+                                                          np.empty(6))
 
-    One pass of the transforms and velocities feeds CRBA, RNEA (for c), the frame
-    Jacobian and the drift.
+
+@njit(cache=True, _nrt=False)
+def tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, ws):
+    """(V_t, a_t, A_t) of :func:`tool_dynamics` into the given arrays, temporaries in ``ws``.
+
+    V̇_t = a_t + A_t τ is the frame's acceleration under the forward dynamics, affine in
+    τ (§5): one kinematics pass and one ABA factorization (the articulated inertias
+    depend on q alone), then n + 1 ABA bias/acceleration passes: a_t at τ = 0, and
+    A_t e_j from rest under a unit τ_j without gravity. The frame is fixed to its body,
+    so V_t = Ad_{off⁻¹} V_body and V̇_t = Ad_{off⁻¹} V̇_body.
     """
-    nv = v.shape[0]
-    n = nv - 6
-    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
-    H = np.zeros((nv, nv))
-    crba_from(parent, S, I6, Rrel, prel, H)
-    RHS = np.zeros((nv, n + 1))
-    c = np.empty(nv)
-    rnea_from(parent, S, I6, gravity, Rrel, prel, V, cv, np.zeros(nv), np.zeros(6), c)
-    for k in range(nv):
-        RHS[k, 0] = c[k]
-    for j in range(n):
-        RHS[6 + j, 1 + j] = 1.0
-    X = cholesky_solve(H, RHS)
-    J = np.empty((6, nv))
-    _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
-    drift = np.empty(6)
-    drift_from(parent, Rrel, prel, cv, body, offset, drift)
+    (Rrel, prel, V, cv), aws, (zero, tau, nud, acc) = ws
+    pA, A = aws[1], aws[3]
+    nb = parent.shape[0]
+    Ro = offset[:3, :3]
+    po = offset[:3, 3]
+    kinematics_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv)
+    motion_to_child(Ro, po, V[body], Vt)
+    aba_inertias(parent, S, I6, Rrel, prel, aws)
+    # a_t: τ = 0
+    for j in range(nb - 1):
+        tau[j] = 0.0
+    velocity_bias(I6, V, pA, A)
+    aba_accelerations(parent, S, Rrel, prel, cv, tau, aws, nud)
+    for k in range(6):
+        acc[k] = A[body, k]
+    if gravity[0] != 0.0 or gravity[1] != 0.0 or gravity[2] != 0.0:
+        # A is relative to the gravity field: add the field's acceleration [R_0ᵀg; 0] carried to the body
+        R0 = Rrel[0]
+        for k in range(3):
+            pA[0, k] = R0[0, k] * gravity[0] + R0[1, k] * gravity[1] + R0[2, k] * gravity[2]
+            pA[0, 3 + k] = 0.0
+        for i in range(1, nb):
+            motion_to_child(Rrel[i], prel[i], pA[parent[i]], pA[i])
+        for k in range(6):
+            acc[k] += pA[body, k]
+    motion_to_child(Ro, po, acc, a_t)
+    # A_t e_j: a unit τ_j from rest (no velocity products, no gravity)
+    for j in range(nb - 1):
+        for jj in range(nb - 1):
+            tau[jj] = 0.0
+        tau[j] = 1.0
+        for i in range(nb):
+            for k in range(6):
+                pA[i, k] = 0.0
+        aba_accelerations(parent, S, Rrel, prel, zero, tau, aws, nud)
+        motion_to_child(Ro, po, A[body], acc)
+        for r in range(6):
+            A_t[r, j] = acc[r]
+
+
+@njit(cache=True)
+def tool_dynamics(parent, jtype, placement, S, I6, gravity, q, v, body, offset):
+    """(V_t, a_t, A_t): V̇_t = a_t + A_t τ with A_t = J_t H⁻¹[0; I], a_t = −J_t H⁻¹ c + J̇_t ν (§5)."""
+    nb = parent.shape[0]
     Vt = np.empty(6)
     a_t = np.empty(6)
-    A_t = np.empty((6, n))
-    for r in range(6):
-        acc_v = 0.0
-        acc_a = drift[r]
-        for k in range(nv):
-            acc_v += J[r, k] * v[k]
-            acc_a -= J[r, k] * X[k, 0]
-        Vt[r] = acc_v
-        a_t[r] = acc_a
-        for j in range(n):
-            acc = 0.0
-            for k in range(nv):
-                acc += J[r, k] * X[k, 1 + j]
-            A_t[r, j] = acc
+    A_t = np.empty((6, nb - 1))
+    tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t,
+                     tool_dynamics_workspace(nb))
     return Vt, a_t, A_t
 
 

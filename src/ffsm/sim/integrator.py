@@ -17,11 +17,11 @@ from ..algorithms.kernels import (
     velocities,
 )
 from ..algorithms.kinematics import kinematics_workspace
-from ..lie import dexp_inv_se3_into, rot_to_quat
+from ..lie import dexp_inv_se3_into, rot_to_quat_into
 from ..lie import exp_so3_into as rodrigues
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def exp_se3_into(u, R, p):
     """(R, p) = exp(û): R = exp(ω̂), p = J_l(ω) v = v + b ω×v + c ω×(ω×v)."""
     w = u[3:6]
@@ -46,7 +46,7 @@ def exp_se3_into(u, R, p):
     p[2] = v2 + b * x2 + c * y2
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _compose(R0, p0, Ru, pu, R, p):
     """(R, p) = (R0, p0)(Ru, pu)."""
     for r in range(3):
@@ -68,7 +68,7 @@ def rkmk4_workspace(nb, nq, nv):
     return kinematics_workspace(nb), aba_workspace(nb), stage
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h, ws, qn, vn,
                     stage0_ready=False):
     """One RKMK4 step of (q, ν) into (qn, νn), which may be q and ν themselves; τ (3, n) and
@@ -125,7 +125,7 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
         qn[k] = q[k] + u[k - 1]
     for k in range(3):
         qn[k] = ps[k]  # after every read of p0 = q[0:3]: qn may be q
-    qn[3:7] = rot_to_quat(Rs)
+    rot_to_quat_into(Rs, qn[3:7])
     for k in range(nv):
         vn[k] = v[k] + h / 6.0 * (kv[0, k] + 2.0 * kv[1, k] + 2.0 * kv[2, k] + kv[3, k])
 
