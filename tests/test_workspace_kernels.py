@@ -14,10 +14,12 @@ import ffsm
 from ffsm.algorithms import kernels as K
 from ffsm.algorithms.aba import aba_workspace, aba_ws
 from ffsm.algorithms.kinematics import kinematics_into, kinematics_workspace
+from ffsm.control import CONTROLLERS
 from ffsm.control.kernels import tool_dynamics, tool_dynamics_workspace, tool_dynamics_ws
+from ffsm.control.sample import control_sample, control_sample_ws, control_workspace
 from ffsm.model.urdf import load_urdf_string
 from ffsm.sim.integrator import rkmk4_step, rkmk4_step_into, rkmk4_workspace
-from ffsm.testing import random_tree_urdf
+from ffsm.testing import KNOWN_ARM_TOOLS, known_arm_urdf, random_tree_urdf
 
 MODELS = {
     "P2": lambda: ffsm.planar_2dof(),
@@ -39,9 +41,19 @@ def _states(model, count=4, seed=0):
         yield rng, q, rng.normal(size=model.nv)
 
 
+def _dirty(ws):
+    """A workspace (nested tuples of arrays) filled with NaN: a kernel must write before it reads."""
+    if isinstance(ws, tuple):
+        for x in ws:
+            _dirty(x)
+    else:
+        ws[...] = np.nan
+    return ws
+
+
 def test_kinematics_into_equals_kinematics(model):
     a = model.arrays
-    ws = kinematics_workspace(a.parent.shape[0])
+    ws = _dirty(kinematics_workspace(a.parent.shape[0]))
     for _, q, v in _states(model):
         kinematics_into(a.parent, a.jtype, a.placement, a.S, q, v, *ws)
         for got, want in zip(ws, K.kinematics(a.parent, a.jtype, a.placement, a.S, q, v), strict=True):
@@ -51,8 +63,8 @@ def test_kinematics_into_equals_kinematics(model):
 def test_aba_ws_equals_aba(model):
     a = model.arrays
     nb = a.parent.shape[0]
-    kin = kinematics_workspace(nb)
-    ws = aba_workspace(nb)
+    kin = _dirty(kinematics_workspace(nb))
+    ws = _dirty(aba_workspace(nb))
     out = np.empty(model.nv)
     for rng, q, v in _states(model):
         tau, fb = rng.normal(size=model.n), rng.normal(size=6)
@@ -69,7 +81,7 @@ def test_aba_ws_equals_aba(model):
 def test_rkmk4_step_into_equals_rkmk4_step(model):
     a = model.arrays
     nb = a.parent.shape[0]
-    ws = rkmk4_workspace(nb, model.nq, model.nv)
+    ws = _dirty(rkmk4_workspace(nb, model.nq, model.nv))
     h = 2e-3
     for rng, q, v in _states(model):
         tau, fb = rng.normal(size=(3, model.n)), rng.normal(size=(3, 6))
@@ -92,7 +104,7 @@ def test_tool_dynamics_equals_the_crba_cholesky_form(model, gravity):
     a = model.arrays
     g = np.array([0.3, -9.81, 1.2]) if gravity else a.gravity
     nb = a.parent.shape[0]
-    ws = tool_dynamics_workspace(nb)
+    ws = _dirty(tool_dynamics_workspace(nb))
     Vt, a_t, A_t = np.empty(6), np.empty(6), np.empty((6, model.n))
     z6 = np.zeros(6)
     for _, q, v in _states(model, count=3):
@@ -113,3 +125,47 @@ def test_tool_dynamics_equals_the_crba_cholesky_form(model, gravity):
             got = tool_dynamics(a.parent, a.jtype, a.placement, a.S, a.I6, g, q, v, fr.body, fr.offset)
             for x, y in zip(got, (Vt, a_t, A_t), strict=True):
                 np.testing.assert_array_equal(x, y)
+
+
+def _controllers():
+    p2 = ffsm.planar_2dof()
+    planar, funnel = ffsm.Task.of("planar_position"), ffsm.Funnel(0.1, 0.005, 1.0, 0.2)
+    arm = load_urdf_string(known_arm_urdf(), tools=KNOWN_ARM_TOOLS)
+    arm_funnel = ffsm.Funnel([0.05] * 3 + [0.2] * 3, [0.005] * 3 + [0.01] * 3, 1.0, 0.2)
+    cases = [(p2, cls(p2, planar, funnel), np.array([0.3, 1.2])) for cls in CONTROLLERS.values()]
+    cases.append((p2, ffsm.PPASTDO(p2, planar, funnel, tau_max=[60.0, 20.0]), np.array([0.3, 1.2])))
+    # n > m: the null-space damping branch
+    cases.append((arm, ffsm.PPASTDO(arm, ffsm.Task.of("pose"), arm_funnel, null_damping=1.0),
+                  np.array([0.2, -0.4, 0.1, -2.0, 0.2, 1.9, 0.6])))
+    return cases
+
+
+def test_control_sample_ws_with_a_reused_workspace_equals_control_sample():
+    """One workspace, dirtied with NaN and reused across controllers' samples, changes nothing."""
+    rng = np.random.default_rng(4)
+    for model, ctrl, theta0 in _controllers():
+        a = model.arrays
+        m = ctrl.task.m
+        ws = _dirty(control_workspace(a.parent.shape[0], m))
+        q = model.configuration(theta0)
+        gt = ffsm.frame_pose(model, q)
+        gd = gt.copy()
+        gd[:3, 3] -= 0.03  # e = +3 cm: inside the funnels with sign +1
+        state = ctrl.state.copy()
+        for k in range(6):
+            v = rng.normal(size=model.nv) * 0.1
+            Vd, Vdd = rng.normal(size=6) * 0.1, rng.normal(size=6) * 0.1
+            common = (ctrl.kind, ctrl.params, ctrl.common, ctrl.tau_max)
+            rest = (a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, ctrl.body, ctrl.offset, ctrl.task.index,
+                    ctrl.funnel.rho0, ctrl.funnel.rho_inf, ctrl.funnel.l, ctrl.funnel.delta, np.ones(m), ctrl.lam,
+                    k * 1e-3, 1e-3, q, v, gt, np.zeros(6), False, gd, Vd, Vdd)
+            s1, s2 = state.copy(), state.copy()
+            tau1, tau2 = np.zeros(model.n), np.zeros(model.n)
+            sig1, sig2 = np.zeros((8, m)), np.zeros((8, m))
+            r1 = control_sample(*common, s1, *rest, tau1, sig1)
+            r2 = control_sample_ws(*common, s2, *rest, tau2, sig2, ws)
+            assert r1 == r2
+            assert r1[0] == 0, ctrl.name
+            for x, y in ((tau1, tau2), (sig1, sig2), (s1, s2)):
+                np.testing.assert_array_equal(x, y)
+            state = s1

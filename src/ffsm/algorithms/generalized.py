@@ -24,37 +24,52 @@ from .spatial import (
 
 
 # ----------------------------------------------------------------------------- linear algebra
-@njit(cache=True)
-def cholesky_solve(A, B):
-    """A⁻¹ B for a symmetric positive definite A (n×n) and B (n×k)."""
+@njit(cache=True, _nrt=False)
+def cholesky_inplace(A):
+    """A's lower triangle ← L with A = L Lᵀ, A symmetric positive definite (n×n).
+
+    A pivot ≤ 0 (A not SPD) is replaced by 1e-300: a huge, finite result for the
+    caller's checks.
+    """
     n = A.shape[0]
-    L = np.zeros((n, n))
     for j in range(n):
         s = A[j, j]
         for k in range(j):
-            s -= L[j, k] * L[j, k]
+            s -= A[j, k] * A[j, k]
         if s <= 0.0:
-            s = 1e-300  # not SPD: leave a huge, finite result for the caller's checks
-        L[j, j] = np.sqrt(s)
+            s = 1e-300
+        A[j, j] = np.sqrt(s)
         for i in range(j + 1, n):
             s = A[i, j]
             for k in range(j):
-                s -= L[i, k] * L[j, k]
-            L[i, j] = s / L[j, j]
-    m = B.shape[1]
-    X = np.empty((n, m))
-    y = np.empty(n)
-    for c in range(m):
+                s -= A[i, k] * A[j, k]
+            A[i, j] = s / A[j, j]
+
+
+@njit(cache=True, _nrt=False)
+def cholesky_solve_factored(L, X):
+    """X ← (L Lᵀ)⁻¹ X, column by column, with L in the lower triangle of L (n×n), X (n×k)."""
+    n = L.shape[0]
+    for c in range(X.shape[1]):
         for i in range(n):
-            s = B[i, c]
+            s = X[i, c]
             for k in range(i):
-                s -= L[i, k] * y[k]
-            y[i] = s / L[i, i]
+                s -= L[i, k] * X[k, c]
+            X[i, c] = s / L[i, i]
         for i in range(n - 1, -1, -1):
-            s = y[i]
+            s = X[i, c]
             for k in range(i + 1, n):
                 s -= L[k, i] * X[k, c]
             X[i, c] = s / L[i, i]
+
+
+@njit(cache=True)
+def cholesky_solve(A, B):
+    """A⁻¹ B for a symmetric positive definite A (n×n) and B (n×k)."""
+    L = A.copy()
+    cholesky_inplace(L)
+    X = B.copy()
+    cholesky_solve_factored(L, X)
     return X
 
 

@@ -17,37 +17,58 @@ from .kernels import switch
 KIND_GJM, KIND_TASK_SMC, KIND_SUPER_TWISTING = 3, 4, 5
 
 
-@njit(cache=True)
-def gjm_step(params, e, ed, fe, m):
+@njit(cache=True, _nrt=False)
+def gjm_step_into(params, e, ed, fe, m, u):
+    """u ← −K_d ė − K_p e − f_e."""
     Kp = params[0:m]
     Kd = params[m:2 * m]
-    return -Kd * ed - Kp * e - fe
+    for k in range(m):
+        u[k] = -Kd[k] * ed[k] - Kp[k] * e[k] - fe[k]
 
 
 @njit(cache=True)
-def task_smc_step(params, e, ed, fe, m):
+def gjm_step(params, e, ed, fe, m):
+    u = np.empty(m)
+    gjm_step_into(params, e, ed, fe, m, u)
+    return u
+
+
+@njit(cache=True, _nrt=False)
+def task_smc_step_into(params, e, ed, fe, m, u):
+    """u ← −f_e − Λ_c ė − K s_c − η sgn(s_c), s_c = ė + Λ_c e."""
     lc = params[0:m]
     K = params[m:2 * m]
     eta = params[2 * m:3 * m]
     phi = params[3 * m:4 * m]
-    sc = ed + lc * e
-    u = np.empty(m)
     for k in range(m):
-        u[k] = -fe[k] - lc[k] * ed[k] - K[k] * sc[k] - eta[k] * switch(sc[k], phi[k])
-    return u
+        sc = ed[k] + lc[k] * e[k]
+        u[k] = -fe[k] - lc[k] * ed[k] - K[k] * sc - eta[k] * switch(sc, phi[k])
 
 
 @njit(cache=True)
-def super_twisting_step(params, state, Ts, s, F, m):
+def task_smc_step(params, e, ed, fe, m):
+    u = np.empty(m)
+    task_smc_step_into(params, e, ed, fe, m, u)
+    return u
+
+
+@njit(cache=True, _nrt=False)
+def super_twisting_step_into(params, state, Ts, s, F, m, u):
+    """u ← −F̂ − K s − k_1|s|^½ sgn s − w, and w one sample forward."""
     K = params[0:m]
     k1 = params[m:2 * m]
     k2 = params[2 * m:3 * m]
     w = state[1:1 + m]
-    u = np.empty(m)
     for k in range(m):
         sg = 1.0 if s[k] > 0 else (-1.0 if s[k] < 0 else 0.0)
         u[k] = -F[k] - K[k] * s[k] - k1[k] * np.sqrt(abs(s[k])) * sg - w[k]
         w[k] += Ts * k2[k] * sg
+
+
+@njit(cache=True)
+def super_twisting_step(params, state, Ts, s, F, m):
+    u = np.empty(m)
+    super_twisting_step_into(params, state, Ts, s, F, m, u)
     return u
 
 

@@ -14,6 +14,16 @@ from numba import njit
 from ..errors import ControlError
 
 
+@njit(cache=True, _nrt=False)
+def performance_into(rho0, rho_inf, l, t, rho, rhod, rhodd):
+    """(ρ, ρ̇, ρ̈) at time t into the given arrays."""
+    for k in range(rho0.shape[0]):
+        d = (rho0[k] - rho_inf[k]) * np.exp(-l[k] * t)
+        rho[k] = d + rho_inf[k]
+        rhod[k] = -l[k] * d
+        rhodd[k] = l[k] * l[k] * d
+
+
 @njit(cache=True)
 def performance(rho0, rho_inf, l, t):
     """(ρ, ρ̇, ρ̈) at time t for arrays of parameters (scalar loops: no array temporaries)."""
@@ -21,12 +31,16 @@ def performance(rho0, rho_inf, l, t):
     rho = np.empty(m)
     rhod = np.empty(m)
     rhodd = np.empty(m)
-    for k in range(m):
-        d = (rho0[k] - rho_inf[k]) * np.exp(-l[k] * t)
-        rho[k] = d + rho_inf[k]
-        rhod[k] = -l[k] * d
-        rhodd[k] = l[k] * l[k] * d
+    performance_into(rho0, rho_inf, l, t, rho, rhod, rhodd)
     return rho, rhod, rhodd
+
+
+@njit(cache=True, inline="always")
+def _limits1(d, sgn):
+    """(z_lo, z_hi) of one component."""
+    if sgn > 0:
+        return -d, 1.0
+    return -1.0, d
 
 
 @njit(cache=True)
@@ -36,21 +50,14 @@ def limits(delta, sign):
     lo = np.empty(m)
     hi = np.empty(m)
     for k in range(m):
-        if sign[k] > 0:
-            lo[k], hi[k] = -delta[k], 1.0
-        else:
-            lo[k], hi[k] = -1.0, delta[k]
+        lo[k], hi[k] = _limits1(delta[k], sign[k])
     return lo, hi
 
 
-@njit(cache=True)
-def transform(z, delta, sign):
-    """(ε, T'(z), T''(z)) elementwise; the caller guarantees z inside its limits."""
-    m = z.shape[0]
-    eps = np.empty(m)
-    d1 = np.empty(m)
-    d2 = np.empty(m)
-    for k in range(m):
+@njit(cache=True, _nrt=False)
+def transform_into(z, delta, sign, eps, d1, d2):
+    """(ε, T'(z), T''(z)) elementwise into the given arrays; z inside its limits."""
+    for k in range(z.shape[0]):
         d, x = delta[k], z[k]
         if sign[k] > 0:
             eps[k] = 0.5 * np.log((d + x) / (d * (1.0 - x)))
@@ -60,6 +67,16 @@ def transform(z, delta, sign):
             eps[k] = 0.5 * np.log(d * (1.0 + x) / (d - x))
             d1[k] = 0.5 * (1.0 / (1.0 + x) + 1.0 / (d - x))
             d2[k] = 0.5 * (-1.0 / (1.0 + x) ** 2 + 1.0 / (d - x) ** 2)
+
+
+@njit(cache=True)
+def transform(z, delta, sign):
+    """(ε, T'(z), T''(z)) elementwise; the caller guarantees z inside its limits."""
+    m = z.shape[0]
+    eps = np.empty(m)
+    d1 = np.empty(m)
+    d2 = np.empty(m)
+    transform_into(z, delta, sign, eps, d1, d2)
     return eps, d1, d2
 
 
@@ -78,14 +95,23 @@ def inverse_transform(eps, delta, sign):
     return z
 
 
+@njit(cache=True, _nrt=False)
+def funnel_margin_into(e, rho, delta, sign, out):
+    """out ← :func:`funnel_margin`; returns its minimum."""
+    worst = np.inf
+    for k in range(e.shape[0]):
+        lo, hi = _limits1(delta[k], sign[k])
+        z = e[k] / rho[k]
+        out[k] = min(z - lo, hi - z)
+        worst = min(worst, out[k])
+    return worst
+
+
 @njit(cache=True)
 def funnel_margin(e, rho, delta, sign):
     """min(e − lower, upper − e)/ρ per component: > 0 inside the funnel, ≤ 0 on or outside it."""
-    lo, hi = limits(delta, sign)
     out = np.empty(e.shape[0])
-    for k in range(e.shape[0]):
-        z = e[k] / rho[k]
-        out[k] = min(z - lo[k], hi[k] - z)
+    funnel_margin_into(e, rho, delta, sign, out)
     return out
 
 

@@ -12,19 +12,19 @@ import numpy as np
 from numba import njit
 
 from ..algorithms.aba import aba_accelerations, aba_inertias, aba_workspace, velocity_bias
+from ..algorithms.generalized import cholesky_inplace, cholesky_solve_factored
 from ..algorithms.kernels import (
-    cholesky_solve,
     motion_to_child,
     mv3,
 )
 from ..algorithms.kinematics import kinematics_into, kinematics_workspace
-from .funnel import limits, transform
+from .funnel import limits, performance, transform_into
 
 
 @njit(cache=True)
 def tool_dynamics_workspace(nb):
     """The temporaries of :func:`tool_dynamics_ws` for a tree of nb bodies."""
-    return kinematics_workspace(nb), aba_workspace(nb), (np.zeros((nb, 6)), np.empty(nb - 1), np.empty(nb + 5),
+    return kinematics_workspace(nb), aba_workspace(nb), (np.empty((nb, 6)), np.empty(nb - 1), np.empty(nb + 5),
                                                           np.empty(6))
 
 
@@ -65,6 +65,9 @@ def tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offse
             acc[k] += pA[body, k]
     motion_to_child(Ro, po, acc, a_t)
     # A_t e_j: a unit τ_j from rest (no velocity products, no gravity)
+    for i in range(nb):
+        for k in range(6):
+            zero[i, k] = 0.0
     for j in range(nb - 1):
         for jj in range(nb - 1):
             tau[jj] = 0.0
@@ -121,45 +124,40 @@ def _cross3(a, b, out):
     out[2] = a[0] * b[1] - a[1] * b[0]
 
 
-@njit(cache=True)
-def se3_error(gt, Vt, gd, Vd, Vdd):
+@njit(cache=True, _nrt=False)
+def se3_error_into(gt, Vt, gd, Vd, Vdd, e, edot, Pi, h, M3, v3):
     """(e, ė, Π, h) with ë = Π V̇_t + h, h = Π̇ V_t − ẇ_d (THEORY §6, Lee et al. 2010).
 
     e = [p_t − p_d; ½(R_e − R_eᵀ)^∨], R_e = R_dᵀR_t; Π = diag(R_t, E(R_e));
     ė = Π V_t − w_d, w_d = [ṗ_d; E R_eᵀ ω_d]; Ṙ_e = R_e ω̂_t − ω̂_d R_e.
+    Into (e, ė, Π, h); M3 (4, 3, 3) and v3 (7, 3) are scratch.
     """
     Rt = gt[:3, :3]
     Rd = gd[:3, :3]
-    Re = np.empty((3, 3))
+    Re, E, Red, Ed = M3[0], M3[1], M3[2], M3[3]
+    t1, t2, pd_dot, pd_ddot, ReTwd, a1, b1 = v3[0], v3[1], v3[2], v3[3], v3[4], v3[5], v3[6]
     _mTm3(Rd, Rt, Re)
-    e = np.empty(6)
     for r in range(3):
         e[r] = gt[r, 3] - gd[r, 3]
     e[3] = 0.5 * (Re[2, 1] - Re[1, 2])
     e[4] = 0.5 * (Re[0, 2] - Re[2, 0])
     e[5] = 0.5 * (Re[1, 0] - Re[0, 1])
-    E = np.empty((3, 3))
     _E_of(Re, E)
     vt, wt = Vt[0:3], Vt[3:6]
     vd, wd = Vd[0:3], Vd[3:6]
     vdd, wdd = Vdd[0:3], Vdd[3:6]
-    t1 = np.empty(3)
-    t2 = np.empty(3)
-    pd_dot = np.empty(3)
     mv3(Rd, vd, pd_dot)
     _cross3(wd, vd, t1)
     for r in range(3):
         t1[r] += vdd[r]
-    pd_ddot = np.empty(3)
     mv3(Rd, t1, pd_ddot)
-    ReTwd = np.empty(3)
     _mTv3(Re, wd, ReTwd)
-    Pi = np.zeros((6, 6))
     for r in range(3):
         for c in range(3):
             Pi[r, c] = Rt[r, c]
             Pi[3 + r, 3 + c] = E[r, c]
-    edot = np.empty(6)
+            Pi[r, 3 + c] = 0.0
+            Pi[3 + r, c] = 0.0
     mv3(Rt, vt, t1)
     for r in range(3):
         edot[r] = t1[r] - pd_dot[r]
@@ -168,7 +166,6 @@ def se3_error(gt, Vt, gd, Vd, Vdd):
     for r in range(3):
         edot[3 + r] = t1[r]
     # Ṙ_e = R_e ω̂_t − ω̂_d R_e, column-wise: (R_e ω̂_t)[:, c] = R_e (e_c × ...) → write explicitly
-    Red = np.empty((3, 3))
     for r in range(3):
         # row r of R_e ω̂_t = (R_e[r, :] × ... ) : (x ω̂)_c = Σ_k x_k ŵ[k, c] = (ω × x)_c... use ŵ entries
         x0, x1, x2 = Re[r, 0], Re[r, 1], Re[r, 2]
@@ -180,48 +177,56 @@ def se3_error(gt, Vt, gd, Vd, Vdd):
         Red[0, c] -= wd[1] * y2 - wd[2] * y1
         Red[1, c] -= wd[2] * y0 - wd[0] * y2
         Red[2, c] -= wd[0] * y1 - wd[1] * y0
-    Ed = np.empty((3, 3))
     _E_of(Red, Ed)
-    h = np.empty(6)
     _cross3(wt, vt, t1)
     mv3(Rt, t1, t2)
     for r in range(3):
         h[r] = t2[r] - pd_ddot[r]
     # h_o = Ė ω_t − (Ė R_eᵀω_d + E Ṙ_eᵀ ω_d + E R_eᵀ ω̇_d)
-    a1 = np.empty(3)
     for r in range(3):
         a1[r] = wt[r] - ReTwd[r]
     mv3(Ed, a1, t1)
     _mTv3(Red, wd, t2)
-    b1 = np.empty(3)
     _mTv3(Re, wdd, b1)
     for r in range(3):
         t2[r] += b1[r]
     mv3(E, t2, b1)
     for r in range(3):
         h[3 + r] = t1[r] - b1[r]
+
+
+@njit(cache=True)
+def se3_error(gt, Vt, gd, Vd, Vdd):
+    """(e, ė, Π, h) with ë = Π V̇_t + h (THEORY §6); see :func:`se3_error_into`."""
+    e = np.empty(6)
+    edot = np.empty(6)
+    Pi = np.empty((6, 6))
+    h = np.empty(6)
+    se3_error_into(gt, Vt, gd, Vd, Vdd, e, edot, Pi, h, np.empty((4, 3, 3)), np.empty((7, 3)))
     return e, edot, Pi, h
 
 
 @njit(cache=True)
-def task_terms(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt, gd, Vd, Vdd, sel,
-               Vt_meas, use_measured_twist):
-    """(e, ė, f_e, B_e, V_t) of the selected components: ë = f_e + B_e τ (§6).
+def task_terms_workspace(nb, m):
+    """The temporaries of :func:`task_terms_ws` for a tree of nb bodies and a task of m components."""
+    n = nb - 1
+    return (tool_dynamics_workspace(nb), np.empty((4, 6)), np.empty((6, n)), np.empty((6, 6)), np.empty((4, 3, 3)),
+            np.empty((7, 3)))
 
-    The tool twist is V̂_t = Ĵ_t ν from the nominal kinematics (THEORY §12), or the
-    measured one when ``use_measured_twist``.
-    """
-    Vt, a_t, A_t = tool_dynamics(parent, jtype, placement, S, I6, gravity, q, v, body, offset)
+
+@njit(cache=True, _nrt=False)
+def task_terms_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt, gd, Vd, Vdd, sel,
+                  Vt_meas, use_measured_twist, e, ed, fe, Be, Vt, ws):
+    """:func:`task_terms` into (e, ė, f_e, B_e, V_t), temporaries in ``ws`` (:func:`task_terms_workspace`)."""
+    tws, v6, A_t, Pi, M3, v3 = ws
+    a_t, e6, ed6, h = v6[0], v6[1], v6[2], v6[3]
+    tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, tws)
     if use_measured_twist:
-        Vt = Vt_meas.copy()
-    e6, ed6, Pi, h = se3_error(gt, Vt, gd, Vd, Vdd)
-    m = sel.shape[0]
+        for k in range(6):
+            Vt[k] = Vt_meas[k]
+    se3_error_into(gt, Vt, gd, Vd, Vdd, e6, ed6, Pi, h, M3, v3)
     n = A_t.shape[1]
-    e = np.empty(m)
-    ed = np.empty(m)
-    fe = np.empty(m)
-    Be = np.empty((m, n))
-    for k in range(m):
+    for k in range(sel.shape[0]):
         i = sel[k]
         e[k] = e6[i]
         ed[k] = ed6[i]
@@ -235,6 +240,25 @@ def task_terms(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt,
             for c in range(3):
                 acc += Pi[i, blk + c] * A_t[blk + c, j]
             Be[k, j] = acc
+
+
+@njit(cache=True)
+def task_terms(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt, gd, Vd, Vdd, sel,
+               Vt_meas, use_measured_twist):
+    """(e, ė, f_e, B_e, V_t) of the selected components: ë = f_e + B_e τ (§6).
+
+    The tool twist is V̂_t = Ĵ_t ν from the nominal kinematics (THEORY §12), or the
+    measured one when ``use_measured_twist``.
+    """
+    nb = parent.shape[0]
+    m = sel.shape[0]
+    e = np.empty(m)
+    ed = np.empty(m)
+    fe = np.empty(m)
+    Be = np.empty((m, nb - 1))
+    Vt = np.empty(6)
+    task_terms_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt, gd, Vd, Vdd, sel, Vt_meas,
+                  use_measured_twist, e, ed, fe, Be, Vt, task_terms_workspace(nb, m))
     return e, ed, fe, Be, Vt
 
 
@@ -249,6 +273,27 @@ def inside(e, rho, delta, sign):
     return True
 
 
+@njit(cache=True, _nrt=False)
+def surface_terms_into(e, ed, fe, Be, rho, rhod, rhodd, delta, sign, lam, eps, epsd, s, F, G, z, d1, d2):
+    """:func:`surface_terms` into (ε, ε̇, s, F, G) from (ρ, ρ̇, ρ̈) at the sample; z, d1, d2 (m) are scratch."""
+    m, n = Be.shape
+    for k in range(m):
+        z[k] = e[k] / rho[k]
+    transform_into(z, delta, sign, eps, d1, d2)
+    for k in range(m):
+        r = d1[k] / rho[k]
+        zd = (ed[k] - rhod[k] * z[k]) / rho[k]
+        rd = d2[k] * zd / rho[k] - d1[k] * rhod[k] / (rho[k] * rho[k])
+        w = ed[k] - rhod[k] * e[k] / rho[k]
+        epsd[k] = r * w
+        s[k] = epsd[k] + lam[k] * eps[k]
+        F[k] = (rd * w + r * (fe[k] - (rhodd[k] / rho[k] - rhod[k] * rhod[k] / (rho[k] * rho[k])) * e[k]
+                              - (rhod[k] / rho[k]) * ed[k])
+                + lam[k] * epsd[k])
+        for j in range(n):
+            G[k, j] = r * Be[k, j]
+
+
 @njit(cache=True)
 def surface_terms(e, ed, fe, Be, rho0, rho_inf, l, delta, sign, lam, t):
     """(ε, ε̇, s, F, G) of the linear switching surface s = ε̇ + Λε, ṡ = F + G τ (§8).
@@ -258,41 +303,34 @@ def surface_terms(e, ed, fe, Be, rho0, rho_inf, l, delta, sign, lam, t):
     The caller checks :func:`inside` first.
     """
     m, n = Be.shape
-    z = np.empty(m)
-    for k in range(m):
-        z[k] = e[k] / ((rho0[k] - rho_inf[k]) * np.exp(-l[k] * t) + rho_inf[k])
-    eps, d1, d2 = transform(z, delta, sign)
+    rho, rhod, rhodd = performance(rho0, rho_inf, l, t)
+    eps = np.empty(m)
     epsd = np.empty(m)
     s = np.empty(m)
     F = np.empty(m)
     G = np.empty((m, n))
-    for k in range(m):
-        dk = (rho0[k] - rho_inf[k]) * np.exp(-l[k] * t)
-        rho = dk + rho_inf[k]
-        rhod = -l[k] * dk
-        rhodd = l[k] * l[k] * dk
-        r = d1[k] / rho
-        zd = (ed[k] - rhod * z[k]) / rho
-        rd = d2[k] * zd / rho - d1[k] * rhod / (rho * rho)
-        w = ed[k] - rhod * e[k] / rho
-        epsd[k] = r * w
-        s[k] = epsd[k] + lam[k] * eps[k]
-        F[k] = (rd * w + r * (fe[k] - (rhodd / rho - rhod * rhod / (rho * rho)) * e[k] - (rhod / rho) * ed[k])
-                + lam[k] * epsd[k])
-        for j in range(n):
-            G[k, j] = r * Be[k, j]
+    surface_terms_into(e, ed, fe, Be, rho, rhod, rhodd, delta, sign, lam, eps, epsd, s, F, G, np.empty(m),
+                       np.empty(m), np.empty(m))
     return eps, epsd, s, F, G
 
 
 @njit(cache=True)
 def sym_eig_extremes(A):
-    """(λ_min, λ_max) of a small symmetric matrix by cyclic Jacobi rotations.
+    """(λ_min, λ_max) of a small symmetric matrix by cyclic Jacobi rotations (see :func:`sym_eig_extremes_into`)."""
+    return sym_eig_extremes_into(A, np.empty_like(A))
+
+
+@njit(cache=True, _nrt=False)
+def sym_eig_extremes_into(A, B):
+    """(λ_min, λ_max) of a small symmetric matrix A by cyclic Jacobi rotations of B ← A (m×m scratch).
 
     Written here rather than LAPACK's because the task matrices are at most 6×6 and
     sit in the per-sample path, where a LAPACK call costs more than the sweep.
     """
     m = A.shape[0]
-    B = A.copy()
+    for i in range(m):
+        for j in range(m):
+            B[i, j] = A[i, j]
     for _ in range(30):
         off = 0.0
         for i in range(m):
@@ -328,14 +366,16 @@ def sym_eig_extremes(A):
 
 
 @njit(cache=True)
-def damped_solve(G, u, sigma_min_ratio, lam_max):
-    """τ = Gᵀ(GGᵀ + λ²I)⁻¹ u, λ = 0 unless G is near singular (Nakamura & Hanafusa).
+def damped_solve_workspace(m):
+    """(A, B, y): the temporaries of :func:`damped_solve_into` for m task components."""
+    return np.empty((m, m)), np.empty((m, m)), np.empty((m, 1))
 
-    Returns (τ, singular): ``singular`` when σ_min(G) < ratio·σ_max(G), where the
-    damping λ² = (1 − (σ_min/σ_th)²) λ_max² (scaled by σ_max²) is switched on.
-    """
+
+@njit(cache=True, _nrt=False)
+def damped_solve_into(G, u, sigma_min_ratio, lam_max, tau, ws):
+    """τ ← Gᵀ(GGᵀ + λ²I)⁻¹ u (see :func:`damped_solve`); returns ``singular``."""
+    A, B, y = ws
     m, n = G.shape
-    A = np.empty((m, m))
     for r in range(m):
         for c in range(r, m):
             acc = 0.0
@@ -343,7 +383,7 @@ def damped_solve(G, u, sigma_min_ratio, lam_max):
                 acc += G[r, k] * G[c, k]
             A[r, c] = acc
             A[c, r] = acc
-    ev_lo, ev_hi = sym_eig_extremes(A)  # σ² of G
+    ev_lo, ev_hi = sym_eig_extremes_into(A, B)  # σ² of G
     smax = np.sqrt(max(ev_hi, 0.0))
     smin = np.sqrt(max(ev_lo, 0.0))
     th = sigma_min_ratio * smax
@@ -356,13 +396,26 @@ def damped_solve(G, u, sigma_min_ratio, lam_max):
             lam2 = 1e-300
     for k in range(m):
         A[k, k] += lam2
-    y = cholesky_solve(A, u.reshape(m, 1).copy())
-    tau = np.empty(n)
+        y[k, 0] = u[k]
+    cholesky_inplace(A)
+    cholesky_solve_factored(A, y)
     for k in range(n):
         acc = 0.0
         for r in range(m):
             acc += G[r, k] * y[r, 0]
         tau[k] = acc
+    return singular
+
+
+@njit(cache=True)
+def damped_solve(G, u, sigma_min_ratio, lam_max):
+    """τ = Gᵀ(GGᵀ + λ²I)⁻¹ u, λ = 0 unless G is near singular (Nakamura & Hanafusa).
+
+    Returns (τ, singular): ``singular`` when σ_min(G) < ratio·σ_max(G), where the
+    damping λ² = (1 − (σ_min/σ_th)²) λ_max² (scaled by σ_max²) is switched on.
+    """
+    tau = np.empty(G.shape[1])
+    singular = damped_solve_into(G, u, sigma_min_ratio, lam_max, tau, damped_solve_workspace(G.shape[0]))
     return tau, singular
 
 

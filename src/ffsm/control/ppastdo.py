@@ -17,26 +17,33 @@ from .base import FunnelController, Gain
 KIND = 2
 
 
-@njit(cache=True)
-def observe(params, state, s, m):
-    """D̂ at this sample; initializes the observer on the first call (state[0] = 0)."""
+@njit(cache=True, _nrt=False)
+def observe_into(params, state, s, m, Dhat):
+    """D̂ at this sample, into Dhat; initializes the observer on the first call (state[0] = 0)."""
     z = state[1:1 + m]
     zeta = state[1 + m:1 + 2 * m]
     alpha = state[1 + 2 * m:1 + 3 * m]
     if state[0] == 0.0:
-        z[:] = s
-        zeta[:] = 0.0
-        alpha[:] = params[m:2 * m]  # α_0
+        for k in range(m):
+            z[k] = s[k]
+            zeta[k] = 0.0
+            alpha[k] = params[m + k]  # α_0
         state[0] = 1.0
-    Dhat = np.empty(m)
     for k in range(m):
         sig = s[k] - z[k]
         sg = 1.0 if sig > 0 else (-1.0 if sig < 0 else 0.0)
         Dhat[k] = alpha[k] * np.sqrt(abs(sig)) * sg + zeta[k]
-    return Dhat
 
 
 @njit(cache=True)
+def observe(params, state, s, m):
+    """D̂ at this sample; initializes the observer on the first call (state[0] = 0)."""
+    Dhat = np.empty(m)
+    observe_into(params, state, s, m, Dhat)
+    return Dhat
+
+
+@njit(cache=True, _nrt=False)
 def advance(params, state, Ts, s, sdot_hat, Dhat, m):
     """z, ζ, α one sample forward, with the applied torque's F̂ + Ĝτ."""
     alpha_min = params[2 * m:3 * m]
@@ -61,12 +68,22 @@ def advance(params, state, Ts, s, sdot_hat, Dhat, m):
         alpha[k] = max(alpha[k] + Ts * da, alpha_min[k] * 0.5)
 
 
+@njit(cache=True, _nrt=False)
+def step_into(params, state, Ts, s, F, m, u, Dhat):
+    """u ← −F̂ − K s − D̂, with D̂ into Dhat."""
+    K = params[0:m]
+    observe_into(params, state, s, m, Dhat)
+    for k in range(m):
+        u[k] = -F[k] - K[k] * s[k] - Dhat[k]
+
+
 @njit(cache=True)
 def step(params, state, Ts, s, F, m):
     """u = −F̂ − K s − D̂."""
-    K = params[0:m]
-    Dhat = observe(params, state, s, m)
-    return -F - K * s - Dhat, Dhat
+    u = np.empty(m)
+    Dhat = np.empty(m)
+    step_into(params, state, Ts, s, F, m, u, Dhat)
+    return u, Dhat
 
 
 class PPASTDO(FunnelController):

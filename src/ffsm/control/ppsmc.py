@@ -15,15 +15,21 @@ from .kernels import switch
 KIND = 1
 
 
-@njit(cache=True)
-def step(params, state, Ts, s, F, m):
-    """u = −F̂ − K s − η ⊙ sgn(s) (or sat(s/φ)); τ = Ĝ⁺ u is solved by the caller."""
+@njit(cache=True, _nrt=False)
+def step_into(params, state, Ts, s, F, m, u):
+    """u ← −F̂ − K s − η ⊙ sgn(s) (or sat(s/φ)); τ = Ĝ⁺ u is solved by the caller."""
     K = params[0:m]
     eta = params[m:2 * m]
     phi = params[2 * m:3 * m]
-    u = np.empty(m)
     for k in range(m):
         u[k] = -F[k] - K[k] * s[k] - eta[k] * switch(s[k], phi[k])
+
+
+@njit(cache=True)
+def step(params, state, Ts, s, F, m):
+    """u = −F̂ − K s − η ⊙ sgn(s) (or sat(s/φ)); τ = Ĝ⁺ u is solved by the caller."""
+    u = np.empty(m)
+    step_into(params, state, Ts, s, F, m, u)
     return u
 
 

@@ -11,26 +11,120 @@ from numba import njit
 
 from . import baselines, ppastdo, ppsmc
 from .base import STATUS_NONFINITE, STATUS_OK, STATUS_VIOLATION
-from .funnel import funnel_margin, performance
-from .kernels import damped_solve, surface_terms, task_terms
+from .funnel import funnel_margin_into, performance_into
+from .kernels import damped_solve_into, damped_solve_workspace, surface_terms_into, task_terms_workspace, task_terms_ws
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _finite(x):
-    for v in x.ravel():
+    for v in x:
         if not np.isfinite(v):
             return False
     return True
 
 
-@njit(cache=True)
-def _matvec(A, x):
-    """A x for small matrices (numba's ``@`` calls BLAS, slower than the loop at this size)."""
-    out = np.zeros(A.shape[0])
+@njit(cache=True, inline="always")
+def _finite2(A):
     for r in range(A.shape[0]):
+        if not _finite(A[r]):
+            return False
+    return True
+
+
+@njit(cache=True, inline="always")
+def _matvec_into(A, x, out):
+    """out = A x for small matrices (numba's ``@`` calls BLAS, slower than the loop at this size)."""
+    for r in range(A.shape[0]):
+        acc = 0.0
         for c in range(A.shape[1]):
-            out[r] += A[r, c] * x[c]
-    return out
+            acc += A[r, c] * x[c]
+        out[r] = acc
+
+
+@njit(cache=True)
+def control_workspace(nb, m):
+    """The temporaries of :func:`control_sample_ws` for a tree of nb bodies and a task of m components:
+    allocate once per run."""
+    n = nb - 1
+    return (task_terms_workspace(nb, m), np.empty((17, m)), np.empty((2, m, n)), np.empty(6),
+            damped_solve_workspace(m), np.empty((2, n)))
+
+
+@njit(cache=True, _nrt=False)
+def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, placement, S, I6, gravity,
+                      body, offset, sel, rho0, rho_inf, l, delta, sign, lam, t, Ts, q, v, gt, Vt_meas,
+                      use_measured_twist, gd, Vd, Vdd, tau, sig, ws):
+    """:func:`control_sample` with its temporaries in ``ws`` (:func:`control_workspace`): allocation-free."""
+    tws, mv, mn, Vt, dws, nvec = ws
+    e, ed, fe, rho, rhod, rhodd, margin, eps = mv[0], mv[1], mv[2], mv[3], mv[4], mv[5], mv[6], mv[7]
+    epsd, s, F, z, d1, d2, u, Dhat, sdot_hat = mv[8], mv[9], mv[10], mv[11], mv[12], mv[13], mv[14], mv[15], mv[16]
+    Be, G = mn[0], mn[1]
+    thd, proj = nvec[0], nvec[1]
+    m = sel.shape[0]
+    n = tau.shape[0]
+    task_terms_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt, gd, Vd, Vdd, sel, Vt_meas,
+                  use_measured_twist, e, ed, fe, Be, Vt, tws)
+    performance_into(rho0, rho_inf, l, t, rho, rhod, rhodd)
+    worst = funnel_margin_into(e, rho, delta, sign, margin)
+    for k in range(m):
+        sig[0, k] = e[k]
+        sig[1, k] = ed[k]
+        sig[7, k] = margin[k]
+    if kind != 0:
+        for j in range(n):
+            tau[j] = 0.0
+    if not (_finite(e) and _finite(ed) and _finite(fe) and _finite2(Be)):
+        return STATUS_NONFINITE, False
+    if worst <= 0.0:
+        return STATUS_VIOLATION, False
+    surface_terms_into(e, ed, fe, Be, rho, rhod, rhodd, delta, sign, lam, eps, epsd, s, F, G, z, d1, d2)
+    for k in range(m):
+        sig[2, k] = eps[k]
+        sig[3, k] = s[k]
+        Dhat[k] = 0.0
+    ratio, damp = common[0], common[1]
+    singular = False
+    if kind == ppsmc.KIND:
+        ppsmc.step_into(params, state, Ts, s, F, m, u)
+        singular = damped_solve_into(G, u, ratio, damp, tau, dws)
+    elif kind == ppastdo.KIND:
+        ppastdo.step_into(params, state, Ts, s, F, m, u, Dhat)
+        singular = damped_solve_into(G, u, ratio, damp, tau, dws)
+    elif kind == baselines.KIND_GJM:
+        baselines.gjm_step_into(params, e, ed, fe, m, u)
+        singular = damped_solve_into(Be, u, ratio, damp, tau, dws)
+    elif kind == baselines.KIND_TASK_SMC:
+        baselines.task_smc_step_into(params, e, ed, fe, m, u)
+        singular = damped_solve_into(Be, u, ratio, damp, tau, dws)
+    elif kind == baselines.KIND_SUPER_TWISTING:
+        baselines.super_twisting_step_into(params, state, Ts, s, F, m, u)
+        singular = damped_solve_into(G, u, ratio, damp, tau, dws)
+    if kind != 0 and n > m and common.shape[0] > 2 and common[2] > 0.0:
+        # n > m: damp the self-motion the task leaves free, τ += −k_n (I − Ĝ⁺Ĝ) Θ̇ (Hsu, Hauser &
+        # Sastry 1989); the minimum-norm Ĝ⁺u alone lets it grow without bound
+        Gm = Be if (kind == baselines.KIND_GJM or kind == baselines.KIND_TASK_SMC) else G
+        for j in range(n):
+            thd[j] = v[6 + j]
+        _matvec_into(Gm, thd, u)
+        damped_solve_into(Gm, u, ratio, damp, proj, dws)
+        for j in range(n):
+            tau[j] = tau[j] - common[2] * (thd[j] - proj[j])
+    for j in range(n):
+        if tau_max[j] > 0.0:
+            tau[j] = min(tau_max[j], max(-tau_max[j], tau[j]))
+    _matvec_into(G, tau, sdot_hat)
+    for k in range(m):
+        sdot_hat[k] = F[k] + sdot_hat[k]
+    if kind == ppastdo.KIND:
+        ppastdo.advance(params, state, Ts, s, sdot_hat, Dhat, m)
+        for k in range(m):
+            sig[6, k] = state[1 + 2 * m + k]
+    for k in range(m):
+        sig[4, k] = sdot_hat[k]
+        sig[5, k] = Dhat[k]
+    if not (_finite(tau) and _finite(s)):
+        return STATUS_NONFINITE, singular
+    return STATUS_OK, singular
 
 
 @njit(cache=True)
@@ -42,57 +136,7 @@ def control_sample(kind, params, common, tau_max, state, parent, jtype, placemen
     ``kind`` 0 is an external controller: τ comes in already and is only saturated and
     used for the s-dynamics terms.
     """
-    m = sel.shape[0]
-    e, ed, fe, Be, Vt = task_terms(parent, jtype, placement, S, I6, gravity, q, v, body, offset,
-                                   gt, gd, Vd, Vdd, sel, Vt_meas, use_measured_twist)
-    rho, _, _ = performance(rho0, rho_inf, l, t)
-    margin = funnel_margin(e, rho, delta, sign)
-    sig[0] = e
-    sig[1] = ed
-    sig[7] = margin
-    if kind != 0:
-        tau[:] = 0.0
-    if not (_finite(e) and _finite(ed) and _finite(fe) and _finite(Be)):
-        return STATUS_NONFINITE, False
-    if margin.min() <= 0.0:
-        return STATUS_VIOLATION, False
-    eps, epsd, s, F, G = surface_terms(e, ed, fe, Be, rho0, rho_inf, l, delta, sign, lam, t)
-    sig[2] = eps
-    sig[3] = s
-    ratio, damp = common[0], common[1]
-    singular = False
-    Dhat = np.zeros(m)
-    if kind == ppsmc.KIND:
-        u = ppsmc.step(params, state, Ts, s, F, m)
-        tau[:], singular = damped_solve(G, u, ratio, damp)
-    elif kind == ppastdo.KIND:
-        u, Dhat = ppastdo.step(params, state, Ts, s, F, m)
-        tau[:], singular = damped_solve(G, u, ratio, damp)
-    elif kind == baselines.KIND_GJM:
-        u = baselines.gjm_step(params, e, ed, fe, m)
-        tau[:], singular = damped_solve(Be, u, ratio, damp)
-    elif kind == baselines.KIND_TASK_SMC:
-        u = baselines.task_smc_step(params, e, ed, fe, m)
-        tau[:], singular = damped_solve(Be, u, ratio, damp)
-    elif kind == baselines.KIND_SUPER_TWISTING:
-        u = baselines.super_twisting_step(params, state, Ts, s, F, m)
-        tau[:], singular = damped_solve(G, u, ratio, damp)
-    if kind != 0 and tau.shape[0] > m and common.shape[0] > 2 and common[2] > 0.0:
-        # n > m: damp the self-motion the task leaves free, τ += −k_n (I − Ĝ⁺Ĝ) Θ̇ (Hsu, Hauser &
-        # Sastry 1989); the minimum-norm Ĝ⁺u alone lets it grow without bound
-        Gm = Be if (kind == baselines.KIND_GJM or kind == baselines.KIND_TASK_SMC) else G
-        thd = v[6:].copy()
-        proj, _ = damped_solve(Gm, _matvec(Gm, thd), ratio, damp)
-        tau[:] = tau - common[2] * (thd - proj)
-    for j in range(tau.shape[0]):
-        if tau_max[j] > 0.0:
-            tau[j] = min(tau_max[j], max(-tau_max[j], tau[j]))
-    sdot_hat = F + _matvec(G, tau)
-    if kind == ppastdo.KIND:
-        ppastdo.advance(params, state, Ts, s, sdot_hat, Dhat, m)
-        sig[6] = state[1 + 2 * m:1 + 3 * m]
-    sig[4] = sdot_hat
-    sig[5] = Dhat
-    if not (_finite(tau) and _finite(s)):
-        return STATUS_NONFINITE, singular
-    return STATUS_OK, singular
+    return control_sample_ws(kind, params, common, tau_max, state, parent, jtype, placement, S, I6, gravity,
+                             body, offset, sel, rho0, rho_inf, l, delta, sign, lam, t, Ts, q, v, gt, Vt_meas,
+                             use_measured_twist, gd, Vd, Vdd, tau, sig,
+                             control_workspace(parent.shape[0], sel.shape[0]))

@@ -24,7 +24,7 @@ from ..algorithms.kernels import (
 )
 from ..algorithms.kinematics import kinematics_into
 from ..control.base import STATUS_NONFINITE, STATUS_OK
-from ..control.sample import control_sample
+from ..control.sample import control_sample_ws, control_workspace
 from ..lie import exp_so3, rot_to_quat
 from .integrator import rkmk4_step_into, rkmk4_workspace
 
@@ -145,6 +145,7 @@ def run_chunk(k0, k1, k_last,
     tau_st = np.empty((3, n))
     zero_tw = np.zeros(6)
     rk_ws = rkmk4_workspace(n + 1, state_q.shape[0], state_v.shape[0])
+    c_ws = control_workspace(nparent.shape[0], m)
     Rrel, prel, V, cv = rk_ws[0]
     gt_plant = np.empty((4, 4))
     qn = np.empty_like(state_q)
@@ -160,10 +161,10 @@ def run_chunk(k0, k1, k_last,
                                     q, v, noise[k], quant, tool_from_nominal, gt_plant)
         if kind == 0:
             tau[:] = tau_ext[k]  # an external (Python) controller's torque for this sample
-        status, singular = control_sample(
+        status, singular = control_sample_ws(
             kind, params, common, tau_max, cstate, nparent, njtype, nP, nS, nI, ng, n_body, n_off, sel,
             rho0, rho_inf, l, delta, sign, lam, t, Ts, qm, vm, gm, zero_tw, False, gd[k], Vd[k], Vdd[k],
-            tau, sig)
+            tau, sig, c_ws)
         L_q[k] = q
         L_v[k] = v
         L_tau[k] = tau
