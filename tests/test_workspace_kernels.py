@@ -19,6 +19,7 @@ from ffsm.control.kernels import tool_dynamics, tool_dynamics_workspace, tool_dy
 from ffsm.control.sample import control_sample, control_sample_ws, control_workspace
 from ffsm.model.urdf import load_urdf_string
 from ffsm.sim.integrator import rkmk4_step, rkmk4_step_into, rkmk4_workspace
+from ffsm.sim.loop import plant_outputs_from, sense, sense_into, sense_workspace
 from ffsm.testing import KNOWN_ARM_TOOLS, known_arm_urdf, random_tree_urdf
 
 MODELS = {
@@ -169,3 +170,35 @@ def test_control_sample_ws_with_a_reused_workspace_equals_control_sample():
             for x, y in ((tau1, tau2), (sig1, sig2), (s1, s2)):
                 np.testing.assert_array_equal(x, y)
             state = s1
+
+
+@pytest.mark.parametrize("noisy", [False, True])
+@pytest.mark.parametrize("tool_from_nominal", [False, True])
+def test_loop_sensing_with_dirty_scratch(model, noisy, tool_from_nominal):
+    """The loop's plant outputs and measurements equal the public kernels' (stale scratch changes nothing)."""
+    a = model.arrays
+    nb = a.parent.shape[0]
+    fr = model.frames[-1]
+    nominal = model.perturbed(length=1.03)  # the controller computes its tool pose on other kinematics
+    na = nominal.arrays
+    kin = kinematics_workspace(nb)
+    for rng, q, v in _states(model, count=3):
+        kinematics_into(a.parent, a.jtype, a.placement, a.S, q, v, *kin)
+        gt, hI = _dirty(np.empty((4, 4))), _dirty(np.empty(6))
+        plant_outputs_from(a.parent, a.I6, fr.body, fr.offset, q, kin[0], kin[1], kin[2], gt, hI,
+                           _dirty(np.empty((nb, 6))), _dirty(np.empty((3, 3))))
+        np.testing.assert_array_equal(gt, K.frame_world_pose(a.parent, a.jtype, a.placement, a.S, q, fr.body,
+                                                             fr.offset))
+        np.testing.assert_array_equal(hI, ffsm.momentum(model, q, v))
+        noise = rng.normal(size=18 + 2 * model.n) * 1e-3 * noisy
+        quant = np.array([1e-4, 1e-3]) * noisy
+        ws = _dirty(sense_workspace(model.nq, model.nv, na.parent.shape[0]))
+        sense_into(na.parent, na.jtype, na.placement, na.S, fr.body, fr.offset, q, v, noise, quant,
+                   tool_from_nominal, gt, ws)
+        want = sense(a.parent, a.jtype, a.placement, a.S, fr.body, fr.offset, na.parent, na.jtype, na.placement,
+                     na.S, fr.body, fr.offset, q, v, noise, quant, tool_from_nominal)
+        np.testing.assert_array_equal(want[0], gt)
+        for got, w in zip(ws[:3], want[1:], strict=True):
+            np.testing.assert_array_equal(got, w)
+        if noisy:
+            assert not np.array_equal(ws[0], q) and not np.array_equal(ws[1], v)

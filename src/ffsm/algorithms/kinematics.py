@@ -145,23 +145,26 @@ def _to_parent(Rrel, prel, j, R, p, Rn, pn):
             R[r, c] = Rn[r, c]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def frame_pose_from(parent, Rrel, prel, body, offset, g):
-    """g ← 4×4 pose in the inertial frame of a frame fixed to ``body``."""
-    R = np.empty((3, 3))
-    Rn = np.empty((3, 3))
-    p = np.empty(3)
-    pn = np.empty(3)
-    _start_at(offset, R, p)
+    """g ← 4×4 pose in the inertial frame of a frame fixed to ``body``.
+
+    The walk of :func:`_to_parent` with the pose in registers (9- and 3-tuples).
+    """
+    R = _blk(offset, 0, 0)
+    p0, p1, p2 = offset[0, 3], offset[1, 3], offset[2, 3]
     j = body
     while j >= 0:
-        _to_parent(Rrel, prel, j, R, p, Rn, pn)
+        A = _blk(Rrel[j], 0, 0)
+        p0, p1, p2 = (A[0] * p0 + A[1] * p1 + A[2] * p2 + prel[j, 0], A[3] * p0 + A[4] * p1 + A[5] * p2 + prel[j, 1],
+                      A[6] * p0 + A[7] * p1 + A[8] * p2 + prel[j, 2])
+        R = _mul(A, R)
         j = parent[j]
+    g[0, 3], g[1, 3], g[2, 3] = p0, p1, p2
     for r in range(3):
-        g[r, 3] = p[r]
         g[3, r] = 0.0
         for c in range(3):
-            g[r, c] = R[r, c]
+            g[r, c] = R[3 * r + c]
     g[3, 3] = 1.0
 
 

@@ -18,20 +18,24 @@ from .spatial import (
 
 
 # ----------------------------------------------------------------------------- momentum
-@njit(cache=True)
-def base_momentum_from(parent, I6, Rrel, prel, V, out):
-    """h_b = Σ_i Ad_{g_b0,i⁻¹}ᵀ M_i V_i = H_bb V_b + H_bm Θ̇ (THEORY §4), base frame."""
+@njit(cache=True, _nrt=False)
+def base_momentum_ws(parent, I6, Rrel, prel, V, out, h):
+    """:func:`base_momentum_from` with the per-body momenta in the (nb, 6) scratch ``h``."""
     nb = parent.shape[0]
-    h = np.empty((nb, 6))
-    tmp = np.empty(6)
     for i in range(nb):
         _matvec6(I6[i], V[i], h[i])
     for i in range(nb - 1, 0, -1):
-        force_to_parent(Rrel[i], prel[i], h[i], tmp)
+        force_to_parent(Rrel[i], prel[i], h[i], h[i])  # in place: it reads F before writing out
         for k in range(6):
-            h[parent[i], k] += tmp[k]
+            h[parent[i], k] += h[i, k]
     for k in range(6):
         out[k] = h[0, k]
+
+
+@njit(cache=True)
+def base_momentum_from(parent, I6, Rrel, prel, V, out):
+    """h_b = Σ_i Ad_{g_b0,i⁻¹}ᵀ M_i V_i = H_bb V_b + H_bm Θ̇ (THEORY §4), base frame."""
+    base_momentum_ws(parent, I6, Rrel, prel, V, out, np.empty((parent.shape[0], 6)))
 
 
 @njit(cache=True)
@@ -43,13 +47,18 @@ def base_momentum(parent, jtype, placement, S, I6, q, v):
     return out
 
 
+@njit(cache=True, _nrt=False)
+def wrench_base_to_inertial_into(q, hb, out, R):
+    """out ← h_I = Ad_{g_ib0⁻¹}ᵀ h_b: about the inertial origin, inertial axes (R: 3×3 scratch)."""
+    quat_into(q, R)
+    force_to_parent(R, q[0:3], hb, out)
+
+
 @njit(cache=True)
 def wrench_base_to_inertial(q, hb):
     """h_I = Ad_{g_ib0⁻¹}ᵀ h_b: about the inertial origin, inertial axes."""
-    R = np.empty((3, 3))
-    quat_into(q, R)
     out = np.empty(6)
-    force_to_parent(R, q[0:3], hb, out)
+    wrench_base_to_inertial_into(q, hb, out, np.empty((3, 3)))
     return out
 
 

@@ -6,6 +6,9 @@ beforehand), run one controller sample against the nominal model, hold τ_k over
 with the disturbances sampled at the RK4 stage times. Everything is written into
 preallocated log arrays; the loop returns where and why it stopped, so a caller
 can run it in chunks (progress, Ctrl-C) and keep what was computed.
+
+The per-sample work allocates nothing and counts no references (``_nrt=False``):
+:func:`run_chunk` allocates the workspaces once and hands them to the loop.
 """
 
 from __future__ import annotations
@@ -14,59 +17,53 @@ import numpy as np
 from numba import njit
 
 from ..algorithms.kernels import (
-    base_momentum_from,
     frame_pose_from,
     frame_world_pose,
+    joint_transforms,
     kinematics,
     mm3,
     quat_into,
-    wrench_base_to_inertial,
 )
 from ..algorithms.kinematics import kinematics_into
+from ..algorithms.momentum import base_momentum_ws, wrench_base_to_inertial_into
 from ..control.base import STATUS_NONFINITE, STATUS_OK
 from ..control.sample import control_sample_ws, control_workspace
-from ..lie import exp_so3, rot_to_quat
+from ..lie import exp_so3_into, rot_to_quat_into
 from .integrator import rkmk4_step_into, rkmk4_workspace
 
 # stop reasons beyond the controller's own statuses
 STATUS_PLANT_NONFINITE = 3
 
 
-@njit(cache=True)
-def _perturb_pose(g, dp, dth):
-    """g with its position moved by dp and its attitude by exp(dθ^) on the right."""
-    out = g.copy()
-    Rn = np.empty((3, 3))
-    mm3(g[:3, :3], exp_so3(dth), Rn)
-    for r in range(3):
-        out[r, 3] = g[r, 3] + dp[r]
-        for c in range(3):
-            out[r, c] = Rn[r, c]
-    return out
-
-
-@njit(cache=True)
-def measure(q, v, gt_true, noise_row, quant, n):
-    """(q̂, ν̂, ĝ_t): the plant state as the sensors report it (THEORY §12).
+@njit(cache=True, _nrt=False)
+def measure_into(q, v, gt_true, noise_row, quant, n, qm, vm, gm, R3):
+    """(q̂, ν̂, ĝ_t) into (qm, vm, gm): the plant state as the sensors report it (THEORY §12).
 
     noise_row = [base position 3, base attitude 3, Θ n, base twist 6, Θ̇ n, tool position 3,
     tool attitude 3], already scaled by the standard deviations; quant = [Θ step, Θ̇ step].
+    R3 (3, 3, 3) is scratch. Attitudes are perturbed on the right, R exp(dθ^).
     """
+    for k in range(q.shape[0]):
+        qm[k] = q[k]
+    for k in range(v.shape[0]):
+        vm[k] = v[k]
+    for r in range(4):
+        for c in range(4):
+            gm[r, c] = gt_true[r, c]
     noisy = False
     for x in noise_row:
         if x != 0.0:
             noisy = True
             break
     if not noisy and quant[0] == 0.0 and quant[1] == 0.0:
-        return q.copy(), v.copy(), gt_true.copy()
-    qm = q.copy()
-    vm = v.copy()
-    qm[0:3] += noise_row[0:3]
-    R0 = np.empty((3, 3))
+        return
+    R0, E, R = R3[0], R3[1], R3[2]
+    for k in range(3):
+        qm[k] += noise_row[k]
     quat_into(q, R0)
-    R = np.empty((3, 3))
-    mm3(R0, exp_so3(noise_row[3:6]), R)
-    qm[3:7] = rot_to_quat(R)
+    exp_so3_into(noise_row[3:6], E)
+    mm3(R0, E, R)
+    rot_to_quat_into(R, qm[3:7])
     o = 6
     for j in range(n):
         th = q[7 + j] + noise_row[o + j]
@@ -83,18 +80,60 @@ def measure(q, v, gt_true, noise_row, quant, n):
             w = np.round(w / quant[1]) * quant[1]
         vm[6 + j] = w
     o += n
-    gm = _perturb_pose(gt_true, noise_row[o:o + 3], noise_row[o + 3:o + 6])
+    exp_so3_into(noise_row[o + 3:o + 6], E)
+    mm3(gt_true[:3, :3], E, R)
+    for r in range(3):
+        gm[r, 3] = gt_true[r, 3] + noise_row[o + r]
+        for c in range(3):
+            gm[r, c] = R[r, c]
+
+
+@njit(cache=True)
+def measure(q, v, gt_true, noise_row, quant, n):
+    """(q̂, ν̂, ĝ_t): the plant state as the sensors report it (see :func:`measure_into`)."""
+    qm = np.empty_like(q)
+    vm = np.empty_like(v)
+    gm = np.empty((4, 4))
+    measure_into(q, v, gt_true, noise_row, quant, n, qm, vm, gm, np.empty((3, 3, 3)))
     return qm, vm, gm
 
 
 @njit(cache=True)
-def plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt):
-    """gt ← the true tool pose; returns the inertial momentum h_I, both from the plant's kinematics
-    at (q, ν)."""
+def sense_workspace(nq, nv, nb_nominal):
+    """(q̂, ν̂, ĝ_t, R3, Rrel, prel): outputs and temporaries of :func:`sense_into`."""
+    return (np.empty(nq), np.empty(nv), np.empty((4, 4)), np.empty((3, 3, 3)), np.empty((nb_nominal, 3, 3)),
+            np.empty((nb_nominal, 3)))
+
+
+@njit(cache=True, _nrt=False)
+def sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant, tool_from_nominal, gt_true, ws):
+    """(q̂, ν̂, ĝ_t) into ws[:3] (:func:`sense_workspace`): the camera sees the plant's tool, or the
+    controller computes it from its nominal kinematics at q̂ (THEORY §12)."""
+    qm, vm, gm, R3, nRrel, nprel = ws
+    measure_into(q, v, gt_true, noise_row, quant, nP.shape[0] - 1, qm, vm, gm, R3)
+    if tool_from_nominal:
+        joint_transforms(nparent, njtype, nP, nS, qm, nRrel, nprel)
+        frame_pose_from(nparent, nRrel, nprel, n_body, n_off, gm)
+
+
+@njit(cache=True)
+def sense(pp, pj, pP, pS, p_body, p_off, nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant,
+          tool_from_nominal, gt_true=None):
+    """(true tool pose, q̂, ν̂, ĝ_t) at a sample (see :func:`sense_into`)."""
+    if gt_true is None:
+        gt_true = frame_world_pose(pp, pj, pP, pS, q, p_body, p_off)
+    ws = sense_workspace(q.shape[0], v.shape[0], nparent.shape[0])
+    sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant, tool_from_nominal, gt_true, ws)
+    return gt_true, ws[0], ws[1], ws[2]
+
+
+@njit(cache=True, _nrt=False)
+def plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt, hI, h, R):
+    """gt ← the true tool pose, hI ← the inertial momentum h_I, from the plant's kinematics at (q, ν);
+    h (nb, 6) and R (3, 3) are scratch."""
     frame_pose_from(pp, Rrel, prel, p_body, p_off, gt)
-    hb = np.empty(6)
-    base_momentum_from(pp, pI, Rrel, prel, V, hb)
-    return wrench_base_to_inertial(q, hb)
+    base_momentum_ws(pp, pI, Rrel, prel, V, h[0], h)
+    wrench_base_to_inertial_into(q, h[0], hI, R)
 
 
 @njit(cache=True)
@@ -102,21 +141,10 @@ def plant_outputs(pp, pj, pP, pS, pI, p_body, p_off, q, v):
     """(true tool pose, inertial momentum h_I) of the plant from one kinematics pass."""
     Rrel, prel, V, _ = kinematics(pp, pj, pP, pS, q, v)
     gt = np.empty((4, 4))
-    return gt, plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt)
-
-
-@njit(cache=True)
-def sense(pp, pj, pP, pS, p_body, p_off, nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant,
-          tool_from_nominal, gt_true=None):
-    """(true tool pose, q̂, ν̂, ĝ_t) at a sample: the camera sees the plant's tool, or the
-    controller computes it from its nominal kinematics at q̂ (THEORY §12)."""
-    n = pp.shape[0] - 1
-    if gt_true is None:
-        gt_true = frame_world_pose(pp, pj, pP, pS, q, p_body, p_off)
-    qm, vm, gm = measure(q, v, gt_true, noise_row, quant, n)
-    if tool_from_nominal:
-        gm = frame_world_pose(nparent, njtype, nP, nS, qm, n_body, n_off)
-    return gt_true, qm, vm, gm
+    hI = np.empty(6)
+    plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt, hI, np.empty((pp.shape[0], 6)),
+                       np.empty((3, 3)))
+    return gt, hI
 
 
 @njit(cache=True)
@@ -137,42 +165,63 @@ def run_chunk(k0, k1, k_last,
 
     Row k of the logs is complete (D included) once sample k + 1 has run.
     """
+    nb = pp.shape[0]
+    n = nb - 1
+    m = sel.shape[0]
+    nq, nv = state_q.shape[0], state_v.shape[0]
+    ws = (np.zeros(n), np.zeros((8, m)), np.empty((3, n)), np.zeros(6), rkmk4_workspace(nb, nq, nv),
+          control_workspace(nparent.shape[0], m), sense_workspace(nq, nv, nparent.shape[0]), np.empty((4, 4)),
+          np.empty(6), np.empty((nb, 6)), np.empty((3, 3)), np.empty(nq), np.empty(nv))
+    return _run_chunk_ws(k0, k1, k_last, pp, pj, pP, pS, pI, pg, p_body, p_off,
+                         nparent, njtype, nP, nS, nI, ng, n_body, n_off,
+                         kind, params, common, tau_max, cstate, sel, rho0, rho_inf, l, delta, sign, lam,
+                         Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, state_q, state_v,
+                         tau_ext, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, ws)
+
+
+@njit(cache=True, _nrt=False)
+def _run_chunk_ws(k0, k1, k_last, pp, pj, pP, pS, pI, pg, p_body, p_off,
+                  nparent, njtype, nP, nS, nI, ng, n_body, n_off,
+                  kind, params, common, tau_max, cstate, sel, rho0, rho_inf, l, delta, sign, lam,
+                  Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, state_q, state_v, tau_ext,
+                  L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, ws):
+    """The loop of :func:`run_chunk`, its arrays in ``ws``."""
+    tau, sig, tau_st, zero_tw, rk_ws, c_ws, s_ws, gt_true, h_inertial, h_scr, R_scr, qn, vn = ws
+    Rrel, prel, V, cv = rk_ws[0]
+    qm, vm, gm = s_ws[0], s_ws[1], s_ws[2]
     n = pp.shape[0] - 1
     m = sel.shape[0]
     h = Ts / nsub
-    tau = np.zeros(n)
-    sig = np.zeros((8, m))
-    tau_st = np.empty((3, n))
-    zero_tw = np.zeros(6)
-    rk_ws = rkmk4_workspace(n + 1, state_q.shape[0], state_v.shape[0])
-    c_ws = control_workspace(nparent.shape[0], m)
-    Rrel, prel, V, cv = rk_ws[0]
-    gt_plant = np.empty((4, 4))
-    qn = np.empty_like(state_q)
-    vn = np.empty_like(state_v)
     for k in range(k0, k1):
         q = state_q
         v = state_v
         t = k * Ts
         # the plant's kinematics at (q, ν): the logged outputs, and the first RKMK4 stage's
         kinematics_into(pp, pj, pP, pS, q, v, Rrel, prel, V, cv)
-        h_inertial = plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt_plant)
-        gt_true, qm, vm, gm = sense(pp, pj, pP, pS, p_body, p_off, nparent, njtype, nP, nS, n_body, n_off,
-                                    q, v, noise[k], quant, tool_from_nominal, gt_plant)
+        plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt_true, h_inertial, h_scr, R_scr)
+        sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise[k], quant, tool_from_nominal, gt_true, s_ws)
         if kind == 0:
-            tau[:] = tau_ext[k]  # an external (Python) controller's torque for this sample
+            for j in range(n):
+                tau[j] = tau_ext[k, j]  # an external (Python) controller's torque for this sample
         status, singular = control_sample_ws(
             kind, params, common, tau_max, cstate, nparent, njtype, nP, nS, nI, ng, n_body, n_off, sel,
             rho0, rho_inf, l, delta, sign, lam, t, Ts, qm, vm, gm, zero_tw, False, gd[k], Vd[k], Vdd[k],
             tau, sig, c_ws)
-        L_q[k] = q
-        L_v[k] = v
-        L_tau[k] = tau
-        L_sig[k] = sig
+        for j in range(q.shape[0]):
+            L_q[k, j] = q[j]
+        for j in range(v.shape[0]):
+            L_v[k, j] = v[j]
+        for j in range(n):
+            L_tau[k, j] = tau[j]
+        for r in range(8):
+            for c in range(m):
+                L_sig[k, r, c] = sig[r, c]
         L_sing[k] = singular
-        L_tool[k, :3] = gt_true[:3, 3]
-        L_tool[k, 3:] = rot_to_quat(gt_true[:3, :3])
-        L_mom[k] = h_inertial
+        for r in range(3):
+            L_tool[k, r] = gt_true[r, 3]
+        rot_to_quat_into(gt_true[:3, :3], L_tool[k, 3:])
+        for j in range(6):
+            L_mom[k, j] = h_inertial[j]
         if k > 0 and status == STATUS_OK:
             # D as the residual of the controller's own s-dynamics (THEORY §8)
             for c in range(m):
@@ -199,8 +248,10 @@ def run_chunk(k0, k1, k_last,
                 ok = False
         if not ok:
             return STATUS_PLANT_NONFINITE, k
-        state_q[:] = qn
-        state_v[:] = vn
+        for j in range(qn.shape[0]):
+            state_q[j] = qn[j]
+        for j in range(vn.shape[0]):
+            state_v[j] = vn[j]
     return STATUS_OK, k1
 
 
