@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .aba import aba_from
+from .aba import aba_ws
 from .crba import crba_into
 from .generalized import generalized_inertia_into, generalized_jacobian_into
 from .kinematics import (
@@ -42,10 +42,10 @@ from .views import view
 
 def scratch_needed(nb: int) -> int:
     """Floats of scratch the entry points use on a tree of nb bodies: the kinematics (24 nb),
-    then CRBA's composite inertias and two wrenches (36 nb + 12) or RNEA's accelerations,
-    wrenches and two more (12 nb + 12); and a zero wrench in the last 6 floats.
-    ``ffsm.model.SCRATCH_PER_BODY`` nb must cover it."""
-    return 24 * nb + max(36 * nb + 12, 12 * nb + 12) + 6
+    then CRBA's composite inertias and two wrenches (36 nb + 12), RNEA's accelerations,
+    wrenches and two more (12 nb + 12) or ABA's workspace (56 nb); and a zero wrench in the
+    last 6 floats. ``ffsm.model.SCRATCH_PER_BODY`` nb must cover it."""
+    return 24 * nb + max(36 * nb + 12, 12 * nb + 12, 56 * nb) + 6
 
 
 @njit(cache=True, inline="always")
@@ -137,8 +137,13 @@ def aba(ints, floats, q, v, tau, fext_base, out):
             and fb.shape[0] == 6 and _finite(fb)):
         return False
     parent, jtype, placement, S, I6, gravity = unpack(ints, floats)
-    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
-    aba_from(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fb, out)
+    Rrel, prel, V, cv, o = _scratch(ints, floats)
+    nb = nv - 5
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    velocities(parent, S, Rrel, prel, v, V, cv)
+    ws = (view(floats, o, (nb, 6, 6)), view(floats, o + 36 * nb, (nb, 6)), view(floats, o + 42 * nb, (nb, 6)),
+          view(floats, o + 48 * nb, (nb, 6)), view(floats, o + 54 * nb, (nb,)), view(floats, o + 55 * nb, (nb,)))
+    aba_ws(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fb, out, ws)  # ws as aba.aba_workspace lays it out
     return True
 
 

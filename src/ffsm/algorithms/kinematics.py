@@ -31,7 +31,7 @@ def unpack(ints, floats):
 
 
 # ----------------------------------------------------------------------------- kinematics
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", _nrt=False)
 def joint_transforms_pose(parent, jtype, placement, S, R0, p0, q, Rrel, prel):
     """g_λ(i),i(θ_i) = placement_i e^{Ŷ_i θ_i} for i ≥ 1 (Θ read from q[7:]); index 0 = (R0, p0).
 
@@ -65,7 +65,7 @@ def joint_transforms_pose(parent, jtype, placement, S, R0, p0, q, Rrel, prel):
                                                    + placement[i, r, 2] * S[i, 2]) * th
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", _nrt=False)
 def joint_transforms(parent, jtype, placement, S, q, Rrel, prel):
     """As :func:`joint_transforms_pose` with the base pose read from q = [p0, quat, Θ]."""
     quat_into(q, Rrel[0])  # the base's rotation straight into its slot: no temporary
@@ -87,7 +87,7 @@ def world_poses(parent, Rrel, prel, oR, op):
             op[i, r] = tmp[r] + op[lam, r]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", _nrt=False)
 def velocities(parent, S, Rrel, prel, v, V, cvel):
     """Body twists V_i = X_i V_λ(i) + Y_i θ̇_i (THEORY §3) and cvel_i = ad_{V_i} Y_i θ̇_i."""
     nb = parent.shape[0]
@@ -115,13 +115,23 @@ def transforms(parent, jtype, placement, S, q):
 
 
 @njit(cache=True)
+def kinematics_workspace(nb):
+    """(Rrel, prel, V, cvel) arrays for :func:`kinematics_into` on a tree of nb bodies."""
+    return np.empty((nb, 3, 3)), np.empty((nb, 3)), np.empty((nb, 6)), np.empty((nb, 6))
+
+
+@njit(cache=True, _nrt=False)
+def kinematics_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv):
+    """:func:`kinematics` into preallocated arrays (allocation-free, for the per-sample loop)."""
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    velocities(parent, S, Rrel, prel, v, V, cv)
+
+
+@njit(cache=True)
 def kinematics(parent, jtype, placement, S, q, v):
     """(Rrel, prel, V, cvel): the joint transforms and body velocities every algorithm starts from."""
-    nb = parent.shape[0]
-    Rrel, prel = transforms(parent, jtype, placement, S, q)
-    V = np.empty((nb, 6))
-    cv = np.empty((nb, 6))
-    velocities(parent, S, Rrel, prel, v, V, cv)
+    Rrel, prel, V, cv = kinematics_workspace(parent.shape[0])
+    kinematics_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv)
     return Rrel, prel, V, cv
 
 
@@ -146,23 +156,26 @@ def _to_parent(Rrel, prel, j, R, p, Rn, pn):
             R[r, c] = Rn[r, c]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def frame_pose_from(parent, Rrel, prel, body, offset, g):
-    """g ← 4×4 pose in the inertial frame of a frame fixed to ``body``."""
-    R = np.empty((3, 3))
-    Rn = np.empty((3, 3))
-    p = np.empty(3)
-    pn = np.empty(3)
-    _start_at(offset, R, p)
+    """g ← 4×4 pose in the inertial frame of a frame fixed to ``body``.
+
+    The walk of :func:`_to_parent` with the pose in registers (9- and 3-tuples).
+    """
+    R = _blk(offset, 0, 0)
+    p0, p1, p2 = offset[0, 3], offset[1, 3], offset[2, 3]
     j = body
     while j >= 0:
-        _to_parent(Rrel, prel, j, R, p, Rn, pn)
+        A = _blk(Rrel[j], 0, 0)
+        p0, p1, p2 = (A[0] * p0 + A[1] * p1 + A[2] * p2 + prel[j, 0], A[3] * p0 + A[4] * p1 + A[5] * p2 + prel[j, 1],
+                      A[6] * p0 + A[7] * p1 + A[8] * p2 + prel[j, 2])
+        R = _mul(A, R)
         j = parent[j]
+    g[0, 3], g[1, 3], g[2, 3] = p0, p1, p2
     for r in range(3):
-        g[r, 3] = p[r]
         g[3, r] = 0.0
         for c in range(3):
-            g[r, c] = R[r, c]
+            g[r, c] = R[3 * r + c]
     g[3, 3] = 1.0
 
 
