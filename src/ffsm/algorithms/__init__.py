@@ -82,7 +82,7 @@ def _checked(kernel, *args):
     try:
         ok = kernel(*args)
     finally:
-        kernel.disable_compile(True)
+        kernel._can_compile = False  # as at import (disable_compile() refuses a kernel that failed to compile)
     if not ok:  # every argument was checked above: an entry point and its checks disagree
         raise RuntimeError(f"ffsm: {kernel.__name__} refused arguments its Python layer accepted")
 

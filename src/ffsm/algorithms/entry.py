@@ -8,7 +8,13 @@ arithmetic. So each entry point
 - writes its results into arrays the caller allocated;
 - checks what the Python layer no longer checks on its fast path: the sizes of its
   arguments and that the inputs are finite. It returns False, without writing, when they
-  are not; the Python layer then finds and names the argument at fault.
+  are not; the Python layer then finds and names the argument at fault;
+- keeps its temporaries in the packed model's scratch space, so that it allocates nothing
+  and can be compiled without numba's reference counting (``_nrt=False``, as the
+  per-sample loop's kernels are): no atomic counts on each array and view, and the call
+  from Python unboxes its arrays without wrapping them (CRBA on P2: 0.61 → 0.36 µs a call).
+  ``generalized_jacobian`` and ``generalized_inertia`` still allocate (they are not on
+  anyone's hot path) and keep reference counting.
 
 Argument *types* are checked by the dispatcher itself: :mod:`ffsm.algorithms` lets these
 functions compile only for float64 C-contiguous arrays, so anything else (a list, an int
@@ -26,15 +32,13 @@ from .crba import crba_into
 from .generalized import generalized_inertia_into, generalized_jacobian_into
 from .kinematics import (
     _frame_jacobian_from,
-    drift_from,
+    drift_into,
     frame_pose_from,
     joint_transforms,
-    kinematics,
-    transforms,
     unpack,
     velocities,
 )
-from .momentum import base_momentum_from
+from .momentum import base_momentum_ws
 from .rnea import rnea_into
 from .spatial import motion_to_child
 from .views import view
@@ -87,7 +91,7 @@ def _qv_ok(ints, q, v):
     return _q_ok(ints, q) and v.shape[0] == ints.shape[0] // 2 + 5 and _finite(v)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def crba(ints, floats, q, H):
     """H ← the joint-space inertia (THEORY §4)."""
     nv = ints.shape[0] // 2 + 5
@@ -104,7 +108,7 @@ def crba(ints, floats, q, H):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def rnea(ints, floats, q, v, a, fext_base, out):
     """out ← inverse dynamics H a + c − [F_base; 0] (THEORY §5); ``fext_base`` None is zero."""
     nv = ints.shape[0] // 2 + 5
@@ -125,7 +129,7 @@ def rnea(ints, floats, q, v, a, fext_base, out):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def aba(ints, floats, q, v, tau, fext_base, out):
     """out ← forward dynamics ν̇ (THEORY §5), articulated bodies; ``fext_base`` None is zero."""
     nv = ints.shape[0] // 2 + 5
@@ -147,58 +151,66 @@ def aba(ints, floats, q, v, tau, fext_base, out):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def frame_pose(ints, floats, q, body, offset, g):
     """g ← the 4×4 pose in the inertial frame of a frame fixed to ``body`` (THEORY §3)."""
     if not (_q_ok(ints, q) and g.shape[0] == 4 and g.shape[1] == 4):
         return False
     parent, jtype, placement, S, _, _ = unpack(ints, floats)
-    Rrel, prel = transforms(parent, jtype, placement, S, q)
+    Rrel, prel, _, _, _ = _scratch(ints, floats)
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
     frame_pose_from(parent, Rrel, prel, body, offset, g)
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def frame_jacobian(ints, floats, q, body, offset, J):
     """J ← the 6×nv body Jacobian of a frame (THEORY §3)."""
     if not (_q_ok(ints, q) and J.shape[0] == 6 and J.shape[1] == q.shape[0] - 1):
         return False
     parent, jtype, placement, S, _, _ = unpack(ints, floats)
-    Rrel, prel = transforms(parent, jtype, placement, S, q)
+    Rrel, prel, _, _, _ = _scratch(ints, floats)
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
     _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def frame_twist(ints, floats, q, v, body, offset, out):
     """out ← the body twist of a frame, V_t = J_t ν (THEORY §3)."""
     if not (_qv_ok(ints, q, v) and out.shape[0] == 6):
         return False
     parent, jtype, placement, S, _, _ = unpack(ints, floats)
-    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
+    Rrel, prel, V, cv, _ = _scratch(ints, floats)
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    velocities(parent, S, Rrel, prel, v, V, cv)
     motion_to_child(offset[:3, :3], offset[:3, 3], V[body], out)
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def frame_drift(ints, floats, q, v, body, offset, out):
     """out ← J̇_t ν of a frame: its body acceleration when ν̇ = 0 (THEORY §3)."""
     if not (_qv_ok(ints, q, v) and out.shape[0] == 6):
         return False
     parent, jtype, placement, S, _, _ = unpack(ints, floats)
-    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
-    drift_from(parent, Rrel, prel, cv, body, offset, out)
+    Rrel, prel, V, cv, o = _scratch(ints, floats)
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    velocities(parent, S, Rrel, prel, v, V, cv)
+    drift_into(parent, Rrel, prel, cv, body, offset, out, view(floats, o, (ints.shape[0] // 2, 6)))
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def base_momentum(ints, floats, q, v, out):
     """out ← h_b, in the base frame about its origin (THEORY §4)."""
     if not (_qv_ok(ints, q, v) and out.shape[0] == 6):
         return False
     parent, jtype, placement, S, I6, _ = unpack(ints, floats)
-    Rrel, prel, V, cv = kinematics(parent, jtype, placement, S, q, v)
-    base_momentum_from(parent, I6, Rrel, prel, V, out)
+    Rrel, prel, V, cv, o = _scratch(ints, floats)
+    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    velocities(parent, S, Rrel, prel, v, V, cv)
+    base_momentum_ws(parent, I6, Rrel, prel, V, out, view(floats, o, (ints.shape[0] // 2, 6)))
     return True
 
 

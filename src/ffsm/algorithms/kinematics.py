@@ -188,46 +188,56 @@ def frame_world_pose(parent, jtype, placement, S, q, body, offset):
     return g
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
+def _motion_to_frame_column(R, p0, p1, p2, v0, v1, v2, w0, w1, w2, J, c):
+    """J[:, c] ← Ad_{g⁻¹} V for g = (R, p), R a row-major 9-tuple: [Rᵀ(v + ω × p); Rᵀω]."""
+    a0 = v0 + w1 * p2 - w2 * p1
+    a1 = v1 + w2 * p0 - w0 * p2
+    a2 = v2 + w0 * p1 - w1 * p0
+    for k in range(3):
+        J[k, c] = R[k] * a0 + R[3 + k] * a1 + R[6 + k] * a2
+        J[3 + k, c] = R[k] * w0 + R[3 + k] * w1 + R[6 + k] * w2
+
+
+@njit(cache=True, _nrt=False)
 def _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J):
     """J ← the 6×nv body Jacobian of a frame (THEORY §3): [Ad_{g_b0,t⁻¹}, J_m].
 
     Pose of the frame relative to each ancestor j, built from the frame upwards:
-    g_j,t = g_j,body · offset. Column of joint j: Ad_{g_j,t⁻¹} Y_j.
+    g_j,t = g_j,body · offset (in registers, as in :func:`frame_pose_from`). Column of
+    joint j: Ad_{g_j,t⁻¹} Y_j; the base's: Ad_{g_b0,t⁻¹} applied to the unit twists.
     """
-    R = np.empty((3, 3))
-    Rn = np.empty((3, 3))
-    p = np.empty(3)
-    pn = np.empty(3)
-    _start_at(offset, R, p)
+    R = _blk(offset, 0, 0)
+    p0, p1, p2 = offset[0, 3], offset[1, 3], offset[2, 3]
     for r in range(6):
         for c in range(J.shape[1]):
             J[r, c] = 0.0
-    col = np.empty(6)
-    e = np.zeros(6)
     j = body
-    while True:
-        if j == 0:
-            # base columns: Ad_{g_b0,t⁻¹} applied to the unit twists
-            for k in range(6):
-                e[k] = 1.0
-                motion_to_child(R, p, e, col)
-                e[k] = 0.0
-                for r in range(6):
-                    J[r, k] = col[r]
-            break
-        motion_to_child(R, p, S[j], col)
-        for r in range(6):
-            J[r, 5 + j] = col[r]
-        _to_parent(Rrel, prel, j, R, p, Rn, pn)
+    while j > 0:
+        _motion_to_frame_column(R, p0, p1, p2, S[j, 0], S[j, 1], S[j, 2], S[j, 3], S[j, 4], S[j, 5], J, 5 + j)
+        A = _blk(Rrel[j], 0, 0)
+        p0, p1, p2 = (A[0] * p0 + A[1] * p1 + A[2] * p2 + prel[j, 0], A[3] * p0 + A[4] * p1 + A[5] * p2 + prel[j, 1],
+                      A[6] * p0 + A[7] * p1 + A[8] * p2 + prel[j, 2])
+        R = _mul(A, R)
         j = parent[j]
+    for k in range(6):
+        u = (1.0 if k == 0 else 0.0, 1.0 if k == 1 else 0.0, 1.0 if k == 2 else 0.0, 1.0 if k == 3 else 0.0,
+             1.0 if k == 4 else 0.0, 1.0 if k == 5 else 0.0)
+        _motion_to_frame_column(R, p0, p1, p2, u[0], u[1], u[2], u[3], u[4], u[5], J, k)
 
 
 @njit(cache=True)
 def drift_from(parent, Rrel, prel, cv, body, offset, out):
     """out ← J̇_t ν: the frame's body acceleration when ν̇ = 0, RNEA's forward pass (THEORY §3)."""
+    drift_into(parent, Rrel, prel, cv, body, offset, out, np.empty((parent.shape[0], 6)))
+
+
+@njit(cache=True, _nrt=False)
+def drift_into(parent, Rrel, prel, cv, body, offset, out, A):
+    """:func:`drift_from` with the bodies' accelerations in the (nb, 6) scratch ``A``."""
     nb = parent.shape[0]
-    A = np.zeros((nb, 6))
+    for k in range(6):
+        A[0, k] = 0.0
     for i in range(1, nb):
         motion_to_child(Rrel[i], prel[i], A[parent[i]], A[i])
         for k in range(6):
