@@ -136,31 +136,11 @@ def kinematics(parent, jtype, placement, S, q, v):
 
 
 # ----------------------------------------------------------------------------- frames
-@njit(cache=True, inline="always")
-def _start_at(offset, R, p):
-    """(R, p) ← a frame's offset in its body's link frame."""
-    for r in range(3):
-        p[r] = offset[r, 3]
-        for c in range(3):
-            R[r, c] = offset[r, c]
-
-
-@njit(cache=True, inline="always")
-def _to_parent(Rrel, prel, j, R, p, Rn, pn):
-    """(R, p) ← g_λ(j),j (R, p): a pose known in body j's frame, now in its parent's."""
-    mv3(Rrel[j], p, pn)
-    mm3(Rrel[j], R, Rn)
-    for r in range(3):
-        p[r] = pn[r] + prel[j, r]
-        for c in range(3):
-            R[r, c] = Rn[r, c]
-
-
 @njit(cache=True, _nrt=False)
 def frame_pose_from(parent, Rrel, prel, body, offset, g):
     """g ← 4×4 pose in the inertial frame of a frame fixed to ``body``.
 
-    The walk of :func:`_to_parent` with the pose in registers (9- and 3-tuples).
+    The walk from the body to the base with the pose in registers (9- and 3-tuples).
     """
     R = _blk(offset, 0, 0)
     p0, p1, p2 = offset[0, 3], offset[1, 3], offset[2, 3]

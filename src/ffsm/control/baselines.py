@@ -26,13 +26,6 @@ def gjm_step_into(params, e, ed, fe, m, u):
         u[k] = -Kd[k] * ed[k] - Kp[k] * e[k] - fe[k]
 
 
-@njit(cache=True)
-def gjm_step(params, e, ed, fe, m):
-    u = np.empty(m)
-    gjm_step_into(params, e, ed, fe, m, u)
-    return u
-
-
 @njit(cache=True, _nrt=False)
 def task_smc_step_into(params, e, ed, fe, m, u):
     """u ← −f_e − Λ_c ė − K s_c − η sgn(s_c), s_c = ė + Λ_c e."""
@@ -43,13 +36,6 @@ def task_smc_step_into(params, e, ed, fe, m, u):
     for k in range(m):
         sc = ed[k] + lc[k] * e[k]
         u[k] = -fe[k] - lc[k] * ed[k] - K[k] * sc - eta[k] * switch(sc, phi[k])
-
-
-@njit(cache=True)
-def task_smc_step(params, e, ed, fe, m):
-    u = np.empty(m)
-    task_smc_step_into(params, e, ed, fe, m, u)
-    return u
 
 
 @njit(cache=True, _nrt=False)
@@ -63,13 +49,6 @@ def super_twisting_step_into(params, state, Ts, s, F, m, u):
         sg = 1.0 if s[k] > 0 else (-1.0 if s[k] < 0 else 0.0)
         u[k] = -F[k] - K[k] * s[k] - k1[k] * np.sqrt(abs(s[k])) * sg - w[k]
         w[k] += Ts * k2[k] * sg
-
-
-@njit(cache=True)
-def super_twisting_step(params, state, Ts, s, F, m):
-    u = np.empty(m)
-    super_twisting_step_into(params, state, Ts, s, F, m, u)
-    return u
 
 
 class GJMComputedTorque(Controller):

@@ -314,12 +314,6 @@ def surface_terms(e, ed, fe, Be, rho0, rho_inf, l, delta, sign, lam, t):
     return eps, epsd, s, F, G
 
 
-@njit(cache=True)
-def sym_eig_extremes(A):
-    """(λ_min, λ_max) of a small symmetric matrix by cyclic Jacobi rotations (see :func:`sym_eig_extremes_into`)."""
-    return sym_eig_extremes_into(A, np.empty_like(A))
-
-
 @njit(cache=True, _nrt=False)
 def sym_eig_extremes_into(A, B):
     """(λ_min, λ_max) of a small symmetric matrix A by cyclic Jacobi rotations of B ← A (m×m scratch).

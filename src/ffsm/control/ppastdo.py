@@ -35,14 +35,6 @@ def observe_into(params, state, s, m, Dhat):
         Dhat[k] = alpha[k] * np.sqrt(abs(sig)) * sg + zeta[k]
 
 
-@njit(cache=True)
-def observe(params, state, s, m):
-    """D̂ at this sample; initializes the observer on the first call (state[0] = 0)."""
-    Dhat = np.empty(m)
-    observe_into(params, state, s, m, Dhat)
-    return Dhat
-
-
 @njit(cache=True, _nrt=False)
 def advance(params, state, Ts, s, sdot_hat, Dhat, m):
     """z, ζ, α one sample forward, with the applied torque's F̂ + Ĝτ."""

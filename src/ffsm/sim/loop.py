@@ -20,7 +20,6 @@ from ..algorithms.kernels import (
     frame_pose_from,
     frame_world_pose,
     joint_transforms,
-    kinematics,
     mm3,
     quat_into,
 )
@@ -134,17 +133,6 @@ def plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt, hI, h, R):
     frame_pose_from(pp, Rrel, prel, p_body, p_off, gt)
     base_momentum_ws(pp, pI, Rrel, prel, V, h[0], h)
     wrench_base_to_inertial_into(q, h[0], hI, R)
-
-
-@njit(cache=True)
-def plant_outputs(pp, pj, pP, pS, pI, p_body, p_off, q, v):
-    """(true tool pose, inertial momentum h_I) of the plant from one kinematics pass."""
-    Rrel, prel, V, _ = kinematics(pp, pj, pP, pS, q, v)
-    gt = np.empty((4, 4))
-    hI = np.empty(6)
-    plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt, hI, np.empty((pp.shape[0], 6)),
-                       np.empty((3, 3)))
-    return gt, hI
 
 
 @njit(cache=True)
