@@ -97,11 +97,12 @@ def run_fresh(code: str, cache_dir: str | None = None, timeout: float = 900.0) -
 
 
 def source_fingerprint() -> str:
-    """A hash of the package's sources: numba's cache is invalid once any of them changes."""
+    """A hash of the package's sources by content (paths relative to the checkout): numba's
+    cache is invalid once any of them changes, and the same code hashes alike anywhere."""
     h = hashlib.sha256()
     for p in sorted((CODE_ROOT / "src" / "ffsm").rglob("*.py")):
         try:
-            h.update(str(p).encode() + p.read_bytes())
+            h.update(str(p.relative_to(CODE_ROOT)).encode() + p.read_bytes())
         except OSError:
             pass
     return h.hexdigest()
@@ -148,11 +149,7 @@ def machine_info() -> dict:
         pass
     import ffsm
 
-    kernels = CODE_ROOT / "src" / "ffsm" / "algorithms" / "kernels.py"
-    try:
-        ksha = hashlib.sha256(kernels.read_bytes()).hexdigest()[:12]
-    except OSError:
-        ksha = "?"
+    ksha = source_fingerprint()[:12]
     if SNAPSHOT_REV:
         commit, dirty = _git("rev-parse", "--short", SNAPSHOT_REV), ""
     else:
@@ -161,7 +158,7 @@ def machine_info() -> dict:
         "cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
         "numpy": np.__version__, "numba": numba.__version__, "pinocchio": pinocchio.__version__,
         "git_commit": commit, "snapshot": bool(SNAPSHOT_REV), "ffsm_file": str(Path(ffsm.__file__).parent),
-        "src_modified": bool(dirty), "kernels_sha256": ksha,
+        "src_modified": bool(dirty), "sources_sha256": ksha,
         "loadavg_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
     }
 

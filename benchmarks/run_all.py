@@ -87,7 +87,10 @@ def render(json_dir: Path) -> str:
     dirty = " with uncommitted changes under src/" if mi["src_modified"] else ""
     if mi.get("snapshot"):
         dirty = " (a clean snapshot of the commit, `run_all.py --snapshot`)"
-    src = f"commit `{mi['git_commit']}`{dirty}, `algorithms/kernels.py` sha256 `{mi['kernels_sha256']}…`"
+    if "sources_sha256" in mi:
+        src = f"commit `{mi['git_commit']}`{dirty}, sources (src/ffsm/**.py) sha256 `{mi['sources_sha256']}…`"
+    else:  # JSON from before the whole-source hash
+        src = f"commit `{mi['git_commit']}`{dirty}, `algorithms/kernels.py` sha256 `{mi['kernels_sha256']}…`"
     loads = ", ".join(f"{x['machine'].get('loadavg_1min', float('nan')):.1f}" for x in (cl, dy, pr) if x)
     f, speed = cl["ffsm"], cl["speedup"]
     parts = [
