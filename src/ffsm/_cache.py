@@ -6,14 +6,23 @@ its stale compiled callers. The cache therefore lives in a folder named by a has
 of the whole package's source, so any change to ffsm compiles afresh and an
 unchanged ffsm loads in about a second. ``NUMBA_CACHE_DIR`` (numba's own) or
 ``FFSM_CACHE_DIR`` choose the parent folder.
+
+Each version leaves a folder of a few tens of MB; :func:`prune` keeps the
+``KEEP`` most recently used and removes the others once unused for a day (so
+that two versions running side by side keep theirs).
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import shutil
+import sys
 import tempfile
+import time
 from pathlib import Path
+
+KEEP = 8
 
 
 def source_hash() -> str:
@@ -42,5 +51,53 @@ def configure() -> str:
         except OSError:
             continue
         numba.config.CACHE_DIR = str(target)
+        prune(base, keep=target)
         return str(target)
     return numba.config.CACHE_DIR  # numba's default (next to the sources)
+
+
+def prune(base: Path, keep: Path, now: float | None = None) -> list[Path]:
+    """Remove old versions' folders under ``base`` (see the module's docstring); returns them.
+
+    A folder's last use is the time of its ``.writable`` probe, touched at every import.
+    """
+    now = time.time() if now is None else now
+    folders = []
+    for d in base.glob("numba-*"):
+        try:
+            folders.append(((d / ".writable").stat().st_mtime, d))
+        except OSError:
+            continue
+    folders.sort(reverse=True)
+    removed = []
+    for used, d in folders[KEEP:]:
+        if d != keep and now - used > 86400.0:
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(d)
+    return removed
+
+
+def is_warm(cache_dir: str) -> bool:
+    """Whether the closed loop, most of the first run's compile time, is in ``cache_dir`` yet
+    (numba's index file of ``ffsm.sim.loop.run_chunk``, in a subfolder per source folder)."""
+    try:
+        return any(Path(cache_dir).rglob("loop.run_chunk-*.nbi"))
+    except OSError:
+        return False
+
+
+def first_run_notice(cache_dir: str) -> str | None:
+    """The line to print before a first run compiles the kernels, or None once they are cached."""
+    if is_warm(cache_dir):
+        return None
+    return (f"ffsm: first run of this version: compiling the kernels (about 40 s, once; "
+            f"cached in {cache_dir})")
+
+
+def notify_first_run() -> None:
+    """Print :func:`first_run_notice` of the cache in use to stderr, if there is one to print."""
+    import numba
+
+    line = first_run_notice(numba.config.CACHE_DIR)
+    if line:
+        print(line, file=sys.stderr, flush=True)

@@ -87,6 +87,7 @@ def run(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
         animation: Annotated[bool, typer.Option(help="Write an animation (GIF) per run.")] = False) -> None:
     """Run a scenario's controllers: DIR/result.nc, metrics.json, figures (one folder per controller
     when the scenario has several)."""
+    from ._cache import notify_first_run
     from .scenario import check_start, load
     from .study import run_case, run_study
 
@@ -95,6 +96,7 @@ def run(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
     kinds = controller or list(case.scenario.controllers)
     for k in kinds:
         case.controller(k)  # refuses an unknown controller before anything runs
+    notify_first_run()  # say why the first run of a version is slow, before it is
     fig = figures and case.scenario.output.figures
     anim = animation or case.scenario.output.animation
     if len(kinds) == 1:
@@ -119,9 +121,11 @@ def reproduce(out: Annotated[Path, typer.Option("--out", "-o", help="Output fold
 
     Exit code 1 if either paper controller leaves its funnel; the baselines' results are reported.
     """
+    from ._cache import notify_first_run
     from .study import PAPER_CONTROLLERS
     from .study import reproduce as _reproduce
 
+    notify_first_run()  # say why the first run of a version is slow, before it is
     results = _reproduce(out, progress=True, animation=animation, horizon=horizon, figures=figures)
     for r in results:
         typer.echo(_status_line(r))

@@ -625,6 +625,10 @@ def run_sweep(scenario, out, samples: int, *, controllers: Sequence[str] | None 
         skipped = samples - len(todo)
         ran, interrupted = 0, False
         if todo:
+            if progress:
+                from ._cache import notify_first_run
+
+                notify_first_run()
             seed_arg = seed
             job = lambda i, ks: Job(text, str(path), base_dir, seed_arg, i, ks, horizon, keep_results)
             ran, interrupted = _execute(todo, job, case, kinds, out, schema, workers, scheduler, progress,

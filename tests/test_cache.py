@@ -1,0 +1,58 @@
+"""The compiled-kernel cache (ffsm._cache): old versions' folders pruned, the first-run notice."""
+
+from __future__ import annotations
+
+import os
+import time
+
+from ffsm import _cache
+
+
+def _folder(base, name, age_s, now):
+    d = base / f"numba-{name}"
+    (d / "sim_x").mkdir(parents=True)
+    probe = d / ".writable"
+    probe.touch()
+    os.utime(probe, (now - age_s, now - age_s))
+    return d
+
+
+def test_prune_keeps_the_recent_and_the_current_version(tmp_path):
+    now = time.time()
+    day = 86400.0
+    old = [_folder(tmp_path, f"old{i:02d}", 2 * day + 60.0 * i, now) for i in range(12)]
+    recent = [_folder(tmp_path, f"new{i}", 600.0 * (i + 1), now) for i in range(3)]
+    current = old[-1]  # the oldest probe, but the folder this process uses
+    (tmp_path / "unrelated").mkdir()
+    removed = _cache.prune(tmp_path, keep=current, now=now)
+    left = {p.name for p in tmp_path.iterdir()}
+    # the KEEP most recently used stay: the 3 recent ones and the 5 newest old ones
+    expected_kept = {d.name for d in recent} | {d.name for d in old[:_cache.KEEP - len(recent)]}
+    assert expected_kept | {current.name, "unrelated"} == left
+    assert sorted(removed) == sorted(set(old) - {current} - {tmp_path / n for n in expected_kept})
+    assert len(removed) == 12 - (_cache.KEEP - 3) - 1
+
+
+def test_prune_spares_folders_used_within_a_day(tmp_path):
+    now = time.time()
+    folders = [_folder(tmp_path, f"v{i:02d}", 3600.0 * i, now) for i in range(_cache.KEEP + 4)]
+    assert _cache.prune(tmp_path, keep=folders[0], now=now) == []
+    assert len(list(tmp_path.iterdir())) == _cache.KEEP + 4
+
+
+def test_first_run_notice_until_the_loop_is_cached(tmp_path):
+    line = _cache.first_run_notice(str(tmp_path))
+    assert line is not None and "compiling" in line and str(tmp_path) in line and "\n" not in line
+    (tmp_path / "sim_0123").mkdir()
+    (tmp_path / "sim_0123" / "loop.run_chunk-150.py311.nbi").touch()
+    assert _cache.first_run_notice(str(tmp_path)) is None
+
+
+def test_the_folder_in_use_is_the_versions_own(tmp_path):
+    import numba
+
+    from ffsm import CACHE_DIR
+
+    assert numba.config.CACHE_DIR == CACHE_DIR
+    assert os.path.basename(CACHE_DIR) == f"numba-{_cache.source_hash()}"
+    assert os.path.exists(os.path.join(CACHE_DIR, ".writable"))
