@@ -165,7 +165,9 @@ def test_entry_points_stay_inside_their_scratch(n):
     from ffsm.model.urdf import load_urdf_string
     from ffsm.testing import random_tree_urdf
 
-    model = load_urdf_string(random_tree_urdf(11 + n, n))
+    xml = random_tree_urdf(11 + n, n)
+    deepest = load_urdf_string(xml).bodies[-1].name
+    model = load_urdf_string(xml, tools={"tool": (deepest, np.eye(4))})  # every entry point then runs
     nb = model.n + 1
     need = entry.scratch_needed(nb)
     assert need <= SCRATCH_PER_BODY * nb
@@ -173,10 +175,66 @@ def test_entry_points_stay_inside_their_scratch(n):
     start = 58 * nb + 3
     assert floats.size == start + SCRATCH_PER_BODY * nb
     floats[start:] = 12345.0
+    data = floats[:start].copy()
     q, v, tau, a = _state(model)
-    for name, f in CALLS.items():
-        if "tool" in model.frame_names or not (name.startswith("frame") or name.startswith("generalized")):
-            f(model, q, v, tau, a)
+    for f in CALLS.values():
+        f(model, q, v, tau, a)
+    np.testing.assert_array_equal(floats[:start], data)  # the model itself is never written
     # the zero base wrench lives in the last 6 floats, the rest from the start of the scratch
     assert np.all(floats[start + need - 6:-6] == 12345.0)
     assert np.any(floats[start:start + need - 6] != 12345.0) and np.all(floats[-6:] == 0.0)
+
+
+def test_out_sharing_the_models_memory_is_refused(arm):
+    """The scratch and the model live in model.packed.floats: an out= inside it would corrupt both."""
+    q = _state(arm)[0]
+    nv = arm.nv
+    floats = arm.packed.floats
+    before = floats.copy()
+    for start in (0, 58 * (arm.n + 1) + 3):  # over the model's data, over the scratch
+        with pytest.raises(ModelError, match="out shares memory with the model's own arrays"):
+            ffsm.mass_matrix(arm, q, out=floats[start:start + nv * nv].reshape(nv, nv))
+    np.testing.assert_array_equal(floats[:58 * (arm.n + 1) + 3], before[:58 * (arm.n + 1) + 3])
+    # an output over one of the inputs is fine: inputs are read before the output is written
+    q, v, tau, a = _state(arm)
+    want = ffsm.inverse_dynamics(arm, q, v, a)
+    np.testing.assert_array_equal(ffsm.inverse_dynamics(arm, q, v, a, out=a), want)
+
+
+def test_zero_quaternion_is_named(arm):
+    q = _state(arm)[0]
+    q[3:7] = 0.0
+    for f in (ffsm.mass_matrix, ffsm.frame_jacobian):
+        with pytest.raises(ModelError, match=r"q\[3:7\], the base quaternion .* is zero"):
+            f(arm, q)
+
+
+def test_copies_and_pickles_keep_arrays_as_views_of_the_packed_model(arm):
+    import copy
+    import pickle
+
+    q = _state(arm)[0]
+    for c in (copy.deepcopy(arm), pickle.loads(pickle.dumps(arm))):
+        assert np.shares_memory(c.arrays.I6, c.packed.floats) and np.shares_memory(c.arrays.parent, c.packed.ints)
+        assert not np.shares_memory(c.packed.floats, arm.packed.floats)
+        np.testing.assert_array_equal(ffsm.mass_matrix(c, q), ffsm.mass_matrix(arm, q))
+
+
+def test_a_packed_model_of_another_layout_is_refused(arm):
+    from ffsm.model.model import PackedModel
+
+    q = _state(arm)[0]
+    model = copy_of(arm)
+    model.packed = PackedModel(model.packed.ints, model.packed.floats[:-10].copy())
+    with pytest.raises(ModelError, match="packed by another version"):
+        ffsm.mass_matrix(model, q)
+    model = copy_of(arm)
+    model.packed.floats.flags.writeable = False
+    with pytest.raises(ModelError, match="read-only"):
+        ffsm.mass_matrix(model, q)
+
+
+def copy_of(model):
+    import copy
+
+    return copy.deepcopy(model)

@@ -56,3 +56,17 @@ def test_the_folder_in_use_is_the_versions_own(tmp_path):
     assert numba.config.CACHE_DIR == CACHE_DIR
     assert os.path.basename(CACHE_DIR) == f"numba-{_cache.source_hash()}"
     assert os.path.exists(os.path.join(CACHE_DIR, ".writable"))
+
+
+def test_the_loop_leaves_the_index_the_notice_looks_for():
+    """After a real simulate the cache in use counts as warm (numba's index file name for the loop
+    is what is_warm looks for)."""
+    from pathlib import Path
+
+    from ffsm import CACHE_DIR
+    from ffsm.scenario import load
+    from ffsm.study import simulate_case
+
+    case = load(Path(__file__).resolve().parents[1] / "scenarios" / "p2_nominal.toml")
+    assert simulate_case(case, "PPASTDO", horizon=0.01).attrs["status"] == "ok"
+    assert _cache.is_warm(CACHE_DIR)

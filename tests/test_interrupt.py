@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -20,10 +21,10 @@ SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "p2_nominal.toml"
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 def test_ctrl_c_keeps_the_samples_computed_so_far(tmp_path):
     # P2 for 80 s (before the base's attitude drift takes the circle out of reach, ~89 s) with
-    # 100 RK4 substeps per sample: ~50 µs a sample, so the run lasts seconds and the
-    # interrupt lands inside the loop on any machine this suite runs on
-    text = SCENARIO.read_text().replace("horizon = 20.0", "horizon = 80.0\nsubsteps = 100")
-    assert "substeps = 100" in text
+    # 1000 RK4 substeps per sample: ~0.6 ms a sample here, a run of about 50 s, so that the
+    # interrupt, a second after the loop starts, lands inside it on any machine
+    text = SCENARIO.read_text().replace("horizon = 20.0", "horizon = 80.0\nsubsteps = 1000")
+    assert "substeps = 1000" in text
     scenario = tmp_path / "long.toml"
     scenario.write_text(text)
     out = tmp_path / "run"
@@ -38,7 +39,7 @@ def test_ctrl_c_keeps_the_samples_computed_so_far(tmp_path):
         if not ch:
             break
         buf += ch
-        if "sample/s" in buf and "/80001" in buf:
+        if re.search(r"\b[1-9]\d*/80001", buf):  # the bar has moved: the loop is running
             break
     time.sleep(1.0)
     os.kill(proc.pid, signal.SIGINT)
@@ -53,3 +54,26 @@ def test_ctrl_c_keeps_the_samples_computed_so_far(tmp_path):
     for name in ("q", "v", "tau", "e", "s", "D", "momentum"):
         assert np.all(np.isfinite(ds[name].values)), name
     assert (out / "metrics.json").exists()
+
+
+def test_interrupt_before_the_first_sample_keeps_a_clean_record(tmp_path, monkeypatch):
+    """Ctrl-C before any sample has run (while the kernels load, say): an empty result that says
+    so, its metrics, no figures, exit 1 and one line; not an internal error."""
+    import sys as _sys
+
+    from typer.testing import CliRunner
+
+    from ffsm.cli import app
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(_sys.modules["ffsm.sim.simulate"], "run_chunk", interrupted)
+    out = tmp_path / "run"
+    res = CliRunner().invoke(app, ["run", str(SCENARIO), "-c", "PPASTDO", "--animation", "--out", str(out)])
+    assert res.exit_code == 1, res.output
+    assert "PPASTDO: interrupted" in res.stderr and "internal error" not in res.stderr
+    ds = read_result(out / "result.nc")
+    assert ds.attrs["status"] == "interrupted" and ds.sizes["time"] == 0
+    assert (out / "metrics.json").exists()
+    assert not list(out.glob("*.png")) and not (out / "animation.gif").exists()

@@ -62,6 +62,8 @@ def write_run(ds: xr.Dataset, case: Case, out_dir: Path, *, figures: bool = True
     write_result(ds, out_dir / "result.nc")
     m = metrics(ds)
     write_metrics_json(m, out_dir / "metrics.json")
+    if ds.sizes["time"] == 0:  # stopped before its first sample (e.g. Ctrl-C at once): nothing to draw
+        return m
     if figures:
         save_run_figures(ds, out_dir)
     if animation:

@@ -17,11 +17,13 @@ float64 array of the result's shape; it is overwritten on every call.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from ..errors import ModelError
 from ..lie import exp_se3, quat_to_rot, rot_to_quat
-from ..model.model import Model
+from ..model.model import SCRATCH_PER_BODY, Model
 from . import entry as _e
 from . import kernels as _k
 
@@ -59,7 +61,11 @@ def _vec(model: Model, x, size: int, what: str) -> np.ndarray:
 
 
 def _q(model, q):
-    return _vec(model, q, model.nq, "q")
+    q = _vec(model, q, model.nq, "q")
+    if not np.any(q[3:7]):
+        raise ModelError(f"model {model.name!r}: q[3:7], the base quaternion (x, y, z, w), is zero, expected a "
+                         "nonzero quaternion")
+    return q
 
 
 def _v(model, v):
@@ -73,11 +79,35 @@ def _out(model: Model, out, shape: tuple) -> np.ndarray:
         what = f"{type(out).__name__} of dtype {getattr(out, 'dtype', None)} and shape {getattr(out, 'shape', None)}"
         raise ModelError(f"model {model.name!r}: out is a {what}, expected a writeable C-contiguous float64 "
                          f"array of shape {shape}")
+    if np.shares_memory(out, model.packed.floats):
+        raise ModelError(f"model {model.name!r}: out shares memory with the model's own arrays "
+                         "(model.packed, model.arrays), expected an array of its own")
     return out
 
 
-def _checked(kernel, *args):
-    """Call an entry point with checked arguments (compiling it for them if needed)."""
+_COMPILING = threading.Lock()
+
+
+def _checked(kernel, ints, floats, *args):
+    """Call an entry point with checked arguments (compiling it for them if needed).
+
+    One thread at a time: compiling is switched on for the call. (Another thread's fast-path
+    call with an odd argument type during that window could compile a specialisation of
+    its own: harmless, only slower to load.)
+    """
+    nb = ints.shape[0] // 2
+    if floats.shape != (58 * nb + 3 + SCRATCH_PER_BODY * nb,) or ints.shape != (2 * nb,):
+        raise ModelError(f"a packed model of {ints.shape[0]} ints and {floats.shape[0]} floats, expected 2 nb and "
+                         f"58 nb + 3 + {SCRATCH_PER_BODY} nb (nb bodies): a model packed by another version of "
+                         "ffsm? Rebuild it")
+    if not floats.flags.writeable:
+        raise ModelError("model.packed.floats is read-only, expected it writeable (it holds the algorithms' "
+                         "scratch space)")
+    with _COMPILING:
+        _compile_and_call(kernel, ints, floats, *args)
+
+
+def _compile_and_call(kernel, *args):
     kernel.disable_compile(False)
     try:
         ok = kernel(*args)

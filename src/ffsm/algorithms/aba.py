@@ -46,14 +46,6 @@ def _chol6_solve(L, b, out):
         out[i] = s / L[i, i]
 
 
-@njit(cache=True, inline="always")
-def _solve6_spd(A, b, out):
-    """out = A⁻¹ b for a 6×6 SPD matrix (Cholesky, no pivoting); A is left as it is."""
-    L = A.copy()
-    _chol6_inplace(L)
-    _chol6_solve(L, b, out)
-
-
 @njit(cache=True)
 def aba_workspace(nb):
     """The temporaries of :func:`aba_ws` for a tree of nb bodies, (IA, pA, U, A, Dinv, u): allocate
@@ -141,7 +133,8 @@ def velocity_bias(I6, V, pA, tmp):
 
 @njit(cache=True, _nrt=False)
 def aba_ws(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out, ws):
-    """:func:`aba_from` with its temporaries in ``ws`` (from :func:`aba_workspace`): allocation-free.
+    """out ← ν̇ by Featherstone's floating-base ABA, O(n) (THEORY §5), from precomputed transforms and
+    velocities, its temporaries in ``ws`` (from :func:`aba_workspace`): allocation-free.
 
     Accelerations are computed relative to the gravity field (a' = a − a_g) and the
     base's a_g added back at the end.
@@ -156,9 +149,4 @@ def aba_ws(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out, ws):
     for k in range(3):
         out[k] += R0[0, k] * gravity[0] + R0[1, k] * gravity[1] + R0[2, k] * gravity[2]
 
-
-@njit(cache=True)
-def aba_from(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out):
-    """ν̇ by Featherstone's floating-base ABA, O(n), from precomputed transforms and velocities (THEORY §5)."""
-    aba_ws(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out, aba_workspace(parent.shape[0]))
 

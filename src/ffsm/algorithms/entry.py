@@ -24,9 +24,9 @@ specialisation of its own.
 
 from __future__ import annotations
 
-import numpy as np
 from numba import njit
 
+from ..model.model import SCRATCH_PER_BODY
 from .aba import aba_ws
 from .crba import crba_into
 from .generalized import generalized_inertia_into, generalized_jacobian_into
@@ -40,7 +40,7 @@ from .kinematics import (
 )
 from .momentum import base_momentum_ws
 from .rnea import rnea_into
-from .spatial import motion_to_child
+from .spatial import all_finite, motion_to_child
 from .views import view
 
 
@@ -72,30 +72,38 @@ def _zero_wrench(ints, floats):
 
 
 @njit(cache=True, inline="always")
-def _finite(x):
-    for i in range(x.shape[0]):
-        if not np.isfinite(x[i]):
-            return False
-    return True
+def _q_ok(ints, floats, q):
+    """The packed model has its layout (:class:`ffsm.model.PackedModel`: every offset here trusts
+    it) and q its size, nq = nb + 6, finite, with a nonzero base quaternion."""
+    nb = ints.shape[0] // 2
+    if ints.shape[0] != 2 * nb or floats.shape[0] != 58 * nb + 3 + SCRATCH_PER_BODY * nb:
+        return False
+    if q.shape[0] != nb + 6 or not all_finite(q):
+        return False
+    return q[3] * q[3] + q[4] * q[4] + q[5] * q[5] + q[6] * q[6] > 0.0
 
 
 @njit(cache=True, inline="always")
-def _q_ok(ints, q):
-    """q has the model's size, nq = nb + 6, and is finite."""
-    return q.shape[0] == ints.shape[0] // 2 + 6 and _finite(q)
+def _apart(out, floats):
+    """``out`` shares no memory with the packed model (its data or the scratch written meanwhile)."""
+    a0 = out.ctypes.data
+    a1 = a0 + out.size * out.itemsize
+    b0 = floats.ctypes.data
+    b1 = b0 + floats.size * floats.itemsize
+    return a1 <= b0 or b1 <= a0
 
 
 @njit(cache=True, inline="always")
-def _qv_ok(ints, q, v):
+def _qv_ok(ints, floats, q, v):
     """As :func:`_q_ok`, and ν has nv = nb + 5 finite entries."""
-    return _q_ok(ints, q) and v.shape[0] == ints.shape[0] // 2 + 5 and _finite(v)
+    return _q_ok(ints, floats, q) and v.shape[0] == ints.shape[0] // 2 + 5 and all_finite(v)
 
 
 @njit(cache=True, _nrt=False)
 def crba(ints, floats, q, H):
     """H ← the joint-space inertia (THEORY §4)."""
     nv = ints.shape[0] // 2 + 5
-    if not (_q_ok(ints, q) and H.shape[0] == nv and H.shape[1] == nv):
+    if not (_q_ok(ints, floats, q) and H.shape[0] == nv and H.shape[1] == nv and _apart(H, floats)):
         return False
     parent, jtype, placement, S, I6, _ = unpack(ints, floats)
     Rrel, prel, _, _, o = _scratch(ints, floats)
@@ -116,8 +124,8 @@ def rnea(ints, floats, q, v, a, fext_base, out):
         fb = _zero_wrench(ints, floats)
     else:
         fb = fext_base
-    if not (_qv_ok(ints, q, v) and a.shape[0] == nv and _finite(a) and out.shape[0] == nv and fb.shape[0] == 6
-            and _finite(fb)):
+    if not (_qv_ok(ints, floats, q, v) and a.shape[0] == nv and all_finite(a) and out.shape[0] == nv
+            and fb.shape[0] == 6 and all_finite(fb) and _apart(out, floats)):
         return False
     parent, jtype, placement, S, I6, gravity = unpack(ints, floats)
     Rrel, prel, V, cv, o = _scratch(ints, floats)
@@ -137,8 +145,8 @@ def aba(ints, floats, q, v, tau, fext_base, out):
         fb = _zero_wrench(ints, floats)
     else:
         fb = fext_base
-    if not (_qv_ok(ints, q, v) and tau.shape[0] == nv - 6 and _finite(tau) and out.shape[0] == nv
-            and fb.shape[0] == 6 and _finite(fb)):
+    if not (_qv_ok(ints, floats, q, v) and tau.shape[0] == nv - 6 and all_finite(tau) and out.shape[0] == nv
+            and fb.shape[0] == 6 and all_finite(fb) and _apart(out, floats)):
         return False
     parent, jtype, placement, S, I6, gravity = unpack(ints, floats)
     Rrel, prel, V, cv, o = _scratch(ints, floats)
@@ -154,7 +162,7 @@ def aba(ints, floats, q, v, tau, fext_base, out):
 @njit(cache=True, _nrt=False)
 def frame_pose(ints, floats, q, body, offset, g):
     """g ← the 4×4 pose in the inertial frame of a frame fixed to ``body`` (THEORY §3)."""
-    if not (_q_ok(ints, q) and g.shape[0] == 4 and g.shape[1] == 4):
+    if not (_q_ok(ints, floats, q) and g.shape[0] == 4 and g.shape[1] == 4 and _apart(g, floats)):
         return False
     parent, jtype, placement, S, _, _ = unpack(ints, floats)
     Rrel, prel, _, _, _ = _scratch(ints, floats)
@@ -166,7 +174,7 @@ def frame_pose(ints, floats, q, body, offset, g):
 @njit(cache=True, _nrt=False)
 def frame_jacobian(ints, floats, q, body, offset, J):
     """J ← the 6×nv body Jacobian of a frame (THEORY §3)."""
-    if not (_q_ok(ints, q) and J.shape[0] == 6 and J.shape[1] == q.shape[0] - 1):
+    if not (_q_ok(ints, floats, q) and J.shape[0] == 6 and J.shape[1] == q.shape[0] - 1 and _apart(J, floats)):
         return False
     parent, jtype, placement, S, _, _ = unpack(ints, floats)
     Rrel, prel, _, _, _ = _scratch(ints, floats)
@@ -178,7 +186,7 @@ def frame_jacobian(ints, floats, q, body, offset, J):
 @njit(cache=True, _nrt=False)
 def frame_twist(ints, floats, q, v, body, offset, out):
     """out ← the body twist of a frame, V_t = J_t ν (THEORY §3)."""
-    if not (_qv_ok(ints, q, v) and out.shape[0] == 6):
+    if not (_qv_ok(ints, floats, q, v) and out.shape[0] == 6 and _apart(out, floats)):
         return False
     parent, jtype, placement, S, _, _ = unpack(ints, floats)
     Rrel, prel, V, cv, _ = _scratch(ints, floats)
@@ -191,7 +199,7 @@ def frame_twist(ints, floats, q, v, body, offset, out):
 @njit(cache=True, _nrt=False)
 def frame_drift(ints, floats, q, v, body, offset, out):
     """out ← J̇_t ν of a frame: its body acceleration when ν̇ = 0 (THEORY §3)."""
-    if not (_qv_ok(ints, q, v) and out.shape[0] == 6):
+    if not (_qv_ok(ints, floats, q, v) and out.shape[0] == 6 and _apart(out, floats)):
         return False
     parent, jtype, placement, S, _, _ = unpack(ints, floats)
     Rrel, prel, V, cv, o = _scratch(ints, floats)
@@ -204,7 +212,7 @@ def frame_drift(ints, floats, q, v, body, offset, out):
 @njit(cache=True, _nrt=False)
 def base_momentum(ints, floats, q, v, out):
     """out ← h_b, in the base frame about its origin (THEORY §4)."""
-    if not (_qv_ok(ints, q, v) and out.shape[0] == 6):
+    if not (_qv_ok(ints, floats, q, v) and out.shape[0] == 6 and _apart(out, floats)):
         return False
     parent, jtype, placement, S, I6, _ = unpack(ints, floats)
     Rrel, prel, V, cv, o = _scratch(ints, floats)
@@ -218,7 +226,7 @@ def base_momentum(ints, floats, q, v, out):
 def generalized_jacobian(ints, floats, q, body, offset, psi, Jg, drift):
     """(Jg, drift) ← J_g and its momentum drift (THEORY §4)."""
     n = ints.shape[0] // 2 - 1
-    if not (_q_ok(ints, q) and psi.shape[0] == 6 and _finite(psi) and Jg.shape[0] == 6
+    if not (_q_ok(ints, floats, q) and psi.shape[0] == 6 and all_finite(psi) and Jg.shape[0] == 6
             and Jg.shape[1] == n and drift.shape[0] == 6):
         return False
     parent, jtype, placement, S, I6, _ = unpack(ints, floats)
@@ -230,7 +238,7 @@ def generalized_jacobian(ints, floats, q, body, offset, psi, Jg, drift):
 def generalized_inertia(ints, floats, q, M):
     """M ← M* = H_mm − H_bmᵀ H_bb⁻¹ H_bm (THEORY §4)."""
     n = ints.shape[0] // 2 - 1
-    if not (_q_ok(ints, q) and M.shape[0] == n and M.shape[1] == n):
+    if not (_q_ok(ints, floats, q) and M.shape[0] == n and M.shape[1] == n):
         return False
     parent, jtype, placement, S, I6, _ = unpack(ints, floats)
     generalized_inertia_into(parent, jtype, placement, S, I6, q, M)

@@ -17,10 +17,6 @@ from __future__ import annotations
 
 from ..lie import bracket_into as motion_cross  # noqa: F401  (ad_V W)
 from ..model.model import PRISMATIC, REVOLUTE  # noqa: F401  (joint codes)
-from .aba import (  # noqa: F401
-    _solve6_spd,
-    aba_from,
-)
 from .crba import (  # noqa: F401
     composite_inertias,
     crba_from,
@@ -32,7 +28,6 @@ from .generalized import (  # noqa: F401
 )
 from .kinematics import (  # noqa: F401
     _frame_jacobian_from,
-    drift_from,
     frame_pose_from,
     frame_world_pose,
     joint_transforms,
@@ -41,10 +36,8 @@ from .kinematics import (  # noqa: F401
     transforms,
     unpack,
     velocities,
-    world_poses,
 )
 from .momentum import (  # noqa: F401
-    base_momentum_from,
     wrench_base_to_inertial,
     wrench_inertial_to_base,
 )

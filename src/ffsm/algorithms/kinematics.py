@@ -12,9 +12,7 @@ from ..model.model import REVOLUTE
 from .spatial import (
     _blk,
     _mul,
-    mm3,
     motion_to_child,
-    mv3,
     quat_into,
 )
 from .views import view
@@ -70,21 +68,6 @@ def joint_transforms(parent, jtype, placement, S, q, Rrel, prel):
     """As :func:`joint_transforms_pose` with the base pose read from q = [p0, quat, Θ]."""
     quat_into(q, Rrel[0])  # the base's rotation straight into its slot: no temporary
     joint_transforms_pose(parent, jtype, placement, S, Rrel[0], q[0:3], q, Rrel, prel)
-
-
-@njit(cache=True)
-def world_poses(parent, Rrel, prel, oR, op):
-    """Poses of the link frames in the inertial frame from the relative ones."""
-    nb = parent.shape[0]
-    oR[0] = Rrel[0]
-    op[0] = prel[0]
-    tmp = np.empty(3)
-    for i in range(1, nb):
-        lam = parent[i]
-        mm3(oR[lam], Rrel[i], oR[i])
-        mv3(oR[lam], prel[i], tmp)
-        for r in range(3):
-            op[i, r] = tmp[r] + op[lam, r]
 
 
 @njit(cache=True, inline="always", _nrt=False)
@@ -206,15 +189,10 @@ def _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J):
         _motion_to_frame_column(R, p0, p1, p2, u[0], u[1], u[2], u[3], u[4], u[5], J, k)
 
 
-@njit(cache=True)
-def drift_from(parent, Rrel, prel, cv, body, offset, out):
-    """out ← J̇_t ν: the frame's body acceleration when ν̇ = 0, RNEA's forward pass (THEORY §3)."""
-    drift_into(parent, Rrel, prel, cv, body, offset, out, np.empty((parent.shape[0], 6)))
-
-
 @njit(cache=True, _nrt=False)
 def drift_into(parent, Rrel, prel, cv, body, offset, out, A):
-    """:func:`drift_from` with the bodies' accelerations in the (nb, 6) scratch ``A``."""
+    """out ← J̇_t ν: the frame's body acceleration when ν̇ = 0, RNEA's forward pass (THEORY §3); the
+    bodies' accelerations in the (nb, 6) scratch ``A``."""
     nb = parent.shape[0]
     for k in range(6):
         A[0, k] = 0.0

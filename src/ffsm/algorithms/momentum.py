@@ -17,7 +17,8 @@ from .spatial import (
 # ----------------------------------------------------------------------------- momentum
 @njit(cache=True, _nrt=False)
 def base_momentum_ws(parent, I6, Rrel, prel, V, out, h):
-    """:func:`base_momentum_from` with the per-body momenta in the (nb, 6) scratch ``h``."""
+    """out ← h_b = Σ_i Ad_{g_b0,i⁻¹}ᵀ M_i V_i = H_bb V_b + H_bm Θ̇ (THEORY §4), base frame; the per-body
+    momenta in the (nb, 6) scratch ``h``."""
     nb = parent.shape[0]
     for i in range(nb):
         _matvec6(I6[i], V[i], h[i])
@@ -27,12 +28,6 @@ def base_momentum_ws(parent, I6, Rrel, prel, V, out, h):
             h[parent[i], k] += h[i, k]
     for k in range(6):
         out[k] = h[0, k]
-
-
-@njit(cache=True)
-def base_momentum_from(parent, I6, Rrel, prel, V, out):
-    """h_b = Σ_i Ad_{g_b0,i⁻¹}ᵀ M_i V_i = H_bb V_b + H_bm Θ̇ (THEORY §4), base frame."""
-    base_momentum_ws(parent, I6, Rrel, prel, V, out, np.empty((parent.shape[0], 6)))
 
 
 @njit(cache=True, _nrt=False)

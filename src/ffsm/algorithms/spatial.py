@@ -7,6 +7,7 @@ Xᵀ F = Ad_{g⁻¹}ᵀ F = [R f; R n + p × R f] (force into the parent).
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
 from ..lie import quat_to_rot_into
@@ -18,6 +19,15 @@ def _cross(a, b, out):
     out[0] = a[1] * b[2] - a[2] * b[1]
     out[1] = a[2] * b[0] - a[0] * b[2]
     out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@njit(cache=True, inline="always")
+def all_finite(x):
+    """Whether every entry of the vector x is finite."""
+    for i in range(x.shape[0]):
+        if not np.isfinite(x[i]):
+            return False
+    return True
 
 
 @njit(cache=True, inline="always")

@@ -29,7 +29,7 @@ def view(typingctx, a, offset, shape):
     dims = list(shape.types) if isinstance(shape, types.Tuple) else [shape.dtype] * shape.count
     if not all(isinstance(d, types.Integer) for d in dims):
         return None
-    retty = types.Array(a.dtype, len(dims), "C")
+    retty = types.Array(a.dtype, len(dims), "C", readonly=not a.mutable)
 
     def codegen(context, builder, sig, args):
         src = make_array(a)(context, builder, args[0])

@@ -14,6 +14,7 @@ from numba import njit
 from ..algorithms.aba import aba_accelerations, aba_inertias, aba_workspace, velocity_bias
 from ..algorithms.generalized import cholesky_inplace, cholesky_solve_factored
 from ..algorithms.kernels import (
+    _cross,
     motion_to_child,
     mv3,
 )
@@ -117,13 +118,6 @@ def _E_of(Re, E):
         E[r, r] += 0.5 * tr
 
 
-@njit(cache=True, inline="always")
-def _cross3(a, b, out):
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
-
-
 @njit(cache=True, _nrt=False)
 def se3_error_into(gt, Vt, gd, Vd, Vdd, e, edot, Pi, h, M3, v3):
     """(e, ė, Π, h) with ë = Π V̇_t + h, h = Π̇ V_t − ẇ_d (THEORY §6, Lee et al. 2010).
@@ -147,7 +141,7 @@ def se3_error_into(gt, Vt, gd, Vd, Vdd, e, edot, Pi, h, M3, v3):
     vd, wd = Vd[0:3], Vd[3:6]
     vdd, wdd = Vdd[0:3], Vdd[3:6]
     mv3(Rd, vd, pd_dot)
-    _cross3(wd, vd, t1)
+    _cross(wd, vd, t1)
     for r in range(3):
         t1[r] += vdd[r]
     mv3(Rd, t1, pd_ddot)
@@ -178,7 +172,7 @@ def se3_error_into(gt, Vt, gd, Vd, Vdd, e, edot, Pi, h, M3, v3):
         Red[1, c] -= wd[2] * y0 - wd[0] * y2
         Red[2, c] -= wd[0] * y1 - wd[1] * y0
     _E_of(Red, Ed)
-    _cross3(wt, vt, t1)
+    _cross(wt, vt, t1)
     mv3(Rt, t1, t2)
     for r in range(3):
         h[r] = t2[r] - pd_ddot[r]

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..algorithms.spatial import all_finite
 from . import baselines, ppastdo, ppsmc
 from .base import STATUS_NONFINITE, STATUS_OK, STATUS_VIOLATION
 from .funnel import funnel_margin_into, performance_into
@@ -16,17 +17,9 @@ from .kernels import damped_solve_into, damped_solve_workspace, surface_terms_in
 
 
 @njit(cache=True, inline="always")
-def _finite(x):
-    for v in x:
-        if not np.isfinite(v):
-            return False
-    return True
-
-
-@njit(cache=True, inline="always")
 def _finite2(A):
     for r in range(A.shape[0]):
-        if not _finite(A[r]):
+        if not all_finite(A[r]):
             return False
     return True
 
@@ -73,7 +66,7 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
     if kind != 0:
         for j in range(n):
             tau[j] = 0.0
-    if not (_finite(e) and _finite(ed) and _finite(fe) and _finite2(Be)):
+    if not (all_finite(e) and all_finite(ed) and all_finite(fe) and _finite2(Be)):
         return STATUS_NONFINITE, False
     if worst <= 0.0:
         return STATUS_VIOLATION, False
@@ -122,7 +115,7 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
     for k in range(m):
         sig[4, k] = sdot_hat[k]
         sig[5, k] = Dhat[k]
-    if not (_finite(tau) and _finite(s)):
+    if not (all_finite(tau) and all_finite(s)):
         return STATUS_NONFINITE, singular
     return STATUS_OK, singular
 

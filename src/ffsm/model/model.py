@@ -2,7 +2,10 @@
 
 A :class:`Model` holds what never changes during a run: the tree, joint
 placements, inertias and named frames. The kernels of :mod:`ffsm.algorithms`
-read its flat arrays (``model.arrays``); nothing per call is stored here.
+read its flat arrays (``model.arrays``, views into ``model.packed``). The one
+thing a call writes is the scratch space at the end of ``model.packed.floats``,
+the algorithms' temporaries (the role of Pinocchio's ``Data``, kept with the
+model so that a call from Python passes one array less); no result lives there.
 
 Each body i ≥ 1 has a *link frame* (the frame that URDF and the builders define,
 and that :func:`ffsm.frame_pose` reports by the body's name). Its joint axis
@@ -156,6 +159,10 @@ def _check_pose(where: str, g: np.ndarray) -> np.ndarray:
     return out
 
 
+# built from the bodies by Model._build_arrays, never copied
+_DERIVED = ("packed", "arrays", "n", "nq", "nv", "_frame_index")
+
+
 @dataclass
 class Model:
     """A free-floating tree: body 0 is the satellite base, bodies 1..N carry one joint each.
@@ -173,6 +180,15 @@ class Model:
 
     def __post_init__(self) -> None:
         self._validate()
+        self._build_arrays()
+
+    # A copy or an unpickled model rebuilds its packed arrays, so that ``arrays`` stays a set
+    # of views into ``packed`` (a plain copy would give each its own memory).
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in _DERIVED}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
         self._build_arrays()
 
     # ------------------------------------------------------------------ validation

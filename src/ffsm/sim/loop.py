@@ -88,16 +88,6 @@ def measure_into(q, v, gt_true, noise_row, quant, n, qm, vm, gm, R3):
 
 
 @njit(cache=True)
-def measure(q, v, gt_true, noise_row, quant, n):
-    """(q̂, ν̂, ĝ_t): the plant state as the sensors report it (see :func:`measure_into`)."""
-    qm = np.empty_like(q)
-    vm = np.empty_like(v)
-    gm = np.empty((4, 4))
-    measure_into(q, v, gt_true, noise_row, quant, n, qm, vm, gm, np.empty((3, 3, 3)))
-    return qm, vm, gm
-
-
-@njit(cache=True)
 def sense_workspace(nq, nv, nb_nominal):
     """(q̂, ν̂, ĝ_t, R3, Rrel, prel): outputs and temporaries of :func:`sense_into`."""
     return (np.empty(nq), np.empty(nv), np.empty((4, 4)), np.empty((3, 3, 3)), np.empty((nb_nominal, 3, 3)),
@@ -243,4 +233,4 @@ def _run_chunk_ws(k0, k1, k_last, pp, pj, pP, pS, pI, pg, p_body, p_off,
     return STATUS_OK, k1
 
 
-__all__ = ["run_chunk", "sense", "measure", "STATUS_PLANT_NONFINITE", "STATUS_NONFINITE"]
+__all__ = ["run_chunk", "sense", "measure_into", "STATUS_PLANT_NONFINITE", "STATUS_NONFINITE"]

@@ -226,8 +226,8 @@ def _dataset(plant, c, t, rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_si
         "e": (C, sig["e"]),
         "edot": (C, sig["edot"]),
         "epsilon": (C, sig["epsilon"]),
-        "rho_upper": (C, hi.reshape(len(t), -1)),
-        "rho_lower": (C, lo.reshape(len(t), -1)),
+        "rho_upper": (C, hi.reshape(len(t), len(comp))),  # (len(comp): a run stopped before its first row)
+        "rho_lower": (C, lo.reshape(len(t), len(comp))),
         "s": (C, sig["s"]),
         "D": (C, L_D[rows]),
         "margin": (C, sig["margin"]),

@@ -94,7 +94,7 @@ class Sensors:
             raise ControlError(f"sensors: tool_pose {self.tool_pose!r}, expected 'camera' or 'nominal'")
 
     def noise(self, n: int, K: int, rng: np.random.Generator) -> np.ndarray:
-        """(K, 18 + 2n) noise rows, in the layout :func:`ffsm.sim.loop.measure` reads."""
+        """(K, 18 + 2n) noise rows, in the layout :func:`ffsm.sim.loop.measure_into` reads."""
         std = np.concatenate([
             np.full(3, self.base_position), np.full(3, self.base_attitude), np.full(n, self.joint_position),
             np.full(6, self.base_twist), np.full(n, self.joint_velocity), np.full(3, self.tool_position),
