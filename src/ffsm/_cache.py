@@ -98,6 +98,8 @@ def notify_first_run() -> None:
     """Print :func:`first_run_notice` of the cache in use to stderr, if there is one to print."""
     import numba
 
+    if not numba.config.CACHE_DIR:  # numba's default, next to the sources: nothing to look at
+        return
     line = first_run_notice(numba.config.CACHE_DIR)
     if line:
         print(line, file=sys.stderr, flush=True)
