@@ -161,7 +161,7 @@ def test_entry_points_stay_inside_their_scratch(n):
     """The entry points write their temporaries in the packed model's scratch, through views
     that are not bounds-checked: they must stay inside what scratch_needed promises, and that
     must fit in the space the model reserves."""
-    from ffsm.model.model import SCRATCH_PER_BODY
+    from ffsm.model.model import SCRATCH_PER_BODY, scratch_start
     from ffsm.model.urdf import load_urdf_string
     from ffsm.testing import random_tree_urdf
 
@@ -172,7 +172,7 @@ def test_entry_points_stay_inside_their_scratch(n):
     need = entry.scratch_needed(nb)
     assert need <= SCRATCH_PER_BODY * nb
     floats = model.packed.floats
-    start = 58 * nb + 3
+    start = scratch_start(nb)
     assert floats.size == start + SCRATCH_PER_BODY * nb
     floats[start:] = 12345.0
     data = floats[:start].copy()
@@ -191,10 +191,13 @@ def test_out_sharing_the_models_memory_is_refused(arm):
     nv = arm.nv
     floats = arm.packed.floats
     before = floats.copy()
-    for start in (0, 58 * (arm.n + 1) + 3):  # over the model's data, over the scratch
+    from ffsm.model.model import scratch_start
+
+    data = scratch_start(arm.n + 1)
+    for start in (0, data):  # over the model's data, over the scratch
         with pytest.raises(ModelError, match="out shares memory with the model's own arrays"):
             ffsm.mass_matrix(arm, q, out=floats[start:start + nv * nv].reshape(nv, nv))
-    np.testing.assert_array_equal(floats[:58 * (arm.n + 1) + 3], before[:58 * (arm.n + 1) + 3])
+    np.testing.assert_array_equal(floats[:data], before[:data])
     # an output over one of the inputs is fine: inputs are read before the output is written
     q, v, tau, a = _state(arm)
     want = ffsm.inverse_dynamics(arm, q, v, a)

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import ModelError
 from ..lie import exp_se3, quat_to_rot, rot_to_quat
-from ..model.model import SCRATCH_PER_BODY, Model
+from ..model.model import SCRATCH_PER_BODY, Model, packed_sizes
 from . import entry as _e
 from . import kernels as _k
 
@@ -96,10 +96,10 @@ def _checked(kernel, ints, floats, *args):
     its own: harmless, only slower to load.)
     """
     nb = ints.shape[0] // 2
-    if floats.shape != (58 * nb + 3 + SCRATCH_PER_BODY * nb,) or ints.shape != (2 * nb,):
-        raise ModelError(f"a packed model of {ints.shape[0]} ints and {floats.shape[0]} floats, expected 2 nb and "
-                         f"58 nb + 3 + {SCRATCH_PER_BODY} nb (nb bodies): a model packed by another version of "
-                         "ffsm? Rebuild it")
+    if (ints.shape[0], floats.shape[0]) != packed_sizes(nb) or ints.ndim != 1 or floats.ndim != 1:
+        raise ModelError(f"a packed model of {ints.shape[0]} ints and {floats.shape[0]} floats, expected "
+                         f"{packed_sizes(nb)} for {nb} bodies (58 nb + 3 + {SCRATCH_PER_BODY} nb floats): a model "
+                         "packed by another version of ffsm? Rebuild it")
     if not floats.flags.writeable:
         raise ModelError("model.packed.floats is read-only, expected it writeable (it holds the algorithms' "
                          "scratch space)")

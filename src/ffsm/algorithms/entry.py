@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from numba import njit
 
-from ..model.model import SCRATCH_PER_BODY
+from ..model.model import MODEL_FLOATS_PER_BODY, SCRATCH_PER_BODY
 from .aba import aba_ws
 from .crba import crba_into
 from .generalized import generalized_inertia_into, generalized_jacobian_into
@@ -57,7 +57,7 @@ def _scratch(ints, floats):
     """(Rrel, prel, V, cv, o): the kinematics' arrays in the packed model's scratch space
     (:class:`ffsm.model.PackedModel`), and the offset in ``floats`` of the 72 nb floats left."""
     nb = ints.shape[0] // 2
-    o = 58 * nb + 3
+    o = MODEL_FLOATS_PER_BODY * nb + 3  # model.scratch_start(nb)
     return (view(floats, o, (nb, 3, 3)), view(floats, o + 9 * nb, (nb, 3)), view(floats, o + 12 * nb, (nb, 6)),
             view(floats, o + 18 * nb, (nb, 6)), o + 24 * nb)
 
@@ -76,7 +76,7 @@ def _q_ok(ints, floats, q):
     """The packed model has its layout (:class:`ffsm.model.PackedModel`: every offset here trusts
     it) and q its size, nq = nb + 6, finite, with a nonzero base quaternion."""
     nb = ints.shape[0] // 2
-    if ints.shape[0] != 2 * nb or floats.shape[0] != 58 * nb + 3 + SCRATCH_PER_BODY * nb:
+    if ints.shape[0] != 2 * nb or floats.shape[0] != (MODEL_FLOATS_PER_BODY + SCRATCH_PER_BODY) * nb + 3:
         return False
     if q.shape[0] != nb + 6 or not all_finite(q):
         return False

@@ -89,6 +89,17 @@ class PackedModel(NamedTuple):
 
 
 SCRATCH_PER_BODY = 96  # ≥ what ffsm.algorithms.entry's largest temporaries need (tested)
+MODEL_FLOATS_PER_BODY = 58  # placement 16, S 6, I6 36 per body; gravity's 3 after them, then the scratch
+
+
+def scratch_start(nb: int) -> int:
+    """Where the scratch space begins in ``PackedModel.floats`` (nb bodies)."""
+    return MODEL_FLOATS_PER_BODY * nb + 3
+
+
+def packed_sizes(nb: int) -> tuple[int, int]:
+    """(len(ints), len(floats)) of the packed model of a tree of nb bodies."""
+    return 2 * nb, scratch_start(nb) + SCRATCH_PER_BODY * nb
 
 
 def pack(parent, jtype, placement, S, I6, gravity) -> tuple[PackedModel, ModelArrays]:
@@ -97,6 +108,8 @@ def pack(parent, jtype, placement, S, I6, gravity) -> tuple[PackedModel, ModelAr
     ints = np.concatenate([parent, jtype]).astype(np.int64)
     floats = np.concatenate([placement.ravel(), S.ravel(), I6.ravel(), gravity,
                              np.zeros(SCRATCH_PER_BODY * nb)]).astype(np.float64)
+    assert (ints.size, floats.size) == packed_sizes(nb)
+    # the views below and ffsm.algorithms.kinematics.unpack read the same layout
     arrays = ModelArrays(ints[:nb], ints[nb:], floats[:16 * nb].reshape(nb, 4, 4),
                          floats[16 * nb:22 * nb].reshape(nb, 6), floats[22 * nb:58 * nb].reshape(nb, 6, 6),
                          floats[58 * nb:58 * nb + 3])
