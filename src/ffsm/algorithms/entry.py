@@ -35,8 +35,8 @@ from .kinematics import (
     drift_into,
     frame_pose_from,
     joint_transforms,
+    kinematics_into,
     unpack,
-    velocities,
 )
 from .momentum import base_momentum_ws
 from .rnea import rnea_into
@@ -130,8 +130,7 @@ def rnea(ints, floats, q, v, a, fext_base, out):
     parent, jtype, placement, S, I6, gravity = unpack(ints, floats)
     Rrel, prel, V, cv, o = _scratch(ints, floats)
     nb = nv - 5
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    velocities(parent, S, Rrel, prel, v, V, cv)
+    kinematics_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv)
     rnea_into(parent, S, I6, gravity, Rrel, prel, V, cv, a, fb, out, view(floats, o, (nb, 6)),
               view(floats, o + 6 * nb, (nb, 6)), view(floats, o + 12 * nb, (2, 6)))
     return True
@@ -151,8 +150,7 @@ def aba(ints, floats, q, v, tau, fext_base, out):
     parent, jtype, placement, S, I6, gravity = unpack(ints, floats)
     Rrel, prel, V, cv, o = _scratch(ints, floats)
     nb = nv - 5
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    velocities(parent, S, Rrel, prel, v, V, cv)
+    kinematics_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv)
     ws = (view(floats, o, (nb, 6, 6)), view(floats, o + 36 * nb, (nb, 6)), view(floats, o + 42 * nb, (nb, 6)),
           view(floats, o + 48 * nb, (nb, 6)), view(floats, o + 54 * nb, (nb,)), view(floats, o + 55 * nb, (nb,)))
     aba_ws(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fb, out, ws)  # ws as aba.aba_workspace lays it out
@@ -190,8 +188,7 @@ def frame_twist(ints, floats, q, v, body, offset, out):
         return False
     parent, jtype, placement, S, _, _ = unpack(ints, floats)
     Rrel, prel, V, cv, _ = _scratch(ints, floats)
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    velocities(parent, S, Rrel, prel, v, V, cv)
+    kinematics_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv)
     motion_to_child(offset[:3, :3], offset[:3, 3], V[body], out)
     return True
 
@@ -203,8 +200,7 @@ def frame_drift(ints, floats, q, v, body, offset, out):
         return False
     parent, jtype, placement, S, _, _ = unpack(ints, floats)
     Rrel, prel, V, cv, o = _scratch(ints, floats)
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    velocities(parent, S, Rrel, prel, v, V, cv)
+    kinematics_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv)
     drift_into(parent, Rrel, prel, cv, body, offset, out, view(floats, o, (ints.shape[0] // 2, 6)))
     return True
 
@@ -216,8 +212,7 @@ def base_momentum(ints, floats, q, v, out):
         return False
     parent, jtype, placement, S, I6, _ = unpack(ints, floats)
     Rrel, prel, V, cv, o = _scratch(ints, floats)
-    joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    velocities(parent, S, Rrel, prel, v, V, cv)
+    kinematics_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv)
     base_momentum_ws(parent, I6, Rrel, prel, V, out, view(floats, o, (ints.shape[0] // 2, 6)))
     return True
 

@@ -103,7 +103,7 @@ def kinematics_workspace(nb):
     return np.empty((nb, 3, 3)), np.empty((nb, 3)), np.empty((nb, 6)), np.empty((nb, 6))
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, inline="always", _nrt=False)
 def kinematics_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv):
     """:func:`kinematics` into preallocated arrays (allocation-free, for the per-sample loop)."""
     joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
@@ -119,6 +119,15 @@ def kinematics(parent, jtype, placement, S, q, v):
 
 
 # ----------------------------------------------------------------------------- frames
+@njit(cache=True, inline="always")
+def _to_parent(Rrel, prel, j, R, p0, p1, p2):
+    """(R, p) ← g_λ(j),j (R, p): a pose known in body j's frame, now in its parent's; R a row-major
+    9-tuple and p three floats, so that a walk up the tree stays in registers."""
+    A = _blk(Rrel[j], 0, 0)
+    return (_mul(A, R), A[0] * p0 + A[1] * p1 + A[2] * p2 + prel[j, 0], A[3] * p0 + A[4] * p1 + A[5] * p2 + prel[j, 1],
+            A[6] * p0 + A[7] * p1 + A[8] * p2 + prel[j, 2])
+
+
 @njit(cache=True, _nrt=False)
 def frame_pose_from(parent, Rrel, prel, body, offset, g):
     """g ← 4×4 pose in the inertial frame of a frame fixed to ``body``.
@@ -129,10 +138,7 @@ def frame_pose_from(parent, Rrel, prel, body, offset, g):
     p0, p1, p2 = offset[0, 3], offset[1, 3], offset[2, 3]
     j = body
     while j >= 0:
-        A = _blk(Rrel[j], 0, 0)
-        p0, p1, p2 = (A[0] * p0 + A[1] * p1 + A[2] * p2 + prel[j, 0], A[3] * p0 + A[4] * p1 + A[5] * p2 + prel[j, 1],
-                      A[6] * p0 + A[7] * p1 + A[8] * p2 + prel[j, 2])
-        R = _mul(A, R)
+        R, p0, p1, p2 = _to_parent(Rrel, prel, j, R, p0, p1, p2)
         j = parent[j]
     g[0, 3], g[1, 3], g[2, 3] = p0, p1, p2
     for r in range(3):
@@ -178,10 +184,7 @@ def _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J):
     j = body
     while j > 0:
         _motion_to_frame_column(R, p0, p1, p2, S[j, 0], S[j, 1], S[j, 2], S[j, 3], S[j, 4], S[j, 5], J, 5 + j)
-        A = _blk(Rrel[j], 0, 0)
-        p0, p1, p2 = (A[0] * p0 + A[1] * p1 + A[2] * p2 + prel[j, 0], A[3] * p0 + A[4] * p1 + A[5] * p2 + prel[j, 1],
-                      A[6] * p0 + A[7] * p1 + A[8] * p2 + prel[j, 2])
-        R = _mul(A, R)
+        R, p0, p1, p2 = _to_parent(Rrel, prel, j, R, p0, p1, p2)
         j = parent[j]
     for k in range(6):
         u = (1.0 if k == 0 else 0.0, 1.0 if k == 1 else 0.0, 1.0 if k == 2 else 0.0, 1.0 if k == 3 else 0.0,
