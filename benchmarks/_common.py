@@ -169,6 +169,16 @@ def save_json(path: str | None, data: dict) -> None:
         Path(path).write_text(json.dumps(data, indent=1))
 
 
+def report(res: dict, md: str, json_path: str | None, md_path: str | None) -> dict:
+    """A benchmark's ending: its Markdown tables on stdout, the raw numbers as JSON, the tables to a
+    file if asked; returns ``res``."""
+    print(md)
+    save_json(json_path, res)
+    if md_path:
+        Path(md_path).write_text(md + "\n")
+    return res
+
+
 def startup_table(s: dict, first_col: str) -> list[str]:
     """Markdown rows of a :func:`cold_and_cached` result {"cold": ..., "cached": ...}."""
     t = [f"| {first_col} | empty numba cache (compile) | cached (load) |", "|---|---:|---:|"]

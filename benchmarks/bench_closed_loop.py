@@ -44,7 +44,7 @@ from _common import (  # noqa: E402
     machine_info,
     p2_circle_center,
     p2_nominal,
-    save_json,
+    report,
     startup_table,
 )
 
@@ -326,12 +326,7 @@ def main(argv=None) -> dict:
         print("  first calls in fresh subprocesses ...", file=sys.stderr)
         cold, cached = cold_and_cached(STARTUP_CODE)
         res["startup"] = {"cold": cold, "cached": cached}
-    md = markdown(res)
-    print(md)
-    save_json(args.json, res)
-    if args.md:
-        Path(args.md).write_text(md + "\n")
-    return res
+    return report(res, markdown(res), args.json, args.md)
 
 
 def markdown(res: dict) -> str:

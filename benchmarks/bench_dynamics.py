@@ -42,7 +42,7 @@ from _common import (  # noqa: E402
     cold_and_cached,
     fmt_us,
     machine_info,
-    save_json,
+    report,
     startup_table,
     time_pair,
 )
@@ -242,12 +242,7 @@ def main(argv=None) -> dict:
     if not args.no_startup:
         print("  first calls in fresh subprocesses ...", file=sys.stderr)
         res["startup"] = bench_startup()
-    md = markdown(res)
-    print(md)
-    save_json(args.json, res)
-    if args.md:
-        Path(args.md).write_text(md + "\n")
-    return res
+    return report(res, markdown(res), args.json, args.md)
 
 
 if __name__ == "__main__":

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, p2_nominal, save_json  # noqa: E402
+from _common import machine_info, p2_nominal, report  # noqa: E402
 
 HORIZON = 20.0
 TS = 1e-3
@@ -384,12 +384,7 @@ def main(argv=None) -> dict:
     py, total = python_profile(model, ctrl, traj, th0)
     res = {"benchmark": "profile_closed_loop", "machine": machine_info(), "python": py, "python_total": total,
            "kernels": kernel_breakdown(model, ctrl, traj, th0)}
-    md = markdown(res)
-    print(md)
-    save_json(args.json, res)
-    if args.md:
-        Path(args.md).write_text(md)
-    return res
+    return report(res, markdown(res), args.json, args.md)
 
 
 if __name__ == "__main__":
