@@ -26,7 +26,7 @@ from .funnel import limits, performance, transform_into
 def tool_dynamics_workspace(nb):
     """The temporaries of :func:`tool_dynamics_ws` for a tree of nb bodies."""
     return kinematics_workspace(nb), aba_workspace(nb), (np.empty((nb, 6)), np.empty(nb - 1), np.empty(nb + 5),
-                                                          np.empty(6))
+                                                          np.empty(6), np.empty((nb - 1, nb - 1)))
 
 
 @njit(cache=True, _nrt=False)
@@ -37,9 +37,11 @@ def tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offse
     τ (§5): one kinematics pass and one ABA factorization (the articulated inertias
     depend on q alone), then n + 1 ABA bias/acceleration passes: a_t at τ = 0, and
     A_t e_j from rest under a unit τ_j without gravity. The frame is fixed to its body,
-    so V_t = Ad_{off⁻¹} V_body and V̇_t = Ad_{off⁻¹} V̇_body.
+    so V_t = Ad_{off⁻¹} V_body and V̇_t = Ad_{off⁻¹} V̇_body. The joint accelerations of the
+    unit-τ_j passes are the columns of M*⁻¹ (THEORY §4–5); they are left in ``ws[2][4]`` (n×n) for
+    the kinematic conditioning test (:func:`kinematic_conditioning_into`).
     """
-    (Rrel, prel, V, cv), aws, (zero, tau, nud, acc) = ws
+    (Rrel, prel, V, cv), aws, (zero, tau, nud, acc, Minv) = ws
     pA, A = aws[1], aws[3]
     nb = parent.shape[0]
     Ro = offset[:3, :3]
@@ -80,6 +82,8 @@ def tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offse
         motion_to_child(Ro, po, A[body], acc)
         for r in range(6):
             A_t[r, j] = acc[r]
+        for r in range(nb - 1):
+            Minv[r, j] = nud[6 + r]
 
 
 @njit(cache=True)
@@ -360,9 +364,8 @@ def damped_solve_workspace(m):
 
 
 @njit(cache=True, _nrt=False)
-def damped_solve_into(G, u, sigma_min_ratio, lam_max, tau, ws):
-    """τ ← Gᵀ(GGᵀ + λ²I)⁻¹ u (see :func:`damped_solve`); returns ``singular``."""
-    A, B, y = ws
+def _gram_into(G, A):
+    """A ← G Gᵀ (m×m)."""
     m, n = G.shape
     for r in range(m):
         for c in range(r, m):
@@ -371,15 +374,25 @@ def damped_solve_into(G, u, sigma_min_ratio, lam_max, tau, ws):
                 acc += G[r, k] * G[c, k]
             A[r, c] = acc
             A[c, r] = acc
-    ev_lo, ev_hi = sym_eig_extremes_into(A, B)  # σ² of G
-    smax = np.sqrt(max(ev_hi, 0.0))
-    smin = np.sqrt(max(ev_lo, 0.0))
-    th = sigma_min_ratio * smax
+
+
+@njit(cache=True, _nrt=False)
+def damped_solve_into(G, u, kappa, kappa_min, lam_max, tau, ws):
+    """τ ← Gᵀ(GGᵀ + λ²I)⁻¹ u, damped when the task's conditioning ``kappa`` < ``kappa_min``; returns ``singular``.
+
+    ``kappa`` is measured by the caller on the task's *kinematic* map (THEORY §6,
+    :func:`kinematic_conditioning_into`), not on G, whose singular values also spread with the
+    arm's inertias. Damping (Nakamura & Hanafusa): λ² = (1 − (κ/κ_min)²)(λ_max σ_max(G))²,
+    continuous at κ = κ_min; otherwise the exact pseudo-inverse (one Cholesky solve, no eigenvalues).
+    """
+    A, B, y = ws
+    m, n = G.shape
+    _gram_into(G, A)
+    singular = kappa < kappa_min
     lam2 = 0.0
-    singular = False
-    if smin < th:
-        singular = True
-        lam2 = (1.0 - (smin / th) ** 2) * (lam_max * smax) ** 2
+    if singular:
+        ev_lo, ev_hi = sym_eig_extremes_into(A, B)  # σ² of G
+        lam2 = (1.0 - (max(kappa, 0.0) / kappa_min) ** 2) * lam_max * lam_max * max(ev_hi, 0.0)
         if lam2 <= 0.0:
             lam2 = 1e-300
     for k in range(m):
@@ -396,14 +409,68 @@ def damped_solve_into(G, u, sigma_min_ratio, lam_max, tau, ws):
 
 
 @njit(cache=True)
+def conditioning_workspace(m, n):
+    """(L, Bk, A, B): the temporaries of :func:`kinematic_conditioning_into`."""
+    return np.empty((n, n)), np.empty((m, n)), np.empty((m, m)), np.empty((m, m))
+
+
+@njit(cache=True, _nrt=False)
+def kinematic_conditioning_into(Be, Minv, ws):
+    """κ = σ_min/σ_max of the task's kinematic map with its rows scaled to unit length (THEORY §6).
+
+    B_e = SΠA_t = SΠ J_g M*⁻¹ mixes the kinematics (J_g) with the arm's inertias (M*⁻¹): a light
+    wrist spreads B_e's singular values over decades at a well-conditioned pose. B_e M* = SΠ J_g is
+    the kinematic map alone; scaling its rows to unit length removes the units (m against rad)
+    and the funnel's r, which are row scalings and cannot hide a rank loss. κ → 0 only at a
+    kinematic singularity of the task.
+    """
+    L, Bk, A, B = ws
+    m, n = Be.shape
+    for r in range(n):
+        for c in range(n):
+            L[r, c] = Minv[r, c]
+    cholesky_inplace(L)
+    # Bkᵀ = M* Beᵀ: solve M*⁻¹ X = Beᵀ, row by row of Be
+    for k in range(m):
+        for i in range(n):
+            s = Be[k, i]
+            for j in range(i):
+                s -= L[i, j] * Bk[k, j]
+            Bk[k, i] = s / L[i, i]
+        for i in range(n - 1, -1, -1):
+            s = Bk[k, i]
+            for j in range(i + 1, n):
+                s -= L[j, i] * Bk[k, j]
+            Bk[k, i] = s / L[i, i]
+        nrm = 0.0
+        for i in range(n):
+            nrm += Bk[k, i] * Bk[k, i]
+        if nrm > 0.0:
+            nrm = 1.0 / np.sqrt(nrm)
+        for i in range(n):
+            Bk[k, i] *= nrm
+    _gram_into(Bk, A)
+    ev_lo, ev_hi = sym_eig_extremes_into(A, B)
+    if not ev_hi > 0.0:
+        return 0.0
+    return np.sqrt(max(ev_lo, 0.0) / ev_hi)
+
+
+@njit(cache=True)
 def damped_solve(G, u, sigma_min_ratio, lam_max):
     """τ = Gᵀ(GGᵀ + λ²I)⁻¹ u, λ = 0 unless G is near singular (Nakamura & Hanafusa).
 
-    Returns (τ, singular): ``singular`` when σ_min(G) < ratio·σ_max(G), where the
-    damping λ² = (1 − (σ_min/σ_th)²) λ_max² (scaled by σ_max²) is switched on.
+    Returns (τ, singular): ``singular`` when σ_min(G) < ratio·σ_max(G) — here the test is on
+    G itself; the controllers measure it on the kinematic map instead
+    (:func:`kinematic_conditioning_into`).
     """
+    m = G.shape[0]
+    ws = damped_solve_workspace(m)
+    _gram_into(G, ws[0])
+    ev_lo, ev_hi = sym_eig_extremes_into(ws[0], ws[1])
+    kappa = np.sqrt(max(ev_lo, 0.0) / ev_hi) if ev_hi > 0.0 else 0.0
     tau = np.empty(G.shape[1])
-    singular = damped_solve_into(G, u, sigma_min_ratio, lam_max, tau, damped_solve_workspace(G.shape[0]))
+    singular = damped_solve_into(G, u, kappa, sigma_min_ratio, lam_max, tau, ws)
     return tau, singular
 
 

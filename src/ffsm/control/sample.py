@@ -13,7 +13,15 @@ from ..algorithms.spatial import all_finite
 from . import baselines, ppastdo, ppsmc
 from .base import STATUS_NONFINITE, STATUS_OK, STATUS_VIOLATION
 from .funnel import funnel_margin_into, performance_into
-from .kernels import damped_solve_into, damped_solve_workspace, surface_terms_into, task_terms_workspace, task_terms_ws
+from .kernels import (
+    conditioning_workspace,
+    damped_solve_into,
+    damped_solve_workspace,
+    kinematic_conditioning_into,
+    surface_terms_into,
+    task_terms_workspace,
+    task_terms_ws,
+)
 
 
 @njit(cache=True, inline="always")
@@ -40,7 +48,7 @@ def control_workspace(nb, m):
     allocate once per run."""
     n = nb - 1
     return (task_terms_workspace(nb, m), np.empty((17, m)), np.empty((2, m, n)), np.empty(6),
-            damped_solve_workspace(m), np.empty((2, n)))
+            damped_solve_workspace(m), np.empty((2, n)), conditioning_workspace(m, n))
 
 
 @njit(cache=True, _nrt=False)
@@ -48,7 +56,7 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
                       body, offset, sel, rho0, rho_inf, l, delta, sign, lam, t, Ts, q, v, gt, Vt_meas,
                       use_measured_twist, gd, Vd, Vdd, tau, sig, ws):
     """:func:`control_sample` with its temporaries in ``ws`` (:func:`control_workspace`): allocation-free."""
-    tws, mv, mn, Vt, dws, nvec = ws
+    tws, mv, mn, Vt, dws, nvec, cws = ws
     e, ed, fe, rho, rhod, rhodd, margin, eps = mv[0], mv[1], mv[2], mv[3], mv[4], mv[5], mv[6], mv[7]
     epsd, s, F, z, d1, d2, u, Dhat, sdot_hat = mv[8], mv[9], mv[10], mv[11], mv[12], mv[13], mv[14], mv[15], mv[16]
     Be, G = mn[0], mn[1]
@@ -77,21 +85,23 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
         Dhat[k] = 0.0
     ratio, damp = common[0], common[1]
     singular = False
+    # near singular is decided on the task's kinematic map, not on Ĝ (THEORY §6)
+    kappa = 1.0 if kind == 0 else kinematic_conditioning_into(Be, tws[0][2][4], cws)
     if kind == ppsmc.KIND:
         ppsmc.step_into(params, state, Ts, s, F, m, u)
-        singular = damped_solve_into(G, u, ratio, damp, tau, dws)
+        singular = damped_solve_into(G, u, kappa, ratio, damp, tau, dws)
     elif kind == ppastdo.KIND:
         ppastdo.step_into(params, state, Ts, s, F, m, u, Dhat)
-        singular = damped_solve_into(G, u, ratio, damp, tau, dws)
+        singular = damped_solve_into(G, u, kappa, ratio, damp, tau, dws)
     elif kind == baselines.KIND_GJM:
         baselines.gjm_step_into(params, e, ed, fe, m, u)
-        singular = damped_solve_into(Be, u, ratio, damp, tau, dws)
+        singular = damped_solve_into(Be, u, kappa, ratio, damp, tau, dws)
     elif kind == baselines.KIND_TASK_SMC:
         baselines.task_smc_step_into(params, e, ed, fe, m, u)
-        singular = damped_solve_into(Be, u, ratio, damp, tau, dws)
+        singular = damped_solve_into(Be, u, kappa, ratio, damp, tau, dws)
     elif kind == baselines.KIND_SUPER_TWISTING:
         baselines.super_twisting_step_into(params, state, Ts, s, F, m, u)
-        singular = damped_solve_into(G, u, ratio, damp, tau, dws)
+        singular = damped_solve_into(G, u, kappa, ratio, damp, tau, dws)
     if kind != 0 and n > m and common.shape[0] > 2 and common[2] > 0.0:
         # n > m: damp the self-motion the task leaves free, τ += −k_n (I − Ĝ⁺Ĝ) Θ̇ (Hsu, Hauser &
         # Sastry 1989); the minimum-norm Ĝ⁺u alone lets it grow without bound
@@ -99,7 +109,7 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
         for j in range(n):
             thd[j] = v[6 + j]
         _matvec_into(Gm, thd, u)
-        damped_solve_into(Gm, u, ratio, damp, proj, dws)
+        damped_solve_into(Gm, u, kappa, ratio, damp, proj, dws)
         for j in range(n):
             tau[j] = tau[j] - common[2] * (thd[j] - proj[j])
     for j in range(n):

@@ -278,6 +278,8 @@ def load_urdf_string(
     source: str = "<string>",
     name: str | None = None,
     gravity=None,
+    base: Mapping | None = None,
+    mount: Mapping | None = None,
 ) -> Model:
     """A :class:`~ffsm.model.Model` from URDF text (rules in the module docstring).
 
@@ -413,11 +415,12 @@ def load_urdf_string(
         raise URDFError(_one_line(f"{source}: {exc}")) from None
 
 
-def load_urdf(path, tools=None, name: str | None = None, gravity=None) -> Model:
+def load_urdf(path, tools=None, name: str | None = None, gravity=None, base=None, mount=None) -> Model:
     """Read a URDF file as a free-floating model: the root link is the satellite base.
 
     ``tools`` maps a tool frame name to a link name or (link name, 4×4 offset);
-    ``gravity`` is the inertial gravity vector (zero by default). See
+    ``gravity`` is the inertial gravity vector (zero by default); ``base`` and ``mount``
+    mount the arm on a satellite body (:func:`load_urdf_string`). See
     :func:`load_urdf_string` and the module docstring for the rules.
     """
     p = os.fspath(path)
@@ -431,7 +434,7 @@ def load_urdf(path, tools=None, name: str | None = None, gravity=None) -> Model:
     except OSError as exc:
         msg = f"{p}: cannot be read ({exc.strerror or exc}), expected a URDF file"
         raise URDFError(_one_line(msg)) from None
-    return load_urdf_string(data, tools=tools, source=p, name=name, gravity=gravity)
+    return load_urdf_string(data, tools=tools, source=p, name=name, gravity=gravity, base=base, mount=mount)
 
 
 # ----------------------------------------------------------------------------- writing
