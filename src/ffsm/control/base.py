@@ -65,9 +65,11 @@ class Controller:
     logged s and by the funnel controllers for control), ``tau_max`` (actuator
     saturation |τ_k| ≤ τ_max, scalar or per joint; None = none), ``sigma_ratio``
     and ``damping`` (the damped pseudo-inverse switches on when σ_min(Ĝ) <
-    sigma_ratio·σ_max(Ĝ), with λ_max = damping·σ_max), ``null_damping`` (k_n ≥ 0, N·m·s/rad: when
-    n > m, τ += −k_n (I − Ĝ⁺Ĝ) Θ̇ damps the self-motion that the task leaves free and that the
-    minimum-norm Ĝ⁺u alone lets grow; 0 = off, the default).
+    sigma_ratio·σ_max(Ĝ), with λ_max = damping·σ_max), ``null_damping`` and ``null_stiffness``
+    (k_n ≥ 0 in 1/s and k_p ≥ 0 in 1/s²: when n > m, τ += −M̂* P_N (k_n Θ̇ + k_p (Θ − Θ_0)) holds the
+    self-motion that the task leaves free, about the first measurement's Θ_0, without touching the
+    task (THEORY §6); 0 = off, the default). "Near singular" is measured on the task's kinematic
+    map, σ_min/σ_max < sigma_ratio (THEORY §6).
     """
 
     kind: ClassVar[int] = 0
@@ -76,7 +78,8 @@ class Controller:
     state_size_per_component: ClassVar[int] = 0
 
     def __init__(self, model: Model, task: Task, funnel: Funnel, *, lam=30.0, tau_max=None,
-                 sigma_ratio: float = 1e-3, damping: float = 0.05, null_damping: float = 0.0, **gains):
+                 sigma_ratio: float = 1e-3, damping: float = 0.05, null_damping: float = 0.0,
+                 null_stiffness: float = 0.0, **gains):
         task.check_model(model)
         self.model, self.task = model, task
         self.funnel = funnel.for_task(task.m)
@@ -99,9 +102,12 @@ class Controller:
         if not (0 < sigma_ratio < 1) or not (0 < damping):
             raise ControlError(f"{type(self).__name__}: sigma_ratio {sigma_ratio} must be in (0, 1) "
                                f"and damping {damping} > 0")
-        if not (np.isfinite(null_damping) and null_damping >= 0):
-            raise ControlError(f"{type(self).__name__}: null_damping {null_damping} must be finite and ≥ 0")
-        self.common = np.array([sigma_ratio, damping, float(null_damping)])
+        for key, val in (("null_damping", null_damping), ("null_stiffness", null_stiffness)):
+            if not (np.isfinite(val) and val >= 0):
+                raise ControlError(f"{type(self).__name__}: {key} {val} must be finite and ≥ 0")
+        # [σ ratio, damping, k_n, k_p, Θ_0 (n, set at reset)]
+        self.common = np.concatenate([[sigma_ratio, damping, float(null_damping), float(null_stiffness)],
+                                      np.zeros(model.n)])
         self.body, self.offset = model.frame(task.frame)
         self.state = np.zeros(1 + self.state_size_per_component * m)
         self.sign = np.ones(m)
@@ -129,6 +135,7 @@ class Controller:
         self.sign = funnel_sign_at_start(self.task, self.funnel, meas, desired)
         self.t0 = float(t)
         self.state[:] = 0.0
+        self.common[4:] = np.asarray(meas.q, float)[7:]
 
     def step(self, t: float, meas: Measurement, desired: Desired, Ts: float = 1e-3) -> np.ndarray:
         """τ for this sample; ``self.signals`` gets e, ė, ε, s, F̂ + Ĝτ, D̂, α, margin."""

@@ -410,8 +410,27 @@ def damped_solve_into(G, u, kappa, kappa_min, lam_max, tau, ws):
 
 @njit(cache=True)
 def conditioning_workspace(m, n):
-    """(L, Bk, A, B): the temporaries of :func:`kinematic_conditioning_into`."""
-    return np.empty((n, n)), np.empty((m, n)), np.empty((m, m)), np.empty((m, m))
+    """(L, Bk, A, B, x, Gw): the temporaries of :func:`kinematic_conditioning_into` and
+    :func:`redundant_solve_into` (x: n×1, Gw: m×n)."""
+    return (np.empty((n, n)), np.empty((m, n)), np.empty((m, m)), np.empty((m, m)), np.empty((n, 1)),
+            np.empty((m, n)))
+
+
+@njit(cache=True, _nrt=False)
+def times_mstar_into(X, L, out):
+    """out ← X M* (m×n) with L = chol(M*⁻¹) in its lower triangle: solves M*⁻¹ outᵀ = Xᵀ row by row."""
+    m, n = X.shape
+    for k in range(m):
+        for i in range(n):
+            s = X[k, i]
+            for j in range(i):
+                s -= L[i, j] * out[k, j]
+            out[k, i] = s / L[i, i]
+        for i in range(n - 1, -1, -1):
+            s = out[k, i]
+            for j in range(i + 1, n):
+                s -= L[j, i] * out[k, j]
+            out[k, i] = s / L[i, i]
 
 
 @njit(cache=True, _nrt=False)
@@ -422,26 +441,18 @@ def kinematic_conditioning_into(Be, Minv, ws):
     wrist spreads B_e's singular values over decades at a well-conditioned pose. B_e M* = SΠ J_g is
     the kinematic map alone; scaling its rows to unit length removes the units (m against rad)
     and the funnel's r, which are row scalings and cannot hide a rank loss. κ → 0 only at a
-    kinematic singularity of the task.
+    kinematic singularity of the task. Leaves L = chol(M*⁻¹) and the row-scaled map in ``ws``
+    (the redundant solve and the null-space damping of :func:`ffsm.control.sample.control_sample_ws`
+    use both).
     """
-    L, Bk, A, B = ws
+    L, Bk, A, B = ws[0], ws[1], ws[2], ws[3]
     m, n = Be.shape
     for r in range(n):
         for c in range(n):
             L[r, c] = Minv[r, c]
     cholesky_inplace(L)
-    # Bkᵀ = M* Beᵀ: solve M*⁻¹ X = Beᵀ, row by row of Be
+    times_mstar_into(Be, L, Bk)
     for k in range(m):
-        for i in range(n):
-            s = Be[k, i]
-            for j in range(i):
-                s -= L[i, j] * Bk[k, j]
-            Bk[k, i] = s / L[i, i]
-        for i in range(n - 1, -1, -1):
-            s = Bk[k, i]
-            for j in range(i + 1, n):
-                s -= L[j, i] * Bk[k, j]
-            Bk[k, i] = s / L[i, i]
         nrm = 0.0
         for i in range(n):
             nrm += Bk[k, i] * Bk[k, i]
@@ -454,6 +465,29 @@ def kinematic_conditioning_into(Be, Minv, ws):
     if not ev_hi > 0.0:
         return 0.0
     return np.sqrt(max(ev_lo, 0.0) / ev_hi)
+
+
+@njit(cache=True, _nrt=False)
+def redundant_solve_into(G, u, kappa, kappa_min, lam_max, tau, dws, cws):
+    """τ with G τ = u (THEORY §6): G⁺u when n = m; τ = M̂*(G M̂*)⁺u when n > m; returns ``singular``.
+
+    For n > m, τ = M̂*(GM̂*)⁺u is the solution of least joint acceleration ‖M̂*⁻¹τ‖ (the pseudo-inverse
+    in acceleration coordinates, GM̂* being the task's kinematic map up to row scaling): unlike the
+    least-torque G⁺u it does not throw the torque onto the lightest links, whose accelerations then
+    drive the self-motion. Needs :func:`kinematic_conditioning_into` first (L in ``cws``).
+    """
+    m, n = G.shape
+    if n == m:
+        return damped_solve_into(G, u, kappa, kappa_min, lam_max, tau, dws)
+    L, x, Gw = cws[0], cws[4], cws[5]
+    times_mstar_into(G, L, Gw)
+    singular = damped_solve_into(Gw, u, kappa, kappa_min, lam_max, tau, dws)
+    for j in range(n):
+        x[j, 0] = tau[j]
+    cholesky_solve_factored(L, x)  # M̂* y, with L = chol(M̂*⁻¹)
+    for j in range(n):
+        tau[j] = x[j, 0]
+    return singular
 
 
 @njit(cache=True)

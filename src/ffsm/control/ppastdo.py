@@ -4,7 +4,14 @@ Observer on s (Levant's super-twisting; adaptive gains of Shtessel, Taleb & Ples
   ż = F̂ + Ĝτ + D̂,  σ = s − z,  D̂ = α|σ|^½ sgn σ + ζ,  ζ̇ = β sgn σ,
   α̇ = ω √(γ/2) sgn(|σ| − μ) if α > α_min else η_α,  β = 2 ε α.
 Control: τ = Ĝ⁺(−F̂ − K s − D̂), continuous. z(0) = s(0), ζ(0) = 0, α(0) = α_0.
-Discretized with the sample period T_s (explicit Euler, the controller runs at T_s).
+
+Two discretizations with the sample period T_s (THEORY §10b):
+- ``"implicit"`` (the default): the super-twisting terms at the new sample, solved exactly
+  with the set-valued sign (implicit Euler, after Brogliato, Polyakov & Efimov 2020). It
+  cannot overshoot σ = 0, so high gains do not chatter at a slow T_s; in its sliding phase
+  D̂_k equals the lumped disturbance of the previous interval.
+- ``"explicit"``: explicit Euler of the continuous law, the original form. Its correction
+  T_s α|σ|^½ overshoots when |σ| < (α T_s)², which bounds the gains usable at a given T_s.
 """
 
 from __future__ import annotations
@@ -12,27 +19,63 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..errors import ControlError
 from .base import FunnelController, Gain
 
 KIND = 2
 
 
+@njit(cache=True, inline="always")
+def _sign(x):
+    return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+
+
+@njit(cache=True, inline="always")
+def implicit_correction(w, a, b):
+    """(σ̃, v) solving σ̃ + (a|σ̃|^½ + b) v = w, v ∈ Sgn(σ̃) (set-valued: v ∈ [−1, 1] at σ̃ = 0).
+
+    The implicit super-twisting step (THEORY §10b) with a = T_s α, b = T_s² β: |w| ≤ b gives
+    σ̃ = 0 and v = w/b; otherwise √|σ̃| is the positive root of y² + a y + b − |w| = 0.
+    """
+    if abs(w) <= b:
+        return 0.0, (w / b if b > 0.0 else 0.0)
+    y = 0.5 * (-a + np.sqrt(a * a + 4.0 * (abs(w) - b)))
+    v = _sign(w)
+    return v * y * y, v
+
+
 @njit(cache=True, _nrt=False)
-def observe_into(params, state, s, m, Dhat):
-    """D̂ at this sample, into Dhat; initializes the observer on the first call (state[0] = 0)."""
+def observe_into(params, state, s, m, Dhat, Ts):
+    """D̂ at this sample, into Dhat; initializes the observer on the first call (state[0] = 0).
+
+    Explicit: D̂ = α|σ|^½ sgn σ + ζ with σ = s − z. Implicit: z holds the prediction
+    z_{k−1} + T_s(ŝ̇_{k−1} + ζ_{k−1}); with w = s_k − z, σ̃ and ζ_k = ζ + T_s β v are solved at
+    the new sample, z ← s_k − σ̃, and D̂ = ζ_k + α|σ̃|^½ sgn σ̃.
+    """
     z = state[1:1 + m]
     zeta = state[1 + m:1 + 2 * m]
     alpha = state[1 + 2 * m:1 + 3 * m]
+    sig_t = state[1 + 3 * m:1 + 4 * m]
+    epsb = params[6 * m:7 * m]
+    implicit = params[8 * m] != 0.0
     if state[0] == 0.0:
         for k in range(m):
             z[k] = s[k]
             zeta[k] = 0.0
             alpha[k] = params[m + k]  # α_0
+            sig_t[k] = 0.0
         state[0] = 1.0
     for k in range(m):
-        sig = s[k] - z[k]
-        sg = 1.0 if sig > 0 else (-1.0 if sig < 0 else 0.0)
-        Dhat[k] = alpha[k] * np.sqrt(abs(sig)) * sg + zeta[k]
+        if implicit:
+            beta = 2.0 * epsb[k] * alpha[k]
+            st, v = implicit_correction(s[k] - z[k], Ts * alpha[k], Ts * Ts * beta)
+            zeta[k] += Ts * beta * v
+            z[k] = s[k] - st
+            sig_t[k] = st
+            Dhat[k] = alpha[k] * np.sqrt(abs(st)) * _sign(st) + zeta[k]
+        else:
+            sig = s[k] - z[k]
+            Dhat[k] = alpha[k] * np.sqrt(abs(sig)) * _sign(sig) + zeta[k]
 
 
 @njit(cache=True, _nrt=False)
@@ -44,15 +87,20 @@ def advance(params, state, Ts, s, sdot_hat, Dhat, m):
     mu = params[5 * m:6 * m]
     epsb = params[6 * m:7 * m]
     eta_a = params[7 * m:8 * m]
+    implicit = params[8 * m] != 0.0
     z = state[1:1 + m]
     zeta = state[1 + m:1 + 2 * m]
     alpha = state[1 + 2 * m:1 + 3 * m]
+    sig_t = state[1 + 3 * m:1 + 4 * m]
     for k in range(m):
-        sig = s[k] - z[k]
-        sg = 1.0 if sig > 0 else (-1.0 if sig < 0 else 0.0)
-        beta = 2.0 * epsb[k] * alpha[k]
-        z[k] += Ts * (sdot_hat[k] + Dhat[k])
-        zeta[k] += Ts * beta * sg
+        if implicit:
+            sig = sig_t[k]
+            z[k] += Ts * (sdot_hat[k] + zeta[k])  # the prediction the next sample corrects
+        else:
+            sig = s[k] - z[k]
+            beta = 2.0 * epsb[k] * alpha[k]
+            z[k] += Ts * (sdot_hat[k] + Dhat[k])
+            zeta[k] += Ts * beta * _sign(sig)
         if alpha[k] > alpha_min[k]:
             da = omega[k] * np.sqrt(gamma[k] / 2.0) * (1.0 if abs(sig) > mu[k] else -1.0)
         else:
@@ -64,7 +112,7 @@ def advance(params, state, Ts, s, sdot_hat, Dhat, m):
 def step_into(params, state, Ts, s, F, m, u, Dhat):
     """u ← −F̂ − K s − D̂, with D̂ into Dhat."""
     K = params[0:m]
-    observe_into(params, state, s, m, Dhat)
+    observe_into(params, state, s, m, Dhat, Ts)
     for k in range(m):
         u[k] = -F[k] - K[k] * s[k] - Dhat[k]
 
@@ -83,7 +131,8 @@ class PPASTDO(FunnelController):
 
     Gains: ``lam``, ``K`` as PP-SMC; observer ``alpha0``, ``alpha_min``, ``omega``,
     ``gamma``, ``mu`` (the σ-neighbourhood where α stops growing), ``eps_beta``
-    (β = 2 ε α), ``eta_alpha`` (α's growth rate below α_min).
+    (β = 2 ε α), ``eta_alpha`` (α's growth rate below α_min). ``discretization``:
+    ``"implicit"`` (default) or ``"explicit"`` (THEORY §10b).
     """
 
     kind = KIND
@@ -92,4 +141,13 @@ class PPASTDO(FunnelController):
         Gain("K", 30.0), Gain("alpha0", 5.0), Gain("alpha_min", 0.5), Gain("omega", 400.0),
         Gain("gamma", 2.0), Gain("mu", 0.02), Gain("eps_beta", 1.0), Gain("eta_alpha", 50.0),
     )
-    state_size_per_component = 3
+    state_size_per_component = 4
+    DISCRETIZATIONS = ("implicit", "explicit")
+
+    def __init__(self, model, task, funnel, *, discretization: str = "implicit", **kw):
+        if discretization not in self.DISCRETIZATIONS:
+            raise ControlError(f"PPASTDO: discretization {discretization!r}, expected one of "
+                               f"{', '.join(self.DISCRETIZATIONS)}")
+        super().__init__(model, task, funnel, **kw)
+        self.discretization = discretization
+        self.params = np.concatenate([self.params, [1.0 if discretization == "implicit" else 0.0]])

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..algorithms.generalized import cholesky_solve_factored
 from ..algorithms.spatial import all_finite
 from . import baselines, ppastdo, ppsmc
 from .base import STATUS_NONFINITE, STATUS_OK, STATUS_VIOLATION
@@ -17,6 +18,7 @@ from .kernels import (
     conditioning_workspace,
     damped_solve_into,
     damped_solve_workspace,
+    redundant_solve_into,
     kinematic_conditioning_into,
     surface_terms_into,
     task_terms_workspace,
@@ -89,29 +91,34 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
     kappa = 1.0 if kind == 0 else kinematic_conditioning_into(Be, tws[0][2][4], cws)
     if kind == ppsmc.KIND:
         ppsmc.step_into(params, state, Ts, s, F, m, u)
-        singular = damped_solve_into(G, u, kappa, ratio, damp, tau, dws)
+        singular = redundant_solve_into(G, u, kappa, ratio, damp, tau, dws, cws)
     elif kind == ppastdo.KIND:
         ppastdo.step_into(params, state, Ts, s, F, m, u, Dhat)
-        singular = damped_solve_into(G, u, kappa, ratio, damp, tau, dws)
+        singular = redundant_solve_into(G, u, kappa, ratio, damp, tau, dws, cws)
     elif kind == baselines.KIND_GJM:
         baselines.gjm_step_into(params, e, ed, fe, m, u)
-        singular = damped_solve_into(Be, u, kappa, ratio, damp, tau, dws)
+        singular = redundant_solve_into(Be, u, kappa, ratio, damp, tau, dws, cws)
     elif kind == baselines.KIND_TASK_SMC:
         baselines.task_smc_step_into(params, e, ed, fe, m, u)
-        singular = damped_solve_into(Be, u, kappa, ratio, damp, tau, dws)
+        singular = redundant_solve_into(Be, u, kappa, ratio, damp, tau, dws, cws)
     elif kind == baselines.KIND_SUPER_TWISTING:
         baselines.super_twisting_step_into(params, state, Ts, s, F, m, u)
-        singular = damped_solve_into(G, u, kappa, ratio, damp, tau, dws)
-    if kind != 0 and n > m and common.shape[0] > 2 and common[2] > 0.0:
-        # n > m: damp the self-motion the task leaves free, τ += −k_n (I − Ĝ⁺Ĝ) Θ̇ (Hsu, Hauser &
-        # Sastry 1989); the minimum-norm Ĝ⁺u alone lets it grow without bound
-        Gm = Be if (kind == baselines.KIND_GJM or kind == baselines.KIND_TASK_SMC) else G
+        singular = redundant_solve_into(G, u, kappa, ratio, damp, tau, dws, cws)
+    if kind != 0 and n > m and common.shape[0] >= 4 + n and (common[2] > 0.0 or common[3] > 0.0):
+        # n > m: hold the self-motion that the task leaves free (THEORY §6),
+        # τ += −M̂* P_N (k_n Θ̇ + k_p (Θ − Θ_0)) with P_N = I − J_k⁺J_k the projector onto the null space
+        # of the task's kinematic map J_k = SΠĴ_g. Ĝ M̂* P_N = r J_k P_N = 0: the task is left exactly
+        # alone, and the self-motion obeys ẍ = −k_n ẋ − k_p x whatever the link inertias
+        L, Bk, x = cws[0], cws[1], cws[4]
         for j in range(n):
-            thd[j] = v[6 + j]
-        _matvec_into(Gm, thd, u)
-        damped_solve_into(Gm, u, kappa, ratio, damp, proj, dws)
+            thd[j] = common[2] * v[6 + j] + common[3] * (q[7 + j] - common[4 + j])
+        _matvec_into(Bk, thd, u)
+        damped_solve_into(Bk, u, kappa, ratio, damp, proj, dws)
         for j in range(n):
-            tau[j] = tau[j] - common[2] * (thd[j] - proj[j])
+            x[j, 0] = thd[j] - proj[j]
+        cholesky_solve_factored(L, x)  # M̂* P_N (…), with L = chol(M̂*⁻¹)
+        for j in range(n):
+            tau[j] = tau[j] - x[j, 0]
     for j in range(n):
         if tau_max[j] > 0.0:
             tau[j] = min(tau_max[j], max(-tau_max[j], tau[j]))

@@ -287,8 +287,16 @@ def load_urdf_string(
     in that link's frame); the link may be one merged by a fixed joint.
     ``source`` names the text in error messages; ``name`` defaults to the robot's
     name; ``gravity`` is the inertial gravity vector (default zero, in orbit).
+    ``base`` (mass, inertia, com) and ``mount`` (xyz, rpy) put the arm's root link on a new
+    satellite root link ``satellite`` instead of making it the base (:func:`ffsm.model.mount.mount_urdf`).
     """
     rd = _Reader(source)
+    if base is not None:
+        from .mount import mount_urdf
+
+        xml = mount_urdf(xml, base, mount, source=source)
+    elif mount is not None:
+        raise rd.fail("mount given without base: give the satellite's base = {mass, inertia, com} too")
     root = _parse_xml(xml, source)
     if root.tag != "robot":
         raise rd.fail(f"root element {_show(root.tag)}, expected 'robot'")
