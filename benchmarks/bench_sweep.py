@@ -81,7 +81,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     assert FFSM, "the ffsm program is not installed beside this Python"
-    from ffsm.sweep import default_workers
+    from ffsm.sweep.execute import default_workers
 
     info = {"cores": os.cpu_count(), "usable_cores": default_workers(), "scenario": str(SCENARIO.relative_to(ROOT)),
             "controller": "PPASTDO", "horizon": args.horizon or 20.0}

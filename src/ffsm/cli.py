@@ -160,7 +160,8 @@ def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its
     Exit code 1 if the sweep did not finish (interrupted, or samples whose runs errored or killed their
     worker); funnel violations are results, reported in the summary.
     """
-    from .sweep import run_sweep, wilson_interval
+    from .sweep.report import wilson_interval
+    from .sweep.run import run_sweep
 
     kinds = [k.strip() for c in controllers or [] for k in c.split(",") if k.strip()] or None
     r = run_sweep(scenario, out, samples, controllers=kinds, workers=workers, scheduler=scheduler, horizon=horizon,

@@ -1,0 +1,164 @@
+"""Where a sweep's samples run: a local process pool or a Dask cluster, behind one interface.
+
+Execution. One code path behind a :class:`concurrent.futures.Executor`: a local
+process pool (every core by default; forked after the parent has loaded the
+compiled kernels, so a worker starts in milliseconds and is reused for many
+samples) or, with ``scheduler=ADDRESS``, an existing Dask cluster through
+``dask.distributed.Client(ADDRESS).get_executor()``. Both are a
+:class:`SampleExecutor`: the run loop submits tasks, asks how many run at once,
+asks whether an exception means the workers died under a task, rebuilds and closes,
+and knows nothing else about either.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import os
+import sys
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+
+from ..errors import FfsmError
+from ..scenario import Case
+from ..sim import simulate
+
+
+class SampleExecutor(ABC):
+    """The interface of both executors: ``submit``, ``capacity``, ``workers_died``, ``gave_up``, ``rebuild``,
+    ``close``."""
+
+    executor: cf.Executor
+
+    def submit(self, fn, *args) -> cf.Future:
+        """Start ``fn(*args)`` on a worker (raises what :meth:`workers_died` recognizes if the pool is dead)."""
+        return self.executor.submit(fn, *args)
+
+    @property
+    @abstractmethod
+    def capacity(self) -> int:
+        """How many tasks run at once."""
+
+    def workers_died(self, exc: BaseException) -> bool:
+        """``exc`` (from ``submit`` or a future) says the workers died under the task: rebuild, requeue it."""
+        return False
+
+    def gave_up(self, exc: BaseException) -> bool:
+        """``exc`` says the executor gave up on the task itself (its workers kept dying)."""
+        return False
+
+    @abstractmethod
+    def rebuild(self) -> None:
+        """Replace dead workers (after :meth:`workers_died`)."""
+
+    @abstractmethod
+    def close(self, cancel: bool = False) -> None:
+        """Stop; with ``cancel``, without waiting for the tasks in flight."""
+
+
+def executor_for(workers: int | None, scheduler, case: Case, controllers: Sequence[str]) -> SampleExecutor:
+    """The Dask cluster at ``scheduler`` if given, else a local pool of ``workers`` (default: every core)."""
+    return DaskExecutor(scheduler) if scheduler is not None else PoolExecutor(workers or default_workers(), case,
+                                                                             controllers)
+
+
+def _worker_init(parent: int) -> None:
+    """Pool workers leave Ctrl-C to the parent, which stops the sweep and keeps what is stored, and die
+    with it (a SIGKILLed sweep leaves no orphan workers; on Linux, through PR_SET_PDEATHSIG)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
+        if os.getppid() != parent:  # the parent died before prctl took effect
+            os._exit(0)
+
+
+def _warm(case: Case, controllers: Sequence[str]) -> None:
+    """Load the compiled kernels (numba's on-disk cache) in this process before the pool forks from it."""
+    kw = dict(case.sim_kwargs, horizon=4 * case.sim_kwargs["Ts"])
+    for kind in controllers:
+        with contextlib.suppress(FfsmError):
+            simulate(case.plant, case.controller(kind), case.trajectory, **kw)
+
+
+def default_workers() -> int:
+    """Every core this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+class PoolExecutor(SampleExecutor):
+    """A local process pool that can be rebuilt when a worker dies (BrokenProcessPool)."""
+
+    def __init__(self, workers: int, case: Case, controllers: Sequence[str]):
+        import multiprocessing as mp
+
+        self.workers = workers
+        # fork where it is safe and cheap (Linux): the workers inherit the loaded kernels
+        linux = sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
+        self.ctx = mp.get_context("fork" if linux else None)
+        if self.ctx.get_start_method() == "fork":
+            _warm(case, controllers)  # forked workers inherit the loaded kernels
+        self.executor = self._new()
+
+    def _new(self) -> cf.Executor:
+        return cf.ProcessPoolExecutor(self.workers, mp_context=self.ctx, initializer=_worker_init,
+                                      initargs=(os.getpid(),))
+
+    @property
+    def capacity(self) -> int:
+        return self.workers
+
+    def workers_died(self, exc: BaseException) -> bool:
+        from concurrent.futures.process import BrokenProcessPool
+
+        return isinstance(exc, BrokenProcessPool)
+
+    def rebuild(self) -> None:
+        self.executor.shutdown(wait=True, cancel_futures=True)
+        self.executor = self._new()
+
+    def close(self, cancel: bool = False) -> None:
+        self.executor.shutdown(wait=not cancel, cancel_futures=True)
+
+
+class DaskExecutor(SampleExecutor):
+    """An existing Dask cluster behind its concurrent.futures executor."""
+
+    def __init__(self, address):
+        try:
+            from distributed import Client
+        except ImportError as exc:
+            raise FfsmError(f"--scheduler needs dask.distributed ({exc})") from None
+        if isinstance(address, Client):
+            self.client, self._own = address, False
+        else:
+            try:
+                self.client, self._own = Client(address, timeout="20s"), True
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise FfsmError(f"--scheduler {address}: cannot connect ({type(exc).__name__}: {exc})") from None
+        self.executor = self.client.get_executor(pure=False)
+
+    @property
+    def capacity(self) -> int:
+        return max(1, sum(self.client.nthreads().values()))
+
+    def gave_up(self, exc: BaseException) -> bool:  # Dask retried the task on new workers, then stopped
+        return type(exc).__name__ == "KilledWorker"
+
+    def rebuild(self) -> None:  # Dask replaces dead workers itself
+        pass
+
+    def close(self, cancel: bool = False) -> None:
+        with contextlib.suppress(Exception):
+            self.executor.shutdown(wait=not cancel)
+        if self._own:
+            with contextlib.suppress(Exception):
+                self.client.close()
+

@@ -1,0 +1,195 @@
+"""What a sweep draws: its plan from the scenario, and the case of each sample (THEORY §12).
+
+Reproducibility. Sample ``i`` depends only on the sweep seed and ``i``: each
+parameter class draws from ``SeedSequence(seed, spawn_key=(i, class))`` and the
+run's own seed (sensor noise) is ``SeedSequence(seed, spawn_key=(i, 0))``'s first
+word. So the table is the same whatever the number of workers or the order in
+which samples finish, and extending a sweep from N to 2N samples keeps the first N.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..errors import FfsmError, ScenarioError
+from ..model.perturb import per_body
+from ..scenario import Case
+from ..scenario.load import build_trajectory
+from ..scenario.schema import AmplitudeDistribution, Distribution, FactorDistribution
+from ..sim.world import Disturbance
+
+#: parameter classes, in the order of the table's columns; the number is the class's spawn-key tail
+CLASSES = ("mass", "inertia", "length", "disturbance_amplitude", "theta0", "momentum")
+_STREAM = {name: k + 1 for k, name in enumerate(CLASSES)}  # 0 is the run's own seed
+AXIS6 = ("fx", "fy", "fz", "nx", "ny", "nz")  # Ψ0 = [linear; angular], as the Dataset's axis6
+
+
+@dataclass(frozen=True)
+class Draw:
+    """One parameter class of a sweep, resolved against the nominal model."""
+
+    cls: str
+    dist: Distribution
+    index: tuple[int, ...]  # bodies (mass, inertia, length), joints (theta0), components (momentum)
+    columns: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What a sweep draws per sample, and from which seed."""
+
+    seed: int
+    draws: tuple[Draw, ...]
+    origin: str  # "[sweep]", "[plant.random]" or both
+
+    @property
+    def columns(self) -> list[str]:
+        return [c for d in self.draws for c in d.columns]
+
+    def sample_seed(self, i: int) -> int:
+        """The run's own seed (sensor noise) of sample ``i``."""
+        return int(_seq(self.seed, i, 0).generate_state(1, np.uint32)[0])
+
+    def draw(self, i: int) -> dict[str, np.ndarray]:
+        """Sample ``i``'s drawn values per class (independent streams: adding a class moves no other)."""
+        return {d.cls: _sample(d, np.random.default_rng(_seq(self.seed, i, _STREAM[d.cls]))) for d in self.draws}
+
+    def values(self, i: int, drawn: dict[str, np.ndarray] | None = None) -> dict[str, float]:
+        """Sample ``i``'s drawn values as the table's columns (``mass[link1]``, ``theta0[joint2]``, ...)."""
+        drawn = self.draw(i) if drawn is None else drawn
+        return {c: float(x) for d in self.draws for c, x in zip(d.columns, drawn[d.cls], strict=True)}
+
+
+def _seq(seed: int, i: int, stream: int) -> np.random.SeedSequence:
+    return np.random.SeedSequence(int(seed) % 2**64, spawn_key=(int(i), int(stream)))
+
+
+def _sample(d: Draw, rng: np.random.Generator) -> np.ndarray:
+    dist, size = d.dist, len(d.index)
+    if dist.distribution == "uniform":
+        return rng.uniform(dist.low, dist.high, size)
+    factor = isinstance(dist, (FactorDistribution, AmplitudeDistribution))
+    mean = dist.mean if dist.mean is not None else (1.0 if factor else 0.0)
+    x = rng.normal(mean, dist.std, size)
+    if dist.low is not None or dist.high is not None:
+        x = np.clip(x, -np.inf if dist.low is None else dist.low, np.inf if dist.high is None else dist.high)
+    return x
+
+
+def plan_of(case: Case, seed: int | None = None) -> Plan:
+    """The sweep of a case: its ``[sweep]`` table, and ``[plant.random]`` for the classes it does not name.
+
+    Raises :class:`ScenarioError` (one line) when there is nothing to draw or a class
+    does not fit the model (an unknown joint, a disturbance factor without a disturbance).
+    """
+    sc, src, model = case.scenario, case.source, case.nominal
+    spec = sc.sweep
+    given: dict[str, Distribution] = {}
+    origin = []
+    if spec is not None:
+        given = {c: getattr(spec, c) for c in CLASSES if getattr(spec, c) is not None}
+        origin.append("[sweep]")
+    rnd = sc.plant.random
+    if rnd is not None:
+        added = False
+        for c in ("mass", "inertia", "length"):
+            a = getattr(rnd, c)
+            if c in given or not a:
+                continue
+            if rnd.distribution == "uniform":
+                given[c] = FactorDistribution(distribution="uniform", low=1.0 - a, high=1.0 + a)
+            else:  # as model.perturbed draws it: normal(1, a) clipped at 0.05
+                given[c] = FactorDistribution(distribution="normal", mean=1.0, std=a, low=0.05)
+            added = True
+        if added:
+            origin.append("[plant.random]")
+    if spec is None and not given:
+        raise ScenarioError(f"{src}: sweep: nothing to draw: the scenario has no [sweep] table and no "
+                            "[plant.random] (add e.g. [sweep.mass] distribution = 'uniform', low = 0.9, high = 1.1)")
+    bodies = model.body_names
+    draws = []
+    for c in CLASSES:
+        dist = given.get(c)
+        if dist is None:
+            continue
+        if c in ("mass", "inertia"):
+            idx = tuple(range(len(bodies)))
+            cols = tuple(f"{c}[{bodies[i]}]" for i in idx)
+        elif c == "length":  # links 1..n: the base's mounts are not a link length (model.perturbed)
+            idx = tuple(range(1, len(bodies)))
+            cols = tuple(f"length[{bodies[i]}]" for i in idx)
+        elif c == "disturbance_amplitude":
+            if sc.disturbance.joint_torque is None and sc.disturbance.base_wrench is None:
+                raise ScenarioError(f"{src}: sweep.disturbance_amplitude: the scenario has no [disturbance] "
+                                    "to scale")
+            idx, cols = (0,), ("disturbance_amplitude",)
+        elif c == "theta0":
+            names = model.joint_names
+            chosen = dist.joints or names
+            unknown = [j for j in chosen if j not in names]
+            if unknown:
+                raise ScenarioError(f"{src}: sweep.theta0.joints: {unknown[0]!r} is not a joint of the model "
+                                    f"(joints: {', '.join(names)})")
+            idx = tuple(names.index(j) for j in chosen)
+            cols = tuple(f"theta0[{names[i]}]" for i in idx)
+        else:
+            chosen = dist.components or list(AXIS6)
+            idx = tuple(AXIS6.index(a) for a in chosen)
+            cols = tuple(f"momentum[{AXIS6[i]}]" for i in idx)
+        if len(set(idx)) != len(idx):
+            raise ScenarioError(f"{src}: sweep.{c}: a joint or component is named twice")
+        draws.append(Draw(c, dist, idx, cols))
+    sweep_seed = seed if seed is not None else (spec.seed if spec is not None and spec.seed is not None
+                                                else sc.seed)
+    return Plan(int(sweep_seed), tuple(draws), " and ".join(origin) or "[sweep]")
+
+
+def sample_case(case: Case, plan: Plan, i: int) -> Case:
+    """The case of sample ``i``: its plant, initial state, trajectory, disturbance and run seed.
+
+    The plant is the *nominal* model perturbed by the scenario's explicit [plant]
+    values times the drawn factors (THEORY §12); Θ0 and Ψ0 get the drawn offsets, and
+    the trajectory is rebuilt from the sample's start as the scenario defines it (an
+    ``initial_error`` stays the initial error).
+    """
+    sc, nominal = case.scenario, case.nominal
+    values = plan.draw(i)
+    by_cls = {d.cls: d for d in plan.draws}
+    kw: dict = {}
+    for c in ("mass", "inertia", "length"):
+        explicit = getattr(sc.plant, c)
+        if explicit is None and c not in values:
+            continue
+        f = per_body(nominal, c, explicit, 1.0, False, c == "length")
+        if c in values:
+            f[list(by_cls[c].index)] *= values[c]
+        kw[c] = f
+    for c in ("com", "joint_offset"):
+        if getattr(sc.plant, c) is not None:
+            kw[c] = getattr(sc.plant, c)
+    try:
+        plant = nominal.perturbed(**kw, name=f"{nominal.name}~sample{i}") if kw else nominal
+    except FfsmError as exc:
+        raise ScenarioError(f"{case.source}: plant of sample {i}: {exc}") from None
+    ini = sc.initial
+    theta = np.asarray(ini.theta, float).copy()
+    if "theta0" in values:
+        theta[list(by_cls["theta0"].index)] += values["theta0"]
+    momentum = None if ini.momentum is None else np.asarray(ini.momentum, float).copy()
+    if "momentum" in values:
+        momentum = np.zeros(6) if momentum is None else momentum
+        momentum[list(by_cls["momentum"].index)] += values["momentum"]
+    sc_i = sc.model_copy(update={"initial": ini.model_copy(update={"theta": theta.tolist()})})
+    trajectory = build_trajectory(sc_i, plant, case.task, case.source)
+    disturbance = case.disturbance
+    if "disturbance_amplitude" in values:
+        a = float(values["disturbance_amplitude"][0])
+        scale = lambda s: None if s is None else replace(s, amplitude=np.asarray(s.amplitude, float) * a)
+        disturbance = Disturbance(scale(disturbance.joint_torque), scale(disturbance.base_wrench))
+    sim_kwargs = dict(case.sim_kwargs, theta0=theta, momentum0=momentum, disturbance=disturbance,
+                      seed=plan.sample_seed(i))
+    return replace(case, scenario=sc_i, plant=plant, trajectory=trajectory, disturbance=disturbance,
+                   sim_kwargs=sim_kwargs)
+
