@@ -78,7 +78,7 @@ def run_sweep(scenario, out, samples: int, *, controllers: Sequence[str] | None 
         ran, interrupted = 0, False
         if todo:
             if progress:
-                from ._cache import notify_first_run
+                from .._cache import notify_first_run
 
                 notify_first_run()
             seed_arg = seed
