@@ -46,13 +46,13 @@ from .rnea import (  # noqa: F401
 )
 from .spatial import (  # noqa: F401
     _blk,
-    _cross,
     _matvec6,
     _mul,
     _mul_skew,
     _mul_t,
     _skew_mul,
     _tr,
+    cross3,
     force_cross,
     force_to_parent,
     inertia_to_parent,

@@ -7,8 +7,8 @@ import numpy as np
 from numba import njit
 
 from .spatial import (
-    _cross,
     _matvec6,
+    cross3,
     force_to_parent,
     quat_into,
 )
@@ -55,7 +55,7 @@ def wrench_inertial_to_base(q, hI):
     f = hI[0:3]
     n = hI[3:6]
     pf = np.empty(3)
-    _cross(p, f, pf)
+    cross3(p, f, pf)
     for k in range(3):
         out[k] = R[0, k] * f[0] + R[1, k] * f[1] + R[2, k] * f[2]
     for k in range(3):

@@ -1,5 +1,6 @@
 """Task-space control: SE(3) error, prescribed-performance funnel, surfaces, controllers (THEORY §6–11)."""
 
+from . import sample as sample  # the compiled dispatch above the controllers: Controller.step runs it
 from .base import Controller, Desired, Measurement, UserController
 from .baselines import GJMComputedTorque, SuperTwisting, TaskSMC
 from .funnel import Funnel

@@ -3,7 +3,11 @@ reset with the first measurement; stepped once per sample; reporting its interna
 
 A built-in controller is a numeric ``kind`` with packed gains and state, so that the
 simulator runs it inside its compiled loop (:func:`ffsm.control.sample.control_sample`);
-:meth:`Controller.step` calls the very same kernel from Python. A user controller only
+:meth:`Controller.step` calls the very same kernel from Python. This module is the
+bottom of the controller layer: the statuses, signals and interface, importing no
+controller; the controllers (``ppsmc``, ``ppastdo``, ``baselines``) import it, and the
+compiled dispatch over them (``sample``) sits above them and hands itself to
+:class:`Controller` when it is imported (:func:`use_compiled_sample`). A user controller only
 needs ``reset(t, meas, desired)`` and ``step(t, meas, desired) -> tau`` (see
 :class:`ffsm.control.base.UserController`).
 """
@@ -72,6 +76,8 @@ class Controller:
 
     kind: ClassVar[int] = 0
     gains: ClassVar[tuple[Gain, ...]] = ()
+    #: the compiled sample of every built-in controller (control_sample, set by control/sample.py)
+    compiled_sample: ClassVar = None
     has_observer: ClassVar[bool] = False
     state_size_per_component: ClassVar[int] = 0
 
@@ -132,8 +138,7 @@ class Controller:
 
     def step(self, t: float, meas: Measurement, desired: Desired, Ts: float = 1e-3) -> np.ndarray:
         """τ for this sample; ``self.signals`` gets e, ė, ε, s, F̂ + Ĝτ, D̂, α, margin."""
-        from .sample import control_sample
-
+        control_sample = Controller.compiled_sample
         a = self.model.arrays
         tau = np.zeros(self.model.n)
         sig = np.zeros((len(SIGNALS), self.task.m))
@@ -151,6 +156,11 @@ class Controller:
         self.signals["status"] = status
         self.signals["singular"] = singular
         return tau
+
+
+def use_compiled_sample(control_sample) -> None:
+    """The compiled dispatch (control/sample.py, above the controllers) that :meth:`Controller.step` runs."""
+    Controller.compiled_sample = staticmethod(control_sample)
 
 
 class FunnelController(Controller):

@@ -14,7 +14,7 @@ from numba import njit
 from ..algorithms.aba import aba_accelerations, aba_inertias, aba_workspace, velocity_bias
 from ..algorithms.generalized import cholesky_inplace, cholesky_solve_factored
 from ..algorithms.kernels import (
-    _cross,
+    cross3,
     motion_to_child,
     mv3,
 )
@@ -141,7 +141,7 @@ def se3_error_into(gt, Vt, gd, Vd, Vdd, e, edot, Pi, h, M3, v3):
     vd, wd = Vd[0:3], Vd[3:6]
     vdd, wdd = Vdd[0:3], Vdd[3:6]
     mv3(Rd, vd, pd_dot)
-    _cross(wd, vd, t1)
+    cross3(wd, vd, t1)
     for r in range(3):
         t1[r] += vdd[r]
     mv3(Rd, t1, pd_ddot)
@@ -172,7 +172,7 @@ def se3_error_into(gt, Vt, gd, Vd, Vdd, e, edot, Pi, h, M3, v3):
         Red[1, c] -= wd[2] * y0 - wd[0] * y2
         Red[2, c] -= wd[0] * y1 - wd[1] * y0
     _E_of(Red, Ed)
-    _cross(wt, vt, t1)
+    cross3(wt, vt, t1)
     mv3(Rt, t1, t2)
     for r in range(3):
         h[r] = t2[r] - pd_ddot[r]

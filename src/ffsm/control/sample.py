@@ -1,7 +1,10 @@
 """One controller sample in compiled code: task terms, funnel check, surface, control law (THEORY §6–11).
 
 Called by :meth:`ffsm.control.base.Controller.step` from Python and by the
-simulator's compiled loop: one implementation for both.
+simulator's compiled loop: one implementation for both. The dispatch over the
+built-in controllers' laws (one branch each) sits above them; it hands
+:func:`control_sample` to :class:`~ffsm.control.base.Controller` below, which
+imports no controller.
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ from numba import njit
 
 from ..algorithms.spatial import all_finite
 from . import baselines, ppastdo, ppsmc
-from .base import STATUS_NONFINITE, STATUS_OK, STATUS_VIOLATION
+from .base import STATUS_NONFINITE, STATUS_OK, STATUS_VIOLATION, use_compiled_sample
 from .funnel import funnel_margin_into, performance_into
 from .kernels import damped_solve_into, damped_solve_workspace, surface_terms_into, task_terms_workspace, task_terms_ws
 
@@ -133,3 +136,6 @@ def control_sample(kind, params, common, tau_max, state, parent, jtype, placemen
                              body, offset, sel, rho0, rho_inf, l, delta, sign, lam, t, Ts, q, v, gt, Vt_meas,
                              use_measured_twist, gd, Vd, Vdd, tau, sig,
                              control_workspace(parent.shape[0], sel.shape[0]))
+
+
+use_compiled_sample(control_sample)

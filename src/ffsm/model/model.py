@@ -24,6 +24,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import ModelError
+from .perturb import perturbed
 
 REVOLUTE = 0
 PRISMATIC = 1
@@ -355,8 +356,6 @@ class Model:
 
     def perturbed(self, *args, **kwargs) -> Model:
         """The true plant from this nominal model; see :func:`ffsm.model.perturb.perturbed`."""
-        from .perturb import perturbed
-
         return perturbed(self, *args, **kwargs)
 
     def __repr__(self) -> str:

@@ -22,11 +22,14 @@ generator; explicit values and draws multiply.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import ModelError
-from .model import Model
+
+if TYPE_CHECKING:  # below model.py, whose Model.perturbed calls perturbed: the class only for annotations
+    from .model import Model
 
 _CLASSES = ("mass", "inertia", "com", "length", "joint_offset")
 
@@ -113,4 +116,4 @@ def perturbed(
         f.offset = f.offset.copy()
         f.offset[:3, 3] *= lf[f.body]
     out.name = name or f"{model.name}~perturbed"
-    return Model(out.bodies, out.frames, out.gravity, out.name, out.default_tool)
+    return type(model)(out.bodies, out.frames, out.gravity, out.name, out.default_tool)
