@@ -74,7 +74,7 @@ def _level(layers: list[set[str]], name: str) -> int | None:
 
 def test_the_packages_import_only_those_below_them():
     upward = []
-    for mod, target, name, line in imports():
+    for mod, target, _name, line in imports():
         if len(mod) < 2 or len(target) < 2 or mod[1] == target[1]:
             continue  # the package's façade (ffsm/__init__) and imports inside one package
         a, b = _level(PACKAGES, mod[1]), _level(PACKAGES, target[1])
