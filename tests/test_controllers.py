@@ -242,7 +242,8 @@ def test_gains_broadcast_and_allow_zero_where_documented():
 ARM_THETA0 = np.array([0.2, -0.4, 0.1, -2.0, 0.2, 1.9, 0.6])  # σ_min/σ_max(J_g) ≈ 0.09: away from singularities
 ARM_RHO_INF = np.array([0.005] * 3 + [0.01] * 3)
 ARM_FUNNEL = ffsm.Funnel([0.05] * 3 + [0.2] * 3, ARM_RHO_INF, 1.0, 0.2)  # orientation ρ0 < 1/√3 (THEORY §6)
-ARM_GAINS = {"lam": 30.0, "K": 30.0, "null_damping": 1.0}  # observer gains: the defaults
+# observer gains: the defaults; the self-motion held at 30 rad/s, critically damped (THEORY §6)
+ARM_GAINS = {"lam": 30.0, "K": 30.0, "null_damping": 60.0, "null_stiffness": 900.0}
 ARM_HORIZON = 8.0
 
 
@@ -276,10 +277,11 @@ def _plant_for(seed: int | None):
 
 
 @functools.cache
-def _arm_run(seed: int | None, null_damping: float = ARM_GAINS["null_damping"]):
+def _arm_run(seed: int | None, null_damping: float = ARM_GAINS["null_damping"],
+             null_stiffness: float = ARM_GAINS["null_stiffness"]):
     arm = _arm()
     plant = _plant_for(seed)
-    gains = dict(ARM_GAINS, null_damping=null_damping)
+    gains = dict(ARM_GAINS, null_damping=null_damping, null_stiffness=null_stiffness)
     ctrl = ffsm.PPASTDO(arm, ffsm.Task.of("pose"), ARM_FUNNEL, **gains)
     return ffsm.simulate(plant, ctrl, _arm_trajectory(plant), horizon=ARM_HORIZON, Ts=TS, theta0=ARM_THETA0)
 
@@ -308,13 +310,14 @@ def test_full_pose_7dof_under_uncertainty_keeps_the_funnel(seed):
 
 
 def test_null_space_damping_stops_the_self_motion():
-    """n > m: the minimum-norm τ = Ĝ⁺u leaves the arm's self-motion free. On the exact model the
+    """n > m: the least-acceleration τ = M̂*(ĜM̂*)⁺u leaves the arm's self-motion free. On the exact model the
     tool tracks either way, but without null-space damping the joints keep moving once the tool is
     at rest; with it they come to rest."""
-    free, damped = _arm_run(None, 0.0), _arm_run(None, 1.0)
+    free, damped = _arm_run(None, 0.0, 0.0), _arm_run(None)
     for ds in (free, damped):
         assert ds.attrs["status"] == "ok" and np.all(_final_quarter_rms(ds) <= 0.2 * ARM_RHO_INF)
     late = slice(round(6.5 / TS), None)  # the tool has been at rest since t = 5.5 s
-    assert np.abs(free.v.values[late, 6:]).max() > 0.5
-    assert np.abs(damped.v.values[late, 6:]).max() < 1e-2
-    assert np.abs(damped.q.values[:, 7:] - ARM_THETA0).max() < 0.5 * np.abs(free.q.values[:, 7:] - ARM_THETA0).max()
+    free_rate = np.abs(free.v.values[late, 6:]).max()
+    assert free_rate > 0.03  # the least-acceleration solve leaves it slow, but free
+    assert np.abs(damped.v.values[late, 6:]).max() < min(1e-2, 0.1 * free_rate)
+    assert np.abs(damped.q.values[:, 7:] - ARM_THETA0).max() < np.abs(free.q.values[:, 7:] - ARM_THETA0).max()

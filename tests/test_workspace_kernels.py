@@ -138,7 +138,7 @@ def _controllers():
     cases = [(p2, cls(p2, planar, funnel), np.array([0.3, 1.2])) for cls in CONTROLLERS.values()]
     cases.append((p2, ffsm.PPASTDO(p2, planar, funnel, tau_max=[60.0, 20.0]), np.array([0.3, 1.2])))
     # n > m: the null-space damping branch
-    cases.append((arm, ffsm.PPASTDO(arm, ffsm.Task.of("pose"), arm_funnel, null_damping=1.0),
+    cases.append((arm, ffsm.PPASTDO(arm, ffsm.Task.of("pose"), arm_funnel, null_damping=60.0, null_stiffness=900.0),
                   np.array([0.2, -0.4, 0.1, -2.0, 0.2, 1.9, 0.6])))
     return cases
 

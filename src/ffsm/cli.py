@@ -61,7 +61,10 @@ def _status_line(r) -> str:
     rms = m.get("rms_error_final")
     margin_s = "n/a" if margin is None else f"{margin:.3g}"
     rms_s = "n/a" if rms is None else f"{rms:.3g}"
-    return f"{r.case:>14s}  {r.controller:<18s} {r.status:<17s} margin {margin_s:>7s}  rms_final {rms_s}"
+    extra = "".join(f", {what} on {m[key]} samples" for key, what in
+                    (("singular_samples", "damped (near singular)"), ("saturated_samples", "torque saturated"))
+                    if m.get(key))
+    return f"{r.case:>14s}  {r.controller:<18s} {r.status:<17s} margin {margin_s:>7s}  rms_final {rms_s}{extra}"
 
 
 def _exit_for(results, required=None) -> None:
@@ -218,10 +221,18 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
     typer.echo(f"  funnel: rho0 {f.rho0.tolist()}, rho_inf {f.rho_inf.tolist()}, l {f.l.tolist()}, "
                f"delta {f.delta.tolist()}")
     typer.echo(f"  trajectory: {sc.trajectory.kind}; horizon {sc.timing.horizon} s, Ts {sc.timing.Ts} s")
-    for k in sc.controllers:
+    for k, spec in sc.controllers.items():
         c = case.controller(k)
         gains = ", ".join(f"{g}={_compact(v)}" for g, v in c.gain_values.items())
+        if c.model.n > case.task.m:
+            gains += f", null_damping={_compact(c.common[2])}, null_stiffness={_compact(c.common[3])}"
         typer.echo(f"  controller {k}: {gains}")
+        if spec.auto:
+            sized = case.sized(k)
+            typer.echo(f"    auto: sized for |D| <= {_compact(sized.D_bar)} and |dD/dt| <= {_compact(sized.L_bar)} "
+                       f"(s-units, THEORY §10c)")
+            for note in sized.notes:
+                typer.echo(f"    note: {note}")
     typer.echo("ok")
 
 
@@ -256,7 +267,10 @@ def export(result: Annotated[Path, typer.Argument(help="A result.nc file.")],
 
 def _compact(v) -> str:
     """A gain for display: one number when every component has the same value."""
-    return f"{float(v[0]):g}" if v.size and (v == v[0]).all() else "[" + ", ".join(f"{x:g}" for x in v) + "]"
+    import numpy as np
+
+    v = np.atleast_1d(np.asarray(v, float))
+    return f"{float(v[0]):.4g}" if v.size and (v == v[0]).all() else "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
 
 
 def _read(path: Path):

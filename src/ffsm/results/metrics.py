@@ -221,6 +221,8 @@ def metrics(ds: xr.Dataset) -> dict:
         "horizon": _f(a.get("horizon")),
         "seed": int(a["seed"]) if "seed" in a else None,
         "samples": int(t.size),
+        "singular_samples": int(a.get("singular_samples", 0)),
+        "saturated_samples": int(a.get("saturated_samples", 0)),
         "components": comps,
         "joints": joints,
         "violation": viol,

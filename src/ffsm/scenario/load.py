@@ -98,7 +98,25 @@ class Case:
         if spec is None:
             raise ScenarioError(f"{self.source}: controllers: no table [controllers.{kind}] "
                                 f"(the scenario has {', '.join(self.scenario.controllers)})")
-        gains = dict(spec.gains)
+        gains = dict(spec.explicit_gains)
+        if spec.discretization is not None:
+            if kind != "PPASTDO":
+                raise ScenarioError(f"{self.source}: controllers.{kind}.discretization: only PPASTDO has an "
+                                    "observer to discretize")
+            gains["discretization"] = spec.discretization
+        if spec.auto:
+            sized = self.sized(kind)
+            if not sized.feasible:
+                raise ScenarioError(f"{self.source}: controllers.{kind}.gains: auto: "
+                                    f"{sized.why(self.scenario.timing.Ts, self.funnel.rho_inf)}")
+            unknown = set(spec.explicit_gains) - set(sized.gains) - {"sigma_ratio", "damping", "null_damping",
+                                                                      "null_stiffness", "lam"}
+            if unknown:
+                valid = CONTROLLERS[kind]
+                names = ["lam"] + [g.name for g in valid.gains]
+                raise ScenarioError(f"{self.source}: controllers.{kind}.gains: unknown gain(s) {sorted(unknown)} "
+                                    f"beside auto; expected {', '.join(names)}")
+            gains = {**sized.gains, **gains}
         try:
             return CONTROLLERS[kind](nominal or self.nominal, self.task, self.funnel, tau_max=spec.tau_max, **gains)
         except FfsmError as exc:
@@ -108,6 +126,79 @@ class Case:
             if hit:
                 where += ".tau_max" if hit.group(1) == "tau_max" else f".gains.{hit.group(1)}"
             raise ScenarioError(f"{self.source}: {where}: {msg}") from None
+
+
+    def sized(self, kind: str):
+        """The auto gains of controller ``kind`` (THEORY §10c), computed once per scenario text and seed-free."""
+        key = (_sizing_key(self.text), kind)
+        if key not in _SIZED:
+            from ..sim.sizing import size_gains
+
+            unc, dist = sizing_inputs(self)
+            kw = self.sim_kwargs
+            try:
+                _SIZED[key] = size_gains(
+                    self.nominal, self.task, self.funnel, self.trajectory, Ts=kw["Ts"], horizon=kw["horizon"],
+                    theta0=kw["theta0"], uncertainty=unc, disturbance=dist, controllers=(kind,),
+                    dtheta0=kw["dtheta0"], momentum0=kw["momentum0"], base_position=kw["base_position"],
+                    base_quaternion=kw["base_quaternion"])[kind]
+            except FfsmError as exc:
+                raise ScenarioError(f"{self.source}: controllers.{kind}.gains: auto: {exc}") from None
+        return _SIZED[key]
+
+
+_SIZED: dict = {}
+
+
+def _sizing_key(text: str) -> str:
+    """The scenario text without its seed lines: the sizing does not depend on the draws."""
+    return "\n".join(line for line in text.splitlines() if not line.strip().startswith("seed"))
+
+
+def _largest_deviation(value) -> float:
+    """max |f − 1| of a factor given as a number, a list or a per-body table."""
+    if value is None:
+        return 0.0
+    vals = list(value.values()) if isinstance(value, dict) else (value if isinstance(value, list) else [value])
+    return max((abs(float(v) - 1.0) for v in vals), default=0.0)
+
+
+def _range_deviation(dist) -> float:
+    """The largest relative deviation a [sweep] factor distribution reaches (3σ for an unclipped normal)."""
+    if dist is None:
+        return 0.0
+    lo, hi = dist.low, dist.high
+    if dist.distribution == "normal":
+        mean = 1.0 if dist.mean is None else dist.mean
+        lo = mean - 3 * dist.std if lo is None else lo
+        hi = mean + 3 * dist.std if hi is None else hi
+    return max(abs(lo - 1.0), abs(hi - 1.0))
+
+
+def sizing_inputs(case: Case):
+    """(Uncertainty, Disturbance) the auto gains are sized for: the [plant] factors and [plant.random]
+    spreads, widened to the [sweep] ranges, and the disturbance at its largest swept amplitude."""
+    from ..sim.sizing import Uncertainty
+
+    sc = case.scenario
+    p, sw = sc.plant, sc.sweep
+    rnd = p.random
+    dev = {}
+    for name in ("mass", "inertia", "length"):
+        d = _largest_deviation(getattr(p, name))
+        if rnd is not None and getattr(rnd, name) is not None:
+            d = max(d, getattr(rnd, name) * (3.0 if rnd.distribution == "normal" else 1.0))
+        if sw is not None:
+            d = max(d, _range_deviation(getattr(sw, name)))
+        dev[name] = min(d, 0.9)
+    dist = case.disturbance
+    amp = None if sw is None else sw.disturbance_amplitude
+    scale = 1.0 if amp is None else max(1.0, amp.high if amp.high is not None else
+                                        (1.0 if amp.mean is None else amp.mean) + 3 * amp.std)
+    if scale != 1.0:
+        dist = Disturbance(*(None if x is None else Sinusoid(np.asarray(x.amplitude) * scale, x.omega, x.phase)
+                             for x in (dist.joint_torque, dist.base_wrench)))
+    return Uncertainty(dev["mass"], dev["inertia"], dev["length"]), dist
 
 
 def check_start(case: Case) -> None:
@@ -138,7 +229,9 @@ def build_model(sc: Scenario, source: str, base_dir: Path) -> Model:
                 path = base_dir / path
             if not path.exists():
                 raise ScenarioError(f"{source}: model.urdf: file {str(path)!r} does not exist")
-            model = load_urdf(path, tools=dict(m.tools) or None)
+            base = None if m.base is None else m.base.model_dump()
+            mount = None if m.mount is None else m.mount.model_dump()
+            model = load_urdf(path, tools=dict(m.tools) or None, base=base, mount=mount)
     except TypeError as exc:
         raise ScenarioError(f"{source}: model.params: {exc}") from None
     except ScenarioError:

@@ -30,6 +30,20 @@ class Meta(Strict):
     description: str = ""
 
 
+class BaseSpec(Strict):
+    """The satellite body a URDF arm is mounted on (THEORY §2, "Mounting")."""
+
+    mass: float = Field(gt=0.0, description="kg")
+    inertia: Vec3 | Vec6 = Field(description="kg m² about the CoM, satellite frame: principal moments "
+                                 "[ixx, iyy, izz] or [ixx, iyy, izz, ixy, ixz, iyz]")
+    com: Vec3 = Field([0.0, 0.0, 0.0], description="m, in the satellite frame")
+
+
+class MountSpec(Strict):
+    xyz: Vec3 = Field([0.0, 0.0, 0.0], description="m, the arm's root link in the satellite frame")
+    rpy: Vec3 = Field([0.0, 0.0, 0.0], description="rad, roll-pitch-yaw of the arm's root link")
+
+
 class ModelSpec(Strict):
     builtin: Literal["planar_2dof"] | None = None
     urdf: str | None = None
@@ -37,11 +51,18 @@ class ModelSpec(Strict):
                                                    description="arguments of the built-in builder")
     tools: dict[str, str] = Field(default_factory=dict, description="tool frame name → URDF link")
     gravity: Vec3 = [0.0, 0.0, 0.0]
+    base: BaseSpec | None = Field(None, description="a satellite body that carries the URDF's root link "
+                                  "(instead of the root link being the base)")
+    mount: MountSpec | None = Field(None, description="pose of the URDF's root link on the satellite base")
 
     @model_validator(mode="after")
     def _one_source(self):
         if (self.builtin is None) == (self.urdf is None):
             raise ValueError("give exactly one of builtin = 'planar_2dof' or urdf = 'PATH'")
+        if self.urdf is None and (self.base is not None or self.mount is not None):
+            raise ValueError("base and mount put a URDF arm on a satellite: they need urdf = 'PATH'")
+        if self.mount is not None and self.base is None:
+            raise ValueError("mount needs base = { mass, inertia, com } (the satellite that carries the arm)")
         return self
 
 
@@ -155,8 +176,31 @@ ControllerKind = Literal[tuple(CONTROLLERS)]  # the built-in controllers, by nam
 
 
 class ControllerSpec(Strict):
-    gains: dict[str, float | list[float]] = Field(default_factory=dict)
+    gains: dict[str, bool | float | list[float]] | Literal["auto"] = Field(
+        default_factory=dict, description='the gains, or "auto" (sized from the model, THEORY §10c); '
+        "{ auto = true, K = 50 } sizes the rest")
     tau_max: float | list[float] | None = None
+    discretization: Literal["implicit", "explicit"] | None = Field(
+        None, description="PP-ASTDO's observer discretization (THEORY §10b; default implicit)")
+
+    @field_validator("gains")
+    @classmethod
+    def _auto_flag(cls, v):
+        if isinstance(v, dict):
+            for k, x in v.items():
+                if isinstance(x, bool) and k != "auto":
+                    raise ValueError(f"gain {k} = {x}: expected a number (only auto = true is a flag)")
+            if v.get("auto") is False:
+                v = {k: x for k, x in v.items() if k != "auto"}
+        return v
+
+    @property
+    def auto(self) -> bool:
+        return self.gains == "auto" or (isinstance(self.gains, dict) and self.gains.get("auto") is True)
+
+    @property
+    def explicit_gains(self) -> dict:
+        return {} if self.gains == "auto" else {k: v for k, v in self.gains.items() if k != "auto"}
 
 
 class TimingSpec(Strict):

@@ -265,6 +265,12 @@ def _dataset(plant, c, t, rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_si
     }
     # effort at the full sample rate, whatever log_every is (THEORY §14: chattering shows in Σ|Δτ|)
     full = L_tau[: rows[-1] + 1] if rows.size else L_tau[:0]
+    tmax = np.asarray(getattr(c, "tau_max", np.zeros(0)), float)
+    if tmax.size == full.shape[1] and np.any(tmax > 0):
+        at_bound = (tmax > 0) & (np.abs(full) >= tmax * (1.0 - 1e-12))
+        a["saturated_samples"] = int(np.any(at_bound, axis=1).sum())
+    else:
+        a["saturated_samples"] = 0
     if full.shape[0] > 1:
         a["total_variation_per_joint"] = np.abs(np.diff(full, axis=0)).sum(axis=0).tolist()
         a["control_energy_per_joint"] = (0.5 * Ts * (full[1:] ** 2 + full[:-1] ** 2).sum(axis=0)).tolist()
@@ -275,8 +281,13 @@ def _dataset(plant, c, t, rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_si
             a["violation_component"] = event.component
             a["violation_margin"] = float(event.margin)
             a["violation_error"] = float(event.error)
+    warn = []
     if a["singular_samples"]:
-        a["warning"] = f"task near singular on {a['singular_samples']} samples (damped pseudo-inverse used)"
+        warn.append(f"task near singular on {a['singular_samples']} samples (damped pseudo-inverse used)")
+    if a["saturated_samples"]:
+        warn.append(f"torque saturated on {a['saturated_samples']} samples")
+    if warn:
+        a["warning"] = "; ".join(warn)
     a.update(attrs)
     ds.attrs.update({k: (v if isinstance(v, (str, int, float)) else str(v)) for k, v in a.items()})
     return ds
