@@ -223,7 +223,9 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
         worst = float(np.max(ratio))
         if worst > 1.0:
             sg.feasible = False
-            sg.Ts_needed = Ts * worst ** (-1.0 / ts_power)
+            # 20 % below the estimate: the bounds themselves move with T_s (λ₀ = 0.03/T_s drives the
+            # nominal run harder), so the estimate at the new T_s is a little smaller again
+            sg.Ts_needed = 0.8 * Ts * worst ** (-1.0 / ts_power)
             sg.rho_inf_reachable = rho_inf * np.maximum(ratio, 1.0) ** (1.0 / rho_power)
         return sg
 
