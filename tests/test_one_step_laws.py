@@ -219,10 +219,9 @@ def _case(model, task, funnel, lam, theta, base_p, base_rotvec, v, e0, rot0, e, 
     gt = ffsm.frame_pose(model, q, task.frame)
     v = np.asarray(v, float)
     meas = ffsm.Measurement(q, v, gt, None if V_meas is None else np.asarray(V_meas, float))
-    f = funnel.for_task(task.m)
-    sign = np.where(task.selection @ np.concatenate([e0, np.sin(np.linalg.norm(rot0)) * np.asarray(rot0)
-                                                     / max(np.linalg.norm(rot0), 1e-300)]) >= 0, 1.0, -1.0)
-    return Case(model, task, f, ffsm.Measurement(q, v, gt), _desired_at(gt, e0, rot0, Vd, Vdd), meas,
+    desired0 = _desired_at(gt, e0, rot0, Vd, Vdd)
+    sign = np.where(task.selection @ se3_error_ref(gt, np.zeros(6), *desired0)[0] >= 0, 1.0, -1.0)  # §7: sgn e(0)
+    return Case(model, task, funnel.for_task(task.m), ffsm.Measurement(q, v, gt), desired0, meas,
                 _desired_at(gt, e, rot, Vd, Vdd), t, sign, np.broadcast_to(np.asarray(lam, float), (task.m,)).copy())
 
 
@@ -294,7 +293,7 @@ def test_surface_terms_one_sample(name):
                             ("V_t", Vt, ref.Vt), ("epsilon", eps, ref.eps), ("epsilon_dot", epsd, ref.epsdot),
                             ("s", s, ref.s), ("F", F, ref.F), ("G", G, ref.G)):
         assert_roundoff(got, want, what)
-    # the state is the one the docstring promises: both sides of the funnel, s and ε of both signs
+    # the state is the one the docstring promises: both sides of the funnel, s of both signs
     assert m >= 2 and np.all(ref.margin > 0.05)
     assert set(c.sign) == {-1.0, 1.0} and np.any(c.sign * ref.e < 0)
     assert np.all(np.abs(ref.s) > 1e-2) and set(sgn(ref.s)) == {-1.0, 1.0}
@@ -327,13 +326,26 @@ def test_ppsmc_one_sample(name, layer):
 
 
 # ============================================================================ PP-ASTDO (§10)
+def _load_observer(s, sigma, zeta, alpha):
+    """PPASTDO's state vector [initialized, z, ζ, α] for σ = s − z."""
+    return np.concatenate([[1.0], s - np.asarray(sigma), zeta, alpha])
+
+
+def _read_observer(state, m):
+    """(z, ζ, α) from PPASTDO's state vector."""
+    return state[1:1 + m], state[1 + m:1 + 2 * m], state[1 + 2 * m:1 + 3 * m]
+
+
 @dataclass(frozen=True)
 class ObserverScheme:
-    """One discretisation of THEORY §10's observer: the PPASTDO options that select it, and its one-step map
-    ``reference(gains, Ts, s, z, zeta, alpha, sdot_hat, Dhat) -> (z⁺, ζ⁺, α⁺)`` (D̂ is observed before the step)."""
+    """One discretisation of THEORY §10's observer: the PPASTDO options that select it, its one-step map
+    ``reference(gains, Ts, s, z, zeta, alpha, sdot_hat, Dhat) -> (z⁺, ζ⁺, α⁺)`` (D̂ is observed before the
+    step), and how (σ, ζ, α) sit in the controller's state vector (``load(s, σ, ζ, α)``, ``read(state, m)``)."""
 
     options: dict
     reference: Callable
+    load: Callable = _load_observer
+    read: Callable = _read_observer
 
 
 def _alpha_rate(g, sigma, alpha):
@@ -390,16 +402,6 @@ def _observer_cases():
                 yield pytest.param(scheme, name, label, id=f"{scheme}-{name}-{label}")
 
 
-def _load_observer(c: Case, sigma, zeta, alpha):
-    """PPASTDO's state vector [initialized, z, ζ, α] for the given σ = s − z."""
-    return np.concatenate([[1.0], c.ref.s - np.asarray(sigma), zeta, alpha])
-
-
-def _read_observer(ctrl, m):
-    st = ctrl.state
-    return st[1:1 + m], st[1 + m:1 + 2 * m], st[1 + 2 * m:1 + 3 * m]
-
-
 def _check_astdo_sample(ctrl, c: Case, scheme: ObserverScheme, g, z, zeta, alpha, tau):
     """THEORY §10 at one sample: σ = s − z, D̂ = α|σ|^½ sgn σ + ζ, τ = Ĝ⁺(−F̂ − K s − D̂), then the observer step."""
     ref, m = c.ref, c.task.m
@@ -412,7 +414,7 @@ def _check_astdo_sample(ctrl, c: Case, scheme: ObserverScheme, g, z, zeta, alpha
     assert_logged_terms(ctrl, c)
     assert_roundoff(ctrl.signals["D_hat"], Dhat, "D_hat")
     assert_roundoff(ctrl.signals["sdot_hat"], sdot_hat, "F + G tau")
-    z_new, zeta_new, alpha_new = _read_observer(ctrl, m)
+    z_new, zeta_new, alpha_new = scheme.read(ctrl.state, m)
     assert_roundoff(z_new, z1, "z+")
     # ζ and α move by T_s × a rate: compare the increments, so that round-off is judged against the step
     assert_roundoff(zeta_new - zeta, zeta1 - zeta, "zeta+ - zeta")
@@ -428,11 +430,10 @@ def test_ppastdo_one_sample(scheme, name, label):
     m = c.task.m
     g = _observer_gains(m)
     sigma, zeta, alpha = (np.asarray(x, float) for x in OBSERVER_STATES[name][label])
-    ctrl = ffsm.PPASTDO(c.model, c.task, c.funnel, lam=c.lam, **g, **OBSERVER_SCHEMES[scheme].options)
-    state = _load_observer(c, sigma, zeta, alpha)
-    tau = c.sample(ctrl, state)
-    z = state[1:1 + m]
-    _check_astdo_sample(ctrl, c, OBSERVER_SCHEMES[scheme], g, z, zeta, alpha, tau)
+    sch = OBSERVER_SCHEMES[scheme]
+    ctrl = ffsm.PPASTDO(c.model, c.task, c.funnel, lam=c.lam, **g, **sch.options)
+    tau = c.sample(ctrl, sch.load(c.ref.s, sigma, zeta, alpha))
+    _check_astdo_sample(ctrl, c, sch, g, c.ref.s - sigma, zeta, alpha, tau)
     # the state exercises what its label says
     above = alpha > g["alpha_min"]
     if label == "alpha_above_min":
