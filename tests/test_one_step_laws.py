@@ -126,6 +126,7 @@ class Terms:
     F: np.ndarray       # ṡ = F̂ + Ĝ τ
     G: np.ndarray
     margin: np.ndarray
+    Mstar: np.ndarray   # M̂*, for the least-acceleration solve when n > m (THEORY §6)
 
 
 def terms_ref(model, task, funnel, sign, lam, t, q, v, gt, gd, Vd, Vdd, V_meas=None) -> Terms:
@@ -151,12 +152,15 @@ def terms_ref(model, task, funnel, sign, lam, t, q, v, gt, gd, Vd, Vdd, V_meas=N
     G = r[:, None] * Be                                       # Ĝ = R S Π A_t
     lo, hi = np.where(sign > 0, -delta, -1.0), np.where(sign > 0, 1.0, delta)
     margin = np.minimum(z - lo, hi - z)
-    return Terms(e, ed, fe, Be, Vt, T, epsdot, s, F, G, margin)
+    return Terms(e, ed, fe, Be, Vt, T, epsdot, s, F, G, margin, ffsm.generalized_inertia(model, q))
 
 
-def pinv_solve(A, u):
-    """τ = A⁺u (minimum norm for n > m); A is well conditioned in every state here."""
-    return np.linalg.pinv(A) @ u
+def pinv_solve(A, u, Mstar):
+    """τ with A τ = u (THEORY §6): A⁺u when n = m, the least-acceleration M̂*(A M̂*)⁺u when n > m;
+    A is well conditioned in every state here."""
+    if A.shape[0] == A.shape[1]:
+        return np.linalg.pinv(A) @ u
+    return Mstar @ np.linalg.pinv(A @ Mstar) @ u
 
 
 def switch_ref(s, phi):
@@ -314,7 +318,7 @@ def test_ppsmc_one_sample(name, layer):
     ctrl = ffsm.PPSMC(c.model, c.task, c.funnel, lam=c.lam, K=K, eta=eta, phi=phi)
     tau = c.sample(ctrl)
     u = -ref.F - K * ref.s - eta * switch_ref(ref.s, phi)
-    tau_ref = pinv_solve(ref.G, u)
+    tau_ref = pinv_solve(ref.G, u, ref.Mstar)
     assert_roundoff(tau, tau_ref, "tau")
     assert_logged_terms(ctrl, c)
     assert_roundoff(ctrl.signals["sdot_hat"], ref.F + ref.G @ tau_ref, "F + G tau")
@@ -327,8 +331,8 @@ def test_ppsmc_one_sample(name, layer):
 
 # ============================================================================ PP-ASTDO (§10)
 def _load_observer(s, sigma, zeta, alpha):
-    """PPASTDO's state vector [initialized, z, ζ, α] for σ = s − z."""
-    return np.concatenate([[1.0], s - np.asarray(sigma), zeta, alpha])
+    """PPASTDO's state vector [initialized, z, ζ, α, σ̃] for σ = s − z (σ̃: the implicit scheme's, unused here)."""
+    return np.concatenate([[1.0], s - np.asarray(sigma), zeta, alpha, np.zeros(len(zeta))])
 
 
 def _read_observer(state, m):
@@ -366,7 +370,7 @@ def explicit_euler(g, Ts, s, z, zeta, alpha, sdot_hat, Dhat):
 
 
 OBSERVER_SCHEMES = {
-    "explicit_euler": ObserverScheme({}, explicit_euler),
+    "explicit_euler": ObserverScheme({"discretization": "explicit"}, explicit_euler),
 }
 
 
@@ -407,7 +411,7 @@ def _check_astdo_sample(ctrl, c: Case, scheme: ObserverScheme, g, z, zeta, alpha
     ref, m = c.ref, c.task.m
     sigma = ref.s - z
     Dhat = alpha * np.sqrt(np.abs(sigma)) * sgn(sigma) + zeta
-    tau_ref = pinv_solve(ref.G, -ref.F - g["K"] * ref.s - Dhat)
+    tau_ref = pinv_solve(ref.G, -ref.F - g["K"] * ref.s - Dhat, ref.Mstar)
     sdot_hat = ref.F + ref.G @ tau_ref
     z1, zeta1, alpha1 = scheme.reference(g, TS, ref.s, z, zeta, alpha, sdot_hat, Dhat)
     assert_roundoff(tau, tau_ref, "tau")
@@ -473,7 +477,7 @@ def test_super_twisting_one_sample(name):
     ctrl = ffsm.SuperTwisting(c.model, c.task, c.funnel, lam=c.lam, K=K, k1=k1, k2=k2)
     tau = c.sample(ctrl, np.concatenate([[0.0], w]))
     u = -ref.F - K * ref.s - k1 * np.sqrt(np.abs(ref.s)) * sgn(ref.s) - w
-    tau_ref = pinv_solve(ref.G, u)
+    tau_ref = pinv_solve(ref.G, u, ref.Mstar)
     assert_roundoff(tau, tau_ref, "tau")
     assert_logged_terms(ctrl, c)
     assert_roundoff(ctrl.signals["sdot_hat"], ref.F + ref.G @ tau_ref, "F + G tau")
@@ -491,7 +495,7 @@ def test_task_smc_one_sample(name, layer):
     phi = np.where(np.arange(m) % 2 == 0, 2.5, 0.3) * np.abs(sc) if layer == "boundary_layer" else np.zeros(m)
     ctrl = ffsm.TaskSMC(c.model, c.task, c.funnel, lam=c.lam, lam_task=lam_c, K=K, eta=eta, phi=phi)
     tau = c.sample(ctrl)
-    tau_ref = pinv_solve(ref.Be, -ref.fe - lam_c * ref.edot - K * sc - eta * switch_ref(sc, phi))
+    tau_ref = pinv_solve(ref.Be, -ref.fe - lam_c * ref.edot - K * sc - eta * switch_ref(sc, phi), ref.Mstar)
     assert_roundoff(tau, tau_ref, "tau")
     assert_logged_terms(ctrl, c)  # s is still the funnel's, logged with Λ = lam
     assert_roundoff(ctrl.signals["sdot_hat"], ref.F + ref.G @ tau_ref, "F + G tau")
@@ -508,7 +512,7 @@ def test_gjm_computed_torque_one_sample(name):
     Kp, Kd = np.linspace(300.0, 500.0, m), np.linspace(45.0, 30.0, m)
     ctrl = ffsm.GJMComputedTorque(c.model, c.task, c.funnel, lam=c.lam, Kp=Kp, Kd=Kd)
     tau = c.sample(ctrl)
-    tau_ref = pinv_solve(ref.Be, -Kd * ref.edot - Kp * ref.e - ref.fe)
+    tau_ref = pinv_solve(ref.Be, -Kd * ref.edot - Kp * ref.e - ref.fe, ref.Mstar)
     assert_roundoff(tau, tau_ref, "tau")
     assert_logged_terms(ctrl, c)
     assert_roundoff(ctrl.signals["sdot_hat"], ref.F + ref.G @ tau_ref, "F + G tau")
