@@ -42,6 +42,7 @@ from .control import (
 from .errors import ControlError, FfsmError, ModelError, ScenarioError, URDFError
 from .model import Body, Frame, Model, load_urdf, planar_2dof, serial_chain_poe
 from .sim import Disturbance, Sensors, Sinusoid, initial_state, simulate
+from .sim.sizing import SizedGains, Uncertainty, size_gains
 
 try:
     __version__ = version("ffsm")
@@ -49,7 +50,7 @@ except PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0+unknown"
 
 __all__ = [
-    "__version__", "Body", "Frame", "Model", "planar_2dof", "serial_chain_poe", "load_urdf",
+    "__version__", "size_gains", "Uncertainty", "SizedGains", "Body", "Frame", "Model", "planar_2dof", "serial_chain_poe", "load_urdf",
     "integrate", "difference", "frame_pose", "frame_jacobian", "frame_twist", "frame_drift",
     "mass_matrix", "bias_force", "inverse_dynamics", "forward_dynamics", "momentum", "base_momentum",
     "kinetic_energy", "generalized_jacobian", "generalized_inertia",
