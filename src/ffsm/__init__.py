@@ -50,7 +50,8 @@ except PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0+unknown"
 
 __all__ = [
-    "__version__", "size_gains", "Uncertainty", "SizedGains", "Body", "Frame", "Model", "planar_2dof", "serial_chain_poe", "load_urdf",
+    "__version__", "size_gains", "Uncertainty", "SizedGains",
+    "Body", "Frame", "Model", "planar_2dof", "serial_chain_poe", "load_urdf",
     "integrate", "difference", "frame_pose", "frame_jacobian", "frame_twist", "frame_drift",
     "mass_matrix", "bias_force", "inverse_dynamics", "forward_dynamics", "momentum", "base_momentum",
     "kinetic_energy", "generalized_jacobian", "generalized_inertia",
