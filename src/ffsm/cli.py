@@ -116,7 +116,9 @@ def run(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
 def reproduce(out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("ffsm-study"),
               horizon: Annotated[float | None, typer.Option(help="Shorter horizon for a quick look (s).")] = None,
               animation: Annotated[bool, typer.Option(help="Write the GIF of PP-ASTDO, uncertain case.")] = True,
-              figures: Annotated[bool, typer.Option(help="Write figures.")] = True) -> None:
+              figures: Annotated[bool, typer.Option(help="Write figures.")] = True,
+              report: Annotated[bool, typer.Option(help="Write report.html (the page of the study, with a 3-D "
+                                                        "replay).")] = True) -> None:
     """The paper's 2-DOF study: P2 nominal and uncertain × PP-SMC, PP-ASTDO and three baselines.
 
     Exit code 1 if either paper controller leaves its funnel; the baselines' results are reported.
@@ -130,6 +132,10 @@ def reproduce(out: Annotated[Path, typer.Option("--out", "-o", help="Output fold
     for r in results:
         typer.echo(_status_line(r))
     typer.echo(f"summary: {out / 'summary.md'}")
+    if report and results:
+        from .pages import report as _report
+
+        typer.echo(f"report: {_report(out)}")
     _exit_for(results, required=PAPER_CONTROLLERS)
 
 
@@ -251,6 +257,48 @@ def export(result: Annotated[Path, typer.Argument(help="A result.nc file.")],
     target = out or result.with_suffix(f".{format}")
     (export_mat if format == "mat" else export_csv)(ds, target)
     typer.echo(str(target))
+
+
+@app.command()
+@_guard
+def view(result: Annotated[Path, typer.Argument(help="A result.nc file.")],
+         out: Annotated[Path | None, typer.Option("--out", "-o", help="Output file [default: view.html beside "
+                                                                      "the result].")] = None,
+         frames: Annotated[int, typer.Option(help="At most this many frames (the run is thinned to them).")] = 1000,
+         open_: Annotated[bool, typer.Option("--open", help="Open the page in the web browser.")] = False) -> None:
+    """A 3-D replay of a stored run as one self-contained HTML page (works offline)."""
+    from .pages import view as _view
+
+    if frames < 2:
+        raise FfsmError(f"--frames {frames}: expected ≥ 2")
+    path = _view(result, out, max_frames=frames)
+    typer.echo(str(path))
+    if open_:
+        import webbrowser
+
+        webbrowser.open(path.resolve().as_uri())
+
+
+@app.command()
+@_guard
+def report(folder: Annotated[Path, typer.Argument(help="A study folder (ffsm reproduce, ffsm run) or a sweep "
+                                                       "folder (ffsm sweep).")],
+           out: Annotated[Path | None, typer.Option("--out", "-o", help="Output file [default: FOLDER/report.html]."
+                                                    )] = None,
+           replay: Annotated[list[str] | None, typer.Option(
+               help="Runs to replay in 3-D: CASE/CONTROLLER (a study) or SAMPLE/CONTROLLER (a sweep's kept runs), "
+                    "'all' or 'none' (repeatable) [default: the animated runs of a study, the worst kept run of "
+                    "each controller of a sweep].")] = None,
+           open_: Annotated[bool, typer.Option("--open", help="Open the page in the web browser.")] = False) -> None:
+    """One self-contained HTML page of a study or sweep: scenario, sortable summary, figures, 3-D replays."""
+    from .pages import report as _report
+
+    path = _report(folder, out, replays=replay)
+    typer.echo(str(path))
+    if open_:
+        import webbrowser
+
+        webbrowser.open(path.resolve().as_uri())
 
 
 def _compact(v) -> str:

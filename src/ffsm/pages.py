@@ -1,0 +1,407 @@
+"""Pages to share: the 3-D replay of one run (``ffsm view``) and the report of a study or sweep folder
+(``ffsm report``), each one self-contained HTML file.
+
+A ``result.nc`` holds the scenario's text in its attributes (API.md "Results"), so
+the plant whose q was logged is rebuilt from it — for a sweep sample, with the
+sample's draws (:func:`ffsm.sweep.sample_case`) — and with it the link geometry:
+the URDF's visuals where they load, capsules otherwise (:mod:`ffsm.results.visuals`).
+A result whose scenario cannot be rebuilt (no scenario text, a URDF that moved) is
+still replayed: the base and the tool joined by a stick, with a note saying why.
+The HTML is written by :mod:`ffsm.results.view` and :mod:`ffsm.results.report`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from .errors import FfsmError
+
+#: variables a result must have to be replayed
+REPLAY_VARIABLES = ("q", "tool_position", "tool_quaternion")
+
+
+@dataclass
+class RunModel:
+    """What a result's scenario gives the replay: the plant, what to draw on it, the desired attitude."""
+
+    model: object | None = None
+    shapes: object | None = None
+    desired_rotation: object | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+def read_run(path) -> xr.Dataset:
+    """A stored result for display, or :class:`FfsmError` (one line) if it is missing, unreadable or not a
+    run's result."""
+    from .results import read_result
+
+    path = Path(path)
+    if not path.is_file():
+        raise FfsmError(f"{path}: file does not exist")
+    try:
+        ds = read_result(path)
+    except (OSError, ValueError, RuntimeError) as exc:
+        raise FfsmError(f"{path}: not a readable result file ({type(exc).__name__}: truncated or not netCDF?)") \
+            from None
+    missing = [v for v in REPLAY_VARIABLES if v not in ds]
+    if missing or "time" not in ds.coords:
+        raise FfsmError(f"{path}: not a run's result (no variable {(missing or ['time'])[0]!r}; expected the "
+                        "result.nc that ffsm run writes)")
+    if ds.sizes["time"] == 0:
+        raise FfsmError(f"{path}: the run stopped before its first sample: nothing to replay")
+    return ds
+
+
+def _base_dirs(ds: xr.Dataset, result_path: Path | None) -> list[Path]:
+    """Where the scenario's relative paths (its URDF) may resolve: the scenario's folder as recorded, then the
+    result's folder and its parents."""
+    dirs = []
+    src = ds.attrs.get("scenario_source")
+    if src and not str(src).startswith("<"):
+        dirs.append(Path(str(src)).parent)
+    if result_path is not None:
+        here = Path(result_path).resolve().parent
+        dirs += [here, *here.parents][:5]
+    return dirs or [Path(".")]
+
+
+def run_model(ds: xr.Dataset, result_path=None) -> RunModel:
+    """Rebuild the plant of a stored run from the scenario text in its attributes (module docstring)."""
+    from .results.visuals import stick_shapes, urdf_shapes
+    from .scenario import build
+
+    a = ds.attrs
+    text = a.get("scenario")
+    if not text:
+        return RunModel(notes=["the result holds no scenario, so no model: the base and the tool are drawn, "
+                               "joined by a stick"])
+    source = str(a.get("scenario_source", "<scenario>"))
+    seed = int(a["seed"]) if "seed" in a and "sweep_sample" not in a else None
+    case, error = None, None
+    for base_dir in _base_dirs(ds, result_path):
+        try:
+            case = build(str(text), source, base_dir, seed=seed)
+            break
+        except FfsmError as exc:
+            error = str(exc).splitlines()[0]
+    if case is None:
+        return RunModel(notes=[f"the model could not be rebuilt ({error}): the base and the tool are drawn, "
+                               "joined by a stick"])
+    if "sweep_sample" in a:
+        from .sweep import plan_of, sample_case
+
+        try:
+            case = sample_case(case, plan_of(case, int(a["sweep_seed"])), int(a["sweep_sample"]))
+        except (FfsmError, KeyError, ValueError) as exc:
+            return RunModel(notes=[f"the sweep sample's plant could not be rebuilt ({str(exc).splitlines()[0]}): "
+                                   "the base and the tool are drawn, joined by a stick"])
+    plant = case.plant
+    joints = [str(j) for j in ds["joint"].values] if "joint" in ds.coords else None
+    if joints is not None and joints != list(plant.joint_names):
+        return RunModel(notes=[f"the scenario's model has joints {plant.joint_names}, the result {joints}: "
+                               "drawn without the model (base and tool joined by a stick)"])
+    urdf = case.scenario.model.urdf
+    if urdf:
+        path = Path(urdf)
+        shapes = urdf_shapes(plant, path if path.is_absolute() else case.base_dir / path)
+    else:
+        from .results.visuals import Shapes
+
+        shapes = Shapes(stick_shapes(plant))
+    traj = case.trajectory
+    return RunModel(plant, shapes, lambda times: traj.sample_many(np.asarray(times, float))[0][:, :3, :3],
+                    list(shapes.notes))
+
+
+def run_payload(ds: xr.Dataset, result_path=None, **kw) -> dict:
+    """The replay data of a stored run, with its rebuilt plant (or a stick, and a note saying why)."""
+    from .results.view import replay_payload
+
+    rm = run_model(ds, result_path)
+    return replay_payload(ds, rm.model, rm.shapes, desired_rotation=rm.desired_rotation, notes=rm.notes, **kw)
+
+
+def view(result, out=None, *, max_frames: int = 1000) -> Path:
+    """Write the replay page of ``result`` (a result.nc) at ``out`` (default: view.html beside it)."""
+    from .results.view import write_view
+
+    result = Path(result)
+    ds = read_run(result)
+    target = Path(out) if out is not None else result.parent / "view.html"
+    if target.is_dir():
+        target = target / "view.html"
+    return write_view(run_payload(ds, result, max_frames=max_frames), target)
+
+
+# --------------------------------------------------------------------------- reports
+
+#: a run's figures in the report, in this order (those that exist), with their captions
+RUN_FIGURES = (("errors", "tracking error in its funnel"), ("path", "tool path (x-y)"), ("torques", "joint torques"),
+               ("base", "base drift"), ("surface", "switching surface"), ("disturbance", "lumped disturbance"),
+               ("observer_error", "observer error"), ("alpha", "adaptive observer gain"))
+
+
+def report(folder, out=None, *, replays: Sequence[str] | None = None, max_frames: int = 600) -> Path:
+    """Write ``report.html`` of a study folder (``ffsm reproduce``, ``ffsm run``) or a sweep folder.
+
+    ``replays``: the runs replayed in 3-D, as ``CASE/CONTROLLER`` (a study) or
+    ``SAMPLE/CONTROLLER`` (a sweep's kept runs), ``"all"``, or ``"none"``; by default
+    a study replays the runs that have an animation (else its first run) and a
+    sweep the worst kept run of each controller. Raises :class:`FfsmError` (one
+    line) for a folder that is neither.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FfsmError(f"{folder}: not a folder")
+    if (folder / "sweep.parquet").is_file():
+        body, title, has_replays = _sweep_report(folder, replays, max_frames)
+    elif (folder / "summary.csv").is_file() or (folder / "result.nc").is_file():
+        body, title, has_replays = _study_report(folder, replays, max_frames)
+    else:
+        raise FfsmError(f"{folder}: not a study or sweep folder (no summary.csv, result.nc or sweep.parquet in it)")
+    from .results.io import atomic_path
+    from .results.report import report_page
+
+    target = Path(out) if out is not None else folder / "report.html"
+    if target.is_dir():
+        target = target / "report.html"
+    with atomic_path(target) as tmp:
+        Path(tmp).write_text(report_page(title, body, replays=has_replays), encoding="utf-8")
+    return target
+
+
+def _header(title: str, lines: Sequence[str]) -> str:
+    import datetime
+
+    from . import __version__
+    from .results.report import esc
+
+    when = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
+    meta = " · ".join([*lines, f"ffsm {__version__}", f"written {when}"])
+    return f"<h1>{esc(title)}</h1><p class=\"meta\">{esc(meta)}</p>"
+
+
+def _attrs(path: Path) -> dict:
+    """A result's attributes without reading its arrays (or {} if it cannot be opened)."""
+    from .results.io import netcdf_engines
+
+    for engine in netcdf_engines() or [None]:
+        try:
+            with xr.open_dataset(path, engine=engine, decode_times=False, decode_timedelta=False) as d:
+                return dict(d.attrs)
+        except (OSError, ValueError, RuntimeError):
+            continue
+    return {}
+
+
+def _replay_html(result: Path, label: str, element_id: str, max_frames: int, open_: bool) -> str:
+    from .results.report import note
+    from .results.view import replay_block
+
+    try:
+        ds = read_run(result)
+        payload = run_payload(ds, result, max_frames=max_frames)
+    except (FfsmError, ValueError) as exc:
+        return note(f"{label}: no replay ({str(exc).splitlines()[0]})")
+    return replay_block(element_id, payload, open_=open_, summary=f"3-D replay: {label}")
+
+
+def _scenarios(runs: Sequence[tuple[str, Path]]) -> str:
+    """The scenario text of each case, from the first of its results that holds it."""
+    from .results.report import scenario_block
+
+    seen, parts = set(), []
+    for case, path in runs:
+        if case in seen:
+            continue
+        a = _attrs(path)
+        if a.get("scenario"):
+            seen.add(case)
+            parts.append(scenario_block(case, str(a["scenario"]), str(a.get("scenario_source", "")) or None))
+    return "".join(parts)
+
+
+def _study_report(folder: Path, replays, max_frames: int) -> tuple[str, str, bool]:
+    import csv
+
+    from .results.metrics import SUMMARY_COLUMNS
+    from .results.report import esc, figure, note, table
+
+    rows: list[dict] = []
+    if (folder / "summary.csv").is_file():
+        with open(folder / "summary.csv", newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+        runs = [(r["case"], r["controller"], folder / r["case"] / r["controller"]) for r in rows]
+    else:  # one run of `ffsm run`
+        a = _attrs(folder / "result.nc")
+        case, kind = str(a.get("case", folder.name)), str(a.get("controller", "run"))
+        runs = [(case, kind, folder)]
+        rows = [_single_row(folder, case, kind)]
+    if not runs:
+        raise FfsmError(f"{folder / 'summary.csv'}: no runs in it")
+    kept = [(c, k, d) for c, k, d in runs if (d / "result.nc").is_file()]
+    if not kept:
+        raise FfsmError(f"{folder}: summary.csv names {len(runs)} runs but none has its result.nc "
+                        f"(expected e.g. {runs[0][0]}/{runs[0][1]}/result.nc)")
+    chosen = _chosen(kept, replays, lambda c, k, d: f"{c}/{k}", default=[
+        (c, k, d) for c, k, d in kept if (d / "animation.gif").is_file()] or kept[:1])
+    cases = list(dict.fromkeys(c for c, _, _ in runs))
+    parts = [_header(f"Study: {folder.resolve().name}", [f"{len(cases)} case(s): {', '.join(cases)}",
+                                                         f"{len(runs)} runs"])]
+    parts.append("<h2>Scenarios</h2>" + (_scenarios([(c, d / "result.nc") for c, _, d in kept])
+                                         or note("no result holds its scenario text")))
+    cols = [c for c in SUMMARY_COLUMNS if rows and c in rows[0]] + \
+        [c for c in (rows[0] if rows else {}) if c not in SUMMARY_COLUMNS]
+    numeric = [c for c in cols if c not in ("case", "controller", "status")]
+    anchors = {i: f"#run-{esc(r['case'])}-{esc(r['controller'])}" for i, r in enumerate(rows)}
+    parts.append("<h2>Summary</h2><p class=\"meta\">One row per run; per-component metrics reduced to their "
+                 "worst component (THEORY §14). Click a header to sort; a case links to the run's figures.</p>")
+    summary = table(cols, rows, numeric=numeric, links=anchors, bad=lambda r: r.get("status") != "ok")
+    parts.append(f'<div class="scroll">{summary}</div>')
+    key = figure(folder / "key_figure.png", "key figure: normalized error e/ρ of every controller, uncertain case")
+    comps = "".join(figure(folder / c / "comparison.png", f"{c}: every controller's error in the funnel")
+                    for c in cases)
+    if key or comps:
+        parts.append("<h2>Key figures</h2>" + key + comps)
+    if chosen:
+        parts.append("<h2>3-D replay</h2>")
+        parts += [_replay_html(d / "result.nc", f"{c} / {k}", f"replay-{j}", max_frames, open_=(j == 0))
+                  for j, (c, k, d) in enumerate(chosen)]
+    parts.append("<h2>Runs</h2>")
+    for c, k, d in runs:
+        status = next((r.get("status", "") for r in rows if r["case"] == c and r["controller"] == k), "")
+        figs = "".join(figure(d / f"{name}.png", cap, lazy=True) for name, cap in RUN_FIGURES)
+        parts.append(f'<details id="run-{esc(c)}-{esc(k)}"><summary>{esc(c)} / {esc(k)} — {esc(status)}</summary>'
+                     f'<div class="figs">{figs or note("no figures in " + str(d))}</div></details>')
+    return "".join(parts), f"ffsm study report: {folder.resolve().name}", bool(chosen)
+
+
+def _single_row(folder: Path, case: str, kind: str) -> dict:
+    import json
+
+    from .results.metrics import summary_row
+
+    try:
+        m = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {"case": case, "controller": kind, "status": _attrs(folder / "result.nc").get("status", "")}
+    return summary_row(case, kind, m)
+
+
+def _chosen(items, replays, name, default):
+    if replays is None:
+        return default
+    wanted = [r for r in replays if r]
+    if wanted == ["none"]:
+        return []
+    if wanted == ["all"]:
+        return list(items)
+    names = {name(*it): it for it in items}
+    unknown = [w for w in wanted if w not in names]
+    if unknown:
+        raise FfsmError(f"--replay {unknown[0]!r}: no such run with its result.nc (runs: "
+                        f"{', '.join(list(names)[:8])}{', …' if len(names) > 8 else ''})")
+    return [names[w] for w in wanted]
+
+
+def _sweep_report(folder: Path, replays, max_frames: int) -> tuple[str, str, bool]:
+    import json
+
+    import pandas as pd
+
+    from .results.report import esc, figure, note, scenario_block, table
+    from .sweep import controller_stats, worst_samples
+
+    try:
+        df = pd.read_parquet(folder / "sweep.parquet")
+    except (OSError, ValueError) as exc:
+        raise FfsmError(f"{folder / 'sweep.parquet'}: not readable ({type(exc).__name__})") from None
+    if df.empty or "controller" not in df:
+        raise FfsmError(f"{folder / 'sweep.parquet'}: no rows")
+    try:
+        man = json.loads((folder / "sweep.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        man = {}
+    kinds = list(dict.fromkeys(df["controller"]))
+    samples = int(df["sample"].max()) + 1
+    params = [c for c in man.get("parameters", []) if c in df]
+    run_of = lambda s, k: folder / "runs" / f"s{int(s):06d}" / str(k) / "result.nc"
+    kept_runs = [(int(r.sample), str(r.controller), run_of(r.sample, r.controller).parent)
+                 for r in df[["sample", "controller"]].itertuples() if run_of(r.sample, r.controller).is_file()]
+    worst = {k: worst_samples(df, k) for k in kinds}
+    default = []
+    for k in kinds:
+        for s in worst[k]["sample"]:
+            if run_of(s, k).is_file():
+                default.append((int(s), k, run_of(s, k).parent))
+                break
+    chosen = _chosen(kept_runs, replays, lambda s, k, d: f"{s}/{k}", default=default[:3])
+    source = man.get("scenario")
+    parts = [_header(f"Sweep: {folder.resolve().name}", [f"{samples} samples × {len(kinds)} controller(s)",
+                                                         f"seed {man.get('seed', '?')}",
+                                                         f"horizon {man.get('horizon', '?')} s",
+                                                         f"drawn from {man.get('origin', '?')}"])]
+    text = None
+    if source:
+        try:
+            text = Path(source).read_text(encoding="utf-8")
+        except OSError:
+            text = None
+    if text is None and kept_runs:
+        text = _attrs(kept_runs[0][2] / "result.nc").get("scenario")
+    parts.append("<h2>Scenario</h2>" + (scenario_block(Path(source).stem if source else "scenario", str(text), source)
+                                        if text else note(f"scenario text not found ({source or 'not recorded'})")))
+    stats = controller_stats(df, kinds)
+    srows = [dict(s, rate=None if s["rate"] is None else 100 * s["rate"], ci=f"[{100 * s['ci_low']:.1f}, "
+                  f"{100 * s['ci_high']:.1f}] %") for s in stats]
+    scols = ["controller", "runs", "kept", "rate", "ci", "margin_min", "margin_p05", "margin_median",
+             "rms_final_median", "rms_final_p95", "rms_final_max", "statuses"]
+    heads = {"rate": "kept [%]", "ci": "95 % Wilson interval", "margin_p05": "margin 5 %",
+             "rms_final_p95": "rms_final 95 %"}
+    parts.append("<h2>Funnel keeping</h2><p class=\"meta\">A run keeps its funnel when it reaches the horizon with "
+                 "status ok (THEORY §7, §14); the interval is the Wilson score interval, 95 %.</p>")
+    parts.append(table(scols, srows, numeric=scols[1:4] + scols[5:11], headers=heads,
+                       bad=lambda r: r["kept"] < r["runs"]))
+    figs = "".join(figure(folder / f"{n}.png", cap) for n, cap in (
+        ("funnel_rate", "funnel-keeping rate with its Wilson interval"), ("margin_hist", "funnel margin"),
+        ("rms_final_hist", "final RMS error (runs that kept the funnel)"),
+        ("margin_vs_parameters", "funnel margin against each drawn parameter")))
+    if figs:
+        parts.append(f'<h2>Figures</h2><div class="figs">{figs}</div>')
+    if chosen:
+        parts.append("<h2>3-D replay</h2>")
+        parts += [_replay_html(d / "result.nc", f"sample {s} / {k}", f"replay-{j}", max_frames, open_=(j == 0))
+                  for j, (s, k, d) in enumerate(chosen)]
+    wcols = ["sample", "seed", "status", "funnel_margin", "rms_error_final", *params]
+    parts.append("<h2>Worst samples</h2><p class=\"meta\">Per controller, the runs not ok first, then the smallest "
+                 "funnel margin. A sample links to the replay of its run when the run was kept (failed runs always; "
+                 "every run with --keep-results).</p>")
+    for k in kinds:
+        w = worst[k].to_dict("records")
+        links = {}
+        for i, r in enumerate(w):
+            res = run_of(r["sample"], k)
+            if res.is_file():
+                try:
+                    view(res, max_frames=max_frames)
+                    links[i] = str(res.parent.relative_to(folder) / "view.html")
+                except (FfsmError, ValueError):
+                    pass
+        parts.append(f"<h3>{esc(k)}</h3>" + table(wcols, w, numeric=["sample", "seed", "funnel_margin",
+                                                                     "rms_error_final", *params],
+                                                  links=links, bad=lambda r: r["status"] != "ok"))
+    acols = ["sample", "controller", "status", "funnel_margin", "rms_error_final", "total_variation", *params]
+    acols = [c for c in acols if c in df]
+    parts.append(f"<details><summary>All {len(df)} runs (sortable)</summary><div class=\"scroll\">"
+                 + table(acols, df[acols].to_dict("records"), numeric=[c for c in acols
+                                                                       if c not in ("controller", "status")],
+                         bad=lambda r: r["status"] != "ok") + "</div></details>")
+    return "".join(parts), f"ffsm sweep report: {folder.resolve().name}", bool(chosen)
+
+
+__all__ = ["view", "report", "read_run", "run_model", "run_payload", "RunModel"]

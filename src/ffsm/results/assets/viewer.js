@@ -1,0 +1,436 @@
+/* ffsm's 3-D replay of a run (ffsm view, ffsm report), drawn with three.js (global THREE).
+ *
+ * FfsmViewer.mount(element, data) builds one replay from the payload that
+ * ffsm/results/view.py writes: body poses per display frame, the shapes fixed to
+ * each body, the tool and desired frames, the paths, and the error with its
+ * funnel for the small plot. Everything is in the inertial frame, z up, SI units.
+ * Each mounted replay is also pushed on window.ffsmViewers, whose entries expose
+ * frame, time, playing, play(), pause(), seek(k) and state() (tests drive them).
+ */
+(function () {
+  "use strict";
+
+  function decode(s, Type) {
+    const bin = atob(s);
+    const u8 = new Uint8Array(bin.length);
+    for (let i = 0; i < bin.length; i++) u8[i] = bin.charCodeAt(i);
+    return new Type(u8.buffer);
+  }
+
+  function el(tag, cls, parent, text) {
+    const e = document.createElement(tag);
+    if (cls) e.className = cls;
+    if (text !== undefined) e.textContent = text;
+    if (parent) parent.appendChild(e);
+    return e;
+  }
+
+  function hasWebGL() {
+    try {
+      const c = document.createElement("canvas");
+      return !!(c.getContext("webgl2") || c.getContext("webgl"));
+    } catch (e) {
+      return false;
+    }
+  }
+
+  function fmtTime(t) {
+    return t.toFixed(2) + " s";
+  }
+
+  // ------------------------------------------------------------------ the small plot: e_k in its funnel
+  // y on a symmetric-log scale, linear within ±ρ∞ (as the GIF's panels), so that the funnel's
+  // opening and its steady state both show.
+  function Plot(canvas, p) {
+    const m = p.components.length;
+    const t = decode(p.t, Float32Array);
+    const e = decode(p.e, Float32Array);
+    const lo = decode(p.lower, Float32Array);
+    const hi = decode(p.upper, Float32Array);
+    const n = t.length;
+    const t0 = n ? t[0] : 0, t1 = n > 1 ? t[n - 1] : t0 + 1;
+    let bg = null, w = 0, h = 0, dpr = 1;
+    const pad = { l: 46, r: 8, t: 6, b: 18 };
+
+    function col(k, arr, i) { return arr[i * m + k]; }
+    function yMap(k, rowTop, rowH) {
+      const c = p.rho_inf[k] > 0 ? p.rho_inf[k] : 1e-3;
+      let top = 0;
+      for (let i = 0; i < n; i++) top = Math.max(top, Math.abs(col(k, hi, i)), Math.abs(col(k, lo, i)), Math.abs(col(k, e, i)));
+      const f = (y) => Math.sign(y) * Math.log10(1 + Math.abs(y) / c);
+      const fmax = f(1.1 * (top || c));
+      return { f: (y) => rowTop + rowH / 2 - (f(y) / fmax) * (rowH / 2 - 2), c: c, top: top };
+    }
+    function xMap(tt) { return pad.l + (tt - t0) / (t1 - t0) * (w - pad.l - pad.r); }
+
+    function drawStatic() {
+      dpr = window.devicePixelRatio || 1;
+      w = canvas.clientWidth; h = canvas.clientHeight;
+      canvas.width = Math.round(w * dpr); canvas.height = Math.round(h * dpr);
+      bg = document.createElement("canvas");
+      bg.width = canvas.width; bg.height = canvas.height;
+      const g = bg.getContext("2d");
+      g.scale(dpr, dpr);
+      g.font = "10px sans-serif";
+      const rowH = (h - pad.t - pad.b) / Math.max(m, 1);
+      for (let k = 0; k < m; k++) {
+        const top = pad.t + k * rowH;
+        const Y = yMap(k, top, rowH);
+        // funnel band
+        g.fillStyle = "rgba(158,202,225,0.55)";
+        g.beginPath();
+        for (let i = 0; i < n; i++) g.lineTo(xMap(t[i]), Y.f(col(k, hi, i)));
+        for (let i = n - 1; i >= 0; i--) g.lineTo(xMap(t[i]), Y.f(col(k, lo, i)));
+        g.closePath(); g.fill();
+        g.strokeStyle = "#3182bd"; g.lineWidth = 0.8;
+        for (const arr of [hi, lo]) {
+          g.beginPath();
+          for (let i = 0; i < n; i++) g.lineTo(xMap(t[i]), Y.f(col(k, arr, i)));
+          g.stroke();
+        }
+        // ±ρ∞ and zero
+        g.setLineDash([4, 3]); g.strokeStyle = "#666";
+        for (const s of [-1, 1]) {
+          g.beginPath(); g.moveTo(pad.l, Y.f(s * Y.c)); g.lineTo(w - pad.r, Y.f(s * Y.c)); g.stroke();
+        }
+        g.setLineDash([]);
+        g.strokeStyle = "#bbb"; g.beginPath(); g.moveTo(pad.l, Y.f(0)); g.lineTo(w - pad.r, Y.f(0)); g.stroke();
+        // the whole error, faint (the part up to now is drawn on top in each frame)
+        g.strokeStyle = "#c8c8c8"; g.lineWidth = 1;
+        g.beginPath();
+        for (let i = 0; i < n; i++) g.lineTo(xMap(t[i]), Y.f(col(k, e, i)));
+        g.stroke();
+        g.fillStyle = "#222";
+        g.fillText("e_" + p.components[k] + " [" + p.units[k] + "]", 2, top + 11);
+        g.fillStyle = "#666";
+        g.fillText("±ρ∞", 2, Y.f(Y.c) + 3);
+      }
+      g.fillStyle = "#444";
+      g.fillText(t0.toFixed(0) + " s", pad.l, h - 4);
+      g.textAlign = "right";
+      g.fillText(t1.toFixed(1) + " s", w - pad.r, h - 4);
+      g.textAlign = "left";
+    }
+
+    function draw(now) {
+      if (!bg || canvas.clientWidth !== w || canvas.clientHeight !== h) drawStatic();
+      const g = canvas.getContext("2d");
+      g.setTransform(1, 0, 0, 1, 0, 0);
+      g.clearRect(0, 0, canvas.width, canvas.height);
+      g.drawImage(bg, 0, 0);
+      g.scale(dpr, dpr);
+      const rowH = (h - pad.t - pad.b) / Math.max(m, 1);
+      let last = 0;
+      while (last + 1 < n && t[last + 1] <= now) last++;
+      for (let k = 0; k < m; k++) {
+        const Y = yMap(k, pad.t + k * rowH, rowH);
+        g.strokeStyle = "#111"; g.lineWidth = 1.2;
+        g.beginPath();
+        for (let i = 0; i <= last; i++) g.lineTo(xMap(t[i]), Y.f(col(k, e, i)));
+        g.stroke();
+        if (n) {
+          g.fillStyle = "#d62728";
+          g.beginPath(); g.arc(xMap(t[last]), Y.f(col(k, e, last)), 3, 0, 2 * Math.PI); g.fill();
+        }
+      }
+      g.strokeStyle = "rgba(214,39,40,0.6)"; g.lineWidth = 1;
+      g.beginPath(); g.moveTo(xMap(now), pad.t); g.lineTo(xMap(now), h - pad.b); g.stroke();
+    }
+
+    function timeAt(x) {
+      return t0 + Math.min(1, Math.max(0, (x - pad.l) / (w - pad.l - pad.r))) * (t1 - t0);
+    }
+    return { draw: draw, timeAt: timeAt, reset: () => { bg = null; } };
+  }
+
+  // ------------------------------------------------------------------ the 3-D scene
+  function material(rgba, flat) {
+    return new THREE.MeshStandardMaterial({
+      color: new THREE.Color(rgba[0], rgba[1], rgba[2]), roughness: 0.65, metalness: 0.1,
+      flatShading: !!flat, transparent: rgba[3] < 1, opacity: rgba[3], side: THREE.DoubleSide,
+    });
+  }
+
+  function shapeObject(s) {
+    let geo;
+    if (s.kind === "mesh") {
+      geo = new THREE.BufferGeometry();
+      geo.setAttribute("position", new THREE.BufferAttribute(decode(s.vertices, Float32Array), 3));
+      geo.setIndex(new THREE.BufferAttribute(decode(s.faces, s.index32 ? Uint32Array : Uint16Array), 1));
+      geo.computeVertexNormals();
+    } else if (s.kind === "box") {
+      geo = new THREE.BoxGeometry(s.size[0], s.size[1], s.size[2]);
+    } else if (s.kind === "cylinder") {
+      geo = new THREE.CylinderGeometry(s.size[0], s.size[0], s.size[1], 24).rotateX(Math.PI / 2);
+    } else if (s.kind === "capsule") {
+      geo = new THREE.CapsuleGeometry(s.size[0], s.size[1], 6, 16).rotateX(Math.PI / 2);
+    } else {
+      geo = new THREE.SphereGeometry(s.size[0], 20, 14);
+    }
+    const mesh = new THREE.Mesh(geo, material(s.color, s.kind === "mesh"));
+    mesh.matrixAutoUpdate = false;
+    mesh.matrix.fromArray(s.pose);
+    mesh.name = s.name || s.kind;
+    return mesh;
+  }
+
+  function axes(size, light) {
+    const a = new THREE.AxesHelper(size);
+    if (light) {
+      a.setColors(new THREE.Color(1, 0.6, 0.6), new THREE.Color(0.6, 0.9, 0.6), new THREE.Color(0.6, 0.7, 1));
+    }
+    a.material.depthTest = false;
+    a.renderOrder = 2;
+    return a;
+  }
+
+  function polyline(points, n, color, dashed) {
+    const g = new THREE.BufferGeometry();
+    g.setAttribute("position", new THREE.BufferAttribute(points, 3));
+    g.setDrawRange(0, n);
+    const mat = dashed
+      ? new THREE.LineDashedMaterial({ color: color, dashSize: 0.02, gapSize: 0.015 })
+      : new THREE.LineBasicMaterial({ color: color });
+    const line = new THREE.Line(g, mat);
+    if (dashed) line.computeLineDistances();
+    return line;
+  }
+
+  function setPose(obj, arr, off) {
+    obj.position.set(arr[off], arr[off + 1], arr[off + 2]);
+    obj.quaternion.set(arr[off + 3], arr[off + 4], arr[off + 5], arr[off + 6]);
+  }
+
+  function mount(root, data) {
+    root.classList.add("fv");
+    const head = el("div", "fv-head", root);
+    el("span", "fv-title", head, data.title || "");
+    if (data.subtitle) el("span", "fv-sub", head, data.subtitle);
+    const main = el("div", "fv-main", root);
+    const stage = el("div", "fv-stage", main);
+    const side = el("div", "fv-side", main);
+    const plotCanvas = el("canvas", "fv-plot", side);
+    el("div", "fv-caption", side, "error in its funnel (linear within ±ρ∞); click to seek");
+    const legend = el("div", "fv-legend", side);
+    for (const [c, txt] of [["#d62728", "tool path"], ["#777", "desired path (dashed)"], ["#2b6cb0", "base CoM path"],
+                            ["#999", "axes: x red, y green, z blue; desired frame paler"]]) {
+      const row = el("div", "fv-leg", legend);
+      el("span", "fv-sw", row).style.background = c;
+      el("span", "", row, txt);
+    }
+    const bar = el("div", "fv-bar", root);
+    const play = el("button", "fv-play", bar, "▶ play");
+    play.type = "button";
+    const slider = el("input", "fv-slider", bar);
+    slider.type = "range";
+    const clock = el("span", "fv-clock", bar);
+    const speed = el("select", "fv-speed", bar);
+    for (const s of [0.25, 0.5, 1, 2, 5]) {
+      const o = el("option", "", speed, s + "×");
+      o.value = String(s);
+      if (s === data.speed) o.selected = true;
+    }
+    const counter = el("span", "fv-frame", bar);
+    const notes = el("ul", "fv-notes", root);
+    for (const n of data.notes || []) el("li", "", notes, n);
+
+    const F = data.frames.count, B = data.frames.bodies;
+    const times = decode(data.frames.t, Float32Array);
+    const bodyPose = decode(data.frames.body_pose, Float32Array); // F × B × 7 (p, quat xyzw)
+    const toolPose = decode(data.frames.tool_pose, Float32Array); // F × 7
+    const desired = data.frames.desired_pose ? decode(data.frames.desired_pose, Float32Array) : null; // F × 7
+    const toolPath = decode(data.paths.tool, Float32Array);
+    const desPath = decode(data.paths.desired, Float32Array);
+    const pathT = decode(data.paths.t, Float32Array);
+    const basePath = decode(data.paths.base, Float32Array);
+    slider.min = 0; slider.max = Math.max(0, F - 1); slider.step = 1; slider.value = 0;
+
+    const api = { frame: -1, time: times[0] || 0, playing: false, nFrames: F, webgl: false, renders: 0, element: root };
+    const plot = data.plot ? Plot(plotCanvas, data.plot) : null;
+    if (!plot) plotCanvas.remove();
+
+    let renderer = null, scene, camera, controls, nodes = [], tool, des, trail, baseTrail, stick = null;
+    if (hasWebGL()) {
+      scene = new THREE.Scene();
+      scene.background = new THREE.Color(0xf7f8fa);
+      renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+      renderer.setPixelRatio(window.devicePixelRatio || 1);
+      stage.appendChild(renderer.domElement);
+      api.webgl = true;
+      scene.add(new THREE.HemisphereLight(0xffffff, 0x8090a0, 1.6));
+      const sun = new THREE.DirectionalLight(0xffffff, 1.6);
+      sun.position.set(2, -3, 4);
+      scene.add(sun);
+      const L = data.scale;
+      for (let b = 0; b < B; b++) {
+        const g = new THREE.Group();
+        g.name = data.body_names[b];
+        nodes.push(g);
+        scene.add(g);
+      }
+      for (const s of data.shapes) nodes[s.body].add(shapeObject(s));
+      if (nodes.length) nodes[0].add(axes(data.base_axes, false));
+      tool = new THREE.Group(); tool.add(axes(0.35 * L, false)); scene.add(tool);
+      if (desired) {
+        des = new THREE.Group(); des.add(axes(0.35 * L, true));
+        const dot = new THREE.Mesh(new THREE.SphereGeometry(0.04 * L, 16, 10),
+                                   new THREE.MeshStandardMaterial({ color: 0x2ca02c }));
+        des.add(dot); scene.add(des);
+      }
+      scene.add(polyline(desPath, desPath.length / 3, 0x777777, true));
+      trail = polyline(toolPath, 0, 0xd62728, false); scene.add(trail);
+      baseTrail = polyline(basePath, 0, 0x2b6cb0, false); scene.add(baseTrail);
+      if (data.stick) { // no model: a stick from the base to the tool
+        stick = polyline(new Float32Array(6), 2, 0x333333, false);
+        scene.add(stick);
+      }
+      // fixed view framing every frame: the box of the paths and the base's path, grown by the arm's size
+      const box = new THREE.Box3();
+      for (const arr of [toolPath, desPath, basePath]) {
+        for (let i = 0; i + 2 < arr.length; i += 3) box.expandByPoint(new THREE.Vector3(arr[i], arr[i + 1], arr[i + 2]));
+      }
+      for (let f = 0; f < F; f += Math.max(1, Math.floor(F / 50))) {
+        for (let b = 0; b < B; b++) {
+          const o = (f * B + b) * 7;
+          box.expandByPoint(new THREE.Vector3(bodyPose[o], bodyPose[o + 1], bodyPose[o + 2]));
+        }
+      }
+      box.expandByScalar(0.6 * L);
+      const centre = box.getCenter(new THREE.Vector3());
+      const radius = Math.max(box.getBoundingSphere(new THREE.Sphere()).radius, 0.1);
+      const grid = new THREE.GridHelper(2 * radius, 20, 0xb0b8c0, 0xd8dde2);
+      grid.rotation.x = Math.PI / 2; // the inertial x-y plane
+      grid.position.set(centre.x, centre.y, box.min.z);
+      scene.add(grid);
+      scene.add(axes(0.5 * L, false)); // the inertial frame at its origin
+      camera = new THREE.PerspectiveCamera(40, 1, radius / 100, radius * 20);
+      camera.up.set(0, 0, 1);
+      const dir = new THREE.Vector3(data.view[0], data.view[1], data.view[2]).normalize();
+      camera.position.copy(centre).addScaledVector(dir, 2.4 * radius);
+      controls = new THREE.OrbitControls(camera, renderer.domElement);
+      controls.target.copy(centre);
+      controls.update();
+      controls.addEventListener("change", () => { dirty = true; });
+    } else {
+      el("div", "fv-nogl", stage, "This browser has no WebGL: the 3-D view is not drawn (the plot and the time line still work).");
+    }
+
+    let dirty = true;
+    function resize() {
+      if (!renderer) return;
+      const w = Math.max(stage.clientWidth, 10), h = Math.max(stage.clientHeight, 10);
+      renderer.setSize(w, h, true);
+      camera.aspect = w / h;
+      camera.updateProjectionMatrix();
+      dirty = true;
+      if (plot) plot.reset();
+    }
+    if (window.ResizeObserver) new ResizeObserver(resize).observe(stage);
+
+    function show(k) {
+      k = Math.max(0, Math.min(F - 1, k | 0));
+      if (k === api.frame) return;
+      api.frame = k;
+      api.time = times[k];
+      slider.value = k;
+      clock.textContent = "t = " + fmtTime(times[k]) + " / " + fmtTime(times[F - 1]);
+      counter.textContent = "frame " + (k + 1) + "/" + F;
+      root.dataset.frame = String(k);
+      if (renderer) {
+        for (let b = 0; b < B; b++) setPose(nodes[b], bodyPose, (k * B + b) * 7);
+        setPose(tool, toolPose, k * 7);
+        if (des) setPose(des, desired, k * 7);
+        let upto = 0;
+        while (upto + 1 < pathT.length && pathT[upto + 1] <= times[k]) upto++;
+        trail.geometry.setDrawRange(0, upto + 1);
+        baseTrail.geometry.setDrawRange(0, upto + 1);
+        if (stick) {
+          const a = stick.geometry.attributes.position.array;
+          a.set([bodyPose[k * B * 7], bodyPose[k * B * 7 + 1], bodyPose[k * B * 7 + 2],
+                 toolPose[k * 7], toolPose[k * 7 + 1], toolPose[k * 7 + 2]]);
+          stick.geometry.attributes.position.needsUpdate = true;
+        }
+        dirty = true;
+      }
+      if (plot) plot.draw(times[k]);
+    }
+
+    const dtFrame = F > 1 ? (times[F - 1] - times[0]) / (F - 1) : 1;
+    let simTime = times[0] || 0, last = null;
+    function frameAt(tt) { return Math.round((tt - times[0]) / dtFrame); }
+    function setPlaying(on) {
+      api.playing = on;
+      play.textContent = on ? "❚❚ pause" : "▶ play";
+      last = null;
+      if (on && api.frame >= F - 1) { simTime = times[0]; show(0); }
+    }
+    api.play = () => setPlaying(true);
+    api.pause = () => setPlaying(false);
+    api.seek = (k) => { simTime = times[Math.max(0, Math.min(F - 1, k | 0))]; show(k); };
+    api.state = () => {
+      const k = Math.max(api.frame, 0);
+      return {
+        frame: api.frame, time: api.time, playing: api.playing, webgl: api.webgl, renders: api.renders,
+        tool: Array.from(toolPose.slice(k * 7, k * 7 + 3)),
+        scene_tool: tool ? [tool.position.x, tool.position.y, tool.position.z] : null,
+        scene_base: nodes.length ? [nodes[0].position.x, nodes[0].position.y, nodes[0].position.z] : null,
+        meshes: nodes.reduce((s, g) => s + g.children.filter((c) => c.isMesh).length, 0),
+      };
+    };
+    play.addEventListener("click", () => setPlaying(!api.playing));
+    slider.addEventListener("input", () => { api.pause(); api.seek(parseInt(slider.value, 10)); });
+    plotCanvas.addEventListener("click", (ev) => {
+      if (!plot) return;
+      const r = plotCanvas.getBoundingClientRect();
+      api.pause();
+      api.seek(frameAt(plot.timeAt(ev.clientX - r.left)));
+    });
+    root.tabIndex = 0;
+    root.addEventListener("keydown", (ev) => {
+      if (ev.key === " ") { setPlaying(!api.playing); ev.preventDefault(); }
+      if (ev.key === "ArrowRight") { api.pause(); api.seek(api.frame + 1); }
+      if (ev.key === "ArrowLeft") { api.pause(); api.seek(api.frame - 1); }
+    });
+
+    function tick(now) {
+      if (api.playing) {
+        if (last !== null) simTime += ((now - last) / 1000) * parseFloat(speed.value);
+        last = now;
+        if (simTime >= times[F - 1]) { simTime = times[F - 1]; show(F - 1); setPlaying(false); } else show(frameAt(simTime));
+      }
+      if (renderer && dirty) {
+        renderer.render(scene, camera);
+        api.renders++;
+        dirty = false;
+      }
+      requestAnimationFrame(tick);
+    }
+    resize();
+    show(0);
+    requestAnimationFrame(tick);
+    (window.ffsmViewers = window.ffsmViewers || []).push(api);
+    return api;
+  }
+
+  window.FfsmViewer = { mount: mount };
+})();
+
+/* Mount every replay of the page: an element with data-replay="ID" holds a .fv-host and names the
+ * <script type="application/json" id="ID"> of its payload. Inside a closed <details> it is mounted
+ * when opened, so that a report with many runs opens quickly. */
+(function () {
+  "use strict";
+  function mountAll() {
+    document.querySelectorAll("[data-replay]").forEach(function (box) {
+      function go() {
+        if (box.dataset.mounted) return;
+        box.dataset.mounted = "1";
+        const data = JSON.parse(document.getElementById(box.dataset.replay).textContent);
+        window.FfsmViewer.mount(box.querySelector(".fv-host"), data);
+      }
+      if (box.tagName !== "DETAILS" || box.open) go();
+      else box.addEventListener("toggle", function () { if (box.open) go(); });
+    });
+  }
+  window.FfsmViewer.mountAll = mountAll;
+})();

@@ -1,0 +1,117 @@
+"""The pieces of a report page (``ffsm report``): sortable tables, embedded figures, collapsible scenario text.
+
+Everything is inline (figures as ``data:`` URIs, scripts and styles in the page),
+so the page is one file that opens anywhere, offline. PNG figures are shown at
+96/dpi of their pixel size (matplotlib writes them at 150 dpi, STYLE
+``savefig.dpi``), i.e. at their physical size with 1.5 pixels per CSS pixel, which
+stays sharp on high-density screens; SVG figures are inlined as they are.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from .view import asset, page
+
+PNG_DPI = 150.0
+
+
+def esc(x) -> str:
+    return html.escape(str(x), quote=True)
+
+
+def fmt(v, digits: int = 4) -> str:
+    """A number for a table: 4 significant digits, scientific outside [1e-3, 1e5); '—' for none/NaN."""
+    if v is None or v == "":
+        return "—"
+    if isinstance(v, bool):
+        return str(v)
+    if isinstance(v, (int, float)) or hasattr(v, "dtype"):
+        x = float(v)
+        if not math.isfinite(x):
+            return "—"
+        if x == int(x) and abs(x) < 1e6 and isinstance(v, int):
+            return str(int(x))
+        if x == 0.0:
+            return "0"
+        return f"{x:.{digits}g}" if 1e-3 <= abs(x) < 1e5 else f"{x:.{digits - 1}e}"
+    return str(v)
+
+
+def _number(v) -> float | None:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
+
+
+def table(columns: Sequence[str], rows: Sequence[Mapping], *, numeric: Sequence[str] = (), headers=None,
+          links: Mapping[int, str] | None = None, bad=None, sortable: bool = True, cls: str = "") -> str:
+    """An HTML table; ``numeric`` columns sort by value and align right, ``links`` maps a row index to an
+    href for its first cell, ``bad(row)`` marks rows to highlight."""
+    headers = headers or {}
+    head = "".join(f'<th class="{"" if c in numeric else "txt"}">{esc(headers.get(c, c))}</th>' for c in columns)
+    body = []
+    for i, r in enumerate(rows):
+        cells = []
+        for j, c in enumerate(columns):
+            v = r.get(c)
+            if c in numeric:
+                x = _number(v)
+                text = esc(fmt(x))
+                attr = f' data-v="{"" if x is None else repr(x)}"'
+                klass = ""
+            else:
+                text, attr, klass = esc("—" if v is None or v == "" else v), "", ' class="txt"'
+            if j == 0 and links and i in links:
+                text = f'<a href="{esc(links[i])}">{text}</a>'
+            cells.append(f"<td{klass}{attr}>{text}</td>")
+        mark = ' class="bad"' if bad is not None and bad(r) else ""
+        body.append(f"<tr{mark}>{''.join(cells)}</tr>")
+    classes = " ".join(x for x in ("data", "sortable" if sortable else "", cls) if x)
+    return f'<table class="{classes}"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
+
+
+def figure(path, caption: str | None = None, *, lazy: bool = False) -> str:
+    """A figure file (PNG or SVG) embedded in the page, or '' if it does not exist."""
+    path = Path(path)
+    if not path.is_file():
+        return ""
+    cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""
+    if path.suffix.lower() == ".svg":
+        svg = path.read_text(encoding="utf-8")
+        start = svg.find("<svg")
+        return f"<figure>{svg[start:] if start >= 0 else svg}{cap}</figure>"
+    data = path.read_bytes()
+    width = ""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
+        w, h = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+        width = f' width="{round(w * 96 / PNG_DPI)}" height="{round(h * 96 / PNG_DPI)}"'
+    mime = "image/gif" if path.suffix.lower() == ".gif" else "image/png"
+    uri = f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"
+    load = ' loading="lazy" decoding="async"' if lazy else ' decoding="async"'
+    return f'<figure><img alt="{esc(caption or path.stem)}" src="{uri}"{width}{load}>{cap}</figure>'
+
+
+def scenario_block(name: str, text: str, source: str | None = None) -> str:
+    """A scenario's TOML text, collapsed."""
+    where = f" ({esc(source)})" if source else ""
+    return (f"<details><summary>Scenario <code>{esc(name)}</code>{where}</summary>"
+            f'<pre class="toml">{html.escape(text, quote=False)}</pre></details>')
+
+
+def note(text: str) -> str:
+    return f'<p class="note">{esc(text)}</p>'
+
+
+def report_page(title: str, body: str, *, replays: bool) -> str:
+    """The whole report: ``body`` with the table-sorting script, and the replay scripts when it has replays."""
+    return page(title, body, replays=replays, scripts=[asset("report.js")])
+
+
+__all__ = ["table", "figure", "scenario_block", "note", "report_page", "fmt", "esc"]

@@ -1,0 +1,200 @@
+"""The 3-D replay of a run as one self-contained HTML page (``ffsm view``), and the page shell of the reports.
+
+The page carries everything it shows: three.js (bundled from its npm package at the
+version pinned in ``js/package.json``, package data ``assets/three.min.js``), the
+replay script ``assets/viewer.js`` and the run's data as JSON with base64-encoded
+float32 arrays. A Content-Security-Policy allows nothing but inline scripts, styles
+and ``data:`` images, so the page fetches nothing, from the network or from disk.
+
+What is replayed, per display frame (the logged samples thinned to at most
+``rate`` frames per second of run and ``max_frames`` in all): the pose of every
+body of the model (``frame_pose`` of its link frame, THEORY §2), the logged tool
+pose, and the desired pose. The paths (tool, desired, base CoM) and the error with
+its funnel (THEORY §7) are thinned to ``plot_points`` samples.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from .io import atomic_path
+from .metrics import funnel_rho_inf
+from .visuals import Shapes, base_box, model_scale
+
+ASSETS = Path(__file__).parent / "assets"
+
+#: nothing but what is inline in the page: no fetch, image, font or script from anywhere else
+CSP = ("default-src 'none'; script-src 'unsafe-inline'; style-src 'unsafe-inline'; img-src data:; "
+       "base-uri 'none'; form-action 'none'")
+
+
+def asset(name: str) -> str:
+    return (ASSETS / name).read_text(encoding="utf-8")
+
+
+def _b64(a, dtype: str) -> str:
+    return base64.b64encode(np.ascontiguousarray(a, dtype=dtype).tobytes()).decode("ascii")
+
+
+def _thin(n: int, most: int) -> np.ndarray:
+    return np.unique(np.round(np.linspace(0, n - 1, min(n, most))).astype(int)) if n else np.zeros(0, int)
+
+
+def display_rows(t: np.ndarray, max_frames: int = 1000, rate: float = 50.0) -> np.ndarray:
+    """Indices of the logged samples shown as frames: evenly spaced in time, at most ``rate`` per second of run
+    and ``max_frames`` in all (the first and the last sample always)."""
+    if t.size == 0:
+        return np.zeros(0, int)
+    span = float(t[-1] - t[0])
+    n = int(min(max_frames, t.size, max(2, np.ceil(span * rate) + 1)))
+    return _thin(t.size, n)
+
+
+def _quat(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_quat()  # (x, y, z, w)
+
+
+def _pose7(g: np.ndarray) -> np.ndarray:
+    """[p, quat xyzw] of 4×4 poses (…, 4, 4)."""
+    return np.concatenate([g[..., :3, 3], _quat(g[..., :3, :3].reshape(-1, 3, 3)).reshape(*g.shape[:-2], 4)],
+                          axis=-1)
+
+
+def _shape_json(s) -> dict:
+    d = {"body": int(s.body), "kind": s.kind, "pose": [float(x) for x in np.asarray(s.pose).T.ravel()],
+         "size": [float(x) for x in s.size], "color": [float(x) for x in s.color], "name": s.name}
+    if s.kind == "mesh":
+        big = int(s.faces.max(initial=0)) >= 65535
+        d.update(vertices=_b64(s.vertices, "<f4"), faces=_b64(s.faces, "<u4" if big else "<u2"), index32=big)
+    return d
+
+
+def replay_payload(ds: xr.Dataset, model=None, shapes: Shapes | None = None, *,
+                   desired_rotation: Callable[[np.ndarray], np.ndarray] | None = None, notes: Sequence[str] = (),
+                   title: str | None = None, subtitle: str | None = None, max_frames: int = 1000,
+                   rate: float = 50.0, plot_points: int = 1500, speed: float = 1.0) -> dict:
+    """The data of one replay (what ``viewer.js`` mounts).
+
+    ``model`` is the model the logged q belongs to (the plant), ``shapes`` what to
+    draw on its bodies; without a model only the base (from q) and the tool are
+    drawn, joined by a stick. ``desired_rotation(times)`` gives the desired attitudes (n×3×3)
+    (the result logs only the desired position); without it the desired frame is
+    not drawn, only the desired path.
+    """
+    from ..algorithms import frame_pose
+
+    t = np.asarray(ds["time"].values, float)
+    if t.size == 0:
+        raise ValueError("the result has no samples")
+    notes = list(notes)
+    q = ds["q"].values
+    if model is not None and q.shape[1] != model.nq:
+        notes.append(f"the model has {model.nq} coordinates but the result {q.shape[1]}: drawn without it")
+        model, shapes = None, None
+    rows = display_rows(t, max_frames, rate)
+    tool = np.concatenate([ds["tool_position"].values[rows], ds["tool_quaternion"].values[rows]], axis=1)
+    if model is not None:
+        names = model.body_names
+        g = np.array([[frame_pose(model, q[r], name) for name in names] for r in rows])
+        body = _pose7(g)
+        scale = model_scale(model)
+        base_axes = 1.4 * float(np.max(base_box(model)[1]))
+    else:
+        names = ["base"]
+        body = q[rows, None, :7]
+        reach = np.linalg.norm(ds["tool_position"].values[rows] - q[rows, :3], axis=1)
+        scale = 0.25 * float(np.mean(reach)) if reach.size and np.mean(reach) > 0 else 0.5
+        base_axes = 0.6 * scale
+    desired = None
+    pd = ds["desired_position"].values if "desired_position" in ds else None
+    if pd is not None and desired_rotation is not None:
+        R = np.asarray(desired_rotation(t[rows]), float).reshape(rows.size, 3, 3)
+        desired = np.concatenate([pd[rows], _quat(R)], axis=1)
+    prow = _thin(t.size, plot_points)
+    tool_path = ds["tool_position"].values[prow]
+    des_path = pd[prow] if pd is not None else tool_path[:0]
+    moving = np.concatenate([body[:, :, :3].reshape(-1, 3), tool_path, des_path])
+    span = np.ptp(moving, axis=0) if moving.size else np.ones(3)
+    planar = bool(span[2] <= 1e-6 * max(float(span[:2].max()), 1e-9))
+    plot = None
+    if "e" in ds and "rho_upper" in ds:
+        comps = [str(c) for c in ds["component"].values]
+        plot = {"components": comps, "units": ["rad" if c.startswith("r") else "m" for c in comps],
+                "t": _b64(t[prow], "<f4"), "e": _b64(ds["e"].values[prow], "<f4"),
+                "lower": _b64(ds["rho_lower"].values[prow], "<f4"), "upper": _b64(ds["rho_upper"].values[prow], "<f4"),
+                "rho_inf": [float(x) for x in funnel_rho_inf(ds)]}
+    a = ds.attrs
+    if title is None:
+        title = " / ".join(str(x) for x in (a.get("case"), a.get("controller")) if x)
+    if subtitle is None:
+        status = str(a.get("status", "ok"))
+        if "violation_time" in a:
+            status += f" at t = {float(a['violation_time']):.3f} s ({a.get('violation_component')})"
+        subtitle = f"{status}; {t.size} samples over {t[-1] - t[0]:.3g} s, {rows.size} frames shown; " \
+                   f"ffsm {a.get('ffsm_version', '?')}"
+    return {
+        "title": title, "subtitle": subtitle, "notes": notes, "scale": scale, "base_axes": base_axes,
+        "speed": speed, "body_names": names, "stick": model is None,
+        "view": [0.25, -0.75, 1.6] if planar else [1.3, -1.7, 0.9],
+        "frames": {"count": int(rows.size), "bodies": len(names), "t": _b64(t[rows], "<f4"),
+                   "body_pose": _b64(body, "<f4"), "tool_pose": _b64(tool, "<f4"),
+                   "desired_pose": None if desired is None else _b64(desired, "<f4")},
+        "paths": {"t": _b64(t[prow], "<f4"), "tool": _b64(tool_path, "<f4"), "desired": _b64(des_path, "<f4"),
+                  "base": _b64(q[prow, :3], "<f4")},
+        "plot": plot,
+        "shapes": [_shape_json(s) for s in (shapes.shapes if shapes is not None and model is not None else [])],
+    }
+
+
+def _json_script(element_id: str, payload: dict) -> str:
+    text = json.dumps(payload, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
+    return f'<script type="application/json" id="{element_id}">{text}</script>'
+
+
+def replay_block(element_id: str, payload: dict, *, open_: bool = True, summary: str | None = None) -> str:
+    """HTML of one replay: its host element and its data; inside a ``<details>`` when ``summary`` is given
+    (mounted when first opened)."""
+    data = _json_script(element_id, payload)
+    if summary is None:
+        return f'<div data-replay="{element_id}"><div class="fv-host"></div></div>{data}'
+    return (f'<details data-replay="{element_id}"{" open" if open_ else ""}><summary>{html.escape(summary)}'
+            f'</summary><div class="fv-host"></div></details>{data}')
+
+
+def page(title: str, body: str, *, replays: bool = True, scripts: Sequence[str] = (), body_class: str = "") -> str:
+    """A whole self-contained page: ``body`` (HTML) in the page style, with the replay scripts when asked."""
+    js = [asset("three.min.js"), asset("viewer.js")] if replays else []
+    js += list(scripts)
+    if replays:
+        js.append("window.FfsmViewer.mountAll();")
+    tags = "".join(f"<script>{s}</script>" for s in js)
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<meta http-equiv=\"Content-Security-Policy\" content=\"{CSP}\">"
+            "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
+            f"<title>{html.escape(title)}</title><style>{asset('style.css')}</style></head>"
+            f"<body class=\"{body_class}\"><main class=\"page\">{body}</main>{tags}</body></html>\n")
+
+
+def view_html(payload: dict) -> str:
+    """The page of ``ffsm view``: one replay filling the window."""
+    return page(f"ffsm replay: {payload['title']}", replay_block("ffsm-replay-0", payload), body_class="view")
+
+
+def write_view(payload: dict, path) -> Path:
+    """Write :func:`view_html` of a payload at ``path`` (atomically); return the path."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(view_html(payload), encoding="utf-8")
+    return path
+
+
+__all__ = ["replay_payload", "replay_block", "page", "view_html", "write_view", "display_rows", "asset", "CSP"]

@@ -1,0 +1,416 @@
+"""``ffsm view`` and ``ffsm report``: the pages, opened in headless Chromium.
+
+The browser is Debian's ``chromium`` driven through Playwright's Python package
+(``executable_path``, no browser download); the browser tests skip, saying why,
+where either is missing (.ci/run installs chromium). Each page must load with no
+console error and no request but the page file itself; a replay must advance when
+played, its scene following the logged run. Screenshots go to
+``$FFSM_TEST_ARTIFACTS`` (default ``out/test-artifacts`` in the repository).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from ffsm.cli import app
+from ffsm.results import read_result, write_result
+from ffsm.results.visuals import urdf_shapes
+from ffsm.scenario import build, load
+from ffsm.study import run_study, write_run
+from ffsm.testing import KNOWN_ARM_TOOLS, known_arm_urdf
+
+ROOT = Path(__file__).parents[1]
+SCENARIOS = ROOT / "scenarios"
+ARTIFACTS = Path(os.environ.get("FFSM_TEST_ARTIFACTS", ROOT / "out" / "test-artifacts"))
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+@pytest.fixture(scope="module")
+def runner() -> CliRunner:
+    return CliRunner()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if CHROMIUM is None:
+        pytest.skip("no chromium on PATH (Debian: apt-get install chromium)")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (test extras)")
+    with sync_api.sync_playwright() as p:
+        # Playwright starts the browser with a fresh temporary profile (user data dir) of its own
+        b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+        yield b
+        b.close()
+
+
+class Opened:
+    def __init__(self, page, errors, requests):
+        self.page, self.errors, self.requests = page, errors, requests
+
+    def viewers(self) -> list[dict]:
+        return self.page.evaluate("(window.ffsmViewers || []).map(v => v.state())")
+
+
+@pytest.fixture
+def open_page(browser):
+    pages = []
+
+    def go(path: Path, width: int = 1280, height: int = 820) -> Opened:
+        page = browser.new_page(viewport={"width": width, "height": height})
+        pages.append(page)
+        errors, requests = [], []
+        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.on("request", lambda r: requests.append(r.url))
+        page.goto(path.resolve().as_uri(), wait_until="load")
+        page.wait_for_function("() => (window.ffsmViewers || []).every(v => v.renders > 0 || !v.webgl)")
+        return Opened(page, errors, requests)
+
+    yield go
+    for p in pages:
+        p.close()
+
+
+def assert_clean(opened: Opened, path: Path) -> None:
+    assert opened.errors == [], opened.errors
+    assert opened.requests == [path.resolve().as_uri()], opened.requests
+
+
+def shoot(opened: Opened, name: str, full_page: bool = False) -> Path:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    target = ARTIFACTS / name
+    opened.page.screenshot(path=str(target), full_page=full_page)
+    assert target.stat().st_size > 10_000
+    return target
+
+
+# ------------------------------------------------------------------------------------------- runs
+
+
+@pytest.fixture(scope="module")
+def p2_run(tmp_path_factory) -> Path:
+    """P2 uncertain, PP-ASTDO, 4 s: the run as `ffsm run` writes it."""
+    case = load(SCENARIOS / "p2_uncertain.toml")
+    out = tmp_path_factory.mktemp("p2") / "PPASTDO"
+    from ffsm.study import simulate_case
+
+    write_run(simulate_case(case, "PPASTDO", horizon=4.0), case, out, figures=False)
+    return out / "result.nc"
+
+
+def _mesh_files(folder: Path) -> None:
+    import trimesh
+
+    (folder / "meshes").mkdir(parents=True)
+    trimesh.creation.box(extents=(0.12, 0.12, 0.3)).export(folder / "meshes" / "box.stl")
+    trimesh.creation.cylinder(radius=0.06, height=0.3).export(folder / "meshes" / "cyl.obj")
+    pkg = folder / "share" / "my_arm_description" / "meshes"
+    pkg.mkdir(parents=True)
+    trimesh.creation.icosphere(subdivisions=3, radius=0.08).export(pkg / "ball.stl")
+
+
+def _arm_urdf(folder: Path) -> Path:
+    """The Panda on its satellite with visuals: an STL by relative path, an OBJ, a package:// STL, a box, a
+    missing mesh; the other links have none."""
+    _mesh_files(folder)
+    xml = known_arm_urdf()
+    vis = {
+        "satellite": '<visual><geometry><box size="1.2 1.2 1.2"/></geometry>'
+                     '<material name="bus"><color rgba="0.8 0.7 0.3 1"/></material></visual>',
+        "panda_link1": '<visual><origin xyz="0 0 -0.15"/><geometry><mesh filename="meshes/box.stl"/></geometry>'
+                       '</visual>',
+        "panda_link2": '<visual><geometry><mesh filename="meshes/cyl.obj" scale="1 1 0.5"/></geometry></visual>',
+        "panda_link3": '<visual><geometry><mesh filename="package://my_arm_description/meshes/ball.stl"/>'
+                       '</geometry></visual>',
+        "panda_link4": '<visual><geometry><mesh filename="meshes/lost.dae"/></geometry></visual>',
+    }
+    for link, v in vis.items():
+        tag = f'<link name="{link}">'
+        assert tag in xml
+        xml = xml.replace(tag, tag + v, 1)
+    path = folder / "panda_sat.urdf"
+    path.write_text(xml, encoding="utf-8")
+    return path
+
+
+ARM_SCENARIO = """
+seed = 0
+[meta]
+name = "panda_circle"
+[model]
+urdf = "panda_sat.urdf"
+tools = { tool = "panda_hand_tcp" }
+[initial]
+theta = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
+[trajectory]
+kind = "circle"
+radius = 0.1
+omega = 0.6
+plane_u = [0.0, 1.0, 0.0]
+plane_w = [0.0, 0.0, 1.0]
+initial_error = [0.02, -0.02, 0.02]
+[task]
+components = "position"
+frame = "tool"
+[funnel]
+rho0 = 0.1
+rho_inf = 0.005
+l = 1.0
+delta = 0.3
+[controllers.PPASTDO.gains]
+lam = 20.0
+K = 20.0
+alpha0 = 5.0
+alpha_min = 0.5
+omega = 400.0
+gamma = 2.0
+mu = 0.02
+eps_beta = 1.0
+eta_alpha = 50.0
+null_damping = 2.0
+[timing]
+horizon = 1.0
+[output]
+figures = false
+"""
+
+
+@pytest.fixture(scope="module")
+def arm_run(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("arm")
+    _arm_urdf(folder)
+    (folder / "arm.toml").write_text(ARM_SCENARIO, encoding="utf-8")
+    case = load(folder / "arm.toml")
+    from ffsm.study import simulate_case
+
+    out = folder / "run"
+    write_run(simulate_case(case, "PPASTDO"), case, out, figures=False)
+    return out / "result.nc"
+
+
+def test_urdf_visuals_are_placed_on_their_bodies(tmp_path, monkeypatch):
+    monkeypatch.setenv("ROS_PACKAGE_PATH", str(tmp_path / "share"))
+    urdf = _arm_urdf(tmp_path)
+    from ffsm import load_urdf
+
+    model = load_urdf(urdf, tools=KNOWN_ARM_TOOLS)
+    got = urdf_shapes(model, urdf)
+    by = {s.name: s for s in got.shapes}
+    # the base's box, the STL at its <origin>, the OBJ scaled, the package:// mesh
+    assert by["satellite"].kind == "box" and by["satellite"].size == (1.2, 1.2, 1.2)
+    assert by["satellite"].color == (0.8, 0.7, 0.3, 1.0)
+    b1 = model.body_names.index("panda_link1")
+    stl = by["panda_link1"]
+    assert stl.kind == "mesh" and stl.body == b1 and np.allclose(stl.pose[:3, 3], [0, 0, -0.15])
+    assert np.allclose(np.ptp(stl.vertices, axis=0), [0.12, 0.12, 0.3], atol=1e-6)
+    obj = by["panda_link2"]
+    assert np.allclose(np.ptp(obj.vertices, axis=0)[2], 0.15, atol=1e-6)  # scale z 0.5
+    assert by["panda_link3"].kind == "mesh"
+    # panda_link0 is merged into the satellite body by its fixed joint: its frame would carry its visuals;
+    # links without a visual, and the one whose mesh is missing, get capsules and a joint cylinder
+    b4 = model.body_names.index("panda_link4")
+    assert {s.kind for s in got.shapes if s.body == b4} == {"capsule", "cylinder"}
+    assert any("lost.dae not found" in n for n in got.notes)
+    assert any("drawn as capsules" in n for n in got.notes)
+    assert got.source == "urdf"
+
+
+def test_view_replays_the_run(runner, p2_run, open_page):
+    res = runner.invoke(app, ["view", str(p2_run)])
+    assert res.exit_code == 0, res.output
+    page = p2_run.parent / "view.html"
+    assert res.stdout.strip() == str(page)
+    opened = open_page(page)
+    assert_clean(opened, page)
+    (v,) = opened.viewers()
+    assert v["webgl"] and v["frame"] == 0 and not v["playing"] and v["meshes"] >= 5  # base box, 2 links, 2 joints
+    ds = read_result(p2_run)
+    assert np.allclose(v["scene_tool"], ds["tool_position"].values[0], atol=1e-6)
+    opened.page.evaluate("window.ffsmViewers[0].play()")
+    opened.page.wait_for_function("() => window.ffsmViewers[0].frame > 20")
+    opened.page.evaluate("window.ffsmViewers[0].pause()")
+    v = opened.viewers()[0]
+    # the scene shows the logged tool position of the frame's time (float32 in the page)
+    k = int(np.argmin(abs(ds["time"].values - v["time"])))
+    assert abs(ds["time"].values[k] - v["time"]) < 1e-5
+    assert np.allclose(v["scene_tool"], ds["tool_position"].values[k], atol=1e-5)
+    assert not np.allclose(v["scene_tool"], ds["tool_position"].values[0], atol=1e-3)
+    assert v["renders"] > 1
+    # the slider seeks
+    opened.page.evaluate("window.ffsmViewers[0].seek(150)")
+    assert opened.viewers()[0]["frame"] == 150
+    n = opened.page.evaluate("ffsmViewers[0].nFrames")
+    assert opened.page.locator(".fv-frame").inner_text() == f"frame 151/{n}"
+    shoot(opened, "view_p2.png")
+
+
+def test_view_of_a_7_joint_arm_draws_its_meshes(runner, arm_run, open_page):
+    res = runner.invoke(app, ["view", str(arm_run), "--out", str(arm_run.parent / "arm.html")])
+    assert res.exit_code == 0, res.output
+    page = arm_run.parent / "arm.html"
+    opened = open_page(page)
+    assert_clean(opened, page)
+    (v,) = opened.viewers()
+    # 4 meshes (box, STL, OBJ, package://), capsule + cylinder on the 5 other moving bodies at least
+    assert v["meshes"] >= 4 + 2 * 4
+    notes = opened.page.locator(".fv-notes").inner_text()
+    assert "lost.dae not found" in notes
+    opened.page.evaluate("window.ffsmViewers[0].play()")
+    opened.page.wait_for_function("() => window.ffsmViewers[0].frame > 5")
+    shoot(opened, "view_arm.png")
+
+
+def test_view_without_the_model_draws_a_stick_and_says_why(runner, p2_run, tmp_path, open_page):
+    ds = read_result(p2_run)
+    del ds.attrs["scenario"]
+    bare = write_result(ds, tmp_path / "bare.nc")
+    res = runner.invoke(app, ["view", str(bare)])
+    assert res.exit_code == 0, res.output
+    page = tmp_path / "view.html"
+    opened = open_page(page)
+    assert_clean(opened, page)
+    (v,) = opened.viewers()
+    assert v["meshes"] == 0 and v["webgl"]
+    assert "no scenario" in opened.page.locator(".fv-notes").inner_text()
+    # a URDF that cannot be found: the same fallback, naming the file
+    ds = read_result(p2_run)
+    ds.attrs["scenario"] = ds.attrs["scenario"].replace('builtin = "planar_2dof"', 'urdf = "gone.urdf"')
+    moved = write_result(ds, tmp_path / "moved" / "result.nc")
+    assert runner.invoke(app, ["view", str(moved)]).exit_code == 0
+    opened = open_page(moved.parent / "view.html")
+    assert_clean(opened, moved.parent / "view.html")
+    assert "gone.urdf" in opened.page.locator(".fv-notes").inner_text()
+
+
+def test_view_refuses_bad_input_in_one_line(runner, p2_run, tmp_path):
+    truncated = tmp_path / "truncated.nc"
+    data = p2_run.read_bytes()
+    truncated.write_bytes(data[: len(data) // 2])
+    other = tmp_path / "other.nc"
+    write_result(read_result(p2_run)[["e"]], other)
+    for path, words in ((truncated, "not a readable result"), (tmp_path / "none.nc", "does not exist"),
+                        (other, "no variable 'q'")):
+        res = runner.invoke(app, ["view", str(path)])
+        assert res.exit_code == 2, (path, res.output)
+        assert len(res.stderr.splitlines()) == 1 and str(path) in res.stderr and words in res.stderr
+    assert not (tmp_path / "view.html").exists()
+
+
+# ----------------------------------------------------------------------------------------- reports
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory) -> Path:
+    """Both P2 cases × two controllers, 2 s, with figures (as `ffsm run` with several controllers)."""
+    out = tmp_path_factory.mktemp("study")
+    cases = [load(SCENARIOS / "p2_nominal.toml"), load(SCENARIOS / "p2_uncertain.toml")]
+    run_study(cases, out, controllers=["PPASTDO", "GJMComputedTorque"], horizon=2.0)
+    return out
+
+
+def test_report_of_a_study(runner, study, open_page):
+    res = runner.invoke(app, ["report", str(study), "--replay", "p2_uncertain/PPASTDO",
+                              "--replay", "p2_nominal/GJMComputedTorque"])
+    assert res.exit_code == 0, res.output
+    page = study / "report.html"
+    text = page.read_text(encoding="utf-8")
+    assert 'name = "p2_uncertain"' in text  # the scenario's TOML
+    opened = open_page(page)
+    assert_clean(opened, page)
+    p = opened.page
+    assert p.locator("details:has(pre.toml)").count() == 2
+    assert not p.locator("pre.toml").first.is_visible()  # collapsed
+    rows = p.locator("table.data").first.locator("tbody tr")
+    assert rows.count() == 4
+    # sorting by funnel margin, then back
+    head = p.locator("table.data").first.locator("th", has_text="funnel_margin")
+    col = [h.inner_text().rstrip(" ↕↑↓") for h in p.locator("table.data").first.locator("th").all()]
+    j = col.index("funnel_margin")
+
+    def margins():
+        return [float(c.get_attribute("data-v")) for c in
+                p.locator("table.data").first.locator(f"tbody tr td:nth-child({j + 1})").all()]
+
+    head.click()
+    assert margins() == sorted(margins())
+    head.click()
+    assert margins() == sorted(margins(), reverse=True)
+    assert p.locator("img").count() >= 2 + 4 * 5  # comparison figures, each run's figures
+    # the first replay is open and mounted, the second mounts when opened
+    assert len(opened.viewers()) == 1
+    p.locator("details[data-replay] summary").nth(1).click()
+    p.wait_for_function("() => window.ffsmViewers.length == 2")
+    p.evaluate("window.ffsmViewers[0].play()")
+    p.wait_for_function("() => window.ffsmViewers[0].frame > 10")
+    assert opened.errors == []
+    shoot(opened, "report_study.png", full_page=True)
+
+
+def test_report_of_a_sweep(runner, tmp_path, open_page):
+    from ffsm.sweep import run_sweep
+
+    out = tmp_path / "sweep"
+    run_sweep(SCENARIOS / "p2_sweep.toml", out, 6, controllers=["PPASTDO", "TaskSMC"], workers=1, horizon=1.0,
+              keep_results=True)
+    res = runner.invoke(app, ["report", str(out)])
+    assert res.exit_code == 0, res.output
+    page = out / "report.html"
+    opened = open_page(page)
+    assert_clean(opened, page)
+    p = opened.page
+    assert "Wilson" in p.locator("body").inner_text()
+    stats = p.locator("table.data").first.locator("tbody tr")
+    assert stats.count() == 2
+    links = p.locator("h3 + table a")
+    assert links.count() == 12  # every worst sample's run was kept: each links to its replay
+    for a in links.all():
+        assert (out / a.get_attribute("href")).is_file()
+    assert len(opened.viewers()) == 1  # the worst kept run of the first controller, open
+    assert p.locator("details[data-replay]").count() == 2
+    shoot(opened, "report_sweep.png", full_page=True)
+
+
+def test_report_refuses_what_is_not_a_study(runner, tmp_path, p2_run):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for folder, words in ((empty, "not a study or sweep folder"), (tmp_path / "nope", "not a folder")):
+        res = runner.invoke(app, ["report", str(folder)])
+        assert res.exit_code == 2, res.output
+        assert len(res.stderr.splitlines()) == 1 and str(folder) in res.stderr and words in res.stderr
+    res = runner.invoke(app, ["report", str(p2_run.parent), "--replay", "p2/none"])
+    assert res.exit_code == 2 and "--replay 'p2/none'" in res.stderr and len(res.stderr.splitlines()) == 1
+
+
+def test_reproduce_writes_its_report(runner, tmp_path, open_page):
+    out = tmp_path / "study"
+    res = runner.invoke(app, ["reproduce", "--out", str(out), "--horizon", "0.5", "--no-animation",
+                              "--no-figures"])
+    assert res.exit_code == 0, res.output
+    page = out / "report.html"
+    assert f"report: {page}" in res.stdout
+    opened = open_page(page)
+    assert_clean(opened, page)
+    assert opened.page.locator("table.data").first.locator("tbody tr").count() == 10
+    assert len(opened.viewers()) == 1
+
+
+def test_the_payload_is_thinned_for_display(p2_run):
+    from ffsm.pages import run_payload
+
+    ds = read_result(p2_run)
+    p = run_payload(ds, p2_run, max_frames=50)
+    assert p["frames"]["count"] == 50 and p["frames"]["bodies"] == 3
+    # at most 50 frames a second of run
+    assert run_payload(ds, p2_run)["frames"]["count"] == min(ds.sizes["time"], 4 * 50 + 1)
+    # the model drawn is the uncertain plant the run logged, not the nominal model
+    from ffsm.pages import run_model
+
+    rm = run_model(ds, p2_run)
+    assert rm.model.name == ds.attrs["plant"] != build(ds.attrs["scenario"], "x").nominal.name
