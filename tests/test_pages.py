@@ -267,6 +267,52 @@ def test_view_of_a_7_joint_arm_draws_its_meshes(runner, arm_run, open_page):
     shoot(opened, "view_arm.png")
 
 
+def _robot_data_share() -> Path | None:
+    """example-robot-data's share/ folder (it ships the Panda's visual meshes), if it is installed."""
+    from importlib import metadata
+
+    try:
+        share = Path(metadata.distribution("example-robot-data").locate_file("cmeel.prefix/share"))
+    except metadata.PackageNotFoundError:
+        return None
+    return share if (share / "example-robot-data" / "robots" / "panda_description").is_dir() else None
+
+
+def test_view_with_the_pandas_own_meshes(runner, tmp_path, monkeypatch, open_page):
+    """The Panda's Collada visuals (example-robot-data, resolved through ROS_PACKAGE_PATH), thinned for display;
+    the screenshot is the README's."""
+    share = _robot_data_share()
+    if share is None:
+        pytest.skip("example-robot-data (the Panda's meshes) is not installed")
+    monkeypatch.setenv("ROS_PACKAGE_PATH", str(share))
+    xml = known_arm_urdf()
+    mesh = "package://example-robot-data/robots/panda_description/meshes/visual/{}.dae"
+    links = {f"panda_link{k}": f"link{k}" for k in range(8)} | {"panda_hand": "hand", "panda_leftfinger": "finger"}
+    for link, name in links.items():
+        tag = f'<link name="{link}">'
+        xml = xml.replace(tag, tag + f'<visual><geometry><mesh filename="{mesh.format(name)}"/></geometry></visual>')
+    tag = '<link name="satellite">'
+    xml = xml.replace(tag, tag + '<visual><geometry><box size="1.2 1.2 1.2"/></geometry><material name="bus">'
+                                 '<color rgba="0.85 0.75 0.35 1"/></material></visual>')
+    (tmp_path / "panda_sat.urdf").write_text(xml, encoding="utf-8")
+    (tmp_path / "arm.toml").write_text(ARM_SCENARIO.replace("horizon = 1.0", "horizon = 6.0"), encoding="utf-8")
+    case = load(tmp_path / "arm.toml")
+    from ffsm.study import simulate_case
+
+    write_run(simulate_case(case, "PPASTDO"), case, tmp_path / "run", figures=False)
+    res = runner.invoke(app, ["view", str(tmp_path / "run" / "result.nc")])
+    assert res.exit_code == 0, res.output
+    page = tmp_path / "run" / "view.html"
+    assert page.stat().st_size < 3e6
+    opened = open_page(page)
+    assert_clean(opened, page)
+    (v,) = opened.viewers()
+    assert v["meshes"] >= 40  # the Collada files hold several meshes each
+    assert "thinned for display" in opened.page.locator(".fv-notes").inner_text()
+    opened.page.evaluate("window.ffsmViewers[0].seek(ffsmViewers[0].nFrames - 1)")
+    shoot(opened, "view_panda.png")
+
+
 def test_view_without_the_model_draws_a_stick_and_says_why(runner, p2_run, tmp_path, open_page):
     ds = read_result(p2_run)
     del ds.attrs["scenario"]
@@ -414,3 +460,19 @@ def test_the_payload_is_thinned_for_display(p2_run):
 
     rm = run_model(ds, p2_run)
     assert rm.model.name == ds.attrs["plant"] != build(ds.attrs["scenario"], "x").nominal.name
+
+
+def test_gif_of_a_spatial_arm_adds_its_x_z_projection(arm_run, p2_run, tmp_path):
+    from PIL import Image
+
+    from ffsm.pages import read_run, run_model
+    from ffsm.results import animate
+
+    widths = {}
+    for name, result in (("arm", arm_run), ("p2", p2_run)):
+        ds = read_run(result)
+        path = animate(ds, run_model(ds, result).model, tmp_path / f"{name}.gif", max_frames=4)
+        with Image.open(path) as im:
+            widths[name] = im.size[0]
+    # 80 dpi: the planar P2 keeps its 9-inch frame (x-y and the funnels), the 7-joint arm gets a 13-inch one
+    assert widths == {"p2": 720, "arm": 1040}

@@ -22,6 +22,7 @@ from matplotlib.figure import Figure
 
 from .io import atomic_path
 from .metrics import funnel_rho, funnel_rho_inf, rotation_angle_from_initial
+from .visuals import base_box
 
 STYLE = {
     "font.size": 9, "axes.titlesize": 9, "axes.labelsize": 9, "legend.fontsize": 8,
@@ -448,23 +449,6 @@ def plot_normalized(datasets: Mapping[str, xr.Dataset], out_path, dpi: float | N
 # --------------------------------------------------------------------------- animation
 
 
-def _base_box(model) -> tuple[np.ndarray, np.ndarray]:
-    """(centre, half-sides) of the base drawn as a box, in the base frame.
-
-    The uniform box with the base's mass and principal moments: side_i² = 6 (I_j + I_k − I_i)/m.
-    Falls back to a cube reaching the joints mounted on the base.
-    """
-    b = model.bodies[0]
-    I = np.diag(np.asarray(b.inertia, float))
-    sides2 = 6.0 * (I.sum() - 2.0 * I) / b.mass if b.mass > 0 else -np.ones(3)
-    if np.all(sides2 > 0) and np.all(np.isfinite(sides2)):
-        half = 0.5 * np.sqrt(sides2)
-    else:
-        reach = [np.linalg.norm(c.placement[:3, 3]) for c in model.bodies[1:] if c.parent == 0]
-        half = np.full(3, max(reach + [0.25]))
-    return np.asarray(b.com, float), half
-
-
 def _hull(points: np.ndarray) -> np.ndarray:
     """Convex hull (counter-clockwise) of 2-D points, Andrew's monotone chain."""
     pts = sorted({(round(float(x), 12), round(float(y), 12)) for x, y in points})
@@ -487,11 +471,11 @@ def _hull(points: np.ndarray) -> np.ndarray:
 
 
 def _arm_geometry(model, q: np.ndarray, tool: str | None):
-    """Per frame: the base outline (x-y), the link segments [(P_a, P_b)] and the joint points, in the inertial
-    x-y plane."""
+    """Per frame, in the inertial frame (3-D): the base box's corners, the link segments [(P_a, P_b)], the joint
+    points and the tool point; :func:`_projected` draws them on a plane."""
     from ..algorithms import frame_pose
 
-    centre, half = _base_box(model)
+    centre, half = base_box(model)
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half + centre
     names = model.body_names
     tools = list(model.tool_names)
@@ -499,8 +483,7 @@ def _arm_geometry(model, q: np.ndarray, tool: str | None):
         tools.append(tool)
     g = {name: frame_pose(model, q, name) for name in names + tools}
     Rb, pb = g[names[0]][:3, :3], g[names[0]][:3, 3]
-    outline = _hull((corners @ Rb.T + pb)[:, :2])
-    P = {name: g[name][:3, 3][:2] for name in g}
+    P = {name: g[name][:3, 3] for name in g}
     segs = []
     children = {i: [] for i in range(len(names))}
     for i, body in enumerate(model.bodies[1:], start=1):
@@ -513,11 +496,24 @@ def _arm_geometry(model, q: np.ndarray, tool: str | None):
     for i in range(1, len(names)):  # a leaf body without a tool: a stub to twice its CoM
         if not children[i] and not any(f.body == i for f in model.frames):
             gi = g[names[i]]
-            tip = (gi[:3, :3] @ (2.0 * np.asarray(model.bodies[i].com, float)) + gi[:3, 3])[:2]
-            segs.append((P[names[i]], tip))
-    joints = np.array([P[names[i]] for i in range(1, len(names))]) if len(names) > 1 else np.zeros((0, 2))
+            segs.append((P[names[i]], gi[:3, :3] @ (2.0 * np.asarray(model.bodies[i].com, float)) + gi[:3, 3]))
+    joints = np.array([P[names[i]] for i in range(1, len(names))]) if len(names) > 1 else np.zeros((0, 3))
     tip = P[tool] if tool in P else (P[tools[0]] if tools else None)
-    return outline, segs, joints, tip
+    return corners @ Rb.T + pb, segs, joints, tip
+
+
+def _projected(geo, plane: tuple[int, int]):
+    """A frame of :func:`_arm_geometry` on the plane of two inertial axes: base outline, segments, joints."""
+    corners, segs, joints, _ = geo
+    ix = list(plane)
+    return _hull(corners[:, ix]), [(a[ix], b[ix]) for a, b in segs], joints[:, ix]
+
+
+def _is_spatial(geo) -> bool:
+    """True when the arm leaves the x-y plane: its joints and tool move out of it by more than 1 % of its size."""
+    pts = np.vstack([np.vstack([g[2]] + ([g[3]] if g[3] is not None else [])) for g in geo])
+    span = np.ptp(pts, axis=0) if len(pts) else np.zeros(3)
+    return bool(span[2] > 0.01 * max(float(span[:2].max()), 1e-9))
 
 
 def _decimated(n: int, most: int = 2000) -> np.ndarray:
@@ -528,8 +524,8 @@ def _decimated(n: int, most: int = 2000) -> np.ndarray:
 @_styled
 def animate(ds: xr.Dataset, model, out_path, fps: float = 20, duration: float | None = None, *,
             dpi: float = 80, max_frames: int = 150, tool: str | None = "tool") -> Path:
-    """Write a GIF of the run: the arm on its drifting base following the path (x-y plane; 3-D models are
-    projected on it), and beside it the funnel of each component with the current error.
+    """Write a GIF of the run: the arm on its drifting base following the path (x-y plane; an arm that leaves
+    it is also shown in its x-z projection), and beside it the funnel of each component with the current error.
 
     ``model`` is the model the logged q belongs to (the plant). The base is drawn as
     the box of its mass and inertia, oriented by its attitude; links join the joint
@@ -559,46 +555,58 @@ def animate(ds: xr.Dataset, model, out_path, fps: float = 20, duration: float | 
     rows = np.unique(np.round(np.linspace(0, t.size - 1, n_frames)).astype(int))
     q = ds["q"].values
     tool_frame = tool if tool in model.frame_names else model.default_tool
-    geo = [_arm_geometry(model, q[r], tool_frame) for r in rows]
-    pd = ds["desired_position"].values[:, :2] if "desired_position" in ds else None
-    pt = ds["tool_position"].values[:, :2] if "tool_position" in ds else None
+    geo3 = [_arm_geometry(model, q[r], tool_frame) for r in rows]
+    # an arm that leaves the x-y plane gets a second view, its x-z projection, beside the first
+    planes = [(0, 1), (0, 2)] if _is_spatial(geo3) else [(0, 1)]
+    pd3 = ds["desired_position"].values if "desired_position" in ds else None
+    pt3 = ds["tool_position"].values if "tool_position" in ds else None
     thin = _decimated(t.size)
-
-    # fixed, square limits covering every frame
-    pts = [g[0] for g in geo] + [np.vstack([np.vstack(s) for s in g[1]]) for g in geo if g[1]]
-    if pd is not None:
-        pts.append(pd)
-    allp = np.vstack(pts)
-    centre = 0.5 * (allp.min(0) + allp.max(0))
-    half = 0.5 * float(np.max(allp.max(0) - allp.min(0))) * 1.08 + 0.05
     comps = _components(ds) if "e" in ds else []
     m = len(comps)
 
-    fig = Figure(figsize=(9.0, 4.4), dpi=dpi)
+    wide = len(planes) > 1
+    fig = Figure(figsize=(13.0 if wide else 9.0, 4.4), dpi=dpi)
     canvas = FigureCanvasAgg(fig)
-    gs = fig.add_gridspec(max(m, 1), 2, width_ratios=[1.1, 1], left=0.07, right=0.98, bottom=0.12, top=0.9,
-                          wspace=0.3, hspace=0.35)
-    ax = fig.add_subplot(gs[:, 0])
-    ax.set_xlim(centre[0] - half, centre[0] + half)
-    ax.set_ylim(centre[1] - half, centre[1] + half)
-    ax.set_aspect("equal", adjustable="box")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    if pd is not None:
-        ax.plot(pd[thin, 0], pd[thin, 1], ls="--", color="0.55", lw=1.0, label="desired")
-    animated = []
-    base_patch = Polygon(geo[0][0], closed=True, fc="#c6dbef", ec="#08519c", lw=1.2, zorder=2, label="base")
-    ax.add_patch(base_patch)
-    base_trail, = ax.plot([], [], color="#08519c", lw=0.8, alpha=0.6)
-    link_lines = [ax.plot([], [], color="0.15", lw=3, solid_capstyle="round", zorder=3)[0]
-                  for _ in range(max(len(g[1]) for g in geo))]
-    joint_dots, = ax.plot([], [], "o", color="w", mec="0.15", ms=5, zorder=4)
-    trail, = ax.plot([], [], color="C3", lw=1.2, label="tool", zorder=3)
-    target, = ax.plot([], [], "+", color="C2", ms=9, mew=2, zorder=5, label="target")
-    ax.legend(loc="upper left", fontsize=7, ncol=2)
-    clock = ax.text(0.98, 0.02, "", transform=ax.transAxes, ha="right", va="bottom", fontsize=9)
-    animated += [base_patch, base_trail, *link_lines, joint_dots, trail, target, clock]
-    base_xy = np.array([q[r, :2] for r in rows])
+    gs = fig.add_gridspec(max(m, 1), len(planes) + 1, width_ratios=[1.1] * len(planes) + [1], left=0.06 if wide
+                          else 0.07, right=0.98, bottom=0.12, top=0.9, wspace=0.3, hspace=0.35)
+    animated, views = [], []
+    for n_ax, plane in enumerate(planes):
+        ix = list(plane)
+        geo = [_projected(g, plane) for g in geo3]
+        pd = pd3[:, ix] if pd3 is not None else None
+        # fixed, square limits covering every frame
+        pts = [g[0] for g in geo] + [np.vstack([np.vstack(s) for s in g[1]]) for g in geo if g[1]]
+        if pd is not None:
+            pts.append(pd)
+        allp = np.vstack(pts)
+        centre = 0.5 * (allp.min(0) + allp.max(0))
+        half = 0.5 * float(np.max(allp.max(0) - allp.min(0))) * 1.08 + 0.05
+        ax = fig.add_subplot(gs[:, n_ax])
+        ax.set_xlim(centre[0] - half, centre[0] + half)
+        ax.set_ylim(centre[1] - half, centre[1] + half)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel("xyz"[plane[0]] + " [m]")
+        ax.set_ylabel("xyz"[plane[1]] + " [m]")
+        if wide:
+            ax.set_title(f"{'xyz'[plane[0]]}-{'xyz'[plane[1]]} projection", loc="left")
+        if pd is not None:
+            ax.plot(pd[thin, 0], pd[thin, 1], ls="--", color="0.55", lw=1.0, label="desired")
+        v = {"geo": geo, "pd": pd, "pt": pt3[:, ix] if pt3 is not None else None,
+             "base": np.array([q[r, ix] for r in rows])}
+        v["patch"] = Polygon(geo[0][0], closed=True, fc="#c6dbef", ec="#08519c", lw=1.2, zorder=2, label="base")
+        ax.add_patch(v["patch"])
+        v["base_trail"], = ax.plot([], [], color="#08519c", lw=0.8, alpha=0.6)
+        v["links"] = [ax.plot([], [], color="0.15", lw=3, solid_capstyle="round", zorder=3)[0]
+                      for _ in range(max(len(g[1]) for g in geo))]
+        v["joints"], = ax.plot([], [], "o", color="w", mec="0.15", ms=5, zorder=4)
+        v["trail"], = ax.plot([], [], color="C3", lw=1.2, label="tool", zorder=3)
+        v["target"], = ax.plot([], [], "+", color="C2", ms=9, mew=2, zorder=5, label="target")
+        if n_ax == 0:
+            ax.legend(loc="upper left", fontsize=7, ncol=2)
+            clock = ax.text(0.98, 0.02, "", transform=ax.transAxes, ha="right", va="bottom", fontsize=9)
+            animated.append(clock)
+        animated += [v["patch"], v["base_trail"], *v["links"], v["joints"], v["trail"], v["target"]]
+        views.append(v)
 
     e = ds["e"].values if m else None
     e_trace, e_dot, e_vline = [], [], []
@@ -607,7 +615,7 @@ def animate(ds: xr.Dataset, model, out_path, fps: float = 20, duration: float | 
         rinf, rho = funnel_rho_inf(ds), funnel_rho(ds)
         e_axes = []
         for k, c in enumerate(comps):
-            a = fig.add_subplot(gs[k, 1])
+            a = fig.add_subplot(gs[k, len(planes)])
             _draw_funnel(a, t[thin], lo[thin, k], hi[thin, k], rinf[k], label=False)
             a.plot(t[thin], e[thin, k], color="0.75", lw=0.8)
             e_trace.append(a.plot([], [], color="k", lw=1.1)[0])
@@ -639,21 +647,22 @@ def animate(ds: xr.Dataset, model, out_path, fps: float = 20, duration: float | 
 
     def frame(i: int) -> Image.Image:
         r = rows[i]
-        outline, segs, joints, _ = geo[i]
-        base_patch.set_xy(outline)
-        base_trail.set_data(base_xy[: i + 1, 0], base_xy[: i + 1, 1])
-        for j, line in enumerate(link_lines):
-            if j < len(segs):
-                (x0, y0), (x1, y1) = segs[j]
-                line.set_data([x0, x1], [y0, y1])
-            else:
-                line.set_data([], [])
-        joint_dots.set_data(joints[:, 0], joints[:, 1])
         upto = np.append(thin[thin < r], r)
-        if pt is not None:
-            trail.set_data(pt[upto, 0], pt[upto, 1])
-        if pd is not None:
-            target.set_data([pd[r, 0]], [pd[r, 1]])
+        for v in views:
+            outline, segs, joints = v["geo"][i]
+            v["patch"].set_xy(outline)
+            v["base_trail"].set_data(v["base"][: i + 1, 0], v["base"][: i + 1, 1])
+            for j, line in enumerate(v["links"]):
+                if j < len(segs):
+                    (x0, y0), (x1, y1) = segs[j]
+                    line.set_data([x0, x1], [y0, y1])
+                else:
+                    line.set_data([], [])
+            v["joints"].set_data(joints[:, 0], joints[:, 1])
+            if v["pt"] is not None:
+                v["trail"].set_data(v["pt"][upto, 0], v["pt"][upto, 1])
+            if v["pd"] is not None:
+                v["target"].set_data([v["pd"][r, 0]], [v["pd"][r, 1]])
         clock.set_text(f"t = {t[r]:.2f} s")
         for k in range(m):
             e_trace[k].set_data(t[upto], e[upto, k])

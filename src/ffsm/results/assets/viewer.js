@@ -5,7 +5,7 @@
  * each body, the tool and desired frames, the paths, and the error with its
  * funnel for the small plot. Everything is in the inertial frame, z up, SI units.
  * Each mounted replay is also pushed on window.ffsmViewers, whose entries expose
- * frame, time, playing, play(), pause(), seek(k) and state() (tests drive them).
+ * frame, time, playing, play(), pause(), seek(k), state() and firstRenderMs (tests drive them).
  */
 (function () {
   "use strict";
@@ -400,6 +400,7 @@
       }
       if (renderer && dirty) {
         renderer.render(scene, camera);
+        if (!api.renders) api.firstRenderMs = performance.now(); // since the page's navigation started
         api.renders++;
         dirty = false;
       }
