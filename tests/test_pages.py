@@ -414,12 +414,18 @@ def test_report_of_a_sweep(runner, tmp_path, open_page):
     assert "Wilson" in p.locator("body").inner_text()
     stats = p.locator("table.data").first.locator("tbody tr")
     assert stats.count() == 2
-    links = p.locator("h3 + table a")
+    links = p.locator("h3 + div.scroll a")
     assert links.count() == 12  # every worst sample's run was kept: each links to its replay
     for a in links.all():
         assert (out / a.get_attribute("href")).is_file()
     assert len(opened.viewers()) == 1  # the worst kept run of the first controller, open
     assert p.locator("details[data-replay]").count() == 2
+    # a sweep run is replayed on its own sample's plant
+    from ffsm.pages import read_run, run_model
+
+    kept = out / "runs" / "s000003" / "TaskSMC" / "result.nc"
+    ds = read_run(kept)
+    assert run_model(ds, kept).model.name == ds.attrs["plant"] == "P2~sample3"
     shoot(opened, "report_sweep.png", full_page=True)
 
 
@@ -430,6 +436,11 @@ def test_report_refuses_what_is_not_a_study(runner, tmp_path, p2_run):
         res = runner.invoke(app, ["report", str(folder)])
         assert res.exit_code == 2, res.output
         assert len(res.stderr.splitlines()) == 1 and str(folder) in res.stderr and words in res.stderr
+    # one `ffsm run` folder is a study of one run
+    res = runner.invoke(app, ["report", str(p2_run.parent)])
+    assert res.exit_code == 0, res.output
+    text = (p2_run.parent / "report.html").read_text(encoding="utf-8")
+    assert ">p2_uncertain</a>" in text and "3-D replay: p2_uncertain / PPASTDO" in text
     res = runner.invoke(app, ["report", str(p2_run.parent), "--replay", "p2/none"])
     assert res.exit_code == 2 and "--replay 'p2/none'" in res.stderr and len(res.stderr.splitlines()) == 1
 

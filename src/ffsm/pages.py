@@ -262,7 +262,7 @@ def _study_report(folder: Path, replays, max_frames: int) -> tuple[str, str, boo
     parts.append("<h2>Summary</h2><p class=\"meta\">One row per run; per-component metrics reduced to their "
                  "worst component (THEORY §14). Click a header to sort; a case links to the run's figures.</p>")
     summary = table(cols, rows, numeric=numeric, links=anchors, bad=lambda r: r.get("status") != "ok")
-    parts.append(f'<div class="scroll">{summary}</div>')
+    parts.append(summary)
     key = figure(folder / "key_figure.png", "key figure: normalized error e/ρ of every controller, uncertain case")
     comps = "".join(figure(folder / c / "comparison.png", f"{c}: every controller's error in the funnel")
                     for c in cases)
@@ -356,6 +356,14 @@ def _sweep_report(folder: Path, replays, max_frames: int) -> tuple[str, str, boo
         text = _attrs(kept_runs[0][2] / "result.nc").get("scenario")
     parts.append("<h2>Scenario</h2>" + (scenario_block(Path(source).stem if source else "scenario", str(text), source)
                                         if text else note(f"scenario text not found ({source or 'not recorded'})")))
+    if text:  # the controllers in the scenario's order, as the sweep's summary.md lists them
+        import tomllib
+
+        try:
+            order = list(tomllib.loads(str(text)).get("controllers", {}))
+        except tomllib.TOMLDecodeError:
+            order = []
+        kinds.sort(key=lambda k: order.index(k) if k in order else len(order))
     stats = controller_stats(df, kinds)
     srows = [dict(s, rate=None if s["rate"] is None else 100 * s["rate"], ci=f"[{100 * s['ci_low']:.1f}, "
                   f"{100 * s['ci_high']:.1f}] %") for s in stats]
@@ -397,10 +405,10 @@ def _sweep_report(folder: Path, replays, max_frames: int) -> tuple[str, str, boo
                                                   links=links, bad=lambda r: r["status"] != "ok"))
     acols = ["sample", "controller", "status", "funnel_margin", "rms_error_final", "total_variation", *params]
     acols = [c for c in acols if c in df]
-    parts.append(f"<details><summary>All {len(df)} runs (sortable)</summary><div class=\"scroll\">"
+    parts.append(f"<details><summary>All {len(df)} runs (sortable)</summary>"
                  + table(acols, df[acols].to_dict("records"), numeric=[c for c in acols
                                                                        if c not in ("controller", "status")],
-                         bad=lambda r: r["status"] != "ok") + "</div></details>")
+                         bad=lambda r: r["status"] != "ok") + "</details>")
     return "".join(parts), f"ffsm sweep report: {folder.resolve().name}", bool(chosen)
 
 

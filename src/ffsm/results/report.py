@@ -52,8 +52,9 @@ def _number(v) -> float | None:
 
 def table(columns: Sequence[str], rows: Sequence[Mapping], *, numeric: Sequence[str] = (), headers=None,
           links: Mapping[int, str] | None = None, bad=None, sortable: bool = True, cls: str = "") -> str:
-    """An HTML table; ``numeric`` columns sort by value and align right, ``links`` maps a row index to an
-    href for its first cell, ``bad(row)`` marks rows to highlight."""
+    """An HTML table (in a box that scrolls when it is too wide or long); ``numeric`` columns sort by value and
+    align right, ``links`` maps a row index to an href for its first cell, ``bad(row)`` marks rows to
+    highlight."""
     headers = headers or {}
     head = "".join(f'<th class="{"" if c in numeric else "txt"}">{esc(headers.get(c, c))}</th>' for c in columns)
     body = []
@@ -74,7 +75,8 @@ def table(columns: Sequence[str], rows: Sequence[Mapping], *, numeric: Sequence[
         mark = ' class="bad"' if bad is not None and bad(r) else ""
         body.append(f"<tr{mark}>{''.join(cells)}</tr>")
     classes = " ".join(x for x in ("data", "sortable" if sortable else "", cls) if x)
-    return f'<table class="{classes}"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
+    return (f'<div class="scroll"><table class="{classes}"><thead><tr>{head}</tr></thead>'
+            f'<tbody>{"".join(body)}</tbody></table></div>')
 
 
 def figure(path, caption: str | None = None, *, lazy: bool = False) -> str:
@@ -94,7 +96,7 @@ def figure(path, caption: str | None = None, *, lazy: bool = False) -> str:
         width = f' width="{round(w * 96 / PNG_DPI)}" height="{round(h * 96 / PNG_DPI)}"'
     mime = "image/gif" if path.suffix.lower() == ".gif" else "image/png"
     uri = f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"
-    load = ' loading="lazy" decoding="async"' if lazy else ' decoding="async"'
+    load = ' loading="lazy" decoding="async"' if lazy else ""
     return f'<figure><img alt="{esc(caption or path.stem)}" src="{uri}"{width}{load}>{cap}</figure>'
 
 

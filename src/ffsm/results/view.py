@@ -156,7 +156,8 @@ def replay_payload(ds: xr.Dataset, model=None, shapes: Shapes | None = None, *,
 
 
 def _json_script(element_id: str, payload: dict) -> str:
-    text = json.dumps(payload, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
+    # no "<" at all in the element's text: neither "</script" nor "<!--" can end or bend it
+    text = json.dumps(payload, separators=(",", ":"), allow_nan=False).replace("<", "\\u003c")
     return f'<script type="application/json" id="{element_id}">{text}</script>'
 
 

@@ -417,7 +417,7 @@
 })();
 
 /* Mount every replay of the page: an element with data-replay="ID" holds a .fv-host and names the
- * <script type="application/json" id="ID"> of its payload. Inside a closed <details> it is mounted
+ * JSON script element with that id (its payload). Inside a closed details element it is mounted
  * when opened, so that a report with many runs opens quickly. */
 (function () {
   "use strict";
