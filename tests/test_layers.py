@@ -19,7 +19,7 @@ PACKAGES = [{"errors", "_cache"}, {"lie"}, {"model"}, {"algorithms"}, {"control"
             {"scenario", "results"}, {"study"}, {"sweep"}, {"pages"}, {"cli"}]
 #: inside the packages that README.md describes, bottom first
 INSIDE = {
-    "model": [{"perturb"}, {"model"}, {"builders", "urdf"}],
+    "model": [{"perturb"}, {"model"}, {"builders", "mount"}, {"urdf"}],
     "control": [{"funnel", "task", "trajectory"}, {"kernels"}, {"base"}, {"ppsmc", "ppastdo", "baselines"},
                 {"sample"}],
     "sweep": [{"plan"}, {"job"}, {"store"}, {"execute"}, {"report"}, {"run"}],

@@ -59,8 +59,6 @@ def mount_urdf(xml: str | bytes, base: Mapping, mount: Mapping | None = None, *,
     link frame in the satellite frame (default identity). The satellite link is named
     ``base_name``; it must not clash with a link of the arm.
     """
-    from .urdf import _parse_xml
-
     unknown = set(base) - {"mass", "inertia", "com"}
     if unknown:
         raise URDFError(f"mount: base has unknown key(s) {sorted(unknown)}, expected mass, inertia, com")
@@ -77,7 +75,12 @@ def mount_urdf(xml: str | bytes, base: Mapping, mount: Mapping | None = None, *,
     xyz = _vec((mount or {}).get("xyz", (0.0, 0.0, 0.0)), 3, "mount.xyz")
     rpy = _vec((mount or {}).get("rpy", (0.0, 0.0, 0.0)), 3, "mount.rpy")
 
-    root = _parse_xml(xml, source)
+    import defusedxml.ElementTree as DET
+
+    try:  # the loader parses the result again and names any XML fault; here only the tree is needed
+        root = DET.fromstring(xml, forbid_dtd=False, forbid_entities=True, forbid_external=True)
+    except Exception as exc:  # noqa: BLE001 - any parse failure is the file's fault, said in one line
+        raise URDFError(f"{source}: cannot be read as XML to mount it: {type(exc).__name__}: {exc}") from None
     links = [el.get("name") for el in root.findall("link")]
     if base_name in links:
         raise URDFError(f"{source}: mount: the arm already has a link {base_name!r}; choose another base name")
