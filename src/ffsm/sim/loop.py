@@ -125,45 +125,59 @@ def plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt, hI, h, R):
     wrench_base_to_inertial_into(q, h[0], hI, R)
 
 
+def tree_args(model, frame: str) -> tuple:
+    """A model as :func:`run_chunk` reads it, the plant's or the controller's nominal one:
+    ``(parent, jtype, placement, S, I6, gravity, body, offset)``, its arrays
+    (:class:`ffsm.model.ModelArrays`) and the tool frame."""
+    body, offset = model.frame(frame)
+    return (*model.arrays, body, offset)
+
+
+def controller_args(c) -> tuple:
+    """A controller as :func:`run_chunk` reads it: ``(kind, params, common, tau_max, state, sel, rho0,
+    rho_inf, l, delta, sign, lam)`` (:class:`ffsm.control.base.Controller`; ``state`` advances in place)."""
+    f = c.funnel
+    return (c.kind, c.params, c.common, c.tau_max, c.state, c.task.index, f.rho0, f.rho_inf, f.l, f.delta,
+            c.sign, c.lam)
+
+
 @njit(cache=True)
-def run_chunk(k0, k1, k_last,
-              # plant
-              pp, pj, pP, pS, pI, pg, p_body, p_off,
-              # nominal model (the controller's)
-              nparent, njtype, nP, nS, nI, ng, n_body, n_off,
-              # controller
-              kind, params, common, tau_max, cstate, sel, rho0, rho_inf, l, delta, sign, lam,
-              # world
-              Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, state_q, state_v, tau_ext,
-              # logs (rows k = 0..K)
-              L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing):
+def run_chunk(k0, k1, k_last, plant, nominal, controller, world, state, logs):
     """Samples k0 ≤ k < k1 (k_last: the final sample). Returns (status, k): status 0 = reached k1.
 
-    ``kind`` 0 is an external controller: its torques come in ``tau_ext[k]``.
+    The arguments travel in groups, plain tuples (numba passes them as cheaply as
+    separate arrays; a NamedTuple would cost each call microseconds to type):
+
+    - ``plant``, ``nominal``: :func:`tree_args` of the true plant and of the controller's model;
+    - ``controller``: :func:`controller_args`;
+    - ``world``: ``(Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, tau_ext)``, the
+      clock, the desired motion, the disturbances at the RK4 stages, the sensor noise and model, and
+      for ``kind`` 0 (an external controller) its torques ``tau_ext[k]``;
+    - ``state``: ``(q, v)``, the plant state, advanced in place;
+    - ``logs`` (rows k = 0..K): ``(q, v, tau, sig, D, mom, tool, sing)``.
 
     Row k of the logs is complete (D included) once sample k + 1 has run.
     """
-    nb = pp.shape[0]
+    nb = plant[0].shape[0]
     n = nb - 1
-    m = sel.shape[0]
-    nq, nv = state_q.shape[0], state_v.shape[0]
+    m = controller[5].shape[0]
+    nq, nv = state[0].shape[0], state[1].shape[0]
+    nb_nominal = nominal[0].shape[0]
     ws = (np.zeros(n), np.zeros((8, m)), np.empty((3, n)), np.zeros(6), rkmk4_workspace(nb, nq, nv),
-          control_workspace(nparent.shape[0], m), sense_workspace(nq, nv, nparent.shape[0]), np.empty((4, 4)),
+          control_workspace(nb_nominal, m), sense_workspace(nq, nv, nb_nominal), np.empty((4, 4)),
           np.empty(6), np.empty((nb, 6)), np.empty((3, 3)), np.empty(nq), np.empty(nv))
-    return _run_chunk_ws(k0, k1, k_last, pp, pj, pP, pS, pI, pg, p_body, p_off,
-                         nparent, njtype, nP, nS, nI, ng, n_body, n_off,
-                         kind, params, common, tau_max, cstate, sel, rho0, rho_inf, l, delta, sign, lam,
-                         Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, state_q, state_v,
-                         tau_ext, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, ws)
+    return _run_chunk_ws(k0, k1, k_last, plant, nominal, controller, world, state, logs, ws)
 
 
 @njit(cache=True, _nrt=False)
-def _run_chunk_ws(k0, k1, k_last, pp, pj, pP, pS, pI, pg, p_body, p_off,
-                  nparent, njtype, nP, nS, nI, ng, n_body, n_off,
-                  kind, params, common, tau_max, cstate, sel, rho0, rho_inf, l, delta, sign, lam,
-                  Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, state_q, state_v, tau_ext,
-                  L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, ws):
+def _run_chunk_ws(k0, k1, k_last, plant, nominal, controller, world, state, logs, ws):
     """The loop of :func:`run_chunk`, its arrays in ``ws``."""
+    pp, pj, pP, pS, pI, pg, p_body, p_off = plant
+    nparent, njtype, nP, nS, nI, ng, n_body, n_off = nominal
+    kind, params, common, tau_max, cstate, sel, rho0, rho_inf, l, delta, sign, lam = controller
+    Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, tau_ext = world
+    state_q, state_v = state
+    L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing = logs
     tau, sig, tau_st, zero_tw, rk_ws, c_ws, s_ws, gt_true, h_inertial, h_scr, R_scr, qn, vn = ws
     Rrel, prel, V, cv = rk_ws[0]
     qm, vm, gm = s_ws[0], s_ws[1], s_ws[2]
@@ -233,4 +247,5 @@ def _run_chunk_ws(k0, k1, k_last, pp, pj, pP, pS, pI, pg, p_body, p_off,
     return STATUS_OK, k1
 
 
-__all__ = ["run_chunk", "sense", "measure_into", "STATUS_PLANT_NONFINITE", "STATUS_NONFINITE"]
+__all__ = ["run_chunk", "tree_args", "controller_args", "sense", "measure_into", "STATUS_PLANT_NONFINITE",
+           "STATUS_NONFINITE"]

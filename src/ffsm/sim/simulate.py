@@ -21,7 +21,7 @@ from ..control.base import (
 from ..control.trajectory import Trajectory
 from ..errors import ControlError
 from ..model.model import Model
-from .loop import STATUS_PLANT_NONFINITE, run_chunk, sense
+from .loop import STATUS_PLANT_NONFINITE, controller_args, run_chunk, sense, tree_args
 from .world import Disturbance, Sensors, initial_state
 
 if TYPE_CHECKING:  # xarray (with pandas) costs ~0.4 s to import: only a run's output needs it
@@ -161,14 +161,12 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     tau_ext = np.zeros((K + 1 if external else 1, n))
     chunk = 1 if external else _CHUNK
 
+    args = (tree_args(plant, c.task.frame), tree_args(nominal, c.task.frame), controller_args(c),
+            (Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, nominal_tool, tau_ext), (state_q, state_v),
+            (L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing))
+
     def advance(k0, k1):
-        return run_chunk(
-            k0, k1, K, pa.parent, pa.jtype, pa.placement, pa.S, pa.I6, pa.gravity, p_body, p_off,
-            na.parent, na.jtype, na.placement, na.S, na.I6, na.gravity, n_body, n_off,
-            c.kind, c.params, c.common, c.tau_max, c.state, c.task.index, c.funnel.rho0,
-            c.funnel.rho_inf, c.funnel.l, c.funnel.delta, c.sign, c.lam,
-            Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, nominal_tool,
-            state_q, state_v, tau_ext, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing)
+        return run_chunk(k0, k1, K, *args)
 
     wall0 = _time.perf_counter()
     try:
