@@ -22,6 +22,7 @@ INSIDE = {
     "model": [{"perturb"}, {"model"}, {"builders", "urdf"}],
     "control": [{"funnel", "task", "trajectory"}, {"kernels"}, {"base"}, {"ppsmc", "ppastdo", "baselines"},
                 {"sample"}],
+    "sim": [{"integrator", "world"}, {"loop"}, {"simulate"}],
     "sweep": [{"plan"}, {"job"}, {"store"}, {"execute"}, {"report"}, {"run"}],
 }
 
