@@ -152,6 +152,16 @@ def test_one_worker_cli_csv_and_kept_results(work, scenario, reference):
     assert again.exit_code == 0 and f"{N} stored already, 0 run now" in again.stdout
 
 
+def test_the_progress_bar_a_user_sees_by_default(work, scenario, reference):
+    """Without --no-progress (what a user types): the bar counts every sample and the rows are the same."""
+    out = work / "progress"
+    res = CliRunner().invoke(app, ["sweep", str(scenario), "-n", "2", "-o", str(out), "-j", "1", "--horizon",
+                                   str(HORIZON), "-c", ",".join(CONTROLLERS), "--no-figures"])
+    assert res.exit_code == 0, res.output
+    assert "2/2" in res.stderr
+    assert_same(pd.read_parquet(out / "sweep.parquet"), reference.table[reference.table["sample"] < 2])
+
+
 def test_a_dask_cluster_gives_the_same_table(work, scenario, reference, monkeypatch):
     distributed = pytest.importorskip("distributed")
     marks = work / "dask_marks"
