@@ -22,7 +22,7 @@ INSIDE = {
     "model": [{"perturb"}, {"model"}, {"builders", "mount"}, {"urdf"}],
     "control": [{"funnel", "task", "trajectory"}, {"kernels"}, {"base"}, {"ppsmc", "ppastdo", "baselines"},
                 {"sample"}],
-    "sim": [{"integrator", "world"}, {"loop"}, {"simulate"}],
+    "sim": [{"integrator", "world"}, {"loop"}, {"simulate"}, {"sizing"}],
     "sweep": [{"plan"}, {"job"}, {"store"}, {"execute"}, {"report"}, {"run"}],
 }
 
