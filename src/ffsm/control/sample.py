@@ -12,11 +12,21 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..algorithms.generalized import cholesky_solve_factored
 from ..algorithms.spatial import all_finite
 from . import baselines, ppastdo, ppsmc
 from .base import STATUS_NONFINITE, STATUS_OK, STATUS_VIOLATION, use_compiled_sample
 from .funnel import funnel_margin_into, performance_into
-from .kernels import damped_solve_into, damped_solve_workspace, surface_terms_into, task_terms_workspace, task_terms_ws
+from .kernels import (
+    conditioning_workspace,
+    damped_solve_into,
+    damped_solve_workspace,
+    kinematic_conditioning_into,
+    redundant_solve_into,
+    surface_terms_into,
+    task_terms_workspace,
+    task_terms_ws,
+)
 
 
 @njit(cache=True, inline="always")
@@ -43,7 +53,7 @@ def control_workspace(nb, m):
     allocate once per run."""
     n = nb - 1
     return (task_terms_workspace(nb, m), np.empty((17, m)), np.empty((2, m, n)), np.empty(6),
-            damped_solve_workspace(m), np.empty((2, n)))
+            damped_solve_workspace(m), np.empty((2, n)), conditioning_workspace(m, n))
 
 
 @njit(cache=True, _nrt=False)
@@ -51,7 +61,7 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
                       body, offset, sel, rho0, rho_inf, l, delta, sign, lam, t, Ts, q, v, gt, Vt_meas,
                       use_measured_twist, gd, Vd, Vdd, tau, sig, ws):
     """:func:`control_sample` with its temporaries in ``ws`` (:func:`control_workspace`): allocation-free."""
-    tws, mv, mn, Vt, dws, nvec = ws
+    tws, mv, mn, Vt, dws, nvec, cws = ws
     e, ed, fe, rho, rhod, rhodd, margin, eps = mv[0], mv[1], mv[2], mv[3], mv[4], mv[5], mv[6], mv[7]
     epsd, s, F, z, d1, d2, u, Dhat, sdot_hat = mv[8], mv[9], mv[10], mv[11], mv[12], mv[13], mv[14], mv[15], mv[16]
     Be, G = mn[0], mn[1]
@@ -80,31 +90,38 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
         Dhat[k] = 0.0
     ratio, damp = common[0], common[1]
     singular = False
+    # near singular is decided on the task's kinematic map, not on Ĝ (THEORY §6)
+    kappa = 1.0 if kind == 0 else kinematic_conditioning_into(Be, tws[0][2][4], cws)
     if kind == ppsmc.KIND:
         ppsmc.step_into(params, state, Ts, s, F, m, u)
-        singular = damped_solve_into(G, u, ratio, damp, tau, dws)
+        singular = redundant_solve_into(G, u, kappa, ratio, damp, tau, dws, cws)
     elif kind == ppastdo.KIND:
         ppastdo.step_into(params, state, Ts, s, F, m, u, Dhat)
-        singular = damped_solve_into(G, u, ratio, damp, tau, dws)
+        singular = redundant_solve_into(G, u, kappa, ratio, damp, tau, dws, cws)
     elif kind == baselines.KIND_GJM:
         baselines.gjm_step_into(params, e, ed, fe, m, u)
-        singular = damped_solve_into(Be, u, ratio, damp, tau, dws)
+        singular = redundant_solve_into(Be, u, kappa, ratio, damp, tau, dws, cws)
     elif kind == baselines.KIND_TASK_SMC:
         baselines.task_smc_step_into(params, e, ed, fe, m, u)
-        singular = damped_solve_into(Be, u, ratio, damp, tau, dws)
+        singular = redundant_solve_into(Be, u, kappa, ratio, damp, tau, dws, cws)
     elif kind == baselines.KIND_SUPER_TWISTING:
         baselines.super_twisting_step_into(params, state, Ts, s, F, m, u)
-        singular = damped_solve_into(G, u, ratio, damp, tau, dws)
-    if kind != 0 and n > m and common.shape[0] > 2 and common[2] > 0.0:
-        # n > m: damp the self-motion the task leaves free, τ += −k_n (I − Ĝ⁺Ĝ) Θ̇ (Hsu, Hauser &
-        # Sastry 1989); the minimum-norm Ĝ⁺u alone lets it grow without bound
-        Gm = Be if (kind == baselines.KIND_GJM or kind == baselines.KIND_TASK_SMC) else G
+        singular = redundant_solve_into(G, u, kappa, ratio, damp, tau, dws, cws)
+    if kind != 0 and n > m and common.shape[0] >= 4 + n and (common[2] > 0.0 or common[3] > 0.0):
+        # n > m: hold the self-motion that the task leaves free (THEORY §6),
+        # τ += −M̂* P_N (k_n Θ̇ + k_p (Θ − Θ_0)) with P_N = I − J_k⁺J_k the projector onto the null space
+        # of the task's kinematic map J_k = SΠĴ_g. Ĝ M̂* P_N = r J_k P_N = 0: the task is left exactly
+        # alone, and the self-motion obeys ẍ = −k_n ẋ − k_p x whatever the link inertias
+        L, Bk, x = cws[0], cws[1], cws[4]
         for j in range(n):
-            thd[j] = v[6 + j]
-        _matvec_into(Gm, thd, u)
-        damped_solve_into(Gm, u, ratio, damp, proj, dws)
+            thd[j] = common[2] * v[6 + j] + common[3] * (q[7 + j] - common[4 + j])
+        _matvec_into(Bk, thd, u)
+        damped_solve_into(Bk, u, kappa, ratio, damp, proj, dws)
         for j in range(n):
-            tau[j] = tau[j] - common[2] * (thd[j] - proj[j])
+            x[j, 0] = thd[j] - proj[j]
+        cholesky_solve_factored(L, x)  # M̂* P_N (…), with L = chol(M̂*⁻¹)
+        for j in range(n):
+            tau[j] = tau[j] - x[j, 0]
     for j in range(n):
         if tau_max[j] > 0.0:
             tau[j] = min(tau_max[j], max(-tau_max[j], tau[j]))

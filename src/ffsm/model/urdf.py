@@ -278,6 +278,8 @@ def load_urdf_string(
     source: str = "<string>",
     name: str | None = None,
     gravity=None,
+    base: Mapping | None = None,
+    mount: Mapping | None = None,
 ) -> Model:
     """A :class:`~ffsm.model.Model` from URDF text (rules in the module docstring).
 
@@ -285,8 +287,16 @@ def load_urdf_string(
     in that link's frame); the link may be one merged by a fixed joint.
     ``source`` names the text in error messages; ``name`` defaults to the robot's
     name; ``gravity`` is the inertial gravity vector (default zero, in orbit).
+    ``base`` (mass, inertia, com) and ``mount`` (xyz, rpy) put the arm's root link on a new
+    satellite root link ``satellite`` instead of making it the base (:func:`ffsm.model.mount.mount_urdf`).
     """
     rd = _Reader(source)
+    if base is not None:
+        from .mount import mount_urdf
+
+        xml = mount_urdf(xml, base, mount, source=source)
+    elif mount is not None:
+        raise rd.fail("mount given without base: give the satellite's base = {mass, inertia, com} too")
     root = _parse_xml(xml, source)
     if root.tag != "robot":
         raise rd.fail(f"root element {_show(root.tag)}, expected 'robot'")
@@ -413,11 +423,12 @@ def load_urdf_string(
         raise URDFError(_one_line(f"{source}: {exc}")) from None
 
 
-def load_urdf(path, tools=None, name: str | None = None, gravity=None) -> Model:
+def load_urdf(path, tools=None, name: str | None = None, gravity=None, base=None, mount=None) -> Model:
     """Read a URDF file as a free-floating model: the root link is the satellite base.
 
     ``tools`` maps a tool frame name to a link name or (link name, 4×4 offset);
-    ``gravity`` is the inertial gravity vector (zero by default). See
+    ``gravity`` is the inertial gravity vector (zero by default); ``base`` and ``mount``
+    mount the arm on a satellite body (:func:`load_urdf_string`). See
     :func:`load_urdf_string` and the module docstring for the rules.
     """
     p = os.fspath(path)
@@ -431,7 +442,7 @@ def load_urdf(path, tools=None, name: str | None = None, gravity=None) -> Model:
     except OSError as exc:
         msg = f"{p}: cannot be read ({exc.strerror or exc}), expected a URDF file"
         raise URDFError(_one_line(msg)) from None
-    return load_urdf_string(data, tools=tools, source=p, name=name, gravity=gravity)
+    return load_urdf_string(data, tools=tools, source=p, name=name, gravity=gravity, base=base, mount=mount)
 
 
 # ----------------------------------------------------------------------------- writing
