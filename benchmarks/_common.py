@@ -7,13 +7,16 @@ the raw numbers as JSON (``--json PATH``); :mod:`run_all` turns them into
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import importlib
 import json
 import os
 import platform
 import subprocess
 import sys
 import tempfile
+import time
 import timeit
 from pathlib import Path
 
@@ -77,6 +80,30 @@ def time_pair(f, g, repeat: int = 7, min_time: float = 0.05, warmup: int = 20) -
         out.append({"median": float(np.median(per)), "best": float(per.min()), "number": number,
                     "repeat": repeat, "per_call": per.tolist()})
     return out[0], out[1]
+
+
+@contextlib.contextmanager
+def loop_clock():
+    """Times the compiled loop of every ``ffsm.simulate`` call inside the block: each of its ``run_chunk``
+    calls, nothing else (not the trajectory sampling nor the Dataset). Yields a dict whose ``cpu``
+    (this thread's CPU time), ``wall`` (s) and ``samples`` accumulate."""
+    sim = importlib.import_module("ffsm.sim.simulate")  # the module (ffsm.sim.simulate is also the function)
+    inner = sim.run_chunk
+    acc = {"cpu": 0.0, "wall": 0.0, "samples": 0}
+
+    def timed(k0, k1, *a):
+        c, w = time.thread_time(), time.perf_counter()
+        status, k = inner(k0, k1, *a)
+        acc["cpu"] += time.thread_time() - c
+        acc["wall"] += time.perf_counter() - w
+        acc["samples"] += k - k0
+        return status, k
+
+    sim.run_chunk = timed
+    try:
+        yield acc
+    finally:
+        sim.run_chunk = inner
 
 
 # ----------------------------------------------------------------------------- fresh processes
@@ -222,3 +249,26 @@ def p2_nominal():
     traj = ffsm.Circle(p2_circle_center(model), P2_RADIUS, P2_OMEGA)
     ctrl = ffsm.PPASTDO(model, ffsm.Task.of("planar_position", "tool"), ffsm.Funnel(*P2_FUNNEL))
     return model, ctrl, traj, np.array(P2_THETA0)
+
+
+# ----------------------------------------------------------------------------- a 7-joint arm on a satellite
+ARM7_SCENARIO = "xarm7_satellite.toml"  # the shipped xArm 7 on a 300 kg satellite, full pose (n = 7 > m = 6)
+
+
+def arm7_satellite(Ts: float = 1e-3):
+    """(model, PP-ASTDO with the gains sized for ``Ts``, trajectory, Θ0) of the shipped xArm 7 scenario.
+
+    The plant is the nominal model (no uncertainty, no disturbance), as for P2: the rows time the
+    same loop in ffsm and in Python + Pinocchio. Gains: ``ffsm.size_gains`` at this T_s (THEORY §10c),
+    which also sets the null-space terms of n > m (THEORY §6).
+    """
+    import ffsm
+    from ffsm.scenario.load import load
+    from ffsm.study import SCENARIO_DIR
+
+    case = load(SCENARIO_DIR / ARM7_SCENARIO)
+    kw = case.sim_kwargs
+    sized = ffsm.size_gains(case.nominal, case.task, case.funnel, case.trajectory, Ts=Ts, horizon=kw["horizon"],
+                            theta0=kw["theta0"], controllers=("PPASTDO",))["PPASTDO"]
+    ctrl = ffsm.PPASTDO(case.nominal, case.task, case.funnel, **sized.gains)
+    return case.nominal, ctrl, case.trajectory, np.asarray(kw["theta0"], float)

@@ -1,10 +1,11 @@
-"""Where one P2 ``ffsm.simulate`` run spends its time (a quick profile, not a benchmark of record).
+"""Where one ``ffsm.simulate`` run spends its time (a quick profile, not a benchmark of record).
 
-    python benchmarks/profile_closed_loop.py [--json PATH] [--md PATH]
+    python benchmarks/profile_closed_loop.py [--case P2|arm7] [--substeps N] [--json PATH] [--md PATH]
 
-Two views:
+The run: P2 nominal under PP-ASTDO for 20 s (default), or the 7-joint arm of
+``bench_closed_loop`` (``--case arm7``, 8 s), T_s = 1 ms, 1 substep unless ``--substeps``. Two views:
 
-1. Python level (cProfile of one 20 s run): the compiled loop ``run_chunk`` against
+1. Python level (cProfile of one run): the compiled loop ``run_chunk`` against
    the Python work around it (trajectory sampling, disturbance tables, the Dataset).
 2. Inside the compiled loop: each kernel the per-sample loop (``ffsm.sim.loop._run_chunk_ws``)
    calls, with the workspaces the loop gives it, timed *in compiled code* (a numba loop
@@ -31,9 +32,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, p2_nominal, report  # noqa: E402
+from _common import arm7_satellite, loop_clock, machine_info, p2_nominal, report  # noqa: E402
 
-HORIZON = 20.0
 TS = 1e-3
 LOOP_RUNS = 5  # timed runs of the loop; the best counts
 REPEAT = 7  # timed repeats of each kernel; the best counts
@@ -116,12 +116,23 @@ def _time_in_compiled(rep, f, args, restore=None, target: float = 0.05, repeat: 
     return float(np.min(per)), float(np.median(per))
 
 
-def python_profile(model, ctrl, traj, th0) -> list[dict]:
-    import ffsm
+CASES = {"P2": ("one 20 s P2 run (PP-ASTDO)", 20.0), "arm7": ("one 8 s run of the xArm 7 on a satellite (PP-ASTDO, "
+                                                                "full pose)", 8.0)}
 
+
+def setup_of(case: str, nsub: int = 1) -> dict:
+    """What :func:`_simulate` runs: P2 nominal (``_common.p2_nominal``) or the 7-joint arm
+    (``_common.arm7_satellite``), T_s = 1 ms, ``nsub`` substeps."""
+    model, ctrl, traj, th0 = p2_nominal() if case == "P2" else arm7_satellite(TS)
+    description, horizon = CASES[case]
+    return {"model": model, "ctrl": ctrl, "traj": traj, "theta0": th0, "Ts": TS, "nsub": nsub, "horizon": horizon,
+            "description": description}
+
+
+def python_profile(setup: dict) -> list[dict]:
     pr = cProfile.Profile()
     pr.enable()
-    ffsm.simulate(model, ctrl, traj, horizon=HORIZON, Ts=TS, theta0=th0)
+    _simulate(setup)
     pr.disable()
     st = pstats.Stats(pr)
     total = max(v[3] for v in st.stats.values())
@@ -135,50 +146,38 @@ def python_profile(model, ctrl, traj, th0) -> list[dict]:
     return [r for r in rows if r["function"].split(":")[1] != "simulate"][:8], total
 
 
-def time_loop(model, ctrl, traj, th0, runs: int = LOOP_RUNS):
-    """(CPU s, wall s) per sample of the compiled loop (``run_chunk``), the best of ``runs`` runs, and the
-    last run's Dataset. Every ``run_chunk`` call of ``simulate`` is timed, nothing else."""
+def _simulate(setup: dict, horizon: float | None = None):
     import ffsm
 
-    sim = importlib.import_module("ffsm.sim.simulate")  # the module (ffsm.sim.simulate is also the function)
-    inner = sim.run_chunk
-    acc = {"cpu": 0.0, "wall": 0.0, "samples": 0}
+    return ffsm.simulate(setup["model"], setup["ctrl"], setup["traj"], theta0=setup["theta0"], Ts=setup["Ts"],
+                         substeps=setup["nsub"], horizon=setup["horizon"] if horizon is None else horizon)
 
-    def timed(k0, k1, *a):
-        c, w = time.thread_time(), time.perf_counter()
-        status, k = inner(k0, k1, *a)
-        acc["cpu"] += time.thread_time() - c
-        acc["wall"] += time.perf_counter() - w
-        acc["samples"] += k - k0
-        return status, k
 
+def time_loop(setup: dict, runs: int = LOOP_RUNS):
+    """(CPU s, wall s) per sample of the compiled loop (``run_chunk``), the best of ``runs`` runs, and the
+    last run's Dataset. Every ``run_chunk`` call of ``simulate`` is timed, nothing else."""
     cpu, wall = [], []
-    sim.run_chunk = timed
-    try:
-        for _ in range(runs):
-            acc.update(cpu=0.0, wall=0.0, samples=0)
-            ds = ffsm.simulate(model, ctrl, traj, horizon=HORIZON, Ts=TS, theta0=th0)
-            cpu.append(acc["cpu"] / acc["samples"])
-            wall.append(acc["wall"] / acc["samples"])
-    finally:
-        sim.run_chunk = inner
+    for _ in range(runs):
+        with loop_clock() as acc:
+            ds = _simulate(setup)
+        cpu.append(acc["cpu"] / acc["samples"])
+        wall.append(acc["wall"] / acc["samples"])
     return min(cpu), min(wall), ds
 
 
-def kernel_breakdown(model, ctrl, traj, th0) -> dict:
-    import ffsm
-    from ffsm.sim.simulate import default_substeps
+def kernel_breakdown(setup: dict) -> dict:
     from ffsm.sim.world import Disturbance, Sensors
 
-    loop_cpu, loop_wall, ds = time_loop(model, ctrl, traj, th0)
-    nsub = default_substeps(TS)
+    model, ctrl, traj = setup["model"], setup["ctrl"], setup["traj"]
+    TS, nsub = setup["Ts"], setup["nsub"]
+    loop_cpu, loop_wall, ds = time_loop(setup)
     h = TS / nsub
     k = len(ds.time) // 2
     t = float(ds.time.values[k])
     q = np.ascontiguousarray(ds.q.values[k])
     v = np.ascontiguousarray(ds.v.values[k])
     # the controller's state (observer) as sample k finds it: a run whose last sample is k − 1
-    ffsm.simulate(model, ctrl, traj, horizon=t - TS, Ts=TS, theta0=th0)
+    _simulate(setup, horizon=t - TS)
     cstate = ctrl.state.copy()
 
     def lazy(modname, attr):
@@ -231,13 +230,13 @@ def kernel_breakdown(model, ctrl, traj, th0) -> dict:
     rkmk4 = (pa.parent, pa.jtype, pa.placement, pa.S, pa.I6, pa.gravity, q, v, tau_st, fbase[0, 0], h, rk_ws, qn, vn)
 
     # ---- the controller's parts, on the arrays of its workspace (control_workspace)
-    tws, mv, mn, Vt, dws, nvec = c_ws
+    tws, mv, mn, Vt, dws, nvec, cws = c_ws
     e, ed, fe, rho, rhod, rhodd, margin, eps = (mv[i] for i in range(8))
     epsd, s, F, z, d1, d2, u, Dhat, sdot_hat = (mv[i] for i in range(8, 17))
     Be, G = mn[0], mn[1]
     td_ws, v6, A_t, Pi, M3, v3 = tws
     a_t, e6, ed6, h6 = v6[0], v6[1], v6[2], v6[3]
-    (nRrel, nprel, nV, ncv), aws, (_zero, tau0, nud, _acc) = td_ws
+    (nRrel, nprel, nV, ncv), aws, (_zero, tau0, nud, _acc, _Minv) = td_ws
     task = (na.parent, na.jtype, na.placement, na.S, na.I6, na.gravity, qm, vm, n_body, n_off, gm, gd, Vd, Vdd,
             sel, zero_tw, False, e, ed, fe, Be, Vt, tws)
     # the first of tool_dynamics' n + 1 bias passes: the velocity-product wrenches, τ = 0
@@ -298,9 +297,16 @@ def kernel_breakdown(model, ctrl, traj, th0) -> dict:
     ]
     if law is not None:
         cases.append((law[0], f"ffsm.control.{law[1]}", law[2], law[3], (cstate, law_state), 1, 1))
+    Minv = td_ws[2][4]
+    kappa = lazy(CK, "kinematic_conditioning_into")(Be, Minv, cws)
     cases += [
-        ("damped_solve_into (Jacobi eigenvalues + Cholesky solve)", f"{CK}.damped_solve_into",
-         (CK, "damped_solve_into"), (G_solve, u, ratio, damp, tau_solve, dws), None, 2 if null_damping else 1, 1),
+        ("kinematic_conditioning_into (κ of the kinematic map: chol(M*⁻¹), J_k, Jacobi eigenvalues)",
+         f"{CK}.kinematic_conditioning_into", (CK, "kinematic_conditioning_into"), (Be, Minv, cws), None, 1, 1),
+        ("redundant_solve_into (τ: G⁺u, or M*(GM*)⁺u when n > m)", f"{CK}.redundant_solve_into",
+         (CK, "redundant_solve_into"), (G_solve, u, kappa, ratio, damp, tau_solve, dws, cws), None, 1, 1),
+        ("damped_solve_into (Cholesky solve; eigenvalues only when damped)", f"{CK}.damped_solve_into",
+         (CK, "damped_solve_into"), (G_solve, u, kappa, ratio, damp, tau_solve, dws), None,
+         2 if null_damping else 1, 2),
         # stage0_ready: the first stage's kinematics are the loop's pass above (the workspace holds the last
         # stage's after a call: a state 1 ms on, the same work)
         ("rkmk4_step_into (first substep: 3 kinematics passes, 4 ABA)", f"{SI}.rkmk4_step_into",
@@ -340,7 +346,8 @@ def markdown(res: dict) -> str:
     loop = kb["loop_us_per_sample"]
     runs = kb.get("loop_runs", 3)
     timer = "CPU time" if kb.get("timer", "").startswith("thread CPU") else "wall time"
-    lines = [f"One 20 s P2 run under cProfile: {res['python_total']:.3f} s in `ffsm.simulate`.", "",
+    what = res.get("description", "one 20 s P2 run (PP-ASTDO)")
+    lines = [f"{what[0].upper()}{what[1:]} under cProfile: {res['python_total']:.3f} s in `ffsm.simulate`.", "",
              "| function (Python level) | calls | cumulative s | share |", "|---|---:|---:|---:|"]
     for r in py:
         lines.append(f"| `{r['function']}` | {r['calls']} | {r['cumtime']:.3f} | {100 * r['share']:.0f} % |")
@@ -376,14 +383,16 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", metavar="PATH")
     ap.add_argument("--md", metavar="PATH")
+    ap.add_argument("--case", choices=sorted(CASES), default="P2",
+                    help="P2 (2 joints, planar position) or arm7 (the xArm 7 on a satellite, full pose)")
+    ap.add_argument("--substeps", type=int, default=1, help="RKMK4 substeps per sample (default 1)")
     args = ap.parse_args(argv)
-    import ffsm
-
-    model, ctrl, traj, th0 = p2_nominal()
-    ffsm.simulate(model, ctrl, traj, horizon=0.01, Ts=TS, theta0=th0)  # compile / load
-    py, total = python_profile(model, ctrl, traj, th0)
-    res = {"benchmark": "profile_closed_loop", "machine": machine_info(), "python": py, "python_total": total,
-           "kernels": kernel_breakdown(model, ctrl, traj, th0)}
+    setup = setup_of(args.case, args.substeps)
+    _simulate(setup, horizon=0.01)  # compile / load
+    py, total = python_profile(setup)
+    res = {"benchmark": "profile_closed_loop", "machine": machine_info(), "case": args.case,
+           "description": setup["description"], "python": py, "python_total": total,
+           "kernels": kernel_breakdown(setup)}
     return report(res, markdown(res), args.json, args.md)
 
 

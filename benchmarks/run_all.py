@@ -30,11 +30,13 @@ import bench_dynamics  # noqa: E402
 import profile_closed_loop  # noqa: E402
 
 RUNS = [
-    # (name, script, extra args for --quick)
-    ("closed_loop", "bench_closed_loop.py", ["--naive-horizon", "2", "--runs", "3"]),
-    ("dynamics", "bench_dynamics.py", ["--quick"]),
-    ("profile", "profile_closed_loop.py", []),
+    # (name, script, args, extra args for --quick)
+    ("closed_loop", "bench_closed_loop.py", [], ["--naive-horizon", "2", "--runs", "3"]),
+    ("dynamics", "bench_dynamics.py", [], ["--quick"]),
+    ("profile", "profile_closed_loop.py", [], []),
+    ("profile_arm7", "profile_closed_loop.py", ["--case", "arm7"], []),
 ]
+PROFILES = ("profile", "profile_arm7")
 
 
 def snapshot(rev: str) -> tuple[dict, str]:
@@ -64,11 +66,11 @@ def run(json_dir: Path, quick: bool, profile: bool, naive_horizon: float | None,
     if rev:
         env, sha = snapshot(rev)
         print(f"measuring a snapshot of {rev} ({sha[:12]}) in {env['FFSM_BENCH_ROOT']}", file=sys.stderr)
-    for name, script, quick_args in RUNS:
-        if name == "profile" and not profile:
-            (json_dir / "profile.json").unlink(missing_ok=True)  # no stale profile on the page
+    for name, script, base_args, quick_args in RUNS:
+        if name in PROFILES and not profile:
+            (json_dir / f"{name}.json").unlink(missing_ok=True)  # no stale profile on the page
             continue
-        cmd = [sys.executable, str(HERE / script), "--json", str(json_dir / f"{name}.json")]
+        cmd = [sys.executable, str(HERE / script), *base_args, "--json", str(json_dir / f"{name}.json")]
         if quick:
             cmd += quick_args
         if name == "closed_loop" and naive_horizon is not None:
@@ -80,7 +82,7 @@ def run(json_dir: Path, quick: bool, profile: bool, naive_horizon: float | None,
 def render(json_dir: Path) -> str:
     load = lambda name: json.loads((json_dir / f"{name}.json").read_text())
     cl, dy = load("closed_loop"), load("dynamics")
-    pr = load("profile") if (json_dir / "profile.json").exists() else None
+    prs = [load(name) for name in PROFILES if (json_dir / f"{name}.json").exists()]
     mi = cl["machine"]
     mtime = (json_dir / "closed_loop.json").stat().st_mtime
     date = _dt.datetime.fromtimestamp(mtime).strftime("%Y-%m-%d %H:%M")
@@ -91,8 +93,24 @@ def render(json_dir: Path) -> str:
         src = f"commit `{mi['git_commit']}`{dirty}, sources (src/ffsm/**.py) sha256 `{mi['sources_sha256']}…`"
     else:  # JSON from before the whole-source hash
         src = f"commit `{mi['git_commit']}`{dirty}, `algorithms/kernels.py` sha256 `{mi['kernels_sha256']}…`"
-    loads = ", ".join(f"{x['machine'].get('loadavg_1min', float('nan')):.1f}" for x in (cl, dy, pr) if x)
-    f, speed = cl["ffsm"], cl["speedup"]
+    loads = ", ".join(f"{x['machine'].get('loadavg_1min', float('nan')):.1f}" for x in (cl, dy, *prs))
+    rows = {(r["case"], r["substeps"]): r for r in cl["rows"]}
+    head = []
+    if ("P2", 1) in rows:
+        f, speed = rows["P2", 1]["ffsm"], rows["P2", 1]["speedup"]
+        head.append(f"one 20 s P2 closed-loop run takes **{f['wall_median']:.2f} s** with `ffsm.simulate` (median "
+                    f"wall time; best {f['wall_best']:.2f} s; CPU time {f['cpu_median']:.2f} s; target ≤ "
+                    f"{bench_closed_loop.TARGET_WALL} s wall) and is **{speed:.1f}×** faster than the plain Python + "
+                    f"Pinocchio loop (target ≥ {bench_closed_loop.TARGET_SPEEDUP:g}×)")
+    if ("P2", 10) in rows:
+        head.append(f"at 10 RKMK4 substeps per sample it is **{rows['P2', 10]['speedup']:.1f}×** faster (target ≥ "
+                    f"{bench_closed_loop.TARGET_SPEEDUP:g}×)")
+    if ("arm7", 1) in rows:
+        r = rows["arm7", 1]
+        head.append(f"a sample of the 7-joint arm on a satellite (full pose) costs **"
+                    f"{r['ffsm']['loop_cpu_median'] / r['samples'] * 1e6:.1f} µs** in the compiled loop (CPU time; "
+                    f"target ≤ {bench_closed_loop.TARGET_ARM7_US:g} µs), **{r['speedup']:.1f}×** faster than the "
+                    "Python + Pinocchio loop")
     parts = [
         "# Benchmarks",
         "",
@@ -102,17 +120,13 @@ def render(json_dir: Path) -> str:
         f"numba {mi['numba']}, Pinocchio {mi['pinocchio']}; ffsm {src}. 1-minute load average when each "
         f"benchmark started: {loads} (a shared machine: absolute times are noisy, ratios less so).",
         "",
-        f"Headline: one 20 s P2 closed-loop run takes **{f['wall_median']:.2f} s** with `ffsm.simulate` "
-        f"(median wall time; best {f['wall_best']:.2f} s; CPU time {f.get('cpu_median', float('nan')):.2f} s; "
-        f"target ≤ {bench_closed_loop.TARGET_WALL} s wall) and is "
-        f"**{speed:.1f}×** faster than the plain Python + Pinocchio loop "
-        f"(target ≥ {bench_closed_loop.TARGET_SPEEDUP:g}×).",
+        "Headline: " + "; ".join(head) + ".",
         "",
         "## How to rerun",
         "",
         "```sh",
         "python benchmarks/bench_dynamics.py        # algorithms vs Pinocchio        [--json PATH]",
-        "python benchmarks/bench_closed_loop.py     # P2 closed loop vs naive loop   [--json PATH]",
+        "python benchmarks/bench_closed_loop.py     # closed loops vs naive loops    [--json PATH]",
         "python benchmarks/profile_closed_loop.py   # where a simulate() run spends its time",
         "python benchmarks/run_all.py               # all three, then rewrites this page",
         "```",
@@ -122,15 +136,17 @@ def render(json_dir: Path) -> str:
         "a clean copy of a commit rather than the working tree; `--quick` is a rougher, faster pass; "
         "`--render-only` rebuilds the page from the JSON in benchmarks/results/.",
         "",
-        "## Closed loop: P2, PP-ASTDO, 20 s",
+        "## Closed loop: P2 and a 7-joint arm, PP-ASTDO, against Python + Pinocchio",
         "",
         bench_closed_loop.markdown(cl),
         "## Rigid-body algorithms against Pinocchio",
         "",
         bench_dynamics.markdown(dy),
     ]
-    if pr:
-        parts += ["## Where a `simulate` run spends its time", "", profile_closed_loop.markdown(pr)]
+    if prs:
+        parts += ["## Where a `simulate` run spends its time", ""]
+        for p in prs:
+            parts += [profile_closed_loop.markdown(p)]
     parts += [
         "## Method",
         "",
@@ -148,9 +164,10 @@ def render(json_dir: Path) -> str:
         "- First-call costs run in fresh `python -c` processes with `NUMBA_CACHE_DIR` pointing at a new "
         "temporary directory: the first process compiles everything, the second loads it from that cache.",
         "- The naive closed loop is `naive_closed_loop` in benchmarks/bench_closed_loop.py: one Python "
-        "function per sample (SE(3) error, funnel transform, s, F̂, Ĝ, observer, damped pseudo-inverse) "
-        "on Pinocchio's `crba`, `aba`, `computeFrameJacobian`, `getFrameVelocity`/`getFrameAcceleration`, "
-        "then RK4 substeps with `pin.aba` and `pin.integrate`.",
+        "function per sample (SE(3) error, funnel transform, s, F̂, Ĝ, the implicit observer, the conditioning "
+        "test on J_k, τ by the (least-acceleration) pseudo-inverse and the self-motion term) on Pinocchio's "
+        "`crba`, `aba`, `computeFrameJacobian`, `getFrameVelocity`/`getFrameAcceleration`, then RK4 substeps "
+        "with `pin.aba` and `pin.integrate`. Its settings are read from the ffsm controller it is compared with.",
         "",
     ]
     return "\n".join(parts)
