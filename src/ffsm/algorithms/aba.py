@@ -8,9 +8,9 @@ from numba import njit
 
 from .spatial import (
     _matvec6,
+    articulated_to_parent,
     force_cross,
     force_to_parent,
-    inertia_to_parent,
     motion_to_child,
 )
 
@@ -33,17 +33,23 @@ def _chol6_inplace(A):
 
 @njit(cache=True, inline="always")
 def _chol6_solve(L, b, out):
-    """out = (L Lᵀ)⁻¹ b with L in the lower triangle of a 6×6 array; ``out`` may be ``b``."""
+    """out = (L Lᵀ)⁻¹ b with L in the lower triangle of a 6×6 array; ``out`` may be ``b``.
+
+    The six reciprocals 1/L_ii first, independent of one another; the two substitutions, each a
+    chain of six dependent steps, then multiply where they would divide (a division's latency is
+    several products')."""
+    r0, r1, r2, r3, r4, r5 = 1.0 / L[0, 0], 1.0 / L[1, 1], 1.0 / L[2, 2], 1.0 / L[3, 3], 1.0 / L[4, 4], 1.0 / L[5, 5]
+    rd = (r0, r1, r2, r3, r4, r5)
     for i in range(6):
         s = b[i]
         for k in range(i):
             s -= L[i, k] * out[k]
-        out[i] = s / L[i, i]
+        out[i] = s * rd[i]
     for i in range(5, -1, -1):
         s = out[i]
         for k in range(i + 1, 6):
             s -= L[k, i] * out[k]
-        out[i] = s / L[i, i]
+        out[i] = s * rd[i]
 
 
 @njit(cache=True)
@@ -54,73 +60,139 @@ def aba_workspace(nb):
             np.empty(nb))
 
 
-@njit(cache=True, _nrt=False)
-def aba_inertias(parent, S, I6, Rrel, prel, ws):
-    """The half of the ABA that depends on the configuration alone (THEORY §5), into ``ws``.
+@njit(cache=True, inline="always")
+def _joint_kind(S, i, general):
+    """1 if body i's joint is revolute (S_i = [0; a]), 2 if prismatic (S_i = [a; 0]), 0 for the general
+    path (a joint twist with both parts, or ``general`` asked for: the reference the tests compare with)."""
+    if general:
+        return 0
+    if S[i, 0] == 0.0 and S[i, 1] == 0.0 and S[i, 2] == 0.0:
+        return 1
+    if S[i, 3] == 0.0 and S[i, 4] == 0.0 and S[i, 5] == 0.0:
+        return 2
+    return 0
 
-    Each body's articulated inertia is reduced in place to I^a_i = I^A_i − U_i D_i⁻¹ U_iᵀ
-    (U_i = I^A_i S_i, D_i = S_iᵀ U_i) and added to its parent's; the base's I^A_0 is left
-    Cholesky-factorized. Any number of :func:`aba_accelerations` can follow.
-    """
-    IA, _, U, _, Dinv, _ = ws
-    nb = parent.shape[0]
-    for i in range(nb):
+
+@njit(cache=True, inline="always")
+def _dot_S(S, i, kind, x):
+    """S_iᵀ x, over the three entries S_i can have (``kind`` of :func:`_joint_kind`), or all six."""
+    if kind == 1:
+        return S[i, 3] * x[3] + S[i, 4] * x[4] + S[i, 5] * x[5]
+    if kind == 2:
+        return S[i, 0] * x[0] + S[i, 1] * x[1] + S[i, 2] * x[2]
+    acc = 0.0
+    for k in range(6):
+        acc += S[i, k] * x[k]
+    return acc
+
+
+@njit(cache=True, inline="always")
+def _copy_inertias(I6, IA):
+    for i in range(I6.shape[0]):
         for r in range(6):
             for c in range(6):
                 IA[i, r, c] = I6[i, r, c]
-    for i in range(nb - 1, 0, -1):
-        Ii = IA[i]
-        Ui = U[i]
-        _matvec6(Ii, S[i], Ui)
-        d = 0.0
-        for k in range(6):
-            d += S[i, k] * Ui[k]
-        Dinv[i] = 1.0 / d
+
+
+@njit(cache=True, inline="always")
+def _articulated_step(parent, S, Rrel, prel, ws, i, kind):
+    """Body i's U_i = I^A_i S_i and D_i⁻¹, and its reduced I^a_i added to the parent's (leaves I^A_i)."""
+    IA, _, U, _, Dinv, _ = ws
+    Ii = IA[i]
+    Ui = U[i]
+    if kind == 1:
+        a0, a1, a2 = S[i, 3], S[i, 4], S[i, 5]
         for r in range(6):
-            for c in range(6):
-                Ii[r, c] = Ii[r, c] - Ui[r] * Ui[c] * Dinv[i]
-        inertia_to_parent(Rrel[i], prel[i], Ii, IA[parent[i]])
-    _chol6_inplace(IA[0])
+            Ui[r] = Ii[r, 3] * a0 + Ii[r, 4] * a1 + Ii[r, 5] * a2
+    elif kind == 2:
+        a0, a1, a2 = S[i, 0], S[i, 1], S[i, 2]
+        for r in range(6):
+            Ui[r] = Ii[r, 0] * a0 + Ii[r, 1] * a1 + Ii[r, 2] * a2
+    else:
+        _matvec6(Ii, S[i], Ui)
+    Dinv[i] = 1.0 / _dot_S(S, i, kind, Ui)
+    articulated_to_parent(Rrel[i], prel[i], Ii, Ui, Dinv[i], IA[parent[i]])
 
 
-@njit(cache=True, _nrt=False)
-def aba_accelerations(parent, S, Rrel, prel, cv, tau, ws, out):
-    """ν̇ (gravity aside) from the bias wrenches the caller left in ws's pA, after :func:`aba_inertias`.
-
-    The backward pass adds p^a_i = p^A_i + I^a_i c_i + U_i D_i⁻¹ u_i to the parent's bias,
-    u_i = τ_i − S_iᵀ p^A_i; the forward pass gives each body's acceleration relative to
-    the gravity field, A[i] = X_i A[λ(i)] + c_i + S_i θ̈_i (A[i] holds p^a_i until then).
-    """
+@njit(cache=True, inline="always")
+def _bias_step(parent, S, Rrel, prel, cv, tau, ws, i, kind):
+    """Body i's u_i = τ_i − S_iᵀ p^A_i and p^a_i = p^A_i + I^A_i c_i + U_i D_i⁻¹ (u_i − U_iᵀ c_i) added to the
+    parent's bias (p^a_i = p^A_i + I^a_i c_i + U_i D_i⁻¹ u_i with I^a_i = I^A_i − U_i D_i⁻¹ U_iᵀ)."""
     IA, pA, U, A, Dinv, u = ws
-    nb = parent.shape[0]
-    for i in range(nb - 1, 0, -1):
-        sp = 0.0
-        for k in range(6):
-            sp += S[i, k] * pA[i, k]
-        u[i] = tau[i - 1] - sp
-        pa = A[i]
-        _matvec6(IA[i], cv[i], pa)
-        for k in range(6):
-            pa[k] += pA[i, k] + U[i, k] * u[i] * Dinv[i]
-        lam = parent[i]
-        force_to_parent(Rrel[i], prel[i], pa, pa)  # in place: it reads F before writing out
-        for k in range(6):
-            pA[lam, k] += pa[k]
+    u[i] = tau[i - 1] - _dot_S(S, i, kind, pA[i])
+    pa = A[i]
+    ci = cv[i]
+    _matvec6(IA[i], ci, pa)
+    Ui = U[i]
+    w = (u[i] - (Ui[0] * ci[0] + Ui[1] * ci[1] + Ui[2] * ci[2] + Ui[3] * ci[3] + Ui[4] * ci[4] + Ui[5] * ci[5])) \
+        * Dinv[i]
+    for k in range(6):
+        pa[k] += pA[i, k] + Ui[k] * w
+    lam = parent[i]
+    force_to_parent(Rrel[i], prel[i], pa, pa)  # in place: it reads F before writing out
+    for k in range(6):
+        pA[lam, k] += pa[k]
+
+
+@njit(cache=True, inline="always")
+def _forward_pass(parent, S, Rrel, prel, cv, ws, out, general):
+    """The base's acceleration from I^A_0 (factorized) and p^A_0, then each body's, A[i] = X_i A[λ(i)] + c_i +
+    S_i θ̈_i with θ̈_i = D_i⁻¹ (u_i − U_iᵀ (X_i A[λ(i)] + c_i)), relative to the gravity field."""
+    IA, pA, U, A, Dinv, u = ws
     for k in range(6):
         pA[0, k] = -pA[0, k]
     _chol6_solve(IA[0], pA[0], A[0])
     for k in range(6):
         out[k] = A[0, k]
-    for i in range(1, nb):
-        motion_to_child(Rrel[i], prel[i], A[parent[i]], A[i])
+    for i in range(1, parent.shape[0]):
+        Ai = A[i]
+        motion_to_child(Rrel[i], prel[i], A[parent[i]], Ai)
+        Ui = U[i]
         acc = 0.0
         for k in range(6):
-            A[i, k] += cv[i, k]
-            acc += U[i, k] * A[i, k]
+            Ai[k] += cv[i, k]
+            acc += Ui[k] * Ai[k]
         qdd = (u[i] - acc) * Dinv[i]
         out[5 + i] = qdd
-        for k in range(6):
-            A[i, k] += S[i, k] * qdd
+        kind = _joint_kind(S, i, general)
+        if kind == 1:
+            Ai[3] += S[i, 3] * qdd
+            Ai[4] += S[i, 4] * qdd
+            Ai[5] += S[i, 5] * qdd
+        elif kind == 2:
+            Ai[0] += S[i, 0] * qdd
+            Ai[1] += S[i, 1] * qdd
+            Ai[2] += S[i, 2] * qdd
+        else:
+            for k in range(6):
+                Ai[k] += S[i, k] * qdd
+
+
+@njit(cache=True, _nrt=False)
+def aba_inertias(parent, S, I6, Rrel, prel, ws, general=False):
+    """The half of the ABA that depends on the configuration alone (THEORY §5), into ``ws``.
+
+    Each body's articulated inertia I^A_i is left in place, with U_i = I^A_i S_i and D_i⁻¹ =
+    1/(S_iᵀU_i); the reduced I^a_i = I^A_i − U_i D_i⁻¹ U_iᵀ is added to its parent's as it is formed
+    (:func:`~ffsm.algorithms.spatial.articulated_to_parent`), and the base's I^A_0 is left
+    Cholesky-factorized. A revolute or prismatic S_i has three nonzero entries, and U_i reads three
+    columns of I^A_i (``general``: all six, the reference). Any number of :func:`aba_accelerations`
+    can follow.
+    """
+    _copy_inertias(I6, ws[0])
+    for i in range(parent.shape[0] - 1, 0, -1):
+        _articulated_step(parent, S, Rrel, prel, ws, i, _joint_kind(S, i, general))
+    _chol6_inplace(ws[0][0])
+
+
+@njit(cache=True, _nrt=False)
+def aba_accelerations(parent, S, Rrel, prel, cv, tau, ws, out, general=False):
+    """ν̇ (gravity aside) from the bias wrenches the caller left in ws's pA, after :func:`aba_inertias`: the
+    backward pass of the biases (``_bias_step``), then the forward pass of the accelerations (A[i]
+    holds p^a_i until then)."""
+    for i in range(parent.shape[0] - 1, 0, -1):
+        _bias_step(parent, S, Rrel, prel, cv, tau, ws, i, _joint_kind(S, i, general))
+    _forward_pass(parent, S, Rrel, prel, cv, ws, out, general)
 
 
 @njit(cache=True, inline="always")
@@ -132,21 +204,26 @@ def velocity_bias(I6, V, pA, tmp):
 
 
 @njit(cache=True, _nrt=False)
-def aba_ws(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out, ws):
+def aba_ws(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out, ws, general=False):
     """out ← ν̇ by Featherstone's floating-base ABA, O(n) (THEORY §5), from precomputed transforms and
-    velocities, its temporaries in ``ws`` (from :func:`aba_workspace`): allocation-free.
+    velocities, its temporaries in ``ws`` (from :func:`aba_workspace`): allocation-free. ``general``:
+    every joint through the 6-vector S_i (the reference of the joint-type paths).
 
-    Accelerations are computed relative to the gravity field (a' = a − a_g) and the
-    base's a_g added back at the end.
+    :func:`aba_inertias` and :func:`aba_accelerations` in one backward pass: each body's articulated
+    inertia and bias go to its parent together. Accelerations are computed relative to the gravity
+    field (a' = a − a_g) and the base's a_g added back at the end.
     """
-    _, pA, _, A, _, _ = ws
-    aba_inertias(parent, S, I6, Rrel, prel, ws)
+    IA, pA, _, A, _, _ = ws
+    _copy_inertias(I6, IA)
     velocity_bias(I6, V, pA, A)
     for k in range(6):
         pA[0, k] -= fext_base[k]
-    aba_accelerations(parent, S, Rrel, prel, cv, tau, ws, out)
+    for i in range(parent.shape[0] - 1, 0, -1):
+        kind = _joint_kind(S, i, general)
+        _articulated_step(parent, S, Rrel, prel, ws, i, kind)
+        _bias_step(parent, S, Rrel, prel, cv, tau, ws, i, kind)
+    _chol6_inplace(IA[0])
+    _forward_pass(parent, S, Rrel, prel, cv, ws, out, general)
     R0 = Rrel[0]
     for k in range(3):
         out[k] += R0[0, k] * gravity[0] + R0[1, k] * gravity[1] + R0[2, k] * gravity[2]
-
-

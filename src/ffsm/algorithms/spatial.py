@@ -132,30 +132,99 @@ def _skew_mul(p0, p1, p2, a):
 
 
 @njit(cache=True, inline="always")
-def inertia_to_parent(R, p, I, out):
-    """out += Xᵀ I X with X = Ad_{g⁻¹}: a child's (articulated) inertia in the parent frame.
+def _rot_sym(R, a00, a01, a02, a11, a12, a22):
+    """The upper triangle (00, 01, 02, 11, 12, 22) of R A Rᵀ for a symmetric A given by its upper
+    triangle; R a row-major 9-tuple. T = R A, then only the six entries of T Rᵀ that differ."""
+    t00 = R[0] * a00 + R[1] * a01 + R[2] * a02
+    t01 = R[0] * a01 + R[1] * a11 + R[2] * a12
+    t02 = R[0] * a02 + R[1] * a12 + R[2] * a22
+    t10 = R[3] * a00 + R[4] * a01 + R[5] * a02
+    t11 = R[3] * a01 + R[4] * a11 + R[5] * a12
+    t12 = R[3] * a02 + R[4] * a12 + R[5] * a22
+    t20 = R[6] * a00 + R[7] * a01 + R[8] * a02
+    t21 = R[6] * a01 + R[7] * a11 + R[8] * a12
+    t22 = R[6] * a02 + R[7] * a12 + R[8] * a22
+    return (t00 * R[0] + t01 * R[1] + t02 * R[2], t00 * R[3] + t01 * R[4] + t02 * R[5],
+            t00 * R[6] + t01 * R[7] + t02 * R[8], t10 * R[3] + t11 * R[4] + t12 * R[5],
+            t10 * R[6] + t11 * R[7] + t12 * R[8], t20 * R[6] + t21 * R[7] + t22 * R[8])
 
-    With the symmetric I = [[A, B], [Bᵀ, C]] rotated to A' = RARᵀ, B' = RBRᵀ, C' = RCRᵀ
-    and P = [[1, −p̂], [0, 1]]: Xᵀ I X = Pᵀ M P =
-    [[A', B' − A'p̂], [(B' − A'p̂)ᵀ, C' − B'ᵀp̂ + p̂B' − p̂A'p̂]] (blocks of 3).
+
+@njit(cache=True, inline="always")
+def _congruence_into(R, p, a, b, c, out):
+    """out += Xᵀ I X with X = Ad_{g⁻¹}, g = (R, p), for a symmetric I = [[A, B], [Bᵀ, C]] given as A's and
+    C's upper triangles (6-tuples) and B (row-major 9-tuple).
+
+    Rotated, A' = RARᵀ, B' = RBRᵀ, C' = RCRᵀ (A', C' symmetric: six entries each); with P = [[1, −p̂],
+    [0, 1]], Xᵀ I X = Pᵀ I' P = [[A', B' − A'p̂], [(B' − A'p̂)ᵀ, C'']], and C'' = C' − B'ᵀp̂ + p̂B' − p̂A'p̂ =
+    C' + W + Wᵀ − p̂(A'p̂) with W = p̂B' (p̂ᵀ = −p̂), of which only the upper triangle is computed.
     """
-    Rt = _blk(R, 0, 0)
-    A = _mul_t(_mul(Rt, _blk(I, 0, 0)), Rt)
-    B = _mul_t(_mul(Rt, _blk(I, 0, 3)), Rt)
-    C = _mul_t(_mul(Rt, _blk(I, 3, 3)), Rt)
+    A00, A01, A02, A11, A12, A22 = _rot_sym(R, a[0], a[1], a[2], a[3], a[4], a[5])
+    B = _mul_t(_mul(R, b), R)
+    C00, C01, C02, C11, C12, C22 = _rot_sym(R, c[0], c[1], c[2], c[3], c[4], c[5])
     p0, p1, p2 = p[0], p[1], p[2]
-    Ap = _mul_skew(A, p0, p1, p2)
-    BTp = _mul_skew(_tr(B), p0, p1, p2)
-    pB = _skew_mul(p0, p1, p2, B)
-    pAp = _skew_mul(p0, p1, p2, Ap)
+    # Q = A'p̂, row r = A'[r, :] × p
+    q00, q01, q02 = A01 * p2 - A02 * p1, A02 * p0 - A00 * p2, A00 * p1 - A01 * p0
+    q10, q11, q12 = A11 * p2 - A12 * p1, A12 * p0 - A01 * p2, A01 * p1 - A11 * p0
+    q20, q21, q22 = A12 * p2 - A22 * p1, A22 * p0 - A02 * p2, A02 * p1 - A12 * p0
+    # W = p̂B', column c = p × B'[:, c]
+    w00, w01, w02 = p1 * B[6] - p2 * B[3], p1 * B[7] - p2 * B[4], p1 * B[8] - p2 * B[5]
+    w10, w11, w12 = p2 * B[0] - p0 * B[6], p2 * B[1] - p0 * B[7], p2 * B[2] - p0 * B[8]
+    w20, w21, w22 = p0 * B[3] - p1 * B[0], p0 * B[4] - p1 * B[1], p0 * B[5] - p1 * B[2]
+    # C'' (upper triangle), p̂Q likewise column by column
+    c00 = C00 + 2.0 * w00 - (p1 * q20 - p2 * q10)
+    c01 = C01 + w01 + w10 - (p1 * q21 - p2 * q11)
+    c02 = C02 + w02 + w20 - (p1 * q22 - p2 * q12)
+    c11 = C11 + 2.0 * w11 - (p2 * q01 - p0 * q21)
+    c12 = C12 + w12 + w21 - (p2 * q02 - p0 * q22)
+    c22 = C22 + 2.0 * w22 - (p0 * q12 - p1 * q02)
+    d = (B[0] - q00, B[1] - q01, B[2] - q02, B[3] - q10, B[4] - q11, B[5] - q12, B[6] - q20, B[7] - q21,
+         B[8] - q22)
+    out[0, 0] += A00
+    out[1, 1] += A11
+    out[2, 2] += A22
+    out[0, 1] += A01
+    out[1, 0] += A01
+    out[0, 2] += A02
+    out[2, 0] += A02
+    out[1, 2] += A12
+    out[2, 1] += A12
     for r in range(3):
-        for c in range(3):
-            k = 3 * r + c
-            out[r, c] += A[k]
-            tr_ = B[k] - Ap[k]
-            out[r, 3 + c] += tr_
-            out[3 + c, r] += tr_
-            out[3 + r, 3 + c] += C[k] - BTp[k] + pB[k] - pAp[k]
+        for k in range(3):
+            out[r, 3 + k] += d[3 * r + k]
+            out[3 + k, r] += d[3 * r + k]
+    out[3, 3] += c00
+    out[4, 4] += c11
+    out[5, 5] += c22
+    out[3, 4] += c01
+    out[4, 3] += c01
+    out[3, 5] += c02
+    out[5, 3] += c02
+    out[4, 5] += c12
+    out[5, 4] += c12
+
+
+@njit(cache=True, inline="always")
+def inertia_to_parent(R, p, I, out):
+    """out += Xᵀ I X with X = Ad_{g⁻¹}: a child's (articulated) inertia I (symmetric 6×6) in the parent
+    frame (:func:`_congruence_into`)."""
+    _congruence_into(_blk(R, 0, 0), p, (I[0, 0], I[0, 1], I[0, 2], I[1, 1], I[1, 2], I[2, 2]), _blk(I, 0, 3),
+                     (I[3, 3], I[3, 4], I[3, 5], I[4, 4], I[4, 5], I[5, 5]), out)
+
+
+@njit(cache=True, inline="always")
+def articulated_to_parent(R, p, I, U, dinv, out):
+    """out += Xᵀ (I − U Uᵀ dinv) X: the ABA's step of an articulated inertia to the parent (THEORY §5),
+    the rank-one reduction by the joint (U = I S, dinv = 1/(SᵀU)) taken as the blocks are read, so
+    that I itself is left as it was."""
+    w0, w1, w2, w3, w4, w5 = U[0] * dinv, U[1] * dinv, U[2] * dinv, U[3] * dinv, U[4] * dinv, U[5] * dinv
+    u0, u1, u2, u3, u4, u5 = U[0], U[1], U[2], U[3], U[4], U[5]
+    a = (I[0, 0] - w0 * u0, I[0, 1] - w0 * u1, I[0, 2] - w0 * u2, I[1, 1] - w1 * u1, I[1, 2] - w1 * u2,
+         I[2, 2] - w2 * u2)
+    b = (I[0, 3] - w0 * u3, I[0, 4] - w0 * u4, I[0, 5] - w0 * u5, I[1, 3] - w1 * u3, I[1, 4] - w1 * u4,
+         I[1, 5] - w1 * u5, I[2, 3] - w2 * u3, I[2, 4] - w2 * u4, I[2, 5] - w2 * u5)
+    c = (I[3, 3] - w3 * u3, I[3, 4] - w3 * u4, I[3, 5] - w3 * u5, I[4, 4] - w4 * u4, I[4, 5] - w4 * u5,
+         I[5, 5] - w5 * u5)
+    _congruence_into(_blk(R, 0, 0), p, a, b, c, out)
 
 
 @njit(cache=True, inline="always")
