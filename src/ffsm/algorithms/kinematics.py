@@ -29,11 +29,28 @@ def unpack(ints, floats):
 
 
 # ----------------------------------------------------------------------------- kinematics
+@njit(cache=True, inline="always")
+def coordinate_axis(S, i):
+    """k ∈ {0, 1, 2} when body i's revolute axis (S_i = [0; a]) is ± the k-th axis of its link frame
+    (URDF arms mostly are), else −1."""
+    x, y, z = S[i, 3], S[i, 4], S[i, 5]
+    if x == 0.0 and y == 0.0:
+        return 2
+    if y == 0.0 and z == 0.0:
+        return 0
+    if x == 0.0 and z == 0.0:
+        return 1
+    return -1
+
+
 @njit(cache=True, inline="always", _nrt=False)
-def joint_transforms_pose(parent, jtype, placement, S, R0, p0, q, Rrel, prel):
+def joint_transforms_pose(parent, jtype, placement, S, R0, p0, q, Rrel, prel, general=False):
     """g_λ(i),i(θ_i) = placement_i e^{Ŷ_i θ_i} for i ≥ 1 (Θ read from q[7:]); index 0 = (R0, p0).
 
-    Revolute about the unit axis a: e^{âθ} = cosθ I + sinθ â + (1 − cosθ) a aᵀ.
+    Revolute about the unit axis a: e^{âθ} = cosθ I + sinθ â + (1 − cosθ) a aᵀ; about ± a coordinate
+    axis e_k of the link frame that is a plane rotation, and placement_i's rotation P times it only
+    recombines two of P's columns: (P e^{âθ})[:, k] = P[:, k], the other two cθ P[:, j] ± sθ P[:, l]
+    (12 products instead of 27 and the matrix). ``general``: Rodrigues for every axis (the reference).
     """
     nb = parent.shape[0]
     for r in range(3):
@@ -43,16 +60,29 @@ def joint_transforms_pose(parent, jtype, placement, S, R0, p0, q, Rrel, prel):
     for i in range(1, nb):
         th = q[6 + i]
         if jtype[i] == REVOLUTE:
-            x, y, z = S[i, 3], S[i, 4], S[i, 5]
+            k = -1 if general else coordinate_axis(S, i)
             cth, sth = np.cos(th), np.sin(th)
+            P = placement[i]
+            if k >= 0:
+                # e^{âθ} for a = s e_k (s = ±1) rotates the plane (j, l) = (k+1, k+2) mod 3 by sθ:
+                # columns j, l of P e^{âθ} are cθ P_j + sθ' P_l and −sθ' P_j + cθ P_l, sθ' = s sinθ
+                j, l = (k + 1) % 3, (k + 2) % 3
+                st = sth * S[i, 3 + k]
+                for r in range(3):
+                    pj, pl = P[r, j], P[r, l]
+                    Rrel[i, r, j] = cth * pj + st * pl
+                    Rrel[i, r, l] = cth * pl - st * pj
+                    Rrel[i, r, k] = P[r, k]
+                    prel[i, r] = P[r, 3]
+                continue
+            x, y, z = S[i, 3], S[i, 4], S[i, 5]
             v = 1.0 - cth
             Rj = (cth + v * x * x, v * x * y - sth * z, v * x * z + sth * y,
                   v * x * y + sth * z, cth + v * y * y, v * y * z - sth * x,
                   v * x * z - sth * y, v * y * z + sth * x, cth + v * z * z)
-            P = _blk(placement[i], 0, 0)
-            M = _mul(P, Rj)
+            M = _mul(_blk(P, 0, 0), Rj)
             for r in range(3):
-                prel[i, r] = placement[i, r, 3]
+                prel[i, r] = P[r, 3]
                 for c in range(3):
                     Rrel[i, r, c] = M[3 * r + c]
         else:
@@ -71,20 +101,42 @@ def joint_transforms(parent, jtype, placement, S, q, Rrel, prel):
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def velocities(parent, S, Rrel, prel, v, V, cvel):
-    """Body twists V_i = X_i V_λ(i) + Y_i θ̇_i (THEORY §3) and cvel_i = ad_{V_i} Y_i θ̇_i."""
+def velocities(parent, S, Rrel, prel, v, V, cvel, general=False):
+    """Body twists V_i = X_i V_λ(i) + Y_i θ̇_i (THEORY §3) and cvel_i = ad_{V_i} Y_i θ̇_i.
+
+    ad_V Y = [ω × y_v + v × y_ω; ω × y_ω] has two of its four cross products left for a revolute
+    (Y = [0; a]: [v × a; ω × a]) or prismatic (Y = [a; 0]: [ω × a; 0]) joint (``general``: all four).
+    """
     nb = parent.shape[0]
     for k in range(6):
         V[0, k] = v[k]
         cvel[0, k] = 0.0
     for i in range(1, nb):
-        motion_to_child(Rrel[i], prel[i], V[parent[i]], V[i])
+        Vi = V[i]
+        motion_to_child(Rrel[i], prel[i], V[parent[i]], Vi)
         qd = v[5 + i]
         for k in range(6):
-            V[i, k] += S[i, k] * qd
-        motion_cross(V[i], S[i], cvel[i])
-        for k in range(6):
-            cvel[i, k] *= qd
+            Vi[k] += S[i, k] * qd
+        if not general and S[i, 0] == 0.0 and S[i, 1] == 0.0 and S[i, 2] == 0.0:
+            a0, a1, a2 = S[i, 3] * qd, S[i, 4] * qd, S[i, 5] * qd
+            cvel[i, 0] = Vi[1] * a2 - Vi[2] * a1
+            cvel[i, 1] = Vi[2] * a0 - Vi[0] * a2
+            cvel[i, 2] = Vi[0] * a1 - Vi[1] * a0
+            cvel[i, 3] = Vi[4] * a2 - Vi[5] * a1
+            cvel[i, 4] = Vi[5] * a0 - Vi[3] * a2
+            cvel[i, 5] = Vi[3] * a1 - Vi[4] * a0
+        elif not general and S[i, 3] == 0.0 and S[i, 4] == 0.0 and S[i, 5] == 0.0:
+            a0, a1, a2 = S[i, 0] * qd, S[i, 1] * qd, S[i, 2] * qd
+            cvel[i, 0] = Vi[4] * a2 - Vi[5] * a1
+            cvel[i, 1] = Vi[5] * a0 - Vi[3] * a2
+            cvel[i, 2] = Vi[3] * a1 - Vi[4] * a0
+            cvel[i, 3] = 0.0
+            cvel[i, 4] = 0.0
+            cvel[i, 5] = 0.0
+        else:
+            motion_cross(Vi, S[i], cvel[i])
+            for k in range(6):
+                cvel[i, k] *= qd
 
 
 @njit(cache=True)
