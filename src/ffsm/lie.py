@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 __all__ = [
-    "hat3", "vee3", "exp_so3_into", "hat6", "vee6", "exp_so3", "log_so3", "exp_se3", "log_se3",
+    "hat3", "vee3", "exp_so3_into", "exp_coefficients", "hat6", "vee6", "exp_so3", "log_so3", "exp_se3", "log_se3",
     "inv_se3", "Ad", "Ad_inv", "ad", "bracket_into", "dexp_inv_se3", "dexp_inv_se3_into",
     "quat_to_rot", "quat_to_rot_into", "rot_to_quat", "rot_to_quat_into",
     "pose", "rot_error_vee",
@@ -65,19 +65,34 @@ def vee6(X):
     return out
 
 
-@njit(cache=True, _nrt=False)
-def exp_so3_into(w, R):
-    """R ← exp(ŵ) = I + a ŵ + b ŵ², a = sinθ/θ, b = (1 − cosθ)/θ², written entrywise
-    (ŵ² = w wᵀ − θ² I), without temporaries."""
+SERIES_TH2 = 1e-2  # θ² below which exp_coefficients sums series (θ < 0.1 rad): exact to < 1 ulp there
+
+
+@njit(cache=True, inline="always")
+def exp_coefficients(th2):
+    """(a, b, c) = (sinθ/θ, (1 − cosθ)/θ², (θ − sinθ)/θ³) for θ² = ``th2``, the coefficients of the
+    exponentials of SO(3) and SE(3) (Rodrigues, and J_l = I + b ŵ + c ŵ²).
+
+    Below θ² = 10⁻² their Taylor series to the x⁴ term (x = θ²), whose first neglected term is below
+    2.5·10⁻¹⁸ relative there, so less than the rounding of the trigonometric form and free of its
+    cancellation; the integrator's steps (|ω| h ~ 10⁻⁵) always take it, without a sine or cosine.
+    """
+    if th2 < SERIES_TH2:
+        x = th2
+        a = 1.0 - x / 6.0 * (1.0 - x / 20.0 * (1.0 - x / 42.0 * (1.0 - x / 72.0)))
+        b = 0.5 * (1.0 - x / 12.0 * (1.0 - x / 30.0 * (1.0 - x / 56.0 * (1.0 - x / 90.0))))
+        c = (1.0 - x / 20.0 * (1.0 - x / 42.0 * (1.0 - x / 72.0 * (1.0 - x / 110.0)))) / 6.0
+        return a, b, c
+    th = np.sqrt(th2)
+    sn = np.sin(th)
+    sh = np.sin(0.5 * th)
+    return sn / th, 2.0 * sh * sh / th2, (th - sn) / (th2 * th)  # (1 − cosθ) without its cancellation
+
+
+@njit(cache=True, inline="always")
+def exp_so3_coefficients_into(w, a, b, R):
+    """R ← I + a ŵ + b ŵ², entrywise (ŵ² = w wᵀ − θ² I)."""
     th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-    if th2 < 1e-16:
-        a = 1.0 - th2 / 6.0
-        b = 0.5 - th2 / 24.0
-    else:
-        th = np.sqrt(th2)
-        a = np.sin(th) / th
-        sh = np.sin(0.5 * th)
-        b = 2.0 * sh * sh / th2  # (1 − cosθ)/θ² without the cancellation of 1 − cosθ
     c = 1.0 - b * th2
     R[0, 0] = c + b * w[0] * w[0]
     R[1, 1] = c + b * w[1] * w[1]
@@ -88,6 +103,14 @@ def exp_so3_into(w, R):
     R[2, 0] = b * w[0] * w[2] - a * w[1]
     R[1, 2] = b * w[1] * w[2] - a * w[0]
     R[2, 1] = b * w[1] * w[2] + a * w[0]
+
+
+@njit(cache=True, _nrt=False)
+def exp_so3_into(w, R):
+    """R ← exp(ŵ) = I + a ŵ + b ŵ², a = sinθ/θ, b = (1 − cosθ)/θ² (:func:`exp_coefficients`), written
+    entrywise, without temporaries."""
+    a, b, _ = exp_coefficients(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    exp_so3_coefficients_into(w, a, b, R)
 
 
 @njit(cache=True)

@@ -17,23 +17,16 @@ from ..algorithms.kernels import (
     velocities,
 )
 from ..algorithms.kinematics import kinematics_workspace
-from ..lie import dexp_inv_se3_into, rot_to_quat_into
-from ..lie import exp_so3_into as rodrigues
+from ..lie import dexp_inv_se3_into, exp_coefficients, exp_so3_coefficients_into, rot_to_quat_into
 
 
 @njit(cache=True, _nrt=False)
 def exp_se3_into(u, R, p):
-    """(R, p) = exp(û): R = exp(ω̂), p = J_l(ω) v = v + b ω×v + c ω×(ω×v)."""
+    """(R, p) = exp(û): R = exp(ω̂), p = J_l(ω) v = v + b ω×v + c ω×(ω×v) (:func:`ffsm.lie.exp_coefficients`:
+    a step's small rotations take its series, no trigonometry)."""
     w = u[3:6]
-    rodrigues(w, R)
-    th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-    if th2 < 1e-10:
-        b = 0.5 - th2 / 24.0
-        c = 1.0 / 6.0 - th2 / 120.0
-    else:
-        th = np.sqrt(th2)
-        b = (1.0 - np.cos(th)) / th2
-        c = (th - np.sin(th)) / (th2 * th)
+    a, b, c = exp_coefficients(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    exp_so3_coefficients_into(w, a, b, R)
     v0, v1, v2 = u[0], u[1], u[2]
     x0 = w[1] * v2 - w[2] * v1
     x1 = w[2] * v0 - w[0] * v2
