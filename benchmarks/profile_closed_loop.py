@@ -298,10 +298,10 @@ def kernel_breakdown(setup: dict) -> dict:
     if law is not None:
         cases.append((law[0], f"ffsm.control.{law[1]}", law[2], law[3], (cstate, law_state), 1, 1))
     Minv = td_ws[2][4]
-    kappa = lazy(CK, "kinematic_conditioning_into")(Be, Minv, cws)
+    kappa = lazy(CK, "kinematic_conditioning_into")(Be, Minv, ratio, cws)
     cases += [
-        ("kinematic_conditioning_into (κ of the kinematic map: chol(M*⁻¹), J_k, Jacobi eigenvalues)",
-         f"{CK}.kinematic_conditioning_into", (CK, "kinematic_conditioning_into"), (Be, Minv, cws), None, 1, 1),
+        ("kinematic_conditioning_into (κ of the kinematic map: chol(M*⁻¹), J_k, a Cholesky test)",
+         f"{CK}.kinematic_conditioning_into", (CK, "kinematic_conditioning_into"), (Be, Minv, ratio, cws), None, 1, 1),
         ("redundant_solve_into (τ: G⁺u, or M*(GM*)⁺u when n > m)", f"{CK}.redundant_solve_into",
          (CK, "redundant_solve_into"), (G_solve, u, kappa, ratio, damp, tau_solve, dws, cws), None, 1, 1),
         ("damped_solve_into (Cholesky solve; eigenvalues only when damped)", f"{CK}.damped_solve_into",

@@ -434,16 +434,58 @@ def times_mstar_into(X, L, out):
 
 
 @njit(cache=True, _nrt=False)
-def kinematic_conditioning_into(Be, Minv, ws):
-    """κ = σ_min/σ_max of the task's kinematic map with its rows scaled to unit length (THEORY §6).
+def gram_exceeds(A, c, B):
+    """Whether λ_min(A) > c λ̄ for a symmetric positive semi-definite A (m×m), λ̄ ≥ λ_max(A) the smaller of
+    its largest absolute row sum and its Frobenius norm (both bound λ_max); so ``True`` proves
+    λ_min/λ_max > c. One Cholesky factorization of A − cλ̄ I into the scratch B: it has positive pivots
+    exactly when that matrix is positive definite. ``False`` proves nothing (λ̄ may exceed λ_max): the
+    caller then finds the eigenvalues. Computed in floating point, the factorization is that of
+    A − cλ̄ I + δ with |δ| ~ m ε‖A‖ (Cholesky is backward stable), so the two decisions differ only
+    within round-off of the threshold.
+    """
+    m = A.shape[0]
+    row_max = 0.0
+    frob = 0.0
+    for i in range(m):
+        r = 0.0
+        for j in range(m):
+            r += abs(A[i, j])
+            frob += A[i, j] * A[i, j]
+        row_max = max(row_max, r)
+    lam_bar = min(row_max, np.sqrt(frob))
+    if not lam_bar > 0.0:
+        return False
+    shift = c * lam_bar
+    for j in range(m):
+        s = A[j, j] - shift
+        for k in range(j):
+            s -= B[j, k] * B[j, k]
+        if not s > 0.0:
+            return False
+        B[j, j] = np.sqrt(s)
+        for i in range(j + 1, m):
+            s = A[i, j]
+            for k in range(j):
+                s -= B[i, k] * B[j, k]
+            B[i, j] = s / B[j, j]
+    return True
+
+
+@njit(cache=True, _nrt=False)
+def kinematic_conditioning_into(Be, Minv, kappa_min, ws):
+    """κ = σ_min/σ_max of the task's kinematic map with its rows scaled to unit length (THEORY §6), or
+    ``kappa_min`` itself when a cheaper test proves κ ≥ kappa_min (a lower bound, enough for the one
+    decision taken on κ: the damping switches on below kappa_min, and is continuous there).
 
     B_e = SΠA_t = SΠ J_g M*⁻¹ mixes the kinematics (J_g) with the arm's inertias (M*⁻¹): a light
     wrist spreads B_e's singular values over decades at a well-conditioned pose. B_e M* = SΠ J_g is
     the kinematic map alone; scaling its rows to unit length removes the units (m against rad)
     and the funnel's r, which are row scalings and cannot hide a rank loss. κ → 0 only at a
-    kinematic singularity of the task. Leaves L = chol(M*⁻¹) and the row-scaled map in ``ws``
-    (the redundant solve and the null-space damping of :func:`ffsm.control.sample.control_sample_ws`
-    use both).
+    kinematic singularity of the task. κ² is the eigenvalue ratio of the Gram matrix A = J_k J_kᵀ:
+    one Cholesky factorization decides κ ≥ kappa_min (:func:`gram_exceeds`), and only when it cannot
+    (κ below about kappa_min √m) are A's eigenvalues found (cyclic Jacobi). Leaves L = chol(M*⁻¹)
+    and the row-scaled map in ``ws`` (the redundant solve and the null-space damping of
+    :func:`ffsm.control.sample.control_sample_ws` use both).
     """
     L, Bk, A, B = ws[0], ws[1], ws[2], ws[3]
     m, n = Be.shape
@@ -461,6 +503,8 @@ def kinematic_conditioning_into(Be, Minv, ws):
         for i in range(n):
             Bk[k, i] *= nrm
     _gram_into(Bk, A)
+    if gram_exceeds(A, kappa_min * kappa_min, B):
+        return kappa_min
     ev_lo, ev_hi = sym_eig_extremes_into(A, B)
     if not ev_hi > 0.0:
         return 0.0

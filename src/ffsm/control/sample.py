@@ -91,7 +91,7 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
     ratio, damp = common[0], common[1]
     singular = False
     # near singular is decided on the task's kinematic map, not on Ĝ (THEORY §6)
-    kappa = 1.0 if kind == 0 else kinematic_conditioning_into(Be, tws[0][2][4], cws)
+    kappa = 1.0 if kind == 0 else kinematic_conditioning_into(Be, tws[0][2][4], ratio, cws)
     if kind == ppsmc.KIND:
         ppsmc.step_into(params, state, Ts, s, F, m, u)
         singular = redundant_solve_into(G, u, kappa, ratio, damp, tau, dws, cws)
