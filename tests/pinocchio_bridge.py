@@ -6,6 +6,11 @@ joints come in its own order and a continuous joint has two coordinates
 (cos θ, sin θ). :class:`PinBridge` maps joints by name: ``v_index[k]`` is the
 Pinocchio velocity index of ffsm's velocity index k, so that ``x_pin[v_index]``
 is a velocity-space vector in ffsm's order.
+
+``mimic=True`` reads the URDF as Pinocchio ≥ 3.5 does with ``mimic=True`` (a mimic joint
+adds no coordinate), to compare with ffsm's default reading; ``mimic=False`` is
+Pinocchio's default, to compare with ``mimic="independent"``. Pinocchio's ABA refuses
+mimic joints: its forward dynamics is then H⁻¹(τ − c) from its own CRBA and RNEA.
 """
 
 from __future__ import annotations
@@ -30,9 +35,10 @@ class PinBridge:
     OP_FRAME in Pinocchio at the same place, so every ffsm frame has a Pinocchio frame.
     """
 
-    def __init__(self, xml: str, model: ffsm.Model, tools=None, gravity=None):
+    def __init__(self, xml: str, model: ffsm.Model, tools=None, gravity=None, mimic: bool = False):
         self.fmodel = model
-        self.model = pin.buildModelFromXML(xml, pin.JointModelFreeFlyer())
+        self.mimic = mimic
+        self.model = pin.buildModelFromXML(xml, pin.JointModelFreeFlyer(), mimic)
         g = np.zeros(3) if gravity is None else np.asarray(gravity, dtype=float)
         self.model.gravity = pin.Motion(g, np.zeros(3))
         for name, spec in (tools or {}).items():
@@ -115,6 +121,10 @@ class PinBridge:
         return self.from_v(pin.rnea(self.model, self.data, self.q(q), self.v(v), self.v(a)))
 
     def aba(self, q, v, tau) -> np.ndarray:
+        if self.mimic:  # Pinocchio's ABA does not take mimic joints
+            H = self.mass_matrix(q)
+            c = self.rnea(q, v, np.zeros(self.fmodel.nv))
+            return np.linalg.solve(H, np.concatenate([np.zeros(6), tau]) - c)
         return self.from_v(pin.aba(self.model, self.data, self.q(q), self.v(v), self.tau(tau)))
 
     def frame_pose(self, q, frame: str) -> np.ndarray:

@@ -21,3 +21,8 @@ class ScenarioError(FfsmError, ValueError):
 
 class ControlError(FfsmError, ValueError):
     """A controller, task, funnel or trajectory is not valid."""
+
+
+class ModelWarning(UserWarning):
+    """A model loads but is not physically consistent, or was changed on the way (THEORY §2): one line
+    naming the body and the numbers. The same lines are in ``model.warnings``."""

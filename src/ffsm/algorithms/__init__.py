@@ -13,6 +13,12 @@ a call costs little more than the arithmetic (docs/benchmarks.md):
 ``out``, where a function takes it: an array to write the result into (and return) instead
 of a new one, for loops that call these many times. It must be a writeable C-contiguous
 float64 array of the result's shape; it is overwritten on every call.
+
+A model with mimic joints always fails the fast path (its packed layout carries the
+coordinate map, which the entry points refuse) and takes the mimic path after it: the
+checked arguments expanded to the tree's coordinates, the same entry points on
+``model.packed_tree``, the results reduced by G (:mod:`ffsm.algorithms.mimic`, THEORY §2a).
+A model without mimic joints pays nothing for them.
 """
 
 from __future__ import annotations
@@ -26,6 +32,8 @@ from ..lie import exp_se3, quat_to_rot, rot_to_quat
 from ..model.model import SCRATCH_PER_BODY, Model, packed_sizes
 from . import entry as _e
 from . import kernels as _k
+from . import mimic as _mi
+from .kinematics import kinematics_workspace
 
 __all__ = [
     "integrate", "frame_pose", "frame_jacobian", "frame_twist", "frame_drift", "mass_matrix",
@@ -154,6 +162,10 @@ def frame_pose(model: Model, q, frame: str | None = None) -> np.ndarray:
             return g
     except TypeError:
         pass
+    if model.arrays.mimic is not None:
+        t = model.packed_tree
+        _checked(_e.frame_pose, t.ints, t.floats, _mi.q_tree(model, _q(model, q)), body, off, g)
+        return g
     _checked(_e.frame_pose, p.ints, p.floats, _q(model, q), body, off, g)
     return g
 
@@ -168,6 +180,13 @@ def frame_jacobian(model: Model, q, frame: str | None = None, out=None) -> np.nd
             return J
     except TypeError:
         pass
+    if model.arrays.mimic is not None:
+        t, (cidx, mult, _) = model.packed_tree, model.arrays.mimic
+        J = _out(model, J, (6, model.nv))
+        Jx = np.empty((6, cidx.shape[0] + 5))
+        _checked(_e.frame_jacobian, t.ints, t.floats, _mi.q_tree(model, _q(model, q)), body, off, Jx)
+        _mi.reduce_cols_into(cidx, mult, Jx, J)
+        return J
     _checked(_e.frame_jacobian, p.ints, p.floats, _q(model, q), body, off, _out(model, J, (6, model.nv)))
     return J
 
@@ -182,6 +201,11 @@ def frame_twist(model: Model, q, v, frame: str | None = None) -> np.ndarray:
             return out
     except TypeError:
         pass
+    if model.arrays.mimic is not None:
+        t = model.packed_tree
+        qx, vx = _mi.q_tree(model, _q(model, q)), _mi.v_tree(model, _v(model, v))
+        _checked(_e.frame_twist, t.ints, t.floats, qx, vx, body, off, out)
+        return out
     _checked(_e.frame_twist, p.ints, p.floats, _q(model, q), _v(model, v), body, off, out)
     return out
 
@@ -196,6 +220,11 @@ def frame_drift(model: Model, q, v, frame: str | None = None) -> np.ndarray:
             return out
     except TypeError:
         pass
+    if model.arrays.mimic is not None:
+        t = model.packed_tree
+        qx, vx = _mi.q_tree(model, _q(model, q)), _mi.v_tree(model, _v(model, v))
+        _checked(_e.frame_drift, t.ints, t.floats, qx, vx, body, off, out)
+        return out
     _checked(_e.frame_drift, p.ints, p.floats, _q(model, q), _v(model, v), body, off, out)
     return out
 
@@ -209,6 +238,13 @@ def mass_matrix(model: Model, q, out=None) -> np.ndarray:
             return H
     except TypeError:
         pass
+    if model.arrays.mimic is not None:
+        t, (cidx, mult, _) = model.packed_tree, model.arrays.mimic
+        H = _out(model, H, (model.nv, model.nv))
+        Hx = np.empty((cidx.shape[0] + 5, cidx.shape[0] + 5))
+        _checked(_e.crba, t.ints, t.floats, _mi.q_tree(model, _q(model, q)), Hx)
+        _mi.reduce_sym_into(cidx, mult, Hx, H)
+        return H
     _checked(_e.crba, p.ints, p.floats, _q(model, q), _out(model, H, (model.nv, model.nv)))
     return H
 
@@ -223,6 +259,14 @@ def inverse_dynamics(model: Model, q, v, a_, f_base=None, out=None) -> np.ndarra
     except TypeError:
         pass
     fb = None if f_base is None else _vec(model, f_base, 6, "f_base")
+    if model.arrays.mimic is not None:
+        t, (cidx, mult, _) = model.packed_tree, model.arrays.mimic
+        r = _out(model, r, (model.nv,))
+        rx = np.empty(cidx.shape[0] + 5)
+        _checked(_e.rnea, t.ints, t.floats, _mi.q_tree(model, _q(model, q)), _mi.v_tree(model, _v(model, v)),
+                 _mi.v_tree(model, _vec(model, a_, model.nv, "a")), fb, rx)
+        _mi.reduce_vec_into(cidx, mult, rx, r)
+        return r
     _checked(_e.rnea, p.ints, p.floats, _q(model, q), _v(model, v), _vec(model, a_, model.nv, "a"), fb,
              _out(model, r, (model.nv,)))
     return r
@@ -243,6 +287,13 @@ def forward_dynamics(model: Model, q, v, tau, f_base=None, out=None) -> np.ndarr
     except TypeError:
         pass
     fb = None if f_base is None else _vec(model, f_base, 6, "f_base")
+    if model.arrays.mimic is not None:  # CRBA + Cholesky (ffsm.algorithms.mimic)
+        a = model.arrays
+        a_ = _out(model, a_, (model.nv,))
+        _mi.forward_dynamics_tree(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, _q(model, q), _v(model, v),
+                                  _vec(model, tau, model.n, "tau"), _ZERO6 if fb is None else fb, a_,
+                                  kinematics_workspace(a.parent.shape[0]), _mi.runtime(model))
+        return a_
     _checked(_e.aba, p.ints, p.floats, _q(model, q), _v(model, v), _vec(model, tau, model.n, "tau"), fb,
              _out(model, a_, (model.nv,)))
     return a_
@@ -257,6 +308,11 @@ def base_momentum(model: Model, q, v) -> np.ndarray:
             return out
     except TypeError:
         pass
+    if model.arrays.mimic is not None:
+        t = model.packed_tree
+        _checked(_e.base_momentum, t.ints, t.floats, _mi.q_tree(model, _q(model, q)), _mi.v_tree(model, _v(model, v)),
+                 out)
+        return out
     _checked(_e.base_momentum, p.ints, p.floats, _q(model, q), _v(model, v), out)
     return out
 
@@ -291,6 +347,12 @@ def generalized_jacobian(model: Model, q, frame: str | None = None, momentum=Non
             return Jg, drift
     except TypeError:
         pass
+    if model.arrays.mimic is not None:  # J_g = J_g,tree G_m
+        t = model.packed_tree
+        Jgx = np.empty((6, len(model.bodies) - 1))
+        _checked(_e.generalized_jacobian, t.ints, t.floats, _mi.q_tree(model, _q(model, q)), body, off,
+                 _vec(model, psi, 6, "momentum"), Jgx, drift)
+        return Jgx @ model.coords.G[6:, 6:], drift
     _checked(_e.generalized_jacobian, p.ints, p.floats, _q(model, q), body, off, _vec(model, psi, 6, "momentum"),
              Jg, drift)
     return Jg, drift
@@ -305,6 +367,12 @@ def generalized_inertia(model: Model, q) -> np.ndarray:
             return M
     except TypeError:
         pass
+    if model.arrays.mimic is not None:  # M* = G_mᵀ M*_tree G_m
+        t = model.packed_tree
+        Mx = np.empty((len(model.bodies) - 1, len(model.bodies) - 1))
+        _checked(_e.generalized_inertia, t.ints, t.floats, _mi.q_tree(model, _q(model, q)), Mx)
+        Gm = model.coords.G[6:, 6:]
+        return Gm.T @ Mx @ Gm
     _checked(_e.generalized_inertia, p.ints, p.floats, _q(model, q), M)
     return M
 

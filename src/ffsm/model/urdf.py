@@ -3,7 +3,12 @@
 Rules (THEORY §2):
 
 - the root link is the satellite base (body 0); it floats, so ``floating`` and
-  ``planar`` joints are refused, and so is ``<mimic>``;
+  ``planar`` joints are refused;
+- ``<mimic joint=... multiplier=... offset=...>`` on a moving joint couples it,
+  θ = multiplier · θ_joint + offset (defaults 1 and 0): by default the joint adds no
+  coordinate (``mimic="coupled"``, Pinocchio ≥ 3.5 with ``mimic=True``); with
+  ``mimic="independent"`` the tag is ignored and the joint is a coordinate of its own
+  (Pinocchio's default reading). On a fixed joint it is ignored (THEORY §2a);
 - ``revolute``, ``continuous`` (a revolute joint without limits, one coordinate)
   and ``prismatic`` joints are kept, one body each; ``fixed`` joints are merged
   into their parent body (mass, CoM and inertia combined with the parallel-axis
@@ -13,8 +18,13 @@ Rules (THEORY §2):
   motion, the axis in the child frame — exactly ffsm's ``placement`` and ``axis``;
   an ``<inertial>`` origin rotates the inertia tensor: I_link = R I Rᵀ;
 - bodies come parents first, in document order where the document allows;
-- a link without ``<inertial>`` is fine only if it is merged into a body that has
-  mass; a body of total mass 0 is refused, naming its link;
+- a link without ``<inertial>`` has no mass: fine wherever the mass matrix stays
+  positive definite (a massless link between two joints, say); a joint that moves no
+  mass, or no inertia about its axis, is refused naming its link (THEORY §2);
+- inertias that no solid body has (a zero principal moment on a body with mass, moments
+  that break the triangle inequality) load with a :class:`~ffsm.errors.ModelWarning`
+  naming the body and the numbers; ``balance_inertia=True`` sets such moments to their
+  mean instead, and says so;
 - visuals, collisions, meshes, materials, transmissions and gazebo tags are ignored.
 
 Every error is one line, a :class:`~ffsm.errors.URDFError` naming the file, the
@@ -29,14 +39,15 @@ import heapq
 import math
 import os
 import re
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from xml.etree import ElementTree as _ET
 
 import numpy as np
 
-from ..errors import ModelError, URDFError
-from .model import Body, Frame, Model
+from ..errors import ModelError, ModelWarning, URDFError
+from .model import Body, Frame, Mimic, Model, balance_inertias
 
 __all__ = ["load_urdf", "load_urdf_string", "to_urdf", "rpy_to_rot", "rot_to_rpy"]
 
@@ -111,6 +122,7 @@ class _Joint:
     axis: np.ndarray | None
     limits: tuple[float, float] | None
     index: int  # document order
+    mimic: Mimic | None = None  # as written; checked against the other joints later
 
 
 class _Reader:
@@ -186,8 +198,6 @@ class _Reader:
                             f"expected {_KNOWN_TYPES}")
         if jtype not in _MOVING and jtype != "fixed":
             raise self.fail(f"{where}: unknown joint type {_show(jtype)}, expected {_KNOWN_TYPES}")
-        if el.find("mimic") is not None:
-            raise self.fail(f"{where}: <mimic> is not supported (every joint is an independent coordinate)")
         ends = {}
         for tag in ("parent", "child"):
             e = el.find(tag)
@@ -214,7 +224,14 @@ class _Reader:
                 if lo > hi:
                     raise self.fail(f"{where}: limit lower {lo:g} > upper {hi:g}, expected lower <= upper")
                 limits = (lo, hi)
-        return _Joint(jname, jtype, ends["parent"], ends["child"], origin, axis, limits, index)
+        mimic = None
+        mel = el.find("mimic")
+        if mel is not None and jtype != "fixed":  # a fixed joint does not move: nothing to follow
+            src = mel.get("joint")
+            if not src:
+                raise self.fail(f"{where}: <mimic> has no joint attribute, expected the name of the joint it follows")
+            mimic = Mimic(src, self.number(mel, "multiplier", where, 1.0), self.number(mel, "offset", where, 0.0))
+        return _Joint(jname, jtype, ends["parent"], ends["child"], origin, axis, limits, index, mimic)
 
 
 def _parse_xml(text, source: str):
@@ -278,6 +295,8 @@ def load_urdf_string(
     source: str = "<string>",
     name: str | None = None,
     gravity=None,
+    mimic: str = "coupled",
+    balance_inertia: bool = False,
 ) -> Model:
     """A :class:`~ffsm.model.Model` from URDF text (rules in the module docstring).
 
@@ -285,7 +304,12 @@ def load_urdf_string(
     in that link's frame); the link may be one merged by a fixed joint.
     ``source`` names the text in error messages; ``name`` defaults to the robot's
     name; ``gravity`` is the inertial gravity vector (default zero, in orbit).
+    ``mimic``: "coupled" (a ``<mimic>`` joint follows its joint and adds no coordinate)
+    or "independent" (``<mimic>`` ignored). ``balance_inertia``: set principal moments
+    that break the triangle inequality to their mean (reported in ``model.warnings``).
     """
+    if mimic not in ("coupled", "independent"):
+        raise URDFError(f"{source}: mimic={mimic!r}, expected 'coupled' or 'independent'")
     rd = _Reader(source)
     root = _parse_xml(xml, source)
     if root.tag != "robot":
@@ -372,24 +396,22 @@ def load_urdf_string(
     for ln, (b, T) in located.items():
         parts[b].append((ln, T))
 
+    moving = {spec[1].name: spec[1] for spec in bodies_spec[1:]}
     bodies = []
     for b, (lname, j, parent, placement) in enumerate(bodies_spec):
         have = [(inertials[ln], T) for ln, T in parts[b] if inertials[ln] is not None]
         mass, com, inertia = _combine(have)
-        if mass <= 0.0:
-            role = "the root link (satellite base)" if j is None else f"moved by joint {j.name!r}"
-            others = [ln for ln, _ in parts[b] if ln != lname]
-            fixed = f" nor on the links fixed to it ({', '.join(map(repr, others))})" if others else ""
-            what = "no <inertial>" if inertials[lname] is None else "mass 0"
-            raise rd.fail(
-                f"link {lname!r} ({role}): {what} on it{fixed}, total mass 0; expected an <inertial> "
-                f"with mass > 0"
-            )
         if j is None:
             bodies.append(Body(lname, -1, "base", None, np.eye(4), np.zeros(3), mass, com, inertia))
-        else:
-            bodies.append(Body(lname, parent, _MOVING[j.type], j.name, placement, j.axis.copy(), mass, com,
-                               inertia, j.limits))
+            continue
+        mim = j.mimic if mimic == "coupled" else None
+        if mim is not None and mim.joint not in moving:
+            what = ("a fixed joint" if mim.joint in jnames else "not a joint of this URDF")
+            raise rd.fail(f"joint {j.name!r}: <mimic joint={mim.joint!r}> follows {what}; expected a revolute, "
+                          f"continuous or prismatic joint (or load with mimic='independent')")
+        bodies.append(Body(lname, parent, _MOVING[j.type], j.name, placement, j.axis.copy(), mass, com,
+                           inertia, j.limits, mim))
+    notes = balance_inertias(bodies) if balance_inertia else []
 
     frames = [Frame(ln, located[ln][0], located[ln][1]) for ln in merged]
     fnames = set(link_els)
@@ -406,19 +428,25 @@ def load_urdf_string(
     if name is None:
         name = root.get("name") or (os.path.splitext(os.path.basename(source))[0] if source else "urdf")
     try:
-        return Model(bodies, frames, gravity=np.zeros(3) if gravity is None else gravity, name=name)
+        model = Model(bodies, frames, gravity=np.zeros(3) if gravity is None else gravity, name=name, notes=notes,
+                      warn=False)
     except URDFError:
         raise
     except ModelError as exc:
         raise URDFError(_one_line(f"{source}: {exc}")) from None
+    for w in model.warnings:
+        warnings.warn(f"{source}: {w}", ModelWarning, stacklevel=2)
+    return model
 
 
-def load_urdf(path, tools=None, name: str | None = None, gravity=None) -> Model:
+def load_urdf(path, tools=None, name: str | None = None, gravity=None, mimic: str = "coupled",
+              balance_inertia: bool = False) -> Model:
     """Read a URDF file as a free-floating model: the root link is the satellite base.
 
     ``tools`` maps a tool frame name to a link name or (link name, 4×4 offset);
-    ``gravity`` is the inertial gravity vector (zero by default). See
-    :func:`load_urdf_string` and the module docstring for the rules.
+    ``gravity`` is the inertial gravity vector (zero by default); ``mimic`` "coupled"
+    (default) or "independent"; ``balance_inertia`` the opt-in fix of inconsistent
+    inertias. See :func:`load_urdf_string` and the module docstring for the rules.
     """
     p = os.fspath(path)
     try:
@@ -431,7 +459,8 @@ def load_urdf(path, tools=None, name: str | None = None, gravity=None) -> Model:
     except OSError as exc:
         msg = f"{p}: cannot be read ({exc.strerror or exc}), expected a URDF file"
         raise URDFError(_one_line(msg)) from None
-    return load_urdf_string(data, tools=tools, source=p, name=name, gravity=gravity)
+    return load_urdf_string(data, tools=tools, source=p, name=name, gravity=gravity, mimic=mimic,
+                            balance_inertia=balance_inertia)
 
 
 # ----------------------------------------------------------------------------- writing
@@ -460,13 +489,13 @@ def to_urdf(model: Model) -> str:
     """URDF text of a model: :func:`load_urdf_string` of it gives the same dynamics and frames.
 
     Bodies become links with their ``<inertial>``; revolute joints with limits stay
-    ``revolute``, without limits they are written ``continuous``; every frame (tool
-    or merged link) becomes a massless link on a fixed joint. URDF has no field for
+    ``revolute``, without limits they are written ``continuous``; a mimic joint keeps its
+    ``<mimic>``; every frame (tool or merged link) becomes a massless link on a fixed joint. URDF has no field for
     gravity, nor does ffsm store effort or velocity limits (written as 0).
     """
     robot = _ET.Element("robot", name=model.name)
     robot.append(_ET.Comment(" written by ffsm.model.urdf.to_urdf; root link = satellite base "))
-    jnames = set(model.joint_names)
+    jnames = {b.joint_name for b in model.bodies[1:]}
     for b in model.bodies:
         link = _ET.SubElement(robot, "link", name=b.name)
         _inertial_el(link, b.mass, b.com, b.inertia)
@@ -480,6 +509,9 @@ def to_urdf(model: Model) -> str:
         _ET.SubElement(j, "parent", link=model.bodies[b.parent].name)
         _ET.SubElement(j, "child", link=b.name)
         _ET.SubElement(j, "axis", xyz=_nums(b.axis))
+        if b.mimic is not None:
+            _ET.SubElement(j, "mimic", joint=b.mimic.joint, multiplier=_num(b.mimic.multiplier),
+                           offset=_num(b.mimic.offset))
         if b.limits is not None:
             _ET.SubElement(j, "limit", lower=_num(b.limits[0]), upper=_num(b.limits[1]), effort="0",
                            velocity="0")
