@@ -64,12 +64,11 @@ def test_valid_model_is_accepted():
     np.testing.assert_allclose(ffsm.frame_pose(m, m.neutral(), "tool")[:3, 3], [2.5, 0, 0], atol=1e-15)
 
 
-@pytest.mark.parametrize("mass, shown", [(0.0, "0"), (-2.5, "-2.5")])
 @pytest.mark.parametrize("index", [0, 1, 2])
-def test_non_positive_mass(index, mass, shown):
+def test_negative_mass(index):
     b = _bodies()
-    b[index].mass = mass
-    msg = _expect_error(b, None, f"'{b[index].name}'", "mass", shown)
+    b[index].mass = -2.5
+    msg = _expect_error(b, None, f"'{b[index].name}'", "mass", "-2.5", "≥ 0")
     assert "kg" in msg
 
 
@@ -79,35 +78,53 @@ def test_inertia_not_symmetric():
     _expect_error(b, None, "'link1'", "symmetric", "0.07")
 
 
-@pytest.mark.parametrize(
-    "moments, rotated, shown",
-    [((1.0, 1.0, -0.5), True, "-0.5"), ((0.0, 1.0, 1.0), False, "0"),
-     # a zero moment seen through a rotation: the computed eigenvalue is ±1e-17, so a
-     # test "λ_min ≤ 0" without a tolerance lets it through half of the time
-     ((0.0, 1.0, 1.0), True, "0")],
-)
-def test_inertia_not_positive_definite(moments, rotated, shown):
+@pytest.mark.parametrize("rotated", [False, True])
+def test_inertia_with_a_negative_moment_refused(rotated):
     b = _bodies()
     R = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix() if rotated else np.eye(3)
-    b[2].inertia = R @ np.diag(moments) @ R.T
-    _expect_error(b, None, "'link2'", "positive definite", shown)
+    b[2].inertia = R @ np.diag((1.0, 1.0, -0.5)) @ R.T
+    _expect_error(b, None, "'link2'", "negative principal moment", "-0.5")
+
+
+@pytest.mark.parametrize("rotated", [False, True])
+def test_inertia_with_a_zero_moment_loads_with_a_warning(rotated):
+    # a zero moment seen through a rotation: the computed eigenvalue is ±1e-17, so it must be
+    # classed as zero (a warning), not as negative (refused), whichever sign it comes out with
+    b = _bodies()
+    R = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix() if rotated else np.eye(3)
+    b[2].inertia = R @ np.diag((0.0, 1.0, 1.0)) @ R.T
+    with pytest.warns(ffsm.errors.ModelWarning, match="'link2'.*zero") as rec:
+        m = Model(b, _frames())
+    assert len(rec) == 1 and "\n" not in str(rec[0].message)
+    assert len(m.warnings) == 1 and "'link2'" in m.warnings[0]
 
 
 def test_inertia_breaks_triangle_inequality():
     b = _bodies()
     R = Rotation.from_rotvec([0.1, 0.7, -0.4]).as_matrix()
     b[1].inertia = R @ np.diag([0.1, 0.2, 0.5]) @ R.T  # 0.1 + 0.2 < 0.5
-    _expect_error(b, None, "'link1'", "triangle", "0.5", "0.3")
+    with pytest.warns(ffsm.errors.ModelWarning) as rec:
+        m = Model(b, _frames())
+    (w,) = m.warnings
+    for needle in ("'link1'", "triangle", "0.5", "0.3"):
+        assert needle in w and needle in str(rec[0].message)
+    # the opt-in fix: the moments' mean, the trace kept, and said so
+    with pytest.warns(ffsm.ModelWarning, match="'link1': inertia balanced"):
+        fixed = m.balanced()
+    np.testing.assert_allclose(fixed.bodies[1].inertia, np.eye(3) * 0.8 / 3, rtol=1e-14)
+    assert any("balanced" in x and "'link1'" in x for x in fixed.warnings)
+    np.testing.assert_array_equal(m.bodies[1].inertia, R @ np.diag([0.1, 0.2, 0.5]) @ R.T)  # a copy was fixed
     # the limiting case (a thin rod / flat plate, I1 + I2 = I3) is physical
     b = _bodies()
     b[1].inertia = np.diag([0.2, 0.3, 0.5])
-    Model(b, _frames())
+    assert Model(b, _frames()).warnings == []
 
 
-def test_base_inertia_is_validated_too():
+def test_base_inertia_is_checked_too():
     b = _bodies()
     b[0].inertia = np.diag([1.0, 1.0, 5.0])
-    _expect_error(b, None, "'base'", "triangle", "5")
+    with pytest.warns(ffsm.errors.ModelWarning, match="'base'.*triangle.*5"):
+        Model(b, _frames())
 
 
 @pytest.mark.parametrize("index", [1, 2])
@@ -286,8 +303,10 @@ def test_planar_2dof_parameters_are_used():
 def test_planar_2dof_rejects_bad_parameters():
     with pytest.raises(ModelError, match="link1"):
         ffsm.planar_2dof(m1=-1.0)
-    with pytest.raises(ModelError, match="link2"):
-        ffsm.planar_2dof(I2=(0.01, 0.01, 0.25))  # triangle inequality
+    with pytest.raises(ModelError, match="link2.*negative"):
+        ffsm.planar_2dof(I2=(0.01, -0.01, 0.25))
+    with pytest.warns(ffsm.ModelWarning, match="link2.*triangle"):
+        ffsm.planar_2dof(I2=(0.01, 0.01, 0.25))
 
 
 # ============================================================================ POE builder

@@ -57,20 +57,46 @@ def test_good_file_loads():
 
 
 def test_missing_inertial_on_moving_body():
+    # a leaf with no <inertial>: joint j1 moves nothing, H is singular
     xml = robot(link("base", 10.0), link("l1", None), joint("j1", "base", "l1"))
-    msg = refused(xml, r"link 'l1' \(moved by joint 'j1'\): no <inertial>")
-    assert "mass > 0" in msg
+    msg = refused(xml, r"body 'l1' \(joint 'j1'\): the joint moves no mass")
+    assert "singular" in msg
 
 
 def test_zero_total_mass_names_the_link():
     xml = robot(link("base", 10.0), link("l1", 0.0), link("tip", None), joint("j1", "base", "l1"),
                 joint("f", "l1", "tip", "fixed"))
-    refused(xml, r"link 'l1' \(moved by joint 'j1'\): mass 0 on it nor on the links fixed to it \('tip'\)")
+    refused(xml, r"body 'l1' \(joint 'j1'\): the joint moves no mass \(it and every link it carries are massless\)")
+
+
+def test_massless_link_between_two_joints_loads():
+    # the "virtual" link of a hip: no <inertial>, but the joint's child gives its motion mass
+    xml = robot(link("base", 10.0), link("virtual", None), link("thigh"), joint("jz", "base", "virtual"),
+                joint("jx", "virtual", "thigh", axis='<axis xyz="1 0 0"/>'))
+    m = load_urdf_string(xml)
+    assert m.n == 2 and m.bodies[1].mass == 0.0 and m.warnings == []
+    assert np.linalg.eigvalsh(ffsm.mass_matrix(m, m.neutral())).min() > 0
+
+
+def test_joint_with_mass_only_on_its_axis_refused():
+    # a point mass on the joint axis: mass, but no inertia about the axis
+    point = ('<link name="p"><inertial><origin xyz="0 0 0.3"/><mass value="2"/>'
+             '<inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>')
+    xml = robot(link("base", 10.0), point, joint("j1", "base", "p"))
+    refused(xml, r"body 'p' \(joint 'j1'\): the joint moves 2 kg but no inertia about its axis")
+
+
+def test_coaxial_joints_through_a_massless_link_refused():
+    # j2 can undo whatever j1 does: the articulated inertia about j1 is zero
+    xml = robot(link("base", 10.0), link("m", None), link("l2"), joint("j1", "base", "m"),
+                joint("j2", "m", "l2", origin='<origin xyz="0 0 0.2" rpy="0 0 0"/>'))
+    refused(xml, r"body 'm' \(joint 'j1'\): the joint moves 1 kg but no inertia about its axis")
 
 
 def test_massless_base_refused():
+    # a base with no mass on a revolute joint: its rotation about the joint axis moves nothing
     xml = robot(link("base", None), link("l1"), joint("j1", "base", "l1"))
-    refused(xml, r"link 'base' \(the root link \(satellite base\)\): no <inertial>")
+    refused(xml, r"body 'base' \(the base\): the mass matrix H is singular at the reference pose")
 
 
 def test_negative_mass():
@@ -90,10 +116,47 @@ def test_floating_and_planar_refused(jtype):
     refused(xml, rf"joint 'j1': type '{jtype}' is not supported")
 
 
-def test_mimic_refused():
-    xml = robot(link("base", 10.0), link("l1"), link("l2"), joint("j1", "base", "l1"),
-                joint("j2", "l1", "l2", extra='<mimic joint="j1" multiplier="1"/>'))
-    refused(xml, r"joint 'j2': <mimic> is not supported")
+def test_mimic_of_an_unknown_or_fixed_joint_refused():
+    base = [link("base", 10.0), link("l1"), link("l2"), link("f")]
+    xml = robot(*base, joint("j1", "base", "l1"), joint("jf", "base", "f", "fixed"),
+                joint("j2", "l1", "l2", extra='<mimic joint="j9" multiplier="2"/>'))
+    refused(xml, r"joint 'j2': <mimic joint='j9'> follows not a joint of this URDF")
+    xml = robot(*base, joint("j1", "base", "l1"), joint("jf", "base", "f", "fixed"),
+                joint("j2", "l1", "l2", extra='<mimic joint="jf"/>'))
+    refused(xml, r"joint 'j2': <mimic joint='jf'> follows a fixed joint")
+    refused(robot(*base[:3], joint("j1", "base", "l1"), joint("j2", "l1", "l2", extra='<mimic/>')),
+            r"joint 'j2': <mimic> has no joint attribute")
+    refused(robot(*base[:3], joint("j1", "base", "l1"),
+                  joint("j2", "l1", "l2", extra='<mimic joint="j1" multiplier="x"/>')),
+            r"joint 'j2': <mimic multiplier='x'>, expected 1 finite decimal number")
+    # independent: the tag is not read at all, as Pinocchio's default reading
+    m = load_urdf_string(robot(*base, joint("j1", "base", "l1"), joint("jf", "base", "f", "fixed"),
+                               joint("j2", "l1", "l2", extra='<mimic joint="j9"/>')), mimic="independent")
+    assert m.joint_names == ["j1", "j2"]
+    refused(GOOD, r"mimic='both', expected 'coupled' or 'independent'", mimic="both")
+
+
+def test_mimic_cycle_and_chain():
+    xml = robot(link("base", 10.0), link("l1"), link("l2"), link("l3"),
+                joint("j1", "base", "l1", extra='<mimic joint="j2"/>'),
+                joint("j2", "l1", "l2", extra='<mimic joint="j1"/>'), joint("j3", "l2", "l3"))
+    refused(xml, r"mimic joints form a cycle \('j1' → 'j2' → 'j1'\)")
+    # a chain: j3 = 2 j2 + 0.1, j2 = -0.5 j1 + 0.3  ⇒  j3 = -j1 + 0.7
+    xml = robot(link("base", 10.0), link("l1"), link("l2"), link("l3"), joint("j1", "base", "l1"),
+                joint("j2", "l1", "l2", extra='<mimic joint="j1" multiplier="-0.5" offset="0.3"/>'),
+                joint("j3", "l2", "l3", extra='<mimic joint="j2" multiplier="2" offset="0.1"/>'))
+    m = load_urdf_string(xml)
+    assert m.joint_names == ["j1"]
+    (j2, j3) = m.mimic_joints["j2"], m.mimic_joints["j3"]
+    assert j2 == ("j1", -0.5, 0.3) and j3.joint == "j1" and j3.multiplier == -1.0
+    assert abs(j3.offset - 0.7) < 1e-15
+
+
+def test_mimic_on_a_fixed_joint_is_ignored():
+    xml = robot(link("base", 10.0), link("l1"), link("f"), joint("j1", "base", "l1"),
+                joint("jf", "l1", "f", "fixed", extra='<mimic joint="j1"/>'))
+    m = load_urdf_string(xml)
+    assert m.n == 1 and m.mimic_joints == {} and "f" in m.frame_names
 
 
 def test_missing_joint_type():
@@ -169,10 +232,22 @@ def test_missing_inertia_attribute():
     refused(xml, r"link 'base': <inertia> has no 'izz' attribute, expected 1 number")
 
 
-def test_bad_inertia_names_body_and_file():
+def test_inconsistent_inertia_warns_naming_body_and_file():
     xml = robot('<link name="base"><inertial><mass value="1"/>'
                 '<inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="3"/></inertial></link>')
-    refused(xml, r"body 'base': principal moments .* break the triangle inequality")
+    with pytest.warns(ffsm.ModelWarning, match=r"^bad\.urdf: body 'base': principal moments \[1\., 1\., 3\.\] "
+                                               r"break the triangle inequality \(I1 \+ I2 = 2 < I3 = 3\)"):
+        m = load_urdf_string(xml, source="bad.urdf")
+    assert len(m.warnings) == 1
+    # the opt-in fix, reported
+    with pytest.warns(ffsm.ModelWarning, match=r"bad\.urdf: body 'base': inertia balanced: .* set to their "
+                                               r"mean 1\.66667"):
+        m = load_urdf_string(xml, source="bad.urdf", balance_inertia=True)
+    np.testing.assert_allclose(m.bodies[0].inertia, np.eye(3) * 5.0 / 3.0)
+    # negative moments stay refused
+    xml = robot('<link name="base"><inertial><mass value="1"/>'
+                '<inertia ixx="1" ixy="0" ixz="0" iyy="-1" iyz="0" izz="1"/></inertial></link>')
+    refused(xml, r"body 'base': inertia has a negative principal moment")
 
 
 def test_zero_axis_refused():
@@ -227,7 +302,7 @@ def test_missing_file(tmp_path):
 def test_errors_from_a_file_name_the_file(tmp_path):
     p = tmp_path / "arm.urdf"
     p.write_text(robot(link("base", 10.0), link("l1", None), joint("j1", "base", "l1")))
-    with pytest.raises(URDFError, match=r"arm\.urdf: link 'l1'") as info:
+    with pytest.raises(URDFError, match=r"arm\.urdf: body 'l1'") as info:
         load_urdf(p)
     assert str(info.value).startswith(str(p)) and "\n" not in str(info.value)
 

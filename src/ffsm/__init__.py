@@ -39,7 +39,7 @@ from .control import (
     TaskSMC,
     Trajectory,
 )
-from .errors import ControlError, FfsmError, ModelError, ScenarioError, URDFError
+from .errors import ControlError, FfsmError, ModelError, ModelWarning, ScenarioError, URDFError
 from .model import Body, Frame, Model, load_urdf, planar_2dof, serial_chain_poe
 from .sim import Disturbance, Sensors, Sinusoid, initial_state, simulate
 
@@ -56,5 +56,5 @@ __all__ = [
     "Controller", "PPSMC", "PPASTDO", "GJMComputedTorque", "TaskSMC", "SuperTwisting", "Funnel", "Task",
     "Trajectory", "Circle", "PointToPoint", "FunctionTrajectory", "Measurement", "Desired",
     "simulate", "Disturbance", "Sensors", "Sinusoid", "initial_state",
-    "FfsmError", "ModelError", "URDFError", "ScenarioError", "ControlError",
+    "FfsmError", "ModelError", "URDFError", "ScenarioError", "ControlError", "ModelWarning",
 ]
