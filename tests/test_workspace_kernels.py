@@ -149,7 +149,7 @@ def test_control_sample_ws_with_a_reused_workspace_equals_control_sample():
     for model, ctrl, theta0 in _controllers():
         a = model.arrays
         m = ctrl.task.m
-        ws = _dirty(control_workspace(a.parent.shape[0], m))
+        ws = _dirty(control_workspace(a.parent.shape[0], m, model.n))
         q = model.configuration(theta0)
         gt = ffsm.frame_pose(model, q)
         gd = gt.copy()

@@ -19,6 +19,7 @@ from ..algorithms.kernels import (
     mv3,
 )
 from ..algorithms.kinematics import kinematics_into, kinematics_workspace
+from ..algorithms.mimic import tool_dynamics_mimic
 from .funnel import limits, performance, transform_into
 
 
@@ -30,15 +31,19 @@ def tool_dynamics_workspace(nb):
 
 
 @njit(cache=True, _nrt=False)
-def tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, ws):
+def tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, ws, mim=None):
     """(V_t, a_t, A_t) of :func:`tool_dynamics` into the given arrays, temporaries in ``ws``.
 
     V̇_t = a_t + A_t τ is the frame's acceleration under the forward dynamics, affine in
     τ (§5): one kinematics pass and one ABA factorization (the articulated inertias
     depend on q alone), then n + 1 ABA bias/acceleration passes: a_t at τ = 0, and
     A_t e_j from rest under a unit τ_j without gravity. The frame is fixed to its body,
-    so V_t = Ad_{off⁻¹} V_body and V̇_t = Ad_{off⁻¹} V̇_body.
+    so V_t = Ad_{off⁻¹} V_body and V̇_t = Ad_{off⁻¹} V̇_body. A model with mimic joints
+    (``mim``, :mod:`ffsm.algorithms.mimic`) takes CRBA + Cholesky instead (THEORY §2a).
     """
+    if mim is not None:
+        tool_dynamics_mimic(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, ws[0], mim)
+        return
     (Rrel, prel, V, cv), aws, (zero, tau, nud, acc) = ws
     pA, A = aws[1], aws[3]
     nb = parent.shape[0]
@@ -83,14 +88,14 @@ def tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offse
 
 
 @njit(cache=True)
-def tool_dynamics(parent, jtype, placement, S, I6, gravity, q, v, body, offset):
+def tool_dynamics(parent, jtype, placement, S, I6, gravity, q, v, body, offset, mim=None):
     """(V_t, a_t, A_t): V̇_t = a_t + A_t τ with A_t = J_t H⁻¹[0; I], a_t = −J_t H⁻¹ c + J̇_t ν (§5)."""
     nb = parent.shape[0]
     Vt = np.empty(6)
     a_t = np.empty(6)
-    A_t = np.empty((6, nb - 1))
+    A_t = np.empty((6, v.shape[0] - 6))
     tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t,
-                     tool_dynamics_workspace(nb))
+                     tool_dynamics_workspace(nb), mim)
     return Vt, a_t, A_t
 
 
@@ -201,20 +206,20 @@ def se3_error(gt, Vt, gd, Vd, Vdd):
 
 
 @njit(cache=True)
-def task_terms_workspace(nb, m):
-    """The temporaries of :func:`task_terms_ws` for a tree of nb bodies and a task of m components."""
-    n = nb - 1
+def task_terms_workspace(nb, m, n):
+    """The temporaries of :func:`task_terms_ws` for a tree of nb bodies, n coordinates (nb − 1 without
+    mimic joints) and a task of m components."""
     return (tool_dynamics_workspace(nb), np.empty((4, 6)), np.empty((6, n)), np.empty((6, 6)), np.empty((4, 3, 3)),
             np.empty((7, 3)))
 
 
 @njit(cache=True, _nrt=False)
 def task_terms_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt, gd, Vd, Vdd, sel,
-                  Vt_meas, use_measured_twist, e, ed, fe, Be, Vt, ws):
+                  Vt_meas, use_measured_twist, e, ed, fe, Be, Vt, ws, mim=None):
     """:func:`task_terms` into (e, ė, f_e, B_e, V_t), temporaries in ``ws`` (:func:`task_terms_workspace`)."""
     tws, v6, A_t, Pi, M3, v3 = ws
     a_t, e6, ed6, h = v6[0], v6[1], v6[2], v6[3]
-    tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, tws)
+    tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, tws, mim)
     if use_measured_twist:
         for k in range(6):
             Vt[k] = Vt_meas[k]
@@ -238,21 +243,22 @@ def task_terms_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, 
 
 @njit(cache=True)
 def task_terms(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt, gd, Vd, Vdd, sel,
-               Vt_meas, use_measured_twist):
+               Vt_meas, use_measured_twist, mim=None):
     """(e, ė, f_e, B_e, V_t) of the selected components: ë = f_e + B_e τ (§6).
 
     The tool twist is V̂_t = Ĵ_t ν from the nominal kinematics (THEORY §12), or the
     measured one when ``use_measured_twist``.
     """
     nb = parent.shape[0]
+    n = v.shape[0] - 6
     m = sel.shape[0]
     e = np.empty(m)
     ed = np.empty(m)
     fe = np.empty(m)
-    Be = np.empty((m, nb - 1))
+    Be = np.empty((m, n))
     Vt = np.empty(6)
     task_terms_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt, gd, Vd, Vdd, sel, Vt_meas,
-                  use_measured_twist, e, ed, fe, Be, Vt, task_terms_workspace(nb, m))
+                  use_measured_twist, e, ed, fe, Be, Vt, task_terms_workspace(nb, m, n), mim)
     return e, ed, fe, Be, Vt
 
 

@@ -35,19 +35,19 @@ def _matvec_into(A, x, out):
 
 
 @njit(cache=True)
-def control_workspace(nb, m):
-    """The temporaries of :func:`control_sample_ws` for a tree of nb bodies and a task of m components:
-    allocate once per run."""
-    n = nb - 1
-    return (task_terms_workspace(nb, m), np.empty((17, m)), np.empty((2, m, n)), np.empty(6),
+def control_workspace(nb, m, n):
+    """The temporaries of :func:`control_sample_ws` for a tree of nb bodies, n coordinates (nb − 1
+    without mimic joints) and a task of m components: allocate once per run."""
+    return (task_terms_workspace(nb, m, n), np.empty((17, m)), np.empty((2, m, n)), np.empty(6),
             damped_solve_workspace(m), np.empty((2, n)))
 
 
 @njit(cache=True, _nrt=False)
 def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, placement, S, I6, gravity,
                       body, offset, sel, rho0, rho_inf, l, delta, sign, lam, t, Ts, q, v, gt, Vt_meas,
-                      use_measured_twist, gd, Vd, Vdd, tau, sig, ws):
-    """:func:`control_sample` with its temporaries in ``ws`` (:func:`control_workspace`): allocation-free."""
+                      use_measured_twist, gd, Vd, Vdd, tau, sig, ws, mim=None):
+    """:func:`control_sample` with its temporaries in ``ws`` (:func:`control_workspace`): allocation-free.
+    ``mim``: None, or the nominal model's mimic tuple (:mod:`ffsm.algorithms.mimic`)."""
     tws, mv, mn, Vt, dws, nvec = ws
     e, ed, fe, rho, rhod, rhodd, margin, eps = mv[0], mv[1], mv[2], mv[3], mv[4], mv[5], mv[6], mv[7]
     epsd, s, F, z, d1, d2, u, Dhat, sdot_hat = mv[8], mv[9], mv[10], mv[11], mv[12], mv[13], mv[14], mv[15], mv[16]
@@ -56,7 +56,7 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
     m = sel.shape[0]
     n = tau.shape[0]
     task_terms_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt, gd, Vd, Vdd, sel, Vt_meas,
-                  use_measured_twist, e, ed, fe, Be, Vt, tws)
+                  use_measured_twist, e, ed, fe, Be, Vt, tws, mim)
     performance_into(rho0, rho_inf, l, t, rho, rhod, rhodd)
     worst = funnel_margin_into(e, rho, delta, sign, margin)
     for k in range(m):
@@ -123,7 +123,7 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
 @njit(cache=True)
 def control_sample(kind, params, common, tau_max, state, parent, jtype, placement, S, I6, gravity,
                    body, offset, sel, rho0, rho_inf, l, delta, sign, lam, t, Ts, q, v, gt, Vt_meas,
-                   use_measured_twist, gd, Vd, Vdd, tau, sig):
+                   use_measured_twist, gd, Vd, Vdd, tau, sig, mim=None):
     """Fill τ (n) and the signal rows sig[8, m]; return (status, singular).
 
     ``kind`` 0 is an external controller: τ comes in already and is only saturated and
@@ -132,4 +132,4 @@ def control_sample(kind, params, common, tau_max, state, parent, jtype, placemen
     return control_sample_ws(kind, params, common, tau_max, state, parent, jtype, placement, S, I6, gravity,
                              body, offset, sel, rho0, rho_inf, l, delta, sign, lam, t, Ts, q, v, gt, Vt_meas,
                              use_measured_twist, gd, Vd, Vdd, tau, sig,
-                             control_workspace(parent.shape[0], sel.shape[0]))
+                             control_workspace(parent.shape[0], sel.shape[0], tau.shape[0]), mim)

@@ -17,6 +17,7 @@ from ..algorithms.kernels import (
     velocities,
 )
 from ..algorithms.kinematics import kinematics_workspace
+from ..algorithms.mimic import expand_q_into, expand_v_into, forward_dynamics_mimic
 from ..lie import dexp_inv_se3_into, rot_to_quat_into
 from ..lie import exp_so3_into as rodrigues
 
@@ -70,14 +71,16 @@ def rkmk4_workspace(nb, nq, nv):
 
 @njit(cache=True, _nrt=False)
 def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h, ws, qn, vn,
-                    stage0_ready=False):
+                    stage0_ready=False, mim=None):
     """One RKMK4 step of (q, ν) into (qn, νn), which may be q and ν themselves; τ (3, n) and
     F_base (3, 6) at the step's start, middle and end.
 
     Inputs that vary within the step (a disturbance τ_d(t)) are thus sampled where
     the RK4 stages need them, and the step keeps its fourth order. ``ws`` is from
     :func:`rkmk4_workspace`; with ``stage0_ready`` its kinematics already hold
-    :func:`kinematics_into` at (q, ν), the first stage's.
+    :func:`kinematics_into` at (q, ν), the first stage's (the tree's, at the expanded state,
+    for a model with mimic joints). ``mim``: None, or the model's mimic tuple: the stages'
+    forward dynamics is then CRBA + Cholesky (:mod:`ffsm.algorithms.mimic`, THEORY §2a).
     """
     (Rrel, prel, Vb, cv), aba_tmp, (R3, p3, qs, vs, u, negu, kq, kv) = ws
     nv = v.shape[0]
@@ -113,10 +116,19 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
         for k in range(6, nv):
             kq[s, k] = vs[k]
         w = 0 if s == 0 else (1 if s < 3 else 2)
-        if s > 0 or not stage0_ready:
-            joint_transforms_pose(parent, jtype, placement, S, Rs, ps, qs, Rrel, prel)
-            velocities(parent, S, Rrel, prel, vs, Vb, cv)
-        aba_ws(parent, S, I6, gravity, Rrel, prel, Vb, cv, tau[w], fbase[w], kv[s], aba_tmp)
+        if mim is None:
+            if s > 0 or not stage0_ready:
+                joint_transforms_pose(parent, jtype, placement, S, Rs, ps, qs, Rrel, prel)
+                velocities(parent, S, Rrel, prel, vs, Vb, cv)
+            aba_ws(parent, S, I6, gravity, Rrel, prel, Vb, cv, tau[w], fbase[w], kv[s], aba_tmp)
+        else:
+            if s > 0 or not stage0_ready:
+                qx, vx = mim[3], mim[4]
+                expand_q_into(mim[0], mim[1], mim[2], qs, qx)
+                expand_v_into(mim[0], mim[1], vs, vx)
+                joint_transforms_pose(parent, jtype, placement, S, Rs, ps, qx, Rrel, prel)
+                velocities(parent, S, Rrel, prel, vx, Vb, cv)
+            forward_dynamics_mimic(parent, S, I6, gravity, Rrel, prel, Vb, cv, tau[w], fbase[w], kv[s], mim)
     for k in range(nv):
         u[k] = h / 6.0 * (kq[0, k] + 2.0 * kq[1, k] + 2.0 * kq[2, k] + kq[3, k])
     exp_se3_into(u, Ru, pu)
@@ -131,10 +143,10 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
 
 
 @njit(cache=True)
-def rkmk4_step(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h):
+def rkmk4_step(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h, mim=None):
     """One RKMK4 step of (q, ν) (see :func:`rkmk4_step_into`); returns the new (q, ν)."""
     ws = rkmk4_workspace(parent.shape[0], q.shape[0], v.shape[0])
     qn = np.empty_like(q)
     vn = np.empty_like(v)
-    rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h, ws, qn, vn)
+    rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h, ws, qn, vn, False, mim)
     return qn, vn

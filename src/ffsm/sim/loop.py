@@ -9,6 +9,10 @@ can run it in chunks (progress, Ctrl-C) and keep what was computed.
 
 The per-sample work allocates nothing and counts no references (``_nrt=False``):
 :func:`run_chunk` allocates the workspaces once and hands them to the loop.
+
+``pmim``, ``nmim``: None for a plant (nominal model) without mimic joints — numba then
+compiles the loop without a trace of them — or its mimic tuple
+(:func:`ffsm.algorithms.mimic.mimic_workspace`, THEORY §2a).
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from ..algorithms.kernels import (
     quat_into,
 )
 from ..algorithms.kinematics import kinematics_into
+from ..algorithms.mimic import expand_q_into, joint_transforms_mimic, kinematics_mimic_into
 from ..algorithms.momentum import base_momentum_ws, wrench_base_to_inertial_into
 from ..control.base import STATUS_NONFINITE, STATUS_OK
 from ..control.sample import control_sample_ws, control_workspace
@@ -95,24 +100,34 @@ def sense_workspace(nq, nv, nb_nominal):
 
 
 @njit(cache=True, _nrt=False)
-def sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant, tool_from_nominal, gt_true, ws):
+def sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant, tool_from_nominal, gt_true, ws,
+               nmim=None):
     """(q̂, ν̂, ĝ_t) into ws[:3] (:func:`sense_workspace`): the camera sees the plant's tool, or the
     controller computes it from its nominal kinematics at q̂ (THEORY §12)."""
     qm, vm, gm, R3, nRrel, nprel = ws
-    measure_into(q, v, gt_true, noise_row, quant, nP.shape[0] - 1, qm, vm, gm, R3)
+    measure_into(q, v, gt_true, noise_row, quant, q.shape[0] - 7, qm, vm, gm, R3)
     if tool_from_nominal:
-        joint_transforms(nparent, njtype, nP, nS, qm, nRrel, nprel)
+        if nmim is None:
+            joint_transforms(nparent, njtype, nP, nS, qm, nRrel, nprel)
+        else:
+            joint_transforms_mimic(nparent, njtype, nP, nS, qm, nRrel, nprel, nmim)
         frame_pose_from(nparent, nRrel, nprel, n_body, n_off, gm)
 
 
 @njit(cache=True)
 def sense(pp, pj, pP, pS, p_body, p_off, nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant,
-          tool_from_nominal, gt_true=None):
+          tool_from_nominal, gt_true=None, pmim=None, nmim=None):
     """(true tool pose, q̂, ν̂, ĝ_t) at a sample (see :func:`sense_into`)."""
     if gt_true is None:
-        gt_true = frame_world_pose(pp, pj, pP, pS, q, p_body, p_off)
+        if pmim is None:
+            gt_true = frame_world_pose(pp, pj, pP, pS, q, p_body, p_off)
+        else:
+            qx = np.empty(pp.shape[0] + 6)
+            expand_q_into(pmim[0], pmim[1], pmim[2], q, qx)
+            gt_true = frame_world_pose(pp, pj, pP, pS, qx, p_body, p_off)
     ws = sense_workspace(q.shape[0], v.shape[0], nparent.shape[0])
-    sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant, tool_from_nominal, gt_true, ws)
+    sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant, tool_from_nominal, gt_true, ws,
+               nmim)
     return gt_true, ws[0], ws[1], ws[2]
 
 
@@ -136,7 +151,9 @@ def run_chunk(k0, k1, k_last,
               # world
               Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, state_q, state_v, tau_ext,
               # logs (rows k = 0..K)
-              L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing):
+              L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing,
+              # mimic joints of the plant and the nominal model (None: none)
+              pmim=None, nmim=None):
     """Samples k0 ≤ k < k1 (k_last: the final sample). Returns (status, k): status 0 = reached k1.
 
     ``kind`` 0 is an external controller: its torques come in ``tau_ext[k]``.
@@ -144,17 +161,17 @@ def run_chunk(k0, k1, k_last,
     Row k of the logs is complete (D included) once sample k + 1 has run.
     """
     nb = pp.shape[0]
-    n = nb - 1
     m = sel.shape[0]
     nq, nv = state_q.shape[0], state_v.shape[0]
+    n = nv - 6
     ws = (np.zeros(n), np.zeros((8, m)), np.empty((3, n)), np.zeros(6), rkmk4_workspace(nb, nq, nv),
-          control_workspace(nparent.shape[0], m), sense_workspace(nq, nv, nparent.shape[0]), np.empty((4, 4)),
+          control_workspace(nparent.shape[0], m, n), sense_workspace(nq, nv, nparent.shape[0]), np.empty((4, 4)),
           np.empty(6), np.empty((nb, 6)), np.empty((3, 3)), np.empty(nq), np.empty(nv))
     return _run_chunk_ws(k0, k1, k_last, pp, pj, pP, pS, pI, pg, p_body, p_off,
                          nparent, njtype, nP, nS, nI, ng, n_body, n_off,
                          kind, params, common, tau_max, cstate, sel, rho0, rho_inf, l, delta, sign, lam,
                          Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, state_q, state_v,
-                         tau_ext, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, ws)
+                         tau_ext, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, ws, pmim, nmim)
 
 
 @njit(cache=True, _nrt=False)
@@ -162,12 +179,12 @@ def _run_chunk_ws(k0, k1, k_last, pp, pj, pP, pS, pI, pg, p_body, p_off,
                   nparent, njtype, nP, nS, nI, ng, n_body, n_off,
                   kind, params, common, tau_max, cstate, sel, rho0, rho_inf, l, delta, sign, lam,
                   Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, state_q, state_v, tau_ext,
-                  L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, ws):
+                  L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, ws, pmim=None, nmim=None):
     """The loop of :func:`run_chunk`, its arrays in ``ws``."""
     tau, sig, tau_st, zero_tw, rk_ws, c_ws, s_ws, gt_true, h_inertial, h_scr, R_scr, qn, vn = ws
     Rrel, prel, V, cv = rk_ws[0]
     qm, vm, gm = s_ws[0], s_ws[1], s_ws[2]
-    n = pp.shape[0] - 1
+    n = state_v.shape[0] - 6
     m = sel.shape[0]
     h = Ts / nsub
     for k in range(k0, k1):
@@ -175,16 +192,20 @@ def _run_chunk_ws(k0, k1, k_last, pp, pj, pP, pS, pI, pg, p_body, p_off,
         v = state_v
         t = k * Ts
         # the plant's kinematics at (q, ν): the logged outputs, and the first RKMK4 stage's
-        kinematics_into(pp, pj, pP, pS, q, v, Rrel, prel, V, cv)
+        if pmim is None:
+            kinematics_into(pp, pj, pP, pS, q, v, Rrel, prel, V, cv)
+        else:
+            kinematics_mimic_into(pp, pj, pP, pS, q, v, Rrel, prel, V, cv, pmim)
         plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt_true, h_inertial, h_scr, R_scr)
-        sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise[k], quant, tool_from_nominal, gt_true, s_ws)
+        sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise[k], quant, tool_from_nominal, gt_true, s_ws,
+                   nmim)
         if kind == 0:
             for j in range(n):
                 tau[j] = tau_ext[k, j]  # an external (Python) controller's torque for this sample
         status, singular = control_sample_ws(
             kind, params, common, tau_max, cstate, nparent, njtype, nP, nS, nI, ng, n_body, n_off, sel,
             rho0, rho_inf, l, delta, sign, lam, t, Ts, qm, vm, gm, zero_tw, False, gd[k], Vd[k], Vdd[k],
-            tau, sig, c_ws)
+            tau, sig, c_ws, nmim)
         for j in range(q.shape[0]):
             L_q[k, j] = q[j]
         for j in range(v.shape[0]):
@@ -214,9 +235,9 @@ def _run_chunk_ws(k0, k1, k_last, pp, pj, pP, pS, pI, pg, p_body, p_off,
                 for j in range(n):
                     tau_st[w, j] = tau[j] + taud[k, i, w, j]
             if i == 0:
-                rkmk4_step_into(pp, pj, pP, pS, pI, pg, q, v, tau_st, fbase[k, i], h, rk_ws, qn, vn, True)
+                rkmk4_step_into(pp, pj, pP, pS, pI, pg, q, v, tau_st, fbase[k, i], h, rk_ws, qn, vn, True, pmim)
             else:
-                rkmk4_step_into(pp, pj, pP, pS, pI, pg, qn, vn, tau_st, fbase[k, i], h, rk_ws, qn, vn)
+                rkmk4_step_into(pp, pj, pP, pS, pI, pg, qn, vn, tau_st, fbase[k, i], h, rk_ws, qn, vn, False, pmim)
         ok = True
         for x in qn:
             if not np.isfinite(x):
