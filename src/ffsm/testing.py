@@ -4,6 +4,9 @@
 placements and axes, rotated inertials, fixed joints with and without mass,
 continuous and prismatic joints, branches, links and joints in shuffled document
 order). :func:`known_arm_urdf` is a Franka Emika Panda on a satellite base.
+:func:`gripper_arm_urdf` is a small arm with a massless link between two joints and a
+gripper whose fingers follow one drive joint through ``<mimic>`` (multipliers ≠ 1,
+offsets ≠ 0).
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ import math
 
 import numpy as np
 
-__all__ = ["random_tree_urdf", "known_arm_urdf", "KNOWN_ARM_TOOLS"]
+__all__ = ["random_tree_urdf", "known_arm_urdf", "KNOWN_ARM_TOOLS", "gripper_arm_urdf", "GRIPPER_ARM_TOOLS"]
 
 
 def _f(x: float) -> str:
@@ -333,3 +336,56 @@ def known_arm_urdf() -> str:
     point (use ``tools=KNOWN_ARM_TOOLS`` to name it ``"tool"``). Sources in the module.
     """
     return _PANDA
+
+
+GRIPPER_ARM_TOOLS = {"tool": "palm_tcp"}
+
+_BOX = '<inertial><origin xyz="{c}"/><mass value="{m}"/><inertia ixx="{i[0]}" ixy="0" ixz="0" iyy="{i[1]}" ' \
+       'iyz="0" izz="{i[2]}"/></inertial>'
+
+
+def _link(name: str, m: float | None = None, c: str = "0 0 0", i=(0.0, 0.0, 0.0)) -> str:
+    inr = "" if m is None else _BOX.format(m=m, c=c, i=i)
+    return f'  <link name="{name}">{inr}</link>'
+
+
+def _joint(name: str, jtype: str, parent: str, child: str, xyz: str, axis: str = "0 0 1", extra: str = "") -> str:
+    ax = "" if jtype == "fixed" else f'<axis xyz="{axis}"/>'
+    lim = '<limit lower="-0.05" upper="0.05" effort="10" velocity="1"/>' if jtype == "prismatic" else ""
+    return (f'  <joint name="{name}" type="{jtype}"><origin xyz="{xyz}" rpy="0 0 0"/><parent link="{parent}"/>'
+            f'<child link="{child}"/>{ax}{lim}{extra}</joint>')
+
+
+def gripper_arm_urdf() -> str:
+    """A 3-joint arm on a 200 kg satellite with a gripper: the test model of mimic joints (THEORY §2a).
+
+    The shoulder's two joints (yaw about z, pitch about y) meet in a massless link with no
+    ``<inertial>`` (the "virtual" link of a hip); an elbow pitches about y; the palm (tool
+    frame ``palm_tcp``) carries a gripper driven by one prismatic joint ``finger_a``.
+    ``finger_b`` follows it with multiplier −0.8 and offset 0.01 m, and the revolute
+    ``tip_b`` on ``finger_b`` with multiplier 3 rad/m and offset −0.2 rad. Coordinates:
+    shoulder_yaw, shoulder_pitch, elbow, finger_a (n = 4; 6 joints in the tree).
+    """
+    parts = [
+        _link("sat", 200.0, "0 0 0", (30.0, 35.0, 40.0)),
+        _link("shoulder_virtual"),
+        _link("upper", 6.0, "0.3 0 0", (0.02, 0.19, 0.19)),
+        _link("fore", 4.0, "0.25 0.01 0", (0.01, 0.09, 0.09)),
+        _link("palm", 1.2, "0.04 0 0", (0.002, 0.0015, 0.0015)),
+        _link("palm_tcp"),
+        _link("finger_a", 0.15, "0.03 0 0", (1e-5, 4e-5, 4e-5)),
+        _link("finger_b", 0.15, "0.03 0 0", (1e-5, 4e-5, 4e-5)),
+        _link("tip_b", 0.05, "0.015 0 0", (2e-6, 5e-6, 5e-6)),
+        _joint("shoulder_yaw", "continuous", "sat", "shoulder_virtual", "0.8 0 0.1", "0 0 1"),
+        _joint("shoulder_pitch", "continuous", "shoulder_virtual", "upper", "0 0 0", "0 1 0"),
+        _joint("elbow", "continuous", "upper", "fore", "0.6 0 0", "0 1 0"),
+        _joint("wrist", "fixed", "fore", "palm", "0.5 0 0"),
+        _joint("tcp", "fixed", "palm", "palm_tcp", "0.12 0 0"),
+        _joint("finger_a", "prismatic", "palm", "finger_a", "0.06 0.02 0", "0 1 0"),
+        _joint("finger_b", "prismatic", "palm", "finger_b", "0.06 -0.02 0", "0 1 0",
+               '<mimic joint="finger_a" multiplier="-0.8" offset="0.01"/>'),
+        _joint("tip_b", "revolute", "finger_b", "tip_b", "0.06 0 0", "0 0 1",
+               '<limit lower="-1" upper="1" effort="1" velocity="1"/>'
+               '<mimic joint="finger_a" multiplier="3.0" offset="-0.2"/>'),
+    ]
+    return '<?xml version="1.0"?>\n<robot name="gripper_arm">\n' + "\n".join(parts) + "\n</robot>\n"
