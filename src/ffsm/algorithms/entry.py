@@ -120,13 +120,15 @@ def crba(ints, floats, q, H):
 def rnea(ints, floats, q, v, a, fext_base, out):
     """out ← inverse dynamics H a + c − [F_base; 0] (THEORY §5); ``fext_base`` None is zero."""
     nv = ints.shape[0] // 2 + 5
-    if fext_base is None:
+    if not (_qv_ok(ints, floats, q, v) and a.shape[0] == nv and all_finite(a) and out.shape[0] == nv
+            and _apart(out, floats)):
+        return False
+    if fext_base is None:  # only now: the zero wrench is written into the scratch, which _qv_ok vouched for
         fb = _zero_wrench(ints, floats)
     else:
         fb = fext_base
-    if not (_qv_ok(ints, floats, q, v) and a.shape[0] == nv and all_finite(a) and out.shape[0] == nv
-            and fb.shape[0] == 6 and all_finite(fb) and _apart(out, floats)):
-        return False
+        if not (fb.shape[0] == 6 and all_finite(fb)):
+            return False
     parent, jtype, placement, S, I6, gravity = unpack(ints, floats)
     Rrel, prel, V, cv, o = _scratch(ints, floats)
     nb = nv - 5
@@ -140,13 +142,15 @@ def rnea(ints, floats, q, v, a, fext_base, out):
 def aba(ints, floats, q, v, tau, fext_base, out):
     """out ← forward dynamics ν̇ (THEORY §5), articulated bodies; ``fext_base`` None is zero."""
     nv = ints.shape[0] // 2 + 5
-    if fext_base is None:
+    if not (_qv_ok(ints, floats, q, v) and tau.shape[0] == nv - 6 and all_finite(tau) and out.shape[0] == nv
+            and _apart(out, floats)):
+        return False
+    if fext_base is None:  # only now: the zero wrench is written into the scratch, which _qv_ok vouched for
         fb = _zero_wrench(ints, floats)
     else:
         fb = fext_base
-    if not (_qv_ok(ints, floats, q, v) and tau.shape[0] == nv - 6 and all_finite(tau) and out.shape[0] == nv
-            and fb.shape[0] == 6 and all_finite(fb) and _apart(out, floats)):
-        return False
+        if not (fb.shape[0] == 6 and all_finite(fb)):
+            return False
     parent, jtype, placement, S, I6, gravity = unpack(ints, floats)
     Rrel, prel, V, cv, o = _scratch(ints, floats)
     nb = nv - 5
