@@ -96,7 +96,7 @@ def test_coaxial_joints_through_a_massless_link_refused():
 def test_massless_base_refused():
     # a base with no mass on a revolute joint: its rotation about the joint axis moves nothing
     xml = robot(link("base", None), link("l1"), joint("j1", "base", "l1"))
-    refused(xml, r"body 'base' \(the base\): the mass matrix H is singular at the reference pose")
+    refused(xml, r"body 'base' \(the base\): the mass matrix H is singular")
 
 
 def test_negative_mass():
@@ -120,10 +120,10 @@ def test_mimic_of_an_unknown_or_fixed_joint_refused():
     base = [link("base", 10.0), link("l1"), link("l2"), link("f")]
     xml = robot(*base, joint("j1", "base", "l1"), joint("jf", "base", "f", "fixed"),
                 joint("j2", "l1", "l2", extra='<mimic joint="j9" multiplier="2"/>'))
-    refused(xml, r"joint 'j2': <mimic joint='j9'> follows not a joint of this URDF")
+    refused(xml, r"joint 'j2': <mimic joint='j9'> names no joint of this URDF")
     xml = robot(*base, joint("j1", "base", "l1"), joint("jf", "base", "f", "fixed"),
                 joint("j2", "l1", "l2", extra='<mimic joint="jf"/>'))
-    refused(xml, r"joint 'j2': <mimic joint='jf'> follows a fixed joint")
+    refused(xml, r"joint 'j2': <mimic joint='jf'> names a fixed joint")
     refused(robot(*base[:3], joint("j1", "base", "l1"), joint("j2", "l1", "l2", extra='<mimic/>')),
             r"joint 'j2': <mimic> has no joint attribute")
     refused(robot(*base[:3], joint("j1", "base", "l1"),

@@ -23,6 +23,7 @@ and the results are reduced by the constant map G, ν_tree = G ν (H = Gᵀ H_tr
 
 from __future__ import annotations
 
+import math
 import warnings as _warnings
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -170,7 +171,10 @@ def _fmt(x) -> str:
                            max_line_width=10**6).replace("\n", "")
 
 
-_ZERO_MOMENT = 1e-9  # a principal moment below this fraction of the largest counts as zero
+def _zero_moment(ev: np.ndarray, mass: float) -> float:
+    """How close to 0 a principal moment counts as 0: 1e-9 of the largest, or a radius of gyration of
+    1 nm on the body's mass (an exporter's −5e-20 kg·m² on a 0.5 kg link is a zero, not a negative)."""
+    return max(1e-9 * float(np.abs(ev).max()), 1e-18 * mass)
 
 
 def _check_inertia(where: str, inertia: np.ndarray, mass: float) -> list[str]:
@@ -186,14 +190,14 @@ def _check_inertia(where: str, inertia: np.ndarray, mass: float) -> list[str]:
     if np.abs(I - I.T).max() > 1e-9 * scale:
         raise ModelError(f"{where}: inertia {_fmt(I)} is not symmetric")
     ev = np.linalg.eigvalsh(0.5 * (I + I.T))
-    top = max(abs(ev[2]), abs(ev[0]))
-    if ev[0] < -_ZERO_MOMENT * top:
+    zero = _zero_moment(ev, mass)
+    if ev[0] < -zero:
         raise ModelError(f"{where}: inertia has a negative principal moment (principal moments {_fmt(ev)}), "
                          "expected moments ≥ 0")
-    if top == 0.0:
+    if abs(ev).max() <= zero:
         return [] if mass == 0.0 else [f"{where}: inertia is zero with mass {mass:g} kg (a point mass); loaded as "
                                        "given"]
-    if ev[0] <= _ZERO_MOMENT * top:
+    if ev[0] <= zero:
         return [f"{where}: principal moments {_fmt(ev)} include a zero (a rod or a plate, not a solid body); "
                 "loaded as given"]
     if ev[0] + ev[1] < ev[2] * (1.0 - 1e-9):
@@ -333,23 +337,41 @@ def coordinates(bodies: list[Body]) -> Coordinates:
     return Coordinates(cidx, mult, off, coord_bodies, len(coord_bodies) < nb - 1)
 
 
-def _reference_check(bodies: list[Body], co: Coordinates, name: str) -> None:
-    """Refuse, naming the link, a model whose mass matrix H is singular at the reference pose (Θ = 0).
+def _generic_coordinates(bodies: list[Body], co: Coordinates) -> np.ndarray:
+    """Θ at a fixed configuration with no special alignment: θ_k = 0.6 sin(1.7 k + 0.4) + 0.15, or the same
+    fraction of the way through the joint's limits when it has them."""
+    theta = np.empty(len(co.bodies))
+    for k, i in enumerate(co.bodies):
+        s = math.sin(1.7 * k + 0.4)
+        lim = bodies[i].limits
+        if lim is not None and lim[1] > lim[0]:
+            theta[k] = lim[0] + (lim[1] - lim[0]) * (0.5 + 0.4 * s)
+        else:
+            theta[k] = 0.6 * s + 0.15
+    return theta
+
+
+def _singularity_check(bodies: list[Body], co: Coordinates, name: str) -> None:
+    """Refuse, naming the link, a model whose mass matrix H is singular at a generic configuration.
 
     Only called when some body has no mass or a zero principal moment (otherwise H is
-    positive definite everywhere). H is built in the base frame from composite inertias
-    and reduced by G; an LDLᵀ elimination from the last coordinate to the first (leaves
-    first, as the articulated-body algorithm), then the base, finds the first joint that
-    moves nothing with inertia about it — its pivot is the articulated inertia about
-    that joint — or a base that the joints below it can move without resistance.
+    positive definite everywhere). The configuration is :func:`_generic_coordinates`, not
+    Θ = 0, where axes often line up: a singularity of one pose (as of a kinematic chain at
+    full stretch) is not a defect of the model, one at a generic pose is one at almost every
+    pose. H is built in the base frame from composite inertias and reduced by G; an LDLᵀ
+    elimination from the last coordinate to the first (leaves first, as the articulated-body
+    algorithm), then the base, finds the first joint that moves nothing with inertia about
+    it — its pivot is the articulated inertia about that joint — or a base that the joints
+    below it can move without resistance.
     """
     nb = len(bodies)
+    theta = _generic_coordinates(bodies, co)
     T = [np.eye(4)] * nb
     xi = np.zeros((nb, 6))
     Ic = np.zeros((nb, 6, 6))
     for i, b in enumerate(bodies):
         if i > 0:
-            T[i] = T[b.parent] @ b.placement @ _joint_motion(b, co.off[i] if b.mimic is not None else 0.0)
+            T[i] = T[b.parent] @ b.placement @ _joint_motion(b, co.mult[i] * theta[co.cidx[i]] + co.off[i])
             Y = np.zeros(6)
             Y[3 if b.joint_type == "revolute" else 0:][:3] = b.axis
             xi[i] = _adjoint(T[i]) @ Y
@@ -381,7 +403,7 @@ def _reference_check(bodies: list[Body], co: Coordinates, name: str) -> None:
     left = list(range(H.shape[0]))
     for k in order:
         d = A[k, k]
-        if not d > max(1e-12 * unit[k], 1e-9 * H[k, k], 1e-300):
+        if not d > max(1e-12 * unit[k], 1e-12 * H[k, k], 1e-300):
             break
         left.remove(k)
         A[np.ix_(left, left)] -= np.outer(A[left, k], A[k, left]) / d
@@ -391,9 +413,9 @@ def _reference_check(bodies: list[Body], co: Coordinates, name: str) -> None:
         b0 = bodies[0]
         what = "has no mass" if b0.mass == 0.0 else f"has mass {b0.mass:g} kg"
         raise ModelError(
-            f"body {b0.name!r} (the base): the mass matrix H is singular at the reference pose — the base {what} "
-            f"and the joints below it let it move without moving any inertia; expected a base with mass and "
-            f"inertia, or joints that cannot absorb its motion")
+            f"body {b0.name!r} (the base): the mass matrix H is singular — the base {what} and the joints below "
+            f"it let it move without moving any inertia; expected a base with mass and inertia, or joints that "
+            f"cannot absorb its motion")
     c = k - 6
     bi = co.bodies[c]
     b = bodies[bi]
@@ -402,8 +424,8 @@ def _reference_check(bodies: list[Body], co: Coordinates, name: str) -> None:
     if m_moved == 0.0:
         why = "moves no mass (it and every link it carries are massless)"
     elif b.joint_type == "revolute":
-        why = (f"moves {m_moved:g} kg but no inertia about its axis at the reference pose (or only what the joints "
-               "below it can move on their own)")
+        why = (f"moves {m_moved:g} kg but no inertia about its axis (or only what the joints below it can move on "
+               "their own)")
     else:
         why = (f"moves {m_moved:g} kg, but the joints below it can take up its motion without moving any of it")
     raise ModelError(f"body {b.name!r} (joint {b.joint_name!r}): the joint {why}, so the mass matrix H is singular; "
@@ -507,7 +529,7 @@ class Model:
             checks += found
             b.inertia = 0.5 * (np.asarray(b.inertia, float) + np.asarray(b.inertia, float).T)
             ev = np.linalg.eigvalsh(b.inertia)
-            degenerate = degenerate or m == 0.0 or ev[0] <= _ZERO_MOMENT * max(abs(ev[2]), 1e-300)
+            degenerate = degenerate or m == 0.0 or ev[0] <= _zero_moment(ev, m)
         g = np.asarray(self.gravity, dtype=float)
         if g.shape != (3,) or not np.all(np.isfinite(g)):
             raise ModelError(f"model {self.name!r}: gravity {_fmt(g)} is not a finite 3-vector")
@@ -517,7 +539,7 @@ class Model:
             raise ModelError(f"model {self.name!r}: joint names are not unique: {jnames}")
         co = coordinates(self.bodies)
         if degenerate:
-            _reference_check(self.bodies, co, self.name)
+            _singularity_check(self.bodies, co, self.name)
         fnames = set(names)
         for f in self.frames:
             if not (0 <= f.body < len(self.bodies)):

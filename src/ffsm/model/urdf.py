@@ -406,8 +406,8 @@ def load_urdf_string(
             continue
         mim = j.mimic if mimic == "coupled" else None
         if mim is not None and mim.joint not in moving:
-            what = ("a fixed joint" if mim.joint in jnames else "not a joint of this URDF")
-            raise rd.fail(f"joint {j.name!r}: <mimic joint={mim.joint!r}> follows {what}; expected a revolute, "
+            what = ("a fixed joint" if mim.joint in jnames else "no joint of this URDF")
+            raise rd.fail(f"joint {j.name!r}: <mimic joint={mim.joint!r}> names {what}; expected a revolute, "
                           f"continuous or prismatic joint (or load with mimic='independent')")
         bodies.append(Body(lname, parent, _MOVING[j.type], j.name, placement, j.axis.copy(), mass, com,
                            inertia, j.limits, mim))
