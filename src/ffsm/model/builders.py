@@ -1,13 +1,16 @@
-"""Model builders: benchmark P2 (THEORY §13) and serial chains / trees from POE twists (§2)."""
+"""Model builders: benchmark P2 (THEORY §13), serial chains / trees from POE twists (§2), and two
+classic space robots from published parameters (§13a): ETS-VII and a 7-joint arm on a SPART chaser."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from ..errors import ModelError
-from .model import Body, Frame, Model
+from .model import Body, Frame, Model, balance_inertias
+from .urdf import rpy_to_rot
 
 
 def _translation(x: float, y: float = 0.0, z: float = 0.0) -> np.ndarray:
@@ -118,3 +121,131 @@ def serial_chain_poe(
             raise ModelError(f"frame {tname!r}: body number {bi} does not exist (expected 1..{n})")
         frames.append(Frame(tname, bi, np.linalg.inv(G[bi]) @ np.asarray(gt, dtype=float)))
     return Model(bodies, frames, name=name)
+
+
+# ----------------------------------------------------------------------------- classic space robots (THEORY §13a)
+def _pose(R: np.ndarray, p) -> np.ndarray:
+    g = np.eye(4)
+    g[:3, :3] = R
+    g[:3, 3] = p
+    return g
+
+
+def _rx(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _ry(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _rz(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+# ETS-VII, as tabulated in Dimitrov's bMSd model_ETS7 from Yoshida (2003) and Yoshida & Abiko (2002): per arm
+# link i = 1..6 (bMSd links 2..7): mass [kg], inertia about the CoM in the link frame [kg m²], the vector t from
+# the parent's CoM to joint i in the parent's frame, the vector f from joint i to the link's CoM in its frame
+# [m], and the link frame's orientation in the parent's as current-axis X-Y-Z angles (bMSd's rpy) [rad]
+ETS_VII_BASE = (2552.0, ((6206.0, 48.16, 78.52), (48.16, 3541.0, -29.22), (78.52, -29.22, 7087.0)))
+ETS_VII_LINKS = (
+    (35.01, ((1.218, -0.07309, 0.00071), (-0.07309, 0.5132, 0.1132), (0.00071, 0.1132, 1.692)),
+     (-0.785, -0.295, 1.0), (0.0, 0.0, 0.175), (0.0, 0.0, 0.0)),
+    (22.45, ((0.102, 0.0, -0.00214), (0.0, 3.378, 0.0), (-0.00214, 0.0, 3.752)),
+     (0.0, 0.275, 0.175), (0.435, 0.0, 0.0), (-math.pi / 2, 0.0, -math.pi / 2)),
+    (21.89, ((0.4327, 0.0, -0.6328), (0.0, 2.266, 0.0), (-0.6328, 0.0, 2.528)),
+     (0.435, 0.0, 0.0), (0.315, 0.0, 0.275), (0.0, 0.0, math.pi / 2)),
+    (16.54, ((0.3878, 0.0, 0.01675), (0.0, 0.3963, 0.0), (0.01675, 0.0, 0.07271)),
+     (0.315, 0.0, 0.0), (0.0, 0.0, -0.1335), (0.0, 0.0, -math.pi / 2)),
+    (26.0, ((0.5727, 0.0, -0.2313), (0.0, 0.5987, 0.0), (-0.2313, 0.0, 0.1290)),
+     (0.0, 0.0, -0.1335), (0.0, 0.0, 0.1385), (math.pi / 2, math.pi / 2, 0.0)),
+    (18.49, ((0.165, 0.000781, -0.0145), (0.000781, 0.241, -0.000137), (-0.0145, -0.000137, 0.2590)),
+     (0.0, 0.0, 0.1385), (0.0, 0.0, 0.266), (math.pi, math.pi / 2, 0.0)),
+)
+ETS_VII_TOOL = (0.0, 0.266, 0.0)  # from the last link's CoM, in its frame
+
+
+def ets_vii(balance_inertia: bool = False) -> Model:
+    """ETS-VII: the 6-joint arm of NASDA's Engineering Test Satellite VII on its 2552 kg base (THEORY §13a).
+
+    Parameters as published for the flight experiments — kinematics from K. Yoshida, "Engineering
+    Test Satellite VII flight experiments for space robot dynamics and control", Int. J. Robotics
+    Research 22(5), 2003; masses and inertias from K. Yoshida and S. Abiko, "Inertia parameter
+    identification for a free-flying space robot", AIAA GNC 2002 — taken as D. Dimitrov tabulates
+    them in the ETS-VII model of his bMSd toolbox (``models/model_ETS7.m``), whose conventions are
+    kept: the base frame at the base's CoM, each link frame on its joint with the joint axis along
+    its z, inertias about each CoM in link-frame axes, the tool (frame ``"tool"``) 0.266 m from the
+    last link's CoM along its y. The three 1 kg reaction wheels of that model are left out (they
+    are momentum devices on the base, not arm joints).
+
+    Links 2, 3 and 5 of this set break the triangle inequality (I1 + I2 − I3 = −0.27, −0.18,
+    −0.042 kg·m²): the model loads with a :class:`~ffsm.errors.ModelWarning` for each, as
+    published; ``balance_inertia=True`` sets those three to the mean of their principal moments
+    instead (reported in ``model.warnings``). Θ = 0 stretches the arm; a start away from
+    singularities is Θ = (0, 0.4, −0.8, 0.3, 0.5, 0).
+    """
+    m0, I0 = ETS_VII_BASE
+    bodies = [Body("base", -1, "base", None, np.eye(4), np.zeros(3), m0, np.zeros(3), np.array(I0))]
+    com_prev = np.zeros(3)  # the base frame is at its CoM; a link frame at its joint, its CoM at f
+    z = np.array([0.0, 0.0, 1.0])
+    for i, (m, I, t, f, rpy) in enumerate(ETS_VII_LINKS, start=1):
+        R = _rx(rpy[0]) @ _ry(rpy[1]) @ _rz(rpy[2])  # current axes X, Y, Z
+        bodies.append(Body(f"link{i}", i - 1, "revolute", f"joint{i}", _pose(R, com_prev + np.array(t)), z, m,
+                           np.array(f), np.array(I)))
+        com_prev = np.array(f)
+    notes = balance_inertias(bodies) if balance_inertia else []
+    frames = [Frame("tool", 6, _pose(np.eye(3), com_prev + np.array(ETS_VII_TOOL)))]
+    return Model(bodies, frames, name="ETS-VII", notes=notes)
+
+
+# The 7-joint arm on a 1579.2 kg chaser of the SPART fork by M. D'Ambrosio (URDF_models/
+# floating_7dof_manipulator.urdf, commit dce0b3b): per joint, the origin (xyz [m], rpy [rad], URDF
+# convention) of the child link in its parent's frame, and the child's mass [kg], CoM [m] and principal
+# moments about it [kg m²]; every joint turns about its z
+SPART_BASE = (1579.20, (699.98, 1621.45, 1621.45))
+SPART_LINKS = (
+    ((1.5, 0.0, 0.0), (math.pi, -math.pi / 2, 0.0), 10.0, (0.0, 0.042, 0.128), (0.0645, 0.0645, 0.0198)),
+    ((0.0, 0.084, 0.256), (-math.pi / 2, 0.0, 0.0), 17.0, (0.0, -0.887, 0.042), (4.4752, 0.0337, 4.4752)),
+    ((0.0, -1.774, 0.084), (math.pi / 2, math.pi, 0.0), 10.0, (0.0, 0.042, 0.063), (0.0232, 0.0232, 0.0198)),
+    ((0.0, 0.084, 0.126), (-math.pi / 2, 0.0, 0.0), 16.0, (0.0, -0.802, 0.042), (3.4463, 0.0318, 3.4463)),
+    ((0.0, -1.604, 0.084), (math.pi / 2, math.pi, 0.0), 10.0, (0.0, -0.042, 0.063), (0.0232, 0.0232, 0.0198)),
+    ((0.0, -0.084, 0.126), (math.pi / 2, 0.0, 0.0), 10.0, (0.0, 0.063, 0.042), (0.0232, 0.0198, 0.0232)),
+    ((0.0, 0.126, 0.084), (-math.pi / 2, 0.0, 0.0), 7.0, (0.0, 0.0, 0.24275), (0.0574, 0.0574, 0.0139)),
+)
+SPART_END_EFFECTOR = ((0.0, 0.0, 0.294), 2.0, (0.0032, 0.0032, 0.0032))  # fixed to link 7: origin, mass, moments
+
+
+def spart_chaser() -> Model:
+    """A 7-joint arm on a 1579.2 kg chaser spacecraft, the SPART example kind (THEORY §13a).
+
+    The parameters of ``floating_7dof_manipulator.urdf`` in M. D'Ambrosio's fork of SPART
+    (Virgili-Llop, Drew & Romano, SPAcecraft Robotics Toolkit), commit dce0b3b: a box-like chaser
+    (inertia about its CoM diag(699.98, 1621.45, 1621.45) kg·m²) carrying, 1.5 m out along its x,
+    an 82 kg arm of seven revolute joints with two booms of 1.774 m and 1.604 m. The 2 kg end
+    effector on its fixed joint is merged into link 7 (parallel-axis theorem), as a URDF reader
+    merges it, and stays a frame ``ee``; the tool (frame ``"tool"``) is there. One correction: the
+    file's rounded angles 3.1416, 1.5708 and 1.570796 are taken as π and π/2, the evident intent
+    (they differ by < 8e-6 rad). Every inertia is consistent. Θ = 0 stretches the arm along the
+    chaser's x; a start away from singularities is Θ = (0, 0.6, 0, −1.2, 0, 0.8, 0).
+    """
+    m0, I0 = SPART_BASE
+    bodies = [Body("chaser", -1, "base", None, np.eye(4), np.zeros(3), m0, np.zeros(3), np.diag(I0))]
+    z = np.array([0.0, 0.0, 1.0])
+    for i, (xyz, rpy, m, c, I) in enumerate(SPART_LINKS, start=1):
+        bodies.append(Body(f"link{i}", i - 1, "revolute", f"joint{i}", _pose(rpy_to_rot(rpy), xyz), z, m,
+                           np.array(c), np.diag(I)))
+    # the end effector merged into link 7: combined mass, CoM and inertia about it
+    (pe, me, Ie), b7 = SPART_END_EFFECTOR, bodies[-1]
+    pe = np.array(pe)
+    m = b7.mass + me
+    com = (b7.mass * b7.com + me * pe) / m
+    inertia = b7.inertia + np.diag(Ie)
+    for mk, ck in ((b7.mass, b7.com), (me, pe)):
+        d = ck - com
+        inertia = inertia + mk * (float(d @ d) * np.eye(3) - np.outer(d, d))
+    b7.mass, b7.com, b7.inertia = m, com, inertia
+    frames = [Frame("ee", 7, _pose(np.eye(3), pe)), Frame("tool", 7, _pose(np.eye(3), pe))]
+    return Model(bodies, frames, name="SPART chaser")
