@@ -60,3 +60,24 @@ def test_bad_perturbations_are_refused_naming_the_thing(kwargs, needle):
     with pytest.raises(ModelError, match=needle.replace("(", r"\(")) as exc:
         ffsm.planar_2dof().perturbed(**kwargs)
     assert "\n" not in str(exc.value)
+
+
+def test_inconsistent_and_massless_bodies_are_perturbed_as_published_and_warned_once():
+    """THEORY §2: the plant keeps the nominal model's inconsistency (every moment scaled alike) and its
+    massless links, and the warning is not issued again for each plant."""
+    import warnings
+
+    with pytest.warns(ffsm.ModelWarning, match="'link2'.*triangle"):
+        nom = ffsm.planar_2dof(I2=(0.01, 0.01, 0.25))
+    b = nom.bodies
+    b[1].mass, b[1].inertia = 0.0, np.zeros((3, 3))  # a massless link between two joints
+    with pytest.warns(ffsm.ModelWarning):
+        nom = ffsm.Model(b, nom.frames, name="P2'")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ffsm.ModelWarning)  # none may be issued
+        plant = nom.perturbed(mass=1.2, inertia={"link2": 1.3}, random={"inertia": 0.1}, seed=3)
+    ev_nom = np.linalg.eigvalsh(nom.bodies[2].inertia)
+    ev_plant = np.linalg.eigvalsh(plant.bodies[2].inertia)
+    np.testing.assert_allclose(ev_plant / ev_plant[2], ev_nom / ev_nom[2], rtol=1e-12)  # same shape, scaled
+    assert plant.bodies[1].mass == 0.0
+    assert len(plant.warnings) == 1 and "'link2'" in plant.warnings[0] and "triangle" in plant.warnings[0]

@@ -40,7 +40,7 @@ from .control import (
     Trajectory,
 )
 from .errors import ControlError, FfsmError, ModelError, ModelWarning, ScenarioError, URDFError
-from .model import Body, Frame, Model, load_urdf, planar_2dof, serial_chain_poe
+from .model import Body, Frame, Mimic, Model, ets_vii, load_urdf, planar_2dof, serial_chain_poe, spart_chaser
 from .sim import Disturbance, Sensors, Sinusoid, initial_state, simulate
 
 try:
@@ -49,7 +49,8 @@ except PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0+unknown"
 
 __all__ = [
-    "__version__", "Body", "Frame", "Model", "planar_2dof", "serial_chain_poe", "load_urdf",
+    "__version__", "Body", "Frame", "Mimic", "Model", "planar_2dof", "ets_vii", "spart_chaser", "serial_chain_poe",
+    "load_urdf",
     "integrate", "difference", "frame_pose", "frame_jacobian", "frame_twist", "frame_drift",
     "mass_matrix", "bias_force", "inverse_dynamics", "forward_dynamics", "momentum", "base_momentum",
     "kinetic_energy", "generalized_jacobian", "generalized_inertia",

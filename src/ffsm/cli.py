@@ -20,6 +20,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 _state = {"debug": False}
+_python_showwarning = None
 
 
 def _fail(msg: str, code: int) -> None:
@@ -50,9 +51,25 @@ def _guard(fn):
     return wrapper
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A model's warnings (ffsm.ModelWarning) as one line each, like the errors; others as Python shows them."""
+    from .errors import ModelWarning
+
+    if issubclass(category, ModelWarning):
+        typer.echo(f"ffsm: warning: {message}", err=True)
+    else:
+        _python_showwarning(message, category, filename, lineno, file, line)
+
+
 @app.callback()
 def _main(debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False) -> None:
+    global _python_showwarning
+    import warnings
+
     _state["debug"] = debug
+    if warnings.showwarning is not _show_warning:
+        _python_showwarning = warnings.showwarning
+        warnings.showwarning = _show_warning
 
 
 def _status_line(r) -> str:
@@ -185,25 +202,62 @@ def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its
               "rerun to retry them", EXIT_FAILED)
 
 
+def _describe_urdf(path: Path, tools: dict, mimic: str, balance: bool) -> list[str]:
+    """What ``ffsm check MODEL.urdf`` prints: what was understood of the file (THEORY §2, §2a)."""
+    import warnings
+
+    from .model import load_urdf
+
+    with warnings.catch_warnings():  # listed below, not also on stderr
+        warnings.simplefilter("ignore")
+        m = load_urdf(path, tools=tools or None, mimic=mimic, balance_inertia=balance)
+    co = m.coords
+    mimics = m.mimic_joints
+    lines = [f"{path}: robot {m.name!r}: {m.n} joints in Θ"
+             + (f" and {len(mimics)} that mimic them" if mimics else "")
+             + f", {len(m.bodies)} bodies, total mass {m.total_mass:.6g} kg"]
+
+    def joint(i: int) -> str:
+        b = m.bodies[i]
+        lim = "" if b.limits is None else f", [{b.limits[0]:g}, {b.limits[1]:g}]"
+        return f"{b.joint_name} ({b.joint_type}{lim})"
+
+    lines.append("  joints (Θ order): " + (", ".join(joint(i) for i in co.bodies) or "none"))
+    if mimics:
+        lines.append("  mimic (coupled, no coordinate): " + "; ".join(
+            f"{j} = {mm.multiplier:g} × {mm.joint} {'+' if mm.offset >= 0 else '−'} {abs(mm.offset):g}"
+            for j, mm in mimics.items()))
+    merged = [f for f in m.frames if f.name not in tools]
+    if merged:
+        lines.append("  merged fixed links: " + ", ".join(f"{f.name} → {m.bodies[f.body].name}" for f in merged))
+    massless = [b.name for b in m.bodies if b.mass == 0.0]
+    if massless:
+        lines.append("  massless bodies: " + ", ".join(massless))
+    lines.append(f"  bodies: {', '.join(m.body_names)}")
+    lines.append(f"  frames: {', '.join(m.frame_names)}")
+    lines += [f"  warning: {w}" for w in m.warnings] or ["  warnings: none"]
+    return lines
+
+
 @app.command()
 @_guard
 def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.")],
-          tool: Annotated[list[str] | None, typer.Option(help="For a URDF: tool frame as NAME=LINK.")] = None) -> None:
+          tool: Annotated[list[str] | None, typer.Option(help="For a URDF: tool frame as NAME=LINK.")] = None,
+          mimic: Annotated[str, typer.Option(help="For a URDF: <mimic> joints 'coupled' (no coordinate of their "
+                                                  "own, the default) or 'independent'.")] = "coupled",
+          balance_inertia: Annotated[bool, typer.Option(
+              "--balance-inertia", help="For a URDF: set principal moments that break the triangle inequality "
+                                        "to their mean (reported).")] = False) -> None:
     """Validate a scenario or a URDF and print what was understood."""
     if path.suffix.lower() == ".urdf":
-        from .model import load_urdf
-
         tools = {}
         for t in tool or []:
             if "=" not in t:
                 raise FfsmError(f"--tool {t!r}: expected NAME=LINK")
             k, v = t.split("=", 1)
             tools[k] = v
-        m = load_urdf(path, tools=tools or None)
-        typer.echo(f"{path}: {m.n} joints, total mass {m.total_mass:.6g} kg")
-        typer.echo(f"  joints: {', '.join(m.joint_names)}")
-        typer.echo(f"  bodies: {', '.join(m.body_names)}")
-        typer.echo(f"  frames: {', '.join(m.frame_names)}")
+        for line in _describe_urdf(path, tools, mimic, balance_inertia):
+            typer.echo(line)
         return
     from .scenario import check_start, load
 

@@ -249,3 +249,7 @@ def spart_chaser() -> Model:
     b7.mass, b7.com, b7.inertia = m, com, inertia
     frames = [Frame("ee", 7, _pose(np.eye(3), pe)), Frame("tool", 7, _pose(np.eye(3), pe))]
     return Model(bodies, frames, name="SPART chaser")
+
+
+#: the built-in models by name (``[model] builtin`` of a scenario, API.md "Models")
+BUILTINS = {"planar_2dof": planar_2dof, "ets_vii": ets_vii, "spart_chaser": spart_chaser}

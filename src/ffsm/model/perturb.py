@@ -17,6 +17,12 @@ Random draws: ``random={"mass": 0.15, "inertia": 0.15, "length": 0.02}`` draws a
 relative factor per body from ``distribution`` ("uniform" on [1−a, 1+a], or
 "normal" with standard deviation a, clipped to stay positive) with a seeded
 generator; explicit values and draws multiply.
+
+A body whose inertia is not physically consistent (THEORY §2: a zero principal moment, or
+moments that break the triangle inequality) is perturbed like any other: the inertia factor
+scales every moment alike, so the plant is exactly as inconsistent as the nominal model,
+neither repaired nor made worse. Its warning is not issued again for each plant (a sweep
+draws thousands); ``plant.warnings`` still lists it. A massless body stays massless.
 """
 
 from __future__ import annotations

@@ -5,6 +5,7 @@ Every error is one line: ``FILE: field.path: value ...: what was expected``.
 
 from __future__ import annotations
 
+import inspect
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -25,7 +26,7 @@ from ..control.base import Controller
 from ..control.trajectory import Trajectory
 from ..errors import FfsmError, ScenarioError
 from ..lie import exp_se3
-from ..model import load_urdf, planar_2dof
+from ..model import BUILTINS, load_urdf
 from ..model.model import Model
 from ..sim.world import Disturbance, Sensors, Sinusoid
 from .schema import Scenario
@@ -130,15 +131,21 @@ def check_start(case: Case) -> None:
 def build_model(sc: Scenario, source: str, base_dir: Path) -> Model:
     m = sc.model
     try:
-        if m.builtin == "planar_2dof":
-            model = planar_2dof(**m.params)
+        if m.builtin is not None:
+            build = BUILTINS[m.builtin]
+            if m.balance_inertia and "balance_inertia" in inspect.signature(build).parameters:
+                model = build(balance_inertia=True, **m.params)
+            else:
+                model = build(**m.params)
+                if m.balance_inertia:
+                    model = model.balanced()
         else:
             path = Path(m.urdf)
             if not path.is_absolute():
                 path = base_dir / path
             if not path.exists():
                 raise ScenarioError(f"{source}: model.urdf: file {str(path)!r} does not exist")
-            model = load_urdf(path, tools=dict(m.tools) or None)
+            model = load_urdf(path, tools=dict(m.tools) or None, mimic=m.mimic, balance_inertia=m.balance_inertia)
     except TypeError as exc:
         raise ScenarioError(f"{source}: model.params: {exc}") from None
     except ScenarioError:
@@ -147,7 +154,8 @@ def build_model(sc: Scenario, source: str, base_dir: Path) -> Model:
         raise ScenarioError(f"{source}: model: {exc}") from None
     if any(m.gravity):
         model.gravity = np.asarray(m.gravity, float)
-        model = Model(model.bodies, model.frames, model.gravity, model.name, model.default_tool)
+        model = Model(model.bodies, model.frames, model.gravity, model.name, model.default_tool, model.notes,
+                      warn=False)  # its warnings were issued when it was built
     return model
 
 

@@ -13,6 +13,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from ..control import CONTROLLERS
+from ..model import BUILTINS
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Vec4 = Annotated[list[float], Field(min_length=4, max_length=4)]
@@ -31,17 +32,21 @@ class Meta(Strict):
 
 
 class ModelSpec(Strict):
-    builtin: Literal["planar_2dof"] | None = None
+    builtin: Literal[tuple(BUILTINS)] | None = None
     urdf: str | None = None
     params: dict[str, float | list[float]] = Field(default_factory=dict,
                                                    description="arguments of the built-in builder")
     tools: dict[str, str] = Field(default_factory=dict, description="tool frame name → URDF link")
     gravity: Vec3 = [0.0, 0.0, 0.0]
+    mimic: Literal["coupled", "independent"] = Field(
+        "coupled", description="URDF <mimic> joints: coupled (no coordinate of their own) or independent")
+    balance_inertia: bool = Field(False, description="set principal moments that break the triangle inequality "
+                                                     "to their mean (reported)")
 
     @model_validator(mode="after")
     def _one_source(self):
         if (self.builtin is None) == (self.urdf is None):
-            raise ValueError("give exactly one of builtin = 'planar_2dof' or urdf = 'PATH'")
+            raise ValueError(f"give exactly one of builtin = {' | '.join(map(repr, BUILTINS))} or urdf = 'PATH'")
         return self
 
 
