@@ -115,19 +115,59 @@ def test_check_urdf(runner, work):
     res = runner.invoke(app, ["check", str(path), "--tool", "tip=link2"])
     assert res.exit_code == 0, res.output
     lines = res.stdout.splitlines()
-    assert lines[0] == f"{path}: 2 joints, total mass 47 kg"
-    assert lines[1].split(": ", 1)[1] == "joint1, joint2"
-    assert lines[2].split(": ", 1)[1] == "base, link1, link2"
-    frames = lines[3].split(": ", 1)[1].split(", ")
+    assert lines[0] == f"{path}: robot 'P2': 2 joints in Θ, 3 bodies, total mass 47 kg"
+    assert lines[1] == "  joints (Θ order): joint1 (revolute), joint2 (revolute)"
+    assert "  merged fixed links: tool → link2" in lines  # to_urdf writes the tool as a fixed link
+    assert "  bodies: base, link1, link2" in lines
+    frames = next(x for x in lines if x.startswith("  frames: ")).split(": ", 1)[1].split(", ")
     assert "tool" in frames and "tip" in frames
+    assert lines[-1] == "  warnings: none"
     # the installed program, for real
     proc = ffsm_exe("check", str(path))
     assert proc.returncode == 0, proc.stderr
-    assert "2 joints, total mass 47 kg" in proc.stdout
+    assert "2 joints in Θ, 3 bodies, total mass 47 kg" in proc.stdout
     # a URDF that is not there: bad input
     proc = ffsm_exe("check", str(work / "nope.urdf"))
     assert proc.returncode == 2
     assert len(proc.stderr.splitlines()) == 1 and "nope.urdf" in proc.stderr
+
+
+def test_check_urdf_shows_mimic_massless_and_warnings(runner, work):
+    from ffsm.testing import gripper_arm_urdf
+
+    path = work / "gripper.urdf"
+    path.write_text(gripper_arm_urdf(), encoding="utf-8")
+    res = runner.invoke(app, ["check", str(path), "--tool", "tool=palm_tcp"])
+    assert res.exit_code == 0, res.output
+    lines = res.stdout.splitlines()
+    assert lines[0] == f"{path}: robot 'gripper_arm': 4 joints in Θ and 2 that mimic them, 7 bodies, total mass " \
+                       "211.55 kg"
+    assert lines[1].endswith("elbow (revolute), finger_a (prismatic, [-0.05, 0.05])")
+    assert "  mimic (coupled, no coordinate): finger_b = -0.8 × finger_a + 0.01; tip_b = 3 × finger_a − 0.2" in lines
+    assert "  merged fixed links: palm → fore, palm_tcp → fore" in lines
+    assert "  massless bodies: shoulder_virtual" in lines
+    res = runner.invoke(app, ["check", str(path), "--mimic", "independent"])
+    assert res.exit_code == 0 and res.stdout.startswith(f"{path}: robot 'gripper_arm': 6 joints in Θ, 7 bodies")
+    assert "mimic (" not in res.stdout
+    res = runner.invoke(app, ["check", str(path), "--mimic", "both"])
+    assert res.exit_code == 2 and "mimic='both', expected 'coupled' or 'independent'" in res.output
+    # an inconsistent inertia: listed, not refused; balanced on request, and said so
+    bad = work / "bad.urdf"
+    bad.write_text('<robot name="b"><link name="base"><inertial><mass value="2"/><inertia ixx="1" ixy="0" ixz="0" '
+                   'iyy="1" iyz="0" izz="3"/></inertial></link></robot>', encoding="utf-8")
+    res = runner.invoke(app, ["check", str(bad)])
+    assert res.exit_code == 0, res.output
+    assert "  warning: body 'base': principal moments [1., 1., 3.] break the triangle inequality" in res.stdout
+    res = runner.invoke(app, ["check", str(bad), "--balance-inertia"])
+    assert "  warning: body 'base': inertia balanced: principal moments [1., 1., 3.] broke the triangle " \
+           "inequality, set to their mean 1.66667 (balance_inertia)" in res.stdout
+    # a joint that moves no mass: refused in one line naming the link, exit 2
+    bad.write_text('<robot name="b"><link name="base"><inertial><mass value="2"/><inertia ixx="1" ixy="0" ixz="0" '
+                   'iyy="1" iyz="0" izz="1"/></inertial></link><link name="l1"/><joint name="j1" type="continuous">'
+                   '<parent link="base"/><child link="l1"/></joint></robot>', encoding="utf-8")
+    proc = ffsm_exe("check", str(bad))
+    assert proc.returncode == 2 and len(proc.stderr.splitlines()) == 1
+    assert "body 'l1' (joint 'j1'): the joint moves no mass" in proc.stderr
 
 
 # ------------------------------------------------------------------------------------------- run
