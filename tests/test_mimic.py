@@ -20,7 +20,7 @@ pin = pytest.importorskip("pinocchio")
 import ffsm  # noqa: E402
 from ffsm.algorithms.mimic import mimic_workspace  # noqa: E402
 from ffsm.control.kernels import tool_dynamics  # noqa: E402
-from ffsm.model.urdf import load_urdf_string  # noqa: E402
+from ffsm.model.urdf import load_urdf_string, to_urdf  # noqa: E402
 from ffsm.sim.integrator import rkmk4_step  # noqa: E402
 from ffsm.testing import GRIPPER_ARM_TOOLS, gripper_arm_urdf  # noqa: E402
 from pinocchio_bridge import PinBridge, random_state, rel_err  # noqa: E402
@@ -175,3 +175,25 @@ def test_closed_loop_on_the_mimic_model():
     assert float(np.abs(ds.e[-1]).max()) < 0.003  # inside ρ∞ at the end
     assert float(np.abs(ds.momentum).max()) < 1e-8  # zero momentum kept by the plant
     assert np.ptp(ds.tool_position.values, axis=0).max() > 0.05  # it followed the circle
+
+
+def test_round_trip_and_a_model_built_from_bodies():
+    coupled = load_urdf_string(XML, tools=GRIPPER_ARM_TOOLS)
+    again = load_urdf_string(to_urdf(coupled))
+    assert again.joint_names == coupled.joint_names and again.mimic_joints == coupled.mimic_joints
+    q, v = random_state(np.random.default_rng(9), coupled)
+    np.testing.assert_allclose(ffsm.mass_matrix(again, q), ffsm.mass_matrix(coupled, q), rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(ffsm.frame_pose(again, q, "tool"), ffsm.frame_pose(coupled, q, "tool"), atol=1e-14)
+    # the same coupling written with Body(..., mimic=Mimic(...)) directly
+    bodies = [ffsm.Body(b.name, b.parent, b.joint_type, b.joint_name, b.placement, b.axis, b.mass, b.com, b.inertia,
+                        b.limits, None if b.mimic is None else ffsm.Mimic(*b.mimic)) for b in coupled.bodies]
+    direct = ffsm.Model(bodies, coupled.frames, name="direct")
+    np.testing.assert_array_equal(ffsm.mass_matrix(direct, q), ffsm.mass_matrix(coupled, q))
+    # refused, naming the joint: a mimic of nothing, of itself
+    for target, what in (("nope", "not the joint of another body"), ("tip_b", "itself")):
+        b = [ffsm.Body(x.name, x.parent, x.joint_type, x.joint_name, x.placement, x.axis, x.mass, x.com, x.inertia,
+                       x.limits, x.mimic) for x in coupled.bodies]
+        b[-1].mimic = ffsm.Mimic(target, 1.0, 0.0)
+        with pytest.raises(ffsm.ModelError, match=rf"joint 'tip_b' of body 'tip_b': mimics joint '{target}', which "
+                                                  rf"is {what}"):
+            ffsm.Model(b)

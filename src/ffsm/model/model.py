@@ -339,8 +339,8 @@ def coordinates(bodies: list[Body]) -> Coordinates:
 
 
 def _generic_coordinates(bodies: list[Body], co: Coordinates) -> np.ndarray:
-    """Θ at a fixed configuration with no special alignment: θ_k = 0.6 sin(1.7 k + 0.4) + 0.15, or the same
-    fraction of the way through the joint's limits when it has them."""
+    """Θ at a fixed configuration with no special alignment: θ_k = 0.15 + 0.6 sin(1.7 k + 0.4), or, for a joint
+    with limits, the point (0.5 + 0.4 sin(1.7 k + 0.4)) of the way through them."""
     theta = np.empty(len(co.bodies))
     for k, i in enumerate(co.bodies):
         s = math.sin(1.7 * k + 0.4)
@@ -352,7 +352,7 @@ def _generic_coordinates(bodies: list[Body], co: Coordinates) -> np.ndarray:
     return theta
 
 
-def _singularity_check(bodies: list[Body], co: Coordinates, name: str) -> None:
+def _singularity_check(bodies: list[Body], co: Coordinates) -> None:
     """Refuse, naming the link, a model whose mass matrix H is singular at a generic configuration.
 
     Only called when some body has no mass or a zero principal moment (otherwise H is
@@ -540,7 +540,7 @@ class Model:
             raise ModelError(f"model {self.name!r}: joint names are not unique: {jnames}")
         co = coordinates(self.bodies)
         if degenerate:
-            _singularity_check(self.bodies, co, self.name)
+            _singularity_check(self.bodies, co)
         fnames = set(names)
         for f in self.frames:
             if not (0 <= f.body < len(self.bodies)):
