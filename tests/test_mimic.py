@@ -18,7 +18,6 @@ import pytest
 pin = pytest.importorskip("pinocchio")
 
 import ffsm  # noqa: E402
-from ffsm.algorithms.mimic import mimic_workspace  # noqa: E402
 from ffsm.control.kernels import tool_dynamics  # noqa: E402
 from ffsm.model.urdf import load_urdf_string, to_urdf  # noqa: E402
 from ffsm.sim.integrator import rkmk4_step  # noqa: E402
@@ -127,11 +126,10 @@ def test_tool_dynamics_with_mimic_joints():
     model = load_urdf_string(XML, tools=GRIPPER_ARM_TOOLS, gravity=[0.0, 0.0, -9.81])
     a = model.arrays
     body, off = model.frame("tool")
-    mim = mimic_workspace(*a.mimic, model.nv)
     rng = np.random.default_rng(5)
     for _ in range(3):
         q, v = random_state(rng, model)
-        Vt, a_t, A_t = tool_dynamics(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, body, off, mim)
+        Vt, a_t, A_t = tool_dynamics(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, body, off, a.mimic)
         J = ffsm.frame_jacobian(model, q, "tool")
         H = ffsm.mass_matrix(model, q)
         c = ffsm.bias_force(model, q, v)
@@ -148,12 +146,11 @@ def test_free_motion_keeps_energy_and_momentum():
     """No torque, no gravity: RKMK4 on the coupled model keeps T and h_I (the mimic constraints do no work)."""
     model = load_urdf_string(XML, tools=GRIPPER_ARM_TOOLS)
     a = model.arrays
-    mim = mimic_workspace(*a.mimic, model.nv)
     q, v = random_state(np.random.default_rng(11), model)
     T0, h0 = ffsm.kinetic_energy(model, q, v), ffsm.momentum(model, q, v)
     tau, fb = np.zeros((3, model.n)), np.zeros((3, 6))
     for _ in range(400):
-        q, v = rkmk4_step(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, tau, fb, 2.5e-3, mim)
+        q, v = rkmk4_step(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, tau, fb, 2.5e-3, a.mimic)
     assert abs(ffsm.kinetic_energy(model, q, v) - T0) < 1e-8 * T0
     np.testing.assert_allclose(ffsm.momentum(model, q, v), h0, atol=1e-9 * np.abs(h0).max())
     assert np.ptp(q[7:]) > 0.1  # it moved

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import threading
 
+import numba
 import numpy as np
 
 from ..errors import ModelError
@@ -33,7 +34,6 @@ from ..model.model import SCRATCH_PER_BODY, Model, packed_sizes
 from . import entry as _e
 from . import kernels as _k
 from . import mimic as _mi
-from .kinematics import kinematics_workspace
 
 __all__ = [
     "integrate", "frame_pose", "frame_jacobian", "frame_twist", "frame_drift", "mass_matrix",
@@ -113,6 +113,18 @@ def _checked(kernel, ints, floats, *args):
                          "scratch space)")
     with _COMPILING:
         _compile_and_call(kernel, ints, floats, *args)
+
+
+def _load(kernel, *args) -> None:
+    """Compile (or load from the cache) an entry point for these arguments' types without calling it: the
+    fast path of a call that the entry refuses by its checks (a model with mimic joints) then costs
+    nothing more than the refusal, instead of a failed dispatch (≈ 100 µs)."""
+    with _COMPILING:
+        kernel.disable_compile(False)
+        try:
+            kernel.compile(tuple(numba.typeof(x) for x in args))
+        finally:
+            kernel._can_compile = False
 
 
 def _compile_and_call(kernel, *args):
@@ -281,19 +293,21 @@ def forward_dynamics(model: Model, q, v, tau, f_base=None, out=None) -> np.ndarr
     """ν̇ from H ν̇ + c = [F_base; τ] (THEORY §5), O(n) articulated-body algorithm."""
     p = model.packed
     a_ = np.empty(model.nv) if out is None else out
+    typed = True
     try:
         if _e.aba(p.ints, p.floats, q, v, tau, f_base, a_):
             return a_
     except TypeError:
-        pass
+        typed = False
     fb = None if f_base is None else _vec(model, f_base, 6, "f_base")
     if model.arrays.mimic is not None:  # CRBA + Cholesky (ffsm.algorithms.mimic)
         a = model.arrays
-        a_ = _out(model, a_, (model.nv,))
-        _mi.forward_dynamics_tree(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, _q(model, q), _v(model, v),
-                                  _vec(model, tau, model.n, "tau"), _ZERO6 if fb is None else fb, a_,
-                                  kinematics_workspace(a.parent.shape[0]), _mi.runtime(model))
-        return a_
+        args = (_q(model, q), _v(model, v), _vec(model, tau, model.n, "tau"), fb, _out(model, a_, (model.nv,)))
+        if not typed:  # load the ABA entry for these types, so that the next call's fast path refuses in 0.3 µs
+            _load(_e.aba, p.ints, p.floats, *args)
+        _mi.forward_dynamics_coupled(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, *a.mimic, *args[:3],
+                                     _ZERO6 if fb is None else fb, args[4])
+        return args[4]
     _checked(_e.aba, p.ints, p.floats, _q(model, q), _v(model, v), _vec(model, tau, model.n, "tau"), fb,
              _out(model, a_, (model.nv,)))
     return a_

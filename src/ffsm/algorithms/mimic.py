@@ -18,18 +18,24 @@ dynamics A_t = J H⁻¹[0; I], a_t = −J H⁻¹ c + J̇ν (THEORY §5).
 A model without mimic joints never comes here: the compiled loop and controller take
 ``mim=None`` and numba prunes these branches away.
 
-``mim`` is the tuple of :func:`mimic_workspace`: the model's coordinate map and the
-scratch these kernels write (one per model and run; the kernels hold the interpreter lock).
+``cmap`` is a model's coordinate map, ``model.arrays.mimic`` = (cidx, mult, off), or None;
+``mim`` the tuple of :func:`mimic_workspace`: the coordinate map and the scratch these
+kernels write. The functions that allocate (``tool_dynamics``, ``control_sample``,
+``rkmk4_step``, ``sense``, ``run_chunk``) take ``cmap`` and make ``mim`` with
+:func:`mimic_of`; those that do not (``*_ws``, ``*_into``) take ``mim``. (A tuple argument
+costs numba's dispatcher a few µs per array in it, when called from Python, so the Python
+layer passes three arrays, not twenty.)
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
 from .crba import crba_into
 from .generalized import cholesky_inplace, cholesky_solve_factored
-from .kinematics import _frame_jacobian_from, drift_into, joint_transforms, kinematics_into
+from .kinematics import _frame_jacobian_from, drift_into, frame_pose_from, joint_transforms, kinematics_into
 from .rnea import rnea_into
 from .spatial import motion_to_child
 
@@ -43,6 +49,19 @@ def mimic_workspace(cidx, mult, off, nv):
             np.empty((2, 6)), np.empty((nb, 6)), np.empty((nb, 6)), np.empty((2, 6)), np.zeros(nvx), np.empty(nvx),
             np.empty((nv, nv)), np.empty((nv, 1)), np.empty((nv, 7)), np.empty((6, nvx)), np.empty((6, nv)),
             np.zeros(6), np.empty(6))
+
+
+def mimic_of(cmap, nv):
+    """mim for a coordinate map (:func:`mimic_workspace`), or None for None; in compiled code it is chosen by
+    type, so that a caller's ``mim is None`` branches are pruned where it passes the result on."""
+    return None if cmap is None else mimic_workspace(cmap[0], cmap[1], cmap[2], nv)
+
+
+@overload(mimic_of)
+def _mimic_of(cmap, nv):
+    if cmap is None or isinstance(cmap, (types.NoneType, types.Omitted)):
+        return lambda cmap, nv: None
+    return lambda cmap, nv: mimic_workspace(cmap[0], cmap[1], cmap[2], nv)
 
 
 @njit(cache=True, _nrt=False)
@@ -176,26 +195,28 @@ def tool_dynamics_mimic(parent, jtype, placement, S, I6, gravity, q, v, body, of
             A_t[r, j] = W[6 + j, r]
 
 
-@njit(cache=True, _nrt=False)
-def forward_dynamics_tree(parent, jtype, placement, S, I6, gravity, q, v, tau, fext_base, out, kin, mim):
-    """out ← ν̇ at (q, ν) of a model with mimic joints: :func:`kinematics_mimic_into`, then
-    :func:`forward_dynamics_mimic`; ``kin`` = (Rrel, prel, V, cv) of the tree."""
-    Rrel, prel, V, cv = kin
+@njit(cache=True)
+def forward_dynamics_coupled(parent, jtype, placement, S, I6, gravity, cidx, mult, off, q, v, tau, fext_base, out):
+    """out ← ν̇ at (q, ν) of a model with mimic joints (:func:`forward_dynamics_mimic` after
+    :func:`kinematics_mimic_into`), its temporaries allocated: ``ffsm.forward_dynamics``'s mimic path."""
+    nb = parent.shape[0]
+    mim = mimic_workspace(cidx, mult, off, v.shape[0])
+    Rrel, prel, V, cv = np.empty((nb, 3, 3)), np.empty((nb, 3)), np.empty((nb, 6)), np.empty((nb, 6))
     kinematics_mimic_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv, mim)
     forward_dynamics_mimic(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out, mim)
 
 
-# ----------------------------------------------------------------------------- the Python layer's mimic path
-def runtime(model):
-    """The model's ``mim`` tuple for calls from Python (made once, kept with the model)."""
-    mim = model.__dict__.get("_mim")
+@njit(cache=True, _nrt=False)
+def frame_pose_tree(parent, jtype, placement, S, q, body, offset, Rrel, prel, g, mim=None):
+    """g ← the inertial pose of a frame at q, of a model with (``mim``) or without (None) mimic joints."""
     if mim is None:
-        cidx, mult, off = model.arrays.mimic
-        mim = mimic_workspace(cidx, mult, off, model.nv)
-        model.__dict__["_mim"] = mim
-    return mim
+        joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
+    else:
+        joint_transforms_mimic(parent, jtype, placement, S, q, Rrel, prel, mim)
+    frame_pose_from(parent, Rrel, prel, body, offset, g)
 
 
+# ----------------------------------------------------------------------------- the Python layer's mimic path
 def q_tree(model, q) -> np.ndarray:
     """q_tree (nb + 6) of a checked q."""
     cidx, mult, off = model.arrays.mimic

@@ -19,7 +19,6 @@ from typing import ClassVar, NamedTuple
 
 import numpy as np
 
-from ..algorithms.mimic import runtime as mimic_runtime
 from ..errors import ControlError
 from ..model.model import Model
 from .funnel import Funnel
@@ -110,7 +109,6 @@ class Controller:
             raise ControlError(f"{type(self).__name__}: null_damping {null_damping} must be finite and ≥ 0")
         self.common = np.array([sigma_ratio, damping, float(null_damping)])
         self.body, self.offset = model.frame(task.frame)
-        self._mim = None if model.arrays.mimic is None else mimic_runtime(model)  # THEORY §2a
         self.state = np.zeros(1 + self.state_size_per_component * m)
         self.sign = np.ones(m)
         self.signals: dict[str, np.ndarray] = {}
@@ -153,7 +151,7 @@ class Controller:
             np.ascontiguousarray(meas.g_tool, float),
             np.zeros(6) if meas.V_tool is None else np.ascontiguousarray(meas.V_tool, float),
             meas.V_tool is not None, np.ascontiguousarray(desired.g, float),
-            np.ascontiguousarray(desired.V, float), np.ascontiguousarray(desired.Vdot, float), tau, sig, self._mim)
+            np.ascontiguousarray(desired.V, float), np.ascontiguousarray(desired.Vdot, float), tau, sig, a.mimic)
         self.signals = dict(zip(SIGNALS, sig, strict=True))
         self.signals["status"] = status
         self.signals["singular"] = singular

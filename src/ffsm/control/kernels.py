@@ -19,7 +19,7 @@ from ..algorithms.kernels import (
     mv3,
 )
 from ..algorithms.kinematics import kinematics_into, kinematics_workspace
-from ..algorithms.mimic import tool_dynamics_mimic
+from ..algorithms.mimic import mimic_of, tool_dynamics_mimic
 from .funnel import limits, performance, transform_into
 
 
@@ -88,14 +88,15 @@ def tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offse
 
 
 @njit(cache=True)
-def tool_dynamics(parent, jtype, placement, S, I6, gravity, q, v, body, offset, mim=None):
-    """(V_t, a_t, A_t): V̇_t = a_t + A_t τ with A_t = J_t H⁻¹[0; I], a_t = −J_t H⁻¹ c + J̇_t ν (§5)."""
+def tool_dynamics(parent, jtype, placement, S, I6, gravity, q, v, body, offset, cmap=None):
+    """(V_t, a_t, A_t): V̇_t = a_t + A_t τ with A_t = J_t H⁻¹[0; I], a_t = −J_t H⁻¹ c + J̇_t ν (§5); ``cmap``: the
+    model's coordinate map (``model.arrays.mimic``), None without mimic joints."""
     nb = parent.shape[0]
     Vt = np.empty(6)
     a_t = np.empty(6)
     A_t = np.empty((6, v.shape[0] - 6))
     tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t,
-                     tool_dynamics_workspace(nb), mim)
+                     tool_dynamics_workspace(nb), mimic_of(cmap, v.shape[0]))
     return Vt, a_t, A_t
 
 
@@ -243,7 +244,7 @@ def task_terms_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, 
 
 @njit(cache=True)
 def task_terms(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt, gd, Vd, Vdd, sel,
-               Vt_meas, use_measured_twist, mim=None):
+               Vt_meas, use_measured_twist, cmap=None):
     """(e, ė, f_e, B_e, V_t) of the selected components: ë = f_e + B_e τ (§6).
 
     The tool twist is V̂_t = Ĵ_t ν from the nominal kinematics (THEORY §12), or the
@@ -258,7 +259,7 @@ def task_terms(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt,
     Be = np.empty((m, n))
     Vt = np.empty(6)
     task_terms_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt, gd, Vd, Vdd, sel, Vt_meas,
-                  use_measured_twist, e, ed, fe, Be, Vt, task_terms_workspace(nb, m, n), mim)
+                  use_measured_twist, e, ed, fe, Be, Vt, task_terms_workspace(nb, m, n), mimic_of(cmap, v.shape[0]))
     return e, ed, fe, Be, Vt
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..algorithms.mimic import mimic_of
 from ..algorithms.spatial import all_finite
 from . import baselines, ppastdo, ppsmc
 from .base import STATUS_NONFINITE, STATUS_OK, STATUS_VIOLATION, use_compiled_sample
@@ -126,8 +127,9 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
 @njit(cache=True)
 def control_sample(kind, params, common, tau_max, state, parent, jtype, placement, S, I6, gravity,
                    body, offset, sel, rho0, rho_inf, l, delta, sign, lam, t, Ts, q, v, gt, Vt_meas,
-                   use_measured_twist, gd, Vd, Vdd, tau, sig, mim=None):
-    """Fill τ (n) and the signal rows sig[8, m]; return (status, singular).
+                   use_measured_twist, gd, Vd, Vdd, tau, sig, cmap=None):
+    """Fill τ (n) and the signal rows sig[8, m]; return (status, singular). ``cmap``: the model's coordinate
+    map (``model.arrays.mimic``), None without mimic joints.
 
     ``kind`` 0 is an external controller: τ comes in already and is only saturated and
     used for the s-dynamics terms.
@@ -135,7 +137,7 @@ def control_sample(kind, params, common, tau_max, state, parent, jtype, placemen
     return control_sample_ws(kind, params, common, tau_max, state, parent, jtype, placement, S, I6, gravity,
                              body, offset, sel, rho0, rho_inf, l, delta, sign, lam, t, Ts, q, v, gt, Vt_meas,
                              use_measured_twist, gd, Vd, Vdd, tau, sig,
-                             control_workspace(parent.shape[0], sel.shape[0], tau.shape[0]), mim)
+                             control_workspace(parent.shape[0], sel.shape[0], tau.shape[0]), mimic_of(cmap, v.shape[0]))
 
 
 use_compiled_sample(control_sample)

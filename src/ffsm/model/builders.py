@@ -146,7 +146,7 @@ def _rz(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-# ETS-VII, as tabulated in Dimitrov's bMSd model_ETS7 from Yoshida (2003) and Yoshida & Abiko (2002): per arm
+# ETS-VII, as tabulated in Dimitrov's bMSd model_ETS7 (after Yoshida 2003, Yoshida & Abiko 2002): per arm
 # link i = 1..6 (bMSd links 2..7): mass [kg], inertia about the CoM in the link frame [kg m²], the vector t from
 # the parent's CoM to joint i in the parent's frame, the vector f from joint i to the link's CoM in its frame
 # [m], and the link frame's orientation in the parent's as current-axis X-Y-Z angles (bMSd's rpy) [rad]
@@ -171,15 +171,16 @@ ETS_VII_TOOL = (0.0, 0.266, 0.0)  # from the last link's CoM, in its frame
 def ets_vii(balance_inertia: bool = False) -> Model:
     """ETS-VII: the 6-joint arm of NASDA's Engineering Test Satellite VII on its 2552 kg base (THEORY §13a).
 
-    Parameters as published for the flight experiments — kinematics from K. Yoshida, "Engineering
-    Test Satellite VII flight experiments for space robot dynamics and control", Int. J. Robotics
-    Research 22(5), 2003; masses and inertias from K. Yoshida and S. Abiko, "Inertia parameter
-    identification for a free-flying space robot", AIAA GNC 2002 — taken as D. Dimitrov tabulates
-    them in the ETS-VII model of his bMSd toolbox (``models/model_ETS7.m``), whose conventions are
-    kept: the base frame at the base's CoM, each link frame on its joint with the joint axis along
-    its z, inertias about each CoM in link-frame axes, the tool (frame ``"tool"``) 0.266 m from the
-    last link's CoM along its y. The three 1 kg reaction wheels of that model are left out (they
-    are momentum devices on the base, not arm joints).
+    The values are those of the ETS-VII model in D. Dimitrov's bMSd toolbox (``models/model_ETS7.m``),
+    a transcription of the parameters published for the flight experiments: the kinematics of
+    K. Yoshida, "Engineering Test Satellite VII flight experiments for space robot dynamics and
+    control", Int. J. Robotics Research 22(5), 2003, and the inertia parameters of K. Yoshida and
+    S. Abiko, "Inertia parameter identification for a free-flying space robot", AIAA GNC 2002, as
+    other transcriptions of the same data cite them (not checked against the papers here). Its
+    conventions are kept: the base frame at the base's CoM, each link frame on its joint with the
+    joint axis along its z, inertias about each CoM in link-frame axes, the tool (frame ``"tool"``)
+    0.266 m from the last link's CoM along its y. The three 1 kg reaction wheels of that model are
+    left out (momentum devices on the base, not arm joints).
 
     Links 2, 3 and 5 of this set break the triangle inequality (I1 + I2 − I3 = −0.27, −0.18,
     −0.042 kg·m²): the model loads with a :class:`~ffsm.errors.ModelWarning` for each, as

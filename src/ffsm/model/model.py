@@ -434,7 +434,7 @@ def _singularity_check(bodies: list[Body], co: Coordinates) -> None:
 
 
 # built from the bodies by Model._build_arrays, never copied
-_DERIVED = ("packed", "arrays", "packed_tree", "coords", "n", "nq", "nv", "_frame_index", "_mim")
+_DERIVED = ("packed", "arrays", "packed_tree", "coords", "n", "nq", "nv", "_frame_index")
 
 
 @dataclass

@@ -17,7 +17,7 @@ from ..algorithms.kernels import (
     velocities,
 )
 from ..algorithms.kinematics import kinematics_workspace
-from ..algorithms.mimic import expand_q_into, expand_v_into, forward_dynamics_mimic
+from ..algorithms.mimic import expand_q_into, expand_v_into, forward_dynamics_mimic, mimic_of
 from ..lie import dexp_inv_se3_into, rot_to_quat_into
 from ..lie import exp_so3_into as rodrigues
 
@@ -143,10 +143,12 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
 
 
 @njit(cache=True)
-def rkmk4_step(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h, mim=None):
-    """One RKMK4 step of (q, ν) (see :func:`rkmk4_step_into`); returns the new (q, ν)."""
+def rkmk4_step(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h, cmap=None):
+    """One RKMK4 step of (q, ν) (see :func:`rkmk4_step_into`); returns the new (q, ν). ``cmap``: the model's
+    coordinate map (``model.arrays.mimic``), None without mimic joints."""
     ws = rkmk4_workspace(parent.shape[0], q.shape[0], v.shape[0])
     qn = np.empty_like(q)
     vn = np.empty_like(v)
-    rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h, ws, qn, vn, False, mim)
+    rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h, ws, qn, vn, False,
+                    mimic_of(cmap, v.shape[0]))
     return qn, vn

@@ -10,9 +10,10 @@ can run it in chunks (progress, Ctrl-C) and keep what was computed.
 The per-sample work allocates nothing and counts no references (``_nrt=False``):
 :func:`run_chunk` allocates the workspaces once and hands them to the loop.
 
-``pmim``, ``nmim``: None for a plant (nominal model) without mimic joints — numba then
-compiles the loop without a trace of them — or its mimic tuple
-(:func:`ffsm.algorithms.mimic.mimic_workspace`, THEORY §2a).
+``pcmap``, ``ncmap``: the coordinate maps (``model.arrays.mimic``) of the plant and the
+nominal model, None without mimic joints — numba then compiles the loop without a trace of
+them; inside, ``pmim`` and ``nmim`` are their mimic tuples
+(:func:`ffsm.algorithms.mimic.mimic_of`, THEORY §2a).
 """
 
 from __future__ import annotations
@@ -22,13 +23,12 @@ from numba import njit
 
 from ..algorithms.kernels import (
     frame_pose_from,
-    frame_world_pose,
     joint_transforms,
     mm3,
     quat_into,
 )
 from ..algorithms.kinematics import kinematics_into
-from ..algorithms.mimic import expand_q_into, joint_transforms_mimic, kinematics_mimic_into
+from ..algorithms.mimic import frame_pose_tree, joint_transforms_mimic, kinematics_mimic_into, mimic_of
 from ..algorithms.momentum import base_momentum_ws, wrench_base_to_inertial_into
 from ..control.base import STATUS_NONFINITE, STATUS_OK
 from ..control.sample import control_sample_ws, control_workspace
@@ -116,18 +116,17 @@ def sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant, t
 
 @njit(cache=True)
 def sense(pp, pj, pP, pS, p_body, p_off, nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant,
-          tool_from_nominal, gt_true=None, pmim=None, nmim=None):
-    """(true tool pose, q̂, ν̂, ĝ_t) at a sample (see :func:`sense_into`)."""
+          tool_from_nominal, gt_true=None, pcmap=None, ncmap=None):
+    """(true tool pose, q̂, ν̂, ĝ_t) at a sample (see :func:`sense_into`); ``pcmap``, ``ncmap``: the plant's and
+    the nominal model's coordinate maps (None without mimic joints)."""
     if gt_true is None:
-        if pmim is None:
-            gt_true = frame_world_pose(pp, pj, pP, pS, q, p_body, p_off)
-        else:
-            qx = np.empty(pp.shape[0] + 6)
-            expand_q_into(pmim[0], pmim[1], pmim[2], q, qx)
-            gt_true = frame_world_pose(pp, pj, pP, pS, qx, p_body, p_off)
+        gt_true = np.empty((4, 4))
+        nb = pp.shape[0]
+        frame_pose_tree(pp, pj, pP, pS, q, p_body, p_off, np.empty((nb, 3, 3)), np.empty((nb, 3)), gt_true,
+                        mimic_of(pcmap, v.shape[0]))
     ws = sense_workspace(q.shape[0], v.shape[0], nparent.shape[0])
     sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant, tool_from_nominal, gt_true, ws,
-               nmim)
+               mimic_of(ncmap, v.shape[0]))
     return gt_true, ws[0], ws[1], ws[2]
 
 
@@ -152,8 +151,8 @@ def run_chunk(k0, k1, k_last,
               Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, state_q, state_v, tau_ext,
               # logs (rows k = 0..K)
               L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing,
-              # mimic joints of the plant and the nominal model (None: none)
-              pmim=None, nmim=None):
+              # the coordinate maps of the plant and the nominal model (None: no mimic joints)
+              pcmap=None, ncmap=None):
     """Samples k0 ≤ k < k1 (k_last: the final sample). Returns (status, k): status 0 = reached k1.
 
     ``kind`` 0 is an external controller: its torques come in ``tau_ext[k]``.
@@ -171,7 +170,8 @@ def run_chunk(k0, k1, k_last,
                          nparent, njtype, nP, nS, nI, ng, n_body, n_off,
                          kind, params, common, tau_max, cstate, sel, rho0, rho_inf, l, delta, sign, lam,
                          Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, state_q, state_v,
-                         tau_ext, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, ws, pmim, nmim)
+                         tau_ext, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, ws, mimic_of(pcmap, nv),
+                         mimic_of(ncmap, nv))
 
 
 @njit(cache=True, _nrt=False)

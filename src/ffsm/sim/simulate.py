@@ -8,7 +8,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..algorithms.mimic import mimic_workspace
 from ..control.base import (
     SIGNALS,
     STATUS_NONFINITE,
@@ -130,15 +129,12 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
 
     pa, na = plant.arrays, nominal.arrays
     nominal_tool = sensors.tool_pose == "nominal"
-    # mimic joints (THEORY §2a): each model's coupling and scratch, None without (the loop then has none)
-    pmim = None if pa.mimic is None else mimic_workspace(*pa.mimic, plant.nv)
-    nmim = None if na.mimic is None else mimic_workspace(*na.mimic, nominal.nv)
 
     def measured(k, q, v):
         """What the controller sees at sample k, exactly as the compiled loop measures it."""
         _, qk, vk, gk = sense(pa.parent, pa.jtype, pa.placement, pa.S, p_body, p_off, na.parent, na.jtype,
-                              na.placement, na.S, n_body, n_off, q, v, noise[k], quant, nominal_tool, None, pmim,
-                              nmim)
+                              na.placement, na.S, n_body, n_off, q, v, noise[k], quant, nominal_tool, None, pa.mimic,
+                              na.mimic)
         return Measurement(qk, vk, gk)
 
     # first measurement: reset (refuses an initial error outside the funnel)
@@ -173,7 +169,7 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
             c.kind, c.params, c.common, c.tau_max, c.state, c.task.index, c.funnel.rho0,
             c.funnel.rho_inf, c.funnel.l, c.funnel.delta, c.sign, c.lam,
             Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, nominal_tool,
-            state_q, state_v, tau_ext, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, pmim, nmim)
+            state_q, state_v, tau_ext, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, pa.mimic, na.mimic)
 
     wall0 = _time.perf_counter()
     try:
