@@ -16,12 +16,13 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 
 #: the packages of ffsm, bottom first; a package may import those of its level and below
 PACKAGES = [{"errors", "_cache"}, {"lie"}, {"model"}, {"algorithms"}, {"control"}, {"sim"},
-            {"scenario", "results"}, {"study"}, {"sweep"}, {"cli"}]
+            {"scenario", "results"}, {"study"}, {"sweep"}, {"pages"}, {"cli"}]
 #: inside the packages that README.md describes, bottom first
 INSIDE = {
-    "model": [{"perturb"}, {"model"}, {"builders", "urdf"}],
+    "model": [{"perturb"}, {"model"}, {"builders", "mount"}, {"urdf"}],
     "control": [{"funnel", "task", "trajectory"}, {"kernels"}, {"base"}, {"ppsmc", "ppastdo", "baselines"},
                 {"sample"}],
+    "sim": [{"integrator", "world"}, {"loop"}, {"simulate"}, {"sizing"}],
     "sweep": [{"plan"}, {"job"}, {"store"}, {"execute"}, {"report"}, {"run"}],
 }
 

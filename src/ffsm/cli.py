@@ -78,7 +78,10 @@ def _status_line(r) -> str:
     rms = m.get("rms_error_final")
     margin_s = "n/a" if margin is None else f"{margin:.3g}"
     rms_s = "n/a" if rms is None else f"{rms:.3g}"
-    return f"{r.case:>14s}  {r.controller:<18s} {r.status:<17s} margin {margin_s:>7s}  rms_final {rms_s}"
+    extra = "".join(f", {what} on {m[key]} samples" for key, what in
+                    (("singular_samples", "damped (near singular)"), ("saturated_samples", "torque saturated"))
+                    if m.get(key))
+    return f"{r.case:>14s}  {r.controller:<18s} {r.status:<17s} margin {margin_s:>7s}  rms_final {rms_s}{extra}"
 
 
 def _exit_for(results, required=None) -> None:
@@ -133,7 +136,9 @@ def run(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
 def reproduce(out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("ffsm-study"),
               horizon: Annotated[float | None, typer.Option(help="Shorter horizon for a quick look (s).")] = None,
               animation: Annotated[bool, typer.Option(help="Write the GIF of PP-ASTDO, uncertain case.")] = True,
-              figures: Annotated[bool, typer.Option(help="Write figures.")] = True) -> None:
+              figures: Annotated[bool, typer.Option(help="Write figures.")] = True,
+              report: Annotated[bool, typer.Option(help="Write report.html (the page of the study, with a 3-D "
+                                                        "replay).")] = True) -> None:
     """The paper's 2-DOF study: P2 nominal and uncertain × PP-SMC, PP-ASTDO and three baselines.
 
     Exit code 1 if either paper controller leaves its funnel; the baselines' results are reported.
@@ -147,6 +152,10 @@ def reproduce(out: Annotated[Path, typer.Option("--out", "-o", help="Output fold
     for r in results:
         typer.echo(_status_line(r))
     typer.echo(f"summary: {out / 'summary.md'}")
+    if report and results:
+        from .pages import report as _report
+
+        typer.echo(f"report: {_report(out)}")
     _exit_for(results, required=PAPER_CONTROLLERS)
 
 
@@ -272,10 +281,18 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
     typer.echo(f"  funnel: rho0 {f.rho0.tolist()}, rho_inf {f.rho_inf.tolist()}, l {f.l.tolist()}, "
                f"delta {f.delta.tolist()}")
     typer.echo(f"  trajectory: {sc.trajectory.kind}; horizon {sc.timing.horizon} s, Ts {sc.timing.Ts} s")
-    for k in sc.controllers:
+    for k, spec in sc.controllers.items():
         c = case.controller(k)
         gains = ", ".join(f"{g}={_compact(v)}" for g, v in c.gain_values.items())
+        if c.model.n > case.task.m:
+            gains += f", null_damping={_compact(c.common[2])}, null_stiffness={_compact(c.common[3])}"
         typer.echo(f"  controller {k}: {gains}")
+        if spec.auto:
+            sized = case.sized(k)
+            typer.echo(f"    auto: sized for |D| <= {_compact(sized.D_bar)} and |dD/dt| <= {_compact(sized.L_bar)} "
+                       f"(s-units, THEORY §10c)")
+            for note in sized.notes:
+                typer.echo(f"    note: {note}")
     typer.echo("ok")
 
 
@@ -308,9 +325,54 @@ def export(result: Annotated[Path, typer.Argument(help="A result.nc file.")],
     typer.echo(str(target))
 
 
+@app.command()
+@_guard
+def view(result: Annotated[Path, typer.Argument(help="A result.nc file.")],
+         out: Annotated[Path | None, typer.Option("--out", "-o", help="Output file [default: view.html beside "
+                                                                      "the result].")] = None,
+         frames: Annotated[int, typer.Option(help="At most this many frames (the run is thinned to them).")] = 1000,
+         open_: Annotated[bool, typer.Option("--open", help="Open the page in the web browser.")] = False) -> None:
+    """A 3-D replay of a stored run as one self-contained HTML page (works offline)."""
+    from .pages import view as _view
+
+    if frames < 2:
+        raise FfsmError(f"--frames {frames}: expected ≥ 2")
+    path = _view(result, out, max_frames=frames)
+    typer.echo(str(path))
+    if open_:
+        import webbrowser
+
+        webbrowser.open(path.resolve().as_uri())
+
+
+@app.command()
+@_guard
+def report(folder: Annotated[Path, typer.Argument(help="A study folder (ffsm reproduce, ffsm run) or a sweep "
+                                                       "folder (ffsm sweep).")],
+           out: Annotated[Path | None, typer.Option("--out", "-o", help="Output file [default: FOLDER/report.html]."
+                                                    )] = None,
+           replay: Annotated[list[str] | None, typer.Option(
+               help="Runs to replay in 3-D: CASE/CONTROLLER (a study) or SAMPLE/CONTROLLER (a sweep's kept runs), "
+                    "'all' or 'none' (repeatable) [default: the animated runs of a study, the worst kept run of "
+                    "each controller of a sweep].")] = None,
+           open_: Annotated[bool, typer.Option("--open", help="Open the page in the web browser.")] = False) -> None:
+    """One self-contained HTML page of a study or sweep: scenario, sortable summary, figures, 3-D replays."""
+    from .pages import report as _report
+
+    path = _report(folder, out, replays=replay)
+    typer.echo(str(path))
+    if open_:
+        import webbrowser
+
+        webbrowser.open(path.resolve().as_uri())
+
+
 def _compact(v) -> str:
     """A gain for display: one number when every component has the same value."""
-    return f"{float(v[0]):g}" if v.size and (v == v[0]).all() else "[" + ", ".join(f"{x:g}" for x in v) + "]"
+    import numpy as np
+
+    v = np.atleast_1d(np.asarray(v, float))
+    return f"{float(v[0]):.4g}" if v.size and (v == v[0]).all() else "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
 
 
 def _read(path: Path):

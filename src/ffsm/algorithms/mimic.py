@@ -13,7 +13,8 @@ joint has no actuator: τ acts on the coordinates, and the mimic joints' constra
 torques do no work. The forward dynamics is CRBA + Cholesky of the reduced H (O(n³);
 the articulated-body recursion does not extend: a mimic joint in another branch than its
 source couples the branches), ν̇ = H⁻¹([F_b; τ] − c), and so is the controller's tool
-dynamics A_t = J H⁻¹[0; I], a_t = −J H⁻¹ c + J̇ν (THEORY §5).
+dynamics A_t = J H⁻¹[0; I], a_t = −J H⁻¹ c + J̇ν (THEORY §5), and M*⁻¹ = (H⁻¹)_mm for the
+kinematic conditioning test.
 
 A model without mimic joints never comes here: the compiled loop and controller take
 ``mim=None`` and numba prunes these branches away.
@@ -47,7 +48,7 @@ def mimic_workspace(cidx, mult, off, nv):
     nvx = nb + 5
     return (cidx, mult, off, np.empty(nb + 6), np.empty(nvx), np.empty((nvx, nvx)), np.empty((nb, 6, 6)),
             np.empty((2, 6)), np.empty((nb, 6)), np.empty((nb, 6)), np.empty((2, 6)), np.zeros(nvx), np.empty(nvx),
-            np.empty((nv, nv)), np.empty((nv, 1)), np.empty((nv, 7)), np.empty((6, nvx)), np.empty((6, nv)),
+            np.empty((nv, nv)), np.empty((nv, 1)), np.empty((nv, nv - 5)), np.empty((6, nvx)), np.empty((6, nv)),
             np.zeros(6), np.empty(6))
 
 
@@ -164,35 +165,42 @@ def forward_dynamics_mimic(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_
 
 
 @njit(cache=True, _nrt=False)
-def tool_dynamics_mimic(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, kin, mim):
-    """(V_t, a_t, A_t) of a frame on a tree with mimic joints: V̇_t = a_t + A_t τ with A_t = J H⁻¹[0; I] and
-    a_t = −J H⁻¹ c + J̇ν (THEORY §5), J and H reduced by G, with one factorization of H and seven solves
-    (H⁻¹Jᵀ and H⁻¹c; A_t = (H⁻¹Jᵀ)ᵀ on the joint rows, H being symmetric). ``kin`` = (Rrel, prel, V, cv)."""
+def tool_dynamics_mimic(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, Minv, kin, mim):
+    """(V_t, a_t, A_t, M*⁻¹) of a frame on a tree with mimic joints: V̇_t = a_t + A_t τ with A_t = J H⁻¹[0; I] and
+    a_t = −J H⁻¹ c + J̇ν (THEORY §5), J and H reduced by G, from one factorization of H and n + 1 solves
+    X = H⁻¹[[0; I] | −c]; M*⁻¹ = X's joint rows (the joint block of H⁻¹, THEORY §4). ``kin`` = (Rrel,
+    prel, V, cv)."""
     Rrel, prel, V, cv = kin
     cidx, mult = mim[0], mim[1]
-    A, cx, W, Jx, J, z6, acc = mim[8], mim[12], mim[15], mim[16], mim[17], mim[18], mim[19]
+    A, cx, X, Jx, J, z6, acc = mim[8], mim[12], mim[15], mim[16], mim[17], mim[18], mim[19]
     kinematics_mimic_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv, mim)
     motion_to_child(offset[:3, :3], offset[:3, 3], V[body], Vt)
     _reduced_dynamics(parent, S, I6, gravity, Rrel, prel, V, cv, z6, mim)
     H = mim[13]
     nv = H.shape[0]
+    n = nv - 6
     _frame_jacobian_from(parent, S, Rrel, prel, body, offset, Jx)
     reduce_cols_into(cidx, mult, Jx, J)
-    c = W[:, 6]
+    c = X[:, n]
     reduce_vec_into(cidx, mult, cx, c)
     for k in range(nv):
         c[k] = -c[k]
-        for r in range(6):
-            W[k, r] = J[r, k]
-    cholesky_solve_factored(H, W)
+        for j in range(n):
+            X[k, j] = 1.0 if k == 6 + j else 0.0
+    cholesky_solve_factored(H, X)
     drift_into(parent, Rrel, prel, cv, body, offset, acc, A)
     for r in range(6):
-        s = acc[r]
-        for k in range(nv):
-            s += J[r, k] * W[k, 6]
-        a_t[r] = s
-        for j in range(nv - 6):
-            A_t[r, j] = W[6 + j, r]
+        for j in range(n + 1):
+            s = 0.0
+            for k in range(nv):
+                s += J[r, k] * X[k, j]
+            if j < n:
+                A_t[r, j] = s
+            else:
+                a_t[r] = acc[r] + s
+    for i in range(n):
+        for j in range(n):
+            Minv[i, j] = X[6 + i, j]
 
 
 @njit(cache=True)

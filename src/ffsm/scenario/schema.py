@@ -31,6 +31,20 @@ class Meta(Strict):
     description: str = ""
 
 
+class BaseSpec(Strict):
+    """The satellite body a URDF arm is mounted on (THEORY §2, "Mounting")."""
+
+    mass: float = Field(gt=0.0, description="kg")
+    inertia: Vec3 | Vec6 = Field(description="kg m² about the CoM, satellite frame: principal moments "
+                                 "[ixx, iyy, izz] or [ixx, iyy, izz, ixy, ixz, iyz]")
+    com: Vec3 = Field([0.0, 0.0, 0.0], description="m, in the satellite frame")
+
+
+class MountSpec(Strict):
+    xyz: Vec3 = Field([0.0, 0.0, 0.0], description="m, the arm's root link in the satellite frame")
+    rpy: Vec3 = Field([0.0, 0.0, 0.0], description="rad, roll-pitch-yaw of the arm's root link")
+
+
 class ModelSpec(Strict):
     builtin: Literal[tuple(BUILTINS)] | None = None
     urdf: str | None = None
@@ -42,11 +56,18 @@ class ModelSpec(Strict):
         "coupled", description="URDF <mimic> joints: coupled (no coordinate of their own) or independent")
     balance_inertia: bool = Field(False, description="set principal moments that break the triangle inequality "
                                                      "to their mean (reported)")
+    base: BaseSpec | None = Field(None, description="a satellite body that carries the URDF's root link "
+                                  "(instead of the root link being the base)")
+    mount: MountSpec | None = Field(None, description="pose of the URDF's root link on the satellite base")
 
     @model_validator(mode="after")
     def _one_source(self):
         if (self.builtin is None) == (self.urdf is None):
             raise ValueError(f"give exactly one of builtin = {' | '.join(map(repr, BUILTINS))} or urdf = 'PATH'")
+        if self.urdf is None and (self.base is not None or self.mount is not None):
+            raise ValueError("base and mount put a URDF arm on a satellite: they need urdf = 'PATH'")
+        if self.mount is not None and self.base is None:
+            raise ValueError("mount needs base = { mass, inertia, com } (the satellite that carries the arm)")
         return self
 
 
@@ -160,8 +181,31 @@ ControllerKind = Literal[tuple(CONTROLLERS)]  # the built-in controllers, by nam
 
 
 class ControllerSpec(Strict):
-    gains: dict[str, float | list[float]] = Field(default_factory=dict)
+    gains: dict[str, bool | float | list[float]] | Literal["auto"] = Field(
+        default_factory=dict, description='the gains, or "auto" (sized from the model, THEORY §10c); '
+        "{ auto = true, K = 50 } sizes the rest")
     tau_max: float | list[float] | None = None
+    discretization: Literal["implicit", "explicit"] | None = Field(
+        None, description="PP-ASTDO's observer discretization (THEORY §10b; default implicit)")
+
+    @field_validator("gains")
+    @classmethod
+    def _auto_flag(cls, v):
+        if isinstance(v, dict):
+            for k, x in v.items():
+                if isinstance(x, bool) and k != "auto":
+                    raise ValueError(f"gain {k} = {x}: expected a number (only auto = true is a flag)")
+            if v.get("auto") is False:
+                v = {k: x for k, x in v.items() if k != "auto"}
+        return v
+
+    @property
+    def auto(self) -> bool:
+        return self.gains == "auto" or (isinstance(self.gains, dict) and self.gains.get("auto") is True)
+
+    @property
+    def explicit_gains(self) -> dict:
+        return {} if self.gains == "auto" else {k: v for k, v in self.gains.items() if k != "auto"}
 
 
 class TimingSpec(Strict):

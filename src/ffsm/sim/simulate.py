@@ -21,7 +21,7 @@ from ..control.base import (
 from ..control.trajectory import Trajectory
 from ..errors import ControlError
 from ..model.model import Model
-from .loop import STATUS_PLANT_NONFINITE, run_chunk, sense
+from .loop import STATUS_PLANT_NONFINITE, controller_args, run_chunk, sense, tree_args
 from .world import Disturbance, Sensors, initial_state
 
 if TYPE_CHECKING:  # xarray (with pandas) costs ~0.4 s to import: only a run's output needs it
@@ -162,14 +162,12 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     tau_ext = np.zeros((K + 1 if external else 1, n))
     chunk = 1 if external else _CHUNK
 
+    args = (tree_args(plant, c.task.frame), tree_args(nominal, c.task.frame), controller_args(c),
+            (Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, nominal_tool, tau_ext), (state_q, state_v),
+            (L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing))
+
     def advance(k0, k1):
-        return run_chunk(
-            k0, k1, K, pa.parent, pa.jtype, pa.placement, pa.S, pa.I6, pa.gravity, p_body, p_off,
-            na.parent, na.jtype, na.placement, na.S, na.I6, na.gravity, n_body, n_off,
-            c.kind, c.params, c.common, c.tau_max, c.state, c.task.index, c.funnel.rho0,
-            c.funnel.rho_inf, c.funnel.l, c.funnel.delta, c.sign, c.lam,
-            Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, nominal_tool,
-            state_q, state_v, tau_ext, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, pa.mimic, na.mimic)
+        return run_chunk(k0, k1, K, *args, pa.mimic, na.mimic)
 
     wall0 = _time.perf_counter()
     try:
@@ -266,6 +264,12 @@ def _dataset(plant, c, t, rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_si
     }
     # effort at the full sample rate, whatever log_every is (THEORY §14: chattering shows in Σ|Δτ|)
     full = L_tau[: rows[-1] + 1] if rows.size else L_tau[:0]
+    tmax = np.asarray(getattr(c, "tau_max", np.zeros(0)), float)
+    if tmax.size == full.shape[1] and np.any(tmax > 0):
+        at_bound = (tmax > 0) & (np.abs(full) >= tmax * (1.0 - 1e-12))
+        a["saturated_samples"] = int(np.any(at_bound, axis=1).sum())
+    else:
+        a["saturated_samples"] = 0
     if full.shape[0] > 1:
         a["total_variation_per_joint"] = np.abs(np.diff(full, axis=0)).sum(axis=0).tolist()
         a["control_energy_per_joint"] = (0.5 * Ts * (full[1:] ** 2 + full[:-1] ** 2).sum(axis=0)).tolist()
@@ -276,8 +280,13 @@ def _dataset(plant, c, t, rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_si
             a["violation_component"] = event.component
             a["violation_margin"] = float(event.margin)
             a["violation_error"] = float(event.error)
+    warn = []
     if a["singular_samples"]:
-        a["warning"] = f"task near singular on {a['singular_samples']} samples (damped pseudo-inverse used)"
+        warn.append(f"task near singular on {a['singular_samples']} samples (damped pseudo-inverse used)")
+    if a["saturated_samples"]:
+        warn.append(f"torque saturated on {a['saturated_samples']} samples")
+    if warn:
+        a["warning"] = "; ".join(warn)
     a.update(attrs)
     ds.attrs.update({k: (v if isinstance(v, (str, int, float)) else str(v)) for k, v in a.items()})
     return ds
