@@ -10,7 +10,6 @@ import numpy as np
 
 from ..errors import ModelError
 from .model import Body, Frame, Model, balance_inertias
-from .urdf import rpy_to_rot
 
 
 def _translation(x: float, y: float = 0.0, z: float = 0.0) -> np.ndarray:
@@ -236,7 +235,8 @@ def spart_chaser() -> Model:
     bodies = [Body("chaser", -1, "base", None, np.eye(4), np.zeros(3), m0, np.zeros(3), np.diag(I0))]
     z = np.array([0.0, 0.0, 1.0])
     for i, (xyz, rpy, m, c, I) in enumerate(SPART_LINKS, start=1):
-        bodies.append(Body(f"link{i}", i - 1, "revolute", f"joint{i}", _pose(rpy_to_rot(rpy), xyz), z, m,
+        R = _rz(rpy[2]) @ _ry(rpy[1]) @ _rx(rpy[0])  # URDF rpy: fixed axes x, y, z
+        bodies.append(Body(f"link{i}", i - 1, "revolute", f"joint{i}", _pose(R, xyz), z, m,
                            np.array(c), np.diag(I)))
     # the end effector merged into link 7: combined mass, CoM and inertia about it
     (pe, me, Ie), b7 = SPART_END_EFFECTOR, bodies[-1]
