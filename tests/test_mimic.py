@@ -18,7 +18,8 @@ import pytest
 pin = pytest.importorskip("pinocchio")
 
 import ffsm  # noqa: E402
-from ffsm.control.kernels import tool_dynamics  # noqa: E402
+from ffsm.algorithms.mimic import mimic_of  # noqa: E402
+from ffsm.control.kernels import tool_dynamics, tool_dynamics_workspace, tool_dynamics_ws  # noqa: E402
 from ffsm.model.urdf import load_urdf_string, to_urdf  # noqa: E402
 from ffsm.sim.integrator import rkmk4_step  # noqa: E402
 from ffsm.testing import GRIPPER_ARM_TOOLS, gripper_arm_urdf  # noqa: E402
@@ -140,6 +141,13 @@ def test_tool_dynamics_with_mimic_joints():
         tau = rng.normal(size=model.n)
         nud = ffsm.forward_dynamics(model, q, v, tau)
         check("V̇_t", a_t + A_t @ tau, J @ nud + ffsm.frame_drift(model, q, v, "tool"))
+        # the workspace form leaves M*⁻¹ for the controller's kinematic conditioning test (THEORY §4–5)
+        ws = tool_dynamics_workspace(len(model.bodies), model.n)
+        out = np.empty(6), np.empty(6), np.empty((6, model.n))
+        tool_dynamics_ws(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, body, off, *out, ws,
+                         mimic_of(a.mimic, model.nv))
+        check("A_t (ws)", out[2], A_t)
+        check("M*⁻¹", ws[2][4], np.linalg.inv(ffsm.generalized_inertia(model, q)))
 
 
 def test_free_motion_keeps_energy_and_momentum():
