@@ -15,10 +15,10 @@ controller with the bounds they were sized for. The method, in short:
    - its rate L̄ (the bound on Ḋ that the observer must follow), by finite differences along
      the run plus the disturbances' own frequencies;
    - the twist bias that length errors leave on the computed ė, Δė = |SΠ(Ĵ_t − J_t)ν|.
-3. The gains follow from discrete-time rules at T_s: λ = K = max(0.03/T_s, what the
+3. The gains follow from discrete-time rules at T_s: λ = K = max(min(30 l, 0.03/T_s), what the
    bounds need), at most 0.2/T_s; PP-SMC η = 1.5 D̄ with the boundary layer φ = η T_s of
    its implicit discretization; PP-ASTDO's observer (implicit) with β = 2ε_β α ≥ 1.2 L̄ from the
-   start; the self-motion held at 0.03/T_s rad/s (n > m).
+   start; the self-motion held at min(30, 0.03/T_s) rad/s (n > m).
 4. The residual each controller leaves at T_s (PP-SMC: s ≈ T_s D̄; PP-ASTDO: s ≈ T_s² L̄ ... /K
    T_s) is compared with the room the funnel gives at ρ∞ (|ε| ≤ ½|T(−δ/2)|). When it does not fit,
    the controller is marked infeasible with the T_s it needs and the ρ∞ it could keep at this T_s.
@@ -43,9 +43,11 @@ from .world import Disturbance
 
 __all__ = ["Uncertainty", "SizedGains", "size_gains", "SIZABLE"]
 
-LAMBDA_TS = 0.03  # λ T_s (and K T_s) by default: 30 at 1 kHz, the hand-sized P2 value
+LAMBDA_L = 30.0  # λ = K = 30 l by default (30 s⁻¹ for l = 1 s⁻¹, the hand-sized P2 value)...
+LAMBDA_TS = 0.03  # ...but at most 0.03/T_s, so that a slow T_s keeps its margin
 LAMBDA_TS_MAX = 0.2  # the largest λ T_s, K T_s kept for the sampled loop's margin
-NULL_TS = 0.03  # self-motion bandwidth × T_s (n > m)
+NULL_RATE = 30.0  # self-motion bandwidth (rad/s, n > m), at most NULL_TS/T_s
+NULL_TS = 0.03
 SIZABLE = ("PPSMC", "PPASTDO", "SuperTwisting", "GJMComputedTorque", "TaskSMC")
 
 
@@ -161,8 +163,10 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
     tau_bar, wb_bar, omega_d = _disturbance_bounds(disturbance, n)
 
     # 1. the nominal closed loop along the desired trajectory
-    lam0 = LAMBDA_TS / Ts
-    wN = NULL_TS / Ts
+    # the defaults do not grow with the sample rate: a faster T_s buys accuracy, not a harsher
+    # transient (λ² e(0) sets the first torques)
+    lam0 = min(LAMBDA_L * l_rate, LAMBDA_TS / Ts)
+    wN = min(NULL_RATE, NULL_TS / Ts)
     prov = dict(lam=lam0, K=lam0, alpha0=10.0, discretization="implicit")
     if n > m:
         prov.update(null_damping=2 * wN, null_stiffness=wN * wN)
@@ -223,7 +227,7 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
         worst = float(np.max(ratio))
         if worst > 1.0:
             sg.feasible = False
-            # 20 % below the estimate: the bounds themselves move with T_s (λ₀ = 0.03/T_s drives the
+            # 20 % below the estimate: the bounds themselves move with T_s (a faster loop drives the
             # nominal run harder), so the estimate at the new T_s is a little smaller again
             sg.Ts_needed = 0.8 * Ts * worst ** (-1.0 / ts_power)
             sg.rho_inf_reachable = rho_inf * np.maximum(ratio, 1.0) ** (1.0 / rho_power)
