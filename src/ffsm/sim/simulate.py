@@ -133,7 +133,8 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     def measured(k, q, v):
         """What the controller sees at sample k, exactly as the compiled loop measures it."""
         _, qk, vk, gk = sense(pa.parent, pa.jtype, pa.placement, pa.S, p_body, p_off, na.parent, na.jtype,
-                              na.placement, na.S, n_body, n_off, q, v, noise[k], quant, nominal_tool)
+                              na.placement, na.S, n_body, n_off, q, v, noise[k], quant, nominal_tool, None, pa.mimic,
+                              na.mimic)
         return Measurement(qk, vk, gk)
 
     # first measurement: reset (refuses an initial error outside the funnel)
@@ -166,7 +167,7 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
             (L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing))
 
     def advance(k0, k1):
-        return run_chunk(k0, k1, K, *args)
+        return run_chunk(k0, k1, K, *args, pa.mimic, na.mimic)
 
     wall0 = _time.perf_counter()
     try:

@@ -107,7 +107,7 @@ def _tool_terms(model: Model, q, v, frame):
     """(a_t, A_t, A_b): V̇_t = a_t + A_t τ + A_b F_b (THEORY §5)."""
     a = model.arrays
     body, offset = model.frame(frame)
-    _, a_t, A_t = tool_dynamics(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, body, offset)
+    _, a_t, A_t = tool_dynamics(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, body, offset, a.mimic)
     Jt = frame_jacobian(model, q, frame)
     A_b = Jt @ np.linalg.solve(mass_matrix(model, q), np.eye(model.nv)[:, :6])
     return a_t, A_t, A_b
