@@ -105,7 +105,7 @@ def test_tool_dynamics_equals_the_crba_cholesky_form(model, gravity):
     a = model.arrays
     g = np.array([0.3, -9.81, 1.2]) if gravity else a.gravity
     nb = a.parent.shape[0]
-    ws = _dirty(tool_dynamics_workspace(nb))
+    ws = _dirty(tool_dynamics_workspace(nb, model.n))
     Vt, a_t, A_t = np.empty(6), np.empty(6), np.empty((6, model.n))
     z6 = np.zeros(6)
     for _, q, v in _states(model, count=3):
@@ -149,7 +149,7 @@ def test_control_sample_ws_with_a_reused_workspace_equals_control_sample():
     for model, ctrl, theta0 in _controllers():
         a = model.arrays
         m = ctrl.task.m
-        ws = _dirty(control_workspace(a.parent.shape[0], m))
+        ws = _dirty(control_workspace(a.parent.shape[0], m, model.n))
         q = model.configuration(theta0)
         gt = ffsm.frame_pose(model, q)
         gd = gt.copy()
