@@ -184,6 +184,7 @@ def kernel_breakdown(setup: dict) -> dict:
         return getattr(importlib.import_module(modname), attr)
 
     AL, KI, MO = "ffsm.algorithms.aba", "ffsm.algorithms.kinematics", "ffsm.algorithms.momentum"
+    CR, RN, GE = "ffsm.algorithms.crba", "ffsm.algorithms.rnea", "ffsm.algorithms.generalized"
     CK, CS, SL, SI = "ffsm.control.kernels", "ffsm.control.sample", "ffsm.sim.loop", "ffsm.sim.integrator"
 
     # ---- one sample, as _run_chunk_ws runs it, into the workspaces run_chunk allocates
@@ -201,7 +202,7 @@ def kernel_breakdown(setup: dict) -> dict:
     taud, fbase = dist.stage_values(n, 1, TS, nsub)
     gd, Vd, Vdd = (np.ascontiguousarray(x[0]) for x in traj.sample_many(np.array([t])))
     rk_ws = lazy(SI, "rkmk4_workspace")(nb, nq, nv)
-    c_ws = lazy(CS, "control_workspace")(na.parent.shape[0], m)
+    c_ws = lazy(CS, "control_workspace")(na.parent.shape[0], m, n)
     s_ws = lazy(SL, "sense_workspace")(nq, nv, na.parent.shape[0])
     tau, sig, tau_st, zero_tw = np.zeros(n), np.zeros((8, m)), np.empty((3, n)), np.zeros(6)
     gt_true, h_inertial, h_scr, R_scr = np.empty((4, 4)), np.empty(6), np.empty((nb, 6)), np.empty((3, 3))
@@ -236,16 +237,15 @@ def kernel_breakdown(setup: dict) -> dict:
     Be, G = mn[0], mn[1]
     td_ws, v6, A_t, Pi, M3, v3 = tws
     a_t, e6, ed6, h6 = v6[0], v6[1], v6[2], v6[3]
-    (nRrel, nprel, nV, ncv), aws, (_zero, tau0, nud, _acc, _Minv) = td_ws
+    (nRrel, nprel, nV, ncv), (H, Ic, F2, A6, F6, T2, za, z6, cb, J, Z, y, acc), Lm = td_ws
     task = (na.parent, na.jtype, na.placement, na.S, na.I6, na.gravity, qm, vm, n_body, n_off, gm, gd, Vd, Vdd,
             sel, zero_tw, False, e, ed, fe, Be, Vt, tws)
-    # the first of tool_dynamics' n + 1 bias passes: the velocity-product wrenches, τ = 0
     lazy(CK, "tool_dynamics_ws")(na.parent, na.jtype, na.placement, na.S, na.I6, na.gravity, qm, vm, n_body, n_off,
                                  Vt, a_t, A_t, td_ws)
-    pA = aws[1]
-    lazy(AL, "velocity_bias")(na.I6, nV, pA, aws[3])
-    pA_start = pA.copy()
-    tau0[:] = 0.0
+    H_factored = H.copy()  # what the tool dynamics' Cholesky factorization leaves, and H itself:
+    H[:] = 0.0
+    lazy("ffsm.algorithms.crba", "crba_into")(na.parent, na.S, na.I6, nRrel, nprel, H, Ic, F2)
+    H_full = H.copy()
     ratio, damp = ctrl.common[0], ctrl.common[1]
     null_damping = ctrl.kind != 0 and n > m and ctrl.common.shape[0] > 2 and ctrl.common[2] > 0.0
     law_state = cstate.copy()
@@ -282,11 +282,16 @@ def kernel_breakdown(setup: dict) -> dict:
          None, 1, 2),
         ("kinematics_into (nominal, at (q̂, ν̂))", f"{KI}.kinematics_into", (KI, "kinematics_into"),
          (na.parent, na.jtype, na.placement, na.S, qm, vm, nRrel, nprel, nV, ncv), None, 1, 3),
-        ("aba_inertias (one ABA factorization)", f"{AL}.aba_inertias", (AL, "aba_inertias"),
-         (na.parent, na.S, na.I6, nRrel, nprel, aws), None, 1, 3),
-        ("aba_accelerations (a bias pass: a_t, then A_t e_j)", f"{AL}.aba_accelerations",
-         (AL, "aba_accelerations"), (na.parent, na.S, nRrel, nprel, ncv, tau0, aws, nud),
-         (pA_start.reshape(-1), pA.reshape(-1)), n + 1, 3),
+        ("crba_into (H)", f"{CR}.crba_into", (CR, "crba_into"), (na.parent, na.S, na.I6, nRrel, nprel, H, Ic, F2),
+         None, 1, 3),
+        ("rnea_into (c with ν̇ = 0, and J̇ν)", f"{RN}.rnea_into", (RN, "rnea_into"),
+         (na.parent, na.S, na.I6, na.gravity, nRrel, nprel, nV, ncv, za, z6, cb, A6, F6, T2), None, 1, 3),
+        ("_frame_jacobian_from (J_t)", f"{KI}._frame_jacobian_from", (KI, "_frame_jacobian_from"),
+         (na.parent, na.S, nRrel, nprel, n_body, n_off, J), None, 1, 3),
+        ("cholesky_inplace (H = L Lᵀ)", f"{GE}.cholesky_inplace", (GE, "cholesky_inplace"), (H,),
+         (H_full.reshape(-1), H.reshape(-1)), 1, 3),
+        ("tool_dynamics_factored (A_t, a_t and chol(M*) from L)", f"{GE}.tool_dynamics_factored",
+         (GE, "tool_dynamics_factored"), (H_factored, J, cb, acc, A_t, a_t, Lm, Z, y), None, 1, 3),
         ("se3_error_into (e, ė, Π, h)", f"{CK}.se3_error_into", (CK, "se3_error_into"),
          (gm, Vt, gd, Vd, Vdd, e6, ed6, Pi, h6, M3, v3), None, 1, 2),
         ("funnel (ρ, ρ̇, ρ̈ and the margins)", "funnel.performance_into + funnel_margin_into", wr["funnel"],
@@ -297,11 +302,10 @@ def kernel_breakdown(setup: dict) -> dict:
     ]
     if law is not None:
         cases.append((law[0], f"ffsm.control.{law[1]}", law[2], law[3], (cstate, law_state), 1, 1))
-    Minv = td_ws[2][4]
-    kappa = lazy(CK, "kinematic_conditioning_into")(Be, Minv, ratio, cws)
+    kappa = lazy(CK, "kinematic_conditioning_into")(Be, Lm, ratio, cws)
     cases += [
-        ("kinematic_conditioning_into (κ of the kinematic map: chol(M*⁻¹), J_k, a Cholesky test)",
-         f"{CK}.kinematic_conditioning_into", (CK, "kinematic_conditioning_into"), (Be, Minv, ratio, cws), None, 1, 1),
+        ("kinematic_conditioning_into (κ of the kinematic map J_k = B_e M*: a Cholesky test)",
+         f"{CK}.kinematic_conditioning_into", (CK, "kinematic_conditioning_into"), (Be, Lm, ratio, cws), None, 1, 1),
         ("redundant_solve_into (τ: G⁺u, or M*(GM*)⁺u when n > m)", f"{CK}.redundant_solve_into",
          (CK, "redundant_solve_into"), (G_solve, u, kappa, ratio, damp, tau_solve, dws, cws), None, 1, 1),
         ("damped_solve_into (Cholesky solve; eigenvalues only when damped)", f"{CK}.damped_solve_into",

@@ -141,13 +141,14 @@ def test_tool_dynamics_with_mimic_joints():
         tau = rng.normal(size=model.n)
         nud = ffsm.forward_dynamics(model, q, v, tau)
         check("V̇_t", a_t + A_t @ tau, J @ nud + ffsm.frame_drift(model, q, v, "tool"))
-        # the workspace form leaves M*⁻¹ for the controller's kinematic conditioning test (THEORY §4–5)
+        # the workspace form leaves chol(M*) for the controller's kinematic conditioning test (THEORY §4–6)
         ws = tool_dynamics_workspace(len(model.bodies), model.n)
         out = np.empty(6), np.empty(6), np.empty((6, model.n))
         tool_dynamics_ws(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, body, off, *out, ws,
                          mimic_of(a.mimic, model.nv))
         check("A_t (ws)", out[2], A_t)
-        check("M*⁻¹", ws[2][4], np.linalg.inv(ffsm.generalized_inertia(model, q)))
+        assert np.all(np.triu(ws[2], 1) == 0.0)  # a lower triangular factor
+        check("chol(M*) chol(M*)ᵀ", ws[2] @ ws[2].T, ffsm.generalized_inertia(model, q))
 
 
 def test_free_motion_keeps_energy_and_momentum():

@@ -96,7 +96,9 @@ def _copy_inertias(I6, IA):
 
 @njit(cache=True, inline="always")
 def _articulated_step(parent, S, Rrel, prel, ws, i, kind):
-    """Body i's U_i = I^A_i S_i and D_i⁻¹, and its reduced I^a_i added to the parent's (leaves I^A_i)."""
+    """Body i's U_i = I^A_i S_i and D_i⁻¹ = 1/(S_iᵀU_i), and its reduced I^a_i = I^A_i − U_i D_i⁻¹ U_iᵀ added to
+    the parent's as it is formed (:func:`~ffsm.algorithms.spatial.articulated_to_parent`; I^A_i is left as
+    it was). A revolute or prismatic S_i has three nonzero entries: U_i reads three columns of I^A_i."""
     IA, _, U, _, Dinv, _ = ws
     Ii = IA[i]
     Ui = U[i]
@@ -168,33 +170,6 @@ def _forward_pass(parent, S, Rrel, prel, cv, ws, out, general):
                 Ai[k] += S[i, k] * qdd
 
 
-@njit(cache=True, _nrt=False)
-def aba_inertias(parent, S, I6, Rrel, prel, ws, general=False):
-    """The half of the ABA that depends on the configuration alone (THEORY §5), into ``ws``.
-
-    Each body's articulated inertia I^A_i is left in place, with U_i = I^A_i S_i and D_i⁻¹ =
-    1/(S_iᵀU_i); the reduced I^a_i = I^A_i − U_i D_i⁻¹ U_iᵀ is added to its parent's as it is formed
-    (:func:`~ffsm.algorithms.spatial.articulated_to_parent`), and the base's I^A_0 is left
-    Cholesky-factorized. A revolute or prismatic S_i has three nonzero entries, and U_i reads three
-    columns of I^A_i (``general``: all six, the reference). Any number of :func:`aba_accelerations`
-    can follow.
-    """
-    _copy_inertias(I6, ws[0])
-    for i in range(parent.shape[0] - 1, 0, -1):
-        _articulated_step(parent, S, Rrel, prel, ws, i, _joint_kind(S, i, general))
-    _chol6_inplace(ws[0][0])
-
-
-@njit(cache=True, _nrt=False)
-def aba_accelerations(parent, S, Rrel, prel, cv, tau, ws, out, general=False):
-    """ν̇ (gravity aside) from the bias wrenches the caller left in ws's pA, after :func:`aba_inertias`: the
-    backward pass of the biases (``_bias_step``), then the forward pass of the accelerations (A[i]
-    holds p^a_i until then)."""
-    for i in range(parent.shape[0] - 1, 0, -1):
-        _bias_step(parent, S, Rrel, prel, cv, tau, ws, i, _joint_kind(S, i, general))
-    _forward_pass(parent, S, Rrel, prel, cv, ws, out, general)
-
-
 @njit(cache=True, inline="always")
 def velocity_bias(I6, V, pA, tmp):
     """pA[i] ← V_i ×* I_i V_i, the velocity-product wrench of every body (tmp: an (nb, 6) scratch)."""
@@ -209,9 +184,9 @@ def aba_ws(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out, ws, g
     velocities, its temporaries in ``ws`` (from :func:`aba_workspace`): allocation-free. ``general``:
     every joint through the 6-vector S_i (the reference of the joint-type paths).
 
-    :func:`aba_inertias` and :func:`aba_accelerations` in one backward pass: each body's articulated
-    inertia and bias go to its parent together. Accelerations are computed relative to the gravity
-    field (a' = a − a_g) and the base's a_g added back at the end.
+    One backward pass carries each body's articulated inertia and bias to its parent together; the
+    base's I^A_0 is factorized (Cholesky) and the forward pass gives the accelerations, relative to
+    the gravity field (a' = a − a_g), the base's a_g added back at the end.
     """
     IA, pA, _, A, _, _ = ws
     _copy_inertias(I6, IA)

@@ -142,3 +142,46 @@ def generalized_inertia_into(parent, jtype, placement, S, I6, q, M):
             for k in range(6):
                 acc -= H[k, 6 + r] * Y[k, c]
             M[r, c] = acc
+
+
+@njit(cache=True, _nrt=False)
+def tool_dynamics_factored(L, J, c, drift, A_t, a_t, Lm, Z, y):
+    """(A_t, a_t) of V̇_t = a_t + A_t τ and chol(M*) from the Cholesky factor of H (THEORY §4–5).
+
+    ``L``: H = L Lᵀ in its lower triangle (nv×nv); ``J``: the frame's body Jacobian (6×nv); ``c``: the
+    bias (nv, gravity included); ``drift``: J̇ν (6). A_t = J H⁻¹[0; I] and a_t = J̇ν − J H⁻¹ c. With
+    Z = J L⁻ᵀ, J H⁻¹ = Z L⁻¹, and L being block lower triangular, L⁻¹[0; I] = [0; L_mm⁻¹]: A_t = Z_m L_mm⁻¹,
+    one triangular solve per row, and a_t = J̇ν − Z (L⁻¹c). The trailing block L_mm is the Cholesky
+    factor of the Schur complement M* = H_mm − H_bmᵀ H_bb⁻¹ H_bm (H_mm = L_mb L_mbᵀ + L_mm L_mmᵀ, H_bm =
+    L_bb L_mbᵀ): it goes to ``Lm`` (n×n, lower triangle; zeros above). ``Z`` (6×nv) and ``y`` (2, nv)
+    are scratch.
+    """
+    nv = L.shape[0]
+    n = nv - 6
+    rd, yc = y[0], y[1]
+    for i in range(nv):
+        rd[i] = 1.0 / L[i, i]  # all of them first: the substitutions below multiply
+    for r in range(6):  # Z = J L⁻ᵀ: L zᵀ = jᵀ for each row
+        for i in range(nv):
+            s = J[r, i]
+            for k in range(i):
+                s -= L[i, k] * Z[r, k]
+            Z[r, i] = s * rd[i]
+    for i in range(nv):  # L⁻¹ c
+        s = c[i]
+        for k in range(i):
+            s -= L[i, k] * yc[k]
+        yc[i] = s * rd[i]
+    for r in range(6):
+        s = drift[r]
+        for k in range(nv):
+            s -= Z[r, k] * yc[k]
+        a_t[r] = s
+        for j in range(n - 1, -1, -1):  # a L_mm = z_m, from the last column
+            s = Z[r, 6 + j]
+            for k in range(j + 1, n):
+                s -= A_t[r, k] * L[6 + k, 6 + j]
+            A_t[r, j] = s * rd[6 + j]
+    for i in range(n):
+        for j in range(n):
+            Lm[i, j] = L[6 + i, 6 + j] if j <= i else 0.0

@@ -13,8 +13,8 @@ joint has no actuator: τ acts on the coordinates, and the mimic joints' constra
 torques do no work. The forward dynamics is CRBA + Cholesky of the reduced H (O(n³);
 the articulated-body recursion does not extend: a mimic joint in another branch than its
 source couples the branches), ν̇ = H⁻¹([F_b; τ] − c), and so is the controller's tool
-dynamics A_t = J H⁻¹[0; I], a_t = −J H⁻¹ c + J̇ν (THEORY §5), and M*⁻¹ = (H⁻¹)_mm for the
-kinematic conditioning test.
+dynamics A_t = J H⁻¹[0; I], a_t = −J H⁻¹ c + J̇ν (THEORY §5), with chol(M*), the trailing block of
+H's factor, for the kinematic conditioning test and the least-acceleration solve.
 
 A model without mimic joints never comes here: the compiled loop and controller take
 ``mim=None`` and numba prunes these branches away.
@@ -35,7 +35,7 @@ from numba import njit, types
 from numba.extending import overload
 
 from .crba import crba_into
-from .generalized import cholesky_inplace, cholesky_solve_factored
+from .generalized import cholesky_inplace, cholesky_solve_factored, tool_dynamics_factored
 from .kinematics import _frame_jacobian_from, drift_into, frame_pose_from, joint_transforms, kinematics_into
 from .rnea import rnea_into
 from .spatial import motion_to_child
@@ -48,7 +48,7 @@ def mimic_workspace(cidx, mult, off, nv):
     nvx = nb + 5
     return (cidx, mult, off, np.empty(nb + 6), np.empty(nvx), np.empty((nvx, nvx)), np.empty((nb, 6, 6)),
             np.empty((2, 6)), np.empty((nb, 6)), np.empty((nb, 6)), np.empty((2, 6)), np.zeros(nvx), np.empty(nvx),
-            np.empty((nv, nv)), np.empty((nv, 1)), np.empty((nv, nv - 5)), np.empty((6, nvx)), np.empty((6, nv)),
+            np.empty((nv, nv)), np.empty((nv, 1)), np.empty((2, nv)), np.empty((6, nvx)), np.empty((6, nv)),
             np.zeros(6), np.empty(6))
 
 
@@ -165,42 +165,23 @@ def forward_dynamics_mimic(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_
 
 
 @njit(cache=True, _nrt=False)
-def tool_dynamics_mimic(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, Minv, kin, mim):
-    """(V_t, a_t, A_t, M*⁻¹) of a frame on a tree with mimic joints: V̇_t = a_t + A_t τ with A_t = J H⁻¹[0; I] and
-    a_t = −J H⁻¹ c + J̇ν (THEORY §5), J and H reduced by G, from one factorization of H and n + 1 solves
-    X = H⁻¹[[0; I] | −c]; M*⁻¹ = X's joint rows (the joint block of H⁻¹, THEORY §4). ``kin`` = (Rrel,
-    prel, V, cv)."""
+def tool_dynamics_mimic(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, Lm, kin, mim):
+    """(V_t, a_t, A_t, chol(M*)) of a frame on a tree with mimic joints: V̇_t = a_t + A_t τ with A_t = J H⁻¹[0; I]
+    and a_t = −J H⁻¹ c + J̇ν (THEORY §5), J, c and H reduced by G, from one factorization of H
+    (:func:`ffsm.algorithms.generalized.tool_dynamics_factored`, which also leaves chol(M*), THEORY §4, in
+    ``Lm``). ``kin`` = (Rrel, prel, V, cv)."""
     Rrel, prel, V, cv = kin
     cidx, mult = mim[0], mim[1]
-    A, cx, X, Jx, J, z6, acc = mim[8], mim[12], mim[15], mim[16], mim[17], mim[18], mim[19]
+    A, cx, rhs, y, Jx, J, z6, acc = mim[8], mim[12], mim[14], mim[15], mim[16], mim[17], mim[18], mim[19]
     kinematics_mimic_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv, mim)
     motion_to_child(offset[:3, :3], offset[:3, 3], V[body], Vt)
     _reduced_dynamics(parent, S, I6, gravity, Rrel, prel, V, cv, z6, mim)
-    H = mim[13]
-    nv = H.shape[0]
-    n = nv - 6
     _frame_jacobian_from(parent, S, Rrel, prel, body, offset, Jx)
     reduce_cols_into(cidx, mult, Jx, J)
-    c = X[:, n]
+    c = rhs[:, 0]
     reduce_vec_into(cidx, mult, cx, c)
-    for k in range(nv):
-        c[k] = -c[k]
-        for j in range(n):
-            X[k, j] = 1.0 if k == 6 + j else 0.0
-    cholesky_solve_factored(H, X)
     drift_into(parent, Rrel, prel, cv, body, offset, acc, A)
-    for r in range(6):
-        for j in range(n + 1):
-            s = 0.0
-            for k in range(nv):
-                s += J[r, k] * X[k, j]
-            if j < n:
-                A_t[r, j] = s
-            else:
-                a_t[r] = acc[r] + s
-    for i in range(n):
-        for j in range(n):
-            Minv[i, j] = X[6 + i, j]
+    tool_dynamics_factored(mim[13], J, c, acc, A_t, a_t, Lm, Jx, y)  # Jx, read, is free for Z
 
 
 @njit(cache=True)

@@ -11,86 +11,68 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..algorithms.aba import aba_accelerations, aba_inertias, aba_workspace, velocity_bias
-from ..algorithms.generalized import cholesky_inplace, cholesky_solve_factored
+from ..algorithms.crba import crba_into
+from ..algorithms.generalized import cholesky_inplace, cholesky_solve_factored, tool_dynamics_factored
 from ..algorithms.kernels import (
     cross3,
     motion_to_child,
     mv3,
 )
-from ..algorithms.kinematics import kinematics_into, kinematics_workspace
+from ..algorithms.kinematics import _frame_jacobian_from, drift_into, kinematics_into, kinematics_workspace
 from ..algorithms.mimic import mimic_of, tool_dynamics_mimic
+from ..algorithms.rnea import rnea_into
 from .funnel import limits, performance, transform_into
 
 
 @njit(cache=True)
 def tool_dynamics_workspace(nb, n):
     """The temporaries of :func:`tool_dynamics_ws` for a tree of nb bodies and n coordinates (nb − 1 without
-    mimic joints)."""
-    return kinematics_workspace(nb), aba_workspace(nb), (np.empty((nb, 6)), np.empty(nb - 1), np.empty(nb + 5),
-                                                          np.empty(6), np.empty((n, n)))
+    mimic joints): (kinematics, scratch, chol(M*))."""
+    nv = n + 6
+    scratch = (np.empty((nv, nv)), np.empty((nb, 6, 6)), np.empty((2, 6)), np.empty((nb, 6)), np.empty((nb, 6)),
+               np.empty((2, 6)), np.empty(nv), np.empty(6), np.empty(nv), np.empty((6, nv)), np.empty((6, nv)),
+               np.empty((2, nv)), np.empty(6))
+    return kinematics_workspace(nb), scratch, np.empty((n, n))
 
 
 @njit(cache=True, _nrt=False)
 def tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, ws, mim=None):
     """(V_t, a_t, A_t) of :func:`tool_dynamics` into the given arrays, temporaries in ``ws``.
 
-    V̇_t = a_t + A_t τ is the frame's acceleration under the forward dynamics, affine in
-    τ (§5): one kinematics pass and one ABA factorization (the articulated inertias
-    depend on q alone), then n + 1 ABA bias/acceleration passes: a_t at τ = 0, and
-    A_t e_j from rest under a unit τ_j without gravity. The frame is fixed to its body,
-    so V_t = Ad_{off⁻¹} V_body and V̇_t = Ad_{off⁻¹} V̇_body. The joint accelerations of the
-    unit-τ_j passes are the columns of M*⁻¹ (THEORY §4–5); they are left in ``ws[2][4]`` (n×n) for
-    the kinematic conditioning test (:func:`kinematic_conditioning_into`). A model with mimic
-    joints (``mim``, :mod:`ffsm.algorithms.mimic`) takes CRBA + Cholesky instead (THEORY §2a).
+    V̇_t = a_t + A_t τ is the frame's acceleration under the forward dynamics, affine in τ (§5):
+    A_t = J_t H⁻¹[0; I], a_t = J̇_t ν − J_t H⁻¹ c. One kinematics pass, CRBA for H, RNEA with ν̇ = 0 for
+    c (its forward pass is J̇ν at every body when there is no gravity), the frame's Jacobian, and one
+    Cholesky factorization of H (:func:`ffsm.algorithms.generalized.tool_dynamics_factored`), which also
+    gives chol(M*), left in ``ws[2]`` (n×n, lower triangle) for the kinematic conditioning test and the
+    least-acceleration solve (:func:`kinematic_conditioning_into`, THEORY §4–6). The frame is fixed to
+    its body, so V_t = Ad_{off⁻¹} V_body. A model with mimic joints (``mim``,
+    :mod:`ffsm.algorithms.mimic`) reduces H, c and J_t by its coordinate map first (THEORY §2a).
     """
-    (Rrel, prel, V, cv), aws, (zero, tau, nud, acc, Minv) = ws
+    (Rrel, prel, V, cv), (H, Ic, F2, A, F, T2, za, z6, c, J, Z, y, acc), Lm = ws
     if mim is not None:
-        tool_dynamics_mimic(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, Minv, ws[0],
+        tool_dynamics_mimic(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, Lm, ws[0],
                             mim)
         return
-    pA, A = aws[1], aws[3]
-    nb = parent.shape[0]
+    nv = H.shape[0]
     Ro = offset[:3, :3]
     po = offset[:3, 3]
     kinematics_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv)
     motion_to_child(Ro, po, V[body], Vt)
-    aba_inertias(parent, S, I6, Rrel, prel, aws)
-    # a_t: τ = 0
-    for j in range(nb - 1):
-        tau[j] = 0.0
-    velocity_bias(I6, V, pA, A)
-    aba_accelerations(parent, S, Rrel, prel, cv, tau, aws, nud)
+    for r in range(nv):
+        za[r] = 0.0  # ν̇ = 0 for the bias
+        for k in range(nv):
+            H[r, k] = 0.0  # CRBA writes the tree's ancestor pairs only
     for k in range(6):
-        acc[k] = A[body, k]
+        z6[k] = 0.0  # no base wrench
+    crba_into(parent, S, I6, Rrel, prel, H, Ic, F2)
+    rnea_into(parent, S, I6, gravity, Rrel, prel, V, cv, za, z6, c, A, F, T2)
     if gravity[0] != 0.0 or gravity[1] != 0.0 or gravity[2] != 0.0:
-        # A is relative to the gravity field: add the field's acceleration [R_0ᵀg; 0] carried to the body
-        R0 = Rrel[0]
-        for k in range(3):
-            pA[0, k] = R0[0, k] * gravity[0] + R0[1, k] * gravity[1] + R0[2, k] * gravity[2]
-            pA[0, 3 + k] = 0.0
-        for i in range(1, nb):
-            motion_to_child(Rrel[i], prel[i], pA[parent[i]], pA[i])
-        for k in range(6):
-            acc[k] += pA[body, k]
-    motion_to_child(Ro, po, acc, a_t)
-    # A_t e_j: a unit τ_j from rest (no velocity products, no gravity)
-    for i in range(nb):
-        for k in range(6):
-            zero[i, k] = 0.0
-    for j in range(nb - 1):
-        for jj in range(nb - 1):
-            tau[jj] = 0.0
-        tau[j] = 1.0
-        for i in range(nb):
-            for k in range(6):
-                pA[i, k] = 0.0
-        aba_accelerations(parent, S, Rrel, prel, zero, tau, aws, nud)
+        drift_into(parent, Rrel, prel, cv, body, offset, acc, A)  # RNEA's A is relative to the field
+    else:
         motion_to_child(Ro, po, A[body], acc)
-        for r in range(6):
-            A_t[r, j] = acc[r]
-        for r in range(nb - 1):
-            Minv[r, j] = nud[6 + r]
+    _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
+    cholesky_inplace(H)
+    tool_dynamics_factored(H, J, c, acc, A_t, a_t, Lm, Z, y)
 
 
 @njit(cache=True)
@@ -427,19 +409,35 @@ def conditioning_workspace(m, n):
 
 @njit(cache=True, _nrt=False)
 def times_mstar_into(X, L, out):
-    """out ← X M* (m×n) with L = chol(M*⁻¹) in its lower triangle: solves M*⁻¹ outᵀ = Xᵀ row by row."""
+    """out ← X M* (m×n) with L = chol(M*) in its lower triangle: (X L) Lᵀ, two triangular products."""
     m, n = X.shape
     for k in range(m):
-        for i in range(n):
-            s = X[k, i]
-            for j in range(i):
-                s -= L[i, j] * out[k, j]
-            out[k, i] = s / L[i, i]
-        for i in range(n - 1, -1, -1):
-            s = out[k, i]
-            for j in range(i + 1, n):
-                s -= L[j, i] * out[k, j]
-            out[k, i] = s / L[i, i]
+        for j in range(n):  # w = (X L)[k, :] into out[k]: w_j = Σ_{i ≥ j} X[k, i] L[i, j]
+            s = 0.0
+            for i in range(j, n):
+                s += X[k, i] * L[i, j]
+            out[k, j] = s
+        for j in range(n - 1, -1, -1):  # (w Lᵀ)_j = Σ_{i ≤ j} w_i L[j, i], from the last: w_i (i ≤ j) unread yet
+            s = 0.0
+            for i in range(j + 1):
+                s += out[k, i] * L[j, i]
+            out[k, j] = s
+
+
+@njit(cache=True, _nrt=False)
+def mstar_times_into(L, x):
+    """x ← M* x (x an n×1 column) with L = chol(M*) in its lower triangle: L (Lᵀ x)."""
+    n = L.shape[0]
+    for i in range(n):  # y = Lᵀx: y_i = Σ_{k ≥ i} L[k, i] x_k, in place from the top
+        s = 0.0
+        for k in range(i, n):
+            s += L[k, i] * x[k, 0]
+        x[i, 0] = s
+    for i in range(n - 1, -1, -1):  # L y: (L y)_i = Σ_{k ≤ i} L[i, k] y_k, in place from the bottom
+        s = 0.0
+        for k in range(i + 1):
+            s += L[i, k] * x[k, 0]
+        x[i, 0] = s
 
 
 @njit(cache=True, _nrt=False)
@@ -481,7 +479,7 @@ def gram_exceeds(A, c, B):
 
 
 @njit(cache=True, _nrt=False)
-def kinematic_conditioning_into(Be, Minv, kappa_min, ws):
+def kinematic_conditioning_into(Be, Lm, kappa_min, ws):
     """κ = σ_min/σ_max of the task's kinematic map with its rows scaled to unit length (THEORY §6), or
     ``kappa_min`` itself when a cheaper test proves κ ≥ kappa_min (a lower bound, enough for the one
     decision taken on κ: the damping switches on below kappa_min, and is continuous there).
@@ -492,16 +490,16 @@ def kinematic_conditioning_into(Be, Minv, kappa_min, ws):
     and the funnel's r, which are row scalings and cannot hide a rank loss. κ → 0 only at a
     kinematic singularity of the task. κ² is the eigenvalue ratio of the Gram matrix A = J_k J_kᵀ:
     one Cholesky factorization decides κ ≥ kappa_min (:func:`gram_exceeds`), and only when it cannot
-    (κ below about kappa_min √m) are A's eigenvalues found (cyclic Jacobi). Leaves L = chol(M*⁻¹)
-    and the row-scaled map in ``ws`` (the redundant solve and the null-space damping of
-    :func:`ffsm.control.sample.control_sample_ws` use both).
+    (κ below about kappa_min √m) are A's eigenvalues found (cyclic Jacobi). ``Lm`` = chol(M*) from the
+    tool dynamics (:func:`tool_dynamics_ws`); leaves a copy of it and the row-scaled map in ``ws`` (the
+    redundant solve and the null-space damping of :func:`ffsm.control.sample.control_sample_ws` use
+    both).
     """
     L, Bk, A, B = ws[0], ws[1], ws[2], ws[3]
     m, n = Be.shape
     for r in range(n):
         for c in range(n):
-            L[r, c] = Minv[r, c]
-    cholesky_inplace(L)
+            L[r, c] = Lm[r, c]
     times_mstar_into(Be, L, Bk)
     for k in range(m):
         nrm = 0.0
@@ -527,7 +525,7 @@ def redundant_solve_into(G, u, kappa, kappa_min, lam_max, tau, dws, cws):
     For n > m, τ = M̂*(GM̂*)⁺u is the solution of least joint acceleration ‖M̂*⁻¹τ‖ (the pseudo-inverse
     in acceleration coordinates, GM̂* being the task's kinematic map up to row scaling): unlike the
     least-torque G⁺u it does not throw the torque onto the lightest links, whose accelerations then
-    drive the self-motion. Needs :func:`kinematic_conditioning_into` first (L in ``cws``).
+    drive the self-motion. Needs :func:`kinematic_conditioning_into` first (L = chol(M̂*) in ``cws``).
     """
     m, n = G.shape
     if n == m:
@@ -537,7 +535,7 @@ def redundant_solve_into(G, u, kappa, kappa_min, lam_max, tau, dws, cws):
     singular = damped_solve_into(Gw, u, kappa, kappa_min, lam_max, tau, dws)
     for j in range(n):
         x[j, 0] = tau[j]
-    cholesky_solve_factored(L, x)  # M̂* y, with L = chol(M̂*⁻¹)
+    mstar_times_into(L, x)  # M̂* y
     for j in range(n):
         tau[j] = x[j, 0]
     return singular

@@ -12,7 +12,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..algorithms.generalized import cholesky_solve_factored
 from ..algorithms.mimic import mimic_of
 from ..algorithms.spatial import all_finite
 from . import baselines, ppastdo, ppsmc
@@ -23,6 +22,7 @@ from .kernels import (
     damped_solve_into,
     damped_solve_workspace,
     kinematic_conditioning_into,
+    mstar_times_into,
     redundant_solve_into,
     surface_terms_into,
     task_terms_workspace,
@@ -92,7 +92,7 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
     ratio, damp = common[0], common[1]
     singular = False
     # near singular is decided on the task's kinematic map, not on Ĝ (THEORY §6)
-    kappa = 1.0 if kind == 0 else kinematic_conditioning_into(Be, tws[0][2][4], ratio, cws)
+    kappa = 1.0 if kind == 0 else kinematic_conditioning_into(Be, tws[0][2], ratio, cws)
     if kind == ppsmc.KIND:
         ppsmc.step_into(params, state, Ts, s, F, m, u)
         singular = redundant_solve_into(G, u, kappa, ratio, damp, tau, dws, cws)
@@ -120,7 +120,7 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
         damped_solve_into(Bk, u, kappa, ratio, damp, proj, dws)
         for j in range(n):
             x[j, 0] = thd[j] - proj[j]
-        cholesky_solve_factored(L, x)  # M̂* P_N (…), with L = chol(M̂*⁻¹)
+        mstar_times_into(L, x)  # M̂* P_N (…), with L = chol(M̂*)
         for j in range(n):
             tau[j] = tau[j] - x[j, 0]
     for j in range(n):
