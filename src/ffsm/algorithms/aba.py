@@ -9,7 +9,6 @@ from numba import njit
 from .spatial import (
     _matvec6,
     articulated_to_parent,
-    force_cross,
     force_to_parent,
     motion_to_child,
 )
@@ -17,39 +16,33 @@ from .spatial import (
 
 # ----------------------------------------------------------------------------- ABA
 @njit(cache=True, inline="always")
-def _chol6_inplace(A):
-    """A's lower triangle ← L with A = L Lᵀ for a 6×6 SPD matrix (Cholesky, no pivoting)."""
+def _spd6_solve(A, b, out):
+    """out = A⁻¹ b for a 6×6 symmetric positive definite A (read from its lower triangle; A is overwritten)
+    by A = L D Lᵀ (unit lower L, no square roots) and two substitutions that multiply by the six 1/d_j;
+    ``out`` may be ``b``. On the ABA's critical path (the base, THEORY §5): a square root or a division costs several
+    products' latency, and a Cholesky factorization and its solve chain eighteen of them."""
     for j in range(6):
-        s = A[j, j]
+        d = A[j, j]
         for k in range(j):
-            s -= A[j, k] * A[j, k]
-        A[j, j] = np.sqrt(s)
+            d -= A[j, k] * A[k, j]  # A[k, j] (upper triangle) holds L[j, k] d_k
+        rj = 1.0 / d
+        A[j, j] = rj  # the diagonal keeps 1/d_j
         for i in range(j + 1, 6):
-            s = A[i, j]
+            w = A[i, j]
             for k in range(j):
-                s -= A[i, k] * A[j, k]
-            A[i, j] = s / A[j, j]
-
-
-@njit(cache=True, inline="always")
-def _chol6_solve(L, b, out):
-    """out = (L Lᵀ)⁻¹ b with L in the lower triangle of a 6×6 array; ``out`` may be ``b``.
-
-    The six reciprocals 1/L_ii first, independent of one another; the two substitutions, each a
-    chain of six dependent steps, then multiply where they would divide (a division's latency is
-    several products')."""
-    r0, r1, r2, r3, r4, r5 = 1.0 / L[0, 0], 1.0 / L[1, 1], 1.0 / L[2, 2], 1.0 / L[3, 3], 1.0 / L[4, 4], 1.0 / L[5, 5]
-    rd = (r0, r1, r2, r3, r4, r5)
+                w -= A[i, k] * A[k, j]
+            A[j, i] = w  # L[i, j] d_j, kept for the columns after
+            A[i, j] = w * rj  # L[i, j]
     for i in range(6):
         s = b[i]
         for k in range(i):
-            s -= L[i, k] * out[k]
-        out[i] = s * rd[i]
+            s -= A[i, k] * out[k]
+        out[i] = s
     for i in range(5, -1, -1):
-        s = out[i]
+        s = out[i] * A[i, i]
         for k in range(i + 1, 6):
-            s -= L[k, i] * out[k]
-        out[i] = s * rd[i]
+            s -= A[k, i] * out[k]
+        out[i] = s
 
 
 @njit(cache=True)
@@ -138,12 +131,12 @@ def _bias_step(parent, S, Rrel, prel, cv, tau, ws, i, kind):
 
 @njit(cache=True, inline="always")
 def _forward_pass(parent, S, Rrel, prel, cv, ws, out, general):
-    """The base's acceleration from I^A_0 (factorized) and p^A_0, then each body's, A[i] = X_i A[λ(i)] + c_i +
+    """The base's acceleration from I^A_0 and p^A_0 (I^A_0 a_0 = −p^A_0), then each body's, A[i] = X_i A[λ(i)] + c_i +
     S_i θ̈_i with θ̈_i = D_i⁻¹ (u_i − U_iᵀ (X_i A[λ(i)] + c_i)), relative to the gravity field."""
     IA, pA, U, A, Dinv, u = ws
     for k in range(6):
         pA[0, k] = -pA[0, k]
-    _chol6_solve(IA[0], pA[0], A[0])
+    _spd6_solve(IA[0], pA[0], A[0])
     for k in range(6):
         out[k] = A[0, k]
     for i in range(1, parent.shape[0]):
@@ -172,10 +165,27 @@ def _forward_pass(parent, S, Rrel, prel, cv, ws, out, general):
 
 @njit(cache=True, inline="always")
 def velocity_bias(I6, V, pA, tmp):
-    """pA[i] ← V_i ×* I_i V_i, the velocity-product wrench of every body (tmp: an (nb, 6) scratch)."""
+    """pA[i] ← V_i ×* I_i V_i, the velocity-product wrench of every body (tmp: an (nb, 6) scratch, unused).
+
+    A body's inertia has rigid-body form, I = [[m 1, −ĥ], [ĥ, I_o]] (h = m c, :func:`ffsm.model.model.
+    spatial_inertia`), so I V = [m v − h × ω; h × v + I_o ω], and V ×* F = [ω × f; ω × n + v × f]."""
     for i in range(V.shape[0]):
-        _matvec6(I6[i], V[i], tmp[i])
-        force_cross(V[i], tmp[i], pA[i])
+        I = I6[i]
+        m, h0, h1, h2 = I[0, 0], I[5, 1], I[3, 2], I[4, 0]
+        v0, v1, v2, w0, w1, w2 = V[i, 0], V[i, 1], V[i, 2], V[i, 3], V[i, 4], V[i, 5]
+        f0 = m * v0 - (h1 * w2 - h2 * w1)
+        f1 = m * v1 - (h2 * w0 - h0 * w2)
+        f2 = m * v2 - (h0 * w1 - h1 * w0)
+        n0 = h1 * v2 - h2 * v1 + I[3, 3] * w0 + I[3, 4] * w1 + I[3, 5] * w2
+        n1 = h2 * v0 - h0 * v2 + I[4, 3] * w0 + I[4, 4] * w1 + I[4, 5] * w2
+        n2 = h0 * v1 - h1 * v0 + I[5, 3] * w0 + I[5, 4] * w1 + I[5, 5] * w2
+        p = pA[i]
+        p[0] = w1 * f2 - w2 * f1
+        p[1] = w2 * f0 - w0 * f2
+        p[2] = w0 * f1 - w1 * f0
+        p[3] = w1 * n2 - w2 * n1 + v1 * f2 - v2 * f1
+        p[4] = w2 * n0 - w0 * n2 + v2 * f0 - v0 * f2
+        p[5] = w0 * n1 - w1 * n0 + v0 * f1 - v1 * f0
 
 
 @njit(cache=True, _nrt=False)
@@ -197,8 +207,8 @@ def aba_ws(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out, ws, g
         kind = _joint_kind(S, i, general)
         _articulated_step(parent, S, Rrel, prel, ws, i, kind)
         _bias_step(parent, S, Rrel, prel, cv, tau, ws, i, kind)
-    _chol6_inplace(IA[0])
     _forward_pass(parent, S, Rrel, prel, cv, ws, out, general)
-    R0 = Rrel[0]
-    for k in range(3):
-        out[k] += R0[0, k] * gravity[0] + R0[1, k] * gravity[1] + R0[2, k] * gravity[2]
+    if gravity[0] != 0.0 or gravity[1] != 0.0 or gravity[2] != 0.0:
+        R0 = Rrel[0]
+        for k in range(3):
+            out[k] += R0[0, k] * gravity[0] + R0[1, k] * gravity[1] + R0[2, k] * gravity[2]
