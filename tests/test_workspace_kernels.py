@@ -101,7 +101,8 @@ def test_rkmk4_step_into_equals_rkmk4_step(model):
 
 @pytest.mark.parametrize("gravity", [False, True])
 def test_tool_dynamics_equals_the_crba_cholesky_form(model, gravity):
-    """V̇_t = a_t + A_t τ from ABA passes equals J_t H⁻¹([0; τ] − c) + J̇_t ν (THEORY §5), every frame."""
+    """V̇_t = a_t + A_t τ from the tool dynamics (one Cholesky factorization of H) equals J_t H⁻¹([0; τ] − c) +
+    J̇_t ν by numpy (THEORY §5), every frame, and the factor it leaves is chol(M*)."""
     a = model.arrays
     g = np.array([0.3, -9.81, 1.2]) if gravity else a.gravity
     nb = a.parent.shape[0]
@@ -125,6 +126,10 @@ def test_tool_dynamics_equals_the_crba_cholesky_form(model, gravity):
             want_A = J @ np.linalg.solve(H, E)
             np.testing.assert_allclose(a_t, want_a, rtol=0, atol=1e-10 * (1 + np.abs(want_a).max()))
             np.testing.assert_allclose(A_t, want_A, rtol=0, atol=1e-10 * (1 + np.abs(want_A).max()))
+            Lm = ws[2]
+            assert np.all(np.triu(Lm, 1) == 0.0)
+            Ms = ffsm.generalized_inertia(model, q)
+            np.testing.assert_allclose(Lm @ Lm.T, Ms, rtol=0, atol=1e-10 * np.abs(Ms).max())
             got = tool_dynamics(a.parent, a.jtype, a.placement, a.S, a.I6, g, q, v, fr.body, fr.offset)
             for x, y in zip(got, (Vt, a_t, A_t), strict=True):
                 np.testing.assert_array_equal(x, y)

@@ -188,7 +188,7 @@ def velocity_bias(I6, V, pA, tmp):
         p[5] = w0 * n1 - w1 * n0 + v0 * f1 - v1 * f0
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, inline="always", _nrt=False)
 def aba_ws(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out, ws, general=False):
     """out ← ν̇ by Featherstone's floating-base ABA, O(n) (THEORY §5), from precomputed transforms and
     velocities, its temporaries in ``ws`` (from :func:`aba_workspace`): allocation-free. ``general``:
