@@ -54,8 +54,8 @@ def rkmk4_workspace(nb, nq, nv):
     """The temporaries of :func:`rkmk4_step_into` for a tree of nb bodies: allocate once per run.
 
     (kinematics, ABA, stage) where kinematics = (Rrel, prel, V, cvel) holds, after a
-    step, the last stage's; a caller may fill it at (q, ν) itself and let the step skip
-    its first pass (``stage0_ready``).
+    step, the last stage's (with the step start's base pose when there is no gravity); a
+    caller may fill it at (q, ν) itself and let the step skip its first pass (``stage0_ready``).
     """
     stage = (np.empty((3, 3, 3)), np.empty((2, 3)), np.empty(nq), np.empty(nv), np.empty(nv), np.empty(6),
              np.empty((4, nv)), np.empty((4, nv)))
@@ -85,6 +85,10 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
         qs[k] = q[k]
     for k in range(nv):
         u[k] = 0.0
+    # Free-floating dynamics do not depend on where the base is (THEORY §5): without gravity, the
+    # stages skip their base poses (Rrel[0], prel[0] then keep the step's start) and only the new
+    # state needs exp(û)
+    gravity_on = gravity[0] != 0.0 or gravity[1] != 0.0 or gravity[2] != 0.0
     coef = (0.0, 0.5, 0.5, 1.0)
     for s in range(4):
         if s == 0:
@@ -99,8 +103,9 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
             for k in range(nv):
                 u[k] = c_ * kq[s - 1, k]
                 vs[k] = v[k] + c_ * kv[s - 1, k]
-            exp_se3_into(u, Ru, pu)
-            _compose(R0, p0, Ru, pu, Rs, ps)
+            if gravity_on:  # the stage's base pose matters to the dynamics through gravity alone
+                exp_se3_into(u, Ru, pu)
+                _compose(R0, p0, Ru, pu, Rs, ps)
             for k in range(7, q.shape[0]):
                 qs[k] = q[k] + u[k - 1]
         for k in range(6):

@@ -204,7 +204,9 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
                           float(L_sig[k_stop, 0, j]))
         else:
             event = Event(ev_kind, k_stop * Ts)
-    rows = np.arange(0, complete, log_every)
+    # every row: views of the logs (a Dataset of ~20 arrays, no copies); every log_every-th: copies, so
+    # that the Dataset does not keep the whole logs alive
+    rows = slice(0, complete) if log_every == 1 else np.arange(0, complete, log_every)
     return _dataset(plant, controller, times[rows], rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing,
                     gd, event, dict(attrs or {}), seed=seed, Ts=Ts, nsub=nsub, horizon=horizon, wall=wall,
                     momentum0=np.zeros(6) if momentum0 is None else np.asarray(momentum0, float))
@@ -263,7 +265,7 @@ def _dataset(plant, c, t, rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_si
         "funnel_l": c.funnel.l.tolist(), "funnel_delta": c.funnel.delta.tolist(),
     }
     # effort at the full sample rate, whatever log_every is (THEORY §14: chattering shows in Σ|Δτ|)
-    full = L_tau[: rows[-1] + 1] if rows.size else L_tau[:0]
+    full = L_tau[: len(t)] if isinstance(rows, slice) else (L_tau[: rows[-1] + 1] if rows.size else L_tau[:0])
     tmax = np.asarray(getattr(c, "tau_max", np.zeros(0)), float)
     if tmax.size == full.shape[1] and np.any(tmax > 0):
         at_bound = (tmax > 0) & (np.abs(full) >= tmax * (1.0 - 1e-12))
