@@ -167,8 +167,8 @@ def run_chunk(k0, k1, k_last, plant, nominal, controller, world, state, logs, pc
     - ``plant``, ``nominal``: :func:`tree_args` of the true plant and of the controller's model;
     - ``controller``: :func:`controller_args`;
     - ``world``: ``(Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, tau_ext)``, the
-      clock, the desired motion, the disturbances at the RK4 stages, the sensor noise and model, and
-      for ``kind`` 0 (an external controller) its torques ``tau_ext[k]``;
+      clock, the desired motion, the disturbances at the RK4 stages (one row when absent), the sensor
+      noise and model, and for ``kind`` 0 (an external controller) its torques ``tau_ext[k]``;
     - ``state``: ``(q, v)``, the plant state, advanced in place;
     - ``logs`` (rows k = 0..K): ``(q, v, tau, sig, D, mom, tool, sing)``;
     - ``pcmap``, ``ncmap``: the plant's and the nominal model's coordinate maps (module docstring).
@@ -245,14 +245,16 @@ def _run_chunk_ws(k0, k1, k_last, plant, nominal, controller, world, state, logs
         if k == k_last:
             # the final sample only completes D of the one before; it is not integrated
             return STATUS_OK, k + 1
+        kt = k if taud.shape[0] > 1 else 0  # an absent disturbance is one row of zeros (Disturbance.stage_values)
+        kf = k if fbase.shape[0] > 1 else 0
         for i in range(nsub):
             for w in range(3):
                 for j in range(n):
-                    tau_st[w, j] = tau[j] + taud[k, i, w, j]
+                    tau_st[w, j] = tau[j] + taud[kt, i, w, j]
             if i == 0:
-                rkmk4_step_into(pp, pj, pP, pS, pI, pg, q, v, tau_st, fbase[k, i], h, rk_ws, qn, vn, True, pmim)
+                rkmk4_step_into(pp, pj, pP, pS, pI, pg, q, v, tau_st, fbase[kf, i], h, rk_ws, qn, vn, True, pmim)
             else:
-                rkmk4_step_into(pp, pj, pP, pS, pI, pg, qn, vn, tau_st, fbase[k, i], h, rk_ws, qn, vn, False, pmim)
+                rkmk4_step_into(pp, pj, pP, pS, pI, pg, qn, vn, tau_st, fbase[kf, i], h, rk_ws, qn, vn, False, pmim)
         ok = True
         for x in qn:
             if not np.isfinite(x):

@@ -56,12 +56,15 @@ class Disturbance:
     base_wrench: Callable | None = None
 
     def stage_values(self, n: int, K: int, Ts: float, nsub: int) -> tuple[np.ndarray, np.ndarray]:
-        """Values at each substep's start, middle and end: (K, nsub, 3, n) and (K, nsub, 6)·3."""
+        """Values at each substep's start, middle and end: (K, nsub, 3, n) and (K, nsub, 3, 6); an absent
+        disturbance is one row of zeros, (1, nsub, 3, ·), which the loop reads at every sample (a run at
+        10 substeps would otherwise stream 10⁵ zeros a second of simulated time through the cache)."""
         h = Ts / nsub
         t = (np.arange(K)[:, None, None] * Ts + np.arange(nsub)[None, :, None] * h
              + np.array([0.0, 0.5, 1.0])[None, None, :] * h)
-        return (_evaluate(self.joint_torque, t, n, "joint_torque"),
-                _evaluate(self.base_wrench, t, 6, "base_wrench"))
+        parts = ((self.joint_torque, n, "joint_torque"), (self.base_wrench, 6, "base_wrench"))
+        return tuple(np.zeros((1, nsub, 3, size)) if fn is None else _evaluate(fn, t, size, what)
+                     for fn, size, what in parts)
 
 
 @dataclass
