@@ -1,7 +1,7 @@
 """The kernels' fast paths equal their general forms to round-off (issue 13).
 
 The per-sample kernels take cheaper paths where the joint type allows: a revolute or prismatic
-joint twist has three nonzero entries (ABA, body velocities), a revolute axis along a coordinate
+joint twist has three nonzero entries (ABA, CRBA, body velocities), a revolute axis along a coordinate
 axis of its link frame makes its rotation a plane rotation (joint transforms), a symmetric block
 is rotated by its six entries (the articulated-inertia congruence), the base's 6×6 system is solved
 by L D Lᵀ, small angles take series (exp on SO(3) and SE(3)), and the kinematic conditioning test
@@ -26,6 +26,7 @@ from scipy.spatial.transform import Rotation
 import ffsm
 from ffsm.algorithms import kernels as K
 from ffsm.algorithms.aba import _spd6_solve, aba_workspace, aba_ws, velocity_bias
+from ffsm.algorithms.crba import crba_into
 from ffsm.algorithms.kinematics import joint_transforms_pose, velocities
 from ffsm.algorithms.spatial import articulated_to_parent, force_cross, inertia_to_parent
 from ffsm.control.kernels import (
@@ -139,6 +140,22 @@ def test_aba_equals_the_general_form_and_crba_cholesky(model):
             c = np.empty(model.nv)
             K.rnea_from(a.parent, a.S, a.I6, g, *kin, np.zeros(model.nv), fb, c)
             _close(fast, np.linalg.solve(H, np.concatenate([np.zeros(6), tau]) - c), "ν̇ (CRBA + solve)")
+
+
+@njit(cache=False)
+def _crba(parent, S, I6, Rrel, prel, general):
+    nb = parent.shape[0]
+    H = np.zeros((nb + 5, nb + 5))
+    crba_into(parent, S, I6, Rrel, prel, H, np.empty((nb, 6, 6)), np.empty((2, 6)), general)
+    return H
+
+
+def test_crba_equals_the_general_form(model):
+    """H with the joint type's three columns of each composite inertia against the 6-vector path."""
+    a = model.arrays
+    for _, q, _ in _states(model):
+        Rrel, prel = K.transforms(a.parent, a.jtype, a.placement, a.S, q)
+        _close(_crba(a.parent, a.S, a.I6, Rrel, prel, False), _crba(a.parent, a.S, a.I6, Rrel, prel, True), "H")
 
 
 def _X(R, p):

@@ -7,7 +7,10 @@ import numpy as np
 from numba import njit
 
 from .spatial import (
+    _dot_S,
+    _joint_kind,
     _matvec6,
+    _times_S,
     articulated_to_parent,
     force_to_parent,
     motion_to_child,
@@ -54,32 +57,6 @@ def aba_workspace(nb):
 
 
 @njit(cache=True, inline="always")
-def _joint_kind(S, i, general):
-    """1 if body i's joint is revolute (S_i = [0; a]), 2 if prismatic (S_i = [a; 0]), 0 for the general
-    path (a joint twist with both parts, or ``general`` asked for: the reference the tests compare with)."""
-    if general:
-        return 0
-    if S[i, 0] == 0.0 and S[i, 1] == 0.0 and S[i, 2] == 0.0:
-        return 1
-    if S[i, 3] == 0.0 and S[i, 4] == 0.0 and S[i, 5] == 0.0:
-        return 2
-    return 0
-
-
-@njit(cache=True, inline="always")
-def _dot_S(S, i, kind, x):
-    """S_iᵀ x, over the three entries S_i can have (``kind`` of :func:`_joint_kind`), or all six."""
-    if kind == 1:
-        return S[i, 3] * x[3] + S[i, 4] * x[4] + S[i, 5] * x[5]
-    if kind == 2:
-        return S[i, 0] * x[0] + S[i, 1] * x[1] + S[i, 2] * x[2]
-    acc = 0.0
-    for k in range(6):
-        acc += S[i, k] * x[k]
-    return acc
-
-
-@njit(cache=True, inline="always")
 def _copy_inertias(I6, IA):
     for i in range(I6.shape[0]):
         for r in range(6):
@@ -95,16 +72,7 @@ def _articulated_step(parent, S, Rrel, prel, ws, i, kind):
     IA, _, U, _, Dinv, _ = ws
     Ii = IA[i]
     Ui = U[i]
-    if kind == 1:
-        a0, a1, a2 = S[i, 3], S[i, 4], S[i, 5]
-        for r in range(6):
-            Ui[r] = Ii[r, 3] * a0 + Ii[r, 4] * a1 + Ii[r, 5] * a2
-    elif kind == 2:
-        a0, a1, a2 = S[i, 0], S[i, 1], S[i, 2]
-        for r in range(6):
-            Ui[r] = Ii[r, 0] * a0 + Ii[r, 1] * a1 + Ii[r, 2] * a2
-    else:
-        _matvec6(Ii, S[i], Ui)
+    _times_S(Ii, S, i, kind, Ui)
     Dinv[i] = 1.0 / _dot_S(S, i, kind, Ui)
     articulated_to_parent(Rrel[i], prel[i], Ii, Ui, Dinv[i], IA[parent[i]])
 

@@ -7,7 +7,9 @@ import numpy as np
 from numba import njit
 
 from .spatial import (
-    _matvec6,
+    _dot_S,
+    _joint_kind,
+    _times_S,
     force_to_parent,
     rigid_inertia_to_parent,
 )
@@ -41,9 +43,10 @@ def crba_from(parent, S, I6, Rrel, prel, H):
 
 
 @njit(cache=True, inline="always")
-def crba_into(parent, S, I6, Rrel, prel, H, Ic, F2):
+def crba_into(parent, S, I6, Rrel, prel, H, Ic, F2, general=False):
     """:func:`crba_from` with its temporaries given: Ic (nb, 6, 6) and F2 (2, 6). Entries of H
-    outside the tree's ancestor pairs are not written (zero them first)."""
+    outside the tree's ancestor pairs are not written (zero them first). A revolute or prismatic S_i
+    weighs three entries (``general``: all six, the reference)."""
     nb = parent.shape[0]
     composite_inertias_into(parent, I6, Rrel, prel, Ic)
     for r in range(6):
@@ -52,20 +55,17 @@ def crba_into(parent, S, I6, Rrel, prel, H, Ic, F2):
     Fc = F2[0]
     Fp = F2[1]
     for i in range(1, nb):
-        _matvec6(Ic[i], S[i], Fc)
+        kind = _joint_kind(S, i, general)
+        _times_S(Ic[i], S, i, kind, Fc)
         ii = 5 + i
-        acc = 0.0
-        for k in range(6):
-            acc += S[i, k] * Fc[k]
-        H[ii, ii] = acc
+        H[ii, ii] = _dot_S(S, i, kind, Fc)
         j = i
         while parent[j] > 0:
             force_to_parent(Rrel[j], prel[j], Fc, Fp)
             j = parent[j]
-            acc = 0.0
             for k in range(6):
                 Fc[k] = Fp[k]
-                acc += S[j, k] * Fp[k]
+            acc = _dot_S(S, j, _joint_kind(S, j, general), Fp)
             H[ii, 5 + j] = acc
             H[5 + j, ii] = acc
         force_to_parent(Rrel[j], prel[j], Fc, Fp)

@@ -40,12 +40,14 @@ def cholesky_inplace(A):
             s -= A[j, k] * A[j, k]
         if s <= 0.0:
             s = 1e-300
-        A[j, j] = np.sqrt(s)
+        d = np.sqrt(s)
+        A[j, j] = d
+        r = 1.0 / d  # one division a column; the column's entries multiply
         for i in range(j + 1, n):
             s = A[i, j]
             for k in range(j):
                 s -= A[i, k] * A[j, k]
-            A[i, j] = s / A[j, j]
+            A[i, j] = s * r
 
 
 @njit(cache=True, _nrt=False)

@@ -74,6 +74,47 @@ def force_cross(V, F, out):
 
 
 @njit(cache=True, inline="always")
+def _joint_kind(S, i, general):
+    """1 if body i's joint is revolute (S_i = [0; a]), 2 if prismatic (S_i = [a; 0]), 0 for the general
+    path (a joint twist with both parts, or ``general`` asked for: the reference the tests compare with)."""
+    if general:
+        return 0
+    if S[i, 0] == 0.0 and S[i, 1] == 0.0 and S[i, 2] == 0.0:
+        return 1
+    if S[i, 3] == 0.0 and S[i, 4] == 0.0 and S[i, 5] == 0.0:
+        return 2
+    return 0
+
+
+@njit(cache=True, inline="always")
+def _dot_S(S, i, kind, x):
+    """S_iᵀ x, over the three entries S_i can have (``kind`` of :func:`_joint_kind`), or all six."""
+    if kind == 1:
+        return S[i, 3] * x[3] + S[i, 4] * x[4] + S[i, 5] * x[5]
+    if kind == 2:
+        return S[i, 0] * x[0] + S[i, 1] * x[1] + S[i, 2] * x[2]
+    acc = 0.0
+    for k in range(6):
+        acc += S[i, k] * x[k]
+    return acc
+
+
+@njit(cache=True, inline="always")
+def _times_S(M, S, i, kind, out):
+    """out = M S_i (M 6×6), over the three columns of M that S_i weighs when it is revolute or prismatic."""
+    if kind == 1:
+        a0, a1, a2 = S[i, 3], S[i, 4], S[i, 5]
+        for r in range(6):
+            out[r] = M[r, 3] * a0 + M[r, 4] * a1 + M[r, 5] * a2
+    elif kind == 2:
+        a0, a1, a2 = S[i, 0], S[i, 1], S[i, 2]
+        for r in range(6):
+            out[r] = M[r, 0] * a0 + M[r, 1] * a1 + M[r, 2] * a2
+    else:
+        _matvec6(M, S[i], out)
+
+
+@njit(cache=True, inline="always")
 def _matvec6(M, x, out):
     for r in range(6):
         acc = 0.0
