@@ -4,8 +4,9 @@ Per sample k (t_k = k T_s): measure the plant (noise and quantization drawn
 beforehand), run one controller sample against the nominal model, hold τ_k over
 [t_k, t_k+1) (zero-order hold) and integrate the plant in ``nsub`` RKMK4 substeps
 with the disturbances sampled at the RK4 stage times. Everything is written into
-preallocated log arrays; the loop returns where and why it stopped, so a caller
-can run it in chunks (progress, Ctrl-C) and keep what was computed.
+log arrays the caller allocates, one window of samples at a time; the loop returns
+where and why it stopped, so a caller can run it in chunks (progress, Ctrl-C,
+bounded memory) and keep what was computed.
 
 The per-sample work allocates nothing and counts no references (``_nrt=False``):
 :func:`run_chunk` allocates the workspaces once and hands them to the loop.
@@ -126,7 +127,7 @@ def plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt, hI, h, R):
 
 
 @njit(cache=True)
-def run_chunk(k0, k1, k_last,
+def run_chunk(k0, k1, k_last, k_base,
               # plant
               pp, pj, pP, pS, pI, pg, p_body, p_off,
               # nominal model (the controller's)
@@ -135,11 +136,14 @@ def run_chunk(k0, k1, k_last,
               kind, params, common, tau_max, cstate, sel, rho0, rho_inf, l, delta, sign, lam,
               # world
               Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, state_q, state_v, tau_ext,
-              # logs (rows k = 0..K)
+              # logs (row k − k_base holds sample k)
               L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing):
     """Samples k0 ≤ k < k1 (k_last: the final sample). Returns (status, k): status 0 = reached k1.
 
-    ``kind`` 0 is an external controller: its torques come in ``tau_ext[k]``.
+    The inputs (gd, Vd, Vdd, taud, fbase, noise, tau_ext) and the logs hold sample k in row
+    k − k_base, so that a caller can stage and log a long run one bounded window at a time;
+    with k_base = k0 − 1 the window's row 0 is the sample before it, whose D (THEORY §8) this
+    call completes. ``kind`` 0 is an external controller: its torques come in ``tau_ext``.
 
     Row k of the logs is complete (D included) once sample k + 1 has run.
     """
@@ -150,7 +154,7 @@ def run_chunk(k0, k1, k_last,
     ws = (np.zeros(n), np.zeros((8, m)), np.empty((3, n)), np.zeros(6), rkmk4_workspace(nb, nq, nv),
           control_workspace(nparent.shape[0], m), sense_workspace(nq, nv, nparent.shape[0]), np.empty((4, 4)),
           np.empty(6), np.empty((nb, 6)), np.empty((3, 3)), np.empty(nq), np.empty(nv))
-    return _run_chunk_ws(k0, k1, k_last, pp, pj, pP, pS, pI, pg, p_body, p_off,
+    return _run_chunk_ws(k0, k1, k_last, k_base, pp, pj, pP, pS, pI, pg, p_body, p_off,
                          nparent, njtype, nP, nS, nI, ng, n_body, n_off,
                          kind, params, common, tau_max, cstate, sel, rho0, rho_inf, l, delta, sign, lam,
                          Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, state_q, state_v,
@@ -158,7 +162,7 @@ def run_chunk(k0, k1, k_last,
 
 
 @njit(cache=True, _nrt=False)
-def _run_chunk_ws(k0, k1, k_last, pp, pj, pP, pS, pI, pg, p_body, p_off,
+def _run_chunk_ws(k0, k1, k_last, k_base, pp, pj, pP, pS, pI, pg, p_body, p_off,
                   nparent, njtype, nP, nS, nI, ng, n_body, n_off,
                   kind, params, common, tau_max, cstate, sel, rho0, rho_inf, l, delta, sign, lam,
                   Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, state_q, state_v, tau_ext,
@@ -174,36 +178,37 @@ def _run_chunk_ws(k0, k1, k_last, pp, pj, pP, pS, pI, pg, p_body, p_off,
         q = state_q
         v = state_v
         t = k * Ts
+        r_ = k - k_base  # this sample's row in the inputs and logs
         # the plant's kinematics at (q, ν): the logged outputs, and the first RKMK4 stage's
         kinematics_into(pp, pj, pP, pS, q, v, Rrel, prel, V, cv)
         plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt_true, h_inertial, h_scr, R_scr)
-        sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise[k], quant, tool_from_nominal, gt_true, s_ws)
+        sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise[r_], quant, tool_from_nominal, gt_true, s_ws)
         if kind == 0:
             for j in range(n):
-                tau[j] = tau_ext[k, j]  # an external (Python) controller's torque for this sample
+                tau[j] = tau_ext[r_, j]  # an external (Python) controller's torque for this sample
         status, singular = control_sample_ws(
             kind, params, common, tau_max, cstate, nparent, njtype, nP, nS, nI, ng, n_body, n_off, sel,
-            rho0, rho_inf, l, delta, sign, lam, t, Ts, qm, vm, gm, zero_tw, False, gd[k], Vd[k], Vdd[k],
+            rho0, rho_inf, l, delta, sign, lam, t, Ts, qm, vm, gm, zero_tw, False, gd[r_], Vd[r_], Vdd[r_],
             tau, sig, c_ws)
         for j in range(q.shape[0]):
-            L_q[k, j] = q[j]
+            L_q[r_, j] = q[j]
         for j in range(v.shape[0]):
-            L_v[k, j] = v[j]
+            L_v[r_, j] = v[j]
         for j in range(n):
-            L_tau[k, j] = tau[j]
+            L_tau[r_, j] = tau[j]
         for r in range(8):
             for c in range(m):
-                L_sig[k, r, c] = sig[r, c]
-        L_sing[k] = singular
+                L_sig[r_, r, c] = sig[r, c]
+        L_sing[r_] = singular
         for r in range(3):
-            L_tool[k, r] = gt_true[r, 3]
-        rot_to_quat_into(gt_true[:3, :3], L_tool[k, 3:])
+            L_tool[r_, r] = gt_true[r, 3]
+        rot_to_quat_into(gt_true[:3, :3], L_tool[r_, 3:])
         for j in range(6):
-            L_mom[k, j] = h_inertial[j]
+            L_mom[r_, j] = h_inertial[j]
         if k > 0 and status == STATUS_OK:
             # D as the residual of the controller's own s-dynamics (THEORY §8)
             for c in range(m):
-                L_D[k - 1, c] = (sig[3, c] - L_sig[k - 1, 3, c]) / Ts - L_sig[k - 1, 4, c]
+                L_D[r_ - 1, c] = (sig[3, c] - L_sig[r_ - 1, 3, c]) / Ts - L_sig[r_ - 1, 4, c]
         if status != STATUS_OK:
             return status, k
         if k == k_last:
@@ -212,11 +217,11 @@ def _run_chunk_ws(k0, k1, k_last, pp, pj, pP, pS, pI, pg, p_body, p_off,
         for i in range(nsub):
             for w in range(3):
                 for j in range(n):
-                    tau_st[w, j] = tau[j] + taud[k, i, w, j]
+                    tau_st[w, j] = tau[j] + taud[r_, i, w, j]
             if i == 0:
-                rkmk4_step_into(pp, pj, pP, pS, pI, pg, q, v, tau_st, fbase[k, i], h, rk_ws, qn, vn, True)
+                rkmk4_step_into(pp, pj, pP, pS, pI, pg, q, v, tau_st, fbase[r_, i], h, rk_ws, qn, vn, True)
             else:
-                rkmk4_step_into(pp, pj, pP, pS, pI, pg, qn, vn, tau_st, fbase[k, i], h, rk_ws, qn, vn)
+                rkmk4_step_into(pp, pj, pP, pS, pI, pg, qn, vn, tau_st, fbase[r_, i], h, rk_ws, qn, vn)
         ok = True
         for x in qn:
             if not np.isfinite(x):

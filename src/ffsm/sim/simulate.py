@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import os
 import time as _time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -87,6 +89,98 @@ def default_substeps(Ts: float) -> int:
     return max(1, int(np.ceil(Ts / 1e-3 - 1e-9)))
 
 
+# ----------------------------------------------------------------------------- sizes a run may have
+
+SEED_MAX = 2**63 - 1  # a seed is stored as a 64-bit netCDF attribute and a Parquet int64
+_WINDOW = 500  # samples per compiled call at most: progress and Ctrl-C are this fine-grained
+_WINDOW_BYTES = 32 << 20  # staged inputs (trajectory, disturbance, noise) of one window at most
+_NAMES = {"horizon": "horizon", "Ts": "Ts", "log_every": "log_every", "substeps": "substeps"}
+
+
+def check_seed(seed, what: str = "seed") -> int:
+    """``seed`` as an int, or one line naming ``what``: it must be an integer in [0, 2**63 − 1]."""
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) \
+            or not 0 <= int(seed) <= SEED_MAX:
+        raise ControlError(f"{what} = {seed!r}: expected an integer in [0, 2**63 − 1]")
+    return int(seed)
+
+
+def memory_budget() -> int:
+    """Bytes the log of one run may take: half the memory available now (Linux's MemAvailable), else half
+    the physical memory, else 4 GiB."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024 // 2
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") // 2
+    except (AttributeError, OSError, ValueError):
+        return 4 << 30
+
+
+def log_row_bytes(nq: int, nv: int, n: int, m: int) -> int:
+    """Bytes of one logged sample, in the log and in the Dataset made of it: q, ν, τ, the controller's
+    signals, D, momentum, tool pose, desired position, funnel bounds, time and the singular flag."""
+    return 8 * (nq + nv + n + len(SIGNALS) * m + m + 6 + 7 + 3 + 2 * m + 1) + 1
+
+
+def staged_bytes(n: int, nsub: int) -> int:
+    """Bytes of one sample's staged inputs: g_d, V_d, V̇_d, the disturbances at every RK4 stage, the
+    sensor noise and an external controller's torque."""
+    return 8 * (16 + 12 + 3 * nsub * (n + 6) + 18 + 3 * n)
+
+
+def _bytes(x: float) -> str:
+    for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
+        if x < 1000 or unit == "PB":
+            return f"{x:.3g} {unit}"
+        x /= 1000
+    return f"{x:.3g} PB"
+
+
+def check_run_size(horizon, Ts, log_every: int = 1, substeps: int | None = None, *, nq: int, nv: int, n: int,
+                   m: int, names: dict[str, str] | None = None, budget: int | None = None) -> int:
+    """K, the number of control periods of a run, after refusing one that cannot run: a horizon or T_s
+    that is not a finite positive number, a horizon shorter than T_s (no sample), or a run whose log
+    (every ``log_every``-th sample) or one sample's staged inputs would not fit in :func:`memory_budget`.
+
+    ``names`` maps horizon, Ts, log_every and substeps to the names the message uses (a scenario's
+    ``timing.horizon``, the command line's ``--horizon``); the message gives the numbers.
+    """
+    nm = {**_NAMES, **(names or {})}
+    for key, x in (("horizon", horizon), ("Ts", Ts)):
+        if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)) \
+                or not (math.isfinite(x) and x > 0):
+            raise ControlError(f"{nm[key]} = {x!r}: expected a finite number of seconds > 0")
+    if isinstance(log_every, (bool, np.bool_)) or not isinstance(log_every, (int, np.integer)) or log_every < 1:
+        raise ControlError(f"{nm['log_every']} = {log_every!r}: expected an integer ≥ 1")
+    nsub = default_substeps(Ts) if substeps is None else substeps
+    if isinstance(nsub, (bool, np.bool_)) or not isinstance(nsub, (int, np.integer)) or nsub < 1:
+        raise ControlError(f"{nm['substeps']} = {substeps!r}: expected an integer ≥ 1")
+    K = int(round(horizon / Ts))
+    if K < 1:
+        raise ControlError(f"{nm['horizon']} = {horizon:g} s is shorter than one control period "
+                           f"({nm['Ts']} = {Ts:g} s): the run would have no sample")
+    budget = memory_budget() if budget is None else budget
+    rows = -(-K // int(log_every))
+    row = log_row_bytes(nq, nv, n, m)
+    if rows * row > budget:
+        raise ControlError(
+            f"{nm['horizon']} = {horizon:g} s at {nm['Ts']} = {Ts:g} s is {K:.4g} samples; logged every "
+            f"{nm['log_every']} = {log_every} that is {rows:.4g} rows of {row} B = {_bytes(rows * row)}, more than "
+            f"the {_bytes(budget)} a run may use here (half the memory available): shorten {nm['horizon']} or "
+            f"raise {nm['log_every']}")
+    one = staged_bytes(n, int(nsub))
+    if one > budget:
+        what = nm["substeps"] if substeps is not None else f"{nm['Ts']} (its default substeps)"
+        raise ControlError(f"{what}: {nsub:.4g} substeps per sample stage {_bytes(one)} of inputs for each "
+                           f"sample, more than the {_bytes(budget)} a run may use here: fewer substeps")
+    return K
+
+
 def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, horizon: float = 20.0,
              Ts: float = 1e-3, substeps: int | None = None, theta0=None, dtheta0=None, momentum0=None,
              base_position=(0.0, 0.0, 0.0), base_quaternion=(0.0, 0.0, 0.0, 1.0),
@@ -98,92 +192,110 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     RKMK4 in ``substeps`` per sample. A funnel violation, a non-finite state or
     control ends the run cleanly: the Dataset holds every complete sample logged so
     far and ``attrs["status"]`` says why it stopped. Ctrl-C does the same.
+
+    Memory is bounded: the inputs (desired trajectory, disturbances, sensor noise) are
+    staged one window of samples at a time, and only every ``log_every``-th sample is
+    kept; a run whose log would not fit is refused before it starts
+    (:func:`check_run_size`), as is a seed outside [0, 2**63 − 1].
     """
-    if not (Ts > 0 and horizon > 0):
-        raise ControlError(f"simulate: Ts = {Ts} and horizon = {horizon} must be > 0")
-    nsub = default_substeps(Ts) if substeps is None else int(substeps)
-    if nsub < 1:
-        raise ControlError(f"simulate: substeps = {substeps}, expected ≥ 1")
-    if log_every < 1:
-        raise ControlError(f"simulate: log_every = {log_every}, expected ≥ 1")
-    disturbance = disturbance or Disturbance()
-    sensors = sensors or Sensors()
-    rng = np.random.default_rng(seed)
+    seed = check_seed(seed)
     n = plant.n
     if not isinstance(controller, Controller):
         controller = _External(controller)
     if controller.model.n != n:
         raise ControlError(f"simulate: the controller's model has {controller.model.n} joints, the plant {n}")
+    m = controller.task.m
+    K = check_run_size(horizon, Ts, log_every, substeps, nq=plant.nq, nv=plant.nv, n=n, m=m,
+                       names={k: f"simulate: {k}" for k in _NAMES})
+    nsub = default_substeps(Ts) if substeps is None else int(substeps)
+    log_every = int(log_every)
+    disturbance = disturbance or Disturbance()
+    sensors = sensors or Sensors()
+    rng = np.random.default_rng(seed)
     theta0 = np.zeros(n) if theta0 is None else theta0
     q0, v0 = initial_state(plant, theta0, dtheta0, momentum0, base_position, base_quaternion)
-    K = int(round(horizon / Ts))
-    times = np.arange(K + 1) * Ts
-    gd, Vd, Vdd = trajectory.sample_many(times)
-    taud, fbase = disturbance.stage_values(n, K + 1, Ts, nsub)
-    noise = sensors.noise(n, K + 1, rng)
     quant = sensors.quantization
     p_body, p_off = plant.frame(controller.task.frame)
     nominal = controller.model
     n_body, n_off = nominal.frame(controller.task.frame)
-    m = controller.task.m
-
     pa, na = plant.arrays, nominal.arrays
     nominal_tool = sensors.tool_pose == "nominal"
+    c = controller
+    external = c.kind == 0
 
-    def measured(k, q, v):
-        """What the controller sees at sample k, exactly as the compiled loop measures it."""
+    # one window of staged inputs and of the full-rate log; row 0 is the sample before the window
+    W = int(max(1, min(_WINDOW, _WINDOW_BYTES // staged_bytes(n, nsub))))
+    win = _Window(W + 1, plant.nq, plant.nv, n, m, nsub, 18 + 2 * n)
+    # the kept log: every log_every-th sample (rows 0, le, 2 le, … below K)
+    log = _Log(-(-K // log_every), log_every, plant.nq, plant.nv, n, m)
+
+    def measured(row, q, v):
+        """What the controller sees, exactly as the compiled loop measures it (noise of that row)."""
         _, qk, vk, gk = sense(pa.parent, pa.jtype, pa.placement, pa.S, p_body, p_off, na.parent, na.jtype,
-                              na.placement, na.S, n_body, n_off, q, v, noise[k], quant, nominal_tool)
+                              na.placement, na.S, n_body, n_off, q, v, win.noise[row], quant, nominal_tool)
         return Measurement(qk, vk, gk)
 
-    # first measurement: reset (refuses an initial error outside the funnel)
-    controller.reset(0.0, measured(0, q0, v0), Desired(gd[0], Vd[0], Vdd[0]))
+    def stage(k0, k1):
+        """The inputs of samples k0 … k1 − 1 into rows 1 … of the window."""
+        r = k1 - k0
+        times = np.arange(k0, k1) * Ts
+        win.gd[1:r + 1], win.Vd[1:r + 1], win.Vdd[1:r + 1] = trajectory.sample_many(times)
+        win.taud[1:r + 1], win.fbase[1:r + 1] = disturbance.stage_values(n, r, Ts, nsub, k0)
+        win.noise[1:r + 1] = sensors.noise(n, r, rng)
 
-    L_q = np.zeros((K + 1, plant.nq))
-    L_v = np.zeros((K + 1, plant.nv))
-    L_tau = np.zeros((K + 1, n))
-    L_sig = np.zeros((K + 1, len(SIGNALS), m))
-    L_D = np.zeros((K + 1, m))
-    L_mom = np.zeros((K + 1, 6))
-    L_tool = np.zeros((K + 1, 7))
-    L_sing = np.zeros(K + 1, dtype=np.bool_)
+    # the first window's inputs, and the first measurement: reset (refuses an initial error outside the funnel)
+    base = -1  # the window's row r holds sample base + r
+    stage(0, min(K + 1, W))
+    controller.reset(0.0, measured(1, q0, v0), Desired(win.gd[1], win.Vd[1], win.Vdd[1]))
+
     state_q, state_v = q0.copy(), v0.copy()
-    c = controller
     status, k_stop = STATUS_OK, K + 1
     interrupted = False
-    done_k = 0  # samples k < done_k have run
+    done = 0  # samples k < done have run (their rows are in the window or the log)
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=K + 1, unit="sample", desc=f"{c.name}", leave=False)
-    external = c.kind == 0
-    tau_ext = np.zeros((K + 1 if external else 1, n))
-    chunk = 1 if external else _CHUNK
 
-    def advance(k0, k1):
+    def advance(k0, k1, base):
         return run_chunk(
-            k0, k1, K, pa.parent, pa.jtype, pa.placement, pa.S, pa.I6, pa.gravity, p_body, p_off,
+            k0, k1, K, base, pa.parent, pa.jtype, pa.placement, pa.S, pa.I6, pa.gravity, p_body, p_off,
             na.parent, na.jtype, na.placement, na.S, na.I6, na.gravity, n_body, n_off,
             c.kind, c.params, c.common, c.tau_max, c.state, c.task.index, c.funnel.rho0,
             c.funnel.rho_inf, c.funnel.l, c.funnel.delta, c.sign, c.lam,
-            Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, nominal_tool,
-            state_q, state_v, tau_ext, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing)
+            Ts, nsub, win.gd, win.Vd, win.Vdd, win.taud, win.fbase, win.noise, quant, nominal_tool,
+            state_q, state_v, win.tau_ext, win.q, win.v, win.tau, win.sig, win.D, win.mom, win.tool, win.sing)
 
     wall0 = _time.perf_counter()
     try:
-        for k0 in range(0, K + 1, chunk):
-            k1 = min(K + 1, k0 + chunk)
+        for w0 in range(0, K + 1, W):
+            w1 = min(K + 1, w0 + W)
+            if w0 > 0:
+                win.shift(done - 1 - base)  # the last sample run becomes row 0
+                base = w0 - 1
+                stage(w0, w1)
             if external:  # a Python controller: one sample at a time
-                tau_ext[k0] = c.step(k0 * Ts, measured(k0, state_q, state_v), Desired(gd[k0], Vd[k0], Vdd[k0]), Ts)
-            status, k_stop = advance(k0, k1)
-            done_k = k_stop
-            if bar is not None and (not external or k1 % _CHUNK == 0):
-                bar.update(k1 - k0 if not external else _CHUNK)
+                for k in range(w0, w1):
+                    r = k - base
+                    win.tau_ext[r] = c.step(k * Ts, measured(r, state_q, state_v),
+                                            Desired(win.gd[r], win.Vd[r], win.Vdd[r]), Ts)
+                    status, k_stop = advance(k, k + 1, base)
+                    done = k_stop
+                    if status != STATUS_OK:
+                        break
+            else:
+                status, k_stop = advance(w0, w1, base)
+                done = k_stop
+            # the samples below done − 1 have their D (the last one run waits for the next): keep them
+            log.keep(win, base, done, Ts)
+            if bar is not None:
+                bar.update(w1 - w0)
             if status != STATUS_OK:
                 break
     except KeyboardInterrupt:
         interrupted = True
+        log.keep(win, base, done, Ts)  # what the window holds (kept once)
     finally:
         if bar is not None:
             bar.close()
@@ -191,51 +303,133 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
 
     event = None
     if interrupted:
-        complete = max(0, done_k - 1)
-        event = Event("interrupted", done_k * Ts)
-    elif status == STATUS_OK:
-        complete = K  # rows 0..K−1 (row K only served D of row K−1)
-    else:
-        complete = max(0, k_stop - 1)
+        event = Event("interrupted", done * Ts)
+    elif status != STATUS_OK:
         ev_kind = STATUS_NAMES[status]
+        r = k_stop - base
         if status == STATUS_VIOLATION:
-            marg = L_sig[k_stop, SIGNALS.index("margin")]
+            marg = win.sig[r, SIGNALS.index("margin")]
             j = int(np.argmin(marg))
-            event = Event(ev_kind, k_stop * Ts, c.task.names[j], float(marg[j]),
-                          float(L_sig[k_stop, 0, j]))
+            event = Event(ev_kind, k_stop * Ts, c.task.names[j], float(marg[j]), float(win.sig[r, 0, j]))
         else:
             event = Event(ev_kind, k_stop * Ts)
-    rows = np.arange(0, complete, log_every)
-    return _dataset(plant, controller, times[rows], rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing,
-                    gd, event, dict(attrs or {}), seed=seed, Ts=Ts, nsub=nsub, horizon=horizon, wall=wall,
+    return _dataset(plant, controller, log, event, dict(attrs or {}), seed=seed, Ts=Ts, nsub=nsub,
+                    horizon=horizon, wall=wall,
                     momentum0=np.zeros(6) if momentum0 is None else np.asarray(momentum0, float))
 
 
-def _dataset(plant, c, t, rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, gd, event, attrs, *,
-             seed, Ts, nsub, horizon, wall, momentum0):
+class _Window:
+    """One window of a run: its staged inputs and its full-rate log, ``rows`` rows (row 0 = the sample
+    before the window, whose D the window's first sample completes)."""
+
+    def __init__(self, rows, nq, nv, n, m, nsub, noise_width):
+        self.gd = np.zeros((rows, 4, 4))
+        self.Vd = np.zeros((rows, 6))
+        self.Vdd = np.zeros((rows, 6))
+        self.taud = np.zeros((rows, nsub, 3, n))
+        self.fbase = np.zeros((rows, nsub, 3, 6))
+        self.noise = np.zeros((rows, noise_width))
+        self.tau_ext = np.zeros((rows, n))
+        self.q = np.zeros((rows, nq))
+        self.v = np.zeros((rows, nv))
+        self.tau = np.zeros((rows, n))
+        self.sig = np.zeros((rows, len(SIGNALS), m))
+        self.D = np.zeros((rows, m))
+        self.mom = np.zeros((rows, 6))
+        self.tool = np.zeros((rows, 7))
+        self.sing = np.zeros(rows, dtype=np.bool_)
+
+    def shift(self, r: int) -> None:
+        """Row r (the last sample run) becomes row 0 of the next window."""
+        for a in (self.gd, self.q, self.v, self.tau, self.sig, self.D, self.mom, self.tool, self.sing):
+            a[0] = a[r]
+
+
+class _Log:
+    """The kept log of a run: every log_every-th complete sample, and the full-rate effort sums
+    (THEORY §14: chattering shows in Σ|Δτ| whatever log_every is)."""
+
+    def __init__(self, rows, every, nq, nv, n, m):
+        self.every = every
+        self.q = np.zeros((rows, nq))
+        self.v = np.zeros((rows, nv))
+        self.tau = np.zeros((rows, n))
+        self.sig = np.zeros((rows, len(SIGNALS), m))
+        self.D = np.zeros((rows, m))
+        self.mom = np.zeros((rows, 6))
+        self.tool = np.zeros((rows, 7))
+        self.pd = np.zeros((rows, 3))
+        self.sing = np.zeros(rows, dtype=np.bool_)
+        # (samples kept: every complete sample below it is in; samples whose step (k − 1, k) is summed: every
+        # one below it; rows filled; the last row's sample; Σ|Δτ| and ∫τ² dt so far; the same up to the last
+        # row kept)
+        self.state = (0, 1, 0, 0, np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n))
+
+    def keep(self, win: _Window, base: int, ran: int, Ts: float) -> None:
+        """Keep what the window adds: the samples below ``ran`` − 1 (complete: their D is known) every
+        ``every``-th, and the effort of the steps up to sample ``ran`` − 1 (τ is known once a sample has run).
+        Safe to call again after a Ctrl-C inside it: the state moves in one assignment, after the copies."""
+        upto, steps_upto, filled, last, tv, en, tv_row, en_row = self.state
+        complete = max(0, ran - 1)
+        if complete <= upto and ran <= steps_upto:
+            return
+        every = self.every
+        ks = np.arange(upto, max(upto, complete))
+        kept = ks[ks % every == 0]
+        r, dst = kept - base, kept // every
+        self.q[dst], self.v[dst], self.tau[dst], self.sig[dst] = win.q[r], win.v[r], win.tau[r], win.sig[r]
+        self.D[dst], self.mom[dst], self.tool[dst], self.sing[dst] = win.D[r], win.mom[r], win.tool[r], win.sing[r]
+        self.pd[dst] = win.gd[r, :3, 3]
+        # effort of the steps (k − 1, k) of the samples k run since the last call (k − 1 is at least row 0)
+        k1 = np.arange(steps_upto, max(steps_upto, ran))
+        tau_now, tau_prev = win.tau[k1 - base], win.tau[k1 - 1 - base]
+        dtv = np.cumsum(np.abs(tau_now - tau_prev), axis=0)
+        den = np.cumsum(0.5 * Ts * (tau_now**2 + tau_prev**2), axis=0)
+        if kept.size:
+            last = int(kept[-1])
+            j = np.searchsorted(k1, last, side="right")  # the steps ending at or before the last row kept
+            tv_row, en_row = (tv + dtv[j - 1], en + den[j - 1]) if j > 0 else (tv.copy(), en.copy())
+        if k1.size:
+            tv, en = tv + dtv[-1], en + den[-1]
+        self.state = (max(upto, complete), max(steps_upto, ran), filled + kept.size, last, tv, en, tv_row, en_row)
+
+    @property
+    def rows(self) -> int:
+        """Rows kept so far."""
+        return self.state[2]
+
+    @property
+    def effort(self) -> tuple[int, np.ndarray, np.ndarray]:
+        """(steps, Σ|Δτ|, ∫τ² dt) at the full sample rate up to the last row kept (steps = its sample)."""
+        return self.state[3], self.state[6], self.state[7]
+
+
+def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall, momentum0):
     from .. import __version__
 
-    sig = {name: L_sig[rows, i] for i, name in enumerate(SIGNALS)}
+    nrow = log.rows
+    t = (np.arange(nrow) * log.every) * Ts
+    sig = {name: log.sig[:nrow, i] for i, name in enumerate(SIGNALS)}
     lo, hi = c.funnel.bounds(t, c.sign)
     comp = c.task.names
     T, C = ("time",), ("time", "component")
     data = {
-        "q": (("time", "q_index"), L_q[rows]),
-        "v": (("time", "v_index"), L_v[rows]),
-        "tau": (("time", "joint"), L_tau[rows]),
+        "q": (("time", "q_index"), log.q[:nrow]),
+        "v": (("time", "v_index"), log.v[:nrow]),
+        "tau": (("time", "joint"), log.tau[:nrow]),
         "e": (C, sig["e"]),
         "edot": (C, sig["edot"]),
         "epsilon": (C, sig["epsilon"]),
         "rho_upper": (C, hi.reshape(len(t), len(comp))),  # (len(comp): a run stopped before its first row)
         "rho_lower": (C, lo.reshape(len(t), len(comp))),
         "s": (C, sig["s"]),
-        "D": (C, L_D[rows]),
+        "D": (C, log.D[:nrow]),
         "margin": (C, sig["margin"]),
-        "momentum": (("time", "axis6"), L_mom[rows]),
-        "tool_position": (("time", "axis3"), L_tool[rows, :3]),
-        "tool_quaternion": (("time", "axis4"), L_tool[rows, 3:]),
-        "desired_position": (("time", "axis3"), gd[rows, :3, 3]),
-        "singular": (T, L_sing[rows].astype(np.int8)),
+        "momentum": (("time", "axis6"), log.mom[:nrow]),
+        "tool_position": (("time", "axis3"), log.tool[:nrow, :3]),
+        "tool_quaternion": (("time", "axis4"), log.tool[:nrow, 3:]),
+        "desired_position": (("time", "axis3"), log.pd[:nrow]),
+        "singular": (T, log.sing[:nrow].astype(np.int8)),
     }
     if c.has_observer:
         data["D_hat"] = (C, sig["D_hat"])
@@ -258,16 +452,17 @@ def _dataset(plant, c, t, rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_si
         "ffsm_version": __version__, "seed": int(seed), "controller": c.name, "plant": plant.name,
         "nominal_model": c.model.name, "Ts": float(Ts), "substeps": int(nsub), "horizon": float(horizon),
         "status": "ok" if event is None else event.kind, "wall_time_s": float(wall),
-        "momentum0": momentum0.tolist(), "funnel_sign": c.sign.tolist(), "singular_samples": int(L_sing[rows].sum()),
+        "momentum0": momentum0.tolist(), "funnel_sign": c.sign.tolist(), "singular_samples": int(log.sing[:nrow].sum()),
         "gains": repr({k: v.tolist() for k, v in c.gain_values.items()}),
         "funnel_rho0": c.funnel.rho0.tolist(), "funnel_rho_inf": c.funnel.rho_inf.tolist(),
         "funnel_l": c.funnel.l.tolist(), "funnel_delta": c.funnel.delta.tolist(),
     }
-    # effort at the full sample rate, whatever log_every is (THEORY §14: chattering shows in Σ|Δτ|)
-    full = L_tau[: rows[-1] + 1] if rows.size else L_tau[:0]
-    if full.shape[0] > 1:
-        a["total_variation_per_joint"] = np.abs(np.diff(full, axis=0)).sum(axis=0).tolist()
-        a["control_energy_per_joint"] = (0.5 * Ts * (full[1:] ** 2 + full[:-1] ** 2).sum(axis=0)).tolist()
+    # effort at the full sample rate, whatever log_every is (THEORY §14: chattering shows in Σ|Δτ|), up to
+    # the last row kept
+    steps, tv, energy = log.effort
+    if steps > 0:
+        a["total_variation_per_joint"] = tv.tolist()
+        a["control_energy_per_joint"] = energy.tolist()
     if event is not None:
         a["stop_time"] = float(event.time)
         if event.component is not None:

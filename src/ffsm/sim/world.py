@@ -55,10 +55,11 @@ class Disturbance:
     joint_torque: Callable | None = None
     base_wrench: Callable | None = None
 
-    def stage_values(self, n: int, K: int, Ts: float, nsub: int) -> tuple[np.ndarray, np.ndarray]:
-        """Values at each substep's start, middle and end: (K, nsub, 3, n) and (K, nsub, 6)·3."""
+    def stage_values(self, n: int, K: int, Ts: float, nsub: int, k0: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Values at each substep's start, middle and end of samples k0 … k0 + K − 1: (K, nsub, 3, n) and
+        (K, nsub, 3, 6)."""
         h = Ts / nsub
-        t = (np.arange(K)[:, None, None] * Ts + np.arange(nsub)[None, :, None] * h
+        t = ((k0 + np.arange(K))[:, None, None] * Ts + np.arange(nsub)[None, :, None] * h
              + np.array([0.0, 0.5, 1.0])[None, None, :] * h)
         return (_evaluate(self.joint_torque, t, n, "joint_torque"),
                 _evaluate(self.base_wrench, t, 6, "base_wrench"))
@@ -94,7 +95,8 @@ class Sensors:
             raise ControlError(f"sensors: tool_pose {self.tool_pose!r}, expected 'camera' or 'nominal'")
 
     def noise(self, n: int, K: int, rng: np.random.Generator) -> np.ndarray:
-        """(K, 18 + 2n) noise rows, in the layout :func:`ffsm.sim.loop.measure_into` reads."""
+        """(K, 18 + 2n) noise rows, in the layout :func:`ffsm.sim.loop.measure_into` reads. Drawn row after
+        row: K rows, then K' more, are the same numbers as K + K' rows at once (a run staged in windows)."""
         std = np.concatenate([
             np.full(3, self.base_position), np.full(3, self.base_attitude), np.full(n, self.joint_position),
             np.full(6, self.base_twist), np.full(n, self.joint_velocity), np.full(3, self.tool_position),
