@@ -201,9 +201,9 @@ def test_run_several_controllers_writes_a_study(runner, work, uncertain):
         rows = list(csv.DictReader(f))
     assert [(r["case"], r["controller"]) for r in rows] == [("p2_uncertain", "PPSMC"),
                                                             ("p2_uncertain", "GJMComputedTorque")]
-    for r in rows:
-        ds = read_result(out / r["case"] / r["controller"] / "result.nc")
-        assert ds.attrs["controller"] == r["controller"]
+    for r in rows:  # one case: DIR/CONTROLLER (API.md), as the README's `ffsm plot` line reads it
+        ds = read_result(out / r["controller"] / "result.nc")
+        assert ds.attrs["controller"] == r["controller"] and ds.attrs["case"] == r["case"]
 
 
 def test_run_unknown_controller_is_bad_input(runner, uncertain, work):

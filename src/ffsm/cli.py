@@ -15,7 +15,10 @@ import typer
 
 from .errors import FfsmError
 
+# rich_markup_mode=None: plain help, so that "[sweep]" and "[default: …]" stay text and option names are
+# never cut to fit a table column
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  rich_markup_mode=None,
                   help="Free-floating space manipulators: simulate, reproduce the paper's study, sweep.")
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -43,11 +46,34 @@ def _guard(fn):
             _fail(f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", EXIT_BAD_INPUT)
         except KeyboardInterrupt:
             _fail("interrupted", EXIT_FAILED)
+        except BrokenPipeError:  # the reader went away (`ffsm check … | head -1`): nothing more to say
+            _quiet_stdout()
+            raise typer.Exit(EXIT_FAILED) from None
         except OSError as exc:
             if _state["debug"]:
                 raise
             _fail(f"error: {exc.filename or ''}: {exc.strerror or exc}", EXIT_BAD_INPUT)
     return wrapper
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's last flush into a closed pipe is silent."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
+def _controllers(values: list[str] | None) -> list[str] | None:
+    """--controller/--controllers values: repeated or comma-separated."""
+    return [k.strip() for c in values or [] for k in c.split(",") if k.strip()] or None
+
+
+#: --controller and --controllers (and -c) on every command that takes them, as one option
+_CONTROLLERS_OPTION = ("--controllers", "--controller", "-c")
 
 
 @app.callback()
@@ -62,6 +88,16 @@ def _status_line(r) -> str:
     margin_s = "n/a" if margin is None else f"{margin:.3g}"
     rms_s = "n/a" if rms is None else f"{rms:.3g}"
     return f"{r.case:>14s}  {r.controller:<18s} {r.status:<17s} margin {margin_s:>7s}  rms_final {rms_s}"
+
+
+def _warn(lines) -> None:
+    for line in lines:
+        typer.echo(f"ffsm: warning: {line}", err=True)
+
+
+def _warn_runs(results) -> None:
+    """Each run's warnings (a spinning base, joints past their limits, a near-singular task)."""
+    _warn(f"{r.case}/{r.controller}: {r.dataset.attrs['warning']}" for r in results if r.dataset.attrs.get("warning"))
 
 
 def _exit_for(results, required=None) -> None:
@@ -79,8 +115,9 @@ def _exit_for(results, required=None) -> None:
 @_guard
 def run(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
         out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")],
-        controller: Annotated[list[str] | None, typer.Option("--controller", "-c",
-                                                             help="Run only these controllers.")] = None,
+        controllers: Annotated[list[str] | None, typer.Option(
+            *_CONTROLLERS_OPTION, help="Run only these controllers (repeat, or comma-separated) "
+                                       "[default: all of the scenario's].")] = None,
         seed: Annotated[int | None, typer.Option(help="Override the scenario's seed.")] = None,
         horizon: Annotated[float | None, typer.Option(help="Override the horizon (s).")] = None,
         figures: Annotated[bool, typer.Option(help="Write figures.")] = True,
@@ -89,13 +126,18 @@ def run(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
     when the scenario has several)."""
     from ._cache import notify_first_run
     from .scenario import check_start, load
+    from .scenario.load import check_timing
     from .study import run_case, run_study
 
     case = load(scenario, seed=seed)
+    if horizon is not None:
+        check_timing(case, horizon)
     check_start(case)
-    kinds = controller or list(case.scenario.controllers)
+    _warn(case.warnings)
+    kinds = _controllers(controllers) or list(case.scenario.controllers)
     for k in kinds:
         case.controller(k)  # refuses an unknown controller before anything runs
+    out.mkdir(parents=True, exist_ok=True)  # and an --out that cannot be a folder
     notify_first_run()  # say why the first run of a version is slow, before it is
     fig = figures and case.scenario.output.figures
     anim = animation or case.scenario.output.animation
@@ -108,6 +150,7 @@ def run(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
     for r in results:
         typer.echo(_status_line(r))
     typer.echo(f"written to {out}")
+    _warn_runs(results)
     _exit_for(results)
 
 
@@ -122,14 +165,20 @@ def reproduce(out: Annotated[Path, typer.Option("--out", "-o", help="Output fold
     Exit code 1 if either paper controller leaves its funnel; the baselines' results are reported.
     """
     from ._cache import notify_first_run
-    from .study import PAPER_CONTROLLERS
+    from .scenario import load
+    from .scenario.load import check_timing
+    from .study import PAPER_CONTROLLERS, SCENARIO_DIR, STUDY_SCENARIOS
     from .study import reproduce as _reproduce
 
+    if horizon is not None:
+        for name in STUDY_SCENARIOS:
+            check_timing(load(SCENARIO_DIR / name), horizon)
     notify_first_run()  # say why the first run of a version is slow, before it is
     results = _reproduce(out, progress=True, animation=animation, horizon=horizon, figures=figures)
     for r in results:
         typer.echo(_status_line(r))
     typer.echo(f"summary: {out / 'summary.md'}")
+    _warn_runs(results)
     _exit_for(results, required=PAPER_CONTROLLERS)
 
 
@@ -143,7 +192,7 @@ def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its
           scheduler: Annotated[str | None, typer.Option(help="Address of a Dask scheduler to run on instead, "
                                                              "e.g. tcp://host:8786.")] = None,
           controllers: Annotated[list[str] | None, typer.Option(
-              "--controllers", "--controller", "-c",
+              *_CONTROLLERS_OPTION,
               help="Run only these controllers (repeat, or comma-separated) [default: all of the scenario's].")]
           = None,
           seed: Annotated[int | None, typer.Option(help="Override the sweep's seed.")] = None,
@@ -160,9 +209,15 @@ def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its
     Exit code 1 if the sweep did not finish (interrupted, or samples whose runs errored or killed their
     worker); funnel violations are results, reported in the summary.
     """
+    from .scenario import load
+    from .scenario.load import check_timing
     from .sweep import run_sweep, wilson_interval
 
-    kinds = [k.strip() for c in controllers or [] for k in c.split(",") if k.strip()] or None
+    kinds = _controllers(controllers)
+    if seed is not None or horizon is not None:
+        case = load(scenario, seed=seed)  # refuses a bad --seed
+        if horizon is not None:
+            check_timing(case, horizon)
     r = run_sweep(scenario, out, samples, controllers=kinds, workers=workers, scheduler=scheduler, horizon=horizon,
                   seed=seed, csv=csv, keep_results=keep_results, figures=figures, progress=progress)
     t = r.table
@@ -199,6 +254,7 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
             k, v = t.split("=", 1)
             tools[k] = v
         m = load_urdf(path, tools=tools or None)
+        _warn(f"{path}: {w}" for w in m.warnings())
         typer.echo(f"{path}: {m.n} joints, total mass {m.total_mass:.6g} kg")
         typer.echo(f"  joints: {', '.join(m.joint_names)}")
         typer.echo(f"  bodies: {', '.join(m.body_names)}")
@@ -208,6 +264,7 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
 
     case = load(path)
     check_start(case)
+    _warn(case.warnings)
     sc = case.scenario
     typer.echo(f"{path}: scenario {sc.meta.name!r}, seed {sc.seed}")
     typer.echo(f"  nominal model: {case.nominal}")
@@ -265,6 +322,8 @@ def _read(path: Path):
         raise FfsmError(f"{path}: file does not exist")
     try:
         return read_result(path)
+    except FfsmError:
+        raise
     except (OSError, ValueError) as exc:
         raise FfsmError(f"{path}: not a readable result file ({type(exc).__name__})") from None
 

@@ -21,3 +21,7 @@ class ScenarioError(FfsmError, ValueError):
 
 class ControlError(FfsmError, ValueError):
     """A controller, task, funnel or trajectory is not valid."""
+
+
+class ResultError(FfsmError, ValueError):
+    """A file is not a result that ffsm wrote (or cannot be read as one)."""

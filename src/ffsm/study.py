@@ -13,6 +13,7 @@ from pathlib import Path
 
 import xarray as xr
 
+from .errors import FfsmError
 from .results import (
     animate,
     metrics,
@@ -24,12 +25,17 @@ from .results import (
     write_result,
     write_summary,
 )
+from .results.io import rescue_result
 from .scenario import Case, load
 from .sim import simulate
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 STUDY_SCENARIOS = ("p2_nominal.toml", "p2_uncertain.toml")
 PAPER_CONTROLLERS = ("PPSMC", "PPASTDO")
+
+
+class ResultWriteError(FfsmError, OSError):
+    """A run's result could not be written where asked; the message says where it was kept instead."""
 
 
 @dataclass
@@ -57,9 +63,21 @@ def simulate_case(case: Case, kind: str, *, progress: bool = False, horizon: flo
 
 
 def write_run(ds: xr.Dataset, case: Case, out_dir: Path, *, figures: bool = True, animation: bool = False) -> dict:
-    """result.nc, metrics.json and figures of one run in ``out_dir``; returns the metrics."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    write_result(ds, out_dir / "result.nc")
+    """result.nc, metrics.json and figures of one run in ``out_dir``; returns the metrics.
+
+    A result.nc that cannot be written there (no such folder possible, disk full, …) is written
+    to a new temporary folder instead, and :class:`ResultWriteError` says where: a computed run is
+    never lost to a write.
+    """
+    target = Path(out_dir) / "result.nc"
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_result(ds, target)
+    except (OSError, RuntimeError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc).splitlines()[0]
+        kept = rescue_result(ds)
+        raise ResultWriteError(f"{target}: could not be written ({reason}); the run ({ds.sizes['time']} samples, "
+                               f"status {ds.attrs.get('status')}) is kept in {kept}") from None
     m = metrics(ds)
     write_metrics_json(m, out_dir / "metrics.json")
     if ds.sizes["time"] == 0:  # stopped before its first sample (e.g. Ctrl-C at once): nothing to draw
@@ -83,38 +101,49 @@ def run_case(case: Case, kind: str, out_dir: Path | None, *, figures: bool = Tru
 def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | None = None, figures: bool = True,
               animate_runs: Sequence[tuple[str, str]] = (), progress: bool = False,
               horizon: float | None = None) -> list[RunResult]:
-    """Every case × controller; per run a folder ``out/CASE/CONTROLLER``; summary.csv/.md in ``out``.
+    """Every case × controller; summary.csv/.md in ``out``.
 
-    Each case also gets ``comparison.png`` (its controllers' errors in the funnel).
+    Per run a folder ``out/CASE/CONTROLLER`` — or ``out/CONTROLLER`` when there is one case
+    (``ffsm run`` of a scenario: API.md's layout). Each case also gets ``comparison.png``
+    (its controllers' errors in the funnel) in its folder (``out`` itself for one case).
     """
     out = Path(out)
     results: list[RunResult] = []
     cases = list(cases)
+    folder = (lambda case: out / case.name) if len(cases) > 1 else (lambda case: out)
     jobs = [(c, k) for c in cases for k in (controllers or list(c.scenario.controllers))]
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(jobs), unit="run", desc="study")
+    failing = True  # until the loop ends normally
     try:
         for case, kind in jobs:
             if bar is not None:
                 bar.set_postfix_str(f"{case.name} / {kind}")
             anim = (case.name, kind) in animate_runs
-            results.append(run_case(case, kind, out / case.name / kind, figures=figures, animation=anim,
+            results.append(run_case(case, kind, folder(case) / kind, figures=figures, animation=anim,
                                     progress=False, horizon=horizon))
             if bar is not None:
                 bar.update(1)
+            if results[-1].status == "interrupted":  # Ctrl-C stops the study, not only its current run
+                break
+        failing = False
     finally:
         if bar is not None:
             bar.close()
         if results:
-            write_summary([summary_row(r.case, r.controller, r.metrics) for r in results], out)
-            if figures:
-                for case in cases:
-                    runs = {r.controller: r.dataset for r in results if r.case == case.name}
-                    if runs:
-                        plot_comparison(runs, out / case.name / "comparison.png")
+            try:
+                write_summary([summary_row(r.case, r.controller, r.metrics) for r in results], out)
+                if figures:
+                    for case in cases:
+                        runs = {r.controller: r.dataset for r in results if r.case == case.name}
+                        if runs:
+                            plot_comparison(runs, folder(case) / "comparison.png")
+            except (OSError, RuntimeError):
+                if not failing:  # else the error already on its way says more
+                    raise
     return results
 
 

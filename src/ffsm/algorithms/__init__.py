@@ -5,7 +5,8 @@ a call costs little more than the arithmetic (docs/benchmarks.md):
 
 - fast path: the arguments go straight to the entry point, which checks their sizes and
   finiteness itself and returns False when one is wrong; the entry points compile only for
-  float64 C-contiguous arrays, so any other argument type raises TypeError at the call;
+  float64 C-contiguous arrays, so any other argument type raises TypeError (ValueError for
+  what numba cannot type at all, such as an empty list) at the call;
 - checked path, taken on either of those: each argument is converted to a float64 array
   (a list, an int array, a strided view are fine) or refused with one line naming it, its
   value and what was expected, and the call is made again.
@@ -47,6 +48,8 @@ def _vec(model: Model, x, size: int, what: str) -> np.ndarray:
     """x as a finite float64 C-contiguous vector of ``size`` entries, or one clear error."""
     if not (x.__class__ is np.ndarray and x.dtype is _F64 and x.shape == (size,) and x.flags.c_contiguous
             and x.flags.writeable):
+        if np.iscomplexobj(x):  # numpy would drop the imaginary part with a mere warning
+            raise ModelError(f"model {model.name!r}: {what} is complex, expected {size} real numbers")
         try:
             x = np.array(x, dtype=np.float64, order="C")  # a copy: the caller's array is never written
         except (TypeError, ValueError) as exc:
@@ -117,9 +120,22 @@ def _compile_and_call(kernel, *args):
         raise RuntimeError(f"ffsm: {kernel.__name__} refused arguments its Python layer accepted")
 
 
+def _scalar(model: Model, x, what: str) -> float:
+    """x as a finite real number, or one clear error."""
+    if isinstance(x, (bool, np.bool_)) or np.iscomplexobj(x) or np.ndim(x) != 0:
+        raise ModelError(f"model {model.name!r}: {what} = {x!r}, expected a finite real number")
+    try:
+        f = float(x)
+    except (TypeError, ValueError):
+        raise ModelError(f"model {model.name!r}: {what} = {x!r}, expected a finite real number") from None
+    if not np.isfinite(f):
+        raise ModelError(f"model {model.name!r}: {what} = {f}, expected a finite real number")
+    return f
+
+
 def integrate(model: Model, q, v, dt: float = 1.0) -> np.ndarray:
     """q ⊕ v·dt on the group: g_ib0 ← g_ib0 exp(V̂_b dt), Θ ← Θ + Θ̇ dt (THEORY §1)."""
-    q, v = _q(model, q), _v(model, v)
+    q, v, dt = _q(model, q), _v(model, v), _scalar(model, dt, "dt")
     out = np.empty_like(q)
     g = np.eye(4)
     g[:3, :3] = quat_to_rot(q[3:7])
@@ -152,7 +168,7 @@ def frame_pose(model: Model, q, frame: str | None = None) -> np.ndarray:
     try:
         if _e.frame_pose(p.ints, p.floats, q, body, off, g):
             return g
-    except TypeError:
+    except (TypeError, ValueError):  # numba cannot type the argument (a list, an empty list, …)
         pass
     _checked(_e.frame_pose, p.ints, p.floats, _q(model, q), body, off, g)
     return g
@@ -166,7 +182,7 @@ def frame_jacobian(model: Model, q, frame: str | None = None, out=None) -> np.nd
     try:
         if _e.frame_jacobian(p.ints, p.floats, q, body, off, J):
             return J
-    except TypeError:
+    except (TypeError, ValueError):  # numba cannot type the argument (a list, an empty list, …)
         pass
     _checked(_e.frame_jacobian, p.ints, p.floats, _q(model, q), body, off, _out(model, J, (6, model.nv)))
     return J
@@ -180,7 +196,7 @@ def frame_twist(model: Model, q, v, frame: str | None = None) -> np.ndarray:
     try:
         if _e.frame_twist(p.ints, p.floats, q, v, body, off, out):
             return out
-    except TypeError:
+    except (TypeError, ValueError):  # numba cannot type the argument (a list, an empty list, …)
         pass
     _checked(_e.frame_twist, p.ints, p.floats, _q(model, q), _v(model, v), body, off, out)
     return out
@@ -194,7 +210,7 @@ def frame_drift(model: Model, q, v, frame: str | None = None) -> np.ndarray:
     try:
         if _e.frame_drift(p.ints, p.floats, q, v, body, off, out):
             return out
-    except TypeError:
+    except (TypeError, ValueError):  # numba cannot type the argument (a list, an empty list, …)
         pass
     _checked(_e.frame_drift, p.ints, p.floats, _q(model, q), _v(model, v), body, off, out)
     return out
@@ -207,7 +223,7 @@ def mass_matrix(model: Model, q, out=None) -> np.ndarray:
     try:
         if _e.crba(p.ints, p.floats, q, H):
             return H
-    except TypeError:
+    except (TypeError, ValueError):  # numba cannot type the argument (a list, an empty list, …)
         pass
     _checked(_e.crba, p.ints, p.floats, _q(model, q), _out(model, H, (model.nv, model.nv)))
     return H
@@ -220,7 +236,7 @@ def inverse_dynamics(model: Model, q, v, a_, f_base=None, out=None) -> np.ndarra
     try:
         if _e.rnea(p.ints, p.floats, q, v, a_, f_base, r):
             return r
-    except TypeError:
+    except (TypeError, ValueError):  # numba cannot type the argument (a list, an empty list, …)
         pass
     fb = None if f_base is None else _vec(model, f_base, 6, "f_base")
     _checked(_e.rnea, p.ints, p.floats, _q(model, q), _v(model, v), _vec(model, a_, model.nv, "a"), fb,
@@ -240,7 +256,7 @@ def forward_dynamics(model: Model, q, v, tau, f_base=None, out=None) -> np.ndarr
     try:
         if _e.aba(p.ints, p.floats, q, v, tau, f_base, a_):
             return a_
-    except TypeError:
+    except (TypeError, ValueError):  # numba cannot type the argument (a list, an empty list, …)
         pass
     fb = None if f_base is None else _vec(model, f_base, 6, "f_base")
     _checked(_e.aba, p.ints, p.floats, _q(model, q), _v(model, v), _vec(model, tau, model.n, "tau"), fb,
@@ -255,7 +271,7 @@ def base_momentum(model: Model, q, v) -> np.ndarray:
     try:
         if _e.base_momentum(p.ints, p.floats, q, v, out):
             return out
-    except TypeError:
+    except (TypeError, ValueError):  # numba cannot type the argument (a list, an empty list, …)
         pass
     _checked(_e.base_momentum, p.ints, p.floats, _q(model, q), _v(model, v), out)
     return out
@@ -289,7 +305,7 @@ def generalized_jacobian(model: Model, q, frame: str | None = None, momentum=Non
     try:
         if _e.generalized_jacobian(p.ints, p.floats, q, body, off, psi, Jg, drift):
             return Jg, drift
-    except TypeError:
+    except (TypeError, ValueError):  # numba cannot type the argument (a list, an empty list, …)
         pass
     _checked(_e.generalized_jacobian, p.ints, p.floats, _q(model, q), body, off, _vec(model, psi, 6, "momentum"),
              Jg, drift)
@@ -303,7 +319,7 @@ def generalized_inertia(model: Model, q) -> np.ndarray:
     try:
         if _e.generalized_inertia(p.ints, p.floats, q, M):
             return M
-    except TypeError:
+    except (TypeError, ValueError):  # numba cannot type the argument (a list, an empty list, …)
         pass
     _checked(_e.generalized_inertia, p.ints, p.floats, _q(model, q), M)
     return M

@@ -127,7 +127,9 @@ class Funnel:
         out = []
         for name, a in zip(("rho0", "rho_inf", "l", "delta"), arrs, strict=True):
             if a.size not in (1, size):
-                raise ControlError(f"funnel: {name} has {a.size} values, expected 1 or {size}")
+                what = "no value" if a.size == 0 else f"{a.size} values"
+                expected = "1" if size == 1 else f"1 (for every component) or {size} (one per component)"
+                raise ControlError(f"funnel: {name} has {what}, expected {expected}")
             if not np.all(np.isfinite(a)):
                 raise ControlError(f"funnel: {name} = {a.tolist()} is not finite")
             out.append(np.broadcast_to(a, (size,)).copy())

@@ -53,6 +53,11 @@ class Circle(Trajectory):
         if not radius > 0:
             raise ControlError(f"trajectory circle: radius {radius}, expected > 0")
         self.radius, self.omega, self.phase = float(radius), float(omega), float(phase)
+        with np.errstate(over="ignore"):
+            acc = np.float64(self.radius) * np.float64(self.omega) ** 2
+        if not (np.isfinite(acc) and np.isfinite(self.phase)):
+            raise ControlError(f"trajectory circle: omega = {omega:g} rad/s and radius {radius:g} m give the "
+                               f"acceleration r ω² = {acc:g} m/s², expected a finite one (and a finite phase)")
         u = np.asarray(u, float).reshape(3)
         w = np.asarray(w, float).reshape(3)
         nu = np.linalg.norm(u)

@@ -172,6 +172,10 @@ def _check_pose(where: str, g: np.ndarray) -> np.ndarray:
     return out
 
 
+#: the lightest body a model may have, as a fraction of its heaviest (stock URDFs stay above 1e-4 once their
+#: fixed joints are merged; 1e-300 kg is a typo, and makes the mass matrix singular to working precision)
+MIN_MASS_RATIO = 1e-9
+
 # built from the bodies by Model._build_arrays, never copied
 _DERIVED = ("packed", "arrays", "n", "nq", "nv", "_frame_index")
 
@@ -246,6 +250,11 @@ class Model:
             b.com = com
             _check_inertia(where, b.inertia)
             b.inertia = 0.5 * (np.asarray(b.inertia, float) + np.asarray(b.inertia, float).T)
+        heaviest = max(float(b.mass) for b in self.bodies)
+        for b in self.bodies:
+            if b.mass < MIN_MASS_RATIO * heaviest:  # H would be singular to working precision
+                raise ModelError(f"body {b.name!r}: mass {b.mass:g} kg is {b.mass / heaviest:.3g} of the heaviest "
+                                 f"body's ({heaviest:g} kg), expected at least {MIN_MASS_RATIO:g} of it")
         g = np.asarray(self.gravity, dtype=float)
         if g.shape != (3,) or not np.all(np.isfinite(g)):
             raise ModelError(f"model {self.name!r}: gravity {_fmt(g)} is not a finite 3-vector")
@@ -316,6 +325,18 @@ class Model:
     @property
     def total_mass(self) -> float:
         return float(sum(b.mass for b in self.bodies))
+
+    def warnings(self) -> list[str]:
+        """What is valid but suspicious in a free-floating model, one line each: a base lighter than the
+        bodies it carries (the arm then throws it about; a stock arm's URDF root is often a mount or a
+        massless ``world`` link, not a satellite)."""
+        base, carried = float(self.bodies[0].mass), float(sum(b.mass for b in self.bodies[1:]))
+        out = []
+        if carried > base:
+            out.append(f"model {self.name!r}: the base {self.bodies[0].name!r} ({base:.4g} kg) is lighter than the "
+                       f"bodies it carries ({carried:.4g} kg): a free-floating base this light is thrown about by "
+                       "its arm; is the root link the satellite?")
+        return out
 
     def frame(self, name: str | None) -> tuple[int, np.ndarray]:
         """(body index, 4×4 offset in the body's link frame) of a named frame."""

@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from ..errors import ResultError
+
 # h5netcdf needs h5py, which is an optional dependency of recent h5netcdf releases
 _ENGINES = (("h5netcdf", ("h5netcdf", "h5py")), ("netcdf4", ("netCDF4",)))
 
@@ -58,10 +60,16 @@ def atomic_path(path) -> Iterator[str]:
         raise
 
 
+_INT64 = (-(2**63), 2**63 - 1)
+
+
 def _attr_value(v):
-    """An attribute value netCDF can store: str, int, float, or a 1-D numeric array."""
+    """An attribute value netCDF can store: str, int, float, or a 1-D numeric array (an integer beyond
+    64 bits becomes its decimal text)."""
     if isinstance(v, (bool, np.bool_)):
         return int(v)
+    if isinstance(v, int) and not _INT64[0] <= v <= _INT64[1]:
+        return str(v)
     if isinstance(v, (str, int, float, np.integer, np.floating)):
         return v
     if isinstance(v, (list, tuple, np.ndarray)):
@@ -110,8 +118,42 @@ def write_result(ds: xr.Dataset, path, *, compress: bool = True) -> Path:
     raise RuntimeError(f"write_result: could not write {path}: " + "; ".join(errors))
 
 
-def read_result(path) -> xr.Dataset:
-    """Read a ``result.nc`` fully into memory and close the file (no lazy arrays, no open handle)."""
+def rescue_result(ds: xr.Dataset) -> Path:
+    """Write a run that could not be written where it was asked to a new folder of the temporary
+    directory (netCDF, or a pickle of the Dataset if netCDF fails too); return the file's path."""
+    import pickle
+
+    folder = Path(tempfile.mkdtemp(prefix="ffsm-rescue-"))
+    try:
+        return write_result(ds, folder / "result.nc")
+    except (OSError, RuntimeError):
+        path = folder / "result.pkl"
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            pickle.dump(ds, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        return path
+
+
+#: what makes a netCDF file an ffsm result (API.md "Results"): these attributes and time-indexed variables
+RESULT_ATTRS = ("ffsm_version", "status")
+RESULT_VARIABLES = ("q", "v", "tau", "e")
+
+
+def check_result(ds: xr.Dataset, source="dataset") -> xr.Dataset:
+    """``ds`` if it is a run that ffsm wrote, else :class:`~ffsm.errors.ResultError` saying what it lacks."""
+    missing = [f"attribute {a!r}" for a in RESULT_ATTRS if a not in ds.attrs]
+    missing += [f"variable {v!r}" for v in RESULT_VARIABLES if v not in ds.variables or "time" not in ds[v].dims]
+    if missing:
+        raise ResultError(f"{source}: not an ffsm result (no {', '.join(missing)}); expected a result.nc "
+                          "written by ffsm run, ffsm reproduce or ffsm sweep")
+    return ds
+
+
+def read_result(path, check: bool = True) -> xr.Dataset:
+    """Read a ``result.nc`` fully into memory and close the file (no lazy arrays, no open handle).
+
+    With ``check`` (the default), a netCDF file that is not an ffsm result is refused
+    (:func:`check_result`) rather than read as an empty run.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"read_result: {path} does not exist")
@@ -119,9 +161,11 @@ def read_result(path) -> xr.Dataset:
     for engine in netcdf_engines() or [None]:
         try:
             # time is in seconds of simulated time, not a calendar: no CF time decoding
-            return xr.load_dataset(path, engine=engine, decode_times=False, decode_timedelta=False)
+            ds = xr.load_dataset(path, engine=engine, decode_times=False, decode_timedelta=False)
         except (ImportError, ValueError, OSError) as exc:
             errors.append(f"{engine}: {exc}")
+            continue
+        return check_result(ds, str(path)) if check else ds
     raise OSError(f"read_result: could not read {path}: " + "; ".join(errors))
 
 
@@ -233,5 +277,5 @@ def write_metrics_json(metrics: Mapping, path) -> Path:
     return path
 
 
-__all__ = ["write_result", "read_result", "export_mat", "export_csv", "write_metrics_json", "atomic_path",
-           "netcdf_engines", "csv_columns", "to_jsonable"]
+__all__ = ["write_result", "rescue_result", "read_result", "check_result", "export_mat", "export_csv",
+           "write_metrics_json", "atomic_path", "netcdf_engines", "csv_columns", "to_jsonable"]

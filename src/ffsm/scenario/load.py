@@ -27,6 +27,7 @@ from ..errors import FfsmError, ScenarioError
 from ..lie import exp_se3
 from ..model import load_urdf, planar_2dof
 from ..model.model import Model
+from ..sim.simulate import check_run_size, check_seed
 from ..sim.world import Disturbance, Sensors, Sinusoid
 from .schema import Scenario
 
@@ -91,6 +92,12 @@ class Case:
     @property
     def name(self) -> str:
         return self.scenario.meta.name
+
+    @property
+    def warnings(self) -> list[str]:
+        """What is valid but suspicious in the case, one line each (``ffsm check`` and ``ffsm run`` print
+        them): a base lighter than the arm it carries (:meth:`ffsm.model.model.Model.warnings`)."""
+        return [f"{self.source}: model: {w}" for w in self.nominal.warnings()]
 
     def controller(self, kind: str, nominal: Model | None = None) -> Controller:
         """A controller of this case, built from the nominal model with the scenario's gains."""
@@ -219,7 +226,7 @@ def build(text: str, source: str = "<scenario>", base_dir: Path | None = None, s
         where = "task.frame" if "frame" in str(exc) else "task.components"
         raise ScenarioError(f"{source}: {where}: {exc}") from None
     try:
-        funnel = Funnel(sc.funnel.rho0, sc.funnel.rho_inf, sc.funnel.l, sc.funnel.delta).for_task(task.m)
+        funnel = Funnel(sc.funnel.rho0, sc.funnel.rho_inf, sc.funnel.l, sc.funnel.delta, m=task.m)
     except FfsmError as exc:
         hit = _FUNNEL_PARAM.search(str(exc))  # the first parameter the message names is the offender
         raise ScenarioError(f"{source}: funnel{'.' + hit.group(1) if hit else ''}: {exc}") from None
@@ -230,6 +237,10 @@ def build(text: str, source: str = "<scenario>", base_dir: Path | None = None, s
         v = getattr(sc.initial, name)
         if v is not None and len(v) != nominal.n:
             raise ScenarioError(f"{source}: initial.{name}: {len(v)} values, expected {nominal.n}")
+    if sc.trajectory.kind == "circle" and not abs(sc.trajectory.omega) * sc.timing.Ts < np.pi:
+        raise ScenarioError(f"{source}: trajectory.omega: value {sc.trajectory.omega:g} rad/s turns the desired "
+                            f"point by half a circle or more per control period (timing.Ts = {sc.timing.Ts:g} s), "
+                            f"expected |omega| < π/Ts = {np.pi / sc.timing.Ts:.6g} rad/s")
     try:
         trajectory = build_trajectory(sc, plant, task, source)
         disturbance = Disturbance(_sinusoid(sc.disturbance.joint_torque), _sinusoid(sc.disturbance.base_wrench))
@@ -253,8 +264,25 @@ def build(text: str, source: str = "<scenario>", base_dir: Path | None = None, s
                       base_position=tuple(ini.base_position), base_quaternion=tuple(ini.base_quaternion),
                       disturbance=disturbance, sensors=sensors, log_every=sc.output.log_every,
                       seed=sc.seed if seed is None else seed)
-    return Case(sc, text, source, base_dir, nominal, plant, task, funnel, trajectory, disturbance, sensors,
+    case = Case(sc, text, source, base_dir, nominal, plant, task, funnel, trajectory, disturbance, sensors,
                 sim_kwargs)
+    check_timing(case)
+    return case
+
+
+def check_timing(case: Case, horizon: float | None = None) -> int:
+    """The number of control periods of a run of ``case`` (``horizon``: the command line's --horizon, in
+    place of the file's), after refusing a run that has no sample or whose log would not fit in memory:
+    one line naming the field (``timing.horizon``, ``timing.Ts``, ``output.log_every``, ``--horizon``) and
+    the numbers (:func:`ffsm.sim.simulate.check_run_size`)."""
+    sc, m = case.scenario, case.plant
+    names = {"horizon": "timing.horizon" if horizon is None else "--horizon", "Ts": "timing.Ts",
+             "log_every": "output.log_every", "substeps": "timing.substeps"}
+    try:
+        return check_run_size(sc.timing.horizon if horizon is None else horizon, sc.timing.Ts, sc.output.log_every,
+                              sc.timing.substeps, nq=m.nq, nv=m.nv, n=m.n, m=case.task.m, names=names)
+    except FfsmError as exc:
+        raise ScenarioError(f"{case.source}: {exc}") from None
 
 
 def read_text(path: str | Path) -> str:
@@ -269,6 +297,12 @@ def read_text(path: str | Path) -> str:
 
 
 def load(path: str | Path, seed: int | None = None) -> Case:
-    """A :class:`Case` from a scenario file (relative paths in it resolve against its folder)."""
+    """A :class:`Case` from a scenario file (relative paths in it resolve against its folder); ``seed``
+    overrides the file's (the command line's --seed)."""
     path = Path(path)
+    if seed is not None:
+        try:
+            check_seed(seed, "--seed")
+        except FfsmError as exc:
+            raise ScenarioError(str(exc)) from None
     return build(read_text(path), str(path), path.resolve().parent, seed)

@@ -13,6 +13,8 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from ..control import CONTROLLERS
+from ..errors import FfsmError
+from ..sim.simulate import check_seed
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Vec4 = Annotated[list[float], Field(min_length=4, max_length=4)]
@@ -22,7 +24,17 @@ PerBodyVec = Vec3 | list[Vec3] | dict[str, Vec3]
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
+    # strict: a number is a number, never a string or a boolean ("20" is refused, not read as 20.0)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True, strict=True)
+
+
+def _seed(v):
+    if v is not None:
+        try:
+            check_seed(v, "seed")
+        except FfsmError as exc:
+            raise ValueError(str(exc).split(": ", 1)[1]) from None
+    return v
 
 
 class Meta(Strict):
@@ -255,6 +267,8 @@ class SweepSpec(Strict):
     theta0: JointOffsetDistribution | None = None
     momentum: MomentumOffsetDistribution | None = None
 
+    _check_seed = field_validator("seed")(classmethod(lambda cls, v: _seed(v)))
+
 
 class Scenario(Strict):
     meta: Meta = Field(default_factory=Meta)
@@ -271,6 +285,8 @@ class Scenario(Strict):
     timing: TimingSpec = Field(default_factory=TimingSpec)
     output: OutputSpec = Field(default_factory=OutputSpec)
     sweep: SweepSpec | None = None
+
+    _check_seed = field_validator("seed")(classmethod(lambda cls, v: _seed(v)))
 
     @field_validator("controllers")
     @classmethod

@@ -171,8 +171,8 @@ def check_run_size(horizon, Ts, log_every: int = 1, substeps: int | None = None,
         raise ControlError(
             f"{nm['horizon']} = {horizon:g} s at {nm['Ts']} = {Ts:g} s is {K:.4g} samples; logged every "
             f"{nm['log_every']} = {log_every} that is {rows:.4g} rows of {row} B = {_bytes(rows * row)}, more than "
-            f"the {_bytes(budget)} a run may use here (half the memory available): shorten {nm['horizon']} or "
-            f"raise {nm['log_every']}")
+            f"the {_bytes(budget)} a run may use here (half the memory available): shorten {nm['horizon']}, "
+            f"lengthen {nm['Ts']} or raise {nm['log_every']}")
     one = staged_bytes(n, int(nsub))
     if one > budget:
         what = nm["substeps"] if substeps is not None else f"{nm['Ts']} (its default substeps)"
@@ -316,6 +316,34 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     return _dataset(plant, controller, log, event, dict(attrs or {}), seed=seed, Ts=Ts, nsub=nsub,
                     horizon=horizon, wall=wall,
                     momentum0=np.zeros(6) if momentum0 is None else np.asarray(momentum0, float))
+
+
+#: a base that turns through more than this during a run (∫‖ω_b‖ dt, rad) is reported: it spins
+BASE_TURN_WARNING = 2 * np.pi
+
+
+def run_warnings(plant: Model, t: np.ndarray, q: np.ndarray, v: np.ndarray) -> list[str]:
+    """What is suspicious in a run that stayed in its funnel, one line each: the base spinning (turning
+    through more than a full turn) and joints past the limits their model states (a URDF's)."""
+    out = []
+    if t.size > 1:
+        w = np.linalg.norm(v[:, 3:6], axis=1)
+        turned = float(np.sum(0.5 * (w[1:] + w[:-1]) * np.diff(t)))
+        if turned > BASE_TURN_WARNING:
+            out.append(f"the base turned through {turned:.3g} rad ({turned / (2 * np.pi):.3g} turns, up to "
+                       f"{w.max():.3g} rad/s): the arm throws its base about (is the base heavy enough?)")
+    for j, b in enumerate(plant.bodies[1:]):
+        if b.limits is None or not q.shape[0]:
+            continue
+        lo, hi = b.limits
+        th = q[:, 7 + j]
+        tol = 1e-6 * (1.0 + max(abs(lo), abs(hi)))
+        worst = th.min() if lo - th.min() > th.max() - hi else th.max()
+        if worst < lo - tol or worst > hi + tol:
+            unit = "rad" if b.joint_type == "revolute" else "m"
+            out.append(f"joint {b.joint_name!r} went to {worst:.4g} {unit}, past its stated limits [{lo:.4g}, "
+                       f"{hi:.4g}] {unit}")
+    return out
 
 
 class _Window:
@@ -470,8 +498,11 @@ def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall
             a["violation_component"] = event.component
             a["violation_margin"] = float(event.margin)
             a["violation_error"] = float(event.error)
+    warnings = run_warnings(plant, t, log.q[:nrow], log.v[:nrow])
     if a["singular_samples"]:
-        a["warning"] = f"task near singular on {a['singular_samples']} samples (damped pseudo-inverse used)"
+        warnings.insert(0, f"task near singular on {a['singular_samples']} samples (damped pseudo-inverse used)")
+    if warnings:
+        a["warning"] = "; ".join(warnings)
     a.update(attrs)
     ds.attrs.update({k: (v if isinstance(v, (str, int, float)) else str(v)) for k, v in a.items()})
     return ds
