@@ -211,7 +211,8 @@ def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its
     """
     from .scenario import load
     from .scenario.load import check_timing
-    from .sweep import run_sweep, wilson_interval
+    from .sweep.report import wilson_interval
+    from .sweep.run import run_sweep
 
     kinds = _controllers(controllers)
     if seed is not None or horizon is not None:
