@@ -3,9 +3,16 @@
 from __future__ import annotations
 
 import re
+import shlex
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
+
+from ffsm.results import read_result
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -31,3 +38,68 @@ def test_check_command_examples_name_real_files():
     text = README.read_text(encoding="utf-8")
     for rel in re.findall(r"\]\(((?:scenarios|docs)/[^)]+)\)", text):
         assert (README.parent / rel).exists(), rel
+
+
+# --------------------------------------------------------------------------- the README's commands, as written
+
+FFSM = shutil.which("ffsm", path=str(Path(sys.executable).parent)) or shutil.which("ffsm")
+SCENARIOS = README.parent / "scenarios"
+
+
+def _commands_after(heading: str) -> list[str]:
+    """The command lines of the first shell block after ``heading`` (comments dropped)."""
+    text = README.read_text(encoding="utf-8")
+    block = re.search(r"```\n(.*?)```", text[text.index(heading):], flags=re.S).group(1)
+    return [line.split("#", 1)[0].strip() for line in block.splitlines() if line.split("#", 1)[0].strip()]
+
+
+def _ffsm(line: str, cwd: Path) -> subprocess.CompletedProcess:
+    args = shlex.split(line)
+    assert args[0] == "ffsm", line
+    return subprocess.run([FFSM, *args[1:]], cwd=cwd, capture_output=True, text=True, timeout=600)
+
+
+def test_your_own_scenario_commands_run_as_written(tmp_path, monkeypatch):
+    # each line's arguments, exactly, to the ffsm command (in this process: five interpreter starts
+    # would double the test's time; the installed program's exit codes are tested in test_cli.py)
+    from typer.testing import CliRunner
+
+    from ffsm.cli import app
+
+    lines = _commands_after("## Your own scenario")
+    assert [x.split()[1] for x in lines] == ["check", "run", "plot", "export", "sweep"]
+    # "Copy one, edit it": the sweep scenario, two of its controllers, a short horizon
+    text = (SCENARIOS / "p2_sweep.toml").read_text(encoding="utf-8")
+    text, n = re.subn(r"\[controllers\.(GJMComputedTorque|TaskSMC|SuperTwisting)\]\ngains = [^\n]*\n\n", "", text)
+    assert n == 3
+    assert "horizon = 20.0" in text
+    (tmp_path / "my.toml").write_text(text.replace("horizon = 20.0", "horizon = 0.03"), encoding="utf-8")
+    monkeypatch.chdir(tmp_path)
+    runner = CliRunner()
+    for line in lines:
+        args = shlex.split(line)
+        assert args[0] == "ffsm", line
+        res = runner.invoke(app, args[1:])
+        assert res.exit_code == 0, f"{line}\n{res.output}"
+        assert "Traceback" not in res.stderr and "warning" not in res.stderr, res.stderr
+    for kind in ("PPASTDO", "PPSMC"):  # the layout the lines read (API.md: DIR/CONTROLLER)
+        assert (tmp_path / "runs" / "my" / kind / "result.nc").is_file()
+    assert (tmp_path / "runs" / "my" / "summary.md").is_file()
+    assert (tmp_path / "runs" / "my" / "PPASTDO" / "errors.png").is_file()  # written by run and by plot
+    assert (tmp_path / "runs" / "my" / "PPASTDO" / "result.mat").stat().st_size > 1000
+    assert (tmp_path / "sweeps" / "my" / "sweep.parquet").is_file()
+    assert "1000 samples" in res.stdout
+
+
+@pytest.mark.skipif(FFSM is None, reason="the ffsm program is not installed beside this Python")
+def test_the_long_run_ends_where_the_readme_says(tmp_path):
+    text = README.read_text(encoding="utf-8")
+    hit = re.search(r"`(ffsm run scenarios/p2_nominal\.toml[^`]*)`\)?\s+and it ends at t ≈ ([\d.]+) s with a funnel "
+                    r"violation", text.replace("\n", " "))
+    assert hit, "the README's long-run sentence moved"
+    (tmp_path / "scenarios").symlink_to(SCENARIOS)
+    proc = _ffsm(hit.group(1), tmp_path)
+    assert proc.returncode == 1, proc.stderr
+    assert "funnel_violation" in proc.stdout
+    ds = read_result(tmp_path / "long" / "result.nc")
+    assert ds.attrs["violation_time"] == pytest.approx(float(hit.group(2)), abs=0.05)

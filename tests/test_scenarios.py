@@ -50,7 +50,10 @@ def test_corpus_is_complete():
     fields = {expected_field(p) for p in BAD}
     for required in ("initial.theta", "funnel.rho0", "controllers", "model.urdf", "funnel.delta",
                      "timing.horizon", "model.builtin", "initial.base_quaternion", "plant.mass",
-                     "disturbance.joint_torque.amplitude"):
+                     "disturbance.joint_torque.amplitude",
+                     # issue 11's fuzzing pass: sizes, seeds, strict types, nonsense values
+                     "timing.Ts", "output.log_every", "trajectory.omega", "sweep.seed", "body 'link1'",
+                     "seed: value -1", "seed: value 1180591620717411303424"):
         assert required in fields
 
 

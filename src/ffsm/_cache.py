@@ -90,7 +90,7 @@ def first_run_notice(cache_dir: str) -> str | None:
     """The line to print before a first run compiles the kernels, or None once they are cached."""
     if is_warm(cache_dir):
         return None
-    return (f"ffsm: first run of this version: compiling the kernels (about 40 s, once; "
+    return (f"ffsm: first run of this version: compiling the kernels (about a minute, once; "
             f"cached in {cache_dir})")
 
 

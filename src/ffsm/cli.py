@@ -255,7 +255,7 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
             k, v = t.split("=", 1)
             tools[k] = v
         m = load_urdf(path, tools=tools or None)
-        _warn(f"{path}: {w}" for w in m.warnings())
+        _warn(f"{path}: {w}" for w in m.floating_base_warnings())
         typer.echo(f"{path}: {m.n} joints, total mass {m.total_mass:.6g} kg")
         typer.echo(f"  joints: {', '.join(m.joint_names)}")
         typer.echo(f"  bodies: {', '.join(m.body_names)}")

@@ -253,7 +253,7 @@ class Model:
             b.inertia = 0.5 * (np.asarray(b.inertia, float) + np.asarray(b.inertia, float).T)
         heaviest = max(float(b.mass) for b in self.bodies)
         for b in self.bodies:
-            if b.mass < MIN_MASS_RATIO * heaviest:  # H would be singular to working precision
+            if 0.0 < b.mass < MIN_MASS_RATIO * heaviest:  # H would be singular to working precision
                 raise ModelError(f"body {b.name!r}: mass {b.mass:g} kg is {b.mass / heaviest:.3g} of the heaviest "
                                  f"body's ({heaviest:g} kg), expected at least {MIN_MASS_RATIO:g} of it")
         g = np.asarray(self.gravity, dtype=float)
@@ -327,7 +327,7 @@ class Model:
     def total_mass(self) -> float:
         return float(sum(b.mass for b in self.bodies))
 
-    def warnings(self) -> list[str]:
+    def floating_base_warnings(self) -> list[str]:
         """What is valid but suspicious in a free-floating model, one line each: a base lighter than the
         bodies it carries (the arm then throws it about; a stock arm's URDF root is often a mount or a
         massless ``world`` link, not a satellite)."""

@@ -96,8 +96,8 @@ class Case:
     @property
     def warnings(self) -> list[str]:
         """What is valid but suspicious in the case, one line each (``ffsm check`` and ``ffsm run`` print
-        them): a base lighter than the arm it carries (:meth:`ffsm.model.model.Model.warnings`)."""
-        return [f"{self.source}: model: {w}" for w in self.nominal.warnings()]
+        them): a base lighter than the arm it carries (:meth:`ffsm.model.model.Model.floating_base_warnings`)."""
+        return [f"{self.source}: {w}" for w in self.nominal.floating_base_warnings()]
 
     def controller(self, kind: str, nominal: Model | None = None) -> Controller:
         """A controller of this case, built from the nominal model with the scenario's gains."""

@@ -1,6 +1,8 @@
 """The scenario file format (TOML), validated with pydantic (API.md "Scenario files").
 
-Unknown keys are errors everywhere. A scenario is one *case* — model, plant
+Unknown keys are errors everywhere; values are strict (no string read as a number).
+docs/scenario.md, the format's reference, is generated from these classes and their
+field docstrings (``python3 -m ffsm.scenario.reference --write``). A scenario is one *case* — model, plant
 uncertainty, disturbances, sensors, initial state, trajectory, task, funnel, timing,
 seed — and the set of controllers to run on it, each with its gains.
 """
@@ -24,8 +26,10 @@ PerBodyVec = Vec3 | list[Vec3] | dict[str, Vec3]
 
 
 class Strict(BaseModel):
-    # strict: a number is a number, never a string or a boolean ("20" is refused, not read as 20.0)
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True, strict=True)
+    # strict: a number is a number, never a string or a boolean ("20" is refused, not read as 20.0); the
+    # docstring under a field is its description (docs/scenario.md is generated from them)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True, strict=True,
+                              use_attribute_docstrings=True)
 
 
 def _seed(v):
@@ -39,16 +43,23 @@ def _seed(v):
 
 class Meta(Strict):
     name: str = "scenario"
+    """the case's name: folder names, tables and titles use it."""
     description: str = ""
+    """free text, kept with the results."""
 
 
 class ModelSpec(Strict):
+    """The nominal model: exactly one of builtin and urdf."""
+
     builtin: Literal["planar_2dof"] | None = None
+    """a built-in model: planar_2dof is benchmark P2 (THEORY §13)."""
     urdf: str | None = None
+    """a URDF file, relative to the scenario's folder; its root link is the satellite base."""
     params: dict[str, float | list[float]] = Field(default_factory=dict,
                                                    description="arguments of the built-in builder")
     tools: dict[str, str] = Field(default_factory=dict, description="tool frame name → URDF link")
     gravity: Vec3 = [0.0, 0.0, 0.0]
+    """inertial gravity, m/s² (zero in orbit; for ground tests)."""
 
     @model_validator(mode="after")
     def _one_source(self):
@@ -59,20 +70,32 @@ class ModelSpec(Strict):
 
 class RandomSpec(Strict):
     mass: float | None = Field(None, ge=0.0, lt=1.0)
+    """relative spread a of each body's mass factor: uniform on [1 − a, 1 + a], or normal with std a."""
     inertia: float | None = Field(None, ge=0.0, lt=1.0)
+    """relative spread of each body's inertia factor (as mass)."""
     length: float | None = Field(None, ge=0.0, lt=1.0)
+    """relative spread of each link's length factor (links 1..n, as mass)."""
     distribution: Literal["uniform", "normal"] = "uniform"
+    """how the factors are drawn (from the scenario's seed)."""
 
 
 class PlantSpec(Strict):
     """The true plant: the nominal model with these factors and offsets (THEORY §12)."""
 
     mass: PerBody | None = None
+    """factor on each body's mass: one number (every body), a list over the bodies (base first) or a table {body =
+    factor}."""
     inertia: PerBody | None = None
+    """factor on each body's inertia about its CoM (as mass)."""
     length: PerBody | None = None
+    """factor on each link's length: its children's joints, its tools and its CoM lever; one number applies to links
+    1..n, not the base's mounts."""
     com: PerBodyVec | None = None
+    """offset of each body's CoM in its link frame, m: one 3-vector (links 1..n), a list over the bodies or a table."""
     joint_offset: PerBodyVec | None = None
+    """offset of each joint's placement, m (as com)."""
     random: RandomSpec | None = None
+    """factors drawn at random, multiplying the ones above."""
 
     @field_validator("mass", "inertia", "length")
     @classmethod
@@ -86,10 +109,16 @@ class PlantSpec(Strict):
 
 class InitialSpec(Strict):
     theta: list[float]
+    """Θ(0), one value per joint (rad, or m for a prismatic joint)."""
     dtheta: list[float] | None = None
+    """Θ̇(0), one value per joint (default zeros)."""
     momentum: Vec6 | None = None
+    """Ψ0, the inertial momentum [linear; angular] about the inertial origin, N s and N m s (default zero); the base
+    twist is chosen to give it."""
     base_position: Vec3 = [0.0, 0.0, 0.0]
+    """the base's position in the inertial frame, m."""
     base_quaternion: Vec4 = [0.0, 0.0, 0.0, 1.0]
+    """the base's attitude (x, y, z, w); normalised before use, a zero quaternion is refused."""
 
     @field_validator("base_quaternion")
     @classmethod
@@ -102,36 +131,61 @@ class InitialSpec(Strict):
 
 class SinusoidSpec(Strict):
     amplitude: float | list[float]
+    """a of a sin(ω t + φ): one number (every component) or one per component (joints for joint_torque; fx, fy, fz, nx,
+    ny, nz for base_wrench), N m, N or N and N m."""
     omega: float | list[float] = 1.0
+    """ω, rad/s (one number or one per component)."""
     phase: float | list[float] = 0.0
+    """φ, rad (one number or one per component)."""
 
 
 class DisturbanceSpec(Strict):
     joint_torque: SinusoidSpec | None = None
+    """τ_d(t) added to the joint torques (THEORY §12)."""
     base_wrench: SinusoidSpec | None = None
+    """an external wrench on the base, in the base frame."""
 
 
 class SensorSpec(Strict):
     base_position: float = Field(0.0, ge=0.0)
+    """standard deviation of the base position noise, m."""
     base_attitude: float = Field(0.0, ge=0.0)
+    """standard deviation of the base attitude noise (a rotation vector on the right), rad."""
     joint_position: float = Field(0.0, ge=0.0)
+    """standard deviation of the encoder noise, rad (or m)."""
     base_twist: float = Field(0.0, ge=0.0)
+    """standard deviation of the base twist noise, m/s and rad/s."""
     joint_velocity: float = Field(0.0, ge=0.0)
+    """standard deviation of the joint rate noise, rad/s (or m/s)."""
     tool_position: float = Field(0.0, ge=0.0)
+    """standard deviation of the camera's tool position noise, m."""
     tool_attitude: float = Field(0.0, ge=0.0)
+    """standard deviation of the camera's tool attitude noise, rad."""
     joint_position_step: float = Field(0.0, ge=0.0)
+    """encoder quantization step, rad (0: none)."""
     joint_velocity_step: float = Field(0.0, ge=0.0)
+    """joint rate quantization step, rad/s (0: none)."""
     tool_pose: Literal["camera", "nominal"] = "camera"
+    """camera: the plant's tool pose, measured; nominal: the nominal kinematics at the measured q."""
 
 
 class CircleSpec(Strict):
+    """A circle: exactly one of center and initial_error."""
+
     kind: Literal["circle"]
+    """a circle at a fixed attitude (the tool's at t = 0)."""
     radius: float = Field(gt=0.0)
+    """r, m."""
     omega: float
+    """Ω of p_d = c + r (cos(Ωt + φ) u + sin(Ωt + φ) w), rad/s; |Ω| T_s < π."""
     phase: float = 0.0
+    """φ, rad."""
     plane_u: Vec3 = [1.0, 0.0, 0.0]
+    """u, the first direction of the circle's plane (inertial frame)."""
     plane_w: Vec3 = [0.0, 1.0, 0.0]
+    """w, the second (made orthogonal to u)."""
     center: Vec3 | None = None
+    """c, m (inertial frame); or give initial_error."""
     initial_error: list[float] | None = Field(
         None, description="choose the centre so that e(0) equals this (position components)")
 
@@ -144,23 +198,35 @@ class CircleSpec(Strict):
 
 class PointToPointSpec(Strict):
     kind: Literal["point_to_point"]
+    """a geodesic on SE(3) with a quintic time scaling, at rest before t0 and after t0 + duration."""
     displacement: Vec3 = [0.0, 0.0, 0.0]
+    """the goal's translation from the start, m (inertial frame)."""
     rotation: Vec3 = Field([0.0, 0.0, 0.0], description="rotation vector (rad) of the goal, tool frame")
     duration: float = Field(gt=0.0)
+    """the motion's duration, s."""
     t0: float = Field(0.0, ge=0.0)
+    """when the motion starts, s."""
     initial_error: Vec6 = Field([0.0] * 6, description="e(0): [position (m); orientation rotation vector (rad)]")
 
 
 class TaskSpec(Strict):
     components: str | list[str] = "pose"
+    """a preset (planar_position, position, pose, orientation) or a list of components from x, y, z, rx, ry, rz (THEORY
+    §6)."""
     frame: str | None = None
+    """the tool frame to track (default: the model's default tool)."""
 
 
 class FunnelSpec(Strict):
     rho0: float | list[float]
+    """ρ_0 of ρ(t) = (ρ_0 − ρ_∞) e^{−l t} + ρ_∞, m or rad: one number (every component) or one per component (THEORY
+    §7)."""
     rho_inf: float | list[float]
+    """ρ_∞ (0 < ρ_∞ < ρ_0): the largest steady-state error."""
     l: float | list[float] = 1.0
+    """l > 0, 1/s: the least convergence rate."""
     delta: float | list[float] = 0.2
+    """δ in (0, 1]: the overshoot side of the funnel is δ ρ."""
 
 
 ControllerKind = Literal[tuple(CONTROLLERS)]  # the built-in controllers, by name
@@ -168,19 +234,27 @@ ControllerKind = Literal[tuple(CONTROLLERS)]  # the built-in controllers, by nam
 
 class ControllerSpec(Strict):
     gains: dict[str, float | list[float]] = Field(default_factory=dict)
+    """the controller's gains by name (below, with their defaults): one number or one per task component."""
     tau_max: float | list[float] | None = None
+    """actuator saturation |τ_k| ≤ τ_max, N m (one number or one per joint; none if absent)."""
 
 
 class TimingSpec(Strict):
     horizon: float = Field(20.0, gt=0.0)
+    """the run's length, s (at least one control period)."""
     Ts: float = Field(1e-3, gt=0.0)
+    """the control period T_s, s (zero-order hold)."""
     substeps: int | None = Field(None, ge=1)
+    """RKMK4 steps of the plant per control period (default: enough for steps ≤ 1 ms)."""
 
 
 class OutputSpec(Strict):
     log_every: int = Field(1, ge=1)
+    """keep every log_every-th sample in result.nc (metrics of effort use every sample)."""
     figures: bool = True
+    """write the figures of each run."""
     animation: bool = False
+    """write an animated GIF of each run."""
 
 
 # --------------------------------------------------------------------------- [sweep]: Monte Carlo draws
@@ -190,10 +264,15 @@ class Distribution(Strict):
     """uniform(low, high), or normal(mean, std) optionally clipped to [low, high]."""
 
     distribution: Literal["uniform", "normal"] = "uniform"
+    """uniform(low, high), or normal(mean, std) clipped to [low, high] where given."""
     low: float | None = None
+    """the lower end (uniform) or clip (normal)."""
     high: float | None = None
+    """the upper end (uniform) or clip (normal)."""
     mean: float | None = None
+    """the mean of a normal distribution (default: 1 for a factor, 0 for an offset)."""
     std: float | None = Field(None, gt=0.0)
+    """the standard deviation of a normal distribution."""
 
     @model_validator(mode="after")
     def _complete(self):
@@ -260,31 +339,52 @@ class SweepSpec(Strict):
     """
 
     seed: int | None = None
+    """the sweep's seed (default: the scenario's), an integer in [0, 2**63 − 1]."""
     mass: FactorDistribution | None = None
+    """factor on each body's mass, drawn per body."""
     inertia: FactorDistribution | None = None
+    """factor on each body's inertia about its CoM, drawn per body."""
     length: FactorDistribution | None = None
+    """factor on each link's length (links 1..n), drawn per link."""
     disturbance_amplitude: AmplitudeDistribution | None = None
+    """one factor on every disturbance amplitude."""
     theta0: JointOffsetDistribution | None = None
+    """offset added to Θ(0), drawn per joint, rad or m."""
     momentum: MomentumOffsetDistribution | None = None
+    """offset added to the components of Ψ0, N s or N m s."""
 
     _check_seed = field_validator("seed")(classmethod(lambda cls, v: _seed(v)))
 
 
 class Scenario(Strict):
     meta: Meta = Field(default_factory=Meta)
+    """what the case is called."""
     seed: int = 0
+    """the run's seed (sensor noise, [plant.random]): an integer in [0, 2**63 − 1]."""
     model: ModelSpec
+    """the nominal model: what the controllers know."""
     plant: PlantSpec = Field(default_factory=PlantSpec)
+    """the true plant: the nominal model perturbed (THEORY §12)."""
     initial: InitialSpec
+    """the initial state."""
     disturbance: DisturbanceSpec = Field(default_factory=DisturbanceSpec)
+    """disturbances."""
     sensors: SensorSpec = Field(default_factory=SensorSpec)
+    """measurement noise and quantization."""
     trajectory: Annotated[CircleSpec | PointToPointSpec, Field(discriminator="kind")]
+    """the desired tool trajectory (kind = circle or point_to_point)."""
     task: TaskSpec = Field(default_factory=TaskSpec)
+    """which error components are controlled."""
     funnel: FunnelSpec
+    """the prescribed-performance funnel."""
     controllers: dict[ControllerKind, ControllerSpec]
+    """one table per controller to run, [controllers.NAME]."""
     timing: TimingSpec = Field(default_factory=TimingSpec)
+    """horizon, control period, substeps."""
     output: OutputSpec = Field(default_factory=OutputSpec)
+    """what is written."""
     sweep: SweepSpec | None = None
+    """what ffsm sweep draws per sample (docs/sweep.md)."""
 
     _check_seed = field_validator("seed")(classmethod(lambda cls, v: _seed(v)))
 

@@ -332,7 +332,9 @@ def run_warnings(plant: Model, t: np.ndarray, q: np.ndarray, v: np.ndarray) -> l
         if turned > BASE_TURN_WARNING:
             out.append(f"the base turned through {turned:.3g} rad ({turned / (2 * np.pi):.3g} turns, up to "
                        f"{w.max():.3g} rad/s): the arm throws its base about (is the base heavy enough?)")
-    for j, b in enumerate(plant.bodies[1:]):
+    body_of = {b.joint_name: b for b in plant.bodies[1:]}
+    for j, name in enumerate(plant.joint_names):  # Θ's joints, in its order
+        b = body_of[name]
         if b.limits is None or not q.shape[0]:
             continue
         lo, hi = b.limits
