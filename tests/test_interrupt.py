@@ -77,3 +77,60 @@ def test_interrupt_before_the_first_sample_keeps_a_clean_record(tmp_path, monkey
     assert ds.attrs["status"] == "interrupted" and ds.sizes["time"] == 0
     assert (out / "metrics.json").exists()
     assert not list(out.glob("*.png")) and not (out / "animation.gif").exists()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals, wait4's peak memory")
+def test_an_interrupted_long_run_keeps_its_samples_in_bounded_memory(tmp_path):
+    # horizon 1e4 s: 1e7 samples. Its inputs were once staged all at once (GBs, tens of seconds before
+    # the loop began), so that Ctrl-C found nothing to keep; now they are staged a window at a time
+    scenario = tmp_path / "long.toml"
+    text = SCENARIO.read_text().replace("horizon = 20.0", "horizon = 1e4")
+    assert "horizon = 1e4" in text
+    scenario.write_text(text)
+    out = tmp_path / "run"
+    err_path = tmp_path / "stderr.txt"
+    with open(err_path, "w") as err, open(tmp_path / "stdout.txt", "w") as std:
+        proc = subprocess.Popen([sys.executable, "-m", "ffsm.cli", "run", str(scenario), "--out", str(out),
+                                 "-c", "PPASTDO", "--no-figures"], stdout=std, stderr=err)
+    deadline = time.time() + 240
+    while time.time() < deadline and not re.search(r"\b[1-9]\d*/10000001", err_path.read_text()):
+        assert proc.poll() is None, err_path.read_text()
+        time.sleep(0.2)
+    time.sleep(1.0)
+    os.kill(proc.pid, signal.SIGINT)
+    t0 = time.time()
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    assert time.time() - t0 < 30
+    err = err_path.read_text()
+    assert proc.returncode == 1, err[-500:]
+    assert "interrupted" in err
+    assert usage.ru_maxrss < 1_000_000, f"peak memory {usage.ru_maxrss} kB"  # kB on Linux
+    ds = read_result(out / "result.nc")
+    assert ds.attrs["status"] == "interrupted"
+    assert 0 < ds.sizes["time"] < 1_000_000 and ds.attrs["stop_time"] < 1e4
+    assert np.all(np.isfinite(ds["q"].values)) and np.all(np.isfinite(ds["D"].values))
+    # rows every 10th sample from 0, no gap
+    assert np.allclose(np.diff(ds["time"].values), 0.01)
+
+
+def test_ctrl_c_stops_a_run_of_several_controllers_and_keeps_its_summary(tmp_path, monkeypatch):
+    import sys as _sys
+
+    from typer.testing import CliRunner
+
+    from ffsm.cli import app
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(_sys.modules["ffsm.sim.simulate"], "run_chunk", interrupted)
+    out = tmp_path / "run"
+    res = CliRunner().invoke(app, ["run", str(SCENARIO), "-c", "PPASTDO,PPSMC,TaskSMC", "--out", str(out),
+                                   "--no-figures"])
+    assert res.exit_code == 1, res.output
+    assert "PPASTDO: interrupted" in res.stderr
+    assert (out / "PPASTDO" / "result.nc").exists()
+    assert not (out / "PPSMC").exists() and not (out / "TaskSMC").exists()  # the rest did not start
+    rows = (out / "summary.csv").read_text().splitlines()
+    assert len(rows) == 2 and ",PPASTDO,interrupted," in rows[1]
