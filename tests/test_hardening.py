@@ -371,3 +371,81 @@ def test_what_the_readme_writes_is_ignored_by_git():
     ignored = (ROOT / ".gitignore").read_text(encoding="utf-8").split()
     for folder in ("/study/", "/runs/", "/sweeps/", "/long/"):
         assert folder in ignored
+
+
+# --------------------------------------------------------------------------- figures
+
+
+@pytest.fixture(scope="module")
+def study_runs():
+    from ffsm.study import simulate_case
+
+    case = load(SCENARIOS / "p2_uncertain.toml")
+    return {k: simulate_case(case, k, horizon=0.4) for k in ("PPSMC", "PPASTDO", "GJMComputedTorque")}
+
+
+def _dashed_levels(ax) -> list[float]:
+    return sorted(float(line.get_ydata()[0]) for line in ax.get_lines()
+                  if line.get_linestyle() == "--" and len(set(np.ravel(line.get_ydata()))) == 1)
+
+
+def test_errors_figure_draws_the_funnels_own_steady_bounds(study_runs):
+    from ffsm.results import plot_errors
+
+    ds = study_runs["PPASTDO"]
+    fig = plot_errors(ds)
+    rho_inf, delta = 0.005, 0.2  # p2_uncertain's funnel; e(0) = (−0.05, 0.05)
+    ax_x, ax_y = fig.axes[0], fig.axes[2]
+    assert np.allclose(_dashed_levels(ax_x), [-rho_inf, delta * rho_inf])  # e_x(0) < 0: (−ρ∞, δρ∞)
+    assert np.allclose(_dashed_levels(ax_y), [-delta * rho_inf, rho_inf])  # e_y(0) > 0: (−δρ∞, ρ∞)
+    assert np.allclose(_dashed_levels(fig.axes[1]), [-rho_inf, delta * rho_inf])  # the zoom too
+
+
+def _rgb(c):
+    import matplotlib.colors as mcolors
+
+    return np.array(mcolors.to_rgb(c))
+
+
+def test_study_figures_never_draw_a_controller_in_the_funnels_blue(study_runs):
+    from ffsm.results import comparison_figure, normalized_figure
+    from ffsm.results.figures import FUNNEL_COLOR, FUNNEL_EDGE
+
+    blues = [_rgb(FUNNEL_COLOR), _rgb(FUNNEL_EDGE), _rgb("C0")]
+    for fig in (comparison_figure(study_runs), normalized_figure(study_runs)):
+        handles, labels = fig.legends[0].legend_handles, [t.get_text() for t in fig.legends[0].get_texts()]
+        for h, lab in zip(handles, labels, strict=True):
+            if lab in study_runs:
+                assert min(np.abs(_rgb(h.get_color()) - b).sum() for b in blues) > 0.5, (lab, h.get_color())
+        assert set(study_runs) <= set(labels)
+        colours = {tuple(_rgb(h.get_color())) for h, lab in zip(handles, labels, strict=True) if lab in study_runs}
+        assert len(colours) == len(study_runs)
+
+
+def test_disturbance_figure_has_units_and_its_legend_off_the_curves(study_runs):
+    from ffsm.results import plot_disturbance, plot_surface
+
+    fig = plot_disturbance(study_runs["PPASTDO"], zoom_after=0.2)
+    labels = [ax.get_ylabel() for ax in fig.axes if ax.get_ylabel()]
+    assert labels == ["$D_{x}$ [1/s²]", "$D_{y}$ [1/s²]"]
+    assert all(ax.get_legend() is None for ax in fig.axes) and len(fig.legends) == 1  # below the panels
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["$D$", r"$\hat D$"]
+    assert plot_surface(study_runs["PPASTDO"]).axes[0].get_ylabel() == "$s_{x}$ [1/s]"
+
+
+def test_base_figure_keeps_roll_visible_under_pitch(study_runs):
+    from ffsm.results import plot_base
+
+    ax = plot_base(study_runs["PPASTDO"]).axes[1]
+    lines = {line.get_label(): line for line in ax.get_lines()}
+    roll, pitch = lines["roll"], lines["pitch"]
+    assert np.allclose(roll.get_ydata(), 0.0) and np.allclose(pitch.get_ydata(), 0.0)  # planar: they coincide
+    assert roll.get_linewidth() > 2 * pitch.get_linewidth() and pitch.get_linestyle() != "-"
+
+
+def test_key_figure_says_which_case_it_shows(study_runs):
+    from ffsm.results import comparison_figure, normalized_figure
+
+    for fig in (normalized_figure(study_runs), comparison_figure(study_runs)):
+        title = fig._suptitle.get_text()
+        assert "case p2_uncertain: P2, uncertain plant" in title

@@ -30,6 +30,12 @@ STYLE = {
     "figure.dpi": 100, "savefig.dpi": 150, "savefig.bbox": "tight", "mathtext.fontset": "dejavusans",
 }
 FUNNEL_COLOR = "#9ecae1"
+FUNNEL_EDGE = "#3182bd"
+#: one colour per controller in the study figures: none of them blue, the funnel's colour
+CONTROLLER_COLORS = ("#d62728", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
+                     "#000000")
+#: the units of the s-coordinates (THEORY §8): ε is dimensionless, s = ε̇ + Λε in 1/s, D (a rate of s) in 1/s²
+S_UNIT, D_UNIT = "1/s", "1/s²"
 ZOOM_FRACTION = 0.25  # the end-of-run panels show the last quarter (the window of rms_error_final)
 
 
@@ -88,21 +94,37 @@ def _mark_violation(ax, ds: xr.Dataset, comp: str) -> None:
                 mew=2, label="violation", zorder=5)
 
 
-def _draw_funnel(ax, t, lo, hi, rho_inf=None, label=True) -> None:
+def steady_bounds(ds: xr.Dataset) -> np.ndarray:
+    """(component, 2): where the funnel's lower and upper bounds tend, (−δρ∞, ρ∞) for e(0) ≥ 0 and
+    (−ρ∞, δρ∞) otherwise (THEORY §7): not symmetric unless δ = 1."""
+    rinf = funnel_rho_inf(ds)
+    rho = funnel_rho(ds)
+    if rho.shape[0] == 0:
+        return np.stack([-rinf, rinf], axis=1)
+    lo = ds["rho_lower"].values[0] / rho[0]
+    hi = ds["rho_upper"].values[0] / rho[0]
+    return np.stack([lo * rinf, hi * rinf], axis=1)
+
+
+def _draw_funnel(ax, t, lo, hi, steady=None, label=True) -> None:
+    """The funnel between lo and hi, and the lines its bounds tend to (``steady`` = (lower, upper))."""
     ax.fill_between(t, lo, hi, color=FUNNEL_COLOR, alpha=0.45, lw=0, label="funnel" if label else None)
-    ax.plot(t, lo, color="#3182bd", lw=0.7)
-    ax.plot(t, hi, color="#3182bd", lw=0.7)
-    if rho_inf is not None and np.isfinite(rho_inf):
-        for s in (-1, 1):
-            ax.axhline(s * rho_inf, color="0.35", lw=0.8, ls="--",
-                       label=r"$\pm\rho_\infty$" if (label and s > 0) else None)
+    ax.plot(t, lo, color=FUNNEL_EDGE, lw=0.7)
+    ax.plot(t, hi, color=FUNNEL_EDGE, lw=0.7)
+    if steady is not None and np.all(np.isfinite(steady)):
+        for j, y in enumerate(steady):
+            ax.axhline(y, color="0.35", lw=0.8, ls="--",
+                       label="bounds as t → ∞ (δρ∞ on the overshoot side)" if (label and j == 1) else None)
 
 
-def _zoom_limits(ax, *arrays, rho_inf=None) -> None:
-    vals = [np.abs(a[np.isfinite(a)]) for a in arrays if a.size]
-    top = max([float(v.max()) for v in vals if v.size] + [float(rho_inf or 0.0)])
-    if top > 0:
-        ax.set_ylim(-1.25 * top, 1.25 * top)
+def _zoom_limits(ax, *arrays, steady=None) -> None:
+    vals = [a[np.isfinite(a)] for a in arrays if a.size]
+    vals += [np.asarray(steady, float)] if steady is not None else []
+    vals = [v for v in vals if v.size]
+    if vals:
+        lo, hi = min(float(v.min()) for v in vals), max(float(v.max()) for v in vals)
+        pad = 0.15 * (hi - lo) if hi > lo else max(abs(hi), 1e-12)
+        ax.set_ylim(lo - pad, hi + pad)
 
 
 # --------------------------------------------------------------------------- run figures
@@ -115,23 +137,23 @@ def plot_errors(ds: xr.Dataset) -> Figure:
     comps = _components(ds)
     t = _t(ds)
     e, lo, hi = ds["e"].values, ds["rho_lower"].values, ds["rho_upper"].values
-    rinf = funnel_rho_inf(ds)
+    steady = steady_bounds(ds)
     z = _zoom_mask(t)
     fig = _figure(7.0, 1.9 * len(comps) + 0.6)
     axes = fig.subplots(len(comps), 2, squeeze=False, gridspec_kw={"width_ratios": [3, 1.2]})
     for k, c in enumerate(comps):
         ax, az = axes[k]
-        _draw_funnel(ax, t, lo[:, k], hi[:, k], rinf[k], label=(k == 0))
+        _draw_funnel(ax, t, lo[:, k], hi[:, k], steady[k], label=(k == 0))
         ax.plot(t, e[:, k], color="k", label="$e$" if k == 0 else None)
         _mark_violation(ax, ds, c)
         ax.set_ylabel(_label("e", c))
         if t.size > 1:
             ax.set_xlim(t[0], t[-1])
         if z.any():
-            _draw_funnel(az, t[z], lo[z, k], hi[z, k], rinf[k], label=False)
+            _draw_funnel(az, t[z], lo[z, k], hi[z, k], steady[k], label=False)
             az.plot(t[z], e[z, k], color="k")
             _mark_violation(az, ds, c)
-            _zoom_limits(az, e[z, k], lo[z, k], hi[z, k], rho_inf=rinf[k])
+            _zoom_limits(az, e[z, k], lo[z, k], hi[z, k], steady=steady[k])
             if z.sum() > 1:
                 az.set_xlim(t[z][0], t[z][-1])
             az.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
@@ -142,7 +164,7 @@ def plot_errors(ds: xr.Dataset) -> Figure:
     handles = {}
     for a in axes[:, 0]:
         handles.update(zip(*a.get_legend_handles_labels()[::-1], strict=True))
-    fig.legend(list(handles.values()), list(handles), loc="outside lower center", ncol=len(handles))
+    fig.legend(list(handles.values()), list(handles), loc="outside lower center", ncol=min(len(handles), 3))
     fig.suptitle(_title(ds, "Tracking error in its funnel"))
     return fig
 
@@ -216,8 +238,10 @@ def plot_base(ds: xr.Dataset) -> Figure:
     ax_p.set_ylabel("base position [m]")
     ax_p.legend(loc="best", ncol=3)
     rpy = np.degrees(base_euler(q[:, 3:7]))
-    for i, name in enumerate(("roll", "pitch", "yaw")):
-        ax_a.plot(t, rpy[:, i], color=f"C{i}", label=name)
+    # roll under pitch under yaw, each visible where they coincide (a planar arm keeps roll = pitch = 0)
+    styles = ({"lw": 3.0, "alpha": 0.55}, {"lw": 1.3, "ls": (0, (4, 2))}, {"lw": 1.2})
+    for i, (name, kw) in enumerate(zip(("roll", "pitch", "yaw"), styles, strict=True)):
+        ax_a.plot(t, rpy[:, i], color=f"C{i}", label=name, **kw)
     if t.size > 1:
         ax_a.set_xlim(t[0], t[-1])
     if len(q):
@@ -231,9 +255,10 @@ def plot_base(ds: xr.Dataset) -> Figure:
 
 
 def _per_component(ds: xr.Dataset, series: Mapping[str, tuple[str, dict]], ylabel: str, what: str,
-                   zoom_after: float | None = None) -> Figure:
-    """Rows per component; each row plots the named variables (in order, the last on top). A right-hand
-    panel shows t ≥ ``zoom_after`` (default: the last quarter of the run)."""
+                   zoom_after: float | None = None, unit: str = "") -> Figure:
+    """Rows per component; each row plots the named variables (in order, the last on top), in ``unit``. A
+    right-hand panel shows t ≥ ``zoom_after`` (default: the last quarter of the run). The legend sits
+    below the panels, never on a curve."""
     comps, t = _components(ds), _t(ds)
     if zoom_after is None:
         zmask, ztitle = _zoom_mask(t), "end of run"
@@ -255,11 +280,11 @@ def _per_component(ds: xr.Dataset, series: Mapping[str, tuple[str, dict]], ylabe
                 ax.set_xlim(ts[0], ts[-1])
             if col == 1:
                 ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
-        axes[k, 0].set_ylabel(_label(ylabel, c, unit=""))
+        axes[k, 0].set_ylabel(_label(ylabel, c, unit=unit))
         if two and k == 0:
             axes[k, 1].set_title(ztitle, loc="left")
     if any(v in ds for v in series):
-        axes[0, 0].legend(loc="upper right", ncol=len(series))
+        fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside lower center", ncol=len(series))
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
     fig.suptitle(_title(ds, what))
@@ -270,7 +295,7 @@ def _per_component(ds: xr.Dataset, series: Mapping[str, tuple[str, dict]], ylabe
 def plot_surface(ds: xr.Dataset) -> Figure:
     """The switching surface s(t) per component (THEORY §8), and the last quarter of the run (the sliding
     phase) on its own scale."""
-    return _per_component(ds, {"s": ("$s$", {"color": "C2", "lw": 0.9})}, "s", "Switching surface")
+    return _per_component(ds, {"s": ("$s$", {"color": "C2", "lw": 0.9})}, "s", "Switching surface", unit=S_UNIT)
 
 
 @_styled
@@ -280,7 +305,7 @@ def plot_disturbance(ds: xr.Dataset, zoom_after: float = 2.0) -> Figure:
     series = {"D": ("$D$", {"color": "k", "lw": 1.4}),
               "D_hat": (r"$\hat D$", {"color": "C1", "lw": 1.0, "ls": "--"})}
     what = "Lumped disturbance and its estimate" if "D_hat" in ds else "Lumped disturbance"
-    return _per_component(ds, series, "D", what, zoom_after=zoom_after)
+    return _per_component(ds, series, "D", what, zoom_after=zoom_after, unit=D_UNIT)
 
 
 @_styled
@@ -288,7 +313,7 @@ def plot_observer_error(ds: xr.Dataset, zoom_after: float = 2.0) -> Figure:
     """D̂ − D, the observer's tracking error (THEORY §10), which the D/D̂ figure cannot show at its scale."""
     err = ds.assign(D_error=ds["D_hat"] - ds["D"])
     series = {"D_error": (r"$\hat D - D$", {"color": "C3", "lw": 0.8})}
-    return _per_component(err, series, r"\hat D - D", "Observer error", zoom_after=zoom_after)
+    return _per_component(err, series, r"\hat D - D", "Observer error", zoom_after=zoom_after, unit=D_UNIT)
 
 
 @_styled
@@ -349,6 +374,27 @@ def save_run_figures(ds: xr.Dataset, out_dir, dpi: float | None = None) -> list[
 # --------------------------------------------------------------------------- study figure
 
 
+def controller_color(i: int) -> str:
+    """The colour of the i-th controller in a study figure (never the funnel's blue)."""
+    return CONTROLLER_COLORS[i % len(CONTROLLER_COLORS)]
+
+
+def _case_of(datasets: Mapping[str, xr.Dataset]) -> str:
+    """A second title line naming the case every run is of, with its scenario's description."""
+    cases = {str(ds.attrs["case"]) for ds in datasets.values() if "case" in ds.attrs}
+    if len(cases) != 1:
+        return ""
+    import tomllib
+
+    desc = ""
+    try:
+        text = next(ds.attrs["scenario"] for ds in datasets.values() if "scenario" in ds.attrs)
+        desc = str(tomllib.loads(text).get("meta", {}).get("description", ""))
+    except (StopIteration, tomllib.TOMLDecodeError, AttributeError):
+        pass
+    return f"\ncase {cases.pop()}" + (f": {desc}" if desc else "")
+
+
 @_styled
 def comparison_figure(datasets: Mapping[str, xr.Dataset]) -> Figure:
     """Every controller's e_k in one funnel per component, and a zoom on the last quarter (the key study
@@ -357,19 +403,19 @@ def comparison_figure(datasets: Mapping[str, xr.Dataset]) -> Figure:
         raise ValueError("plot_comparison: no datasets given")
     ref = max(datasets.values(), key=lambda d: d.sizes.get("time", 0))
     comps, t = _components(ref), _t(ref)
-    lo, hi, rinf = ref["rho_lower"].values, ref["rho_upper"].values, funnel_rho_inf(ref)
+    lo, hi, steady = ref["rho_lower"].values, ref["rho_upper"].values, steady_bounds(ref)
     z = _zoom_mask(t)
     fig = _figure(7.2, 1.9 * len(comps) + 0.9)
     axes = fig.subplots(len(comps), 2, squeeze=False, gridspec_kw={"width_ratios": [3, 1.2]})
     for k, c in enumerate(comps):
         ax, az = axes[k]
-        _draw_funnel(ax, t, lo[:, k], hi[:, k], rinf[k], label=(k == 0))
+        _draw_funnel(ax, t, lo[:, k], hi[:, k], steady[k], label=(k == 0))
         if z.any():
-            _draw_funnel(az, t[z], lo[z, k], hi[z, k], rinf[k], label=False)
+            _draw_funnel(az, t[z], lo[z, k], hi[z, k], steady[k], label=False)
         zoom_vals = [lo[z, k], hi[z, k]]
         for i, (name, ds) in enumerate(datasets.items()):
             ti, ei = _t(ds), ds["e"].values[:, list(_components(ds)).index(c)]
-            color = f"C{i}"
+            color = controller_color(i)
             failed = ds.attrs.get("status", "ok") != "ok"
             label = f"{name} ({ds.attrs['status']})" if failed else name
             ax.plot(ti, ei, color=color, lw=1.0, label=label if k == 0 else None)
@@ -383,15 +429,15 @@ def comparison_figure(datasets: Mapping[str, xr.Dataset]) -> Figure:
             ax.set_xlim(t[0], t[-1])
         if z.sum() > 1:
             az.set_xlim(t[z][0], t[z][-1])
-            _zoom_limits(az, *zoom_vals, rho_inf=rinf[k])
+            _zoom_limits(az, *zoom_vals, steady=steady[k])
             az.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
         if k == 0:
             az.set_title("end of run", loc="left")
     axes[-1, 0].set_xlabel("time [s]")
     axes[-1, 1].set_xlabel("time [s]")
     fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside lower center",
-               ncol=min(6, len(datasets) + 2))
-    fig.suptitle("Tracking error of each controller in the prescribed funnel")
+               ncol=min(4, len(datasets) + 2))
+    fig.suptitle("Tracking error of each controller in the prescribed funnel" + _case_of(datasets))
     return fig
 
 
@@ -428,15 +474,15 @@ def normalized_figure(datasets: Mapping[str, xr.Dataset]) -> Figure:
             keep = t > 0
             failed = ds.attrs.get("status", "ok") != "ok"
             label = f"{name} ({ds.attrs['status']})" if failed else name
-            ax.plot(t[keep], z[keep], color=f"C{i}", lw=1.0, label=label if k == 0 else None)
+            ax.plot(t[keep], z[keep], color=controller_color(i), lw=1.0, label=label if k == 0 else None)
             if failed and keep.any():
-                ax.plot(t[keep][-1], z[keep][-1], "x", color=f"C{i}", ms=7, mew=2)
+                ax.plot(t[keep][-1], z[keep][-1], "x", color=controller_color(i), ms=7, mew=2)
         ax.set_xscale("log")
         ax.set_ylim(lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo))
         ax.set_ylabel(f"$e_{{{c}}}/\\rho_{{{c}}}$")
     axes[-1].set_xlabel("time [s] (log scale)")
     fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncol=min(6, len(datasets) + 1))
-    fig.suptitle("Normalized tracking error e/ρ: the funnel is the shaded band")
+    fig.suptitle("Normalized tracking error e/ρ: the funnel is the shaded band" + _case_of(datasets))
     return fig
 
 
@@ -604,11 +650,11 @@ def animate(ds: xr.Dataset, model, out_path, fps: float = 20, duration: float | 
     e_trace, e_dot, e_vline = [], [], []
     if m:
         lo, hi = ds["rho_lower"].values, ds["rho_upper"].values
-        rinf, rho = funnel_rho_inf(ds), funnel_rho(ds)
+        rinf, rho, steady = funnel_rho_inf(ds), funnel_rho(ds), steady_bounds(ds)
         e_axes = []
         for k, c in enumerate(comps):
             a = fig.add_subplot(gs[k, 1])
-            _draw_funnel(a, t[thin], lo[thin, k], hi[thin, k], rinf[k], label=False)
+            _draw_funnel(a, t[thin], lo[thin, k], hi[thin, k], steady[k], label=False)
             a.plot(t[thin], e[thin, k], color="0.75", lw=0.8)
             e_trace.append(a.plot([], [], color="k", lw=1.1)[0])
             e_dot.append(a.plot([], [], "o", color="C3", ms=5, zorder=5)[0])
