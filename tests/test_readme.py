@@ -67,7 +67,7 @@ def test_your_own_scenario_commands_run_as_written(tmp_path, monkeypatch):
     from ffsm.cli import app
 
     lines = _commands_after("## Your own scenario")
-    assert [x.split()[1] for x in lines] == ["check", "run", "plot", "export", "sweep"]
+    assert [x.split()[1] for x in lines] == ["check", "run", "plot", "export", "sweep", "view", "report"]
     # "Copy one, edit it": the sweep scenario, two of its controllers, a short horizon
     text = (SCENARIOS / "p2_sweep.toml").read_text(encoding="utf-8")
     text, n = re.subn(r"\[controllers\.(GJMComputedTorque|TaskSMC|SuperTwisting)\]\ngains = [^\n]*\n\n", "", text)
@@ -88,7 +88,8 @@ def test_your_own_scenario_commands_run_as_written(tmp_path, monkeypatch):
     assert (tmp_path / "runs" / "my" / "PPASTDO" / "errors.png").is_file()  # written by run and by plot
     assert (tmp_path / "runs" / "my" / "PPASTDO" / "result.mat").stat().st_size > 1000
     assert (tmp_path / "sweeps" / "my" / "sweep.parquet").is_file()
-    assert "1000 samples" in res.stdout
+    assert (tmp_path / "runs" / "my" / "PPASTDO" / "view.html").is_file()
+    assert (tmp_path / "runs" / "my" / "report.html").is_file()
 
 
 @pytest.mark.skipif(FFSM is None, reason="the ffsm program is not installed beside this Python")
