@@ -231,12 +231,14 @@ def _study_report(folder: Path, replays, max_frames: int) -> tuple[str, str, boo
 
     from .results.metrics import SUMMARY_COLUMNS
     from .results.report import esc, figure, note, table
+    from .study import case_folder, run_folder
 
     rows: list[dict] = []
     if (folder / "summary.csv").is_file():
         with open(folder / "summary.csv", newline="", encoding="utf-8") as fh:
             rows = list(csv.DictReader(fh))
-        runs = [(r["case"], r["controller"], folder / r["case"] / r["controller"]) for r in rows]
+        n_cases = len({r["case"] for r in rows})
+        runs = [(r["case"], r["controller"], run_folder(folder, r["case"], r["controller"], n_cases)) for r in rows]
     else:  # one run of `ffsm run`
         a = _attrs(folder / "result.nc")
         case, kind = str(a.get("case", folder.name)), str(a.get("controller", "run"))
@@ -264,8 +266,8 @@ def _study_report(folder: Path, replays, max_frames: int) -> tuple[str, str, boo
     summary = table(cols, rows, numeric=numeric, links=anchors, bad=lambda r: r.get("status") != "ok")
     parts.append(summary)
     key = figure(folder / "key_figure.png", "key figure: normalized error e/ρ of every controller, uncertain case")
-    comps = "".join(figure(folder / c / "comparison.png", f"{c}: every controller's error in the funnel")
-                    for c in cases)
+    comps = "".join(figure(case_folder(folder, c, len(cases)) / "comparison.png",
+                           f"{c}: every controller's error in the funnel") for c in cases)
     if key or comps:
         parts.append("<h2>Key figures</h2>" + key + comps)
     if chosen:

@@ -98,6 +98,17 @@ def run_case(case: Case, kind: str, out_dir: Path | None, *, figures: bool = Tru
     return RunResult(case.name, kind, ds, m, out_dir)
 
 
+def case_folder(out, case: str, cases: int) -> Path:
+    """Where :func:`run_study` puts a case's runs and comparison.png: ``out/CASE``, or ``out`` itself when
+    the study has one case (``ffsm run`` of a scenario, API.md's layout)."""
+    return Path(out) if cases == 1 else Path(out) / case
+
+
+def run_folder(out, case: str, controller: str, cases: int) -> Path:
+    """Where :func:`run_study` puts one run: ``out/CASE/CONTROLLER``, or ``out/CONTROLLER`` for one case."""
+    return case_folder(out, case, cases) / controller
+
+
 def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | None = None, figures: bool = True,
               animate_runs: Sequence[tuple[str, str]] = (), progress: bool = False,
               horizon: float | None = None) -> list[RunResult]:
@@ -110,7 +121,6 @@ def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | 
     out = Path(out)
     results: list[RunResult] = []
     cases = list(cases)
-    folder = (lambda case: out / case.name) if len(cases) > 1 else (lambda case: out)
     jobs = [(c, k) for c in cases for k in (controllers or list(c.scenario.controllers))]
     bar = None
     if progress:
@@ -123,7 +133,8 @@ def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | 
             if bar is not None:
                 bar.set_postfix_str(f"{case.name} / {kind}")
             anim = (case.name, kind) in animate_runs
-            results.append(run_case(case, kind, folder(case) / kind, figures=figures, animation=anim,
+            results.append(run_case(case, kind, run_folder(out, case.name, kind, len(cases)), figures=figures,
+                                    animation=anim,
                                     progress=False, horizon=horizon))
             if bar is not None:
                 bar.update(1)
@@ -140,7 +151,7 @@ def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | 
                     for case in cases:
                         runs = {r.controller: r.dataset for r in results if r.case == case.name}
                         if runs:
-                            plot_comparison(runs, folder(case) / "comparison.png")
+                            plot_comparison(runs, case_folder(out, case.name, len(cases)) / "comparison.png")
             except (OSError, RuntimeError):
                 if not failing:  # else the error already on its way says more
                     raise
