@@ -22,6 +22,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                   help="Free-floating space manipulators: simulate, reproduce the paper's study, sweep.")
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+KEEP_WORST = 10  # ffsm.sweep.run.KEEP_WORST, without importing the sweep for every command's help
 _state = {"debug": False}
 
 
@@ -205,8 +206,11 @@ def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its
           horizon: Annotated[float | None, typer.Option(help="Override the horizon (s).")] = None,
           csv: Annotated[bool, typer.Option("--csv", help="Also write the table as sweep.csv.")] = False,
           keep_results: Annotated[bool, typer.Option("--keep-results",
-                                                     help="Write every run's result.nc (default: failed runs "
-                                                          "only).")] = False,
+                                                     help="Write every run's result.nc.")] = False,
+          keep_worst: Annotated[int, typer.Option("--keep-worst", metavar="N",
+                                                  help="Without --keep-results: write the result.nc of the N "
+                                                       "worst failed runs of each controller (0: none).")]
+          = KEEP_WORST,
           figures: Annotated[bool, typer.Option(help="Write figures.")] = True,
           progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True) -> None:
     """Monte Carlo robustness sweep: N drawn plants × the controllers, one row each in DIR/sweep.parquet,
@@ -215,18 +219,13 @@ def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its
     Exit code 1 if the sweep did not finish (interrupted, or samples whose runs errored or killed their
     worker); funnel violations are results, reported in the summary.
     """
-    from .scenario import load
-    from .scenario.load import check_timing
     from .sweep.report import wilson_interval
     from .sweep.run import run_sweep
 
     kinds = _controllers(controllers)
-    if seed is not None or horizon is not None:
-        case = load(scenario, seed=seed)  # refuses a bad --seed
-        if horizon is not None:
-            check_timing(case, horizon)
     r = run_sweep(scenario, out, samples, controllers=kinds, workers=workers, scheduler=scheduler, horizon=horizon,
-                  seed=seed, csv=csv, keep_results=keep_results, figures=figures, progress=progress)
+                  seed=seed, csv=csv, keep_results=keep_results, keep_worst=keep_worst, figures=figures,
+                  progress=progress)
     t = r.table
     typer.echo(f"{r.samples} samples: {r.skipped} stored already, {r.ran} run now in {r.wall_time:.1f} s")
     for k in r.controllers:
@@ -240,7 +239,8 @@ def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its
                    f"[{100 * lo:.1f}, {100 * hi:.1f}] (95 % Wilson){worst}")
     typer.echo(f"written to {out} (sweep.parquet, summary.md)")
     if r.interrupted:
-        _fail(f"sweep interrupted: {r.missing} runs to go; rerun the same command to finish", EXIT_FAILED)
+        _fail(f"sweep interrupted: {r.missing} runs to go (what is stored is in sweep.parquet and summary.md); "
+              "rerun the same command to finish", EXIT_FAILED)
     if r.missing:
         _fail(f"sweep incomplete: {r.missing} runs errored or killed their worker (see {out / 'summary.md'}); "
               "rerun to retry them", EXIT_FAILED)
@@ -377,10 +377,27 @@ def _read(path: Path):
         raise FfsmError(f"{path}: not a readable result file ({type(exc).__name__})") from None
 
 
+def _exit_now_if_stuck(code) -> None:
+    """A last guard at exit: were a thread of a stopped process pool still blocked (it should end within
+    seconds of Ctrl-C), the interpreter would wait for it forever; end the process instead."""
+    import threading
+
+    others = [t for t in threading.enumerate() if t is not threading.main_thread() and not t.daemon]
+    for t in others:
+        t.join(timeout=5.0)
+    if any(t.is_alive() for t in others):
+        import os
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code if isinstance(code, int) else EXIT_FAILED)
+
+
 def main() -> None:
     try:
         app()
-    except SystemExit:
+    except SystemExit as exc:
+        _exit_now_if_stuck(exc.code)
         raise
     except Exception:  # a bug, not bad input: keep the traceback for --debug, one line otherwise
         exc = sys.exc_info()[1]

@@ -125,7 +125,34 @@ class PoolExecutor(SampleExecutor):
         self.executor = self._new()
 
     def close(self, cancel: bool = False) -> None:
-        self.executor.shutdown(wait=not cancel, cancel_futures=True)
+        """Stop the pool; with ``cancel`` (Ctrl-C), within a few seconds whatever the workers are doing: the
+        samples they were running are dropped (and rerun by the next invocation)."""
+        if not cancel:
+            self.executor.shutdown(wait=True, cancel_futures=True)
+            return
+        ex = self.executor
+        procs = list((getattr(ex, "_processes", None) or {}).values())  # shutdown forgets them
+        ex.shutdown(wait=False, cancel_futures=True)
+        stop_processes(procs)
+        manager = getattr(ex, "_executor_manager_thread", None)
+        if manager is not None:  # it notices the dead workers and ends; never wait on it for long
+            manager.join(timeout=_JOIN)
+
+
+_JOIN = 2.0  # s: the longest close(cancel=True) waits for a worker process or the pool's own thread
+
+
+def stop_processes(procs) -> None:
+    """End worker processes now: SIGTERM, then SIGKILL those still alive after a short wait."""
+    for p in procs:
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            p.terminate()
+    for p in procs:
+        with contextlib.suppress(OSError, ValueError, AttributeError, AssertionError):
+            p.join(timeout=_JOIN)
+            if p.is_alive():
+                p.kill()
+                p.join(timeout=_JOIN)
 
 
 class DaskExecutor(SampleExecutor):

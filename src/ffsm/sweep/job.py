@@ -44,6 +44,7 @@ class Job:
     controllers: tuple[str, ...]
     horizon: float | None = None
     keep_results: bool = False
+    ship_failed: bool = True  # return the Datasets of failed runs (the parent keeps the worst)
 
 
 _PREPARED: dict = {}
@@ -93,7 +94,7 @@ def run_sample(job: Job) -> dict:
     """Run one sample with each of the job's controllers (in a worker process).
 
     Returns ``{"sample", "rows", "datasets"}``: a row per controller, and the
-    Datasets to keep (every run with ``keep_results``, else the failed ones).
+    Datasets to keep (every run with ``keep_results``, else the failed ones if ``ship_failed``).
     """
     _test_hooks(job.sample)
     case, plan = _prepared(job)
@@ -126,7 +127,7 @@ def run_sample(job: Job) -> dict:
         viol = m.get("violation") or {}
         row["violation_time"], row["violation_component"] = viol.get("time"), viol.get("component")
         rows.append(row)
-        if job.keep_results or status != "ok":
+        if job.keep_results or (status != "ok" and job.ship_failed):
             keep[kind] = ds
     return {"sample": job.sample, "rows": rows, "datasets": keep}
 

@@ -100,7 +100,8 @@ def write_report(result: SweepResult, plan: Plan, case: Case, *, figures: bool =
              f"(sample i draws from SeedSequence({plan.seed}, spawn_key=(i, class))); drawn from {plan.origin}.",
              f"Stored rows: {len(df)} of {result.samples * len(kinds)}"
              + ("" if result.missing == 0 else f" — **incomplete: {result.missing} to run** (rerun the command)")
-             + ".", "", "## Drawn parameters", ""]
+             + "." + (" **Interrupted (Ctrl-C)**: this summary is of the rows stored so far." if result.interrupted
+                      else ""), "", "## Drawn parameters", ""]
     lines += [f"- `{d.cls}`: {_dist_text(d)}" for d in plan.draws] or ["- (none: only the run seeds differ)"]
     lines += ["", "## Funnel keeping", "",
               "A run keeps its funnel when it reaches the horizon with status `ok` (THEORY §7, §14). "
@@ -130,8 +131,10 @@ def write_report(result: SweepResult, plan: Plan, case: Case, *, figures: bool =
     if "funnel_rate" in paths:
         lines += ["", "## Figures", ""] + [f"![{name}]({p.name})" for name, p in paths.items()]
     also_csv = " and `sweep.csv`" if result.paths.get("csv") else ""
+    n_runs = sum(1 for _ in (out / "runs").glob("s*/*/result.nc"))
     lines += ["", f"Table: `sweep.parquet`{also_csv}, one row per sample and controller; runs kept in full "
-              "(failed ones, or all with --keep-results): `runs/sNNNNNN/CONTROLLER/result.nc`."]
+              f"({n_runs}: by default the worst failed runs of each controller, `--keep-worst N`; all with "
+              "`--keep-results`): `runs/sNNNNNN/CONTROLLER/result.nc`."]
     with atomic_path(out / "summary.md") as tmp:
         Path(tmp).write_text("\n".join(lines) + "\n", encoding="utf-8")
     paths["summary"] = out / "summary.md"

@@ -1,5 +1,13 @@
 """The sweep itself: check the input, skip what is stored, run the rest, store each sample, report.
 
+Ctrl-C. While a sweep runs, the first SIGINT only asks it to stop: the loop notices
+within a fraction of a second, stores the samples that finish in a short grace, stops
+the workers (the samples they were running are rerun by the next invocation), and
+still writes ``sweep.parquet`` and ``summary.md`` of what is stored. A KeyboardInterrupt
+raised at an arbitrary point of the main thread could leave a lock of
+:mod:`concurrent.futures` held and the process waiting forever at exit; the flag
+cannot. A second SIGINT raises KeyboardInterrupt as usual.
+
 A worker process that dies (a crash, the OOM killer) does not stop the sweep: on
 a local pool the samples it had in flight are rerun one at a time, so the one that
 kills its worker is found and, if it does so twice, stored with status
@@ -12,7 +20,8 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
-import math
+import signal
+import threading
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -22,24 +31,63 @@ import numpy as np
 
 from ..errors import FfsmError
 from ..scenario import Case, build, check_start
-from ..scenario.load import read_text
+from ..scenario.load import check_timing, read_text
+from ..sim.simulate import check_seed
 from .execute import executor_for
 from .job import RETRY_STATUSES, Job, crash_result, run_sample
 from .plan import Plan, plan_of
 from .report import write_report
-from .store import SweepResult, check_manifest, lock, manifest, read_rows, row_schema, store_sample, write_table
+from .store import (
+    KeptRuns,
+    SweepResult,
+    check_manifest,
+    lock,
+    manifest,
+    read_rows,
+    row_schema,
+    store_sample,
+    write_table,
+)
 
 _MAX_CRASHES = 2  # a sample that kills its worker this many times, alone, is stored as worker_crash
+_POLL = 0.2  # s: how often the loop looks at the stop flag while it waits for samples
+_GRACE = 1.0  # s: after Ctrl-C, how long samples in flight may take to finish and be stored
+#: the runs kept in full by default: per controller, the worst ones (as summary.md lists them)
+KEEP_WORST = 10
+
+
+@contextlib.contextmanager
+def stop_on_sigint():
+    """An Event the first SIGINT sets (in the main thread; elsewhere one that nothing sets); the second
+    SIGINT raises KeyboardInterrupt. The previous handler is restored on exit."""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+
+    def handler(signum, frame):
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def run_sweep(scenario, out, samples: int, *, controllers: Sequence[str] | None = None, workers: int | None = None,
               scheduler=None, horizon: float | None = None, seed: int | None = None, csv: bool = False,
-              keep_results: bool = False, figures: bool = True, progress: bool = False) -> SweepResult:
+              keep_results: bool = False, keep_worst: int = KEEP_WORST, figures: bool = True,
+              progress: bool = False) -> SweepResult:
     """Run (or finish) a Monte Carlo sweep of a scenario file into ``out`` (module docstring).
 
     ``workers``: local processes (default: every core); ``scheduler``: the address of
-    a Dask scheduler (or a ``distributed.Client``) instead. Raises :class:`FfsmError`
-    for bad input (one line) before anything runs.
+    a Dask scheduler (or a ``distributed.Client``) instead. Runs kept in full
+    (``runs/sNNNNNN/CONTROLLER/result.nc``): every one with ``keep_results``, else the
+    ``keep_worst`` worst failed runs of each controller (0: none). Raises
+    :class:`FfsmError` for bad input (one line) before anything runs.
     """
     t_start = time.perf_counter()
     path = Path(scenario)
@@ -52,8 +100,12 @@ def run_sweep(scenario, out, samples: int, *, controllers: Sequence[str] | None 
         raise FfsmError(f"--workers {workers}: expected ≥ 1")
     if workers is not None and scheduler is not None:
         raise FfsmError("--workers and --scheduler: give one (a Dask cluster has its own workers)")
-    if horizon is not None and not (horizon > 0 and math.isfinite(horizon)):
-        raise FfsmError(f"--horizon {horizon}: expected a duration > 0")
+    if isinstance(keep_worst, bool) or not isinstance(keep_worst, (int, np.integer)) or keep_worst < 0:
+        raise FfsmError(f"--keep-worst {keep_worst}: expected an integer ≥ 0")
+    if seed is not None:
+        check_seed(seed, "--seed")
+    if horizon is not None:
+        check_timing(case, horizon)  # a horizon with no sample, or one too big to fit, before anything runs
     kinds = list(dict.fromkeys(controllers or case.scenario.controllers))
     for k in kinds:
         case.controller(k)  # refuses an unknown controller before anything runs
@@ -64,7 +116,7 @@ def run_sweep(scenario, out, samples: int, *, controllers: Sequence[str] | None 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     schema = row_schema(plan.columns)
-    with lock(out):
+    with lock(out), stop_on_sigint() as stop:
         check_manifest(out, manifest(case, plan, eff_horizon))
         for stale in (out / "rows").glob(".*.tmp*"):  # a temporary of a sweep killed mid-write
             with contextlib.suppress(OSError):
@@ -75,25 +127,30 @@ def run_sweep(scenario, out, samples: int, *, controllers: Sequence[str] | None 
         todo = deque((i, tuple(k for k in kinds if (i, k) not in done)) for i in range(samples))
         todo = deque((i, ks) for i, ks in todo if ks)
         skipped = samples - len(todo)
-        ran, interrupted = 0, False
-        if todo:
+        ran = 0
+        if todo and not stop.is_set():
             if progress:
                 from .._cache import notify_first_run
 
                 notify_first_run()
             seed_arg = seed
-            job = lambda i, ks: Job(text, str(path), base_dir, seed_arg, i, ks, horizon, keep_results)
-            ran, interrupted = _execute(todo, job, case, kinds, out, schema, workers, scheduler, progress,
-                                        total=samples, initial=skipped)
-        result = finish(out, samples, kinds, plan, case, csv=csv, figures=figures)
+            # a worker ships every failed run's Dataset (all with keep_results); KeptRuns keeps the worst
+            job = lambda i, ks: Job(text, str(path), base_dir, seed_arg, i, ks, horizon, keep_results,
+                                    keep_results or keep_worst > 0)
+            kept = None if keep_results else KeptRuns(out, stored, keep_worst)
+            ran = _execute(todo, job, case, kinds, out, schema, workers, scheduler, progress, stop, kept,
+                           total=samples, initial=skipped)
+        interrupted = stop.is_set()
+        result = finish(out, samples, kinds, plan, case, csv=csv, figures=figures, interrupted=interrupted)
     result.ran, result.skipped, result.interrupted = ran, skipped, interrupted
     result.wall_time = time.perf_counter() - t_start
     return result
 
 
 def _execute(todo: deque, job, case: Case, kinds, out: Path, schema, workers, scheduler, progress: bool,
-             total: int, initial: int) -> tuple[int, bool]:
-    """Run the samples of ``todo`` on the executor, storing each as it finishes; (samples run, interrupted)."""
+             stop: threading.Event, kept: KeptRuns | None, total: int, initial: int) -> int:
+    """Run the samples of ``todo`` on the executor, storing each as it finishes, until done or ``stop`` is
+    set; returns how many samples it stored."""
     runner = executor_for(workers, scheduler, case, kinds)
     bar = None
     if progress:
@@ -121,7 +178,7 @@ def _execute(todo: deque, job, case: Case, kinds, out: Path, schema, workers, sc
                 res = crash_result(job(i, ks), f"Dask: {exc}"[:500])
             else:
                 raise
-        store_sample(out, res, schema)
+        store_sample(out, res, schema, kept)
         counts["ran"] += 1
         counts["not_ok"] += sum(r["status"] != "ok" for r in res["rows"])
         if bar is not None:
@@ -129,13 +186,12 @@ def _execute(todo: deque, job, case: Case, kinds, out: Path, schema, workers, sc
             bar.update(1)
         return True
 
-    interrupted = False
     try:
-        while todo or quarantine or inflight:
+        while (todo or quarantine or inflight) and not stop.is_set():
             broken = False
             window = 1 if quarantine else 2 * runner.capacity
             src = quarantine if quarantine else todo
-            while src and len(inflight) < window:
+            while src and len(inflight) < window and not stop.is_set():
                 try:
                     fut = runner.submit(run_sample, job(*src[0]))
                 except Exception as exc:
@@ -144,9 +200,9 @@ def _execute(todo: deque, job, case: Case, kinds, out: Path, schema, workers, sc
                     broken = True
                     break
                 inflight[fut] = src.popleft()
-            if not broken:
+            if not broken and inflight:
                 alone = len(inflight) == 1
-                finished, _ = cf.wait(list(inflight), return_when=cf.FIRST_COMPLETED)
+                finished, _ = cf.wait(list(inflight), timeout=_POLL, return_when=cf.FIRST_COMPLETED)
                 for fut in sorted(finished, key=lambda f: inflight[f][0]):
                     broken |= not collect(fut, *inflight.pop(fut), alone)
             if broken:  # the other tasks of a dead pool fail too: store those that finished, requeue the rest
@@ -155,27 +211,33 @@ def _execute(todo: deque, job, case: Case, kinds, out: Path, schema, workers, sc
                     collect(fut, *inflight[fut], False)
                 inflight.clear()
                 runner.rebuild()
-    except KeyboardInterrupt:
-        interrupted = True
+        if stop.is_set() and inflight:  # Ctrl-C: keep what finishes within the grace, drop the rest
+            for fut in inflight:
+                fut.cancel()
+            finished, _ = cf.wait(list(inflight), timeout=_GRACE)
+            for fut in sorted(finished, key=lambda f: inflight[f][0]):
+                if not fut.cancelled() and fut.exception() is None:
+                    collect(fut, *inflight.pop(fut), False)
     finally:
         for fut in inflight:
             fut.cancel()
-        runner.close(cancel=True)
+        runner.close(cancel=bool(inflight) or stop.is_set())
         if bar is not None:
             bar.close()
-    return counts["ran"], interrupted
+    return counts["ran"]
 
 
 def finish(out: Path, samples: int, kinds: Sequence[str], plan: Plan, case: Case, *, csv: bool = False,
-           figures: bool = True) -> SweepResult:
-    """Consolidate the stored rows into ``sweep.parquet`` (and ``sweep.csv``), ``summary.md`` and figures."""
+           figures: bool = True, interrupted: bool = False) -> SweepResult:
+    """Consolidate the stored rows into ``sweep.parquet`` (and ``sweep.csv``), ``summary.md`` and figures
+    (after a Ctrl-C too: of what is stored)."""
     out = Path(out)
     schema = row_schema(plan.columns)
     df = read_rows(out, schema)
     df = df[(df["sample"] < samples) & df["controller"].isin(list(kinds))]
     df = df.sort_values(["sample", "controller"], kind="stable").reset_index(drop=True)
     paths = write_table(out, df, schema, csv)
-    result = SweepResult(out, df, samples, list(kinds), plan.columns, paths=paths)
+    result = SweepResult(out, df, samples, list(kinds), plan.columns, paths=paths, interrupted=interrupted)
     paths.update(write_report(result, plan, case, figures=figures))
     return result
 

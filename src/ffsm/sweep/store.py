@@ -41,18 +41,77 @@ def _part_name(i: int, controllers: Sequence[str]) -> str:
     return f"s{i:06d}.{'+'.join(controllers)}.parquet"
 
 
-def store_sample(out: Path, result: dict, schema) -> None:
-    """A finished sample: its kept runs, then its part-file (the part-file says the sample is stored)."""
+def run_path(out: Path, sample: int, controller: str) -> Path:
+    """Where a run kept in full lives: ``runs/sNNNNNN/CONTROLLER/result.nc``."""
+    return Path(out) / "runs" / f"s{int(sample):06d}" / controller / "result.nc"
+
+
+class KeptRuns:
+    """Which failed runs a sweep keeps in full: per controller the ``n`` worst, by funnel margin (a run with
+    none, e.g. a non-finite state, counts as the worst; ties go to the lower sample), whichever order the
+    samples finish in and however the sweep is split into invocations. Runs of an earlier invocation in
+    ``runs/`` count; runs that kept their funnel (an earlier ``--keep-results``) are never touched.
+    """
+
+    def __init__(self, out: Path, stored, n: int):
+        self.out, self.n = Path(out), int(n)
+        self.kept: dict[str, dict[int, tuple[float, int]]] = {}
+        rows = {(int(r.sample), str(r.controller)): r for r in stored.itertuples(index=False)} if len(stored) else {}
+        for path in sorted((self.out / "runs").glob("s*/*/result.nc")):
+            try:
+                i, kind = int(path.parent.parent.name[1:]), path.parent.name
+            except ValueError:
+                continue
+            r = rows.get((i, kind))
+            if r is not None and r.status != "ok":
+                self.kept.setdefault(kind, {})[i] = self._key(i, r.funnel_margin)
+
+    @staticmethod
+    def _key(i: int, margin) -> tuple[float, int]:
+        m = -float("inf") if margin is None or margin != margin else float(margin)
+        return (m, int(i))
+
+    def admit(self, result: dict) -> tuple[dict, list[Path]]:
+        """(the sample's Datasets to write, the kept runs they push out, to remove once it is stored)."""
+        i = int(result["sample"])
+        margins = {r["controller"]: r.get("funnel_margin") for r in result["rows"]}
+        write, evict = {}, []
+        for kind, ds in result["datasets"].items():
+            if str(ds.attrs.get("status", "ok")) == "ok" or self.n <= 0:
+                continue
+            kept = self.kept.setdefault(kind, {})
+            key = self._key(i, margins.get(kind))
+            if len(kept) >= self.n:
+                least_bad = max(kept, key=kept.get)
+                if not key < kept[least_bad]:
+                    continue
+                del kept[least_bad]
+                evict.append(run_path(self.out, least_bad, kind))
+            kept[i] = key
+            write[kind] = ds
+        return write, evict
+
+
+def store_sample(out: Path, result: dict, schema, kept: KeptRuns | None = None) -> None:
+    """A finished sample: its kept runs (all it brings, or those ``kept`` admits), then its part-file (the
+    part-file says the sample is stored), then the kept runs it pushed out are removed."""
+    import shutil
+
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     i = result["sample"]
-    for kind, ds in result["datasets"].items():
-        write_result(ds, out / "runs" / f"s{i:06d}" / kind / "result.nc")
+    datasets, evict = (result["datasets"], []) if kept is None else kept.admit(result)
+    for kind, ds in datasets.items():
+        write_result(ds, run_path(out, i, kind))
     rows = result["rows"]
     table = pa.Table.from_pylist(rows, schema=schema)
     with atomic_path(out / "rows" / _part_name(i, [r["controller"] for r in rows])) as tmp:
         pq.write_table(table, tmp, compression="zstd")
+    for path in evict:
+        shutil.rmtree(path.parent, ignore_errors=True)
+        with contextlib.suppress(OSError):
+            path.parent.parent.rmdir()  # the sample's folder, once it keeps no run
 
 
 def read_rows(out: Path, schema=None):
