@@ -23,7 +23,7 @@ from ..control.base import (
 from ..control.trajectory import Trajectory
 from ..errors import ControlError
 from ..model.model import Model
-from .loop import STATUS_PLANT_NONFINITE, run_chunk, sense
+from .loop import STATUS_PLANT_NONFINITE, controller_args, run_chunk, sense, tree_args
 from .world import Disturbance, Sensors, initial_state
 
 if TYPE_CHECKING:  # xarray (with pandas) costs ~0.4 s to import: only a run's output needs it
@@ -227,7 +227,7 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     W = int(max(1, min(_WINDOW, _WINDOW_BYTES // staged_bytes(n, nsub))))
     win = _Window(W + 1, plant.nq, plant.nv, n, m, nsub, 18 + 2 * n)
     # the kept log: every log_every-th sample (rows 0, le, 2 le, … below K)
-    log = _Log(-(-K // log_every), log_every, plant.nq, plant.nv, n, m)
+    log = _Log(-(-K // log_every), log_every, plant.nq, plant.nv, n, m, getattr(controller, "tau_max", ()))
 
     def measured(row, q, v):
         """What the controller sees, exactly as the compiled loop measures it (noise of that row)."""
@@ -258,14 +258,12 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
 
         bar = tqdm(total=K + 1, unit="sample", desc=f"{c.name}", leave=False)
 
+    args = (tree_args(plant, c.task.frame), tree_args(nominal, c.task.frame), controller_args(c),
+            (Ts, nsub, win.gd, win.Vd, win.Vdd, win.taud, win.fbase, win.noise, quant, nominal_tool, win.tau_ext),
+            (state_q, state_v), (win.q, win.v, win.tau, win.sig, win.D, win.mom, win.tool, win.sing))
+
     def advance(k0, k1, base):
-        return run_chunk(
-            k0, k1, K, base, pa.parent, pa.jtype, pa.placement, pa.S, pa.I6, pa.gravity, p_body, p_off,
-            na.parent, na.jtype, na.placement, na.S, na.I6, na.gravity, n_body, n_off,
-            c.kind, c.params, c.common, c.tau_max, c.state, c.task.index, c.funnel.rho0,
-            c.funnel.rho_inf, c.funnel.l, c.funnel.delta, c.sign, c.lam,
-            Ts, nsub, win.gd, win.Vd, win.Vdd, win.taud, win.fbase, win.noise, quant, nominal_tool,
-            state_q, state_v, win.tau_ext, win.q, win.v, win.tau, win.sig, win.D, win.mom, win.tool, win.sing)
+        return run_chunk(k0, k1, K, base, *args)
 
     wall0 = _time.perf_counter()
     try:
@@ -376,10 +374,11 @@ class _Window:
 
 
 class _Log:
-    """The kept log of a run: every log_every-th complete sample, and the full-rate effort sums
-    (THEORY §14: chattering shows in Σ|Δτ| whatever log_every is)."""
+    """The kept log of a run: every log_every-th complete sample, and what is summed at the full sample
+    rate up to the last row kept, whatever log_every is: the effort (THEORY §14: chattering shows in
+    Σ|Δτ|) and the samples whose torque sat at its bound ``tau_max`` (> 0 where a joint has one)."""
 
-    def __init__(self, rows, every, nq, nv, n, m):
+    def __init__(self, rows, every, nq, nv, n, m, tau_max):
         self.every = every
         self.q = np.zeros((rows, nq))
         self.v = np.zeros((rows, nv))
@@ -390,18 +389,20 @@ class _Log:
         self.tool = np.zeros((rows, 7))
         self.pd = np.zeros((rows, 3))
         self.sing = np.zeros(rows, dtype=np.bool_)
-        # (samples kept: every complete sample below it is in; samples whose step (k − 1, k) is summed: every
-        # one below it; rows filled; the last row's sample; Σ|Δτ| and ∫τ² dt so far; the same up to the last
-        # row kept)
-        self.state = (0, 1, 0, 0, np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n))
+        tmax = np.asarray(tau_max, float).reshape(-1)
+        self.tau_max = tmax if tmax.size == n and np.any(tmax > 0) else None
+        zero = (np.zeros(n), np.zeros(n), 0)  # (Σ|Δτ|, ∫τ² dt, saturated samples)
+        # (complete samples kept: all below it; samples run whose sums are in: all below it; rows filled;
+        # the last row's sample; the sums so far; the sums up to the last row kept)
+        self.state = (0, 0, 0, 0, zero, zero)
 
     def keep(self, win: _Window, base: int, ran: int, Ts: float) -> None:
         """Keep what the window adds: the samples below ``ran`` − 1 (complete: their D is known) every
-        ``every``-th, and the effort of the steps up to sample ``ran`` − 1 (τ is known once a sample has run).
+        ``every``-th, and the sums of the samples below ``ran`` (their τ is known once they have run).
         Safe to call again after a Ctrl-C inside it: the state moves in one assignment, after the copies."""
-        upto, steps_upto, filled, last, tv, en, tv_row, en_row = self.state
+        upto, run_upto, filled, last, acc, acc_row = self.state
         complete = max(0, ran - 1)
-        if complete <= upto and ran <= steps_upto:
+        if complete <= upto and ran <= run_upto:
             return
         every = self.every
         ks = np.arange(upto, max(upto, complete))
@@ -410,18 +411,27 @@ class _Log:
         self.q[dst], self.v[dst], self.tau[dst], self.sig[dst] = win.q[r], win.v[r], win.tau[r], win.sig[r]
         self.D[dst], self.mom[dst], self.tool[dst], self.sing[dst] = win.D[r], win.mom[r], win.tool[r], win.sing[r]
         self.pd[dst] = win.gd[r, :3, 3]
-        # effort of the steps (k − 1, k) of the samples k run since the last call (k − 1 is at least row 0)
-        k1 = np.arange(steps_upto, max(steps_upto, ran))
-        tau_now, tau_prev = win.tau[k1 - base], win.tau[k1 - 1 - base]
-        dtv = np.cumsum(np.abs(tau_now - tau_prev), axis=0)
-        den = np.cumsum(0.5 * Ts * (tau_now**2 + tau_prev**2), axis=0)
+        # the samples run since the last call, and their steps (k − 1, k): k − 1 is at least row 0
+        kr = np.arange(run_upto, max(run_upto, ran))
+        steps = kr[kr >= 1]
+        now, prev = win.tau[steps - base], win.tau[steps - 1 - base]
+        d_tv = np.cumsum(np.abs(now - prev), axis=0)
+        d_en = np.cumsum(0.5 * Ts * (now**2 + prev**2), axis=0)
+        if self.tau_max is None:
+            d_sat = np.zeros(kr.size, dtype=np.int64)
+        else:
+            at = (self.tau_max > 0) & (np.abs(win.tau[kr - base]) >= self.tau_max * (1.0 - 1e-12))
+            d_sat = np.cumsum(np.any(at, axis=1))
+
+        def plus(j_step, j_sample):
+            return (acc[0] + (d_tv[j_step - 1] if j_step else 0.0), acc[1] + (d_en[j_step - 1] if j_step else 0.0),
+                    acc[2] + (int(d_sat[j_sample - 1]) if j_sample else 0))
+
         if kept.size:
             last = int(kept[-1])
-            j = np.searchsorted(k1, last, side="right")  # the steps ending at or before the last row kept
-            tv_row, en_row = (tv + dtv[j - 1], en + den[j - 1]) if j > 0 else (tv.copy(), en.copy())
-        if k1.size:
-            tv, en = tv + dtv[-1], en + den[-1]
-        self.state = (max(upto, complete), max(steps_upto, ran), filled + kept.size, last, tv, en, tv_row, en_row)
+            acc_row = plus(np.searchsorted(steps, last, side="right"), np.searchsorted(kr, last, side="right"))
+        acc = plus(steps.size, kr.size)
+        self.state = (max(upto, complete), max(run_upto, ran), filled + kept.size, last, acc, acc_row)
 
     @property
     def rows(self) -> int:
@@ -429,9 +439,10 @@ class _Log:
         return self.state[2]
 
     @property
-    def effort(self) -> tuple[int, np.ndarray, np.ndarray]:
-        """(steps, Σ|Δτ|, ∫τ² dt) at the full sample rate up to the last row kept (steps = its sample)."""
-        return self.state[3], self.state[6], self.state[7]
+    def full_rate(self) -> tuple[int, np.ndarray, np.ndarray, int]:
+        """(the last row's sample, Σ|Δτ|, ∫τ² dt, saturated samples), at the full sample rate up to the
+        last row kept."""
+        return (self.state[3], *self.state[5])
 
 
 def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall, momentum0):
@@ -487,10 +498,11 @@ def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall
         "funnel_rho0": c.funnel.rho0.tolist(), "funnel_rho_inf": c.funnel.rho_inf.tolist(),
         "funnel_l": c.funnel.l.tolist(), "funnel_delta": c.funnel.delta.tolist(),
     }
-    # effort at the full sample rate, whatever log_every is (THEORY §14: chattering shows in Σ|Δτ|), up to
+    # the full sample rate's sums, whatever log_every is (THEORY §14: chattering shows in Σ|Δτ|), up to
     # the last row kept
-    steps, tv, energy = log.effort
-    if steps > 0:
+    last, tv, energy, saturated = log.full_rate
+    a["saturated_samples"] = int(saturated)
+    if last > 0:
         a["total_variation_per_joint"] = tv.tolist()
         a["control_energy_per_joint"] = energy.tolist()
     if event is not None:
@@ -503,6 +515,8 @@ def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall
     warnings = run_warnings(plant, t, log.q[:nrow], log.v[:nrow])
     if a["singular_samples"]:
         warnings.insert(0, f"task near singular on {a['singular_samples']} samples (damped pseudo-inverse used)")
+    if a["saturated_samples"]:
+        warnings.insert(1 if a["singular_samples"] else 0, f"torque saturated on {a['saturated_samples']} samples")
     if warnings:
         a["warning"] = "; ".join(warnings)
     a.update(attrs)
