@@ -173,9 +173,9 @@ def test_plot_and_export_refuse_a_netcdf_that_is_no_ffsm_result(runner, tmp_path
     line = one_line(res.stderr)
     assert "weather.nc: not an ffsm result" in line and "'ffsm_version'" in line and "'q'" in line
     assert res.stdout == "" and not (tmp_path / "x").exists()
-    with pytest.raises(ResultError):
-        read_result(src)
-    assert "temperature" in read_result(src, check=False)
+    with pytest.raises(ResultError, match="weather.nc: not an ffsm result"):
+        read_result(src, check=True)
+    assert "temperature" in read_result(src)  # the library's reader reads any netCDF unless asked to check
 
 
 # --------------------------------------------------------------------------- the library's calls
@@ -282,11 +282,11 @@ def test_run_warnings_spinning_base_and_joint_limits():
 
 
 def test_a_spinning_base_is_reported_after_the_run(runner, tmp_path):
-    # a 0.5 kg base under a 7 kg arm keeps the funnel (status ok) but turns more than twice in 5 s
+    # a 0.3 kg base under a 7 kg arm keeps the funnel (status ok) but turns through ~12 rad in 16 s
     light = edited(tmp_path / "light.toml", ('builtin = "planar_2dof"',
-                                             'builtin = "planar_2dof"\nparams = { m0 = 0.5, I0 = [0.004, 0.004, '
-                                             '0.004] }'))
-    res = runner.invoke(app, ["run", str(light), "-c", "PPASTDO", "--horizon", "5", "--out", str(tmp_path / "o"),
+                                             'builtin = "planar_2dof"\nparams = { m0 = 0.3, I0 = [0.25, 0.25, '
+                                             '0.25] }'))
+    res = runner.invoke(app, ["run", str(light), "-c", "PPASTDO", "--horizon", "16", "--out", str(tmp_path / "o"),
                               "--no-figures"])
     assert res.exit_code == 0, res.output
     lines = ffsm_lines(res.stderr)
@@ -302,8 +302,8 @@ def test_a_spinning_base_is_reported_after_the_run(runner, tmp_path):
 def test_rho0_empty_says_what_was_expected():
     with pytest.raises(ScenarioError) as info:
         load(BAD / "rho0_empty.toml")
-    assert "rho0 has no value, expected 1 (for every component) or 2 (one per component)" in str(info.value)
-    with pytest.raises(ControlError, match=r"rho0 has 3 values, expected 1 \(for every component\) or 2"):
+    assert "rho0 has no value, expected 1 or 2 (one per component)" in str(info.value)
+    with pytest.raises(ControlError, match=r"rho0 has 3 values, expected 1 or 2 \(one per component\)"):
         ffsm.Funnel([0.1, 0.1, 0.1], 0.005, 1.0, 0.2, m=2)
 
 

@@ -20,7 +20,7 @@ SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "p2_nominal.toml"
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 def test_ctrl_c_keeps_the_samples_computed_so_far(tmp_path):
-    # P2 for 80 s (before the base's attitude drift takes the circle out of reach, ~89 s) with
+    # P2 for 80 s (about when the base's attitude drift takes the circle out of reach, ~78 s) with
     # 1000 RK4 substeps per sample: ~0.6 ms a sample here, a run of about 50 s, so that the
     # interrupt, a second after the loop starts, lands inside it on any machine
     text = SCENARIO.read_text().replace("horizon = 20.0", "horizon = 80.0\nsubsteps = 1000")
@@ -81,31 +81,43 @@ def test_interrupt_before_the_first_sample_keeps_a_clean_record(tmp_path, monkey
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals, wait4's peak memory")
 def test_an_interrupted_long_run_keeps_its_samples_in_bounded_memory(tmp_path):
-    # horizon 1e4 s: 1e7 samples. Its inputs were once staged all at once (GBs, tens of seconds before
-    # the loop began), so that Ctrl-C found nothing to keep; now they are staged a window at a time
+    # horizon 1e4 s: 1e7 samples, here of 1000 RK4 substeps each (~0.6 ms a sample: the drift that ends P2
+    # at ~78 s is far off when the interrupt comes). Its inputs were once staged all at once (GBs, or TBs
+    # with these substeps, before the loop began), so that Ctrl-C found nothing to keep; now they are
+    # staged a window at a time
     scenario = tmp_path / "long.toml"
-    text = SCENARIO.read_text().replace("horizon = 20.0", "horizon = 1e4")
-    assert "horizon = 1e4" in text
+    text = SCENARIO.read_text().replace("horizon = 20.0", "horizon = 1e4\nsubsteps = 1000")
+    assert "substeps = 1000" in text
     scenario.write_text(text)
+    cmd = [sys.executable, "-m", "ffsm.cli", "run", str(scenario), "-c", "PPASTDO", "--no-figures", "--out"]
+    # the kernels compiled and cached first: a compile is not what is measured (nor interrupted)
+    warm = subprocess.run([*cmd, str(tmp_path / "warm"), "--horizon", "0.01"], capture_output=True, text=True,
+                          timeout=900)
+    assert warm.returncode == 0, warm.stderr[-1000:]
     out = tmp_path / "run"
     err_path = tmp_path / "stderr.txt"
     with open(err_path, "w") as err, open(tmp_path / "stdout.txt", "w") as std:
-        proc = subprocess.Popen([sys.executable, "-m", "ffsm.cli", "run", str(scenario), "--out", str(out),
-                                 "-c", "PPASTDO", "--no-figures"], stdout=std, stderr=err)
-    deadline = time.time() + 240
-    while time.time() < deadline and not re.search(r"\b[1-9]\d*/10000001", err_path.read_text()):
-        assert proc.poll() is None, err_path.read_text()
+        proc = subprocess.Popen([*cmd, str(out)], stdout=std, stderr=err)
+    deadline = time.time() + 120
+    while not re.search(r"\b[1-9]\d*/10000001", err_path.read_text()):  # the loop is running
+        assert proc.poll() is None and time.time() < deadline, err_path.read_text()
         time.sleep(0.2)
     time.sleep(1.0)
     os.kill(proc.pid, signal.SIGINT)
     t0 = time.time()
-    _, status, usage = os.wait4(proc.pid, 0)
+    while (pid_status := os.wait4(proc.pid, os.WNOHANG))[0] == 0:
+        if time.time() - t0 > 60:
+            proc.kill()
+            pytest.fail("the interrupted run did not end within 60 s")
+        time.sleep(0.05)
+    _, status, usage = pid_status
     proc.returncode = os.waitstatus_to_exitcode(status)
     assert time.time() - t0 < 30
     err = err_path.read_text()
     assert proc.returncode == 1, err[-500:]
     assert "interrupted" in err
     assert usage.ru_maxrss < 1_000_000, f"peak memory {usage.ru_maxrss} kB"  # kB on Linux
+    assert (out / "result.nc").is_file(), err[-2000:]
     ds = read_result(out / "result.nc")
     assert ds.attrs["status"] == "interrupted"
     assert 0 < ds.sizes["time"] < 1_000_000 and ds.attrs["stop_time"] < 1e4

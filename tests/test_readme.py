@@ -104,3 +104,10 @@ def test_the_long_run_ends_where_the_readme_says(tmp_path):
     assert "funnel_violation" in proc.stdout
     ds = read_result(tmp_path / "long" / "result.nc")
     assert ds.attrs["violation_time"] == pytest.approx(float(hit.group(2)), abs=0.05)
+    # "−35° of yaw by then", "θ₂ falls to 0.16 rad"
+    from ffsm.results.figures import base_euler
+
+    yaw = np.degrees(base_euler(ds["q"].values[:, 3:7])[-1, 2])
+    assert yaw == pytest.approx(-35.0, abs=1.0)
+    assert float(ds["q"].values[-1, 8]) == pytest.approx(0.16, abs=0.01)
+    assert "−35° of yaw by then" in text and "θ₂ falls to\n0.16 rad" in text

@@ -384,7 +384,7 @@ def _read(path: Path):
     if not path.exists():
         raise FfsmError(f"{path}: file does not exist")
     try:
-        return read_result(path)
+        return read_result(path, check=True)
     except FfsmError:
         raise
     except (OSError, ValueError) as exc:

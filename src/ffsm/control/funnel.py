@@ -128,7 +128,7 @@ class Funnel:
         for name, a in zip(("rho0", "rho_inf", "l", "delta"), arrs, strict=True):
             if a.size not in (1, size):
                 what = "no value" if a.size == 0 else f"{a.size} values"
-                expected = "1" if size == 1 else f"1 (for every component) or {size} (one per component)"
+                expected = "1" if size == 1 else f"1 or {size} (one per component)"
                 raise ControlError(f"funnel: {name} has {what}, expected {expected}")
             if not np.all(np.isfinite(a)):
                 raise ControlError(f"funnel: {name} = {a.tolist()} is not finite")

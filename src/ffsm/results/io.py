@@ -140,19 +140,19 @@ RESULT_VARIABLES = ("q", "v", "tau", "e")
 
 def check_result(ds: xr.Dataset, source="dataset") -> xr.Dataset:
     """``ds`` if it is a run that ffsm wrote, else :class:`~ffsm.errors.ResultError` saying what it lacks."""
-    missing = [f"attribute {a!r}" for a in RESULT_ATTRS if a not in ds.attrs]
-    missing += [f"variable {v!r}" for v in RESULT_VARIABLES if v not in ds.variables or "time" not in ds[v].dims]
+    missing = [f"no attribute {a!r}" for a in RESULT_ATTRS if a not in ds.attrs]
+    missing += [f"no variable {v!r}" for v in RESULT_VARIABLES if v not in ds.variables or "time" not in ds[v].dims]
     if missing:
-        raise ResultError(f"{source}: not an ffsm result (no {', '.join(missing)}); expected a result.nc "
+        raise ResultError(f"{source}: not an ffsm result ({', '.join(missing)}); expected a result.nc "
                           "written by ffsm run, ffsm reproduce or ffsm sweep")
     return ds
 
 
-def read_result(path, check: bool = True) -> xr.Dataset:
+def read_result(path, check: bool = False) -> xr.Dataset:
     """Read a ``result.nc`` fully into memory and close the file (no lazy arrays, no open handle).
 
-    With ``check`` (the default), a netCDF file that is not an ffsm result is refused
-    (:func:`check_result`) rather than read as an empty run.
+    With ``check`` (what ``ffsm plot`` and ``ffsm export`` ask), a netCDF file that is not
+    an ffsm result is refused (:func:`check_result`) rather than read as an empty run.
     """
     path = Path(path)
     if not path.is_file():
