@@ -260,7 +260,8 @@ def test_a_stock_arm_on_a_light_root_is_reported(runner, tmp_path):
         pytest.skip("example-robot-data has no UR5")
     res = runner.invoke(app, ["check", str(urdf)])
     assert res.exit_code == 0
-    assert "the base 'world' (4 kg) is lighter than the bodies it carries" in one_line(res.stderr)
+    warned = [x for x in res.stdout.splitlines() if x.startswith("  warning: ")]
+    assert any("(4 kg) is lighter than the bodies it carries (16.99 kg)" in x for x in warned), res.stdout
 
 
 def test_run_warnings_spinning_base_and_joint_limits():

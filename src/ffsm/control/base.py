@@ -158,7 +158,7 @@ class Controller:
             np.ascontiguousarray(meas.g_tool, float),
             np.zeros(6) if meas.V_tool is None else np.ascontiguousarray(meas.V_tool, float),
             meas.V_tool is not None, np.ascontiguousarray(desired.g, float),
-            np.ascontiguousarray(desired.V, float), np.ascontiguousarray(desired.Vdot, float), tau, sig)
+            np.ascontiguousarray(desired.V, float), np.ascontiguousarray(desired.Vdot, float), tau, sig, a.mimic)
         self.signals = dict(zip(SIGNALS, sig, strict=True))
         self.signals["status"] = status
         self.signals["singular"] = singular

@@ -17,6 +17,12 @@ Random draws: ``random={"mass": 0.15, "inertia": 0.15, "length": 0.02}`` draws a
 relative factor per body from ``distribution`` ("uniform" on [1−a, 1+a], or
 "normal" with standard deviation a, clipped to stay positive) with a seeded
 generator; explicit values and draws multiply.
+
+A body whose inertia is not physically consistent (THEORY §2: a zero principal moment, or
+moments that break the triangle inequality) is perturbed like any other: the inertia factor
+scales every moment alike, so the plant is exactly as inconsistent as the nominal model,
+neither repaired nor made worse. Its warning is not issued again for each plant (a sweep
+draws thousands); ``plant.warnings`` still lists it. A massless body stays massless.
 """
 
 from __future__ import annotations
@@ -116,4 +122,6 @@ def perturbed(
         f.offset = f.offset.copy()
         f.offset[:3, 3] *= lf[f.body]
     out.name = name or f"{model.name}~perturbed"
-    return type(model)(out.bodies, out.frames, out.gravity, out.name, out.default_tool)
+    # an inconsistent inertia stays as inconsistent (every moment scaled by one factor) and its warning is not
+    # repeated for each draw: the plant's ``warnings`` still list it (THEORY §2, §12)
+    return type(model)(out.bodies, out.frames, out.gravity, out.name, out.default_tool, out.notes, warn=False)

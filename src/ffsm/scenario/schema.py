@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from ..control import CONTROLLERS
 from ..errors import FfsmError
+from ..model import BUILTINS
 from ..sim.simulate import check_seed
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
@@ -65,8 +66,8 @@ class MountSpec(Strict):
 class ModelSpec(Strict):
     """The nominal model: exactly one of builtin and urdf."""
 
-    builtin: Literal["planar_2dof"] | None = None
-    """a built-in model: planar_2dof is benchmark P2 (THEORY §13)."""
+    builtin: Literal[tuple(BUILTINS)] | None = None
+    """a built-in model (planar_2dof is benchmark P2, THEORY §13; `ffsm check` shows the others)."""
     urdf: str | None = None
     """a URDF file, relative to the scenario's folder; its root link is the satellite base."""
     params: dict[str, float | list[float]] = Field(default_factory=dict,
@@ -74,6 +75,10 @@ class ModelSpec(Strict):
     tools: dict[str, str] = Field(default_factory=dict, description="tool frame name → URDF link")
     gravity: Vec3 = [0.0, 0.0, 0.0]
     """inertial gravity, m/s² (zero in orbit; for ground tests)."""
+    mimic: Literal["coupled", "independent"] = Field(
+        "coupled", description="URDF <mimic> joints: coupled (no coordinate of their own) or independent")
+    balance_inertia: bool = Field(False, description="set principal moments that break the triangle inequality "
+                                                     "to their mean (reported)")
     base: BaseSpec | None = Field(None, description="a satellite body that carries the URDF's root link "
                                   "(instead of the root link being the base)")
     mount: MountSpec | None = Field(None, description="pose of the URDF's root link on the satellite base")
@@ -81,7 +86,7 @@ class ModelSpec(Strict):
     @model_validator(mode="after")
     def _one_source(self):
         if (self.builtin is None) == (self.urdf is None):
-            raise ValueError("give exactly one of builtin = 'planar_2dof' or urdf = 'PATH'")
+            raise ValueError(f"give exactly one of builtin = {' | '.join(map(repr, BUILTINS))} or urdf = 'PATH'")
         if self.urdf is None and (self.base is not None or self.mount is not None):
             raise ValueError("base and mount put a URDF arm on a satellite: they need urdf = 'PATH'")
         if self.mount is not None and self.base is None:

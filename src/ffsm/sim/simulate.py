@@ -232,7 +232,8 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     def measured(row, q, v):
         """What the controller sees, exactly as the compiled loop measures it (noise of that row)."""
         _, qk, vk, gk = sense(pa.parent, pa.jtype, pa.placement, pa.S, p_body, p_off, na.parent, na.jtype,
-                              na.placement, na.S, n_body, n_off, q, v, win.noise[row], quant, nominal_tool)
+                              na.placement, na.S, n_body, n_off, q, v, win.noise[row], quant, nominal_tool, None,
+                              pa.mimic, na.mimic)
         return Measurement(qk, vk, gk)
 
     def stage(k0, k1):
@@ -263,7 +264,7 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
             (state_q, state_v), (win.q, win.v, win.tau, win.sig, win.D, win.mom, win.tool, win.sing))
 
     def advance(k0, k1, base):
-        return run_chunk(k0, k1, K, base, *args)
+        return run_chunk(k0, k1, K, base, *args, pa.mimic, na.mimic)
 
     wall0 = _time.perf_counter()
     try:
