@@ -7,6 +7,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -79,7 +80,7 @@ def test_interrupt_before_the_first_sample_keeps_a_clean_record(tmp_path, monkey
     assert not list(out.glob("*.png")) and not (out / "animation.gif").exists()
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals, wait4's peak memory")
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals, /proc's peak memory")
 def test_an_interrupted_long_run_keeps_its_samples_in_bounded_memory(tmp_path):
     # horizon 1e4 s: 1e7 samples, here of 1000 RK4 substeps each (~0.6 ms a sample: the drift that ends P2
     # at ~78 s is far off when the interrupt comes). Its inputs were once staged all at once (GBs, or TBs
@@ -98,6 +99,21 @@ def test_an_interrupted_long_run_keeps_its_samples_in_bounded_memory(tmp_path):
     err_path = tmp_path / "stderr.txt"
     with open(err_path, "w") as err, open(tmp_path / "stdout.txt", "w") as std:
         proc = subprocess.Popen([*cmd, str(out)], stdout=std, stderr=err)
+    # the run's own peak memory (VmHWM of its address space: wait4's ru_maxrss would include this
+    # process's, which the child had before its exec)
+    peak = [0]
+
+    def watch():
+        while proc.poll() is None:
+            try:
+                with open(f"/proc/{proc.pid}/status", encoding="ascii") as fh:
+                    peak[0] = max([peak[0]] + [int(x.split()[1]) for x in fh if x.startswith("VmHWM:")])
+            except (OSError, ValueError):
+                pass
+            time.sleep(0.02)
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
     deadline = time.time() + 120
     while not re.search(r"\b[1-9]\d*/10000001", err_path.read_text()):  # the loop is running
         assert proc.poll() is None and time.time() < deadline, err_path.read_text()
@@ -105,18 +121,17 @@ def test_an_interrupted_long_run_keeps_its_samples_in_bounded_memory(tmp_path):
     time.sleep(1.0)
     os.kill(proc.pid, signal.SIGINT)
     t0 = time.time()
-    while (pid_status := os.wait4(proc.pid, os.WNOHANG))[0] == 0:
-        if time.time() - t0 > 60:
-            proc.kill()
-            pytest.fail("the interrupted run did not end within 60 s")
-        time.sleep(0.05)
-    _, status, usage = pid_status
-    proc.returncode = os.waitstatus_to_exitcode(status)
+    try:
+        proc.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        pytest.fail("the interrupted run did not end within 60 s")
+    watcher.join()
     assert time.time() - t0 < 30
     err = err_path.read_text()
     assert proc.returncode == 1, err[-500:]
     assert "interrupted" in err
-    assert usage.ru_maxrss < 1_000_000, f"peak memory {usage.ru_maxrss} kB"  # kB on Linux
+    assert 0 < peak[0] < 1_000_000, f"peak memory {peak[0]} kB"
     assert (out / "result.nc").is_file(), err[-2000:]
     ds = read_result(out / "result.nc")
     assert ds.attrs["status"] == "interrupted"
