@@ -15,10 +15,14 @@ import typer
 
 from .errors import FfsmError
 
+# rich_markup_mode=None: plain help, so that "[sweep]" and "[default: …]" stay text and option names are
+# never cut to fit a table column
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  rich_markup_mode=None,
                   help="Free-floating space manipulators: simulate, reproduce the paper's study, sweep.")
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+KEEP_WORST = 10  # ffsm.sweep.run.KEEP_WORST, without importing the sweep for every command's help
 _state = {"debug": False}
 _python_showwarning = None
 
@@ -44,11 +48,34 @@ def _guard(fn):
             _fail(f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", EXIT_BAD_INPUT)
         except KeyboardInterrupt:
             _fail("interrupted", EXIT_FAILED)
+        except BrokenPipeError:  # the reader went away (`ffsm check … | head -1`): nothing more to say
+            _quiet_stdout()
+            raise typer.Exit(EXIT_FAILED) from None
         except OSError as exc:
             if _state["debug"]:
                 raise
             _fail(f"error: {exc.filename or ''}: {exc.strerror or exc}", EXIT_BAD_INPUT)
     return wrapper
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's last flush into a closed pipe is silent."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
+def _controllers(values: list[str] | None) -> list[str] | None:
+    """--controller/--controllers values: repeated or comma-separated."""
+    return [k.strip() for c in values or [] for k in c.split(",") if k.strip()] or None
+
+
+#: --controller and --controllers (and -c) on every command that takes them, as one option
+_CONTROLLERS_OPTION = ("--controllers", "--controller", "-c")
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
@@ -84,6 +111,16 @@ def _status_line(r) -> str:
     return f"{r.case:>14s}  {r.controller:<18s} {r.status:<17s} margin {margin_s:>7s}  rms_final {rms_s}{extra}"
 
 
+def _warn(lines) -> None:
+    for line in lines:
+        typer.echo(f"ffsm: warning: {line}", err=True)
+
+
+def _warn_runs(results) -> None:
+    """Each run's warnings (a spinning base, joints past their limits, a near-singular task)."""
+    _warn(f"{r.case}/{r.controller}: {r.dataset.attrs['warning']}" for r in results if r.dataset.attrs.get("warning"))
+
+
 def _exit_for(results, required=None) -> None:
     bad = [r for r in results if r.status != "ok" and (required is None or r.controller in required)]
     if bad:
@@ -99,8 +136,9 @@ def _exit_for(results, required=None) -> None:
 @_guard
 def run(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
         out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")],
-        controller: Annotated[list[str] | None, typer.Option("--controller", "-c",
-                                                             help="Run only these controllers.")] = None,
+        controllers: Annotated[list[str] | None, typer.Option(
+            *_CONTROLLERS_OPTION, help="Run only these controllers (repeat, or comma-separated) "
+                                       "[default: all of the scenario's].")] = None,
         seed: Annotated[int | None, typer.Option(help="Override the scenario's seed.")] = None,
         horizon: Annotated[float | None, typer.Option(help="Override the horizon (s).")] = None,
         figures: Annotated[bool, typer.Option(help="Write figures.")] = True,
@@ -109,13 +147,18 @@ def run(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
     when the scenario has several)."""
     from ._cache import notify_first_run
     from .scenario import check_start, load
+    from .scenario.load import check_timing
     from .study import run_case, run_study
 
     case = load(scenario, seed=seed)
+    if horizon is not None:
+        check_timing(case, horizon)
     check_start(case)
-    kinds = controller or list(case.scenario.controllers)
+    _warn(case.warnings)
+    kinds = _controllers(controllers) or list(case.scenario.controllers)
     for k in kinds:
         case.controller(k)  # refuses an unknown controller before anything runs
+    out.mkdir(parents=True, exist_ok=True)  # and an --out that cannot be a folder
     notify_first_run()  # say why the first run of a version is slow, before it is
     fig = figures and case.scenario.output.figures
     anim = animation or case.scenario.output.animation
@@ -128,6 +171,7 @@ def run(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
     for r in results:
         typer.echo(_status_line(r))
     typer.echo(f"written to {out}")
+    _warn_runs(results)
     _exit_for(results)
 
 
@@ -144,9 +188,14 @@ def reproduce(out: Annotated[Path, typer.Option("--out", "-o", help="Output fold
     Exit code 1 if either paper controller leaves its funnel; the baselines' results are reported.
     """
     from ._cache import notify_first_run
-    from .study import PAPER_CONTROLLERS
+    from .scenario import load
+    from .scenario.load import check_timing
+    from .study import PAPER_CONTROLLERS, SCENARIO_DIR, STUDY_SCENARIOS
     from .study import reproduce as _reproduce
 
+    if horizon is not None:
+        for name in STUDY_SCENARIOS:
+            check_timing(load(SCENARIO_DIR / name), horizon)
     notify_first_run()  # say why the first run of a version is slow, before it is
     results = _reproduce(out, progress=True, animation=animation, horizon=horizon, figures=figures)
     for r in results:
@@ -156,6 +205,7 @@ def reproduce(out: Annotated[Path, typer.Option("--out", "-o", help="Output fold
         from .pages import report as _report
 
         typer.echo(f"report: {_report(out)}")
+    _warn_runs(results)
     _exit_for(results, required=PAPER_CONTROLLERS)
 
 
@@ -169,15 +219,18 @@ def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its
           scheduler: Annotated[str | None, typer.Option(help="Address of a Dask scheduler to run on instead, "
                                                              "e.g. tcp://host:8786.")] = None,
           controllers: Annotated[list[str] | None, typer.Option(
-              "--controllers", "--controller", "-c",
+              *_CONTROLLERS_OPTION,
               help="Run only these controllers (repeat, or comma-separated) [default: all of the scenario's].")]
           = None,
           seed: Annotated[int | None, typer.Option(help="Override the sweep's seed.")] = None,
           horizon: Annotated[float | None, typer.Option(help="Override the horizon (s).")] = None,
           csv: Annotated[bool, typer.Option("--csv", help="Also write the table as sweep.csv.")] = False,
           keep_results: Annotated[bool, typer.Option("--keep-results",
-                                                     help="Write every run's result.nc (default: failed runs "
-                                                          "only).")] = False,
+                                                     help="Write every run's result.nc.")] = False,
+          keep_worst: Annotated[int, typer.Option("--keep-worst", metavar="N",
+                                                  help="Without --keep-results: write the result.nc of the N "
+                                                       "worst failed runs of each controller (0: none).")]
+          = KEEP_WORST,
           figures: Annotated[bool, typer.Option(help="Write figures.")] = True,
           progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True) -> None:
     """Monte Carlo robustness sweep: N drawn plants × the controllers, one row each in DIR/sweep.parquet,
@@ -189,9 +242,10 @@ def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its
     from .sweep.report import wilson_interval
     from .sweep.run import run_sweep
 
-    kinds = [k.strip() for c in controllers or [] for k in c.split(",") if k.strip()] or None
+    kinds = _controllers(controllers)
     r = run_sweep(scenario, out, samples, controllers=kinds, workers=workers, scheduler=scheduler, horizon=horizon,
-                  seed=seed, csv=csv, keep_results=keep_results, figures=figures, progress=progress)
+                  seed=seed, csv=csv, keep_results=keep_results, keep_worst=keep_worst, figures=figures,
+                  progress=progress)
     t = r.table
     typer.echo(f"{r.samples} samples: {r.skipped} stored already, {r.ran} run now in {r.wall_time:.1f} s")
     for k in r.controllers:
@@ -205,7 +259,8 @@ def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its
                    f"[{100 * lo:.1f}, {100 * hi:.1f}] (95 % Wilson){worst}")
     typer.echo(f"written to {out} (sweep.parquet, summary.md)")
     if r.interrupted:
-        _fail(f"sweep interrupted: {r.missing} runs to go; rerun the same command to finish", EXIT_FAILED)
+        _fail(f"sweep interrupted: {r.missing} runs to go (what is stored is in sweep.parquet and summary.md); "
+              "rerun the same command to finish", EXIT_FAILED)
     if r.missing:
         _fail(f"sweep incomplete: {r.missing} runs errored or killed their worker (see {out / 'summary.md'}); "
               "rerun to retry them", EXIT_FAILED)
@@ -244,7 +299,7 @@ def _describe_urdf(path: Path, tools: dict, mimic: str, balance: bool) -> list[s
         lines.append("  massless bodies: " + ", ".join(massless))
     lines.append(f"  bodies: {', '.join(m.body_names)}")
     lines.append(f"  frames: {', '.join(m.frame_names)}")
-    lines += [f"  warning: {w}" for w in m.warnings] or ["  warnings: none"]
+    lines += [f"  warning: {w}" for w in m.warnings + m.floating_base_warnings()] or ["  warnings: none"]
     return lines
 
 
@@ -272,6 +327,7 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
 
     case = load(path)
     check_start(case)
+    _warn(case.warnings)
     sc = case.scenario
     typer.echo(f"{path}: scenario {sc.meta.name!r}, seed {sc.seed}")
     typer.echo(f"  nominal model: {case.nominal}")
@@ -381,15 +437,34 @@ def _read(path: Path):
     if not path.exists():
         raise FfsmError(f"{path}: file does not exist")
     try:
-        return read_result(path)
+        return read_result(path, check=True)
+    except FfsmError:
+        raise
     except (OSError, ValueError) as exc:
         raise FfsmError(f"{path}: not a readable result file ({type(exc).__name__})") from None
+
+
+def _exit_now_if_stuck(code) -> None:
+    """A last guard at exit: were a thread of a stopped process pool still blocked (it should end within
+    seconds of Ctrl-C), the interpreter would wait for it forever; end the process instead."""
+    import threading
+
+    others = [t for t in threading.enumerate() if t is not threading.main_thread() and not t.daemon]
+    for t in others:
+        t.join(timeout=5.0)
+    if any(t.is_alive() for t in others):
+        import os
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code if isinstance(code, int) else EXIT_FAILED)
 
 
 def main() -> None:
     try:
         app()
-    except SystemExit:
+    except SystemExit as exc:
+        _exit_now_if_stuck(exc.code)
         raise
     except Exception:  # a bug, not bad input: keep the traceback for --debug, one line otherwise
         exc = sys.exc_info()[1]
