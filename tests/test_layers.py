@@ -19,10 +19,10 @@ PACKAGES = [{"errors", "_cache"}, {"lie"}, {"model"}, {"algorithms"}, {"control"
             {"scenario", "results"}, {"study"}, {"sweep"}, {"pages"}, {"cli"}]
 #: inside the packages that README.md describes, bottom first
 INSIDE = {
-    "model": [{"perturb"}, {"model"}, {"builders", "mount"}, {"urdf"}],
+    "model": [{"perturb"}, {"model"}, {"builders", "mount", "payload"}, {"urdf"}],
     "control": [{"funnel", "task", "trajectory"}, {"kernels"}, {"base"}, {"ppsmc", "ppastdo", "baselines"},
                 {"sample"}],
-    "sim": [{"integrator", "world"}, {"loop"}, {"simulate"}, {"sizing"}],
+    "sim": [{"integrator", "world", "capture"}, {"loop"}, {"simulate"}, {"sizing"}],
     "sweep": [{"plan"}, {"job"}, {"store"}, {"execute"}, {"report"}, {"run"}],
 }
 

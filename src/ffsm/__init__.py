@@ -40,8 +40,8 @@ from .control import (
     Trajectory,
 )
 from .errors import ControlError, FfsmError, ModelError, ScenarioError, URDFError
-from .model import Body, Frame, Model, load_urdf, planar_2dof, serial_chain_poe
-from .sim import Disturbance, Sensors, Sinusoid, initial_state, simulate
+from .model import Body, Frame, Model, Payload, load_urdf, planar_2dof, serial_chain_poe, with_payload
+from .sim import Capture, Disturbance, Impact, Sensors, Sinusoid, Target, impact, initial_state, simulate
 from .sim.sizing import SizedGains, Uncertainty, size_gains
 
 try:
@@ -51,12 +51,12 @@ except PackageNotFoundError:  # running from a source tree
 
 __all__ = [
     "__version__", "size_gains", "Uncertainty", "SizedGains",
-    "Body", "Frame", "Model", "planar_2dof", "serial_chain_poe", "load_urdf",
+    "Body", "Frame", "Model", "Payload", "with_payload", "planar_2dof", "serial_chain_poe", "load_urdf",
     "integrate", "difference", "frame_pose", "frame_jacobian", "frame_twist", "frame_drift",
     "mass_matrix", "bias_force", "inverse_dynamics", "forward_dynamics", "momentum", "base_momentum",
     "kinetic_energy", "generalized_jacobian", "generalized_inertia",
     "Controller", "PPSMC", "PPASTDO", "GJMComputedTorque", "TaskSMC", "SuperTwisting", "Funnel", "Task",
     "Trajectory", "Circle", "PointToPoint", "FunctionTrajectory", "Measurement", "Desired",
-    "simulate", "Disturbance", "Sensors", "Sinusoid", "initial_state",
+    "simulate", "Capture", "Target", "Impact", "impact", "Disturbance", "Sensors", "Sinusoid", "initial_state",
     "FfsmError", "ModelError", "URDFError", "ScenarioError", "ControlError",
 ]

@@ -7,7 +7,7 @@ from .funnel import Funnel
 from .ppastdo import PPASTDO
 from .ppsmc import PPSMC
 from .task import Task
-from .trajectory import Circle, FunctionTrajectory, PointToPoint, Trajectory
+from .trajectory import Circle, FunctionTrajectory, Hold, PointToPoint, Switched, Trajectory
 
 #: every built-in controller by name (what scenario files and the command line accept)
 CONTROLLERS: dict[str, type[Controller]] = {
@@ -18,5 +18,5 @@ __all__ = [
     "CONTROLLERS",
     "Controller", "Desired", "Measurement", "UserController", "Funnel", "Task", "PPSMC", "PPASTDO",
     "GJMComputedTorque", "TaskSMC", "SuperTwisting", "Trajectory", "Circle", "PointToPoint",
-    "FunctionTrajectory",
+    "FunctionTrajectory", "Hold", "Switched",
 ]

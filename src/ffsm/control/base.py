@@ -117,6 +117,7 @@ class Controller:
         self.body, self.offset = model.frame(task.frame)
         self.state = np.zeros(1 + self.state_size_per_component * m)
         self.sign = np.ones(m)
+        self.t0 = 0.0  # the funnel's time origin: the last reset (a capture may restart it, THEORY §12a)
         self.signals: dict[str, np.ndarray] = {}
 
     def _gain(self, name, value, size, allow_zero) -> np.ndarray:

@@ -162,6 +162,35 @@ class PointToPoint(Trajectory):
         return g, sd / self.T * self.X, sdd / self.T**2 * self.X
 
 
+class Hold(Trajectory):
+    """Rest at a fixed pose g: V_d = V̇_d = 0 (e.g. the grasp pose after a capture, THEORY §12a)."""
+
+    def __init__(self, pose):
+        self.g = np.asarray(pose, dtype=float).reshape(4, 4).copy()
+
+    def sample(self, t):
+        return self.g.copy(), np.zeros(6), np.zeros(6)
+
+
+class Switched(Trajectory):
+    """``first`` before ``t_switch``, ``then`` from it on (a post-capture manoeuvre, THEORY §12a)."""
+
+    def __init__(self, first: Trajectory, then: Trajectory, t_switch: float):
+        self.first, self.then, self.t_switch = first, then, float(t_switch)
+
+    def sample(self, t):
+        return (self.first if t < self.t_switch else self.then).sample(t)
+
+    def sample_many(self, times):
+        times = np.asarray(times, dtype=float)
+        after = times >= self.t_switch
+        G, V, A = np.empty((times.size, 4, 4)), np.empty((times.size, 6)), np.empty((times.size, 6))
+        for sel, traj in ((~after, self.first), (after, self.then)):
+            if np.any(sel):
+                G[sel], V[sel], A[sel] = traj.sample_many(times[sel])
+        return G, V, A
+
+
 class FunctionTrajectory(Trajectory):
     """A user trajectory: ``pose(t) -> 4×4``, optionally ``twist(t)`` and ``accel(t)`` (body frame).
 

@@ -135,10 +135,11 @@ def tree_args(model, frame: str) -> tuple:
 
 def controller_args(c) -> tuple:
     """A controller as :func:`run_chunk` reads it: ``(kind, params, common, tau_max, state, sel, rho0,
-    rho_inf, l, delta, sign, lam)`` (:class:`ffsm.control.base.Controller`; ``state`` advances in place)."""
+    rho_inf, l, delta, sign, lam, t0)`` (:class:`ffsm.control.base.Controller`; ``state`` advances in
+    place; t0 is the funnel's time origin, the time of the last reset: ρ is evaluated at t − t0)."""
     f = c.funnel
     return (c.kind, c.params, c.common, c.tau_max, c.state, c.task.index, f.rho0, f.rho_inf, f.l, f.delta,
-            c.sign, c.lam)
+            c.sign, c.lam, float(c.t0))
 
 
 @njit(cache=True)
@@ -174,7 +175,7 @@ def _run_chunk_ws(k0, k1, k_last, plant, nominal, controller, world, state, logs
     """The loop of :func:`run_chunk`, its arrays in ``ws``."""
     pp, pj, pP, pS, pI, pg, p_body, p_off = plant
     nparent, njtype, nP, nS, nI, ng, n_body, n_off = nominal
-    kind, params, common, tau_max, cstate, sel, rho0, rho_inf, l, delta, sign, lam = controller
+    kind, params, common, tau_max, cstate, sel, rho0, rho_inf, l, delta, sign, lam, t0 = controller
     Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, tau_ext = world
     state_q, state_v = state
     L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing = logs
@@ -187,7 +188,7 @@ def _run_chunk_ws(k0, k1, k_last, plant, nominal, controller, world, state, logs
     for k in range(k0, k1):
         q = state_q
         v = state_v
-        t = k * Ts
+        t = k * Ts - t0  # the funnel's time (a capture may restart it, THEORY §12a)
         # the plant's kinematics at (q, ν): the logged outputs, and the first RKMK4 stage's
         kinematics_into(pp, pj, pP, pS, q, v, Rrel, prel, V, cv)
         plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt_true, h_inertial, h_scr, R_scr)

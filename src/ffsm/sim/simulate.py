@@ -18,9 +18,11 @@ from ..control.base import (
     Measurement,
     funnel_sign_at_start,
 )
+from ..control.kernels import se3_error
 from ..control.trajectory import Trajectory
 from ..errors import ControlError
 from ..model.model import Model
+from .capture import Capture, CaptureEvent, funnel_bounds
 from .loop import STATUS_PLANT_NONFINITE, controller_args, run_chunk, sense, tree_args
 from .world import Disturbance, Sensors, initial_state
 
@@ -41,6 +43,7 @@ class Event:
     component: str | None = None
     margin: float | None = None
     error: float | None = None
+    reason: str | None = None
 
 
 class _External:
@@ -66,11 +69,13 @@ class _External:
                                                                                   (self.model.n,)).copy()
         self.state = np.zeros(1)
         self.sign = np.ones(self.task.m)
+        self.t0 = 0.0
         self.name = getattr(user, "name", type(user).__name__)
         self.gain_values = {}
 
     def reset(self, t, meas, desired):
         self.sign = funnel_sign_at_start(self.task, self.funnel, meas, desired)
+        self.t0 = float(t)
         self.user.reset(t, meas, desired)
 
     def step(self, t, meas, desired, Ts):
@@ -91,13 +96,19 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
              Ts: float = 1e-3, substeps: int | None = None, theta0=None, dtheta0=None, momentum0=None,
              base_position=(0.0, 0.0, 0.0), base_quaternion=(0.0, 0.0, 0.0, 1.0),
              disturbance: Disturbance | None = None, sensors: Sensors | None = None, log_every: int = 1,
-             seed: int = 0, progress: bool = False, attrs: dict | None = None) -> xr.Dataset:
+             seed: int = 0, progress: bool = False, attrs: dict | None = None,
+             capture: Capture | None = None) -> xr.Dataset:
     """Run ``controller`` (built on the nominal model) against ``plant`` and log the run.
 
     The controller is sampled every ``Ts`` (zero-order hold), the plant integrated by
     RKMK4 in ``substeps`` per sample. A funnel violation, a non-finite state or
     control ends the run cleanly: the Dataset holds every complete sample logged so
     far and ``attrs["status"]`` says why it stopped. Ctrl-C does the same.
+
+    ``capture`` (:class:`ffsm.sim.capture.Capture`): at its sample the target is fixed to the
+    tool as an inelastic impact, the plant becomes the merged model, the controller's model
+    takes the declared estimate, and the controller restarts with the capture's funnel if it
+    has one (THEORY §12a).
     """
     if not (Ts > 0 and horizon > 0):
         raise ControlError(f"simulate: Ts = {Ts} and horizon = {horizon} must be > 0")
@@ -127,17 +138,20 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     n_body, n_off = nominal.frame(controller.task.frame)
     m = controller.task.m
 
-    pa, na = plant.arrays, nominal.arrays
     nominal_tool = sensors.tool_pose == "nominal"
+    cap = None if capture is None else CaptureEvent(capture, plant, nominal, controller.task.frame, Ts, K)
+    models = [plant, nominal]  # the plant and the controller's model now (a capture changes both)
 
     def measured(k, q, v):
         """What the controller sees at sample k, exactly as the compiled loop measures it."""
+        pa, na = models[0].arrays, models[1].arrays
         _, qk, vk, gk = sense(pa.parent, pa.jtype, pa.placement, pa.S, p_body, p_off, na.parent, na.jtype,
                               na.placement, na.S, n_body, n_off, q, v, noise[k], quant, nominal_tool)
         return Measurement(qk, vk, gk)
 
     # first measurement: reset (refuses an initial error outside the funnel)
     controller.reset(0.0, measured(0, q0, v0), Desired(gd[0], Vd[0], Vdd[0]))
+    segments = [(0.0, controller.funnel, controller.sign.copy())]  # the funnel and its restarts
 
     L_q = np.zeros((K + 1, plant.nq))
     L_v = np.zeros((K + 1, plant.nv))
@@ -168,10 +182,41 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     def advance(k0, k1):
         return run_chunk(k0, k1, K, *args)
 
+    def capture_now(k):
+        """The impact on the state, the models after it and the funnel's restart (THEORY §12a).
+        Returns the restart's refusal (an error outside the restarted funnel) or None."""
+        nonlocal args
+        cap.apply(state_q, state_v)
+        models[:] = [cap.plant_after, cap.nominal_after]
+        args = (tree_args(cap.plant_after, c.task.frame), tree_args(cap.nominal_after, c.task.frame), *args[2:])
+        if capture.funnel is None:
+            return None
+        c.funnel = capture.funnel.for_task(m)
+        meas, des = measured(k, state_q, state_v), Desired(gd[k], Vd[k], Vdd[k])
+        try:
+            c.reset(k * Ts, meas, des)
+        except ControlError as exc:
+            # the error at t_c is already outside the restarted funnel: the run ends there
+            e = se3_error(np.asarray(meas.g_tool, float), np.zeros(6), *map(np.asarray, des))[0][c.task.index]
+            j = int(np.argmax(np.abs(e) / c.funnel.rho0))
+            return Event("funnel_violation", k * Ts, c.task.names[j], float(1.0 - abs(e[j]) / c.funnel.rho0[j]),
+                         float(e[j]), f"capture: restarting the funnel: {exc}")
+        segments.append((k * Ts, c.funnel, c.sign.copy()))
+        args = (args[0], args[1], controller_args(c), *args[3:])
+        return None
+
+    starts = list(range(0, K + 1, chunk))
+    if cap is not None and cap.k not in starts:
+        starts = sorted(starts + [cap.k])
+    refused = None
     wall0 = _time.perf_counter()
     try:
-        for k0 in range(0, K + 1, chunk):
-            k1 = min(K + 1, k0 + chunk)
+        for i_chunk, k0 in enumerate(starts):
+            k1 = starts[i_chunk + 1] if i_chunk + 1 < len(starts) else K + 1
+            if cap is not None and k0 == cap.k:
+                refused = capture_now(k0)
+                if refused is not None:
+                    break
             if external:  # a Python controller: one sample at a time
                 tau_ext[k0] = c.step(k0 * Ts, measured(k0, state_q, state_v), Desired(gd[k0], Vd[k0], Vdd[k0]), Ts)
             status, k_stop = advance(k0, k1)
@@ -186,9 +231,16 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
         if bar is not None:
             bar.close()
     wall = _time.perf_counter() - wall0
+    if cap is not None and cap.result is not None:
+        # the target's momentum is constant while it floats free: the log is the whole system's
+        L_mom[:cap.k] += cap.result.target_momentum
+        L_D[cap.k - 1] = np.nan  # the impact is an impulse: no finite D in the interval that holds it
 
     event = None
-    if interrupted:
+    if refused is not None:
+        complete = cap.k - 1  # row k_c − 1 would need sample k_c for its D
+        event = refused
+    elif interrupted:
         complete = max(0, done_k - 1)
         event = Event("interrupted", done_k * Ts)
     elif status == STATUS_OK:
@@ -204,17 +256,20 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
         else:
             event = Event(ev_kind, k_stop * Ts)
     rows = np.arange(0, complete, log_every)
+    attrs = dict(attrs or {})
+    if cap is not None:
+        attrs.update(cap.attrs(Ts, segments))
     return _dataset(plant, controller, times[rows], rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing,
-                    gd, event, dict(attrs or {}), seed=seed, Ts=Ts, nsub=nsub, horizon=horizon, wall=wall,
-                    momentum0=np.zeros(6) if momentum0 is None else np.asarray(momentum0, float))
+                    gd, event, attrs, seed=seed, Ts=Ts, nsub=nsub, horizon=horizon, wall=wall,
+                    momentum0=np.zeros(6) if momentum0 is None else np.asarray(momentum0, float), segments=segments)
 
 
 def _dataset(plant, c, t, rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing, gd, event, attrs, *,
-             seed, Ts, nsub, horizon, wall, momentum0):
+             seed, Ts, nsub, horizon, wall, momentum0, segments):
     from .. import __version__
 
     sig = {name: L_sig[rows, i] for i, name in enumerate(SIGNALS)}
-    lo, hi = c.funnel.bounds(t, c.sign)
+    lo, hi = funnel_bounds(t, segments)
     comp = c.task.names
     T, C = ("time",), ("time", "component")
     data = {
@@ -249,17 +304,19 @@ def _dataset(plant, c, t, rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_si
     ds = xr.Dataset(data, coords=coords)
     ds["time"].attrs["units"] = "s"
     ds["tau"].attrs["units"] = "N m (or N for prismatic joints)"
-    ds["momentum"].attrs["description"] = "inertial momentum [linear; angular] about the inertial origin"
+    ds["momentum"].attrs["description"] = ("inertial momentum [linear; angular] about the inertial origin (with a "
+                                           "capture: of the chaser and the target, THEORY §12a)")
     ds["D"].attrs["description"] = "lumped disturbance: residual of the controller's s-dynamics (THEORY §8)"
     ds["margin"].attrs["description"] = "min(e - lower, upper - e)/rho (THEORY §14)"
     a = {
         "ffsm_version": __version__, "seed": int(seed), "controller": c.name, "plant": plant.name,
         "nominal_model": c.model.name, "Ts": float(Ts), "substeps": int(nsub), "horizon": float(horizon),
         "status": "ok" if event is None else event.kind, "wall_time_s": float(wall),
-        "momentum0": momentum0.tolist(), "funnel_sign": c.sign.tolist(), "singular_samples": int(L_sing[rows].sum()),
+        "momentum0": momentum0.tolist(), "funnel_sign": segments[0][2].tolist(),
+        "singular_samples": int(L_sing[rows].sum()),
         "gains": repr({k: v.tolist() for k, v in c.gain_values.items()}),
-        "funnel_rho0": c.funnel.rho0.tolist(), "funnel_rho_inf": c.funnel.rho_inf.tolist(),
-        "funnel_l": c.funnel.l.tolist(), "funnel_delta": c.funnel.delta.tolist(),
+        "funnel_rho0": segments[0][1].rho0.tolist(), "funnel_rho_inf": segments[0][1].rho_inf.tolist(),
+        "funnel_l": segments[0][1].l.tolist(), "funnel_delta": segments[0][1].delta.tolist(),
     }
     # effort at the full sample rate, whatever log_every is (THEORY §14: chattering shows in Σ|Δτ|)
     full = L_tau[: rows[-1] + 1] if rows.size else L_tau[:0]
@@ -274,6 +331,8 @@ def _dataset(plant, c, t, rows, L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_si
         a["control_energy_per_joint"] = (0.5 * Ts * (full[1:] ** 2 + full[:-1] ** 2).sum(axis=0)).tolist()
     if event is not None:
         a["stop_time"] = float(event.time)
+        if event.reason:
+            a["stop_reason"] = event.reason
         if event.component is not None:
             a["violation_time"] = float(event.time)
             a["violation_component"] = event.component
