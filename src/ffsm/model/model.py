@@ -137,6 +137,21 @@ def _fmt(x) -> str:
                            max_line_width=10**6).replace("\n", "")
 
 
+def inertia_from_values(value, where: str) -> np.ndarray:
+    """A 3×3 inertia from 3 principal moments, 6 values (ixx, iyy, izz, ixy, ixz, iyz) or a 3×3 matrix
+    (not yet validated: :func:`_check_inertia` does that)."""
+    a = np.asarray(value, dtype=float)
+    if a.shape == (3, 3):
+        return a.copy()
+    if a.size == 3:
+        return np.diag(a.ravel())
+    if a.size == 6:
+        ixx, iyy, izz, ixy, ixz, iyz = a.ravel()
+        return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    raise ModelError(f"{where} has {a.size} values, expected 3 (principal moments), 6 (ixx, iyy, izz, ixy, ixz, "
+                     "iyz) or a 3×3 matrix")
+
+
 def _check_inertia(where: str, inertia: np.ndarray) -> None:
     I = np.asarray(inertia, dtype=float)
     if I.shape != (3, 3):

@@ -15,7 +15,8 @@ from xml.etree import ElementTree as _ET
 
 import numpy as np
 
-from ..errors import URDFError
+from ..errors import ModelError, URDFError
+from .model import inertia_from_values
 
 __all__ = ["mount_urdf", "satellite_inertia"]
 
@@ -29,17 +30,10 @@ def _vec(value, size: int, what: str) -> np.ndarray:
 
 def satellite_inertia(inertia) -> np.ndarray:
     """A 3×3 inertia from 3 principal moments, 6 values (ixx, iyy, izz, ixy, ixz, iyz) or a 3×3 matrix."""
-    a = np.asarray(inertia, dtype=float)
-    if a.shape == (3, 3):
-        I = a
-    elif a.size == 3:
-        I = np.diag(a.ravel())
-    elif a.size == 6:
-        ixx, iyy, izz, ixy, ixz, iyz = a.ravel()
-        I = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
-    else:
-        raise URDFError(f"mount: base.inertia has {a.size} values, expected 3 (principal moments), "
-                        f"6 (ixx, iyy, izz, ixy, ixz, iyz) or a 3×3 matrix")
+    try:
+        I = inertia_from_values(inertia, "mount: base.inertia")
+    except ModelError as exc:
+        raise URDFError(str(exc)) from None
     if not np.all(np.isfinite(I)) or not np.allclose(I, I.T, rtol=0, atol=1e-12 * max(1.0, abs(I).max())):
         raise URDFError(f"mount: base.inertia = {I.tolist()}, expected a finite symmetric matrix")
     ev = np.linalg.eigvalsh(I)

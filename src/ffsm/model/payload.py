@@ -18,9 +18,18 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..errors import ModelError
-from .model import Model, _check_inertia, _check_pose, _fmt, spatial_inertia
+from .model import Model, _check_inertia, _check_pose, _fmt, inertia_from_values, spatial_inertia
 
-__all__ = ["Payload", "with_payload", "payload_inertia", "rigid_body_parameters"]
+__all__ = ["Payload", "with_payload", "payload_inertia", "rigid_body_parameters", "inertia_matrix"]
+
+
+def inertia_matrix(value, where: str) -> np.ndarray:
+    """A validated 3×3 inertia about a CoM (symmetric positive definite, triangle inequality) from 3
+    principal moments, 6 values (ixx, iyy, izz, ixy, ixz, iyz) or a 3×3 matrix; :class:`ModelError`
+    naming ``where`` otherwise."""
+    I = inertia_from_values(value, where)
+    _check_inertia(where, I)
+    return 0.5 * (I + I.T)
 
 
 def _Ad(g: np.ndarray) -> np.ndarray:
@@ -64,9 +73,7 @@ class Payload:
         if com.shape != (3,) or not np.all(np.isfinite(com)):
             raise ModelError(f"{self.name}: centre of mass {_fmt(com)} is not a finite 3-vector")
         self.com = com
-        _check_inertia(self.name, np.asarray(self.inertia, dtype=float))
-        I = np.asarray(self.inertia, dtype=float)
-        self.inertia = 0.5 * (I + I.T)
+        self.inertia = inertia_matrix(self.inertia, self.name)
         self.pose = _check_pose(f"{self.name} pose", self.pose)
 
     @property
@@ -103,9 +110,9 @@ def with_payload(model: Model, frame: str | None, payload: Payload, name: str | 
     body, offset = model.frame(frame)
     b = model.bodies[body]
     M = spatial_inertia(b.mass, b.com, b.inertia) + payload_inertia(payload, offset)
-    mass, com, inertia = rigid_body_parameters(M)
     if not np.all(np.isfinite(M)):
         raise ModelError(f"{payload.name}: fixed to frame {frame!r} it gives body {b.name!r} a non-finite inertia")
+    mass, com, inertia = rigid_body_parameters(M)
     out = model.copy()  # every other field (frames, gravity, …) as it is
     out.bodies[body] = replace(out.bodies[body], mass=mass, com=com, inertia=inertia)
     out.name = name or f"{model.name}+{payload.name}"

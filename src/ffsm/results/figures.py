@@ -231,6 +231,69 @@ def plot_base(ds: xr.Dataset) -> Figure:
     return fig
 
 
+def capture_time(ds: xr.Dataset) -> float | None:
+    """t_c of a run that captured a target (THEORY §12a), else None."""
+    if ds.attrs.get("capture_status") != "done":
+        return None
+    return float(ds.attrs["capture_time"])
+
+
+@_styled
+def plot_capture(ds: xr.Dataset, before: float = 0.25, after: float = 1.5) -> Figure:
+    """A capture (THEORY §12a): the joint rates and the base's angular rate jumping at the impact, in
+    [t_c − before, t_c + after]; the base attitude over the whole run; and |e_k| against ρ_k (log scale,
+    position and orientation apart) through t_c, where the funnel may restart."""
+    t_c = capture_time(ds)
+    t, q, v = _t(ds), ds["q"].values, ds["v"].values
+    win = (t >= t_c - before) & (t <= t_c + after)
+    joints = [str(j) for j in ds["joint"].values]
+    comps = _components(ds)
+    groups = [(u, [k for k, c in enumerate(comps) if _unit(c) == u]) for u in ("m", "rad")]
+    groups = [(u, ks) for u, ks in groups if ks]
+    fig = _figure(7.6, 2.0 * (3 + len(groups)) + 0.4)
+    axes = fig.subplots(3 + len(groups), 1, squeeze=False)[:, 0]
+    ax_j, ax_w, ax_a = axes[:3]
+    for j, name in enumerate(joints):
+        ax_j.plot(t[win], v[win, 6 + j], color=f"C{j}", lw=1.0, label=name)
+    ax_j.set_ylabel(r"$\dot\Theta$ [rad/s]")
+    ax_j.legend(loc="upper right", ncol=min(len(joints), 7), fontsize=7)
+    for i, name in enumerate(("x", "y", "z")):
+        ax_w.plot(t[win], np.degrees(v[win, 3 + i]), color=f"C{i}", label=rf"$\omega_{name}$")
+    ax_w.set_ylabel("base rate [deg/s]\n(body frame)")
+    ax_w.legend(loc="upper right", ncol=3)
+    rpy = np.degrees(base_euler(q[:, 3:7]))
+    for i, name in enumerate(("roll", "pitch", "yaw")):
+        ax_a.plot(t, rpy[:, i] - rpy[0, i], color=f"C{i}", label=name)
+    ax_a.set_ylabel("base attitude [deg]\n(from the start)")
+    ax_a.legend(loc="upper left", ncol=3)
+    if t.size > 1:
+        ax_a.set_xlim(t[0], t[-1])
+    rho, e = funnel_rho(ds), np.abs(ds["e"].values)
+    for ax, (unit, ks) in zip(axes[3:], groups, strict=True):
+        for k in ks:
+            ax.semilogy(t[win], np.maximum(e[win, k], 1e-12), color=f"C{k}", lw=1.0, label=f"$|e_{{{comps[k]}}}|$")
+            ax.semilogy(t[win], rho[win, k], color=f"C{k}", lw=0.8, ls="--")
+        ax.plot([], [], color="0.4", ls="--", lw=0.8, label=r"$\rho_k$ (wider side)")
+        ax.set_ylabel(f"error [{unit}]")
+        ax.legend(loc="lower right", ncol=len(ks) + 1, fontsize=7)
+    a = ds.attrs
+    if a.get("status") == "funnel_violation" and "violation_time" in a:
+        for ax in axes[3:]:
+            ax.axvline(float(a["violation_time"]), color="crimson", lw=1.4)
+        axes[-1].text(float(a["violation_time"]), 0.05, f" violation ({a.get('violation_component', '')})",
+                      color="crimson", transform=axes[-1].get_xaxis_transform(), fontsize=8)
+    for ax in (ax_j, ax_w, *axes[3:]):
+        ax.set_xlim(max(t[0], t_c - before), min(t[-1], t_c + after))
+    for ax in axes:
+        ax.axvline(t_c, color="crimson", lw=0.9, ls="--")
+    axes[-1].set_xlabel("time [s]")
+    restart = "; funnel restarted" if int(a.get("capture_funnel_restart", 0)) else ""
+    ax_j.set_title(f"grasp at t_c = {t_c:g} s of a {float(a['capture_target_mass']):g} kg target: "
+                   f"{float(a.get('capture_energy_lost', 0.0)):.3g} J lost in the impact{restart}", loc="left")
+    fig.suptitle(_title(ds, "Capture"))
+    return fig
+
+
 def _per_component(ds: xr.Dataset, series: Mapping[str, tuple[str, dict]], ylabel: str, what: str,
                    zoom_after: float | None = None) -> Figure:
     """Rows per component; each row plots the named variables (in order, the last on top). A right-hand
@@ -324,7 +387,8 @@ def save_run_figures(ds: xr.Dataset, out_dir, dpi: float | None = None) -> list[
     """Write a run's PNGs in ``out_dir``; return their paths.
 
     errors, path, torques, base, surface, disturbance, and alpha when the controller
-    has an adaptive observer. A figure whose variables are missing is skipped.
+    has an adaptive observer; capture when the run captured a target (THEORY §12a). A
+    figure whose variables are missing is skipped.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -344,6 +408,9 @@ def save_run_figures(ds: xr.Dataset, out_dir, dpi: float | None = None) -> list[
     for name, fn, needs in plan:
         if all(v in ds for v in needs):
             written.append(save_figure(fn(ds), out_dir / f"{name}.png", dpi=dpi))
+    t_c = capture_time(ds)
+    if t_c is not None and float(ds["time"].values[-1]) > t_c:
+        written.append(save_figure(plot_capture(ds), out_dir / "capture.png", dpi=dpi))
     return written
 
 

@@ -18,7 +18,9 @@ from ..control import (
     CONTROLLERS,
     Circle,
     Funnel,
+    Hold,
     PointToPoint,
+    Switched,
     Task,
 )
 from ..control.base import Controller
@@ -27,6 +29,8 @@ from ..errors import FfsmError, ScenarioError
 from ..lie import exp_se3
 from ..model import load_urdf, planar_2dof
 from ..model.model import Model
+from ..model.payload import Payload
+from ..sim.capture import Capture, Target
 from ..sim.world import Disturbance, Sensors, Sinusoid
 from .schema import Scenario
 
@@ -92,6 +96,11 @@ class Case:
     def name(self) -> str:
         return self.scenario.meta.name
 
+    @property
+    def capture(self) -> Capture | None:
+        """The case's capture event ([capture], THEORY §12a), or None."""
+        return self.sim_kwargs.get("capture")
+
     def controller(self, kind: str, nominal: Model | None = None) -> Controller:
         """A controller of this case, built from the nominal model with the scenario's gains."""
         spec = self.scenario.controllers.get(kind)
@@ -141,7 +150,8 @@ class Case:
                     self.nominal, self.task, self.funnel, self.trajectory, Ts=kw["Ts"], horizon=kw["horizon"],
                     theta0=kw["theta0"], uncertainty=unc, disturbance=dist, controllers=(kind,),
                     dtheta0=kw["dtheta0"], momentum0=kw["momentum0"], base_position=kw["base_position"],
-                    base_quaternion=kw["base_quaternion"])[kind]
+                    base_quaternion=kw["base_quaternion"], capture=self.capture,
+                    target_range=target_range(self))[kind]
             except FfsmError as exc:
                 raise ScenarioError(f"{self.source}: controllers.{kind}.gains: auto: {exc}") from None
         return _SIZED[key]
@@ -163,16 +173,37 @@ def _largest_deviation(value) -> float:
     return max((abs(float(v) - 1.0) for v in vals), default=0.0)
 
 
+def _range(dist, mean0: float) -> tuple[float, float]:
+    """(low, high) a [sweep] distribution reaches (mean ± 3σ where a normal one is not clipped)."""
+    lo, hi = dist.low, dist.high
+    if dist.distribution == "normal":
+        mean = mean0 if dist.mean is None else dist.mean
+        lo = mean - 3 * dist.std if lo is None else lo
+        hi = mean + 3 * dist.std if hi is None else hi
+    return lo, hi
+
+
 def _range_deviation(dist) -> float:
     """The largest relative deviation a [sweep] factor distribution reaches (3σ for an unclipped normal)."""
     if dist is None:
         return 0.0
-    lo, hi = dist.low, dist.high
-    if dist.distribution == "normal":
-        mean = 1.0 if dist.mean is None else dist.mean
-        lo = mean - 3 * dist.std if lo is None else lo
-        hi = mean + 3 * dist.std if hi is None else hi
+    lo, hi = _range(dist, 1.0)
     return max(abs(lo - 1.0), abs(hi - 1.0))
+
+
+def target_range(case: Case):
+    """The range of targets the auto gains are sized for after a capture (THEORY §12a): the [sweep]
+    target_mass and target_inertia factors and the largest grasp_offset (the declared target alone
+    without a [sweep])."""
+    from ..sim.sizing import TargetRange
+
+    sw = case.scenario.sweep
+    if sw is None:
+        return TargetRange()
+    fm = (1.0, 1.0) if sw.target_mass is None else _range(sw.target_mass, 1.0)
+    fi = (1.0, 1.0) if sw.target_inertia is None else _range(sw.target_inertia, 1.0)
+    off = 0.0 if sw.grasp_offset is None else max(abs(x) for x in _range(sw.grasp_offset, 0.0))
+    return TargetRange((min(fm[0], 1.0), max(fm[1], 1.0)), (min(fi[0], 1.0), max(fi[1], 1.0)), off)
 
 
 def sizing_inputs(case: Case):
@@ -210,6 +241,7 @@ def check_start(case: Case) -> None:
     q0, v0 = initial_state(case.plant, kw["theta0"], kw["dtheta0"], kw["momentum0"], kw["base_position"],
                            kw["base_quaternion"])
     g0 = frame_pose(case.plant, q0, case.task.frame)
+    check_capture(case)
     for kind in case.scenario.controllers:
         c = case.controller(kind)
         try:
@@ -263,6 +295,28 @@ def build_plant(sc: Scenario, nominal: Model, source: str, seed: int | None = No
 
 
 def build_trajectory(sc: Scenario, plant: Model, task: Task, source: str) -> Trajectory:
+    """The desired motion of [trajectory], switched at t_c to [capture] after's manoeuvre if it has one."""
+    first = _first_trajectory(sc, plant, task, source)
+    cap = sc.capture
+    if cap is None or cap.after is None:
+        return first
+    Ts = sc.timing.Ts
+    t_c = round(cap.time / Ts) * Ts  # the capture's sample (ffsm.sim.capture.Capture.sample)
+    g_c = first.sample(t_c)[0]
+    if cap.after.kind == "hold":
+        then = Hold(g_c)
+    else:
+        b = cap.after
+        goal = g_c @ exp_se3(np.concatenate([np.zeros(3), np.asarray(b.rotation, float)]))
+        goal[:3, 3] = g_c[:3, 3] + np.asarray(b.displacement, float)
+        try:
+            then = PointToPoint(g_c, goal, b.duration, t_c)
+        except FfsmError as exc:
+            raise ScenarioError(f"{source}: capture.after: {exc}") from None
+    return Switched(first, then, t_c - 0.5 * Ts)
+
+
+def _first_trajectory(sc: Scenario, plant: Model, task: Task, source: str) -> Trajectory:
     ini, tr = sc.initial, sc.trajectory
     q0 = plant.configuration(ini.theta, ini.base_position, ini.base_quaternion)
     g0 = frame_pose(plant, q0, task.frame)
@@ -338,6 +392,7 @@ def build(text: str, source: str = "<scenario>", base_dir: Path | None = None, s
                 val = np.atleast_1d(np.asarray(getattr(spec, fld), float))
                 if val.size not in (1, size):
                     raise ScenarioError(f"{source}: disturbance.{what}.{fld}: {val.size} values, expected 1 or {size}")
+    capture = build_capture(sc, nominal, task, source)
     ini = sc.initial
     sim_kwargs = dict(horizon=sc.timing.horizon, Ts=sc.timing.Ts, substeps=sc.timing.substeps,
                       theta0=np.asarray(ini.theta, float),
@@ -346,8 +401,132 @@ def build(text: str, source: str = "<scenario>", base_dir: Path | None = None, s
                       base_position=tuple(ini.base_position), base_quaternion=tuple(ini.base_quaternion),
                       disturbance=disturbance, sensors=sensors, log_every=sc.output.log_every,
                       seed=sc.seed if seed is None else seed)
+    if capture is not None:
+        sim_kwargs["capture"] = capture
     return Case(sc, text, source, base_dir, nominal, plant, task, funnel, trajectory, disturbance, sensors,
                 sim_kwargs)
+
+
+def capture_target(spec, source: str, mass: float = 1.0, inertia: float = 1.0, offset=None,
+                   tumble: float = 1.0) -> Target:
+    """The target of a [capture] table; a sweep's draws scale its mass, its inertia and the angular part of
+    its twist (the tumble rate) and move its grasp point by ``offset`` (m, tool frame)."""
+    from ..model.payload import inertia_matrix
+    from ..model.urdf import rpy_to_rot
+
+    g = np.eye(4)
+    if spec.grasp.rotation is not None:
+        g[:3, :3] = np.asarray(spec.grasp.rotation, float)
+    elif spec.grasp.rpy is not None:
+        g[:3, :3] = rpy_to_rot(spec.grasp.rpy)
+    g[:3, 3] = np.asarray(spec.grasp.xyz, float) + (0.0 if offset is None else np.asarray(offset, float))
+    try:
+        body = Payload(spec.mass * mass, np.asarray(spec.com, float),
+                       inertia_matrix(spec.inertia, "capture.inertia") * inertia, g, name="capture")
+    except FfsmError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    relative = spec.twist is None
+    twist = np.asarray(spec.twist if spec.twist is not None else (spec.relative_twist or [0.0] * 6), float)
+    twist[3:] *= tumble
+    return Target(body, twist, relative=relative)
+
+
+def build_capture(sc: Scenario, nominal: Model, task: Task, source: str, target: Target | None = None
+                  ) -> Capture | None:
+    """The [capture] table as a :class:`~ffsm.sim.capture.Capture` (THEORY §12a), or None; ``target``
+    replaces the declared one (a sweep's draw; the controller's estimate stays the declared target's)."""
+    spec = sc.capture
+    if spec is None:
+        return None
+    Ts, horizon = sc.timing.Ts, sc.timing.horizon
+    k = round(spec.time / Ts)
+    if not (1 <= k and (k + 1) * Ts <= horizon + 1e-12):
+        raise ScenarioError(f"{source}: capture.time: value {spec.time:g} s: beyond the run (timing.horizon = "
+                            f"{horizon:g} s, Ts = {Ts:g} s); expected Ts ≤ time ≤ horizon − Ts")
+    if any(sc.model.gravity):
+        raise ScenarioError(f"{source}: capture: model.gravity = {sc.model.gravity}: a capture is for orbit "
+                            "(its momentum bookkeeping assumes gravity = 0)")
+    frame = spec.frame if spec.frame is not None else task.frame
+    try:
+        nominal.frame(frame)
+    except FfsmError as exc:
+        raise ScenarioError(f"{source}: capture.frame: {exc}") from None
+    declared = capture_target(spec, source)
+    est = None
+    if spec.estimate is not None:
+        est = declared.body.scaled(spec.estimate.mass, spec.estimate.inertia, name="estimate")
+    funnel = None
+    if spec.funnel is not None:
+        f = spec.funnel
+        try:
+            funnel = Funnel(f.rho0, f.rho_inf, f.l, f.delta).for_task(task.m)
+        except FfsmError as exc:
+            hit = _FUNNEL_PARAM.search(str(exc))
+            raise ScenarioError(f"{source}: capture.funnel{'.' + hit.group(1) if hit else ''}: {exc}") from None
+    return Capture(spec.time, target or declared, est, funnel, frame)
+
+
+def arm_reach(model: Model, frame: str | None) -> tuple[np.ndarray, float]:
+    """(origin of the first joint on the path to ``frame``, in the base frame; the largest distance from it
+    that the frame can reach: the sum of the link lengths along the path, ∞ with an unlimited prismatic
+    joint)."""
+    body, off = model.frame(frame)
+    path = []
+    i = body
+    while i > 0:
+        path.append(i)
+        i = model.bodies[i].parent
+    path.reverse()
+    if not path:
+        return np.zeros(3), 0.0
+    reach = float(np.linalg.norm(off[:3, 3]))
+    for i in path[1:]:
+        reach += float(np.linalg.norm(model.bodies[i].placement[:3, 3]))
+    for i in path:
+        b = model.bodies[i]
+        if b.joint_type == "prismatic":
+            if b.limits is None:
+                return model.bodies[path[0]].placement[:3, 3].copy(), np.inf
+            reach += max(abs(b.limits[0]), abs(b.limits[1]))
+    return model.bodies[path[0]].placement[:3, 3].copy(), reach
+
+
+def check_capture(case: Case) -> None:
+    """Refuse, before anything runs, a capture (THEORY §12a) whose grasp lies beyond the arm's reach (the
+    desired tool position at t_c and at the end of a berth, from the first joint at the initial base pose), or
+    whose restarted funnel is narrower at t_c than the funnel before it (an error that funnel allows at t_c
+    would already be outside the restarted one)."""
+    cap = case.capture
+    if cap is None:
+        return
+    sc, src = case.scenario, case.source
+    Ts = sc.timing.Ts
+    t_c = cap.sample(Ts) * Ts
+    shoulder_b, reach = arm_reach(case.nominal, cap.frame)
+    ini = sc.initial
+    q0 = case.nominal.configuration(ini.theta, ini.base_position, ini.base_quaternion)
+    g_b = frame_pose(case.nominal, q0, case.nominal.body_names[0])
+    shoulder = g_b[:3, :3] @ shoulder_b + g_b[:3, 3]
+    when = [("t_c", t_c)]
+    if sc.capture.after is not None and sc.capture.after.kind == "berth":
+        when.append(("the end of the berth", t_c + sc.capture.after.duration))
+    for what, t in when:
+        p = case.trajectory.sample(t)[0][:3, 3]
+        d = float(np.linalg.norm(p - shoulder))
+        if d > reach:
+            raise ScenarioError(
+                f"{src}: capture: the grasp at {what} (t = {t:g} s) is at {np.round(p, 4).tolist()} m, {d:.4g} m "
+                f"from the arm's first joint, beyond its reach {reach:.4g} m (the sum of its link lengths): the "
+                "target cannot be grasped there")
+    if cap.funnel is not None:
+        lo, hi = case.funnel.bounds(t_c, np.ones(case.task.m))
+        wide = np.maximum(hi, -lo)  # the wide side: e(t_c) may be anywhere up to it
+        for k, name in enumerate(case.task.names):
+            if not cap.funnel.rho0[k] > wide[k]:
+                raise ScenarioError(
+                    f"{src}: capture.funnel.rho0: component {name}: {cap.funnel.rho0[k]:.6g} is not above the "
+                    f"funnel's bound at t_c = {t_c:g} s ({wide[k]:.6g}): an error that funnel allows there would "
+                    f"already be outside the restarted funnel; expected rho0 > {wide[k]:.6g}")
 
 
 def read_text(path: str | Path) -> str:

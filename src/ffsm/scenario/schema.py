@@ -203,6 +203,92 @@ class ControllerSpec(Strict):
         return {} if self.gains == "auto" else {k: v for k, v in self.gains.items() if k != "auto"}
 
 
+# --------------------------------------------------------------------------- [capture]: grasping a target
+
+
+def _inertia_values(v):
+    """Refuse an inertia (3 principal moments, 6 components or 3×3) that is not positive definite."""
+    from ..errors import FfsmError
+    from ..model.payload import inertia_matrix
+
+    try:
+        inertia_matrix(v, "inertia")
+    except FfsmError as exc:
+        raise ValueError(str(exc).removeprefix("inertia: ")) from None
+    return v
+
+
+class GraspSpec(Strict):
+    """The target frame's pose in the tool frame at grasp (g_tp)."""
+
+    xyz: Vec3 = Field([0.0, 0.0, 0.0], description="m, the target frame's origin in the tool frame")
+    rpy: Vec3 | None = Field(None, description="rad, roll-pitch-yaw of the target frame in the tool frame")
+    rotation: Annotated[list[Vec3], Field(min_length=3, max_length=3)] | None = Field(
+        None, description="3×3 rotation matrix of the target frame in the tool frame (rows), instead of rpy")
+
+    @model_validator(mode="after")
+    def _rotation(self):
+        if self.rpy is not None and self.rotation is not None:
+            raise ValueError("give rpy or rotation, not both")
+        if self.rotation is not None:
+            import numpy as np
+
+            R = np.asarray(self.rotation, float)
+            err, det = float(np.abs(R.T @ R - np.eye(3)).max()), float(np.linalg.det(R))
+            if err > 1e-6 or det < 0:
+                raise ValueError(f"rotation is not a rotation matrix: max |RᵀR − I| = {err:.3g}, det R = {det:.3g} "
+                                 "(expected RᵀR = I, det R = +1)")
+        return self
+
+
+class EstimateSpec(Strict):
+    """The controller's model of the target from t_c on: the declared target with these factors."""
+
+    mass: float = Field(1.0, gt=0.0, description="factor on the target's mass")
+    inertia: float = Field(1.0, gt=0.0, description="factor on the target's inertia about its CoM")
+
+
+class HoldSpec(Strict):
+    kind: Literal["hold"]
+
+
+class BerthSpec(Strict):
+    kind: Literal["berth"]
+    displacement: Vec3 = Field([0.0, 0.0, 0.0], description="m, inertial frame, from the grasp pose")
+    rotation: Vec3 = Field([0.0, 0.0, 0.0], description="rad, rotation vector of the berthing pose, tool frame")
+    duration: float = Field(gt=0.0, description="s, from t_c")
+
+
+class CaptureSpec(Strict):
+    """A target grasped at t_c as an inelastic impact (THEORY §12a). Its true values; the controller
+    knows only ``estimate`` (none: its model keeps no payload)."""
+
+    time: float = Field(gt=0.0, description="s, t_c (the sample nearest it)")
+    mass: float = Field(gt=0.0, description="kg, the target's mass")
+    inertia: Vec3 | Vec6 | Annotated[list[Vec3], Field(min_length=3, max_length=3)] = Field(
+        description="kg m² about the target's CoM, target axes: principal moments, [ixx, iyy, izz, ixy, ixz, iyz] "
+        "or 3×3")
+    com: Vec3 = Field([0.0, 0.0, 0.0], description="m, the target's CoM in the target frame")
+    grasp: GraspSpec = Field(default_factory=GraspSpec)
+    relative_twist: Vec6 | None = Field(None, description="[m/s; rad/s], the target's body twist relative to "
+                                        "the tool just before the grasp, target frame (default zero)")
+    twist: Vec6 | None = Field(None, description="[m/s; rad/s], the target's absolute body twist, instead")
+    estimate: EstimateSpec | None = None
+    funnel: FunnelSpec | None = Field(None, description="a funnel restarted at t_c (with the controller)")
+    after: Annotated[HoldSpec | BerthSpec, Field(discriminator="kind")] | None = Field(
+        None, description="the desired motion from t_c: hold the grasp pose or berth; default: the trajectory "
+        "goes on")
+    frame: str | None = Field(None, description="the frame the target is fixed to (default: the task's)")
+
+    _inertia = field_validator("inertia")(_inertia_values)
+
+    @model_validator(mode="after")
+    def _one_twist(self):
+        if self.relative_twist is not None and self.twist is not None:
+            raise ValueError("give relative_twist or twist, not both")
+        return self
+
+
 class TimingSpec(Strict):
     horizon: float = Field(20.0, gt=0.0)
     Ts: float = Field(1e-3, gt=0.0)
@@ -281,14 +367,25 @@ class MomentumOffsetDistribution(Distribution):
                                            description="components of Ψ0 to vary (default: all six)")
 
 
+Axis3 = Literal["x", "y", "z"]
+
+
+class GraspOffsetDistribution(Distribution):
+    """An additive offset (m) on the target's grasp point, per axis of the tool frame (mean 0 if normal)."""
+
+    axes: list[Axis3] | None = Field(None, min_length=1, description="axes to vary (default: x, y, z)")
+
+
 class SweepSpec(Strict):
     """What ``ffsm sweep`` draws per sample (THEORY §12); each class independently per body/joint/component.
 
     mass, inertia, length: factors on the nominal model's values (length: links 1..n,
     the base's mounts unchanged), multiplying any explicit [plant] values;
     disturbance_amplitude: one factor on every disturbance amplitude; theta0 and
-    momentum: offsets added to [initial]. ``seed``: the sweep's seed (default: the
-    scenario's).
+    momentum: offsets added to [initial]. With a [capture]: target_mass and target_inertia,
+    factors on the target's (one each); grasp_offset, an offset of its grasp point per tool
+    axis (m); tumble_rate, one factor on the angular part of its twist. The controller's
+    estimate stays the declared target's. ``seed``: the sweep's seed (default: the scenario's).
     """
 
     seed: int | None = None
@@ -298,6 +395,10 @@ class SweepSpec(Strict):
     disturbance_amplitude: AmplitudeDistribution | None = None
     theta0: JointOffsetDistribution | None = None
     momentum: MomentumOffsetDistribution | None = None
+    target_mass: FactorDistribution | None = None
+    target_inertia: FactorDistribution | None = None
+    grasp_offset: GraspOffsetDistribution | None = None
+    tumble_rate: AmplitudeDistribution | None = None
 
 
 class Scenario(Strict):
@@ -315,6 +416,7 @@ class Scenario(Strict):
     timing: TimingSpec = Field(default_factory=TimingSpec)
     output: OutputSpec = Field(default_factory=OutputSpec)
     sweep: SweepSpec | None = None
+    capture: CaptureSpec | None = None
 
     @field_validator("controllers")
     @classmethod

@@ -27,11 +27,11 @@ controller with the bounds they were sized for. The method, in short:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..algorithms import frame_jacobian, frame_pose, mass_matrix
+from ..algorithms import frame_jacobian, frame_pose, generalized_inertia, mass_matrix
 from ..control import PPASTDO
 from ..control.funnel import Funnel
 from ..control.kernels import tool_dynamics
@@ -39,9 +39,11 @@ from ..control.task import Task
 from ..control.trajectory import Trajectory
 from ..errors import ControlError
 from ..model.model import Model
+from ..model.payload import with_payload
+from .capture import Capture
 from .world import Disturbance
 
-__all__ = ["Uncertainty", "SizedGains", "size_gains", "SIZABLE"]
+__all__ = ["Uncertainty", "TargetRange", "SizedGains", "size_gains", "SIZABLE"]
 
 LAMBDA_TS = 0.03  # λ T_s (and K T_s) by default: 30 at 1 kHz, the hand-sized P2 value
 LAMBDA_TS_MAX = 0.2  # the largest λ T_s, K T_s kept for the sampled loop's margin
@@ -56,6 +58,16 @@ class Uncertainty:
     mass: float = 0.0
     inertia: float = 0.0
     length: float = 0.0
+
+
+@dataclass(frozen=True)
+class TargetRange:
+    """How far a captured target may be from the declared one (THEORY §12a): factors on its mass and
+    inertia and the largest move of its grasp point (m); a sweep's ranges."""
+
+    mass: tuple[float, float] = (1.0, 1.0)
+    inertia: tuple[float, float] = (1.0, 1.0)
+    offset: float = 0.0
 
 
 @dataclass
@@ -79,6 +91,10 @@ class SizedGains:
                 f"(now {', '.join(f'{x:.3g}' for x in np.atleast_1d(rho_inf))}) at this T_s")
 
 
+def _compact(x) -> str:
+    return "[" + ", ".join(f"{v:.3g}" for v in np.atleast_1d(x)) + "]"
+
+
 def _T(z, delta):
     """The modified transformation (THEORY §7) for e(0) ≥ 0."""
     return 0.5 * np.log((delta + z) / (delta * (1.0 - z)))
@@ -98,6 +114,22 @@ def _corners(nominal: Model, unc: Uncertainty) -> list[Model]:
             kw["length"] = 1.0 + sl * unc.length
         if kw:
             out.append(nominal.perturbed(**kw, name=f"{nominal.name}~corner"))
+    return out
+
+
+def _payload_candidates(capture, rng: TargetRange):
+    """Targets the true one may be, for a capture's post-capture bounds: the mass and inertia factors at
+    the corners of their ranges, the grasp point moved by ±offset along each tool axis."""
+    body = capture.target.body
+    combos = {(a, b) for a in rng.mass for b in rng.inertia}
+    moves = [np.zeros(3)] + ([s * rng.offset * e for e in np.eye(3) for s in (1.0, -1.0)] if rng.offset else [])
+    out = []
+    for a, b in sorted(combos):
+        for d in moves:
+            p = body.scaled(a, b)
+            pose = p.pose.copy()
+            pose[:3, 3] += d
+            out.append(replace(p, pose=pose))
     return out
 
 
@@ -137,12 +169,18 @@ def _disturbance_bounds(dist: Disturbance | None, n: int):
 def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajectory, *, Ts: float,
                horizon: float, theta0, uncertainty: Uncertainty = Uncertainty(),
                disturbance: Disturbance | None = None, controllers=SIZABLE, samples: int = 200,
+               capture: Capture | None = None, target_range: TargetRange = TargetRange(),
                **initial) -> dict[str, SizedGains]:
     """Gains for each of ``controllers``, sized from the model (module docstring; THEORY §10c).
 
     ``initial``: the rest of the initial state as :func:`ffsm.simulate` takes it (dtheta0,
     momentum0, base_position, base_quaternion). Raises :class:`ControlError` for a controller
     with no sizing rule.
+
+    ``capture`` (THEORY §12a): the nominal run captures the declared target (its controller knowing it
+    exactly, so that the run is representative); after t_c the model error is that of the controller's
+    post-capture model (the capture's estimate, or no payload) against the arm's corners carrying the
+    targets of ``target_range``, the funnel that of the restart, and the rates skip the impact.
     """
     from .simulate import simulate
 
@@ -158,6 +196,13 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
     l_rate = float(np.max(funnel.l))
     r = 0.5 * (1.0 / delta + 1.0) / rho_inf  # T'(0)/ρ∞ (THEORY §10a)
     eps_room = 0.5 * np.abs(_T(-0.5 * delta, delta))  # half the tight side, |ε| at z = −δ/2
+    r_after = r
+    if capture is not None and capture.funnel is not None:  # the restarted funnel's (THEORY §12a)
+        f2 = capture.funnel.for_task(m)
+        r_after = 0.5 * (1.0 / f2.delta + 1.0) / f2.rho_inf
+        eps_room = np.minimum(eps_room, 0.5 * np.abs(_T(-0.5 * f2.delta, f2.delta)))
+        l_rate = max(l_rate, float(np.max(f2.l)))
+        rho_inf = np.minimum(rho_inf, f2.rho_inf)
     tau_bar, wb_bar, omega_d = _disturbance_bounds(disturbance, n)
 
     # 1. the nominal closed loop along the desired trajectory
@@ -166,8 +211,9 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
     prov = dict(lam=lam0, K=lam0, alpha0=10.0, discretization="implicit")
     if n > m:
         prov.update(null_damping=2 * wN, null_stiffness=wN * wN)
+    ideal = None if capture is None else replace(capture, estimate=capture.target.body)
     ds = simulate(nominal, PPASTDO(nominal, task, funnel, **prov), trajectory, horizon=horizon, Ts=Ts,
-                  theta0=theta0, **initial)
+                  theta0=theta0, capture=ideal, **initial)
     notes = []
     if ds.attrs["status"] != "ok":
         notes.append(f"the nominal run with provisional gains stopped at t = {ds.attrs.get('violation_time')} s "
@@ -177,32 +223,59 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
     tt = ds.time.values[idx]
     Q, V, TAU = ds.q.values[idx], ds.v.values[idx], ds.tau.values[idx]
     corners = _corners(nominal, uncertainty)
+    after = np.zeros(len(idx), bool)
+    if capture is not None:
+        # after t_c: the controller's model against the arm's corners (or the nominal arm) with each candidate
+        t_cap = capture.sample(Ts) * Ts
+        after = tt >= t_cap - 0.5 * Ts
+        frame_c = capture.frame if capture.frame is not None else task.frame
+        nominal_after = nominal if capture.estimate is None else with_payload(nominal, frame_c, capture.estimate)
+        corners_after = [with_payload(c, frame_c, p) for c in (corners or [nominal])
+                         for p in _payload_candidates(capture, target_range)]
 
     D_ext = np.zeros((len(idx), m))
     D_mod = np.zeros((len(idx), m))
     de_kin = np.zeros((len(idx), m))
+    feedback = np.zeros(len(idx))  # ‖R SΠA_t X R⁻¹ − I‖∞ after a capture: how much of u the error returns
     frame = task.frame
     for k in range(len(idx)):
         q, v, tau = Q[k], V[k], TAU[k]
+        model_k, cands = (nominal_after, corners_after) if after[k] else (nominal, corners)
         SP = _Pi(frame_pose(nominal, q, frame))[sel]
-        a_t, A_t, A_b = _tool_terms(nominal, q, v, frame)
+        a_t, A_t, A_b = _tool_terms(model_k, q, v, frame)
         D_ext[k] = np.abs(SP @ A_t) @ tau_bar + np.abs(SP @ A_b) @ wb_bar
         nom_acc = a_t + A_t @ tau
         Jt = frame_jacobian(nominal, q, frame)
-        for c in corners:
+        X = None
+        if after[k]:
+            # the controller's solve τ = X R⁻¹u, X = M̂*(SΠĴ_g)⁺ (THEORY §6; Ĝ⁻¹ when n = m)
+            Mstar = generalized_inertia(model_k, q)
+            X = Mstar @ np.linalg.pinv(SP @ A_t @ Mstar)
+        for c in cands:
             ca, cA, _ = _tool_terms(c, q, v, frame)
             D_mod[k] = np.maximum(D_mod[k], np.abs(SP @ (ca + cA @ tau - nom_acc)))
+            if X is not None:
+                E = (r_after[:, None] * (SP @ cA @ X) / r_after[None, :]) - np.eye(m)
+                feedback[k] = max(feedback[k], float(np.abs(E).sum(axis=1).max()))
+        for c in corners:
             de_kin[k] = np.maximum(de_kin[k], np.abs(SP @ ((frame_jacobian(c, q, frame) - Jt) @ v)))
     # the cancellation torque is computed with the nominal Ĝ: its error feeds back (≈ the relative
-    # error of A_t), so the bound grows by 1/(1 − p)
+    # error of A_t), so the bound grows by 1/(1 − p); after a capture, p is measured: the payload's error
     p_dyn = max(uncertainty.mass, uncertainty.inertia)
-    gain = 1.0 / max(1.0 - 2.0 * p_dyn, 0.2)
-    D_t = r * (D_ext + D_mod) * gain
+    p_k = np.where(after, np.maximum(feedback, 2.0 * p_dyn), 2.0 * p_dyn)
+    gain = 1.0 / np.maximum(1.0 - p_k, 0.2)
+    D_t = np.where(after[:, None], r_after, r) * (D_ext + D_mod) * gain[:, None]
     # a floor: the sampling residual of an exact model (D ≈ T_s · d(F + Gτ)/dt, the sample-and-hold error)
     dt = np.diff(tt) if len(tt) > 1 else np.array([Ts])
     rate = np.abs(np.diff(D_t, axis=0)) / dt[:, None] if len(tt) > 1 else np.zeros((1, m))
+    if len(tt) > 1:
+        rate[after[1:] != after[:-1]] = 0.0  # the impact is a step of the model, not a rate D̂ must follow
     D_bar = D_t.max(axis=0) + 1.0
     L_bar = rate.max(axis=0) + D_bar * max(omega_d, l_rate) + D_bar / max(horizon, 1.0)
+    if capture is not None and after.any() and (~after).any():
+        notes.append(f"capture at t_c = {t_cap:g} s: |D| up to {_compact(D_t[~after].max(axis=0))} before, "
+                     f"{_compact(D_t[after].max(axis=0))} after (the payload's model error, feedback "
+                     f"{float(p_k[after].max()):.3g})")
     de_bar = de_kin.max(axis=0)
 
     # 3. gains
