@@ -322,3 +322,113 @@ def test_a_capture_outside_the_run_is_refused():
         _p2(capture_kw=dict(time=3.5))
     with pytest.raises(ControlError, match="outside the run"):
         _p2(capture_kw=dict(time=0.0))
+
+
+# --------------------------------------------------------------------------- scenarios, sweep, command line
+
+SCEN = ROOT / "scenarios"
+DATA = Path(__file__).parent / "data"
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    from ffsm.scenario import load
+
+    case = load(SCEN / "xarm7_capture.toml")
+    case.controller("PPASTDO")  # sizes the auto gains once (THEORY §10c, §12a)
+    return case
+
+
+@pytest.mark.parametrize("mass, inertia", [(0.7, 0.7), (0.7, 1.3), (1.3, 0.7), (1.3, 1.3)])
+def test_ppastdo_keeps_the_post_capture_funnel_with_estimates_30_percent_off(shipped, mass, inertia):
+    """The shipped scenario (xArm 7 on an 80 kg satellite grasps an 18 kg target tumbling at 10 deg/s),
+    with its auto gains, whatever corner of ±30 % the controller's payload estimate is at."""
+    from ffsm.results import capture_metrics
+
+    case = shipped
+    cap = replace(case.capture, estimate=case.capture.target.body.scaled(mass, inertia, name="estimate"))
+    ds = ffsm.simulate(case.plant, case.controller("PPASTDO"), case.trajectory,
+                       **dict(case.sim_kwargs, capture=cap))
+    a = ds.attrs
+    assert a["status"] == "ok", (a.get("violation_time"), a.get("violation_component"))
+    cm = capture_metrics(ds)
+    assert cm["status"] == "done" and cm["time"] == pytest.approx(6.0)
+    assert cm["funnel_margin_after"] > 0.15  # the funnel after t_c (restarted), with room to spare
+    assert cm["joint_rate_jump_max"] > 0.05  # the impact did jolt the arm
+    assert cm["momentum_jump"] < 1e-12 and cm["energy_lost"] == pytest.approx(a["capture_energy_lost_formula"])
+    assert np.abs(ds["momentum"].values - ds["momentum"].values[0]).max() < 1e-7
+    assert cap.estimate.mass == pytest.approx(18.0 * mass)
+
+
+def test_the_shipped_capture_run_writes_its_figure(shipped, tmp_path):
+    from ffsm.results import read_result
+    from ffsm.study import run_case
+
+    r = run_case(shipped, "PPASTDO", tmp_path / "run", horizon=7.0)
+    assert r.status == "ok"
+    assert (tmp_path / "run" / "capture.png").stat().st_size > 20_000
+    ds = read_result(tmp_path / "run" / "result.nc")
+    assert ds.attrs["capture_status"] == "done" and "capture" in r.metrics and r.metrics["capture"]["time"] == 6.0
+
+
+def test_a_sweep_draws_the_target_not_the_estimate():
+    from ffsm.scenario import load
+    from ffsm.sweep import plan_of, sample_case
+
+    case = load(SCEN / "xarm7_capture_sweep.toml")
+    plan = plan_of(case)
+    assert plan.columns == ["target_mass", "target_inertia", "grasp_offset[x]", "grasp_offset[y]",
+                            "grasp_offset[z]", "tumble_rate"]
+    declared = case.capture
+    for i in (0, 1, 7):
+        v = plan.values(i)
+        ci = sample_case(case, plan, i).capture
+        b = ci.target.body
+        assert b.mass == pytest.approx(18.0 * v["target_mass"], rel=1e-12)
+        assert np.allclose(b.inertia, declared.target.body.inertia * v["target_inertia"], rtol=1e-12)
+        assert np.allclose(b.pose[:3, 3] - declared.target.body.pose[:3, 3],
+                           [v["grasp_offset[x]"], v["grasp_offset[y]"], v["grasp_offset[z]"]], atol=1e-15)
+        assert np.allclose(ci.target.twist[:3], declared.target.twist[:3])
+        assert np.allclose(ci.target.twist[3:], declared.target.twist[3:] * v["tumble_rate"])
+        # the controller's model of the target is the declared one's, whatever was drawn
+        assert ci.estimate.mass == declared.estimate.mass == pytest.approx(0.7 * 18.0)
+        assert np.array_equal(ci.estimate.inertia, declared.estimate.inertia)
+        assert ci.funnel is declared.funnel or np.array_equal(ci.funnel.rho0, declared.funnel.rho0)
+    assert 0.5 <= min(plan.values(i)["target_mass"] for i in range(20)) < 0.7
+
+
+def test_target_classes_need_a_capture(tmp_path):
+    from ffsm.errors import ScenarioError
+    from ffsm.scenario import load
+    from ffsm.sweep import plan_of
+
+    text = (SCEN / "p2_nominal.toml").read_text() + "\n[sweep]\ntarget_mass = { low = 0.5, high = 1.5 }\n"
+    (tmp_path / "s.toml").write_text(text)
+    with pytest.raises(ScenarioError, match=r"sweep\.target_mass: the scenario has no \[capture\]"):
+        plan_of(load(tmp_path / "s.toml"))
+
+
+def test_check_describes_the_capture():
+    from typer.testing import CliRunner
+
+    from ffsm.cli import app
+
+    res = CliRunner().invoke(app, ["check", str(DATA / "capture_p2.toml")])
+    assert res.exit_code == 0, res.output
+    line = next(x for x in res.stdout.splitlines() if x.strip().startswith("capture:"))
+    assert "t_c = 10 s" in line and "1.5 kg target" in line and "mass ×0.8, inertia ×1.2" in line
+    assert "funnel restarted (rho0 0.05" in line and "then hold" in line
+
+
+def test_refusals_give_the_numbers():
+    from ffsm.errors import ScenarioError
+    from ffsm.scenario import check_start, load
+
+    bad = DATA / "bad_scenarios"
+    with pytest.raises(ScenarioError, match=r"4\.071 m from the arm's first joint, beyond its reach 2 m"):
+        check_start(load(bad / "capture_out_of_reach.toml"))
+    with pytest.raises(ScenarioError, match=r"component x: 0\.004 is not above the funnel's bound at t_c = 10 s "
+                                            r"\(0\.00500431\)"):
+        check_start(load(bad / "capture_funnel_inside.toml"))
+    with pytest.raises(ScenarioError, match=r"capture\.grasp: .*det R = -1"):
+        load(bad / "capture_grasp_not_rotation.toml")

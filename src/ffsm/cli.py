@@ -227,6 +227,8 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
     typer.echo(f"  funnel: rho0 {f.rho0.tolist()}, rho_inf {f.rho_inf.tolist()}, l {f.l.tolist()}, "
                f"delta {f.delta.tolist()}")
     typer.echo(f"  trajectory: {sc.trajectory.kind}; horizon {sc.timing.horizon} s, Ts {sc.timing.Ts} s")
+    if case.capture is not None:
+        typer.echo(_capture_line(case))
     for k, spec in sc.controllers.items():
         c = case.controller(k)
         gains = ", ".join(f"{g}={_compact(v)}" for g, v in c.gain_values.items())
@@ -240,6 +242,23 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
             for note in sized.notes:
                 typer.echo(f"    note: {note}")
     typer.echo("ok")
+
+
+def _capture_line(case) -> str:
+    """What ``ffsm check`` says of a [capture] (THEORY §12a)."""
+    cap, spec = case.capture, case.scenario.capture
+    b = cap.target.body
+    tw = "relative to the tool" if cap.target.relative else "absolute"
+    est = "no payload (it keeps its model)" if cap.estimate is None else \
+        f"the target with mass ×{spec.estimate.mass:g}, inertia ×{spec.estimate.inertia:g}"
+    restart = "the funnel goes on" if cap.funnel is None else \
+        (f"funnel restarted (rho0 {_compact(cap.funnel.rho0)}, rho_inf {_compact(cap.funnel.rho_inf)}, "
+         f"l {_compact(cap.funnel.l)})")
+    after = "the trajectory goes on" if spec.after is None else spec.after.kind
+    return (f"  capture: at t_c = {cap.sample(case.scenario.timing.Ts) * case.scenario.timing.Ts:g} s a "
+            f"{b.mass:g} kg target ({100 * b.mass / case.nominal.total_mass:.3g} % of the chaser), grasp at "
+            f"{_compact(b.pose[:3, 3])} m in frame {cap.frame!r}, twist {_compact(cap.target.twist)} {tw}; "
+            f"the controller's model: {est}; {restart}; then {after}")
 
 
 @app.command()

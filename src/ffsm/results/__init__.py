@@ -10,6 +10,7 @@ from .figures import (
     normalized_figure,
     plot_alpha,
     plot_base,
+    plot_capture,
     plot_comparison,
     plot_disturbance,
     plot_errors,
@@ -21,13 +22,13 @@ from .figures import (
     save_run_figures,
 )
 from .io import export_csv, export_mat, read_result, write_metrics_json, write_result
-from .metrics import SUMMARY_COLUMNS, metrics, summary_row, write_summary
+from .metrics import SUMMARY_COLUMNS, capture_metrics, metrics, summary_row, write_summary
 
 __all__ = [
-    "metrics", "summary_row", "write_summary", "SUMMARY_COLUMNS",
+    "metrics", "capture_metrics", "summary_row", "write_summary", "SUMMARY_COLUMNS",
     "write_result", "read_result", "export_mat", "export_csv", "write_metrics_json",
     "plot_errors", "plot_path", "plot_torques", "plot_base", "plot_surface", "plot_disturbance",
-    "plot_observer_error", "plot_alpha",
+    "plot_observer_error", "plot_alpha", "plot_capture",
     "save_run_figures", "comparison_figure", "plot_comparison", "normalized_figure", "plot_normalized",
     "animate",
 ]

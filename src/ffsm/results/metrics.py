@@ -33,7 +33,8 @@ _WORST = {"funnel_margin": "min", "settling_time": "max", "rms_error_final": "ma
           "D_hat_rel_rms": "max"}
 _UNITS = {"funnel_margin": "", "settling_time": "s", "rms_error_final": "m or rad", "overshoot": "m or rad",
           "control_energy": "N² m² s", "total_variation": "N m", "base_attitude_max": "rad",
-          "momentum_drift_max": "N s, N m s", "stop_time": "s", "D_hat_rel_rms": ""}
+          "momentum_drift_max": "N s, N m s", "stop_time": "s", "D_hat_rel_rms": "", "capture_margin": "",
+          "capture_energy_lost": "J"}
 _OBSERVER_AFTER = 2.0  # s: D̂ is judged after its transient (brief: "after 2 s")
 
 
@@ -267,6 +268,8 @@ def metrics(ds: xr.Dataset) -> dict:
         rel = {}
         for k, c in enumerate(comps):
             D, Dh = ds["D"].values[i, k], ds["D_hat"].values[i, k]
+            ok = np.isfinite(D)  # a capture's impact has no finite D (THEORY §12a)
+            D, Dh = D[ok], Dh[ok]
             if D.size == 0:
                 rel[c] = None
                 continue
@@ -312,6 +315,34 @@ def metrics(ds: xr.Dataset) -> dict:
         out["momentum_drift_max"] = _f(np.max(np.linalg.norm(h - h[0], axis=1)))
     else:
         out["momentum_drift_max"] = None
+    out["capture"] = capture_metrics(ds)
+    return out
+
+
+def capture_metrics(ds: xr.Dataset) -> dict | None:
+    """What a capture did (THEORY §12a), None without one: its time and energy lost, the momentum's jump
+    across it (round-off), the largest jump of a joint rate (rad/s) and of the base's angular rate
+    (rad/s), and after t_c the smallest funnel margin, each component's largest |e| and the base's
+    rotation from its attitude at t_c to the end (rad)."""
+    a = ds.attrs
+    if a.get("capture_status") is None:
+        return None
+    out: dict = {"time": _f(a.get("capture_time")), "status": str(a["capture_status"])}
+    if a["capture_status"] != "done":
+        return out
+    dv = _parse_list(a.get("capture_velocity_jump"))
+    out.update(energy_lost=_f(a.get("capture_energy_lost")), momentum_jump=_f(a.get("capture_momentum_jump")),
+               joint_rate_jump_max=_f(np.max(np.abs(dv[6:]))) if dv is not None and dv.size > 6 else None,
+               base_rate_jump=_f(np.linalg.norm(dv[3:6])) if dv is not None and dv.size >= 6 else None)
+    t = ds["time"].values.astype(float) if "time" in ds.coords else np.zeros(0)
+    after = t >= float(a["capture_time"]) - 1e-12
+    comps = [str(c) for c in ds["component"].values] if "component" in ds.coords else []
+    if after.any() and "margin" in ds:
+        out["funnel_margin_after"] = _f(np.min(ds["margin"].values[after]))
+    if after.any() and "e" in ds:
+        out["error_peak_after"] = {c: _f(np.max(np.abs(ds["e"].values[after, k]))) for k, c in enumerate(comps)}
+    if after.any() and "q" in ds:
+        out["base_rotation_after"] = _f(rotation_angle_from_initial(ds["q"].values[after, 3:7])[-1])
     return out
 
 
@@ -332,6 +363,10 @@ def summary_row(case: str, controller: str, metrics: Mapping) -> dict:
         elif v is None and name in per:
             v = _worst(per[name], _WORST[name])
         row[name] = _f(v) if v is not None else None
+    cap = metrics.get("capture")
+    if cap:
+        row["capture_margin"] = cap.get("funnel_margin_after")
+        row["capture_energy_lost"] = cap.get("energy_lost")
     return row
 
 
@@ -400,4 +435,4 @@ def worst_components(metrics: Mapping) -> dict[str, str | None]:
 
 __all__ = ["metrics", "summary_row", "write_summary", "settling_time", "rms_last_quarter",
                           "rotation_angle_from_initial", "funnel_rho", "funnel_rho_inf", "funnel_sign",
-                          "worst_components", "SUMMARY_COLUMNS", "EXTRA_COLUMNS"]
+                          "worst_components", "capture_metrics", "SUMMARY_COLUMNS", "EXTRA_COLUMNS"]

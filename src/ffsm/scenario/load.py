@@ -502,22 +502,22 @@ def check_capture(case: Case) -> None:
     sc, src = case.scenario, case.source
     Ts = sc.timing.Ts
     t_c = cap.sample(Ts) * Ts
-    shoulder_b, reach = arm_reach(case.nominal, cap.frame)
+    shoulder_b, reach = arm_reach(case.nominal, case.task.frame)  # the desired motion is the task frame's
     ini = sc.initial
     q0 = case.nominal.configuration(ini.theta, ini.base_position, ini.base_quaternion)
     g_b = frame_pose(case.nominal, q0, case.nominal.body_names[0])
     shoulder = g_b[:3, :3] @ shoulder_b + g_b[:3, 3]
-    when = [("t_c", t_c)]
+    when = [("the grasp", t_c, "grasped")]
     if sc.capture.after is not None and sc.capture.after.kind == "berth":
-        when.append(("the end of the berth", t_c + sc.capture.after.duration))
-    for what, t in when:
+        when.append(("the berthing pose", t_c + sc.capture.after.duration, "brought"))
+    for what, t, verb in when:
         p = case.trajectory.sample(t)[0][:3, 3]
         d = float(np.linalg.norm(p - shoulder))
         if d > reach:
             raise ScenarioError(
-                f"{src}: capture: the grasp at {what} (t = {t:g} s) is at {np.round(p, 4).tolist()} m, {d:.4g} m "
-                f"from the arm's first joint, beyond its reach {reach:.4g} m (the sum of its link lengths): the "
-                "target cannot be grasped there")
+                f"{src}: capture: {what} (t = {t:g} s) is at {np.round(p, 4).tolist()} m, {d:.4g} m from the "
+                f"arm's first joint, beyond its reach {reach:.4g} m (the sum of its link lengths): the target "
+                f"cannot be {verb} there")
     if cap.funnel is not None:
         lo, hi = case.funnel.bounds(t_c, np.ones(case.task.m))
         wide = np.maximum(hi, -lo)  # the wide side: e(t_c) may be anywhere up to it

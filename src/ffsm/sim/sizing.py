@@ -236,7 +236,7 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
     D_ext = np.zeros((len(idx), m))
     D_mod = np.zeros((len(idx), m))
     de_kin = np.zeros((len(idx), m))
-    feedback = np.zeros(len(idx))  # ‖R SΠA_t X R⁻¹ − I‖∞ after a capture: how much of u the error returns
+    feedback = np.zeros(len(idx))  # spectral radius of GĜ⁻¹ − I after a capture: how much of u the error returns
     frame = task.frame
     for k in range(len(idx)):
         q, v, tau = Q[k], V[k], TAU[k]
@@ -254,9 +254,8 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
         for c in cands:
             ca, cA, _ = _tool_terms(c, q, v, frame)
             D_mod[k] = np.maximum(D_mod[k], np.abs(SP @ (ca + cA @ tau - nom_acc)))
-            if X is not None:
-                E = (r_after[:, None] * (SP @ cA @ X) / r_after[None, :]) - np.eye(m)
-                feedback[k] = max(feedback[k], float(np.abs(E).sum(axis=1).max()))
+            if X is not None:  # R SΠA_t X R⁻¹ − I has the spectrum of SΠA_t X − I (R is diagonal)
+                feedback[k] = max(feedback[k], float(np.abs(np.linalg.eigvals(SP @ cA @ X - np.eye(m))).max()))
         for c in corners:
             de_kin[k] = np.maximum(de_kin[k], np.abs(SP @ ((frame_jacobian(c, q, frame) - Jt) @ v)))
     # the cancellation torque is computed with the nominal Ĝ: its error feeds back (≈ the relative
@@ -276,6 +275,10 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
         notes.append(f"capture at t_c = {t_cap:g} s: |D| up to {_compact(D_t[~after].max(axis=0))} before, "
                      f"{_compact(D_t[after].max(axis=0))} after (the payload's model error, feedback "
                      f"{float(p_k[after].max()):.3g})")
+        if float(p_k[after].max()) >= 1.0:
+            notes.append(f"after t_c the model error returns p = {float(p_k[after].max()):.3g} ≥ 1 of the control "
+                         "(THEORY §12a): the controller's model of the target is too far from the truth for the "
+                         "bounds to hold; declare a closer [capture] estimate")
     de_bar = de_kin.max(axis=0)
 
     # 3. gains

@@ -22,8 +22,9 @@ from ..scenario import Case, build
 from ..study import simulate_case
 from .plan import Plan, plan_of, sample_case
 
-#: metric columns of a row: summary.csv's (API.md "Results") and where a violation happened
-METRIC_COLUMNS = SUMMARY_COLUMNS[3:] + EXTRA_COLUMNS + ("violation_time", "violation_component")
+#: metric columns of a row: summary.csv's (API.md "Results"), where a violation happened and the funnel
+#: margin after a capture's t_c (THEORY §12a; empty without a capture)
+METRIC_COLUMNS = SUMMARY_COLUMNS[3:] + EXTRA_COLUMNS + ("violation_time", "violation_component", "capture_margin")
 #: statuses that say the machinery failed, not the controller: stored, but rerun by the next invocation
 RETRY_STATUSES = ("error", "worker_crash")
 #: a run refused before it started (e.g. a drawn initial error outside the funnel): a result, not retried

@@ -16,12 +16,18 @@ import numpy as np
 from ..errors import FfsmError, ScenarioError
 from ..model.perturb import per_body
 from ..scenario import Case
-from ..scenario.load import build_trajectory
+from ..scenario.load import build_capture, build_trajectory, capture_target
 from ..scenario.schema import AmplitudeDistribution, Distribution, FactorDistribution
 from ..sim.world import Disturbance
 
 #: parameter classes, in the order of the table's columns; the number is the class's spawn-key tail
-CLASSES = ("mass", "inertia", "length", "disturbance_amplitude", "theta0", "momentum")
+CLASSES = ("mass", "inertia", "length", "disturbance_amplitude", "theta0", "momentum",
+           "target_mass", "target_inertia", "grasp_offset", "tumble_rate")  # new classes go last: streams stay
+TARGET_CLASSES = ("target_mass", "target_inertia", "grasp_offset", "tumble_rate")  # need a [capture]
+#: what each class's drawn value is (summary.md says it)
+CLASS_KIND = {"mass": "factor", "inertia": "factor", "length": "factor", "disturbance_amplitude": "factor",
+              "theta0": "offset [rad or m]", "momentum": "offset [N s, N m s]", "target_mass": "factor",
+              "target_inertia": "factor", "grasp_offset": "offset [m], tool frame", "tumble_rate": "factor"}
 _STREAM = {name: k + 1 for k, name in enumerate(CLASSES)}  # 0 is the run's own seed
 AXIS6 = ("fx", "fy", "fz", "nx", "ny", "nz")  # Ψ0 = [linear; angular], as the Dataset's axis6
 
@@ -114,7 +120,15 @@ def plan_of(case: Case, seed: int | None = None) -> Plan:
         dist = given.get(c)
         if dist is None:
             continue
-        if c in ("mass", "inertia"):
+        if c in TARGET_CLASSES and sc.capture is None:
+            raise ScenarioError(f"{src}: sweep.{c}: the scenario has no [capture] target to vary")
+        if c in ("target_mass", "target_inertia", "tumble_rate"):
+            idx, cols = (0,), (c,)
+        elif c == "grasp_offset":
+            chosen = dist.axes or ["x", "y", "z"]
+            idx = tuple("xyz".index(a) for a in chosen)
+            cols = tuple(f"grasp_offset[{a}]" for a in chosen)
+        elif c in ("mass", "inertia"):
             idx = tuple(range(len(bodies)))
             cols = tuple(f"{c}[{bodies[i]}]" for i in idx)
         elif c == "length":  # links 1..n: the base's mounts are not a link length (model.perturbed)
@@ -152,7 +166,8 @@ def sample_case(case: Case, plan: Plan, i: int) -> Case:
     The plant is the *nominal* model perturbed by the scenario's explicit [plant]
     values times the drawn factors (THEORY §12); Θ0 and Ψ0 get the drawn offsets, and
     the trajectory is rebuilt from the sample's start as the scenario defines it (an
-    ``initial_error`` stays the initial error).
+    ``initial_error`` stays the initial error). A [capture]'s target gets its drawn mass,
+    inertia, grasp offset and tumble rate (THEORY §12a); what the controller assumes does not.
     """
     sc, nominal = case.scenario, case.nominal
     values = plan.draw(i)
@@ -190,6 +205,15 @@ def sample_case(case: Case, plan: Plan, i: int) -> Case:
         disturbance = Disturbance(scale(disturbance.joint_torque), scale(disturbance.base_wrench))
     sim_kwargs = dict(case.sim_kwargs, theta0=theta, momentum0=momentum, disturbance=disturbance,
                       seed=plan.sample_seed(i))
+    if any(c in values for c in TARGET_CLASSES):
+        # the true target of this sample; the controller's estimate stays the declared target's
+        offset = np.zeros(3)
+        if "grasp_offset" in values:
+            offset[list(by_cls["grasp_offset"].index)] = values["grasp_offset"]
+        one = lambda c: float(values[c][0]) if c in values else 1.0  # noqa: E731
+        target = capture_target(sc.capture, case.source, one("target_mass"), one("target_inertia"), offset,
+                                one("tumble_rate"))
+        sim_kwargs["capture"] = build_capture(sc_i, nominal, case.task, case.source, target=target)
     return replace(case, scenario=sc_i, plant=plant, trajectory=trajectory, disturbance=disturbance,
                    sim_kwargs=sim_kwargs)
 

@@ -12,7 +12,7 @@ import numpy as np
 from ..results.io import atomic_path
 from ..scenario import Case
 from ..scenario.schema import AmplitudeDistribution, FactorDistribution
-from .plan import Draw, Plan
+from .plan import CLASS_KIND, Draw, Plan
 from .store import SweepResult
 
 
@@ -42,6 +42,7 @@ def controller_stats(df, kinds: Sequence[str]) -> list[dict]:
         n, kept = len(d), int(_kept(d).sum())
         lo, hi = wilson_interval(kept, n)
         marg = d["funnel_margin"].dropna().to_numpy(float)
+        cap = d["capture_margin"].dropna().to_numpy(float) if "capture_margin" in d else np.zeros(0)
         rms = d["rms_error_final"].dropna().to_numpy(float)
         q = lambda a, p: float(np.quantile(a, p)) if a.size else None
         statuses = d["status"].value_counts().to_dict()
@@ -50,6 +51,7 @@ def controller_stats(df, kinds: Sequence[str]) -> list[dict]:
                     "margin_p05": q(marg, 0.05), "margin_median": q(marg, 0.5),
                     "rms_final_median": q(rms, 0.5), "rms_final_p95": q(rms, 0.95),
                     "rms_final_max": float(rms.max()) if rms.size else None,
+                    "capture_margin_min": float(cap.min()) if cap.size else None,
                     "statuses": ", ".join(f"{s} {c}" for s, c in sorted(statuses.items()))})
     return out
 
@@ -83,8 +85,7 @@ def _dist_text(d: Draw) -> str:
         clip = "" if x.low is None and x.high is None else \
             f" clipped to [{'-∞' if x.low is None else f'{x.low:g}'}, {'∞' if x.high is None else f'{x.high:g}'}]"
         text = f"normal({mean:g}, {x.std:g}){clip}"
-    kind = {"mass": "factor", "inertia": "factor", "length": "factor", "disturbance_amplitude": "factor",
-            "theta0": "offset [rad or m]", "momentum": "offset [N s, N m s]"}[d.cls]
+    kind = CLASS_KIND[d.cls]
     return f"{text} ({kind}; {', '.join(d.columns)})"
 
 
@@ -116,7 +117,12 @@ def write_report(result: SweepResult, plan: Plan, case: Case, *, figures: bool =
                      f"{_fmt(s['rms_final_p95'])} | {_fmt(s['rms_final_max'])} | {s['statuses']} |")
     lines += ["", "`funnel_margin`: min over t, k of the normalized distance to the nearer bound (negative = "
               "violated); `rms_final`: RMS error over the last quarter [m or rad] (THEORY §14)."]
-    cols = ["sample", "seed", "status", "funnel_margin", "rms_error_final"] + plan.columns
+    capture = "capture_margin" in df and df["capture_margin"].notna().any()
+    if capture:
+        lines += ["", "`capture_margin`: the funnel margin after the capture's t_c (THEORY §12a): smallest "
+                  + ", ".join(f"{s['controller']} {_fmt(s['capture_margin_min'])}" for s in stats) + "."]
+    cols = (["sample", "seed", "status", "funnel_margin"] + (["capture_margin"] if capture else [])
+            + ["rms_error_final"] + plan.columns)
     for k in kinds:
         w = worst_samples(df, k)
         if not len(w):
