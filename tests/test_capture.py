@@ -24,10 +24,10 @@ from scipy.spatial.transform import Rotation
 
 import ffsm
 from ffsm.errors import ControlError, ModelError
+from ffsm.lie import Ad, inv_se3
 from ffsm.model import load_urdf_string
 from ffsm.model.model import Body
 from ffsm.model.mount import mount_urdf
-from ffsm.model.payload import _Ad, _inv
 from ffsm.sim.capture import impact
 from ffsm.sim.integrator import rkmk4_step
 from pinocchio_bridge import PinBridge, random_state
@@ -80,7 +80,7 @@ def test_impact_conserves_momentum_and_loses_the_inelastic_energy(chaser):
             tgt = ffsm.Target(TARGET, tw, relative=relative)
             r = impact(m, merged, q, v, FRAME, tgt)
             g_ip = ffsm.frame_pose(m, q, FRAME) @ TARGET.pose
-            Jp = _Ad(_inv(TARGET.pose)) @ ffsm.frame_jacobian(m, q, FRAME)
+            Jp = Ad(inv_se3(TARGET.pose)) @ ffsm.frame_jacobian(m, q, FRAME)
             Vp = Jp @ v + tw if relative else tw
             before = ffsm.momentum(m, q, v) + _independent_momentum(g_ip, TARGET, Vp)
             after = ffsm.momentum(merged, q, r.v_plus)
@@ -110,7 +110,7 @@ def test_the_merged_model_carries_the_target_in_H(chaser):
     rng = np.random.default_rng(1)
     for _ in range(3):
         q, _ = random_state(rng, m)
-        Jp = _Ad(_inv(TARGET.pose)) @ ffsm.frame_jacobian(m, q, FRAME)
+        Jp = Ad(inv_se3(TARGET.pose)) @ ffsm.frame_jacobian(m, q, FRAME)
         H, Hp = ffsm.mass_matrix(m, q), ffsm.mass_matrix(merged, q)
         assert np.abs(Hp - H - Jp.T @ TARGET.spatial_inertia @ Jp).max() < 1e-12 * np.abs(Hp).max()
 
@@ -155,7 +155,7 @@ def test_the_impact_is_the_limit_of_a_stiff_short_grasp(chaser):
     merged = ffsm.with_payload(m, FRAME, TARGET)
     chain = _grasp_chain(m, FRAME, TARGET)
     r = impact(m, merged, q, v, FRAME, ffsm.Target(TARGET, V_REL))
-    Jp = _Ad(_inv(TARGET.pose)) @ ffsm.frame_jacobian(m, q, FRAME)
+    Jp = Ad(inv_se3(TARGET.pose)) @ ffsm.frame_jacobian(m, q, FRAME)
     Mu = np.linalg.inv(Jp @ np.linalg.solve(ffsm.mass_matrix(m, q), Jp.T) + np.linalg.inv(TARGET.spatial_inertia))
     n, fb = m.n, np.zeros((3, 6))
     a, b = chain.arrays, merged.arrays
@@ -218,7 +218,8 @@ def test_the_merged_model_matches_pinocchio(chaser):
 @pytest.mark.parametrize("field, kwargs, expected", [
     ("mass", dict(mass=0.0), "mass 0.0 kg, expected a finite mass > 0"),
     ("mass", dict(mass=-3.0), "expected a finite mass > 0"),
-    ("inertia", dict(inertia=np.diag([1.0, 1.0, -0.1])), "not positive definite"),
+    ("inertia", dict(inertia=np.diag([1.0, 1.0, -0.1])), "negative principal moment"),
+    ("inertia", dict(inertia=np.diag([1.0, 1.0, 0.0])), "not positive definite"),
     ("inertia", dict(inertia=np.diag([1.0, 0.1, 3.0])), "triangle inequality"),
     ("pose", dict(pose=np.diag([1.0, 1.0, -1.0, 1.0])), "not a rotation matrix"),
     ("pose", dict(pose=np.array([[1, 0.2, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])), "not a rotation"),

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..errors import ModelError
+from ..lie import Ad, inv_se3
 from .model import Model, _check_inertia, _check_pose, _fmt, inertia_from_values, spatial_inertia
 
 __all__ = ["Payload", "with_payload", "payload_inertia", "rigid_body_parameters", "inertia_matrix"]
@@ -28,26 +29,14 @@ def inertia_matrix(value, where: str) -> np.ndarray:
     principal moments, 6 values (ixx, iyy, izz, ixy, ixz, iyz) or a 3×3 matrix; :class:`ModelError`
     naming ``where`` otherwise."""
     I = inertia_from_values(value, where)
-    _check_inertia(where, I)
+    notes = _check_inertia(where, I, 1.0)  # refuses what no body can have
+    ev = np.linalg.eigvalsh(0.5 * (I + I.T))
+    if ev[0] <= 0.0:
+        raise ModelError(f"{where}: inertia is not positive definite (principal moments {_fmt(ev)})")
+    if notes:  # what a model would load with a warning, a rigid target cannot be
+        raise ModelError(notes[0].split("; loaded as given")[0].split(", so no rigid body")[0]
+                         + ": not a rigid body's inertia")
     return 0.5 * (I + I.T)
-
-
-def _Ad(g: np.ndarray) -> np.ndarray:
-    """Ad_g = [[R, p̂R], [0, R]] (THEORY §1)."""
-    R, p = g[:3, :3], g[:3, 3]
-    P = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
-    out = np.zeros((6, 6))
-    out[:3, :3] = R
-    out[3:, 3:] = R
-    out[:3, 3:] = P @ R
-    return out
-
-
-def _inv(g: np.ndarray) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = g[:3, :3].T
-    out[:3, 3] = -g[:3, :3].T @ g[:3, 3]
-    return out
 
 
 @dataclass
@@ -90,7 +79,7 @@ class Payload:
 def payload_inertia(payload: Payload, offset: np.ndarray) -> np.ndarray:
     """The payload's spatial inertia in a frame where its own frame sits at ``offset`` @ ``pose``:
     Ad_{g⁻¹}ᵀ M_p Ad_{g⁻¹} with g = offset · pose (module docstring)."""
-    A = _Ad(_inv(np.asarray(offset, float) @ payload.pose))
+    A = Ad(inv_se3(np.ascontiguousarray(np.asarray(offset, float) @ payload.pose)))
     return A.T @ payload.spatial_inertia @ A
 
 

@@ -25,8 +25,9 @@ import numpy as np
 from ..algorithms import frame_jacobian, frame_pose, kinetic_energy, mass_matrix, momentum
 from ..control.funnel import Funnel
 from ..errors import ControlError
+from ..lie import Ad, inv_se3
 from ..model.model import Model
-from ..model.payload import Payload, _Ad, _inv, with_payload
+from ..model.payload import Payload, with_payload
 
 __all__ = ["Target", "Capture", "Impact", "impact", "target_momentum"]
 
@@ -90,12 +91,12 @@ class Impact:
 def _target_jacobian(chaser: Model, q, frame, target: Target):
     """(g_ip, J_p): the target frame's inertial pose and body Jacobian on the chaser at q."""
     g_tp = target.body.pose
-    return frame_pose(chaser, q, frame) @ g_tp, _Ad(_inv(g_tp)) @ frame_jacobian(chaser, q, frame)
+    return frame_pose(chaser, q, frame) @ g_tp, Ad(inv_se3(g_tp)) @ frame_jacobian(chaser, q, frame)
 
 
 def target_momentum(g_ip: np.ndarray, M_p: np.ndarray, V_p: np.ndarray) -> np.ndarray:
     """h_I = Ad_{g_ip⁻¹}ᵀ M_p V_p: a free body's momentum in the inertial frame, about its origin (THEORY §4)."""
-    return _Ad(_inv(g_ip)).T @ (M_p @ V_p)
+    return Ad(inv_se3(g_ip)).T @ (M_p @ V_p)
 
 
 def impact(chaser: Model, merged: Model, q, v, frame: str | None, target: Target) -> Impact:

@@ -9,6 +9,11 @@ can run it in chunks (progress, Ctrl-C) and keep what was computed.
 
 The per-sample work allocates nothing and counts no references (``_nrt=False``):
 :func:`run_chunk` allocates the workspaces once and hands them to the loop.
+
+``pcmap``, ``ncmap``: the coordinate maps (``model.arrays.mimic``) of the plant and the
+nominal model, None without mimic joints — numba then compiles the loop without a trace of
+them; inside, ``pmim`` and ``nmim`` are their mimic tuples
+(:func:`ffsm.algorithms.mimic.mimic_of`, THEORY §2a).
 """
 
 from __future__ import annotations
@@ -18,12 +23,12 @@ from numba import njit
 
 from ..algorithms.kernels import (
     frame_pose_from,
-    frame_world_pose,
     joint_transforms,
     mm3,
     quat_into,
 )
 from ..algorithms.kinematics import kinematics_into
+from ..algorithms.mimic import frame_pose_tree, joint_transforms_mimic, kinematics_mimic_into, mimic_of
 from ..algorithms.momentum import base_momentum_ws, wrench_base_to_inertial_into
 from ..control.base import STATUS_NONFINITE, STATUS_OK
 from ..control.sample import control_sample_ws, control_workspace
@@ -95,24 +100,33 @@ def sense_workspace(nq, nv, nb_nominal):
 
 
 @njit(cache=True, _nrt=False)
-def sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant, tool_from_nominal, gt_true, ws):
+def sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant, tool_from_nominal, gt_true, ws,
+               nmim=None):
     """(q̂, ν̂, ĝ_t) into ws[:3] (:func:`sense_workspace`): the camera sees the plant's tool, or the
     controller computes it from its nominal kinematics at q̂ (THEORY §12)."""
     qm, vm, gm, R3, nRrel, nprel = ws
-    measure_into(q, v, gt_true, noise_row, quant, nP.shape[0] - 1, qm, vm, gm, R3)
+    measure_into(q, v, gt_true, noise_row, quant, q.shape[0] - 7, qm, vm, gm, R3)
     if tool_from_nominal:
-        joint_transforms(nparent, njtype, nP, nS, qm, nRrel, nprel)
+        if nmim is None:
+            joint_transforms(nparent, njtype, nP, nS, qm, nRrel, nprel)
+        else:
+            joint_transforms_mimic(nparent, njtype, nP, nS, qm, nRrel, nprel, nmim)
         frame_pose_from(nparent, nRrel, nprel, n_body, n_off, gm)
 
 
 @njit(cache=True)
 def sense(pp, pj, pP, pS, p_body, p_off, nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant,
-          tool_from_nominal, gt_true=None):
-    """(true tool pose, q̂, ν̂, ĝ_t) at a sample (see :func:`sense_into`)."""
+          tool_from_nominal, gt_true=None, pcmap=None, ncmap=None):
+    """(true tool pose, q̂, ν̂, ĝ_t) at a sample (see :func:`sense_into`); ``pcmap``, ``ncmap``: the plant's and
+    the nominal model's coordinate maps (None without mimic joints)."""
     if gt_true is None:
-        gt_true = frame_world_pose(pp, pj, pP, pS, q, p_body, p_off)
+        gt_true = np.empty((4, 4))
+        nb = pp.shape[0]
+        frame_pose_tree(pp, pj, pP, pS, q, p_body, p_off, np.empty((nb, 3, 3)), np.empty((nb, 3)), gt_true,
+                        mimic_of(pcmap, v.shape[0]))
     ws = sense_workspace(q.shape[0], v.shape[0], nparent.shape[0])
-    sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant, tool_from_nominal, gt_true, ws)
+    sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise_row, quant, tool_from_nominal, gt_true, ws,
+               mimic_of(ncmap, v.shape[0]))
     return gt_true, ws[0], ws[1], ws[2]
 
 
@@ -128,9 +142,11 @@ def plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt, hI, h, R):
 def tree_args(model, frame: str) -> tuple:
     """A model as :func:`run_chunk` reads it, the plant's or the controller's nominal one:
     ``(parent, jtype, placement, S, I6, gravity, body, offset)``, its arrays
-    (:class:`ffsm.model.ModelArrays`) and the tool frame."""
+    (:class:`ffsm.model.ModelArrays`) and the tool frame; its coordinate map (``model.arrays.mimic``)
+    goes separately, as ``pcmap`` or ``ncmap``."""
     body, offset = model.frame(frame)
-    return (*model.arrays, body, offset)
+    a = model.arrays
+    return (a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, body, offset)
 
 
 def controller_args(c) -> tuple:
@@ -143,7 +159,7 @@ def controller_args(c) -> tuple:
 
 
 @njit(cache=True)
-def run_chunk(k0, k1, k_last, plant, nominal, controller, world, state, logs):
+def run_chunk(k0, k1, k_last, plant, nominal, controller, world, state, logs, pcmap=None, ncmap=None):
     """Samples k0 ≤ k < k1 (k_last: the final sample). Returns (status, k): status 0 = reached k1.
 
     The arguments travel in groups, plain tuples (numba passes them as cheaply as
@@ -155,23 +171,25 @@ def run_chunk(k0, k1, k_last, plant, nominal, controller, world, state, logs):
       clock, the desired motion, the disturbances at the RK4 stages, the sensor noise and model, and
       for ``kind`` 0 (an external controller) its torques ``tau_ext[k]``;
     - ``state``: ``(q, v)``, the plant state, advanced in place;
-    - ``logs`` (rows k = 0..K): ``(q, v, tau, sig, D, mom, tool, sing)``.
+    - ``logs`` (rows k = 0..K): ``(q, v, tau, sig, D, mom, tool, sing)``;
+    - ``pcmap``, ``ncmap``: the plant's and the nominal model's coordinate maps (module docstring).
 
     Row k of the logs is complete (D included) once sample k + 1 has run.
     """
     nb = plant[0].shape[0]
-    n = nb - 1
     m = controller[5].shape[0]
     nq, nv = state[0].shape[0], state[1].shape[0]
+    n = nv - 6
     nb_nominal = nominal[0].shape[0]
     ws = (np.zeros(n), np.zeros((8, m)), np.empty((3, n)), np.zeros(6), rkmk4_workspace(nb, nq, nv),
-          control_workspace(nb_nominal, m), sense_workspace(nq, nv, nb_nominal), np.empty((4, 4)),
+          control_workspace(nb_nominal, m, n), sense_workspace(nq, nv, nb_nominal), np.empty((4, 4)),
           np.empty(6), np.empty((nb, 6)), np.empty((3, 3)), np.empty(nq), np.empty(nv))
-    return _run_chunk_ws(k0, k1, k_last, plant, nominal, controller, world, state, logs, ws)
+    return _run_chunk_ws(k0, k1, k_last, plant, nominal, controller, world, state, logs, ws, mimic_of(pcmap, nv),
+                         mimic_of(ncmap, nv))
 
 
 @njit(cache=True, _nrt=False)
-def _run_chunk_ws(k0, k1, k_last, plant, nominal, controller, world, state, logs, ws):
+def _run_chunk_ws(k0, k1, k_last, plant, nominal, controller, world, state, logs, ws, pmim=None, nmim=None):
     """The loop of :func:`run_chunk`, its arrays in ``ws``."""
     pp, pj, pP, pS, pI, pg, p_body, p_off = plant
     nparent, njtype, nP, nS, nI, ng, n_body, n_off = nominal
@@ -182,7 +200,7 @@ def _run_chunk_ws(k0, k1, k_last, plant, nominal, controller, world, state, logs
     tau, sig, tau_st, zero_tw, rk_ws, c_ws, s_ws, gt_true, h_inertial, h_scr, R_scr, qn, vn = ws
     Rrel, prel, V, cv = rk_ws[0]
     qm, vm, gm = s_ws[0], s_ws[1], s_ws[2]
-    n = pp.shape[0] - 1
+    n = state_v.shape[0] - 6
     m = sel.shape[0]
     h = Ts / nsub
     for k in range(k0, k1):
@@ -190,16 +208,20 @@ def _run_chunk_ws(k0, k1, k_last, plant, nominal, controller, world, state, logs
         v = state_v
         t = k * Ts - t0  # the funnel's time (a capture may restart it, THEORY §12a)
         # the plant's kinematics at (q, ν): the logged outputs, and the first RKMK4 stage's
-        kinematics_into(pp, pj, pP, pS, q, v, Rrel, prel, V, cv)
+        if pmim is None:
+            kinematics_into(pp, pj, pP, pS, q, v, Rrel, prel, V, cv)
+        else:
+            kinematics_mimic_into(pp, pj, pP, pS, q, v, Rrel, prel, V, cv, pmim)
         plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt_true, h_inertial, h_scr, R_scr)
-        sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise[k], quant, tool_from_nominal, gt_true, s_ws)
+        sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise[k], quant, tool_from_nominal, gt_true, s_ws,
+                   nmim)
         if kind == 0:
             for j in range(n):
                 tau[j] = tau_ext[k, j]  # an external (Python) controller's torque for this sample
         status, singular = control_sample_ws(
             kind, params, common, tau_max, cstate, nparent, njtype, nP, nS, nI, ng, n_body, n_off, sel,
             rho0, rho_inf, l, delta, sign, lam, t, Ts, qm, vm, gm, zero_tw, False, gd[k], Vd[k], Vdd[k],
-            tau, sig, c_ws)
+            tau, sig, c_ws, nmim)
         for j in range(q.shape[0]):
             L_q[k, j] = q[j]
         for j in range(v.shape[0]):
@@ -229,9 +251,9 @@ def _run_chunk_ws(k0, k1, k_last, plant, nominal, controller, world, state, logs
                 for j in range(n):
                     tau_st[w, j] = tau[j] + taud[k, i, w, j]
             if i == 0:
-                rkmk4_step_into(pp, pj, pP, pS, pI, pg, q, v, tau_st, fbase[k, i], h, rk_ws, qn, vn, True)
+                rkmk4_step_into(pp, pj, pP, pS, pI, pg, q, v, tau_st, fbase[k, i], h, rk_ws, qn, vn, True, pmim)
             else:
-                rkmk4_step_into(pp, pj, pP, pS, pI, pg, qn, vn, tau_st, fbase[k, i], h, rk_ws, qn, vn)
+                rkmk4_step_into(pp, pj, pP, pS, pI, pg, qn, vn, tau_st, fbase[k, i], h, rk_ws, qn, vn, False, pmim)
         ok = True
         for x in qn:
             if not np.isfinite(x):

@@ -146,7 +146,8 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
         """What the controller sees at sample k, exactly as the compiled loop measures it."""
         pa, na = models[0].arrays, models[1].arrays
         _, qk, vk, gk = sense(pa.parent, pa.jtype, pa.placement, pa.S, p_body, p_off, na.parent, na.jtype,
-                              na.placement, na.S, n_body, n_off, q, v, noise[k], quant, nominal_tool)
+                              na.placement, na.S, n_body, n_off, q, v, noise[k], quant, nominal_tool, None, pa.mimic,
+                              na.mimic)
         return Measurement(qk, vk, gk)
 
     # first measurement: reset (refuses an initial error outside the funnel)
@@ -180,7 +181,7 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
             (L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing))
 
     def advance(k0, k1):
-        return run_chunk(k0, k1, K, *args)
+        return run_chunk(k0, k1, K, *args, models[0].arrays.mimic, models[1].arrays.mimic)
 
     def capture_now(k):
         """The impact on the state, the models after it and the funnel's restart (THEORY §12a).
