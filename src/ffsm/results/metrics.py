@@ -338,7 +338,10 @@ def capture_metrics(ds: xr.Dataset) -> dict | None:
     after = t >= float(a["capture_time"]) - 1e-12
     comps = [str(c) for c in ds["component"].values] if "component" in ds.coords else []
     if after.any() and "margin" in ds:
-        out["funnel_margin_after"] = _f(np.min(ds["margin"].values[after]))
+        marg = float(np.min(ds["margin"].values[after]))
+        if a.get("status") == "funnel_violation" and float(a.get("violation_time", -np.inf)) >= t[after][0]:
+            marg = min(marg, float(a["violation_margin"]))  # the violating sample is not logged
+        out["funnel_margin_after"] = _f(marg)
     if after.any() and "e" in ds:
         out["error_peak_after"] = {c: _f(np.max(np.abs(ds["e"].values[after, k]))) for k, c in enumerate(comps)}
     if after.any() and "q" in ds:

@@ -102,6 +102,11 @@ class Case:
         """The case's capture event ([capture], THEORY §12a), or None."""
         return self.sim_kwargs.get("capture")
 
+    def declared_capture(self) -> Capture | None:
+        """The capture of the scenario's declared target (a sweep's sample draws another one): what the
+        auto gains are sized around, whichever sample sizes them first."""
+        return build_capture(self.scenario, self.nominal, self.task, self.source)
+
     def controller(self, kind: str, nominal: Model | None = None) -> Controller:
         """A controller of this case, built from the nominal model with the scenario's gains."""
         spec = self.scenario.controllers.get(kind)
@@ -151,7 +156,7 @@ class Case:
                     self.nominal, self.task, self.funnel, self.trajectory, Ts=kw["Ts"], horizon=kw["horizon"],
                     theta0=kw["theta0"], uncertainty=unc, disturbance=dist, controllers=(kind,),
                     dtheta0=kw["dtheta0"], momentum0=kw["momentum0"], base_position=kw["base_position"],
-                    base_quaternion=kw["base_quaternion"], capture=self.capture,
+                    base_quaternion=kw["base_quaternion"], capture=self.declared_capture(),
                     target_range=target_range(self))[kind]
             except FfsmError as exc:
                 raise ScenarioError(f"{self.source}: controllers.{kind}.gains: auto: {exc}") from None
