@@ -318,10 +318,13 @@ def test_an_error_outside_the_restarted_funnel_ends_the_run_at_capture():
     assert ds.sizes["time"] == 1499
 
 
-def test_a_capture_outside_the_run_is_refused():
-    with pytest.raises(ControlError, match="outside the run"):
-        _p2(capture_kw=dict(time=3.5))
-    with pytest.raises(ControlError, match="outside the run"):
+def test_a_capture_after_the_horizon_is_not_reached_and_one_at_the_start_is_refused():
+    ds, _ = _p2(capture_kw=dict(time=3.5))  # e.g. --horizon shortened to look at the approach
+    a = ds.attrs
+    assert a["status"] == "ok" and a["capture_status"] == "not reached" and "capture_energy_lost" not in a
+    h = ds["momentum"].values
+    assert np.abs(h - h[0]).max() < 1e-9 and np.all(np.isfinite(ds["D"].values))
+    with pytest.raises(ControlError, match="expected ≥ Ts"):
         _p2(capture_kw=dict(time=0.0))
 
 

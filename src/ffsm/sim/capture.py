@@ -131,9 +131,11 @@ class CaptureEvent:
                                "(gravity = 0)")
         self.capture = capture
         self.k = capture.sample(Ts)
-        if not 1 <= self.k <= K - 1:
-            raise ControlError(f"capture: time = {capture.time:g} s is outside the run (0, {K * Ts:g}) s, expected "
-                               f"a sample in [Ts, horizon − Ts] (Ts = {Ts:g} s)")
+        if self.k < 1:
+            raise ControlError(f"capture: time = {capture.time:g} s is before the first sample after the start, "
+                               f"expected ≥ Ts = {Ts:g} s")
+        # a capture after the last sample (a horizon shortened to look at the approach) is not reached
+        self.reached_by = self.k <= K - 1
         self.frame = capture.frame if capture.frame is not None else frame
         self.plant_after = with_payload(plant, self.frame, capture.target.body)
         est = capture.estimate

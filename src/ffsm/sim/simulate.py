@@ -207,14 +207,14 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
         return None
 
     starts = list(range(0, K + 1, chunk))
-    if cap is not None and cap.k not in starts:
+    if cap is not None and cap.reached_by and cap.k not in starts:
         starts = sorted(starts + [cap.k])
     refused = None
     wall0 = _time.perf_counter()
     try:
         for i_chunk, k0 in enumerate(starts):
             k1 = starts[i_chunk + 1] if i_chunk + 1 < len(starts) else K + 1
-            if cap is not None and k0 == cap.k:
+            if cap is not None and cap.reached_by and k0 == cap.k:
                 refused = capture_now(k0)
                 if refused is not None:
                     break
