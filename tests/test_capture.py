@@ -252,11 +252,11 @@ def _p2(capture_kw=None, horizon=3.0, t_c=1.5, twist=(0.02, -0.03, 0.0, 0.0, 0.0
     kw.update(capture_kw or {})
     cap = ffsm.Capture(**kw)
     ds = ffsm.simulate(plant, c, traj, horizon=horizon, Ts=1e-3, theta0=[0.3, 1.2], capture=cap)
-    return ds, cap
+    return ds, cap, c
 
 
 def test_capture_in_the_closed_loop_keeps_the_momentum_and_restarts_the_funnel():
-    ds, cap = _p2()
+    ds, cap, c = _p2()
     a = ds.attrs
     assert a["status"] == "ok" and a["capture_status"] == "done"
     kc = int(round(a["capture_time"] / a["Ts"]))
@@ -294,10 +294,12 @@ def test_capture_in_the_closed_loop_keeps_the_momentum_and_restarts_the_funnel()
     marg = ds["margin"].values
     assert np.allclose(marg[kc:], np.minimum(e[kc:] - lo[kc:], hi[kc:] - e[kc:]) / rho_new[:, None], atol=1e-9)
     assert marg.min() > 0
+    # the controller object is left with the funnel it was built with
+    assert np.array_equal(c.funnel.rho0, [0.1, 0.1]) and np.array_equal(cap.funnel.rho0, [0.05])
 
 
 def test_zero_relative_velocity_in_the_closed_loop_jumps_nothing():
-    ds, _ = _p2(twist=np.zeros(6))
+    ds, _, _ = _p2(twist=np.zeros(6))
     a = ds.attrs
     kc = int(round(a["capture_time"] / a["Ts"]))
     assert np.abs(np.asarray(eval(a["capture_velocity_jump"]))).max() < 1e-14
@@ -309,7 +311,7 @@ def test_zero_relative_velocity_in_the_closed_loop_jumps_nothing():
 
 def test_an_error_outside_the_restarted_funnel_ends_the_run_at_capture():
     plant = ffsm.planar_2dof().perturbed(mass=1.2, length=1.03)  # e(t_c) ~ 1e-5 m
-    ds, _ = _p2(capture_kw=dict(funnel=ffsm.Funnel(1e-7, 5e-8, 1.0, 0.2)), plant=plant)
+    ds, _, _ = _p2(capture_kw=dict(funnel=ffsm.Funnel(1e-7, 5e-8, 1.0, 0.2)), plant=plant)
     a = ds.attrs
     assert a["status"] == "funnel_violation"
     assert a["stop_time"] == pytest.approx(1.5)
@@ -319,7 +321,7 @@ def test_an_error_outside_the_restarted_funnel_ends_the_run_at_capture():
 
 
 def test_a_capture_after_the_horizon_is_not_reached_and_one_at_the_start_is_refused():
-    ds, _ = _p2(capture_kw=dict(time=3.5))  # e.g. --horizon shortened to look at the approach
+    ds, _, _ = _p2(capture_kw=dict(time=3.5))  # e.g. --horizon shortened to look at the approach
     a = ds.attrs
     assert a["status"] == "ok" and a["capture_status"] == "not reached" and "capture_energy_lost" not in a
     h = ds["momentum"].values

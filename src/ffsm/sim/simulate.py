@@ -232,6 +232,7 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
         if bar is not None:
             bar.close()
     wall = _time.perf_counter() - wall0
+    c.funnel = segments[0][1]  # a restart changed the controller's funnel for this run only
     if cap is not None and cap.result is not None:
         # the target's momentum is constant while it floats free: the log is the whole system's
         L_mom[:cap.k] += cap.result.target_momentum
