@@ -23,6 +23,10 @@ class ControlError(FfsmError, ValueError):
     """A controller, task, funnel or trajectory is not valid."""
 
 
+class ResultError(FfsmError, ValueError):
+    """A file is not a result that ffsm wrote (or cannot be read as one)."""
+
+
 class ModelWarning(UserWarning):
     """A model loads but is not physically consistent, or was changed on the way (THEORY §2): one line
     naming the body and the numbers. The same lines are in ``model.warnings``."""
