@@ -347,7 +347,7 @@ def shipped():
 
 @pytest.mark.parametrize("mass, inertia", [(0.7, 0.7), (0.7, 1.3), (1.3, 0.7), (1.3, 1.3)])
 def test_ppastdo_keeps_the_post_capture_funnel_with_estimates_30_percent_off(shipped, mass, inertia):
-    """The shipped scenario (xArm 7 on an 80 kg satellite grasps an 18 kg target tumbling at 10 deg/s),
+    """The shipped scenario (xArm 7 on an 80 kg satellite grasps an 18 kg target tumbling at 11 deg/s),
     with its auto gains, whatever corner of ±30 % the controller's payload estimate is at."""
     from ffsm.results import capture_metrics
 

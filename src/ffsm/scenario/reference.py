@@ -55,7 +55,8 @@ def type_text(tp, meta=()) -> str:
         item = type_text(args[0]) if args else "value"
         lo, hi = _lengths(_flat_meta(meta))
         if lo is not None and lo == hi:
-            return f"{lo} {item}s" if not item.startswith("[") else f"{lo} × {item}"
+            # a list of lists: "3 × 3 numbers", "3 × [number, …]"
+            return f"{lo} × {item}" if item.startswith("[") or item[:1].isdigit() else f"{lo} {item}s"
         return f"[{item}, …]" if not item.endswith("s") else f"list of {item}"
     if origin is dict:
         return f"table of {type_text(args[1])}"
@@ -157,6 +158,8 @@ def _sections(cls: type[BaseModel], path: str) -> list[str]:
 def _is_table(tp) -> bool:
     """A field whose every alternative is a table (not a number-or-table union)."""
     origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is typing.Annotated:  # a discriminated union inside an optional field
+        return _is_table(args[0])
     if origin in (typing.Union, types.UnionType):
         return all(a is type(None) or _is_table(a) for a in args)
     if origin is dict:

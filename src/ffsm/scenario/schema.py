@@ -10,7 +10,7 @@ seed — and the set of controllers to run on it, each with its gains.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Annotated, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -333,11 +333,18 @@ class EstimateSpec(Strict):
 
 
 class HoldSpec(Strict):
+    """Rest at the desired pose of t_c (the grasp pose) from t_c on."""
+
     kind: Literal["hold"]
+    """rest at the grasp pose."""
 
 
 class BerthSpec(Strict):
+    """Bring the target from the desired pose of t_c to a berthing pose: a geodesic with a quintic time
+    scaling (as point_to_point), from t_c over ``duration``."""
+
     kind: Literal["berth"]
+    """move the target from the grasp pose to the berthing pose."""
     displacement: Vec3 = Field([0.0, 0.0, 0.0], description="m, inertial frame, from the grasp pose")
     rotation: Vec3 = Field([0.0, 0.0, 0.0], description="rad, rotation vector of the berthing pose, tool frame")
     duration: float = Field(gt=0.0, description="s, from t_c")
@@ -347,7 +354,7 @@ class CaptureSpec(Strict):
     """A target grasped at t_c as an inelastic impact (THEORY §12a). Its true values; the controller
     knows only ``estimate`` (none: its model keeps no payload)."""
 
-    time: float = Field(gt=0.0, description="s, t_c (the sample nearest it)")
+    time: float = Field(gt=0.0, description="s, t_c (the sample nearest it), within [T_s, horizon − T_s]")
     mass: float = Field(gt=0.0, description="kg, the target's mass")
     inertia: Vec3 | Vec6 | Annotated[list[Vec3], Field(min_length=3, max_length=3)] = Field(
         description="kg m² about the target's CoM, target axes: principal moments, [ixx, iyy, izz, ixy, ixz, iyz] "
@@ -441,12 +448,20 @@ class FactorDistribution(Distribution):
 class AmplitudeDistribution(Distribution):
     """A factor on the disturbance amplitudes (mean 1 if normal); ≥ 0 (0 = no disturbance)."""
 
+    what: ClassVar[str] = "an amplitude factor"
+
     @model_validator(mode="after")
     def _nonnegative(self):
         if self.low is None or not self.low >= 0:
             hint = "" if self.distribution == "uniform" else " (a normal factor needs low ≥ 0 to clip it)"
-            raise ValueError(f"an amplitude factor must stay ≥ 0: low = {self.low}, expected ≥ 0{hint}")
+            raise ValueError(f"{self.what} must stay ≥ 0: low = {self.low}, expected ≥ 0{hint}")
         return self
+
+
+class TumbleDistribution(AmplitudeDistribution):
+    """A factor on the angular part of the target's twist (mean 1 if normal); ≥ 0 (0 = no tumble)."""
+
+    what: ClassVar[str] = "a tumble-rate factor"
 
 
 class JointOffsetDistribution(Distribution):
@@ -506,7 +521,7 @@ class SweepSpec(Strict):
     """with a [capture]: one factor on the target's inertia about its CoM."""
     grasp_offset: GraspOffsetDistribution | None = None
     """with a [capture]: offset added to the target's grasp point, m, drawn per tool axis."""
-    tumble_rate: AmplitudeDistribution | None = None
+    tumble_rate: TumbleDistribution | None = None
     """with a [capture]: one factor (≥ 0) on the angular part of the target's twist."""
 
     _check_seed = field_validator("seed")(classmethod(lambda cls, v: _seed(v)))
