@@ -10,7 +10,7 @@ seed — and the set of controllers to run on it, each with its gains.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Annotated, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -287,6 +287,102 @@ class ControllerSpec(Strict):
         return {} if self.gains == "auto" else {k: v for k, v in self.gains.items() if k != "auto"}
 
 
+# --------------------------------------------------------------------------- [capture]: grasping a target
+
+
+def _inertia_values(v):
+    """Refuse an inertia (3 principal moments, 6 components or 3×3) that is not positive definite."""
+    from ..errors import FfsmError
+    from ..model.payload import inertia_matrix
+
+    try:
+        inertia_matrix(v, "inertia")
+    except FfsmError as exc:
+        raise ValueError(str(exc).removeprefix("inertia: ")) from None
+    return v
+
+
+class GraspSpec(Strict):
+    """The target frame's pose in the tool frame at grasp (g_tp)."""
+
+    xyz: Vec3 = Field([0.0, 0.0, 0.0], description="m, the target frame's origin in the tool frame")
+    rpy: Vec3 | None = Field(None, description="rad, roll-pitch-yaw of the target frame in the tool frame")
+    rotation: Annotated[list[Vec3], Field(min_length=3, max_length=3)] | None = Field(
+        None, description="3×3 rotation matrix of the target frame in the tool frame (rows), instead of rpy")
+
+    @model_validator(mode="after")
+    def _rotation(self):
+        if self.rpy is not None and self.rotation is not None:
+            raise ValueError("give rpy or rotation, not both")
+        if self.rotation is not None:
+            import numpy as np
+
+            R = np.asarray(self.rotation, float)
+            err, det = float(np.abs(R.T @ R - np.eye(3)).max()), float(np.linalg.det(R))
+            if err > 1e-6 or det < 0:
+                raise ValueError(f"rotation is not a rotation matrix: max |RᵀR − I| = {err:.3g}, det R = {det:.3g} "
+                                 "(expected RᵀR = I, det R = +1)")
+        return self
+
+
+class EstimateSpec(Strict):
+    """The controller's model of the target from t_c on: the declared target with these factors."""
+
+    mass: float = Field(1.0, gt=0.0, description="factor on the target's mass")
+    inertia: float = Field(1.0, gt=0.0, description="factor on the target's inertia about its CoM")
+
+
+class HoldSpec(Strict):
+    """Rest at the desired pose of t_c (the grasp pose) from t_c on."""
+
+    kind: Literal["hold"]
+    """rest at the grasp pose."""
+
+
+class BerthSpec(Strict):
+    """Bring the target from the desired pose of t_c to a berthing pose: a geodesic with a quintic time
+    scaling (as point_to_point), from t_c over ``duration``."""
+
+    kind: Literal["berth"]
+    """move the target from the grasp pose to the berthing pose."""
+    displacement: Vec3 = Field([0.0, 0.0, 0.0], description="m, inertial frame, from the grasp pose")
+    rotation: Vec3 = Field([0.0, 0.0, 0.0], description="rad, rotation vector of the berthing pose, tool frame")
+    duration: float = Field(gt=0.0, description="s, from t_c")
+
+
+class CaptureSpec(Strict):
+    """A target grasped at t_c as an inelastic impact (THEORY §12a). Its true values; the controller
+    knows only ``estimate`` (none: its model keeps no payload)."""
+
+    time: float = Field(gt=0.0, description="s, t_c (the sample nearest it), within [T_s, horizon − T_s]")
+    mass: float = Field(gt=0.0, description="kg, the target's mass")
+    inertia: Vec3 | Vec6 | Annotated[list[Vec3], Field(min_length=3, max_length=3)] = Field(
+        description="kg m² about the target's CoM, target axes: principal moments, [ixx, iyy, izz, ixy, ixz, iyz] "
+        "or 3×3")
+    com: Vec3 = Field([0.0, 0.0, 0.0], description="m, the target's CoM in the target frame")
+    grasp: GraspSpec = Field(default_factory=GraspSpec)
+    """the target frame's pose in the tool frame at grasp (default: the tool frame itself)."""
+    relative_twist: Vec6 | None = Field(None, description="[m/s; rad/s], the target's body twist relative to "
+                                        "the tool just before the grasp, target frame (default zero)")
+    twist: Vec6 | None = Field(None, description="[m/s; rad/s], the target's absolute body twist, instead")
+    estimate: EstimateSpec | None = None
+    """the controller's model of the target from t_c (default: none, its model keeps no payload)."""
+    funnel: FunnelSpec | None = Field(None, description="a funnel restarted at t_c (with the controller)")
+    after: Annotated[HoldSpec | BerthSpec, Field(discriminator="kind")] | None = Field(
+        None, description='the desired motion from t_c: { kind = "hold" } rests at the grasp pose; '
+        '{ kind = "berth", displacement (m, inertial), rotation (rad, rotation vector, tool frame), duration (s) } '
+        "moves there from it; default: the trajectory goes on")
+    frame: str | None = Field(None, description="the frame the target is fixed to (default: the task's)")
+
+    _inertia = field_validator("inertia")(_inertia_values)
+
+    @model_validator(mode="after")
+    def _one_twist(self):
+        if self.relative_twist is not None and self.twist is not None:
+            raise ValueError("give relative_twist or twist, not both")
+        return self
+
+
 class TimingSpec(Strict):
     horizon: float = Field(20.0, gt=0.0)
     """the run's length, s (at least one control period)."""
@@ -352,12 +448,20 @@ class FactorDistribution(Distribution):
 class AmplitudeDistribution(Distribution):
     """A factor on the disturbance amplitudes (mean 1 if normal); ≥ 0 (0 = no disturbance)."""
 
+    what: ClassVar[str] = "an amplitude factor"
+
     @model_validator(mode="after")
     def _nonnegative(self):
         if self.low is None or not self.low >= 0:
             hint = "" if self.distribution == "uniform" else " (a normal factor needs low ≥ 0 to clip it)"
-            raise ValueError(f"an amplitude factor must stay ≥ 0: low = {self.low}, expected ≥ 0{hint}")
+            raise ValueError(f"{self.what} must stay ≥ 0: low = {self.low}, expected ≥ 0{hint}")
         return self
+
+
+class TumbleDistribution(AmplitudeDistribution):
+    """A factor on the angular part of the target's twist (mean 1 if normal); ≥ 0 (0 = no tumble)."""
+
+    what: ClassVar[str] = "a tumble-rate factor"
 
 
 class JointOffsetDistribution(Distribution):
@@ -376,14 +480,25 @@ class MomentumOffsetDistribution(Distribution):
                                            description="components of Ψ0 to vary (default: all six)")
 
 
+Axis3 = Literal["x", "y", "z"]
+
+
+class GraspOffsetDistribution(Distribution):
+    """An additive offset (m) on the target's grasp point, per axis of the tool frame (mean 0 if normal)."""
+
+    axes: list[Axis3] | None = Field(None, min_length=1, description="axes to vary (default: x, y, z)")
+
+
 class SweepSpec(Strict):
     """What ``ffsm sweep`` draws per sample (THEORY §12); each class independently per body/joint/component.
 
     mass, inertia, length: factors on the nominal model's values (length: links 1..n,
     the base's mounts unchanged), multiplying any explicit [plant] values;
     disturbance_amplitude: one factor on every disturbance amplitude; theta0 and
-    momentum: offsets added to [initial]. ``seed``: the sweep's seed (default: the
-    scenario's).
+    momentum: offsets added to [initial]. With a [capture]: target_mass and target_inertia,
+    factors on the target's (one each); grasp_offset, an offset of its grasp point per tool
+    axis (m); tumble_rate, one factor on the angular part of its twist. The controller's
+    estimate stays the declared target's. ``seed``: the sweep's seed (default: the scenario's).
     """
 
     seed: int | None = None
@@ -400,6 +515,14 @@ class SweepSpec(Strict):
     """offset added to Θ(0), drawn per joint, rad or m."""
     momentum: MomentumOffsetDistribution | None = None
     """offset added to the components of Ψ0, N s or N m s."""
+    target_mass: FactorDistribution | None = None
+    """with a [capture]: one factor on the target's mass (its estimate stays the declared one's)."""
+    target_inertia: FactorDistribution | None = None
+    """with a [capture]: one factor on the target's inertia about its CoM."""
+    grasp_offset: GraspOffsetDistribution | None = None
+    """with a [capture]: offset added to the target's grasp point, m, drawn per tool axis."""
+    tumble_rate: TumbleDistribution | None = None
+    """with a [capture]: one factor (≥ 0) on the angular part of the target's twist."""
 
     _check_seed = field_validator("seed")(classmethod(lambda cls, v: _seed(v)))
 
@@ -433,6 +556,8 @@ class Scenario(Strict):
     """what is written."""
     sweep: SweepSpec | None = None
     """what ffsm sweep draws per sample (docs/sweep.md)."""
+    capture: CaptureSpec | None = None
+    """a target grasped mid-run (THEORY §12a, docs/capture.md)."""
 
     _check_seed = field_validator("seed")(classmethod(lambda cls, v: _seed(v)))
 

@@ -20,9 +20,11 @@ from ..control.base import (
     Measurement,
     funnel_sign_at_start,
 )
+from ..control.kernels import se3_error
 from ..control.trajectory import Trajectory
 from ..errors import ControlError
 from ..model.model import Model
+from .capture import Capture, CaptureEvent, funnel_bounds
 from .loop import STATUS_PLANT_NONFINITE, controller_args, run_chunk, sense, tree_args
 from .world import Disturbance, Sensors, initial_state
 
@@ -43,6 +45,7 @@ class Event:
     component: str | None = None
     margin: float | None = None
     error: float | None = None
+    reason: str | None = None
 
 
 class _External:
@@ -68,11 +71,13 @@ class _External:
                                                                                   (self.model.n,)).copy()
         self.state = np.zeros(1)
         self.sign = np.ones(self.task.m)
+        self.t0 = 0.0
         self.name = getattr(user, "name", type(user).__name__)
         self.gain_values = {}
 
     def reset(self, t, meas, desired):
         self.sign = funnel_sign_at_start(self.task, self.funnel, meas, desired)
+        self.t0 = float(t)
         self.user.reset(t, meas, desired)
 
     def step(self, t, meas, desired, Ts):
@@ -185,7 +190,8 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
              Ts: float = 1e-3, substeps: int | None = None, theta0=None, dtheta0=None, momentum0=None,
              base_position=(0.0, 0.0, 0.0), base_quaternion=(0.0, 0.0, 0.0, 1.0),
              disturbance: Disturbance | None = None, sensors: Sensors | None = None, log_every: int = 1,
-             seed: int = 0, progress: bool = False, attrs: dict | None = None) -> xr.Dataset:
+             seed: int = 0, progress: bool = False, attrs: dict | None = None,
+             capture: Capture | None = None) -> xr.Dataset:
     """Run ``controller`` (built on the nominal model) against ``plant`` and log the run.
 
     The controller is sampled every ``Ts`` (zero-order hold), the plant integrated by
@@ -197,6 +203,11 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     staged one window of samples at a time, and only every ``log_every``-th sample is
     kept; a run whose log would not fit is refused before it starts
     (:func:`check_run_size`), as is a seed outside [0, 2**63 − 1].
+
+    ``capture`` (:class:`ffsm.sim.capture.Capture`): at its sample the target is fixed to the
+    tool as an inelastic impact, the plant becomes the merged model, the controller's model
+    takes the declared estimate, and the controller restarts with the capture's funnel if it
+    has one (THEORY §12a).
     """
     seed = check_seed(seed)
     n = plant.n
@@ -218,10 +229,11 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     p_body, p_off = plant.frame(controller.task.frame)
     nominal = controller.model
     n_body, n_off = nominal.frame(controller.task.frame)
-    pa, na = plant.arrays, nominal.arrays
     nominal_tool = sensors.tool_pose == "nominal"
     c = controller
     external = c.kind == 0
+    cap = None if capture is None else CaptureEvent(capture, plant, nominal, c.task.frame, Ts, K)
+    models = [plant, nominal]  # the plant and the controller's model now (a capture changes both)
 
     # one window of staged inputs and of the full-rate log; row 0 is the sample before the window
     W = int(max(1, min(_WINDOW, _WINDOW_BYTES // staged_bytes(n, nsub))))
@@ -231,6 +243,7 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
 
     def measured(row, q, v):
         """What the controller sees, exactly as the compiled loop measures it (noise of that row)."""
+        pa, na = models[0].arrays, models[1].arrays
         _, qk, vk, gk = sense(pa.parent, pa.jtype, pa.placement, pa.S, p_body, p_off, na.parent, na.jtype,
                               na.placement, na.S, n_body, n_off, q, v, win.noise[row], quant, nominal_tool, None,
                               pa.mimic, na.mimic)
@@ -248,6 +261,7 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     base = -1  # the window's row r holds sample base + r
     stage(0, min(K + 1, W))
     controller.reset(0.0, measured(1, q0, v0), Desired(win.gd[1], win.Vd[1], win.Vdd[1]))
+    segments = [(0.0, controller.funnel, controller.sign.copy())]  # the funnel and its restarts
 
     state_q, state_v = q0.copy(), v0.copy()
     status, k_stop = STATUS_OK, K + 1
@@ -264,8 +278,34 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
             (state_q, state_v), (win.q, win.v, win.tau, win.sig, win.D, win.mom, win.tool, win.sing))
 
     def advance(k0, k1, base):
-        return run_chunk(k0, k1, K, base, *args, pa.mimic, na.mimic)
+        return run_chunk(k0, k1, K, base, *args, models[0].arrays.mimic, models[1].arrays.mimic)
 
+    k_cap = cap.k if cap is not None and cap.reached_by else -1  # the capture's sample, if the run has it
+
+    def capture_now(k, base):
+        """The impact on the state, the models after it and the funnel's restart (THEORY §12a). Returns the
+        restart's refusal (an error at t_c outside the restarted funnel: the run ends there) or None."""
+        nonlocal args
+        cap.apply(state_q, state_v)
+        models[:] = [cap.plant_after, cap.nominal_after]
+        args = (tree_args(cap.plant_after, c.task.frame), tree_args(cap.nominal_after, c.task.frame), *args[2:])
+        if capture.funnel is None:
+            return None
+        c.funnel = capture.funnel.for_task(m)
+        r = k - base
+        meas, des = measured(r, state_q, state_v), Desired(win.gd[r], win.Vd[r], win.Vdd[r])
+        try:
+            c.reset(k * Ts, meas, des)
+        except ControlError as exc:
+            e = se3_error(np.asarray(meas.g_tool, float), np.zeros(6), *map(np.asarray, des))[0][c.task.index]
+            j = int(np.argmax(np.abs(e) / c.funnel.rho0))
+            return Event("funnel_violation", k * Ts, c.task.names[j], float(1.0 - abs(e[j]) / c.funnel.rho0[j]),
+                         float(e[j]), f"capture: restarting the funnel: {exc}")
+        segments.append((k * Ts, c.funnel, c.sign.copy()))
+        args = (args[0], args[1], controller_args(c), *args[3:])
+        return None
+
+    refused = None
     wall0 = _time.perf_counter()
     try:
         for w0 in range(0, K + 1, W):
@@ -277,6 +317,10 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
             if external:  # a Python controller: one sample at a time
                 for k in range(w0, w1):
                     r = k - base
+                    if k == k_cap:
+                        refused = capture_now(k, base)
+                        if refused is not None:
+                            break
                     win.tau_ext[r] = c.step(k * Ts, measured(r, state_q, state_v),
                                             Desired(win.gd[r], win.Vd[r], win.Vdd[r]), Ts)
                     status, k_stop = advance(k, k + 1, base)
@@ -284,10 +328,24 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
                     if status != STATUS_OK:
                         break
             else:
-                status, k_stop = advance(w0, w1, base)
-                done = k_stop
+                # a capture inside the window splits it: the impact acts between two compiled calls
+                cuts = [w0] + ([k_cap] if w0 < k_cap < w1 else []) + [w1]
+                for a0, a1 in zip(cuts[:-1], cuts[1:], strict=True):
+                    if a0 == k_cap:
+                        refused = capture_now(a0, base)
+                        if refused is not None:
+                            break
+                    status, k_stop = advance(a0, a1, base)
+                    done = k_stop
+                    if status != STATUS_OK:
+                        break
+            if k_cap >= 0 and refused is None and done > k_cap >= w0:
+                # the impact is an impulse: no finite D over the interval that holds it (row k_c − 1)
+                win.D[k_cap - 1 - base] = np.nan
             # the samples below done − 1 have their D (the last one run waits for the next): keep them
             log.keep(win, base, done, Ts)
+            if refused is not None:
+                break
             if bar is not None:
                 bar.update(w1 - w0)
             if status != STATUS_OK:
@@ -299,9 +357,15 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
         if bar is not None:
             bar.close()
     wall = _time.perf_counter() - wall0
+    c.funnel = segments[0][1]  # a restart changed the controller's funnel for this run only
+    if cap is not None and cap.result is not None:
+        # the target's momentum is constant while it floats free: the log is the whole system's
+        log.mom[:min(log.rows, -(-cap.k // log.every))] += cap.result.target_momentum
 
     event = None
-    if interrupted:
+    if refused is not None:
+        event = refused
+    elif interrupted:
         event = Event("interrupted", done * Ts)
     elif status != STATUS_OK:
         ev_kind = STATUS_NAMES[status]
@@ -312,9 +376,12 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
             event = Event(ev_kind, k_stop * Ts, c.task.names[j], float(marg[j]), float(win.sig[r, 0, j]))
         else:
             event = Event(ev_kind, k_stop * Ts)
-    return _dataset(plant, controller, log, event, dict(attrs or {}), seed=seed, Ts=Ts, nsub=nsub,
+    attrs = dict(attrs or {})
+    if cap is not None:
+        attrs.update(cap.attrs(Ts, segments))
+    return _dataset(plant, controller, log, event, attrs, seed=seed, Ts=Ts, nsub=nsub,
                     horizon=horizon, wall=wall,
-                    momentum0=np.zeros(6) if momentum0 is None else np.asarray(momentum0, float))
+                    momentum0=np.zeros(6) if momentum0 is None else np.asarray(momentum0, float), segments=segments)
 
 
 #: a base that turns through more than this during a run (∫‖ω_b‖ dt, rad) is reported: it spins
@@ -446,13 +513,13 @@ class _Log:
         return (self.state[3], *self.state[5])
 
 
-def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall, momentum0):
+def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall, momentum0, segments):
     from .. import __version__
 
     nrow = log.rows
     t = (np.arange(nrow) * log.every) * Ts
     sig = {name: log.sig[:nrow, i] for i, name in enumerate(SIGNALS)}
-    lo, hi = c.funnel.bounds(t, c.sign)
+    lo, hi = funnel_bounds(t, segments)
     comp = c.task.names
     T, C = ("time",), ("time", "component")
     data = {
@@ -487,17 +554,19 @@ def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall
     ds = xr.Dataset(data, coords=coords)
     ds["time"].attrs["units"] = "s"
     ds["tau"].attrs["units"] = "N m (or N for prismatic joints)"
-    ds["momentum"].attrs["description"] = "inertial momentum [linear; angular] about the inertial origin"
+    ds["momentum"].attrs["description"] = ("inertial momentum [linear; angular] about the inertial origin (with a "
+                                           "capture: of the chaser and the target, THEORY §12a)")
     ds["D"].attrs["description"] = "lumped disturbance: residual of the controller's s-dynamics (THEORY §8)"
     ds["margin"].attrs["description"] = "min(e - lower, upper - e)/rho (THEORY §14)"
     a = {
         "ffsm_version": __version__, "seed": int(seed), "controller": c.name, "plant": plant.name,
         "nominal_model": c.model.name, "Ts": float(Ts), "substeps": int(nsub), "horizon": float(horizon),
         "status": "ok" if event is None else event.kind, "wall_time_s": float(wall),
-        "momentum0": momentum0.tolist(), "funnel_sign": c.sign.tolist(), "singular_samples": int(log.sing[:nrow].sum()),
+        "momentum0": momentum0.tolist(), "funnel_sign": segments[0][2].tolist(),
+        "singular_samples": int(log.sing[:nrow].sum()),
         "gains": repr({k: v.tolist() for k, v in c.gain_values.items()}),
-        "funnel_rho0": c.funnel.rho0.tolist(), "funnel_rho_inf": c.funnel.rho_inf.tolist(),
-        "funnel_l": c.funnel.l.tolist(), "funnel_delta": c.funnel.delta.tolist(),
+        "funnel_rho0": segments[0][1].rho0.tolist(), "funnel_rho_inf": segments[0][1].rho_inf.tolist(),
+        "funnel_l": segments[0][1].l.tolist(), "funnel_delta": segments[0][1].delta.tolist(),
     }
     # the full sample rate's sums, whatever log_every is (THEORY §14: chattering shows in Σ|Δτ|), up to
     # the last row kept
@@ -508,6 +577,8 @@ def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall
         a["control_energy_per_joint"] = energy.tolist()
     if event is not None:
         a["stop_time"] = float(event.time)
+        if event.reason:
+            a["stop_reason"] = event.reason
         if event.component is not None:
             a["violation_time"] = float(event.time)
             a["violation_component"] = event.component
