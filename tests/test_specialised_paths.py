@@ -5,7 +5,8 @@ joint twist has three nonzero entries (ABA, CRBA, body velocities), a revolute a
 axis of its link frame makes its rotation a plane rotation (joint transforms), a symmetric block
 is rotated by its six entries (the articulated-inertia congruence), the base's 6×6 system is solved
 by L D Lᵀ, small angles take series (exp on SO(3) and SE(3)), and the kinematic conditioning test
-is decided by one Cholesky factorization where the task is well conditioned. Each is compared here
+is decided by one Cholesky factorization where the task is well conditioned, and there the task torque
+and the self-motion term share one solve. Each is compared here
 with the general form it replaces, on random trees with revolute (coordinate and oblique axes),
 continuous and prismatic joints, several branches and fixed links (ffsm.testing.random_tree_urdf),
 a chain, P2 and the xArm 7 on its satellite.
@@ -31,9 +32,14 @@ from ffsm.algorithms.kinematics import joint_transforms_pose, velocities
 from ffsm.algorithms.spatial import articulated_to_parent, force_cross, inertia_to_parent
 from ffsm.control.kernels import (
     conditioning_workspace,
+    damped_solve_into,
+    damped_solve_workspace,
     gram_exceeds,
     kinematic_conditioning_into,
+    mstar_times_into,
+    redundant_solve_into,
     sym_eig_extremes_into,
+    task_torque_into,
     tool_dynamics_workspace,
     tool_dynamics_ws,
 )
@@ -321,3 +327,69 @@ def test_jacobi_extremes_equal_numpy():
         lo, hi = sym_eig_extremes_into(A, np.empty((m, m)))
         ev = np.linalg.eigvalsh(A)
         assert abs(lo - ev[0]) <= 1e-14 and abs(hi - ev[-1]) <= 1e-14 * ev[-1]
+
+
+def _separate_torque(G, u, thd, null, kappa, kappa_min, cws, n):
+    """The task torque and the self-motion term as separate damped solves (the general form)."""
+    m = G.shape[0]
+    dws = damped_solve_workspace(m)
+    tau = np.empty(n)
+    redundant_solve_into(G, u.copy(), kappa, kappa_min, 0.1, tau, dws, cws)
+    if null:
+        L, Bk = cws[0], cws[1]
+        proj = np.empty(n)
+        damped_solve_into(Bk, Bk @ thd, kappa, kappa_min, 0.1, proj, dws)
+        x = (thd - proj)[:, None].copy()
+        mstar_times_into(L, x)
+        tau = tau - x[:, 0]
+    return tau
+
+
+EPS = np.finfo(float).eps
+
+
+@pytest.mark.parametrize("m", [2, 3, 6])
+def test_task_torque_in_one_solve_equals_the_separate_solves(model, m):
+    """τ = M*(J_kᵀA⁻¹(D⁻¹u + J_kθ̇') − θ̇') (task_torque_into) is the least-acceleration solution of
+    diag(w) B_e τ = u plus the self-motion term −M*P_Nθ̇', for n = m and n > m, with and without the
+    self-motion term: against an SVD-based reference (numpy's lstsq and pinv) and against the separate
+    damped solves it replaces. Both go through a Gram matrix, so round-off grows like ε/κ² with the
+    task's conditioning κ: the bounds are 20 ε/κ² (one solve; 3.2 ε/κ² seen) and 200 ε/κ² (the
+    separate solves, whose Gram matrix is also scaled by the rows' weights; 36 ε/κ² seen), relative to
+    max(1, |τ|)."""
+    if model.n < m:
+        pytest.skip("a task larger than the arm is always damped")
+    a = model.arrays
+    nb = len(model.bodies)
+    n = model.n
+    tws = tool_dynamics_workspace(nb, n)
+    cws = conditioning_workspace(m, n)
+    frame = model.frames[-1] if model.frames else None
+    body, off = (frame.body, frame.offset) if frame else (nb - 1, np.eye(4))
+    Vt, a_t, A_t = np.empty(6), np.empty(6), np.empty((6, n))
+    rng = np.random.default_rng(7)
+    checked = 0
+    for _, q, v in _states(model, count=5):
+        tool_dynamics_ws(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, body, off, Vt, a_t, A_t, tws)
+        Be = rng.normal(size=(m, 6)) @ A_t
+        if kinematic_conditioning_into(Be, tws[2], 1e-4, cws) < 1e-4:
+            continue  # damped: the separate solves alone
+        w = rng.uniform(0.1, 10.0, m)
+        u = rng.normal(size=m) * 10.0
+        thd = rng.normal(size=n)
+        Mstar = ffsm.generalized_inertia(model, q)
+        Jk = cws[1].copy()
+        sv = np.linalg.svd(Jk, compute_uv=False)
+        bound = EPS * (sv[0] / sv[-1]) ** 2
+        for null in ((False, True) if n > m else (False,)):
+            got = np.empty(n)
+            task_torque_into(w, u, thd, null, got, cws)
+            ref = Mstar @ np.linalg.lstsq((w[:, None] * Be) @ Mstar, u, rcond=None)[0]
+            if null:
+                ref -= Mstar @ (thd - np.linalg.pinv(Jk) @ (Jk @ thd))
+            scale = max(1.0, float(np.abs(ref).max()))
+            assert np.abs(got - ref).max() / scale <= 20 * bound, (m, null)
+            want = _separate_torque(w[:, None] * Be, u, thd, null, 1e-4, 1e-4, cws, n)
+            assert np.abs(got - want).max() / scale <= 200 * bound, (m, null)
+            checked += 1
+    assert checked >= 3

@@ -401,10 +401,11 @@ def damped_solve_into(G, u, kappa, kappa_min, lam_max, tau, ws):
 
 @njit(cache=True)
 def conditioning_workspace(m, n):
-    """(L, Bk, A, B, x, Gw): the temporaries of :func:`kinematic_conditioning_into` and
-    :func:`redundant_solve_into` (x: n×1, Gw: m×n)."""
+    """(L, Bk, A, B, x, Gw, nu): the temporaries of :func:`kinematic_conditioning_into`,
+    :func:`redundant_solve_into` and :func:`task_torque_into` (x: n×1, Gw: m×n, nu: m, the reciprocal
+    row norms of B_e M*)."""
     return (np.empty((n, n)), np.empty((m, n)), np.empty((m, m)), np.empty((m, m)), np.empty((n, 1)),
-            np.empty((m, n)))
+            np.empty((m, n)), np.empty(m))
 
 
 @njit(cache=True, _nrt=False)
@@ -491,11 +492,12 @@ def kinematic_conditioning_into(Be, Lm, kappa_min, ws):
     kinematic singularity of the task. κ² is the eigenvalue ratio of the Gram matrix A = J_k J_kᵀ:
     one Cholesky factorization decides κ ≥ kappa_min (:func:`gram_exceeds`), and only when it cannot
     (κ below about kappa_min √m) are A's eigenvalues found (cyclic Jacobi). ``Lm`` = chol(M*) from the
-    tool dynamics (:func:`tool_dynamics_ws`); leaves a copy of it and the row-scaled map in ``ws`` (the
-    redundant solve and the null-space damping of :func:`ffsm.control.sample.control_sample_ws` use
-    both).
+    tool dynamics (:func:`tool_dynamics_ws`); leaves a copy of it, the row-scaled map, its Gram matrix A
+    and the reciprocal row norms in ``ws`` (the task torque of :func:`task_torque_into` or
+    :func:`redundant_solve_into` and the null-space term of :func:`ffsm.control.sample.control_sample_ws`
+    use them).
     """
-    L, Bk, A, B = ws[0], ws[1], ws[2], ws[3]
+    L, Bk, A, B, nu = ws[0], ws[1], ws[2], ws[3], ws[6]
     m, n = Be.shape
     for r in range(n):
         for c in range(n):
@@ -507,6 +509,7 @@ def kinematic_conditioning_into(Be, Lm, kappa_min, ws):
             nrm += Bk[k, i] * Bk[k, i]
         if nrm > 0.0:
             nrm = 1.0 / np.sqrt(nrm)
+        nu[k] = nrm
         for i in range(n):
             Bk[k, i] *= nrm
     _gram_into(Bk, A)
@@ -539,6 +542,55 @@ def redundant_solve_into(G, u, kappa, kappa_min, lam_max, tau, dws, cws):
     for j in range(n):
         tau[j] = x[j, 0]
     return singular
+
+
+@njit(cache=True, _nrt=False)
+def task_torque_into(w, u, thd, null, tau, cws):
+    """τ = M*(J_k⁺ D⁻¹u − P_N θ̇') in one Cholesky solve, when the task is well conditioned (THEORY §6).
+
+    The solve's matrix is G = diag(w) B_e (w = r of the surface, or ones for a law on ë), and
+    :func:`kinematic_conditioning_into` has left J_k = diag(ν) B_e M* (rows of unit length, ν the
+    reciprocal row norms), its Gram matrix A = J_k J_kᵀ and L = chol(M*) in ``cws``. With D = diag(w/ν),
+    G M* = D J_k, so the least-acceleration solution of G τ = u is
+    M*(GM*)⁺u = M* J_kᵀ (D A D)⁻¹ D u = M* J_kᵀ A⁻¹ D⁻¹u, the same as :func:`redundant_solve_into`
+    (for n = m it is G⁻¹u). The self-motion term −M* P_N θ̇' (``null``: θ̇' = k_nΘ̇ + k_p(Θ − Θ_0), or
+    none) has P_N = I − J_kᵀA⁻¹J_k, so the two share the solve:
+    τ = M*(J_kᵀ A⁻¹(D⁻¹u + J_k θ̇') − θ̇'). One factorization of A replaces the two Gram matrices,
+    two factorizations, the product G M* and the second product by M* of the separate steps; the
+    result differs from theirs by round-off only (tests/test_specialised_paths.py). Only for κ ≥ κ_min:
+    the damped solve near a singularity is :func:`redundant_solve_into`'s.
+    """
+    L, Bk, A, C, x, nu = cws[0], cws[1], cws[2], cws[3], cws[4], cws[6]
+    m, n = Bk.shape
+    for r in range(m):
+        for c in range(r + 1):
+            C[r, c] = A[r, c]
+    cholesky_inplace(C)
+    y = cws[5][:, 0]  # an m-vector of the m×n scratch
+    for k in range(m):
+        acc = u[k] * nu[k] / w[k]
+        if null:
+            for j in range(n):
+                acc += Bk[k, j] * thd[j]
+        y[k] = acc
+    for i in range(m):  # A⁻¹ y = C⁻ᵀ C⁻¹ y
+        acc = y[i]
+        for k in range(i):
+            acc -= C[i, k] * y[k]
+        y[i] = acc / C[i, i]
+    for i in range(m - 1, -1, -1):
+        acc = y[i]
+        for k in range(i + 1, m):
+            acc -= C[k, i] * y[k]
+        y[i] = acc / C[i, i]
+    for j in range(n):
+        acc = 0.0
+        for k in range(m):
+            acc += Bk[k, j] * y[k]
+        x[j, 0] = acc - thd[j] if null else acc
+    mstar_times_into(L, x)
+    for j in range(n):
+        tau[j] = x[j, 0]
 
 
 @njit(cache=True)

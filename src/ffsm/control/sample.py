@@ -27,6 +27,7 @@ from .kernels import (
     surface_terms_into,
     task_terms_workspace,
     task_terms_ws,
+    task_torque_into,
 )
 
 
@@ -52,7 +53,7 @@ def _matvec_into(A, x, out):
 def control_workspace(nb, m, n):
     """The temporaries of :func:`control_sample_ws` for a tree of nb bodies, n coordinates (nb − 1
     without mimic joints) and a task of m components: allocate once per run."""
-    return (task_terms_workspace(nb, m, n), np.empty((17, m)), np.empty((2, m, n)), np.empty(6),
+    return (task_terms_workspace(nb, m, n), np.empty((18, m)), np.empty((2, m, n)), np.empty(6),
             damped_solve_workspace(m), np.empty((2, n)), conditioning_workspace(m, n))
 
 
@@ -65,6 +66,7 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
     tws, mv, mn, Vt, dws, nvec, cws = ws
     e, ed, fe, rho, rhod, rhodd, margin, eps = mv[0], mv[1], mv[2], mv[3], mv[4], mv[5], mv[6], mv[7]
     epsd, s, F, z, d1, d2, u, Dhat, sdot_hat = mv[8], mv[9], mv[10], mv[11], mv[12], mv[13], mv[14], mv[15], mv[16]
+    w = mv[17]
     Be, G = mn[0], mn[1]
     thd, proj = nvec[0], nvec[1]
     m = sel.shape[0]
@@ -93,36 +95,43 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
     singular = False
     # near singular is decided on the task's kinematic map, not on Ĝ (THEORY §6)
     kappa = 1.0 if kind == 0 else kinematic_conditioning_into(Be, tws[0][2], ratio, cws)
+    on_s = kind == ppsmc.KIND or kind == ppastdo.KIND or kind == baselines.KIND_SUPER_TWISTING
     if kind == ppsmc.KIND:
         ppsmc.step_into(params, state, Ts, s, F, m, u)
-        singular = redundant_solve_into(G, u, kappa, ratio, damp, tau, dws, cws)
     elif kind == ppastdo.KIND:
         ppastdo.step_into(params, state, Ts, s, F, m, u, Dhat)
-        singular = redundant_solve_into(G, u, kappa, ratio, damp, tau, dws, cws)
     elif kind == baselines.KIND_GJM:
         baselines.gjm_step_into(params, e, ed, fe, m, u)
-        singular = redundant_solve_into(Be, u, kappa, ratio, damp, tau, dws, cws)
     elif kind == baselines.KIND_TASK_SMC:
         baselines.task_smc_step_into(params, e, ed, fe, m, u)
-        singular = redundant_solve_into(Be, u, kappa, ratio, damp, tau, dws, cws)
     elif kind == baselines.KIND_SUPER_TWISTING:
         baselines.super_twisting_step_into(params, state, Ts, s, F, m, u)
-        singular = redundant_solve_into(G, u, kappa, ratio, damp, tau, dws, cws)
-    if kind != 0 and n > m and common.shape[0] >= 4 + n and (common[2] > 0.0 or common[3] > 0.0):
-        # n > m: hold the self-motion that the task leaves free (THEORY §6),
-        # τ += −M̂* P_N (k_n Θ̇ + k_p (Θ − Θ_0)) with P_N = I − J_k⁺J_k the projector onto the null space
-        # of the task's kinematic map J_k = SΠĴ_g. Ĝ M̂* P_N = r J_k P_N = 0: the task is left exactly
-        # alone, and the self-motion obeys ẍ = −k_n ẋ − k_p x whatever the link inertias
-        L, Bk, x = cws[0], cws[1], cws[4]
+    # n > m: hold the self-motion that the task leaves free (THEORY §6),
+    # τ += −M̂* P_N (k_n Θ̇ + k_p (Θ − Θ_0)) with P_N = I − J_k⁺J_k the projector onto the null space
+    # of the task's kinematic map J_k = SΠĴ_g. Ĝ M̂* P_N = r J_k P_N = 0: the task is left exactly
+    # alone, and the self-motion obeys ẍ = −k_n ẋ − k_p x whatever the link inertias
+    null = kind != 0 and n > m and common.shape[0] >= 4 + n and (common[2] > 0.0 or common[3] > 0.0)
+    if null:
         for j in range(n):
             thd[j] = common[2] * v[6 + j] + common[3] * (q[7 + j] - common[4 + j])
-        _matvec_into(Bk, thd, u)
-        damped_solve_into(Bk, u, kappa, ratio, damp, proj, dws)
-        for j in range(n):
-            x[j, 0] = thd[j] - proj[j]
-        mstar_times_into(L, x)  # M̂* P_N (…), with L = chol(M̂*)
-        for j in range(n):
-            tau[j] = tau[j] - x[j, 0]
+    if kind != 0 and kappa >= ratio:
+        # well conditioned: the task torque and the self-motion term from one solve (task_torque_into);
+        # the law acts on ṡ = F + Gτ with G = diag(r) B_e, or on ë = f_e + B_e τ (w = 1)
+        for k in range(m):
+            w[k] = d1[k] / rho[k] if on_s else 1.0  # r of surface_terms_into, the same rounding
+        task_torque_into(w, u, thd, null, tau, cws)
+    elif kind != 0:
+        # near a singularity: the damped solves, each on its own (redundant_solve_into)
+        singular = redundant_solve_into(G if on_s else Be, u, kappa, ratio, damp, tau, dws, cws)
+        if null:
+            L, Bk, x = cws[0], cws[1], cws[4]
+            _matvec_into(Bk, thd, u)
+            damped_solve_into(Bk, u, kappa, ratio, damp, proj, dws)
+            for j in range(n):
+                x[j, 0] = thd[j] - proj[j]
+            mstar_times_into(L, x)  # M̂* P_N (…), with L = chol(M̂*)
+            for j in range(n):
+                tau[j] = tau[j] - x[j, 0]
     for j in range(n):
         if tau_max[j] > 0.0:
             tau[j] = min(tau_max[j], max(-tau_max[j], tau[j]))
