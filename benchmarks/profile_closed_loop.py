@@ -247,7 +247,6 @@ def kernel_breakdown(setup: dict) -> dict:
     lazy("ffsm.algorithms.crba", "crba_into")(na.parent, na.S, na.I6, nRrel, nprel, H, Ic, F2)
     H_full = H.copy()
     ratio, damp = ctrl.common[0], ctrl.common[1]
-    null_damping = ctrl.kind != 0 and n > m and ctrl.common.shape[0] > 2 and ctrl.common[2] > 0.0
     law_state = cstate.copy()
     wr = _wrappers()
     if ctrl.kind == lazy("ffsm.control.ppastdo", "KIND"):
@@ -262,6 +261,11 @@ def kernel_breakdown(setup: dict) -> dict:
                                    lazy("ffsm.control.baselines", "KIND_TASK_SMC"))
     G_solve = Be if task_space_law else G  # what control_sample_ws solves with
     tau_solve = np.empty(n)
+    w_solve = np.ones(m) if task_space_law else d1 / rho  # G_solve = diag(w) B_e
+    null = ctrl.kind != 0 and n > m and ctrl.common.shape[0] >= 4 + n and (ctrl.common[2] > 0 or ctrl.common[3] > 0)
+    thd = np.zeros(n)
+    if null:
+        thd[:] = ctrl.common[2] * vm[6:] + ctrl.common[3] * (qm[7:] - ctrl.common[4:4 + n])
 
     cases = [
         # (label, function name, callable or (module, name), args, restore, calls per sample, nesting level)
@@ -306,11 +310,11 @@ def kernel_breakdown(setup: dict) -> dict:
     cases += [
         ("kinematic_conditioning_into (κ of the kinematic map J_k = B_e M*: a Cholesky test)",
          f"{CK}.kinematic_conditioning_into", (CK, "kinematic_conditioning_into"), (Be, Lm, ratio, cws), None, 1, 1),
-        ("redundant_solve_into (τ: G⁺u, or M*(GM*)⁺u when n > m)", f"{CK}.redundant_solve_into",
-         (CK, "redundant_solve_into"), (G_solve, u, kappa, ratio, damp, tau_solve, dws, cws), None, 1, 1),
-        ("damped_solve_into (Cholesky solve; eigenvalues only when damped)", f"{CK}.damped_solve_into",
-         (CK, "damped_solve_into"), (G_solve, u, kappa, ratio, damp, tau_solve, dws), None,
-         2 if null_damping else 1, 2),
+        ("task_torque_into (τ = M*(J_k⁺D⁻¹u − P_N θ̇'): one Cholesky solve)", f"{CK}.task_torque_into",
+         (CK, "task_torque_into"), (w_solve, u, thd, null, tau_solve, cws), None, 1, 1),
+        ("redundant_solve_into (the damped form, κ < κ_min only; for reference)", f"{CK}.redundant_solve_into",
+         (CK, "redundant_solve_into"), (G_solve, u, kappa, ratio, damp, tau_solve, dws, cws), None,
+         1 if kappa < ratio else 0, -1),
         # stage0_ready: the first stage's kinematics are the loop's pass above (the workspace holds the last
         # stage's after a call: a state 1 ms on, the same work)
         ("rkmk4_step_into (first substep: 3 kinematics passes, 4 ABA)", f"{SI}.rkmk4_step_into",
