@@ -110,12 +110,14 @@ def loop_clock():
 def run_fresh(code: str, cache_dir: str | None = None, timeout: float = 900.0) -> dict:
     """Run ``code`` in a fresh ``python -c`` and return the JSON it prints on its last line.
 
-    ``cache_dir`` sets NUMBA_CACHE_DIR, so that the compile-from-empty-cache and the
-    load-from-cache times are measured without touching the package's own cache.
+    ``cache_dir`` sets NUMBA_CACHE_DIR (and FFSM_CACHE_DIR, which ffsm reads first), so that the
+    compile-from-empty-cache and the load-from-cache times are measured without touching the
+    package's own cache.
     """
     env = dict(os.environ)
     if cache_dir is not None:
         env["NUMBA_CACHE_DIR"] = cache_dir
+        env["FFSM_CACHE_DIR"] = cache_dir
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
                          timeout=timeout, cwd=str(ROOT))
     if out.returncode != 0:

@@ -4,7 +4,7 @@ The per-sample kernels take cheaper paths where the joint type allows: a revolut
 joint twist has three nonzero entries (ABA, CRBA, body velocities), a revolute axis along a coordinate
 axis of its link frame makes its rotation a plane rotation (joint transforms), a symmetric block
 is rotated by its six entries (the articulated-inertia congruence), the base's 6×6 system is solved
-by L D Lᵀ, small angles take series (exp on SO(3) and SE(3)), and the kinematic conditioning test
+by block elimination, small angles take series (exp on SO(3) and SE(3)), and the kinematic conditioning test
 is decided by one Cholesky factorization where the task is well conditioned, and there the task torque
 and the self-motion term share one solve. Each is compared here
 with the general form it replaces, on random trees with revolute (coordinate and oblique axes),
@@ -128,7 +128,7 @@ def test_joint_transforms_and_velocities_equal_the_general_form(model):
 
 
 def test_aba_equals_the_general_form_and_crba_cholesky(model):
-    """ABA with the joint type's three columns, the fused pass and L D Lᵀ at the base, against the
+    """ABA with the joint type's three columns, the fused pass and the block solve at the base, against the
     6-vector path and against H⁻¹(τ − c)."""
     a = model.arrays
     nb = len(model.bodies)
@@ -199,7 +199,8 @@ def test_articulated_congruence_equals_the_matrix_product(seed):
 
 @pytest.mark.parametrize("seed", range(12))
 def test_base_solve_equals_numpy(seed):
-    """L D Lᵀ without square roots against numpy's solve, on SPD matrices with condition numbers up to 1e8."""
+    """The base's block elimination against numpy's solve, on SPD matrices with condition numbers up to
+    1e8 (random eigenvectors: the blocks as ill-conditioned as the whole)."""
     rng = np.random.default_rng(seed)
     Q = np.linalg.qr(rng.normal(size=(6, 6)))[0]
     A = Q @ np.diag(np.logspace(0, rng.uniform(0, 8), 6)) @ Q.T

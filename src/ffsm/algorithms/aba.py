@@ -19,33 +19,61 @@ from .spatial import (
 
 # ----------------------------------------------------------------------------- ABA
 @njit(cache=True, inline="always")
-def _spd6_solve(A, b, out):
-    """out = A⁻¹ b for a 6×6 symmetric positive definite A (read from its lower triangle; A is overwritten)
-    by A = L D Lᵀ (unit lower L, no square roots) and two substitutions that multiply by the six 1/d_j;
-    ``out`` may be ``b``. On the ABA's critical path (the base, THEORY §5): a square root or a division costs several
-    products' latency, and a Cholesky factorization and its solve chain eighteen of them."""
-    for j in range(6):
-        d = A[j, j]
-        for k in range(j):
-            d -= A[j, k] * A[k, j]  # A[k, j] (upper triangle) holds L[j, k] d_k
-        rj = 1.0 / d
-        A[j, j] = rj  # the diagonal keeps 1/d_j
-        for i in range(j + 1, 6):
-            w = A[i, j]
-            for k in range(j):
-                w -= A[i, k] * A[k, j]
-            A[j, i] = w  # L[i, j] d_j, kept for the columns after
-            A[i, j] = w * rj  # L[i, j]
-    for i in range(6):
-        s = b[i]
-        for k in range(i):
-            s -= A[i, k] * out[k]
-        out[i] = s
-    for i in range(5, -1, -1):
-        s = out[i] * A[i, i]
-        for k in range(i + 1, 6):
-            s -= A[k, i] * out[k]
-        out[i] = s
+def _sym3_inverse(a00, a01, a02, a11, a12, a22):
+    """The upper triangle of the inverse of a symmetric positive definite 3×3 matrix (its upper triangle
+    given): the adjugate over the determinant, one division."""
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    r = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+    return c00 * r, c01 * r, c02 * r, c11 * r, c12 * r, c22 * r
+
+
+@njit(cache=True, inline="always")
+def _spd6_solve(M, b, out):
+    """out = M⁻¹ b for a 6×6 symmetric positive definite M (read from its lower triangle) by block
+    elimination on its 3×3 blocks M = [[A, B], [Bᵀ, C]]: x₂ = S⁻¹(b₂ − Bᵀ A⁻¹ b₁) with the Schur
+    complement S = C − Bᵀ A⁻¹ B (positive definite as M is), x₁ = A⁻¹ b₁ − (A⁻¹B) x₂, the two 3×3
+    inverses by their adjugates. On the ABA's critical path (the base, THEORY §5): two divisions
+    instead of a factorization's six, each a chain of several products' latency; the residual stays
+    round-off of M's size (tests/test_specialised_paths.py). ``out`` may be ``b``; M is left as it was."""
+    i00, i01, i02, i11, i12, i22 = _sym3_inverse(M[0, 0], M[1, 0], M[2, 0], M[1, 1], M[2, 1], M[2, 2])
+    # Y = A⁻¹ B, with B[r, c] = M[3 + c, r] from the lower triangle
+    y00 = i00 * M[3, 0] + i01 * M[3, 1] + i02 * M[3, 2]
+    y10 = i01 * M[3, 0] + i11 * M[3, 1] + i12 * M[3, 2]
+    y20 = i02 * M[3, 0] + i12 * M[3, 1] + i22 * M[3, 2]
+    y01 = i00 * M[4, 0] + i01 * M[4, 1] + i02 * M[4, 2]
+    y11 = i01 * M[4, 0] + i11 * M[4, 1] + i12 * M[4, 2]
+    y21 = i02 * M[4, 0] + i12 * M[4, 1] + i22 * M[4, 2]
+    y02 = i00 * M[5, 0] + i01 * M[5, 1] + i02 * M[5, 2]
+    y12 = i01 * M[5, 0] + i11 * M[5, 1] + i12 * M[5, 2]
+    y22 = i02 * M[5, 0] + i12 * M[5, 1] + i22 * M[5, 2]
+    j00, j01, j02, j11, j12, j22 = _sym3_inverse(
+        M[3, 3] - (M[3, 0] * y00 + M[3, 1] * y10 + M[3, 2] * y20),
+        M[4, 3] - (M[3, 0] * y01 + M[3, 1] * y11 + M[3, 2] * y21),
+        M[5, 3] - (M[3, 0] * y02 + M[3, 1] * y12 + M[3, 2] * y22),
+        M[4, 4] - (M[4, 0] * y01 + M[4, 1] * y11 + M[4, 2] * y21),
+        M[5, 4] - (M[4, 0] * y02 + M[4, 1] * y12 + M[4, 2] * y22),
+        M[5, 5] - (M[5, 0] * y02 + M[5, 1] * y12 + M[5, 2] * y22))
+    b0, b1, b2, b3, b4, b5 = b[0], b[1], b[2], b[3], b[4], b[5]
+    z0 = i00 * b0 + i01 * b1 + i02 * b2
+    z1 = i01 * b0 + i11 * b1 + i12 * b2
+    z2 = i02 * b0 + i12 * b1 + i22 * b2
+    r0 = b3 - (M[3, 0] * z0 + M[3, 1] * z1 + M[3, 2] * z2)
+    r1 = b4 - (M[4, 0] * z0 + M[4, 1] * z1 + M[4, 2] * z2)
+    r2 = b5 - (M[5, 0] * z0 + M[5, 1] * z1 + M[5, 2] * z2)
+    x3 = j00 * r0 + j01 * r1 + j02 * r2
+    x4 = j01 * r0 + j11 * r1 + j12 * r2
+    x5 = j02 * r0 + j12 * r1 + j22 * r2
+    out[0] = z0 - (y00 * x3 + y01 * x4 + y02 * x5)
+    out[1] = z1 - (y10 * x3 + y11 * x4 + y12 * x5)
+    out[2] = z2 - (y20 * x3 + y21 * x4 + y22 * x5)
+    out[3] = x3
+    out[4] = x4
+    out[5] = x5
 
 
 @njit(cache=True)
@@ -163,8 +191,9 @@ def aba_ws(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out, ws, g
     every joint through the 6-vector S_i (the reference of the joint-type paths).
 
     One backward pass carries each body's articulated inertia and bias to its parent together; the
-    base's I^A_0 is factorized (Cholesky) and the forward pass gives the accelerations, relative to
-    the gravity field (a' = a − a_g), the base's a_g added back at the end.
+    base's system I^A_0 a_0 = −p^A_0 is solved by block elimination (:func:`_spd6_solve`) and the
+    forward pass gives the accelerations, relative to the gravity field (a' = a − a_g), the base's a_g
+    added back at the end.
     """
     IA, pA, _, A, _, _ = ws
     _copy_inertias(I6, IA)
