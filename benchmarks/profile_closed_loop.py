@@ -290,7 +290,7 @@ def kernel_breakdown(setup: dict) -> dict:
          None, 1, 3),
         ("rnea_into (c with ν̇ = 0, and J̇ν)", f"{RN}.rnea_into", (RN, "rnea_into"),
          (na.parent, na.S, na.I6, na.gravity, nRrel, nprel, nV, ncv, za, z6, cb, A6, F6, T2), None, 1, 3),
-        ("_frame_jacobian_from (J_t)", f"{KI}._frame_jacobian_from", (KI, "_frame_jacobian_from"),
+        ("frame_jacobian_from (J_t)", f"{KI}.frame_jacobian_from", (KI, "frame_jacobian_from"),
          (na.parent, na.S, nRrel, nprel, n_body, n_off, J), None, 1, 3),
         ("cholesky_inplace (H = L Lᵀ)", f"{GE}.cholesky_inplace", (GE, "cholesky_inplace"), (H,),
          (H_full.reshape(-1), H.reshape(-1)), 1, 3),

@@ -148,6 +148,32 @@ def render(json_dir: Path) -> str:
         for p in prs:
             parts += [profile_closed_loop.markdown(p)]
     parts += [
+        "## Routes measured for the loop's speed",
+        "",
+        "Where the per-sample time went (issue 13: a 7-joint sample was 23 µs, P2 at 10 substeps 18× the "
+        "naive loop), each route measured before it was kept; the numbers are those of the run that decided, "
+        "on this machine, not of this page's run:",
+        "",
+        "- Joint-type paths (a revolute or prismatic S has three nonzero entries; an axis along a "
+        "coordinate axis is a plane rotation) in kinematics, ABA, CRBA and the velocity products; the ABA's "
+        "inertias and biases in one backward pass. Kept; equal to the general forms to 1e-12 "
+        "(tests/test_specialised_paths.py).",
+        "- The controller's tool dynamics from CRBA, RNEA with ν̇ = 0, the frame Jacobian and one "
+        "Cholesky factorization of H, instead of n + 1 ABA passes; chol(M*) read off H's factor (THEORY "
+        "§5–6). Kept.",
+        "- The conditioning test by one Cholesky factorization of the shifted Gram matrix, the Jacobi "
+        "eigenvalues only when it cannot decide (THEORY §6). Kept.",
+        "- The task torque and the self-motion term from one solve of that Gram matrix (THEORY §6): "
+        "7-joint sample 10.0 → 9.5 µs. Kept.",
+        "- The base's 6×6 system in the ABA by 3×3 block elimination instead of L D Lᵀ (THEORY §5): "
+        "50 → 29 ns per solve, about 0.3 µs per P2 sample at 10 substeps. Kept.",
+        "- The first RKMK4 stage's kinematics shared with the plant's outputs; without gravity the stages "
+        "skip the base pose; an absent disturbance is one row of zeros. Kept.",
+        "- Floating-point contraction (fused multiply–add) in every kernel: 7-joint sample 10.0 → 9.4 µs, "
+        "P2 at 10 substeps 20.6 → 18.8 µs. Not kept: LLVM contracts each compiled specialisation "
+        "differently, so a kernel and its workspace form no longer agree bit for bit (8 tests), and results "
+        "would differ between processors with and without FMA.",
+        "",
         "## Method",
         "",
         "- Per-call times: `timeit`, warm-up calls first, then several repeats of a fixed number of calls; "

@@ -31,8 +31,8 @@ from .aba import aba_ws
 from .crba import crba_into
 from .generalized import generalized_inertia_into, generalized_jacobian_into
 from .kinematics import (
-    _frame_jacobian_from,
     drift_into,
+    frame_jacobian_from,
     frame_pose_from,
     joint_transforms,
     kinematics_into,
@@ -181,7 +181,7 @@ def frame_jacobian(ints, floats, q, body, offset, J):
     parent, jtype, placement, S, _, _ = unpack(ints, floats)
     Rrel, prel, _, _, _ = _scratch(ints, floats)
     joint_transforms(parent, jtype, placement, S, q, Rrel, prel)
-    _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
+    frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
     return True
 
 

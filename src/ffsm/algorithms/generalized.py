@@ -11,7 +11,7 @@ from .crba import (
     crba_from,
 )
 from .kinematics import (
-    _frame_jacobian_from,
+    frame_jacobian_from,
     transforms,
 )
 from .momentum import (
@@ -116,7 +116,7 @@ def generalized_jacobian_into(parent, jtype, placement, S, I6, q, body, offset, 
         RHS[k, n] = hb[k]
     Y = cholesky_solve(Ic[0], RHS)  # H_bb⁻¹ [H_bm | h_b]
     J = np.empty((6, nb + 5))
-    _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
+    frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
     for r in range(6):
         for c in range(n):
             acc = J[r, 6 + c]

@@ -27,7 +27,7 @@ from .generalized import (  # noqa: F401
     generalized_jacobian_into,
 )
 from .kinematics import (  # noqa: F401
-    _frame_jacobian_from,
+    frame_jacobian_from,
     frame_pose_from,
     frame_world_pose,
     joint_transforms,

@@ -221,7 +221,7 @@ def _motion_to_frame_column(R, p0, p1, p2, v0, v1, v2, w0, w1, w2, J, c):
 
 
 @njit(cache=True, _nrt=False)
-def _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J):
+def frame_jacobian_from(parent, S, Rrel, prel, body, offset, J):
     """J ← the 6×nv body Jacobian of a frame (THEORY §3): [Ad_{g_b0,t⁻¹}, J_m].
 
     Pose of the frame relative to each ancestor j, built from the frame upwards:

@@ -36,7 +36,7 @@ from numba.extending import overload
 
 from .crba import crba_into
 from .generalized import cholesky_inplace, cholesky_solve_factored, tool_dynamics_factored
-from .kinematics import _frame_jacobian_from, drift_into, frame_pose_from, joint_transforms, kinematics_into
+from .kinematics import drift_into, frame_jacobian_from, frame_pose_from, joint_transforms, kinematics_into
 from .rnea import rnea_into
 from .spatial import motion_to_child
 
@@ -176,7 +176,7 @@ def tool_dynamics_mimic(parent, jtype, placement, S, I6, gravity, q, v, body, of
     kinematics_mimic_into(parent, jtype, placement, S, q, v, Rrel, prel, V, cv, mim)
     motion_to_child(offset[:3, :3], offset[:3, 3], V[body], Vt)
     _reduced_dynamics(parent, S, I6, gravity, Rrel, prel, V, cv, z6, mim)
-    _frame_jacobian_from(parent, S, Rrel, prel, body, offset, Jx)
+    frame_jacobian_from(parent, S, Rrel, prel, body, offset, Jx)
     reduce_cols_into(cidx, mult, Jx, J)
     c = rhs[:, 0]
     reduce_vec_into(cidx, mult, cx, c)

@@ -18,7 +18,7 @@ from ..algorithms.kernels import (
     motion_to_child,
     mv3,
 )
-from ..algorithms.kinematics import _frame_jacobian_from, drift_into, kinematics_into, kinematics_workspace
+from ..algorithms.kinematics import drift_into, frame_jacobian_from, kinematics_into, kinematics_workspace
 from ..algorithms.mimic import mimic_of, tool_dynamics_mimic
 from ..algorithms.rnea import rnea_into
 from .funnel import limits, performance, transform_into
@@ -70,7 +70,7 @@ def tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offse
         drift_into(parent, Rrel, prel, cv, body, offset, acc, A)  # RNEA's A is relative to the field
     else:
         motion_to_child(Ro, po, A[body], acc)
-    _frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
+    frame_jacobian_from(parent, S, Rrel, prel, body, offset, J)
     cholesky_inplace(H)
     tool_dynamics_factored(H, J, c, acc, A_t, a_t, Lm, Z, y)
 
