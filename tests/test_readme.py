@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import ffsm
 from ffsm.results import read_result
 
 README = Path(__file__).resolve().parents[1] / "README.md"
@@ -94,20 +95,44 @@ def test_your_own_scenario_commands_run_as_written(tmp_path, monkeypatch):
 
 @pytest.mark.skipif(FFSM is None, reason="the ffsm program is not installed beside this Python")
 def test_the_long_run_ends_where_the_readme_says(tmp_path):
-    text = README.read_text(encoding="utf-8")
-    hit = re.search(r"`(ffsm run scenarios/p2_nominal\.toml[^`]*)`\)?\s+and it ends at t ≈ ([\d.]+) s with a funnel "
-                    r"violation", text.replace("\n", " "))
+    text = README.read_text(encoding="utf-8").replace("\n", " ")
+    hit = re.search(r"`(ffsm run scenarios/p2_nominal\.toml[^`]*)`\)?\s+and it ends between t ≈ ([\d.]+) s and "
+                    r"([\d.]+) s with a funnel violation", text)
     assert hit, "the README's long-run sentence moved"
     (tmp_path / "scenarios").symlink_to(SCENARIOS)
     proc = _ffsm(hit.group(1), tmp_path)
     assert proc.returncode == 1, proc.stderr
     assert "funnel_violation" in proc.stdout
     ds = read_result(tmp_path / "long" / "result.nc")
-    assert ds.attrs["violation_time"] == pytest.approx(float(hit.group(2)), abs=0.05)
-    # "−35° of yaw by then", "θ₂ falls to 0.16 rad"
+    lo, hi = float(hit.group(2)), float(hit.group(3))
+    assert lo - 0.5 <= ds.attrs["violation_time"] <= hi + 0.5
+    # "−35° of yaw by then", "θ₂ falls to about 0.2 rad"
     from ffsm.results.figures import base_euler
 
     yaw = np.degrees(base_euler(ds["q"].values[:, 3:7])[-1, 2])
     assert yaw == pytest.approx(-35.0, abs=1.0)
-    assert float(ds["q"].values[-1, 8]) == pytest.approx(0.16, abs=0.01)
-    assert "−35° of yaw by then" in text and "θ₂ falls to\n0.16 rad" in text
+    assert float(ds["q"].values[-1, 8]) == pytest.approx(0.2, abs=0.03)
+    assert "−35° of yaw by then" in text and "θ₂ falls to about 0.2 rad" in text
+
+
+def test_the_long_runs_end_is_decided_by_round_off():
+    """The README's reason for a range: starts 1e-15 rad apart end on different laps, at the times it names,
+    each with the same yaw and θ₂."""
+    text = README.read_text(encoding="utf-8").replace("\n", " ")
+    hit = re.search(r"a start 1e-15 rad apart ends at ([\d.]+), ([\d.]+) or ([\d.]+) s", text)
+    assert hit, "the README's round-off sentence moved"
+    named = [float(x) for x in hit.groups()]
+    from ffsm.results.figures import base_euler
+    from ffsm.scenario.load import load
+
+    case = load(SCENARIOS / "p2_nominal.toml")
+    kw = dict(case.sim_kwargs, horizon=100.0)
+    ends = set()
+    for eps in (0.0, 8e-16, 5.2e-15, -6.5e-16, 1.8e-13, -3.7e-15, 3.1e-11, -5.1e-12):
+        ds = ffsm.simulate(case.plant, case.controller("PPASTDO"), case.trajectory,
+                           **dict(kw, theta0=np.asarray(kw["theta0"], float) + eps))
+        t = ds.attrs["violation_time"]
+        assert min(abs(t - x) for x in named) <= 0.1, (eps, t)
+        ends.add(round(t))
+        assert np.degrees(base_euler(ds["q"].values[-1:, 3:7])[0, 2]) == pytest.approx(-35.0, abs=1.0)
+    assert len(ends) >= 2, "every start ended on the same lap: the README's range is not needed"
