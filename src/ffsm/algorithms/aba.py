@@ -184,7 +184,7 @@ def velocity_bias(I6, V, pA, tmp):
         p[5] = w0 * n1 - w1 * n0 + v0 * f1 - v1 * f0
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, _nrt=False)
 def aba_ws(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out, ws, general=False):
     """out ← ν̇ by Featherstone's floating-base ABA, O(n) (THEORY §5), from precomputed transforms and
     velocities, its temporaries in ``ws`` (from :func:`aba_workspace`): allocation-free. ``general``:
@@ -193,7 +193,9 @@ def aba_ws(parent, S, I6, gravity, Rrel, prel, V, cv, tau, fext_base, out, ws, g
     One backward pass carries each body's articulated inertia and bias to its parent together; the
     base's system I^A_0 a_0 = −p^A_0 is solved by block elimination (:func:`_spd6_solve`) and the
     forward pass gives the accelerations, relative to the gravity field (a' = a − a_g), the base's a_g
-    added back at the end.
+    added back at the end. Compiled once, not inlined into its callers: LLVM inlines it where that pays,
+    and numba's own inlining of it into each caller doubled the first run's compile time (51 → 121 s for
+    a P2 simulate) for no measured speed.
     """
     IA, pA, _, A, _, _ = ws
     _copy_inertias(I6, IA)
