@@ -47,7 +47,7 @@ from ffsm.lie import exp_coefficients
 from ffsm.model.urdf import load_urdf_string
 from ffsm.scenario.load import load
 from ffsm.study import SCENARIO_DIR
-from ffsm.testing import random_tree_urdf
+from ffsm.testing import random_states, random_tree_urdf
 
 TOL = 1e-12
 
@@ -85,14 +85,6 @@ def test_the_random_trees_exercise_every_path():
     assert branching >= 2
 
 
-def _states(model, count=4, seed=0):
-    rng = np.random.default_rng(seed)
-    for _ in range(count):
-        quat = rng.normal(size=4)
-        q = model.configuration(rng.uniform(-np.pi, np.pi, model.n), rng.normal(size=3), quat / np.linalg.norm(quat))
-        yield rng, q, rng.normal(size=model.nv)
-
-
 def _close(got, want, what):
     got, want = np.asarray(got), np.asarray(want)
     scale = max(1.0, float(np.abs(want).max()))
@@ -114,7 +106,7 @@ def _transforms_and_velocities(parent, jtype, placement, S, q, v, general):
 def test_joint_transforms_and_velocities_equal_the_general_form(model):
     """Coordinate-axis rotations and the joint type's cross products against Rodrigues and ad_V Y."""
     a = model.arrays
-    for _, q, v in _states(model):
+    for _, q, v in random_states(model):
         fast = _transforms_and_velocities(a.parent, a.jtype, a.placement, a.S, q, v, False)
         ref = _transforms_and_velocities(a.parent, a.jtype, a.placement, a.S, q, v, True)
         for f, r, what in zip(fast, ref, ("R", "p", "V", "cvel"), strict=True):
@@ -134,7 +126,7 @@ def test_aba_equals_the_general_form_and_crba_cholesky(model):
     nb = len(model.bodies)
     ws = aba_workspace(nb)
     fast, ref = np.empty(model.nv), np.empty(model.nv)
-    for rng, q, v in _states(model):
+    for rng, q, v in random_states(model):
         tau, fb = rng.normal(size=model.n), rng.normal(size=6)
         for g in (a.gravity, np.array([0.3, -9.81, 1.2])):
             kin = K.kinematics(a.parent, a.jtype, a.placement, a.S, q, v)
@@ -159,7 +151,7 @@ def _crba(parent, S, I6, Rrel, prel, general):
 def test_crba_equals_the_general_form(model):
     """H with the joint type's three columns of each composite inertia against the 6-vector path."""
     a = model.arrays
-    for _, q, _ in _states(model):
+    for _, q, _ in random_states(model):
         Rrel, prel = K.transforms(a.parent, a.jtype, a.placement, a.S, q)
         _close(_crba(a.parent, a.S, a.I6, Rrel, prel, False), _crba(a.parent, a.S, a.I6, Rrel, prel, True), "H")
 
@@ -220,7 +212,7 @@ def test_velocity_products_from_the_rigid_body_form(model):
     nb = len(model.bodies)
     pA, tmp = np.empty((nb, 6)), np.empty((nb, 6))
     cross = njit(force_cross.py_func)
-    for rng, _, _ in _states(model):
+    for rng, _, _ in random_states(model):
         V = rng.normal(size=(nb, 6))
         njit(velocity_bias.py_func)(a.I6, V, pA, tmp)
         for i in range(nb):
@@ -299,7 +291,7 @@ def test_kinematic_conditioning_is_exact_below_the_threshold(model):
     Vt, a_t, A_t = np.empty(6), np.empty(6), np.empty((6, model.n))
     rng = np.random.default_rng(3)
     seen = set()
-    for _, q, v in _states(model, count=6):
+    for _, q, v in random_states(model, count=6):
         tool_dynamics_ws(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, body, off, Vt, a_t, A_t, tws)
         Lm = tws[2]
         Mstar = ffsm.generalized_inertia(model, q)
@@ -370,7 +362,7 @@ def test_task_torque_in_one_solve_equals_the_separate_solves(model, m):
     Vt, a_t, A_t = np.empty(6), np.empty(6), np.empty((6, n))
     rng = np.random.default_rng(7)
     checked = 0
-    for _, q, v in _states(model, count=5):
+    for _, q, v in random_states(model, count=5):
         tool_dynamics_ws(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, body, off, Vt, a_t, A_t, tws)
         Be = rng.normal(size=(m, 6)) @ A_t
         if kinematic_conditioning_into(Be, tws[2], 1e-4, cws) < 1e-4:

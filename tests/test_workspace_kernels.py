@@ -20,7 +20,7 @@ from ffsm.control.sample import control_sample, control_sample_ws, control_works
 from ffsm.model.urdf import load_urdf_string
 from ffsm.sim.integrator import rkmk4_step, rkmk4_step_into, rkmk4_workspace
 from ffsm.sim.loop import plant_outputs_from, sense, sense_into, sense_workspace
-from ffsm.testing import KNOWN_ARM_TOOLS, known_arm_urdf, random_tree_urdf
+from ffsm.testing import KNOWN_ARM_TOOLS, known_arm_urdf, random_states, random_tree_urdf
 
 MODELS = {
     "P2": lambda: ffsm.planar_2dof(),
@@ -32,14 +32,6 @@ MODELS = {
 @pytest.fixture(scope="module", params=list(MODELS))
 def model(request):
     return MODELS[request.param]()
-
-
-def _states(model, count=4, seed=0):
-    rng = np.random.default_rng(seed)
-    for _ in range(count):
-        quat = rng.normal(size=4)
-        q = model.configuration(rng.uniform(-np.pi, np.pi, model.n), rng.normal(size=3), quat / np.linalg.norm(quat))
-        yield rng, q, rng.normal(size=model.nv)
 
 
 def _dirty(ws):
@@ -55,7 +47,7 @@ def _dirty(ws):
 def test_kinematics_into_equals_kinematics(model):
     a = model.arrays
     ws = _dirty(kinematics_workspace(a.parent.shape[0]))
-    for _, q, v in _states(model):
+    for _, q, v in random_states(model):
         kinematics_into(a.parent, a.jtype, a.placement, a.S, q, v, *ws)
         for got, want in zip(ws, K.kinematics(a.parent, a.jtype, a.placement, a.S, q, v), strict=True):
             np.testing.assert_array_equal(got, want)
@@ -67,7 +59,7 @@ def test_aba_ws_equals_aba(model):
     kin = _dirty(kinematics_workspace(nb))
     ws = _dirty(aba_workspace(nb))
     out = np.empty(model.nv)
-    for rng, q, v in _states(model):
+    for rng, q, v in random_states(model):
         tau, fb = rng.normal(size=model.n), rng.normal(size=6)
         kinematics_into(a.parent, a.jtype, a.placement, a.S, q, v, *kin)
         aba_ws(a.parent, a.S, a.I6, a.gravity, *kin, tau, fb, out, ws)
@@ -84,7 +76,7 @@ def test_rkmk4_step_into_equals_rkmk4_step(model):
     nb = a.parent.shape[0]
     ws = _dirty(rkmk4_workspace(nb, model.nq, model.nv))
     h = 2e-3
-    for rng, q, v in _states(model):
+    for rng, q, v in random_states(model):
         tau, fb = rng.normal(size=(3, model.n)), rng.normal(size=(3, 6))
         want_q, want_v = rkmk4_step(a.parent, a.jtype, a.placement, a.S, a.I6, a.gravity, q, v, tau, fb, h)
         qn, vn = np.empty_like(q), np.empty_like(v)
@@ -109,7 +101,7 @@ def test_tool_dynamics_equals_the_crba_cholesky_form(model, gravity):
     ws = _dirty(tool_dynamics_workspace(nb, model.n))
     Vt, a_t, A_t = np.empty(6), np.empty(6), np.empty((6, model.n))
     z6 = np.zeros(6)
-    for _, q, v in _states(model, count=3):
+    for _, q, v in random_states(model, count=3):
         H = ffsm.mass_matrix(model, q)
         c = np.empty(model.nv)
         K.rnea_from(a.parent, a.S, a.I6, g, *K.kinematics(a.parent, a.jtype, a.placement, a.S, q, v),
@@ -189,7 +181,7 @@ def test_loop_sensing_with_dirty_scratch(model, noisy, tool_from_nominal):
     nominal = model.perturbed(length=1.03)  # the controller computes its tool pose on other kinematics
     na = nominal.arrays
     kin = kinematics_workspace(nb)
-    for rng, q, v in _states(model, count=3):
+    for rng, q, v in random_states(model, count=3):
         kinematics_into(a.parent, a.jtype, a.placement, a.S, q, v, *kin)
         gt, hI = _dirty(np.empty((4, 4))), _dirty(np.empty(6))
         plant_outputs_from(a.parent, a.I6, fr.body, fr.offset, q, kin[0], kin[1], kin[2], gt, hI,

@@ -389,3 +389,14 @@ def gripper_arm_urdf() -> str:
                '<mimic joint="finger_a" multiplier="3.0" offset="-0.2"/>'),
     ]
     return '<?xml version="1.0"?>\n<robot name="gripper_arm">\n' + "\n".join(parts) + "\n</robot>\n"
+
+
+def random_states(model, count: int = 4, seed: int = 0):
+    """``count`` random states of ``model`` for tests: (rng, q, ν) with joint angles in [−π, π), a base
+    position from N(0, 1), a uniformly drawn base orientation and ν from N(0, 1); the generator is
+    passed on for the caller's further draws."""
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        quat = rng.normal(size=4)
+        q = model.configuration(rng.uniform(-np.pi, np.pi, model.n), rng.normal(size=3), quat / np.linalg.norm(quat))
+        yield rng, q, rng.normal(size=model.nv)
