@@ -40,8 +40,10 @@ def runner() -> CliRunner:
 
 
 def ffsm_lines(stderr: str) -> list[str]:
-    """ffsm's own lines on stderr (a progress bar, redrawn with carriage returns, is not one)."""
-    return [x.strip() for x in re.split(r"[\r\n]", stderr) if x.strip().startswith("ffsm:")]
+    """ffsm's own lines on stderr (a progress bar, redrawn with carriage returns, is not one; nor is the
+    notice that a cold cache compiles the kernels)."""
+    return [x.strip() for x in re.split(r"[\r\n]", stderr)
+            if x.strip().startswith("ffsm:") and not x.strip().startswith("ffsm: first run of this version")]
 
 
 def one_line(stderr: str) -> str:

@@ -18,23 +18,16 @@ from ..algorithms.kernels import (
 )
 from ..algorithms.kinematics import kinematics_workspace
 from ..algorithms.mimic import expand_q_into, expand_v_into, forward_dynamics_mimic, mimic_of
-from ..lie import dexp_inv_se3_into, rot_to_quat_into
-from ..lie import exp_so3_into as rodrigues
+from ..lie import dexp_inv_se3_into, exp_coefficients, exp_so3_coefficients_into, rot_to_quat_into
 
 
 @njit(cache=True, _nrt=False)
 def exp_se3_into(u, R, p):
-    """(R, p) = exp(û): R = exp(ω̂), p = J_l(ω) v = v + b ω×v + c ω×(ω×v)."""
+    """(R, p) = exp(û): R = exp(ω̂), p = J_l(ω) v = v + b ω×v + c ω×(ω×v) (:func:`ffsm.lie.exp_coefficients`:
+    a step's small rotations take its series, no trigonometry)."""
     w = u[3:6]
-    rodrigues(w, R)
-    th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-    if th2 < 1e-10:
-        b = 0.5 - th2 / 24.0
-        c = 1.0 / 6.0 - th2 / 120.0
-    else:
-        th = np.sqrt(th2)
-        b = (1.0 - np.cos(th)) / th2
-        c = (th - np.sin(th)) / (th2 * th)
+    a, b, c = exp_coefficients(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    exp_so3_coefficients_into(w, a, b, R)
     v0, v1, v2 = u[0], u[1], u[2]
     x0 = w[1] * v2 - w[2] * v1
     x1 = w[2] * v0 - w[0] * v2
@@ -61,8 +54,8 @@ def rkmk4_workspace(nb, nq, nv):
     """The temporaries of :func:`rkmk4_step_into` for a tree of nb bodies: allocate once per run.
 
     (kinematics, ABA, stage) where kinematics = (Rrel, prel, V, cvel) holds, after a
-    step, the last stage's; a caller may fill it at (q, ν) itself and let the step skip
-    its first pass (``stage0_ready``).
+    step, the last stage's (with the step start's base pose when there is no gravity); a
+    caller may fill it at (q, ν) itself and let the step skip its first pass (``stage0_ready``).
     """
     stage = (np.empty((3, 3, 3)), np.empty((2, 3)), np.empty(nq), np.empty(nv), np.empty(nv), np.empty(6),
              np.empty((4, nv)), np.empty((4, nv)))
@@ -92,6 +85,10 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
         qs[k] = q[k]
     for k in range(nv):
         u[k] = 0.0
+    # Free-floating dynamics do not depend on where the base is (THEORY §5): without gravity, the
+    # stages skip their base poses (Rrel[0], prel[0] then keep the step's start) and only the new
+    # state needs exp(û)
+    gravity_on = gravity[0] != 0.0 or gravity[1] != 0.0 or gravity[2] != 0.0
     coef = (0.0, 0.5, 0.5, 1.0)
     for s in range(4):
         if s == 0:
@@ -106,8 +103,9 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
             for k in range(nv):
                 u[k] = c_ * kq[s - 1, k]
                 vs[k] = v[k] + c_ * kv[s - 1, k]
-            exp_se3_into(u, Ru, pu)
-            _compose(R0, p0, Ru, pu, Rs, ps)
+            if gravity_on:  # the stage's base pose matters to the dynamics through gravity alone
+                exp_se3_into(u, Ru, pu)
+                _compose(R0, p0, Ru, pu, Rs, ps)
             for k in range(7, q.shape[0]):
                 qs[k] = q[k] + u[k - 1]
         for k in range(6):

@@ -237,7 +237,10 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
 
     # one window of staged inputs and of the full-rate log; row 0 is the sample before the window
     W = int(max(1, min(_WINDOW, _WINDOW_BYTES // staged_bytes(n, nsub))))
-    win = _Window(W + 1, plant.nq, plant.nv, n, m, nsub, 18 + 2 * n)
+    # an absent disturbance is one row of zeros the loop reads at every sample (Disturbance.stage_values)
+    win = _Window(W + 1, plant.nq, plant.nv, n, m, nsub, 18 + 2 * n,
+                  W + 1 if disturbance.joint_torque is not None else 1,
+                  W + 1 if disturbance.base_wrench is not None else 1)
     # the kept log: every log_every-th sample (rows 0, le, 2 le, … below K)
     log = _Log(-(-K // log_every), log_every, plant.nq, plant.nv, n, m, getattr(controller, "tau_max", ()))
 
@@ -254,7 +257,11 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
         r = k1 - k0
         times = np.arange(k0, k1) * Ts
         win.gd[1:r + 1], win.Vd[1:r + 1], win.Vdd[1:r + 1] = trajectory.sample_many(times)
-        win.taud[1:r + 1], win.fbase[1:r + 1] = disturbance.stage_values(n, r, Ts, nsub, k0)
+        taud, fbase = disturbance.stage_values(n, r, Ts, nsub, k0)
+        if win.taud.shape[0] > 1:
+            win.taud[1:r + 1] = taud
+        if win.fbase.shape[0] > 1:
+            win.fbase[1:r + 1] = fbase
         win.noise[1:r + 1] = sensors.noise(n, r, rng)
 
     # the first window's inputs, and the first measurement: reset (refuses an initial error outside the funnel)
@@ -418,12 +425,12 @@ class _Window:
     """One window of a run: its staged inputs and its full-rate log, ``rows`` rows (row 0 = the sample
     before the window, whose D the window's first sample completes)."""
 
-    def __init__(self, rows, nq, nv, n, m, nsub, noise_width):
+    def __init__(self, rows, nq, nv, n, m, nsub, noise_width, taud_rows, fbase_rows):
         self.gd = np.zeros((rows, 4, 4))
         self.Vd = np.zeros((rows, 6))
         self.Vdd = np.zeros((rows, 6))
-        self.taud = np.zeros((rows, nsub, 3, n))
-        self.fbase = np.zeros((rows, nsub, 3, 6))
+        self.taud = np.zeros((taud_rows, nsub, 3, n))
+        self.fbase = np.zeros((fbase_rows, nsub, 3, 6))
         self.noise = np.zeros((rows, noise_width))
         self.tau_ext = np.zeros((rows, n))
         self.q = np.zeros((rows, nq))
