@@ -189,6 +189,7 @@ def machine_info() -> dict:
         "git_commit": commit, "snapshot": bool(SNAPSHOT_REV), "ffsm_file": str(Path(ffsm.__file__).parent),
         "src_modified": bool(dirty), "sources_sha256": ksha,
         "loadavg_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+        "measured_at": time.strftime("%Y-%m-%d %H:%M"),
     }
 
 

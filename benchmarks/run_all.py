@@ -84,8 +84,10 @@ def render(json_dir: Path) -> str:
     cl, dy = load("closed_loop"), load("dynamics")
     prs = [load(name) for name in PROFILES if (json_dir / f"{name}.json").exists()]
     mi = cl["machine"]
-    mtime = (json_dir / "closed_loop.json").stat().st_mtime
-    date = _dt.datetime.fromtimestamp(mtime).strftime("%Y-%m-%d %H:%M")
+    date = mi.get("measured_at")  # older JSON: the file's time (which a checkout resets)
+    if date is None:
+        mtime = (json_dir / "closed_loop.json").stat().st_mtime
+        date = _dt.datetime.fromtimestamp(mtime).strftime("%Y-%m-%d %H:%M")
     dirty = " with uncommitted changes under src/" if mi["src_modified"] else ""
     if mi.get("snapshot"):
         dirty = " (a clean snapshot of the commit, `run_all.py --snapshot`)"
@@ -166,7 +168,9 @@ def render(json_dir: Path) -> str:
         "- The task torque and the self-motion term from one solve of that Gram matrix (THEORY §6): "
         "7-joint sample 10.0 → 9.5 µs. Kept.",
         "- The base's 6×6 system in the ABA by 3×3 block elimination instead of L D Lᵀ (THEORY §5): "
-        "50 → 29 ns per solve, about 0.3 µs per P2 sample at 10 substeps. Kept.",
+        "50 → 29 ns per solve, about 0.8 µs per P2 sample at 10 substeps (40 ABA passes). Kept.",
+        "- `aba_ws` compiled once rather than inlined by numba into each caller: the same speed, and a "
+        "first `simulate` compiles in 68 s instead of 121 s. Kept.",
         "- The first RKMK4 stage's kinematics shared with the plant's outputs; without gravity the stages "
         "skip the base pose; an absent disturbance is one row of zeros. Kept.",
         "- Floating-point contraction (fused multiply–add) in every kernel: 7-joint sample 10.0 → 9.4 µs, "
