@@ -282,7 +282,7 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
 
     args = (tree_args(plant, c.task.frame), tree_args(nominal, c.task.frame), controller_args(c),
             (Ts, nsub, win.gd, win.Vd, win.Vdd, win.taud, win.fbase, win.noise, quant, nominal_tool, win.tau_ext),
-            (state_q, state_v), (win.q, win.v, win.tau, win.sig, win.D, win.mom, win.tool, win.sing))
+            (state_q, state_v), win.logs)
 
     def advance(k0, k1, base):
         return run_chunk(k0, k1, K, base, *args, models[0].arrays.mimic, models[1].arrays.mimic)
@@ -421,6 +421,18 @@ def run_warnings(plant: Model, t: np.ndarray, q: np.ndarray, v: np.ndarray) -> l
     return out
 
 
+# the per-sample logs of the compiled loop, in its ``logs`` order (loop.run_chunk): a window fills them,
+# a run keeps every log_every-th row of them
+_LOGGED = ("q", "v", "tau", "sig", "D", "mom", "tool", "sing")
+
+
+def _logged_arrays(rows, nq, nv, n, m) -> dict[str, np.ndarray]:
+    """Zeroed arrays of ``rows`` rows for each of :data:`_LOGGED`."""
+    return {"q": np.zeros((rows, nq)), "v": np.zeros((rows, nv)), "tau": np.zeros((rows, n)),
+            "sig": np.zeros((rows, len(SIGNALS), m)), "D": np.zeros((rows, m)), "mom": np.zeros((rows, 6)),
+            "tool": np.zeros((rows, 7)), "sing": np.zeros(rows, dtype=np.bool_)}
+
+
 class _Window:
     """One window of a run: its staged inputs and its full-rate log, ``rows`` rows (row 0 = the sample
     before the window, whose D the window's first sample completes)."""
@@ -433,18 +445,17 @@ class _Window:
         self.fbase = np.zeros((fbase_rows, nsub, 3, 6))
         self.noise = np.zeros((rows, noise_width))
         self.tau_ext = np.zeros((rows, n))
-        self.q = np.zeros((rows, nq))
-        self.v = np.zeros((rows, nv))
-        self.tau = np.zeros((rows, n))
-        self.sig = np.zeros((rows, len(SIGNALS), m))
-        self.D = np.zeros((rows, m))
-        self.mom = np.zeros((rows, 6))
-        self.tool = np.zeros((rows, 7))
-        self.sing = np.zeros(rows, dtype=np.bool_)
+        for name, a in _logged_arrays(rows, nq, nv, n, m).items():
+            setattr(self, name, a)
+
+    @property
+    def logs(self) -> tuple[np.ndarray, ...]:
+        """The arrays the compiled loop logs into, in its order."""
+        return tuple(getattr(self, name) for name in _LOGGED)
 
     def shift(self, r: int) -> None:
         """Row r (the last sample run) becomes row 0 of the next window."""
-        for a in (self.gd, self.q, self.v, self.tau, self.sig, self.D, self.mom, self.tool, self.sing):
+        for a in (self.gd, *self.logs):
             a[0] = a[r]
 
 
@@ -455,15 +466,9 @@ class _Log:
 
     def __init__(self, rows, every, nq, nv, n, m, tau_max):
         self.every = every
-        self.q = np.zeros((rows, nq))
-        self.v = np.zeros((rows, nv))
-        self.tau = np.zeros((rows, n))
-        self.sig = np.zeros((rows, len(SIGNALS), m))
-        self.D = np.zeros((rows, m))
-        self.mom = np.zeros((rows, 6))
-        self.tool = np.zeros((rows, 7))
+        for name, a in _logged_arrays(rows, nq, nv, n, m).items():
+            setattr(self, name, a)
         self.pd = np.zeros((rows, 3))
-        self.sing = np.zeros(rows, dtype=np.bool_)
         tmax = np.asarray(tau_max, float).reshape(-1)
         self.tau_max = tmax if tmax.size == n and np.any(tmax > 0) else None
         zero = (np.zeros(n), np.zeros(n), 0)  # (Σ|Δτ|, ∫τ² dt, saturated samples)
@@ -483,8 +488,8 @@ class _Log:
         ks = np.arange(upto, max(upto, complete))
         kept = ks[ks % every == 0]
         r, dst = kept - base, kept // every
-        self.q[dst], self.v[dst], self.tau[dst], self.sig[dst] = win.q[r], win.v[r], win.tau[r], win.sig[r]
-        self.D[dst], self.mom[dst], self.tool[dst], self.sing[dst] = win.D[r], win.mom[r], win.tool[r], win.sing[r]
+        for name in _LOGGED:
+            getattr(self, name)[dst] = getattr(win, name)[r]
         self.pd[dst] = win.gd[r, :3, 3]
         # the samples run since the last call, and their steps (k − 1, k): k − 1 is at least row 0
         kr = np.arange(run_upto, max(run_upto, ran))
