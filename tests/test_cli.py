@@ -26,6 +26,7 @@ from ffsm.model.urdf import to_urdf
 from ffsm.results import read_result
 from ffsm.scenario import load
 from ffsm.study import simulate_case
+from scenario_files import edited
 
 SCENARIOS = Path(__file__).parents[1] / "scenarios"
 BAD = Path(__file__).parent / "data" / "bad_scenarios"
@@ -42,15 +43,6 @@ HORIZON = "0.5"
 def ffsm_exe(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
     assert FFSM, "the ffsm program is not installed beside this Python"
     return subprocess.run([FFSM, *args], capture_output=True, text=True, cwd=cwd, timeout=300)
-
-
-def edited(src: Path, dst: Path, *edits: tuple[str, str]) -> Path:
-    text = src.read_text(encoding="utf-8")
-    for old, new in edits:
-        assert old in text, old
-        text = text.replace(old, new, 1)
-    dst.write_text(text, encoding="utf-8")
-    return dst
 
 
 def png_ok(path: Path) -> tuple[int, int]:

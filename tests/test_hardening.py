@@ -26,6 +26,7 @@ from ffsm.model.model import Body, Model
 from ffsm.results import read_result
 from ffsm.scenario import load
 from ffsm.sim.simulate import SEED_MAX, check_run_size, run_warnings
+from scenario_files import edited
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
@@ -51,15 +52,6 @@ def one_line(stderr: str) -> str:
     assert len(lines) == 1, stderr
     assert "Traceback" not in stderr and "internal error" not in stderr
     return lines[0]
-
-
-def edited(dst: Path, *edits: tuple[str, str], src: Path = SCENARIOS / "p2_nominal.toml") -> Path:
-    text = src.read_text(encoding="utf-8")
-    for old, new in edits:
-        assert old in text, old
-        text = text.replace(old, new, 1)
-    dst.write_text(text, encoding="utf-8")
-    return dst
 
 
 # --------------------------------------------------------------------------- runs too big to fit
@@ -239,7 +231,7 @@ def test_a_body_of_negligible_mass_is_refused():
 
 
 def test_a_base_lighter_than_its_arm_is_reported_by_check(runner, tmp_path):
-    light = edited(tmp_path / "light.toml", ('builtin = "planar_2dof"',
+    light = edited(SCENARIOS / "p2_nominal.toml", tmp_path / "light.toml", ('builtin = "planar_2dof"',
                                              'builtin = "planar_2dof"\nparams = { m0 = 0.5 }'))
     res = runner.invoke(app, ["check", str(light)])
     assert res.exit_code == 0 and res.stdout.splitlines()[-1] == "ok"
@@ -286,7 +278,7 @@ def test_run_warnings_spinning_base_and_joint_limits():
 
 def test_a_spinning_base_is_reported_after_the_run(runner, tmp_path):
     # a 0.3 kg base under a 7 kg arm keeps the funnel (status ok) but turns through ~12 rad in 16 s
-    light = edited(tmp_path / "light.toml", ('builtin = "planar_2dof"',
+    light = edited(SCENARIOS / "p2_nominal.toml", tmp_path / "light.toml", ('builtin = "planar_2dof"',
                                              'builtin = "planar_2dof"\nparams = { m0 = 0.3, I0 = [0.25, 0.25, '
                                              '0.25] }'))
     res = runner.invoke(app, ["run", str(light), "-c", "PPASTDO", "--horizon", "16", "--out", str(tmp_path / "o"),
