@@ -203,3 +203,32 @@ def test_only_a_kernel_change_compiles_afresh(tmp_path, monkeypatch):
         after = _cache.source_hash()
         assert after != before, path
         before = after
+
+
+def _save_many(args):
+    """One process's saves into a shared numba cache index: ``count`` keys of its own, each with its data."""
+    folder, worker, count = args
+    from numba.core import caching
+
+    store = caching.IndexDataCacheFile(folder, "shared.kernel-1.py311", ("stamp", 1))
+    for k in range(count):
+        store.save((worker, k), f"code of {worker}/{k}".encode())
+
+
+def test_processes_saving_into_one_cache_at_once_keep_every_entry_with_its_own_code(tmp_path):
+    # a run and its loop's precompile, or two sweep workers, save specialisations of one kernel at once:
+    # numba's own save loses index entries and can give one key another's code (ffsm._cache._locked_save)
+    import multiprocessing
+
+    from numba.core import caching
+
+    import ffsm  # noqa: F401  (installs the locked save)
+
+    workers, count = 4, 40
+    with multiprocessing.get_context("fork").Pool(workers) as pool:
+        pool.map(_save_many, [(str(tmp_path), w, count) for w in range(workers)])
+    store = caching.IndexDataCacheFile(str(tmp_path), "shared.kernel-1.py311", ("stamp", 1))
+    got = {(w, k): store.load((w, k)) for w in range(workers) for k in range(count)}
+    assert {key for key, data in got.items() if data is None} == set()
+    assert {key for key, data in got.items() if data != f"code of {key[0]}/{key[1]}".encode()} == set()
+    assert len(list(tmp_path.glob("shared.kernel-1.py311.*.nbc"))) == workers * count

@@ -2,9 +2,11 @@
 
 from importlib.metadata import PackageNotFoundError, version
 
-from . import _cache
+from . import _cache, _compile
 
+_compile.configure_environment()  # numba's settings read at its import
 CACHE_DIR = _cache.configure()  # before any compiled module is imported
+_compile.install()
 
 from .algorithms import (
     base_momentum,

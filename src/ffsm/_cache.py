@@ -96,8 +96,51 @@ def source_hash() -> str:
     return h.hexdigest()[:16]
 
 
+def _locked_save(self, key, data):
+    """numba's ``IndexDataCacheFile.save``, safe when processes save into one cache at once.
+
+    numba reads the index, adds its entry and writes it back, then writes the data file it named: two
+    processes compiling different specialisations of one kernel (a run and the loop's precompile, two sweep
+    workers, two test workers) can each pick data file 1, the last index written keeps one entry and the
+    last data written may be the other's code, which the next load would run under the wrong types. Here
+    the index's update holds an exclusive lock on ``<index>.lock``, reads the index afresh under it, and a
+    new entry's data is written before the index that names it (a reader sees no entry or a whole one).
+    """
+    import fcntl
+    import itertools
+
+    with open(self._index_path + ".lock", "ab") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            overloads = self._load_index()
+            name = overloads.get(key)
+            if name is not None:  # the same key: the same signature's code, rewritten in place
+                self._save_data(name, data)
+                return
+            existing = set(overloads.values())
+            name = next(n for n in map(self._data_name, itertools.count(1)) if n not in existing)
+            self._save_data(name, data)
+            overloads[key] = name
+            self._save_index(overloads)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _save_safely() -> None:
+    """Make numba's cache saves safe across processes (:func:`_locked_save`), where file locks exist."""
+    try:
+        import fcntl  # noqa: F401
+    except ImportError:  # not a POSIX system: numba's own save
+        return
+    from numba.core import caching
+
+    caching.IndexDataCacheFile.save = _locked_save
+
+
 def configure() -> str:
     import numba
+
+    _save_safely()
 
     parent = os.environ.get("FFSM_CACHE_DIR") or os.environ.get("NUMBA_CACHE_DIR")
     candidates = [Path(parent)] if parent else []
