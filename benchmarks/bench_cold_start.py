@@ -54,6 +54,9 @@ HISTORY = [
     # the CPU of a first run counts the second process that compiles the loop meanwhile (ffsm.precompile)
     ("+ kernel-only cache key, lazy figures, no dask.array, plain workspaces, the loop precompiled (5e1b400)",
      76.4, 87.0, None, None, 2.4, 2.4, 0.6),
+    # numba's front end without its redundant work (ffsm._compile: the inlined callee's untyped IR once per
+    # function, the flags' hash and equality, uncoloured error messages), bit for bit the same code
+    ("+ numba's front end without its repeated work (ee426b0)", 52.4, 65.9, 78.3, 92.4, 2.3, 2.5, 1.3),
 ]
 
 # the child: ffsm's CLI under a recorder of numba's compile events, written to FFSM_BENCH_EVENTS

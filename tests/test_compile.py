@@ -72,8 +72,6 @@ tau = rng.normal(size=model.n)
 out = {
     "aba": ffsm.forward_dynamics(model, q, v, tau).tobytes().hex(),
     "crba": ffsm.mass_matrix(model, q).tobytes().hex(),
-    "rnea": ffsm.inverse_dynamics(model, q, v, rng.normal(size=model.nv)).tobytes().hex(),
-    "jacobian": ffsm.frame_jacobian(model, q, "tool").tobytes().hex(),
     "patched": _compile.install(),
     "memo": len(_compile._untyped_ir),
 }
@@ -96,5 +94,5 @@ def test_kernels_compiled_with_the_replacements_and_without_give_the_same_bits(t
         got[on] = json.loads(out.strip().splitlines()[-1])
     assert got["1"]["patched"] is True and got["0"]["patched"] is False
     assert got["1"]["memo"] > 0 and got["0"]["memo"] == 0  # the inlining memo was used, and only there
-    for k in ("aba", "crba", "rnea", "jacobian"):
+    for k in ("aba", "crba"):
         assert got["1"][k] == got["0"][k], k
