@@ -17,7 +17,8 @@ try:
     main()
 except SystemExit as exc:
     code = exc.code
-print(json.dumps({"code": code, "matplotlib": "matplotlib" in sys.modules, "dask_array": "dask.array" in sys.modules}))
+print(json.dumps({"code": code, "matplotlib": "matplotlib" in sys.modules, "dask_array": "dask.array" in sys.modules,
+                  "distributed": "distributed" in sys.modules}))
 """
 
 
@@ -32,6 +33,11 @@ def test_a_run_without_figures_imports_neither_matplotlib_nor_dask_arrays(tmp_pa
     assert got["code"] == 0, out.stderr
     assert (tmp_path / "r" / "result.nc").is_file()
     assert not got["matplotlib"] and not got["dask_array"]
+    assert not got["distributed"]  # xarray's writer did not import it (ffsm.cli._no_dask_scheduler)
+    import xarray as xr
+
+    with xr.open_dataset(tmp_path / "r" / "result.nc") as ds:
+        assert ds.sizes["time"] > 10 and bool(ds["tool_position"].notnull().all())
     got, out = _run("run", "scenarios/p2_nominal.toml", "-c", "PPASTDO", "--horizon", "0.2", "-o", str(tmp_path / "f"))
     assert got["code"] == 0 and got["matplotlib"], out.stderr
     assert list((tmp_path / "f").glob("*.png"))
@@ -41,9 +47,11 @@ def test_ffsm_as_a_library_leaves_xarray_to_recognise_dask_arrays():
     """Only the command line tells xarray that no dask array will appear; a user's process keeps dask arrays."""
     code = ("import ffsm, ffsm.study, ffsm.results, dask.array as da, xarray as xr\n"
             "v = xr.DataArray(da.zeros((4, 3), chunks=2), dims=('a', 'b'))\n"
-            "print(v.chunks is not None)")
+            "from xarray.backends import locks, writers\n"
+            "print(v.chunks is not None, locks.get_dask_scheduler.__module__, writers.get_dask_scheduler.__module__)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert out.stdout.strip() == "True", out.stderr
+    # the scheduler question too is xarray's own outside the command line (ffsm.cli._no_dask_scheduler)
+    assert out.stdout.split() == ["True", "xarray.backends.locks", "xarray.backends.locks"], out.stderr
 
 
 def test_the_figures_are_there_when_asked_for():

@@ -754,6 +754,41 @@ def _no_dask_arrays() -> None:
         pycompat._cached_duck_array_modules.setdefault("dask", _Absent())
     except (ImportError, AttributeError):  # another xarray: it only costs the import
         pass
+    _no_dask_scheduler()
+
+
+def _no_dask_scheduler() -> None:
+    """Let xarray's netCDF writer, in this command's process, find that no dask.distributed client is active
+    without importing dask.distributed.
+
+    To choose the lock it writes a file under, xarray asks which dask scheduler is active and imports
+    dask.distributed to see whether it is a distributed client's (105 modules, about 0.25 s of a warm run on
+    this project's 2-core machine, issue 23). While dask.distributed has not been imported in the process no
+    client can exist; with no scheduler configured either, dask finds none and xarray answers "threaded",
+    which is the answer here. With dask.distributed imported (``ffsm sweep --scheduler``) or a scheduler
+    configured, xarray asks dask as before. Only the command line does this.
+    """
+    try:
+        from xarray.backends import locks, writers
+
+        ask_dask = locks.get_dask_scheduler
+
+        def get_dask_scheduler(get=None, collection=None):
+            if "distributed" in sys.modules or get is not None or collection is not None:
+                return ask_dask(get, collection)
+            try:
+                from dask import config
+            except ImportError:
+                return None
+            if config.get("scheduler", None) or config.get("get", None):  # a scheduler configured: dask decides
+                return ask_dask(get, collection)
+            return "threaded"  # what xarray answers when dask finds neither a configuration nor a client
+
+        for module in (locks, writers):
+            if getattr(module, "get_dask_scheduler", None) is ask_dask:
+                module.get_dask_scheduler = get_dask_scheduler
+    except (ImportError, AttributeError):  # another xarray: it only costs dask.distributed's import
+        pass
 
 
 # the commands that run the closed loop: a first run of them compiles it in a second process meanwhile
