@@ -57,6 +57,8 @@ HISTORY = [
     # numba's front end without its redundant work (ffsm._compile: the inlined callee's untyped IR once per
     # function, the flags' hash and equality, uncoloured error messages), bit for bit the same code
     ("+ numba's front end without its repeated work (ee426b0)", 52.4, 65.9, 78.3, 92.4, 2.3, 2.5, 1.3),
+    # the command line's netCDF writes without importing dask.distributed (ffsm.cli._no_dask_scheduler)
+    ("+ the writer without dask.distributed's import (a0240ab)", 52.0, 65.3, 77.9, 91.6, 2.0, 2.2, 0.9),
 ]
 
 # the child: ffsm's CLI under a recorder of numba's compile events, written to FFSM_BENCH_EVENTS
