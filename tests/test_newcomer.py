@@ -192,6 +192,36 @@ def test_the_study_bar_names_what_it_runs(tmp_path, capsys):
     assert "p2_nominal: " in err and "study:" not in err
 
 
+@pytest.mark.parametrize("cached", [False, True])
+def test_the_study_bar_starts_after_the_compile(tmp_path, monkeypatch, cached):
+    """With the kernels not cached, a two-sample run compiles them before the bar starts, so that the bar's rate
+    and time left are of runs, not of the compile (ffsm.study._compile_before_the_bar)."""
+    import tqdm
+
+    import ffsm.study as study
+    from ffsm import _cache
+
+    events = []
+    simulate_case = study.simulate_case
+
+    def recorded(case, kind, **kw):
+        events.append(("run", kw.get("horizon")))
+        return simulate_case(case, kind, **kw)
+
+    class Bar(tqdm.tqdm):
+        def __init__(self, *a, **kw):
+            events.append(("bar", kw.get("total")))
+            super().__init__(*a, **kw)
+
+    monkeypatch.setattr(study, "simulate_case", recorded)
+    monkeypatch.setattr(tqdm, "tqdm", Bar)
+    monkeypatch.setattr(_cache, "is_warm", lambda folder: cached)
+    case = load(SCENARIOS / "p2_nominal.toml")
+    run_study([case], tmp_path, controllers=["PPASTDO", "PPSMC"], figures=False, progress=True, horizon=0.05)
+    runs = [("run", 0.05), ("run", 0.05)]
+    assert events == ([("bar", 2)] if cached else [("run", 2 * case.sim_kwargs["Ts"]), ("bar", 2)]) + runs
+
+
 # --------------------------------------------------------------------------- docs
 
 def test_pytest_summary_says_why_tests_skipped(tmp_path):

@@ -117,6 +117,21 @@ def run_folder(out, case: str, controller: str, cases: int) -> Path:
     return case_folder(out, case, cases) / controller
 
 
+def _compile_before_the_bar(jobs) -> None:
+    """While the kernels are not cached, a two-sample run of the first job before the progress bar starts: the
+    compile (about a minute, its own notice and live line) is then not the bar's first run, whose time the bar
+    would otherwise take for a run's and extrapolate to the others (a first ``ffsm reproduce`` said "07:45"
+    left after its first run, and ended 26 s later)."""
+    import numba
+
+    from . import _cache
+
+    if not jobs or not numba.config.CACHE_DIR or _cache.is_warm(numba.config.CACHE_DIR):
+        return
+    case, kind = jobs[0]
+    simulate_case(case, kind, horizon=2 * case.sim_kwargs["Ts"])
+
+
 def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | None = None, figures: bool = True,
               animate_runs: Sequence[tuple[str, str]] = (), progress: bool = False,
               horizon: float | None = None) -> list[RunResult]:
@@ -134,6 +149,7 @@ def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | 
     if progress:
         from tqdm import tqdm
 
+        _compile_before_the_bar(jobs)
         bar = tqdm(total=len(jobs), unit="run", desc=", ".join(c.name for c in cases))  # what it runs
     failing = True  # until the loop ends normally
     try:
