@@ -13,6 +13,7 @@ from pathlib import Path
 
 import xarray as xr
 
+from ._drawing import Drawers
 from .errors import FfsmError
 from .results import (
     metrics,
@@ -70,8 +71,10 @@ def simulate_case(case: Case, kind: str, *, progress: bool = False, horizon: flo
     return simulate(case.plant, case.controller(kind), case.trajectory, progress=progress, attrs=stored, **kw)
 
 
-def write_run(ds: xr.Dataset, case: Case, out_dir: Path, *, figures: bool = True, animation: bool = False) -> dict:
-    """result.nc, metrics.json and figures of one run in ``out_dir``; returns the metrics.
+def write_run(ds: xr.Dataset, case: Case, out_dir: Path, *, figures: bool = True, animation: bool = False,
+              drawers=None) -> dict:
+    """result.nc, metrics.json and figures of one run in ``out_dir``; returns the metrics. ``drawers``
+    (:class:`ffsm._drawing.Drawers`) draws the figures, in helper processes, else this process does.
 
     A result.nc that cannot be written there (no such folder possible, disk full, …) is written
     to a new temporary folder instead, and :class:`ResultWriteError` says where: a computed run is
@@ -90,7 +93,9 @@ def write_run(ds: xr.Dataset, case: Case, out_dir: Path, *, figures: bool = True
     write_metrics_json(m, out_dir / "metrics.json")
     if ds.sizes["time"] == 0:  # stopped before its first sample (e.g. Ctrl-C at once): nothing to draw
         return m
-    if figures:
+    if figures and drawers is not None:
+        drawers.draw(ds, out_dir)
+    elif figures:
         _figures().save_run_figures(ds, out_dir)
     if animation:
         _figures().animate(ds, case.plant, out_dir / "animation.gif")
@@ -98,11 +103,11 @@ def write_run(ds: xr.Dataset, case: Case, out_dir: Path, *, figures: bool = True
 
 
 def run_case(case: Case, kind: str, out_dir: Path | None, *, figures: bool = True, animation: bool = False,
-             progress: bool = False, horizon: float | None = None) -> RunResult:
+             progress: bool = False, horizon: float | None = None, drawers=None) -> RunResult:
     ds = simulate_case(case, kind, progress=progress, horizon=horizon)
     if out_dir is None:
         return RunResult(case.name, kind, ds, metrics(ds), None)
-    m = write_run(ds, case, out_dir, figures=figures, animation=animation)
+    m = write_run(ds, case, out_dir, figures=figures, animation=animation, drawers=drawers)
     return RunResult(case.name, kind, ds, m, out_dir)
 
 
@@ -115,6 +120,15 @@ def case_folder(out, case: str, cases: int) -> Path:
 def run_folder(out, case: str, controller: str, cases: int) -> Path:
     """Where :func:`run_study` puts one run: ``out/CASE/CONTROLLER``, or ``out/CONTROLLER`` for one case."""
     return case_folder(out, case, cases) / controller
+
+
+def _finish_drawing(drawers, failing: bool) -> None:
+    """Wait for the run figures being drawn; a drawing's error is raised unless another is on its way."""
+    try:
+        drawers.finish()
+    except (OSError, RuntimeError, ValueError):
+        if not failing:
+            raise
 
 
 def _compile_before_the_bar(jobs) -> None:
@@ -152,6 +166,7 @@ def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | 
         _compile_before_the_bar(jobs)
         bar = tqdm(total=len(jobs), unit="run", desc=", ".join(c.name for c in cases))  # what it runs
     failing = True  # until the loop ends normally
+    drawers = Drawers(len(jobs)) if figures else None  # the run figures drawn beside the runs
     try:
         for case, kind in jobs:
             if bar is not None:
@@ -159,7 +174,7 @@ def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | 
             anim = (case.name, kind) in animate_runs
             results.append(run_case(case, kind, run_folder(out, case.name, kind, len(cases)), figures=figures,
                                     animation=anim,
-                                    progress=False, horizon=horizon))
+                                    progress=False, horizon=horizon, drawers=drawers))
             if bar is not None:
                 bar.update(1)
             if results[-1].status == "interrupted":  # Ctrl-C stops the study, not only its current run
@@ -179,6 +194,11 @@ def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | 
             except (OSError, RuntimeError):
                 if not failing:  # else the error already on its way says more
                     raise
+            finally:
+                if drawers is not None:
+                    _finish_drawing(drawers, failing)
+        elif drawers is not None:
+            _finish_drawing(drawers, failing)
     return results
 
 
