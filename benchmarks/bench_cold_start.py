@@ -59,6 +59,8 @@ HISTORY = [
     ("+ numba's front end without its repeated work (ee426b0)", 52.4, 65.9, 78.3, 92.4, 2.3, 2.5, 1.3),
     # the command line's netCDF writes without importing dask.distributed (ffsm.cli._no_dask_scheduler)
     ("+ the writer without dask.distributed's import (a0240ab)", 52.0, 65.3, 77.9, 91.6, 2.0, 2.2, 0.9),
+    # a study's run figures drawn in helper processes beside its runs (ffsm._drawing); load 2.4 at its start
+    ("+ a study's figures drawn in two helper processes (6d25f69)", 55.7, 70.5, 66.7, 93.5, 2.0, 2.2, 2.4),
 ]
 
 # the child: ffsm's CLI under a recorder of numba's compile events, written to FFSM_BENCH_EVENTS
