@@ -64,3 +64,31 @@ def test_one_run_or_one_core_draws_in_the_studys_process(monkeypatch):
     assert _drawing.helpers_here() == 0
     monkeypatch.setattr(_drawing.os, "sched_getaffinity", lambda pid: set(range(8)))
     assert _drawing.helpers_here() == _drawing.MAX_HELPERS
+
+
+def _slow_marker(ds, out_dir):
+    """A drawing that takes its time and leaves a marker when done."""
+    import time
+
+    time.sleep(0.5)
+    (Path(out_dir) / "drawn").write_text("1")
+    return []
+
+
+def test_the_bar_counts_a_run_once_its_figures_are_drawn(tmp_path, monkeypatch):
+    # a bar at 10/10 while the helpers still draw would promise an end that is not there
+    import tqdm
+
+    seen = []
+
+    class Bar(tqdm.tqdm):
+        def update(self, n=1):
+            seen.append(len(list(tmp_path.rglob("drawn"))))
+            return super().update(n)
+
+    monkeypatch.setattr(tqdm, "tqdm", Bar)
+    monkeypatch.setattr(_drawing, "helpers_here", lambda: 2)
+    monkeypatch.setattr(_drawing, "draw_run_figures", _slow_marker)
+    run_study([load(SCENARIO)], tmp_path, controllers=KINDS, figures=True, progress=True, horizon=0.1)
+    assert len(seen) == len(KINDS)
+    assert all(drawn >= k for k, drawn in enumerate(seen, start=1)), seen

@@ -62,17 +62,22 @@ class Drawers:
             except (OSError, ValueError):
                 self.pool = None
 
-    def draw(self, ds, out_dir: Path) -> None:
+    def draw(self, ds, out_dir: Path) -> cf.Future | None:
+        """Draw a run's figures: handed to a helper (its future returned), else here (None, once drawn)."""
         if self.pool is None:
             draw_run_figures(ds, str(out_dir))
-            return
+            return None
         try:
-            self.futures.append(self.pool.submit(draw_run_figures, ds, str(out_dir)))
+            fut = self.pool.submit(draw_run_figures, ds, str(out_dir))
         except RuntimeError:  # the pool broke (a helper killed): draw here
             draw_run_figures(ds, str(out_dir))
+            return None
+        self.futures.append(fut)
+        return fut
 
-    def finish(self) -> None:
-        """Wait for every figure handed out; raise the first error a drawing met (after all have ended)."""
+    def wait(self) -> BaseException | None:
+        """Wait for every figure handed out and end the helpers; the first error a drawing met (after all have
+        ended), or None. Ctrl-C while waiting ends the helpers at once and is raised."""
         error = None
         try:
             for fut in self.futures:
@@ -81,7 +86,7 @@ class Drawers:
                 except BrokenProcessPool as exc:  # a helper died: say so, the runs' results are written
                     error = error or RuntimeError(f"a figure helper process died ({exc}); the runs' results "
                                                   "and metrics are written, some figures are missing")
-                except Exception as exc:  # noqa: BLE001 - raised below, the first one
+                except Exception as exc:  # noqa: BLE001 - returned, the first one
                     error = error or exc
         except KeyboardInterrupt:  # Ctrl-C again while waiting: stop drawing now
             self._stop()
@@ -90,6 +95,11 @@ class Drawers:
         if self.pool is not None:
             self.pool.shutdown(wait=True)
             self.pool = None
+        return error
+
+    def finish(self) -> None:
+        """:meth:`wait`, raising the error a drawing met."""
+        error = self.wait()
         if error is not None:
             raise error
 

@@ -122,15 +122,6 @@ def run_folder(out, case: str, controller: str, cases: int) -> Path:
     return case_folder(out, case, cases) / controller
 
 
-def _finish_drawing(drawers, failing: bool) -> None:
-    """Wait for the run figures being drawn; a drawing's error is raised unless another is on its way."""
-    try:
-        drawers.finish()
-    except (OSError, RuntimeError, ValueError):
-        if not failing:
-            raise
-
-
 def _compile_before_the_bar(jobs) -> None:
     """While the kernels are not cached, a two-sample run of the first job before the progress bar starts: the
     compile (about a minute, its own notice and live line) is then not the bar's first run, whose time the bar
@@ -172,15 +163,25 @@ def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | 
             if bar is not None:
                 bar.set_postfix_str(f"{case.name} / {kind}")
             anim = (case.name, kind) in animate_runs
+            handed = len(drawers.futures) if drawers is not None else 0
             results.append(run_case(case, kind, run_folder(out, case.name, kind, len(cases)), figures=figures,
                                     animation=anim,
                                     progress=False, horizon=horizon, drawers=drawers))
             if bar is not None:
-                bar.update(1)
+                if drawers is not None and len(drawers.futures) > handed:  # a run counts once its figures are
+                    drawers.futures[-1].add_done_callback(lambda _: bar.update(1))
+                else:
+                    bar.update(1)
             if results[-1].status == "interrupted":  # Ctrl-C stops the study, not only its current run
                 break
         failing = False
     finally:
+        draw_error, again = None, False
+        if drawers is not None:
+            try:
+                draw_error = drawers.wait()  # the bar reaches its end with the last run's figures
+            except KeyboardInterrupt:  # Ctrl-C while waiting for them: the summary is still written
+                again = True
         if bar is not None:
             bar.close()
         if results:
@@ -194,11 +195,10 @@ def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | 
             except (OSError, RuntimeError):
                 if not failing:  # else the error already on its way says more
                     raise
-            finally:
-                if drawers is not None:
-                    _finish_drawing(drawers, failing)
-        elif drawers is not None:
-            _finish_drawing(drawers, failing)
+        if again:
+            raise KeyboardInterrupt
+        if draw_error is not None and not failing:
+            raise draw_error
     return results
 
 
