@@ -54,15 +54,16 @@ def test_an_error_in_a_helpers_drawing_is_the_studys_and_the_results_are_written
 
 
 def test_one_run_or_one_core_draws_in_the_studys_process(monkeypatch):
+    import os
+
     monkeypatch.setattr(_drawing, "helpers_here", lambda: 2)
     assert _drawing.Drawers(1).pool is None
     monkeypatch.setattr(_drawing, "helpers_here", lambda: 0)
     assert _drawing.Drawers(5).pool is None
-    monkeypatch.setattr(_drawing.os, "sched_getaffinity", lambda pid: {0})
     monkeypatch.undo()
-    monkeypatch.setattr(_drawing.os, "sched_getaffinity", lambda pid: {0})
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
     assert _drawing.helpers_here() == 0
-    monkeypatch.setattr(_drawing.os, "sched_getaffinity", lambda pid: set(range(8)))
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(8)))
     assert _drawing.helpers_here() == _drawing.MAX_HELPERS
 
 

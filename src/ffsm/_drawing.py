@@ -3,7 +3,7 @@
 With the kernels cached, ``ffsm reproduce`` spent 23 of its 28 s in matplotlib drawing its 67 run figures
 (0.33 s each) in the one process that also runs the study; a run takes a tenth of a second. :class:`Drawers`
 hands each run's figures to a pool of processes (one per core, at most two) and the study goes on to its next
-run; :meth:`Drawers.finish` waits for them and raises the first error a drawing met. The figures are those
+run; :meth:`Drawers.wait` waits for them and returns the first error a drawing met. The figures are those
 the study's own process would draw (tests/test_study_drawing.py compares the files byte for byte).
 
 The helpers ignore Ctrl-C: a study stopped by it still draws the figures of the runs it finished, which are
@@ -14,7 +14,6 @@ process as before.
 from __future__ import annotations
 
 import concurrent.futures as cf
-import os
 import signal
 import sys
 from concurrent.futures.process import BrokenProcessPool
@@ -35,12 +34,11 @@ def draw_run_figures(ds, out_dir: str) -> list[str]:
 
 
 def helpers_here() -> int:
-    """How many helper processes a study's drawing may use here: one per core, at most MAX_HELPERS, none on
-    one core."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cores = os.cpu_count() or 1
+    """How many helper processes a study's drawing may use here: one per core this process may use
+    (:func:`ffsm.sweep.execute.default_workers`), at most MAX_HELPERS, none on one core."""
+    from .sweep.execute import default_workers
+
+    cores = default_workers()
     return 0 if cores < 2 else min(MAX_HELPERS, cores)
 
 
@@ -96,12 +94,6 @@ class Drawers:
             self.pool.shutdown(wait=True)
             self.pool = None
         return error
-
-    def finish(self) -> None:
-        """:meth:`wait`, raising the error a drawing met."""
-        error = self.wait()
-        if error is not None:
-            raise error
 
     def _stop(self) -> None:
         """End the helpers at once: the figures not drawn yet are not drawn."""

@@ -754,7 +754,6 @@ def _no_dask_arrays() -> None:
         pycompat._cached_duck_array_modules.setdefault("dask", _Absent())
     except (ImportError, AttributeError):  # another xarray: it only costs the import
         pass
-    _no_dask_scheduler()
 
 
 def _no_dask_scheduler() -> None:
@@ -806,6 +805,7 @@ def _precompile(argv: list[str]) -> None:
 
 def main() -> None:
     _no_dask_arrays()
+    _no_dask_scheduler()
     _precompile(sys.argv)
     try:
         sys.exit(_run_app())

@@ -558,7 +558,7 @@ def robustness(scenario, out, *, controllers: Sequence[str] | None = None, facto
             raise KeyboardInterrupt
         df = res.table[res.table["controller"] == kind]
         if len(df) and set(df["status"]) == {"refused"}:  # every draw refused before it started (auto gains, e(0))
-            why = str(df[df["status"] == "refused"]["message"].iloc[0]).splitlines()[0]
+            why = str(df["message"].iloc[0]).splitlines()[0]
             raise ValueRefused(f"{path}: --factor {f.name} = {_tag(value)} {f.unit}: {why}", why)
         marg = df["funnel_margin"].astype(float).dropna()
         drawn = [c for c in df.columns if c in res.parameters]
