@@ -197,8 +197,9 @@ def test_only_a_kernel_change_compiles_afresh(tmp_path, monkeypatch):
     for path in ["cli.py", "study.py", "scenario/schema.py", "sim/sizing.py", "results/figures.py"]:
         (copy / path).write_text((copy / path).read_text() + "\n# edited\n")
         assert _cache.source_hash() == before, path
-    # a kernel, and a module whose names a kernel reads (control/task.py, through control/base.py)
-    for path in ["algorithms/aba.py", "control/task.py", "sim/loop.py"]:
+    # a kernel, a module whose names a kernel reads (control/task.py, through control/base.py), and ffsm's
+    # changes to numba's compiler (an existing cache would otherwise hide what they change)
+    for path in ["algorithms/aba.py", "control/task.py", "sim/loop.py", "_compile.py"]:
         (copy / path).write_text((copy / path).read_text() + "\n# edited\n")
         after = _cache.source_hash()
         assert after != before, path

@@ -96,3 +96,59 @@ def test_kernels_compiled_with_the_replacements_and_without_give_the_same_bits(t
     assert got["1"]["memo"] > 0 and got["0"]["memo"] == 0  # the inlining memo was used, and only there
     for k in ("aba", "crba"):
         assert got["1"][k] == got["0"][k], k
+
+
+def _inlined_in_two_kernels():
+    """Two fresh kernels inlining one inline="always" callee: the second kernel's site is the memo's."""
+    import numba
+
+    @numba.njit(inline="always")
+    def callee(x):
+        y = x * 2.0
+        if y > 1.0:
+            y -= 1.0
+        return y
+
+    @numba.njit(cache=False)
+    def first(a):
+        return callee(a)
+
+    @numba.njit(cache=False)
+    def second(a):
+        return callee(a + 1.0) - a
+
+    return first, second
+
+
+def _record(monkeypatch, impl):
+    """Compile fresh kernels with ``impl`` as InlineWorker.inline_function; at every call site, the caller's
+    flags after inlining and the caller IR's shape (blocks' statement kinds: names differ by compile)."""
+    seen = []
+
+    def recording(self, caller_ir, block, i, function, arg_typs=None):
+        out = impl(self, caller_ir, block, i, function, arg_typs)
+        shape = [[type(st).__name__ + (f":{st.value.op}" if hasattr(st, "value") and hasattr(st.value, "op") else "")
+                  for st in caller_ir.blocks[k].body] for k in sorted(caller_ir.blocks)]
+        seen.append((dict(_compile.ORIGINALS[targetconfig.TargetConfig, "values"](self.flags)), shape))
+        return out
+
+    monkeypatch.setattr(inline_closurecall.InlineWorker, "inline_function", recording)
+    first, second = _inlined_in_two_kernels()
+    return seen, (first(0.75), second(0.75))
+
+
+def test_the_inlining_memo_leaves_numbas_flags_and_ir_as_numba_makes_them(monkeypatch):
+    """At each inlined call site, the memo's answer leaves the caller's flags (enable_ssa off, as numba's own
+    run_untyped_passes sets it) and the inlined IR's shape as numba's own inline_function does; the second
+    kernel's site is answered from the memo, in a compile whose flags no uncached site has touched."""
+    original = _compile.ORIGINALS[inline_closurecall.InlineWorker, "inline_function"]
+    before = len(_compile._untyped_ir)
+    patched, r1 = _record(monkeypatch, _compile._inline_function)
+    assert len(_compile._untyped_ir) == before + 1  # one entry for the two kernels: the second was the memo's
+    own, r0 = _record(monkeypatch, original)
+    assert len(patched) == len(own) == 2
+    assert r1 == r0 == (0.5, 2.5 - 0.75)
+    for (f1, s1), (f0, s0) in zip(patched, own, strict=True):
+        assert f1["enable_ssa"] is False
+        assert f1 == f0
+        assert s1 == s0

@@ -3,9 +3,10 @@
 numba's ``cache=True`` notices when a function's own file changes, not when a
 function it calls (in another module) does: an edited kernel would keep running
 its stale compiled callers. The cache therefore lives in a folder named by a hash
-of the kernels' source — every module that uses numba and every ffsm module those
-import, transitively (:func:`kernel_sources`) — so that any change to a kernel or
-to what it reads compiles afresh, while a change elsewhere (the command line, the
+of the kernels' source — every module that uses numba, every ffsm module those
+import, transitively, and ffsm's changes to numba's compiler (``ffsm._compile``;
+:func:`kernel_sources`) — so that any change to a kernel, to what it reads or to
+how it is compiled compiles afresh, while a change elsewhere (the command line, the
 scenario format, the figures, the sizing) keeps the compiled kernels, and an
 unchanged ffsm loads them in about half a second. ``NUMBA_CACHE_DIR`` (numba's own) or
 ``FFSM_CACHE_DIR`` choose the parent folder.
@@ -71,12 +72,18 @@ def _imported_files(path: Path, text: str) -> set[Path]:
     return found
 
 
+# ffsm's changes to numba's compiler (ffsm._compile): a change there may change what every kernel compiles to
+COMPILER_FILES = ("_compile.py",)
+
+
 def kernel_sources() -> list[Path]:
     """The files whose text the compiled kernels depend on: every ffsm module that defines compiled code
-    (``@njit`` and numba's other decorators), and every ffsm module those import, transitively (the constants
-    and functions a kernel reads are compiled into it)."""
+    (``@njit`` and numba's other decorators), every ffsm module those import, transitively (the constants
+    and functions a kernel reads are compiled into it), and ffsm's changes to numba's compiler
+    (``COMPILER_FILES``)."""
     texts = {path: path.read_text(encoding="utf-8") for path in ROOT.rglob("*.py")}
     seen = {path for path, text in texts.items() if _COMPILES.search(text)}
+    seen |= {ROOT / name for name in COMPILER_FILES}
     todo = list(seen)
     while todo:
         path = todo.pop()
