@@ -626,10 +626,9 @@ def test_the_command_line_checks_and_runs_a_scenario_with_features(tmp_path):
     assert out.exit_code == 2 and "plant.latency.tool = 0.0015 s" in out.output and "Traceback" not in out.output
 
 
-def test_check_says_its_auto_gains_verification_leaves_the_features_out(tmp_path):
-    """The auto gains are verified on the rigid plant (THEORY §10c): with [plant] features `ffsm check` says so
-    beside its verdict, naming them (scenarios/ur5_drives.toml is accepted, and PP-ASTDO then leaves the funnel
-    with its flexible joints: README); without features it says nothing of the kind."""
+def test_check_verifies_the_auto_gains_on_the_declared_plant_with_its_features(tmp_path):
+    """The auto gains' verification runs have the scenario's [plant] features, stressed (THEORY §10c step 4):
+    `ffsm check` says which and how; without features it says nothing of the kind."""
     from typer.testing import CliRunner
 
     from ffsm.cli import app
@@ -639,13 +638,15 @@ def test_check_says_its_auto_gains_verification_leaves_the_features_out(tmp_path
         text[text.index("[timing]"):]
     runner = CliRunner()
     for extra, said in (("", None), ("[plant.actuators]\nbandwidth = 200.0\n\n[plant.latency]\ntool = 0.001\n",
-                                     "without its latency and actuator dynamics (THEORY §12b)")):
+                                     "of the declared plant with its latency and actuator dynamics (stressed: "
+                                     "delays tool 2 samples, bandwidth ×0.8, THEORY §12b)")):
         path = tmp_path / "p2_auto.toml"
         path.write_text(text + "\n" + extra)
         out = runner.invoke(app, ["check", str(path)])
         assert out.exit_code == 0, out.output
         assert "verified on 8 stressed runs" in out.output
-        assert ("those runs are of the rigid plant" in out.output) == (said is not None)
+        assert ("of the declared plant" in out.output) == (said is not None)
+        assert "rigid plant" not in out.output
         if said:
             assert said in out.output
 

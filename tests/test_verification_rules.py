@@ -25,7 +25,8 @@ M = 2
 
 
 def _problem(fixed=()):
-    return SimpleNamespace(Ts=TS, fixed=dict.fromkeys(fixed, 1.0), task=SimpleNamespace(names=("x", "y"), m=M))
+    return SimpleNamespace(Ts=TS, fixed=dict.fromkeys(fixed, 1.0), task=SimpleNamespace(names=("x", "y"), m=M),
+                           features=None, nominal=SimpleNamespace(joint_names=["j1", "j2"]))
 
 
 def _bounds():
@@ -43,7 +44,7 @@ def _fake(monkeypatch, margins_of):
                         lambda pb, b, k: [("run A", None, None), ("run B", None, None)])
     calls = []
 
-    def run_one(pb, name, gains, plant, dist):
+    def run_one(pb, name, gains, plant, dist, features=None):
         calls.append({k: np.array(v, float) for k, v in gains.items() if np.ndim(v)})
         m = np.asarray(margins_of(gains), float)
         return Verification("", m, "ok" if np.all(m >= 0) else "funnel_violation", np.zeros(2))
@@ -157,3 +158,54 @@ def test_the_worst_phase_of_a_disturbance_that_is_not_a_sinusoid_is_the_declared
     pb.disturbance = Disturbance(fn, None)
     runs = worst_phase(pb, SimpleNamespace(times=np.zeros(1), SPA=np.zeros((1, M, 3))), 0)
     assert [lab for lab, _ in runs] == ["the declared disturbance"] and runs[0][1].joint_torque is fn
+
+
+def test_the_declared_features_are_stressed_by_their_rule():
+    from ffsm.sim.features import Actuators, FlexibleJoints, Friction, Latency, PlantFeatures
+
+    names = ["a", "b", "c"]
+    f = PlantFeatures(
+        joints=FlexibleJoints(stiffness={"b": 5e4}, damping=3.0, rotor_inertia=2e-5, flexible=["a", "b"]),
+        friction=Friction(coulomb=[0.1, 0.2, 0.3], static=[0.2, 0.3, 0.4], viscous=0.05, smoothing=1e-2),
+        latency=Latency(encoders=2e-3, base=0.0, tool=1e-3, compute=0.0),
+        actuators=Actuators(bandwidth=30.0, rate_limit=None), where="plant")
+    s, said = gain_check.stressed_features(f, names, 1e-3)
+    # the flexible joints' stiffness ×0.8 (a joint a table leaves out at the default 2e4), the rest as declared
+    np.testing.assert_array_equal(s.joints.stiffness, [0.8 * 2e4, 0.8 * 5e4])
+    assert (s.joints.damping, s.joints.rotor_inertia, s.joints.flexible) == (3.0, 2e-5, ["a", "b"])
+    np.testing.assert_allclose(s.friction.coulomb, [0.12, 0.24, 0.36], rtol=1e-15)
+    np.testing.assert_allclose(s.friction.static, [0.24, 0.36, 0.48], rtol=1e-15)
+    np.testing.assert_allclose(s.friction.viscous, [0.06] * 3, rtol=1e-15)
+    np.testing.assert_array_equal(s.friction.smoothing, [1e-2] * 3)
+    np.testing.assert_array_equal(s.friction.stribeck_velocity, [0.01] * 3)
+    # one sample longer where declared, none where not
+    np.testing.assert_array_equal(s.latency.samples(1e-3), [3, 0, 2, 0])
+    assert s.actuators.bandwidth == pytest.approx(24.0, rel=1e-15) and s.actuators.rate_limit is None
+    assert said == "stiffness ×0.8, friction ×1.2, delays encoders 3, tool 2 samples, bandwidth ×0.8"
+    assert f.joints.stiffness == {"b": 5e4} and f.latency.encoders == 2e-3  # the declared ones untouched
+    # a delay is rounded up to whole samples of another T_s (the advice's), then one longer
+    np.testing.assert_array_equal(gain_check.stressed_features(f, names, 1.5e-3)[0].latency.samples(1.5e-3),
+                                  [3, 0, 2, 0])
+    assert gain_check.stressed_features(None, names, 1e-3) == (None, "")
+    assert gain_check.stressed_features(PlantFeatures(latency=Latency()), names, 1e-3) == (None, "")
+
+
+def test_every_verification_run_has_the_stressed_features(monkeypatch):
+    from ffsm.sim.features import Actuators, PlantFeatures
+
+    seen = []
+    monkeypatch.setattr(gain_check, "verification_runs",
+                        lambda pb, b, k: [("run A", None, None), ("run B", None, None)])
+
+    def run_one(pb, name, gains, plant, dist, features=None):
+        seen.append(features)
+        return Verification("", np.full(M, 0.19), "ok", np.zeros(2))
+
+    monkeypatch.setattr(gain_check, "run_one", run_one)
+    pb = _problem()
+    pb.features = PlantFeatures(actuators=Actuators(bandwidth=10.0), where="plant")
+    sg = _sized()
+    verify_and_raise(pb, _bounds(), sg)
+    assert sg.feasible and len(seen) == 2
+    assert all(f.actuators.bandwidth == pytest.approx(8.0) for f in seen)
+    assert any("declared features, stressed (bandwidth ×0.8)" in n for n in sg.notes)

@@ -479,6 +479,7 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
             typer.echo(line)
         return
     from .scenario import check_start, load
+    from .sim.gain_check import FUNNEL_LAWS
 
     case = load(path)
     sc = case.scenario
@@ -528,18 +529,29 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
         if c.model.n > case.task.m:
             gains += f", null_damping={_compact(c.common[2])}, null_stiffness={_compact(c.common[3])}"
         typer.echo(f"  controller {k}: {gains}")
+        sized = None
         if spec.auto:
             sized = case.sized(k)
             typer.echo(f"    auto: sized for |D| <= {_compact(sized.D_bar)} and |dD/dt| <= {_compact(sized.L_bar)} "
                        f"(s-units, THEORY §10c)")
-            if sized.verification:
-                typer.echo(f"    verified on {len(sized.verification)} stressed runs (THEORY §10c): smallest funnel "
-                           f"margin {_compact(sized.verified_margin)}, required ≥ {_compact(sized.margin_required)}")
-                if features:
-                    typer.echo(f"    note: those runs are of the rigid plant, without its {features} (THEORY §12b): "
-                               "ffsm run shows what they do, ffsm robustness how much of them the funnel takes")
-            for note in sized.notes:
-                typer.echo(f"    note: {note}")
+        elif k in FUNNEL_LAWS:  # explicit gains of a funnel law go through the same verification runs
+            sized = case.verified(k)
+        if sized is not None and sized.verification:
+            plant = (f" of the declared plant with its {features} (stressed: {sized.plant_stress}, THEORY §12b)"
+                     if sized.plant_stress else "")
+            runs = len(sized.verification)
+            typer.echo(f"    verified on {runs} stressed run{'s' if runs > 1 else ''}{plant} (THEORY §10c): smallest "
+                       f"funnel margin {_compact(sized.verified_margin)}, required ≥ "
+                       f"{_compact(sized.margin_required)}")
+        if sized is not None and not spec.auto and not sized.feasible:
+            refused.append(k)
+            worst = min(sized.verification, key=lambda v: float(min(v.margin)))
+            typer.echo(f"ffsm: error: {case.source}: controllers.{k}.gains: the gains given fail the verification "
+                       f"runs (THEORY §10c): on the stressed run '{worst.label}' the funnel margin fell to "
+                       f"{float(min(worst.margin)):.3g} (needed ≥ {float(min(sized.margin_required)):.3g}); "
+                       f"gains = \"auto\" sizes them for this plant", err=True)
+        for note in ([] if sized is None else sized.notes):
+            typer.echo(f"    note: {note}")
     if refused:
         raise typer.Exit(EXIT_BAD_INPUT)
     typer.echo("ok")

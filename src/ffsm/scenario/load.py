@@ -286,16 +286,23 @@ class Case:
         return f"controllers.{kind}.gains: auto: {alone.why(Ts, rho_inf)} (and with {set_} set beside auto)"
 
 
-    def sized(self, kind: str, *, with_fixed: bool = True):
+    def verified(self, kind: str):
+        """Controller ``kind``'s explicit gains (a funnel law's, not auto) run on the verification runs of the auto
+        gains, the declared plant's features included (THEORY §10c step 4, :func:`ffsm.sim.gain_check.verify_given`):
+        what ``ffsm check`` says of them. Computed once per scenario text."""
+        return self.sized(kind, given=True)
+
+    def sized(self, kind: str, *, with_fixed: bool = True, given: bool = False):
         """The auto gains of controller ``kind`` (THEORY §10c), computed once per scenario text and seed-free;
-        ``with_fixed=False``: sized without the gains set beside auto (what :meth:`_refusal` compares with).
+        ``with_fixed=False``: sized without the gains set beside auto (what :meth:`_refusal` compares with);
+        ``given``: not sized, the explicit gains verified (:meth:`verified`).
 
         The one place where the sizing's failures become refusals: one line under ``controllers.KIND.gains``
         whatever stops it (a nominal run that ends at once, a singular matrix along it), and no numpy warning
         reaches the terminal (the values it would warn of are refused by the finiteness checks instead)."""
         import warnings
 
-        key = (_sizing_key(self.text), kind, with_fixed)
+        key = (_sizing_key(self.text), kind, with_fixed, given)
         if key not in _SIZED:
             from .._status import waiting
             from ..sim.gain_check import size_gains
@@ -306,9 +313,10 @@ class Case:
             fixed = self._fixed_gains(kind) if with_fixed else {}
             if spec.discretization is not None:
                 fixed["discretization"] = spec.discretization
-            where = f"{self.source}: controllers.{kind}.gains: auto"
+            where = f"{self.source}: controllers.{kind}.gains" + ("" if given else ": auto")
+            doing = f"verifying {kind}'s gains" if given else f"sizing {kind}'s auto gains"
             try:
-                with waiting(f"{self.name}: sizing {kind}'s auto gains (a nominal run of {kw['horizon']:g} s, "
+                with waiting(f"{self.name}: {doing} (a nominal run of {kw['horizon']:g} s, "
                              "THEORY §10c)") as say, np.errstate(all="ignore"), warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)
                     sized = size_gains(
@@ -320,7 +328,8 @@ class Case:
                         # the advice (a T_s and a ρ∞ that pass) is for the sized gains, not for fixed ones
                         advise=not (with_fixed and self._fixed_gains(kind)),
                         progress=self.progress or (lambda line: say(f"{self.name}: {line}")),
-                        trajectory_for=lambda model: build_trajectory(self.scenario, model, self.task, self.source)
+                        trajectory_for=lambda model: build_trajectory(self.scenario, model, self.task, self.source),
+                        features=kw.get("features"), given={kind: self._declared(kind)[1]} if given else None,
                     )[kind]
             except FfsmError as exc:
                 raise ScenarioError(f"{where}: {self._sizing_cause(exc)}") from None

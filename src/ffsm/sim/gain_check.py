@@ -47,6 +47,7 @@ from .sizing import (
 from .world import Disturbance, Sinusoid
 
 STRESS = 1.2  # the verification's uncertainty and disturbance, relative to the declared ones
+FEATURE_STRESS = 0.2  # the plant features' stress: stiffness, bandwidth, rate limit ×0.8, friction ×1.2
 MARGIN_FRACTION = 0.25  # the margin every verification run must keep, in units of δ
 RAISE = 1.5  # λ and K grow by this on a component whose margin was thin...
 RAISE_ROUNDS = 4  # ...at most this many times
@@ -74,6 +75,52 @@ def _scaled(sin, size: int):
     if not isinstance(sin, Sinusoid):
         return sin
     return Sinusoid(np.broadcast_to(np.asarray(sin.amplitude, float), (size,)) * STRESS, sin.omega, sin.phase)
+
+
+def stressed_features(features, names: list[str], Ts: float):
+    """(features, what was stressed) of the verification runs (THEORY §10c step 4, §12b): the declared
+    [plant.*] features made worse by what a declared value may be off by — each flexible joint's stiffness
+    and the actuators' bandwidth and rate limit ×(1 − FEATURE_STRESS), the friction's Coulomb, static and
+    viscous terms ×(1 + FEATURE_STRESS), every declared delay one sample longer (a delay in seconds rounded
+    up to whole samples of ``Ts`` first, so that the same features can be verified at another T_s). The
+    rotors' inertia, the damping and the smoothing stay as declared. (None, "") when none is declared."""
+    from dataclasses import replace
+
+    from .features import _FLEX_DEFAULTS, RANGES, _resolve, flexible_indices, friction_rows
+
+    if features is None or not features.declared:
+        return None, ""
+    w, down, up = features.where, 1.0 - FEATURE_STRESS, 1.0 + FEATURE_STRESS
+    out, said = features, []
+    if features.joints is not None:
+        fj = features.joints
+        sub = [names[i] for i in flexible_indices(fj, names, w)]
+        K = _resolve(w, "joints.stiffness", fj.stiffness, _FLEX_DEFAULTS["stiffness"], sub)
+        out = replace(out, joints=replace(fj, stiffness=(down * K).tolist()))
+        said.append(f"stiffness ×{down:g}")
+    if features.friction is not None:
+        rows = friction_rows(features.friction, names, w)
+        top = {k: RANGES[f"friction.{k}"][1] for k in ("coulomb", "static", "viscous")}
+        out = replace(out, friction=replace(
+            features.friction, coulomb=np.minimum(up * rows[:, 0], top["coulomb"]).tolist(),
+            static=np.minimum(up * rows[:, 1], top["static"]).tolist(), stribeck_velocity=rows[:, 2].tolist(),
+            viscous=np.minimum(up * rows[:, 3], top["viscous"]).tolist(), smoothing=rows[:, 4].tolist()))
+        said.append(f"friction ×{up:g}")
+    lat = features.latency
+    if lat is not None:
+        keys = ("encoders", "base", "tool", "compute")
+        longer = {k: (math.ceil(getattr(lat, k) / Ts - 1e-9) + 1) * Ts if getattr(lat, k) > 0 else 0.0 for k in keys}
+        if any(longer.values()):
+            out = replace(out, latency=replace(lat, **longer))
+            said.append("delays " + ", ".join(f"{k} {round(longer[k] / Ts)}" for k in keys if longer[k]) + " samples")
+    act = features.actuators
+    if act is not None and (act.bandwidth is not None or act.rate_limit is not None):
+        out = replace(out, actuators=replace(
+            act, bandwidth=None if act.bandwidth is None else down * act.bandwidth,
+            rate_limit=None if act.rate_limit is None else down * act.rate_limit))
+        said.append(" and ".join(x for x, v in (("bandwidth", act.bandwidth), ("rate limit", act.rate_limit))
+                                 if v is not None) + f" ×{down:g}")
+    return out, ", ".join(said)
 
 
 def worst_phase(pb: Problem, b: Bounds, k_crit: int) -> list[tuple[str, Disturbance | None]]:
@@ -127,13 +174,14 @@ def _corner_labels(unc: Uncertainty) -> list[str]:
     return out
 
 
-def run_one(pb: Problem, name: str, gains: dict, plant, disturbance) -> Verification:
-    """One verification run: the smallest margin of each component (the violation's where it left)."""
+def run_one(pb: Problem, name: str, gains: dict, plant, disturbance, features=None) -> Verification:
+    """One verification run: the smallest margin of each component (the violation's where it left);
+    ``features``: the true plant's (stressed) features."""
     from .simulate import simulate
 
     ctrl = CONTROLLERS[name](pb.nominal, pb.task, pb.funnel, tau_max=pb.tau_max, **gains)
     ds = simulate(plant, ctrl, pb.trajectory_of(plant), horizon=pb.horizon, Ts=pb.Ts, theta0=pb.theta0,
-                  disturbance=disturbance, capture=pb.capture, **pb.initial)
+                  disturbance=disturbance, capture=pb.capture, features=features, **pb.initial)
     m = pb.task.m
     marg = ds.margin.values
     margin = np.nanmin(marg, axis=0) if marg.shape[0] else np.full(m, -1.0)
@@ -161,6 +209,7 @@ def verify_and_raise(pb: Problem, b: Bounds, sg: SizedGains, progress=None) -> N
     sg.margin_required = req
     k_crit = int(np.argmax(sg.need)) if sg.need is not None else 0
     runs = verification_runs(pb, b, k_crit)
+    features, sg.plant_stress = stressed_features(pb.features, pb.nominal.joint_names, pb.Ts)
     gains = {k: (np.array(v, float) if np.ndim(v) else v) for k, v in sg.gains.items()}
     for g in ("lam", "K"):
         if g in gains and not np.ndim(gains[g]):
@@ -170,7 +219,7 @@ def verify_and_raise(pb: Problem, b: Bounds, sg: SizedGains, progress=None) -> N
         results, thin = [], np.zeros(m, bool)
         for i, (label, plant, dist) in enumerate(runs):
             _say(progress, f"verifying {name}'s gains (round {rnd + 1}): run {i + 1}/{len(runs)}, {label}")
-            v = run_one(pb, name, gains, plant, dist)
+            v = run_one(pb, name, gains, plant, dist, features)
             v.label = label
             results.append(v)
             thin |= v.margin < req
@@ -229,6 +278,139 @@ def _round(x: float, up: bool) -> float:
 
 def _passes(pb: Problem, name: str) -> bool:
     return size_one(pb, name, verify=True).feasible
+
+
+def _verified(pb: Problem, b: Bounds, name: str, progress=None) -> SizedGains | None:
+    """The sizing's rules and verification on bounds already found (features do not change them: the nominal
+    run is of the rigid model); None when the plant cannot be run (its features ask for more substeps than
+    allowed)."""
+    sg, need = _rules(pb, b, name)
+    sg.need, sg.analytic_feasible = need, bool(np.all(need <= LAMBDA_TS_MAX / pb.Ts))
+    try:
+        verify_and_raise(pb, b, sg, progress=progress)
+    except ControlError:
+        return None
+    return sg
+
+
+#: the feature advice's search: factors tried, in this order, on the declared value, then REFINE bisections
+_UP = tuple(2.0 ** k for k in range(1, 11))  # stiffness, bandwidth, rate limit: ×2 … ×1024
+_DOWN = tuple(0.5 ** k for k in range(1, 7))  # friction: ×1/2 … ×1/64
+REFINE = 2
+
+
+def _first_accepted(try_factor, factors, up: bool):
+    """The label of the accepted candidate closest to the declared value: the first factor of ``factors``
+    that ``try_factor(k) → (accepted, label)`` accepts, then REFINE geometric bisections between it and the
+    last refused one (factors rounded to two digits away from the declared value, ``up`` for factors > 1);
+    None when none is accepted. ``try_factor`` returns (None, None) where the search must stop."""
+    bad, good, label = 1.0, None, None
+    for k in factors:
+        ok, lab = try_factor(k)
+        if ok is None:
+            return None
+        if ok:
+            good, label = k, lab
+            break
+        bad = k
+    for _ in range(REFINE if good is not None else 0):
+        mid = _round(math.sqrt(bad * good), up=up)
+        if not min(bad, good) < mid < max(bad, good):
+            break
+        ok, lab = try_factor(mid)
+        if ok:
+            good, label = mid, lab
+        else:
+            bad = mid
+    return label
+
+
+def feature_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
+    """For a controller refused on a plant with declared features (THEORY §10c step 5, §12b): the values of each
+    declared feature, the others as declared, at which the same sizing and verification accept it, and the
+    other funnel laws that keep the funnel on this plant. Each value named was itself accepted: the largest
+    delay of each group (in whole samples), the smallest actuator bandwidth and rate limit and the smallest
+    joint stiffness (as a factor on the declared ones, rounded up to two digits), the largest friction (as a
+    factor, rounded down). Stored in ``sg.feature_advice``."""
+    from dataclasses import replace
+
+    from .features import _FLEX_DEFAULTS, _resolve, flexible_indices, friction_rows
+
+    f, name, names = pb.features, sg.controller, pb.nominal.joint_names
+    if f is None or not f.declared:
+        return
+    b = _bounds(pb)
+
+    def passes(features, what):
+        _say(progress, f"{name} refused on the declared plant: verifying with {what}")
+        v = _verified(pb.at(features=features), b, name)
+        return v is not None and v.feasible
+
+    out = []
+    lat = f.latency
+    if lat is not None:
+        for key in ("encoders", "base", "tool", "compute"):
+            d = math.ceil(getattr(lat, key) / pb.Ts - 1e-9)
+            good, lo, hi = None, 0, d - 1  # the largest passing delay below the declared one, by bisection
+            while lo <= hi:
+                mid = (lo + hi) // 2
+                if passes(replace(f, latency=replace(lat, **{key: mid * pb.Ts})), f"latency.{key} = {mid} samples"):
+                    good, lo = mid, mid + 1
+                else:
+                    hi = mid - 1
+            if good == 0:
+                out.append(f"no latency.{key} (declared {d} samples; 1 is refused) keeps it")
+            elif good is not None:
+                out.append(f"latency.{key} ≤ {good * pb.Ts:g} s ({good} samples; declared {d}) keeps it")
+    act = f.actuators
+    for key, unit in (("bandwidth", "Hz"), ("rate_limit", "N·m/s")):
+        x = None if act is None else getattr(act, key)
+        if x is None:
+            continue
+
+        def faster(k, key=key, unit=unit, x=x):
+            cand = _round(x * k, up=True)
+            if key == "bandwidth" and cand * pb.Ts > 1.0:  # a lag shorter than a sample: beyond what is searched
+                return None, None
+            return (passes(replace(f, actuators=replace(act, **{key: cand})), f"actuators.{key} = {cand:g} {unit}"),
+                    f"actuators.{key} ≥ {cand:g} {unit} (declared {x:g}) keeps it")
+
+        if (said := _first_accepted(faster, _UP, up=True)) is not None:
+            out.append(said)
+    if f.joints is not None:
+        fj = f.joints
+        sub = [names[i] for i in flexible_indices(fj, names, f.where)]
+        K = _resolve(f.where, "joints.stiffness", fj.stiffness, _FLEX_DEFAULTS["stiffness"], sub)
+
+        def stiffer(k):
+            cand = [_round(x * k, up=True) for x in K]
+            return (passes(replace(f, joints=replace(fj, stiffness=cand)), f"joints {k:g}× stiffer"),
+                    f"joints {k:g}× stiffer (joints.stiffness = [{', '.join(f'{x:g}' for x in cand)}] N·m/rad) "
+                    "keep it")
+
+        if (said := _first_accepted(stiffer, _UP, up=True)) is not None:
+            out.append(said)
+    if f.friction is not None:
+        rows = friction_rows(f.friction, names, f.where)
+
+        def lighter(k):
+            fr = replace(f.friction, coulomb=(k * rows[:, 0]).tolist(), static=(k * rows[:, 1]).tolist(),
+                         viscous=(k * rows[:, 3]).tolist(), stribeck_velocity=rows[:, 2].tolist(),
+                         smoothing=rows[:, 4].tolist())
+            return (passes(replace(f, friction=fr), f"friction ×{k:g}"),
+                    f"friction ×{k:g} of the declared (Coulomb, static and viscous) keeps it")
+
+        if (said := _first_accepted(lighter, _DOWN, up=False)) is not None:
+            out.append(said)
+    for other in FUNNEL_LAWS:
+        if other == name:
+            continue
+        _say(progress, f"{name} refused on the declared plant: sizing and verifying {other} on it")
+        v = _verified(pb, b, other)
+        if v is not None and v.feasible:
+            out.append(f"{other} keeps it (auto gains, smallest margin {float(np.min(v.verified_margin)):.3g} on "
+                       "its verification runs)")
+    sg.feature_advice = out
 
 
 def search_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
@@ -304,6 +486,19 @@ def search_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
 FUNNEL_LAWS = tuple(_POWERS)
 
 
+def verify_given(pb: Problem, name: str, gains: dict, progress=None) -> SizedGains:
+    """Gains given explicitly (not auto) for funnel law ``name``, run on the same verification runs as sized
+    gains (THEORY §10c step 4: the stressed corners, the worst phases, the declared plant's stressed features),
+    none of them raised: ``feasible`` says whether every run kept δ/4. The bounds are the sizing's own (the
+    worst phase needs them); the gains reported are the ones given."""
+    pb = pb.at(fixed={**dict(gains), "null_damping": None, "null_stiffness": None})  # nothing is raised
+    b = _bounds(pb)
+    sg, need = _rules(pb, b, name)
+    sg.gains, sg.need, sg.notes = dict(gains), need, []
+    verify_and_raise(pb, b, sg, progress=progress)
+    return sg
+
+
 def size_one(pb: Problem, name: str, *, verify: bool = True, progress=None) -> SizedGains:
     """Size controller ``name`` for ``pb`` and, for a funnel law, verify the gains in simulation, raising
     them where the margin is thin (THEORY §10c). No advice is searched for (see :func:`size_gains`)."""
@@ -323,7 +518,8 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
                disturbance: Disturbance | None = None, controllers=SIZABLE, samples: int = 200,
                capture: Capture | None = None, target_range: TargetRange = TargetRange(),
                tau_max=None, fixed: dict | None = None, verify: bool = True, advise: bool = True,
-               progress=None, trajectory_for=None, **initial) -> dict[str, SizedGains]:
+               progress=None, trajectory_for=None, features=None, given: dict | None = None,
+               **initial) -> dict[str, SizedGains]:
     """Gains for each of ``controllers``, sized from the model (module docstring; THEORY §10c).
 
     ``initial``: the rest of the initial state as :func:`ffsm.simulate` takes it (dtheta0,
@@ -342,21 +538,29 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
     of what is being done (for a live status line); ``trajectory_for``: a callable giving the desired
     trajectory for a model, anchored where that model's tool starts (a scenario's initial error is declared
     against whatever plant runs it): the nominal run and every verification run then start from the
-    declared e(0), not from the error the given trajectory would leave on another model.
+    declared e(0), not from the error the given trajectory would leave on another model. ``features``: the
+    true plant's declared features (``ffsm.PlantFeatures``, THEORY §12b): the controller's model stays rigid,
+    and every verification run has them, stressed (:func:`stressed_features`). ``given``: {controller: gains}
+    set explicitly: those are not sized but verified as they are (:func:`verify_given`).
     """
     for name in controllers:
         if name not in SIZABLE:
             raise ControlError(f"gains = 'auto': no sizing rule for controller {name!r}; sizable: "
                                f"{', '.join(SIZABLE)}")
     pb = Problem(nominal, task, funnel, trajectory, Ts, horizon, theta0, uncertainty, disturbance, samples, capture,
-                 target_range, dict(initial), tau_max, dict(fixed or {}), trajectory_for)
+                 target_range, dict(initial), tau_max, dict(fixed or {}), trajectory_for, features)
     out: dict[str, SizedGains] = {}
     for name in controllers:
+        if given and name in given:
+            _say(progress, f"verifying {name}'s given gains: the nominal run and the bounds along it")
+            out[name] = verify_given(pb, name, given[name], progress=progress)
+            continue
         if progress is not None:
             progress(f"sizing {name}: the nominal run and the bounds along it")
         sg = size_one(pb, name, verify=verify, progress=progress)
         if not sg.feasible and advise and name in FUNNEL_LAWS:
             search_advice(pb, sg, progress=progress)
+            feature_advice(pb, sg, progress=progress)
         sg.gains = {k: (float(v[0]) if np.ndim(v) and np.allclose(v, v[0]) else
                         (np.asarray(v, float).tolist() if np.ndim(v) else float(v)))
                     for k, v in sg.gains.items()}
@@ -366,5 +570,6 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
     return out
 
 
-__all__ = ["size_gains", "size_one", "FUNNEL_LAWS", "STRESS", "MARGIN_FRACTION", "verify_and_raise", "search_advice",
+__all__ = ["size_gains", "size_one", "FUNNEL_LAWS", "STRESS", "FEATURE_STRESS", "MARGIN_FRACTION",
+           "stressed_features", "verify_given", "feature_advice", "verify_and_raise", "search_advice",
            "verification_runs", "worst_phase", "stressed", "steady_start"]

@@ -102,6 +102,8 @@ class SizedGains:
     verification: list[Verification] = field(default_factory=list)
     margin_required: np.ndarray | None = None  # the margin every verification run had to keep (δ/4)
     advice_notes: list[str] = field(default_factory=list)
+    plant_stress: str = ""  # how the declared plant features were stressed on the verification runs ("": none)
+    feature_advice: list[str] = field(default_factory=list)  # verified values of the features that keep it
 
     @property
     def verified_margin(self) -> np.ndarray | None:
@@ -126,6 +128,11 @@ class SizedGains:
             fix += f", or rho_inf ≥ [{reach}] (now {now}) at this T_s"
         else:
             fix += f"; no rho_inf below rho0 keeps it at this T_s (now {now})"
+        if self.plant_stress:  # the features of the declared plant (THEORY §12b) are part of what it failed on
+            what = "; ".join(self.feature_advice) or "no single feature relaxed within the searched range keeps it"
+            return (f"{self.controller}: the funnel is not kept on the declared plant (its features stressed: "
+                    f"{self.plant_stress}; bound on |D| {self.D_bar.max():.3g} in s-units{seen}): {what}; "
+                    f"{fix if fix.startswith('no ') else 'it ' + fix}")
         return (f"{self.controller}: T_s = {Ts:g} s is too slow for this funnel and disturbance (bound on |D| "
                 f"{self.D_bar.max():.3g} in s-units{seen}): {fix}")
 
@@ -226,6 +233,7 @@ class Problem:
     tau_max: object = None
     fixed: dict = field(default_factory=dict)
     trajectory_for: object = None  # model → its desired trajectory, anchored where that model starts
+    features: object = None  # the true plant's declared features (THEORY §12b), which the verification runs have
 
     def at(self, **changes) -> Problem:
         return replace(self, **changes)
