@@ -85,9 +85,12 @@ def single_run(runner, work, uncertain) -> Path:
 
 def test_check_scenario(runner):
     res = runner.invoke(app, ["check", str(SCENARIOS / "p2_uncertain.toml")])
-    assert res.exit_code == 0, res.output
+    # the paper's PP-SMC gains fail a stressed verification run (tests/test_plant_verification.py): exit 2,
+    # every controller still printed
+    assert res.exit_code == 2, res.output
+    assert "controllers.PPSMC.gains: the gains given fail the verification runs" in res.stderr
     lines = res.stdout.splitlines()
-    assert lines[-1] == "ok"
+    assert lines[-1] != "ok"
     text = res.stdout
     assert "scenario 'p2_uncertain', seed 0" in lines[0]
     # the plant is the perturbed model: 0.9·40 + 1.2·4 + 0.85·3 = 43.35 kg, the nominal one 47 kg
