@@ -500,3 +500,32 @@ def test_an_error_that_is_not_the_scenarios_stops_the_study(tmp_path, monkeypatc
     with pytest.raises(FfsmError, match="the disk is full") as info:
         robustness(P2, tmp_path, controllers=["PPSMC"], factors=["tool_noise"], steps=2)
     assert not isinstance(info.value, R.ValueRefused)
+
+
+def test_along_a_plant_feature_the_auto_gains_of_the_benign_value_are_held(tmp_path):
+    """Along `bandwidth` every value runs the gains sized and verified at the benign value, written into its
+    scenario; along `Ts` the gains stay auto, sized anew at each value (THEORY §14a, "Which gains")."""
+    if not schema_has("plant.actuators"):
+        pytest.skip("needs [plant.*] from issue 24 part 1")
+    text = P2.read_text().replace("horizon = 20.0", f"horizon = {H}")
+    text = text[:text.index("[controllers.PPSMC]")] + '[controllers.SuperTwisting]\ngains = "auto"\n\n' + \
+        text[text.index("[timing]"):]
+    src = tmp_path / "p2_auto.toml"
+    src.write_text(text)
+    st = robustness(src, tmp_path / "out", controllers=["SuperTwisting"], factors=["bandwidth", "Ts"], steps=1,
+                    workers=1)
+    benign_text = scenario_text_for(text, P2.parent, ["SuperTwisting"],
+                                    lambda d: FACTORS["bandwidth"].apply(d, FACTORS["bandwidth"].benign(d, None),
+                                                                         None))
+    from ffsm.scenario.load import build
+
+    sized = build(benign_text, str(src), P2.parent).sized("SuperTwisting")
+    assert sized.feasible and sized.plant_stress == "bandwidth ×0.8"
+    by_factor = {"bandwidth": [], "Ts": []}
+    for p in st.points:
+        data = tomllib.loads((tmp_path / "out" / p.folder / "scenario.toml").read_text())
+        by_factor[p.factor].append(data["controllers"]["SuperTwisting"]["gains"])
+    assert len(by_factor["bandwidth"]) >= 3 and len(by_factor["Ts"]) >= 2
+    for gains in by_factor["bandwidth"]:
+        assert gains == sized.gains
+    assert all(g == "auto" for g in by_factor["Ts"])

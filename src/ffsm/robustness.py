@@ -535,12 +535,42 @@ def robustness(scenario, out, *, controllers: Sequence[str] | None = None, facto
     if nominal and samples > 1:
         say(f"{path} has no [sweep]: the scenario's own plant, one run per value (--samples {samples} ignored)")
 
+    held_gains: dict = {}
+
+    def benign_gains(kind: str, f: Factor) -> dict | None:
+        """Along a plant-feature factor, the auto gains sized and verified at the benign value (the declared
+        plant's features included, THEORY §10c), held at every value: the study measures the controller, not
+        the sizing's verdict at each value (THEORY §14a). None: the controller's gains are explicit."""
+        spec = case.scenario.controllers[kind]
+        if f.table is None or not f.table.startswith("plant.") or not spec.auto:
+            return None
+        if (kind, f.name) not in held_gains:
+            from .scenario.load import build
+
+            def at_benign(d):
+                f.apply(d, f.benign(_for(data, kind), case), case)
+            btext = scenario_text_for(text, base_dir, [kind], at_benign)
+            where = f"{path}: --factor {f.name} = {_tag(f.benign(_for(data, kind), case))} {f.unit}"
+            try:
+                bcase = build(btext, str(path), base_dir)
+                sized = bcase.sized(kind)
+                if not sized.feasible:
+                    bcase.controller(kind)  # raises the refusal, in its words
+            except (ScenarioError, ControlError, ModelError) as exc:
+                line = str(exc).splitlines()[0]
+                raise ValueRefused(f"{where}: {line}", line.removeprefix(f"{path}: ")) from None
+            held_gains[kind, f.name] = dict(sized.gains)
+        return held_gains[kind, f.name]
+
     def sweep_point(kind: str, f: Factor, value: float) -> Point:
         folder = out / "points" / kind / f.name / _tag(value)
         folder.mkdir(parents=True, exist_ok=True)
+        held = benign_gains(kind, f)
 
         def edit(d):
             f.apply(d, value, case)
+            if held is not None:
+                d["controllers"][kind]["gains"] = held
         spath = folder / "scenario.toml"
         spath.write_text(scenario_text_for(text, base_dir, [kind], edit), encoding="utf-8")
         try:
