@@ -529,3 +529,74 @@ def test_along_a_plant_feature_the_auto_gains_of_the_benign_value_are_held(tmp_p
     for gains in by_factor["bandwidth"]:
         assert gains == sized.gains
     assert all(g == "auto" for g in by_factor["Ts"])
+
+
+# --------------------------------------------------------------------------- how sharp a boundary is
+
+
+def _sharpened(kept, benign, limit, margin, *, up=True, quantum=None, steps=3):
+    from ffsm.robustness import sharpen
+
+    s = search(kept, benign, limit, up=up, steps=steps, quantum=quantum)
+    return sharpen(s, kept, margin(s.held), 0.2, up=up, quantum=quantum)
+
+
+def test_a_monotone_boundary_with_room_is_said_plainly_and_its_checks_are_below_it():
+    from ffsm.robustness import CHECKS
+
+    kept, calls = _counted(0.9, up=True)
+    s = _sharpened(kept, 0.01, 100.0, lambda v: 0.1)
+    assert s.shape == "" and s.held_margin == 0.1
+    assert len(s.checked) <= CHECKS and all(ok for _, ok in s.checked)
+    q = min(s.failed / s.held, 2.0)
+    new = [v for v, _ in s.checked]
+    expected = []
+    v = s.held
+    for _ in range(CHECKS):
+        v = float(f"{v / q:.4g}")
+        expected.append(v)
+    assert all(x in expected for x in new) and all(x < s.held for x in new)
+    assert s.evaluations == len(calls)  # every check counted
+
+
+def test_a_margin_that_rides_the_wall_is_a_knife_edge():
+    from ffsm.robustness import FACTORS, KNIFE_FRACTION, held_text
+
+    kept, _ = _counted(0.9, up=True)
+    s = _sharpened(kept, 0.01, 100.0, lambda v: 0.999 * KNIFE_FRACTION * 0.2)
+    assert s.shape == "knife edge"
+    assert held_text(FACTORS["friction"], s).endswith(f"(knife edge: worst margin 0.002 at {s.held:.4g})")
+    s = _sharpened(kept, 0.01, 100.0, lambda v: 1.001 * KNIFE_FRACTION * 0.2)
+    assert s.shape == ""
+
+
+def test_a_value_lost_below_the_held_one_is_not_monotone():
+    from ffsm.robustness import FACTORS, held_text
+
+    hole = {}
+
+    def kept(v):  # kept up to 0.9 except a hole just below the boundary the search finds
+        if not hole:
+            return v <= 0.9
+        return v <= 0.9 and v not in hole
+
+    s0 = search(kept, 0.01, 100.0, up=True, steps=3)
+    q, v, seen = min(s0.failed / s0.held, 2.0), s0.held, dict(s0.evaluated)
+    while v in seen or v == s0.held:  # the first value checked below the boundary that the search did not run
+        v = float(f"{v / q:.4g}")
+    below = v
+    hole[below] = True
+    s = _sharpened(kept, 0.01, 100.0, lambda v: 0.1)
+    assert s.shape == "not monotone" and (below, False) in s.checked
+    assert f"(not monotone: {below:.4g} N m, better, was lost)" in held_text(FACTORS["friction"], s)
+
+
+def test_a_delays_checks_are_the_samples_below_and_stop_at_the_benign_value():
+    ts = 1e-3
+    kept, _ = _counted(5.5e-3, up=True)
+    s = _sharpened(kept, 0.0, 1.0, lambda v: 0.1, quantum=ts, steps=6)
+    assert round(s.held / ts) == 5
+    assert [round(v / ts) for v, _ in s.checked] == [3]  # 4 and 2 were evaluated by the search already
+    kept, _ = _counted(1.5e-3, up=True)
+    s = _sharpened(kept, 0.0, 1.0, lambda v: 0.1, quantum=ts, steps=6)
+    assert round(s.held / ts) == 1 and s.checked == []  # 0 is the benign value, evaluated first

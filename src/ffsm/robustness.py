@@ -236,8 +236,9 @@ FACTORS: dict[str, Factor] = {f.name: f for f in (
            limit=lambda d, c: 2.0**-20 * (_first(d, "plant.joints", "stiffness")
                                           or _default("plant.joints", "stiffness", 1e4)),
            apply=_set_stiffness, words="lowest"),
-    Factor("friction", "the joints' Coulomb friction (static kept at its ratio to it, ≥ 1; the other "
-           "[plant.friction] fields the scenario's or their defaults)", "N m", "up",
+    Factor("friction", "the joints' Coulomb friction (static kept at its ratio to it, ≥ 1, or equal to it where "
+           "the scenario declares no coulomb and static; the other [plant.friction] fields the scenario's or their "
+           "defaults)", "N m", "up",
            "plant.friction.coulomb, static", "2^16 × the benign value", table="plant.friction",
            benign=lambda d, c: _first(d, "plant.friction", "coulomb") or 1e-3,
            limit=lambda d, c: 2.0**16 * (_first(d, "plant.friction", "coulomb") or 1e-3),
@@ -324,10 +325,13 @@ class Search:
     bracket: tuple[float | None, float | None]
     evaluated: list = field(default_factory=list)
     refused: list = field(default_factory=list)
+    held_margin: float | None = None  # the worst margin at ``held`` (:func:`sharpen`)
+    checked: list = field(default_factory=list)  # (value, kept) of the values checked below ``held``
+    shape: str = ""  # "", KNIFE_EDGE or NOT_MONOTONE (:func:`sharpen`)
 
     @property
     def evaluations(self) -> int:
-        return len(self.evaluated)
+        return len(self.evaluated) + len(self.checked)
 
 
 def search(kept_at: Callable[[float], bool], benign: float, limit: float, *, up: bool, steps: int,
@@ -416,6 +420,53 @@ def search(kept_at: Callable[[float], bool], benign: float, limit: float, *, up:
     return done(BRACKETED, h, f, b, lim, bracket)
 
 
+#: how sharp a boundary is (THEORY §14a): values checked on the benign side of the one held, and the margin
+#: there below which it is a knife edge (a fraction of the funnel's tight side δ)
+CHECKS = 3
+KNIFE_FRACTION = 0.01
+KNIFE_EDGE, NOT_MONOTONE = "knife edge", "not monotone"
+
+
+def sharpen(s: Search, kept_at: Callable[[float], bool], held_margin: float | None, delta: float, *, up: bool,
+            quantum: float | None = None) -> Search:
+    """How sharp the boundary of ``s`` is, before it is printed (THEORY §14a): its worst margin at the held
+    value, and CHECKS values on the benign side of it (a delay: the CHECKS samples below; a geometric factor:
+    steps of the final bracket's ratio, at most ×2 each), stopping at the benign value. A value checked there
+    that is lost (or refused) makes it NOT_MONOTONE: the study's answer is not a boundary; else a margin at the
+    held value below KNIFE_FRACTION δ makes it a KNIFE_EDGE: the error rides the funnel's wall there, and any
+    value near it may go either way."""
+    s.held_margin = held_margin
+    if s.status not in (BRACKETED, REFUSED) or s.held is None:
+        return s
+    seen = dict(s.evaluated)
+    if quantum is not None:
+        n_h, n_b = int(round(s.held / quantum)), int(round(s.benign / quantum))
+        values = [float(f"{n * quantum:.12g}") for n in range(n_h - 1, max(n_b - 1, n_h - 1 - CHECKS), -1)]
+    else:
+        q = min(max(s.failed / s.held, s.held / s.failed), 2.0)
+        values, v = [], s.held
+        for _ in range(CHECKS):
+            v = rounded(v / q if up else v * q)
+            if (v < s.benign) if up else (v > s.benign):
+                break
+            values.append(v)
+    for v in values:
+        if v in seen:
+            ok = seen[v]
+        else:
+            try:
+                ok = bool(kept_at(v))
+            except ValueRefused:
+                ok = False
+            s.checked.append((v, ok))
+        if not ok:
+            s.shape = NOT_MONOTONE
+            return s
+    if held_margin is not None and held_margin < KNIFE_FRACTION * delta:
+        s.shape = KNIFE_EDGE
+    return s
+
+
 # --------------------------------------------------------------------------- one evaluated value
 
 
@@ -478,9 +529,15 @@ def held_text(f: Factor, s: Search) -> str:
         return f"failed at the benign value {v(s.failed)} {f.unit}"
     if s.status == KEPT_TO_LIMIT:
         return f"kept up to the limit {v(s.held)} {f.unit}"
+    sharp = ""
+    if s.shape == NOT_MONOTONE:
+        lost = next(x for x, ok in s.checked if not ok)
+        sharp = f" (not monotone: {v(lost)} {f.unit}, better, was lost)"
+    elif s.shape == KNIFE_EDGE:
+        sharp = f" (knife edge: worst margin {s.held_margin:.2g} at {v(s.held)})"
     if s.status == REFUSED:
-        return f"kept up to {v(s.held)} {f.unit}; {v(s.failed)} {f.unit} refused"
-    return f"{v(s.held)}–{v(s.failed)} {f.unit}"
+        return f"kept up to {v(s.held)} {f.unit}; {v(s.failed)} {f.unit} refused{sharp}"
+    return f"{v(s.held)}–{v(s.failed)} {f.unit}{sharp}"
 
 
 def robustness(scenario, out, *, controllers: Sequence[str] | None = None, factors: Sequence[str] | None = None,
@@ -620,7 +677,12 @@ def robustness(scenario, out, *, controllers: Sequence[str] | None = None, facto
                     return p.held
 
                 benign, limit = f.benign(_for(data, kind), case), f.limit(_for(data, kind), case)
-                s = search(kept_at, benign, limit, up=f.up, steps=steps, quantum=_ts(data) if f.integer else None)
+                quantum = _ts(data) if f.integer else None
+                s = search(kept_at, benign, limit, up=f.up, steps=steps, quantum=quantum)
+                at = [p.worst_margin for p in study.points if (p.controller, p.factor, p.value) == (kind, f.name,
+                                                                                                 s.held)]
+                sharpen(s, kept_at, at[-1] if at else None, float(np.min(case.funnel.delta)), up=f.up,
+                        quantum=quantum)
                 study.searches[(kind, f.name)] = s
                 say(f"{kind} {f.name}: {held_text(f, s)} ({s.evaluations} evaluations)")
     finally:
@@ -653,6 +715,8 @@ def summary(study: Study) -> dict:
             "boundaries": [{"controller": k, "factor": n, "status": s.status, "held": s.held, "failed": s.failed,
                             "benign": s.benign, "limit": s.limit, "bracket": list(s.bracket),
                             "evaluations": s.evaluations, "text": held_text(FACTORS[n], s),
+                            "held_margin": s.held_margin, "shape": s.shape,
+                            "checked": [{"value": v, "kept": ok} for v, ok in s.checked],
                             "refused": [{"value": v, "reason": why} for v, why in s.refused]}
                            for (k, n), s in study.searches.items()],
             "points": [asdict(p) for p in study.points]}
