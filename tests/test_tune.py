@@ -53,7 +53,8 @@ def test_a_small_tune_meets_its_constraint_and_is_verified_on_fresh_draws(small)
         assert sorted(t["sample"]) == [0, 1, 2]
         seeds_train |= set(t["seed"])
     assert len(seeds_train) == 3  # the same draws for every trial
-    ver = pd.read_parquet(out / "verify" / "tuned" / "sweep.parquet")
+    ver = pd.read_parquet(r.tuned.folder / "sweep.parquet")
+    assert r.tuned.folder.parent == out / "verify" / "tuned"  # the winner's own folder
     auto = pd.read_parquet(out / "verify" / "auto" / "sweep.parquet")
     assert list(ver["seed"]) == list(auto["seed"]) and len(ver) == 5  # tuned and auto on the same draws
     assert not seeds_train & set(ver["seed"])
@@ -74,7 +75,7 @@ def test_the_written_gains_are_the_winners_and_rerun_to_the_verified_numbers(sma
         assert 0.25 <= f <= 4.0 and g in TUNED["PPSMC"]
     vcase = load(out / "verify" / "tuned.toml")
     assert vcase.scenario.controllers["PPSMC"].explicit_gains == pytest.approx(table)
-    ver = pd.read_parquet(out / "verify" / "tuned" / "sweep.parquet")
+    ver = pd.read_parquet(r.tuned.folder / "sweep.parquet")
     k = int(ver["sample"].iloc[int(ver["funnel_margin"].values.argmin())])
     from ffsm.study import simulate_case
 
@@ -98,6 +99,42 @@ def test_a_resumed_study_is_the_uninterrupted_one(small, tmp_path):
     states = [t.state for t in optuna.load_study(study_name="ffsm-tune",
                                                  storage=f"sqlite:///{resumed / 'tune.db'}").trials]
     assert states.count(optuna.trial.TrialState.FAIL) == 1  # the cut-off trial, rerun from its factors
+
+
+def test_more_trials_resume_the_study_and_verify_its_new_winner(small, tmp_path):
+    """A finished study rerun with a larger --trials runs only the new trials and verifies whichever trial wins
+    now (its own verification folder), writing gains.toml and tune.json for it (docs/tuning.md)."""
+    import shutil
+
+    r, out = small
+    more = tmp_path / "more"
+    shutil.copytree(out, more)
+    r2 = tune(P2, more, "PPSMC", **{**SMALL, "trials": 5})
+    assert r2.trials == 5 and _history(more)[:3] == _history(out)
+    best = max((h for h in r2.history if h["feasible"]), key=lambda h: h["values"][0])
+    table = tomllib.loads((more / "gains.toml").read_text())["controllers"]["PPSMC"]["gains"]
+    expect = scaled_gains(dict(load(P2).scenario.controllers["PPSMC"].explicit_gains), "PPSMC", best["factors"])
+    assert table == pytest.approx(expect, rel=1e-12)
+    assert load(more / "verify" / "tuned.toml").scenario.controllers["PPSMC"].explicit_gains == pytest.approx(table)
+    ver = pd.read_parquet(r2.tuned.folder / "sweep.parquet")
+    assert r2.tuned.worst_margin == pytest.approx(float(ver["funnel_margin"].min()), rel=1e-12)
+
+
+def test_torque_objectives_are_over_the_kept_runs(monkeypatch, tmp_path):
+    """TV and energy over the runs that kept the funnel (a run cut at its violation says nothing of the torque);
+    the margin over every run."""
+    from types import SimpleNamespace
+
+    from ffsm.tune import search as ts
+
+    table = pd.DataFrame({"controller": ["PPSMC"] * 3, "status": ["ok", "funnel_violation", "ok"],
+                          "funnel_margin": [0.1, -0.02, 0.05], "total_variation": [70.0, 1666.0, 75.0],
+                          "control_energy": [3.0, 99.0, 4.0], "sample": [0, 1, 2], "seed": [5, 6, 7]})
+    monkeypatch.setattr(ts, "run_sweep", lambda *a, **k: SimpleNamespace(interrupted=False, table=table))
+    ev = ts._evaluate(tmp_path / "s.toml", tmp_path, 3, "PPSMC", 0, ("margin", "tv", "energy"), workers=1,
+                      scheduler=None, horizon=None, progress=False, gains={})
+    assert ev.values == {"margin": -0.02, "tv": 75.0, "energy": 4.0}
+    assert ev.kept == 2 and ev.worst_sample == 1
 
 
 def test_the_constraint_is_not_traded_away(tmp_path):

@@ -135,8 +135,11 @@ def _evaluate(path: Path, out: Path, samples: int, kind: str, seed: int, objecti
     values = {}
     for name in objectives:
         col, _, pick = OBJECTIVES[name]
-        x = df[col].astype(float)
-        values[name] = float(pick(x.fillna(-1.0 if name == "margin" else math.inf)))
+        if name == "margin":  # over every run: a run that left the funnel has its (negative) margin
+            values[name] = float(pick(margin)) if len(df) else -1.0
+        else:  # the torque of the runs that kept the funnel (a run cut short at a violation says nothing of it)
+            x = df[col].astype(float)[ok]
+            values[name] = float(pick(x.fillna(math.inf))) if len(x) else math.inf
     return Evaluation(gains, samples, int(ok.sum()), float(margin.min()),
                       None if worst is None else int(df["sample"].values[worst]),
                       None if worst is None else int(df["seed"].values[worst]), values, out)
@@ -289,11 +292,11 @@ def tune(scenario, out, controller: str, *, trials: int, samples: int, objective
     vdir.mkdir(exist_ok=True)
     say(f"verifying on {verify_samples} fresh draws (seed {verify_seed})")
     tuned = None
-    if best is not None:
+    if best is not None:  # the winner's own folder: more trials may find another winner, verified anew
         vp = vdir / "tuned.toml"
         vp.write_text(scenario_with_gains(text, base_dir, controller, best.gains), encoding="utf-8")
-        tuned = _evaluate(vp, vdir / "tuned", verify_samples, controller, verify_seed, objectives, gains=best.gains,
-                          **kw)
+        tuned = _evaluate(vp, vdir / "tuned" / Path(best_t.user_attrs["folder"]).name, verify_samples, controller,
+                          verify_seed, objectives, gains=best.gains, **kw)
     auto = _evaluate(ap, vdir / "auto", verify_samples, controller, verify_seed, objectives, gains=auto_plain, **kw)
     result = TuneResult(out, controller, objectives, len(complete), len(feasible), best, tuned, auto, auto_refused,
                         train_seed, verify_seed, history, pareto, min_margin=floor)
