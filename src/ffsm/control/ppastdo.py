@@ -16,6 +16,8 @@ Two discretizations with the sample period T_s (THEORY §10b):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -132,7 +134,9 @@ class PPASTDO(FunnelController):
     Gains: ``lam``, ``K`` as PP-SMC; observer ``alpha0``, ``alpha_min``, ``omega``,
     ``gamma``, ``mu`` (the σ-neighbourhood where α stops growing), ``eps_beta``
     (β = 2 ε α), ``eta_alpha`` (α's growth rate below α_min). ``discretization``:
-    ``"implicit"`` (default) or ``"explicit"`` (THEORY §10b).
+    ``"implicit"`` (default) or ``"explicit"`` (THEORY §10b). ``actuator_bandwidth`` (Hz): the plant's
+    first-order actuator lag as the controller knows it; the observer then predicts with the torque that
+    lag delivers over each sample instead of the command (THEORY §10d). None: the command.
     """
 
     kind = KIND
@@ -144,10 +148,18 @@ class PPASTDO(FunnelController):
     state_size_per_component = 4
     DISCRETIZATIONS = ("implicit", "explicit")
 
-    def __init__(self, model, task, funnel, *, discretization: str = "implicit", **kw):
+    def __init__(self, model, task, funnel, *, discretization: str = "implicit", actuator_bandwidth=None, **kw):
         if discretization not in self.DISCRETIZATIONS:
             raise ControlError(f"PPASTDO: discretization {discretization!r}, expected one of "
                                f"{', '.join(self.DISCRETIZATIONS)}")
+        if actuator_bandwidth is not None and not (isinstance(actuator_bandwidth, (int, float))
+                                                   and math.isfinite(actuator_bandwidth) and actuator_bandwidth > 0):
+            raise ControlError(f"PPASTDO: actuator_bandwidth {actuator_bandwidth!r}, expected a bandwidth > 0 Hz")
         super().__init__(model, task, funnel, **kw)
         self.discretization = discretization
-        self.params = np.concatenate([self.params, [1.0 if discretization == "implicit" else 0.0]])
+        self.actuator_bandwidth = None if actuator_bandwidth is None else float(actuator_bandwidth)
+        wb = 0.0 if actuator_bandwidth is None else 2.0 * math.pi * float(actuator_bandwidth)
+        # [gains (8m), implicit, ω_b of the actuator it knows (0: none, THEORY §10d)]
+        self.params = np.concatenate([self.params, [1.0 if discretization == "implicit" else 0.0, wb]])
+        if wb > 0.0:  # the modelled delivered torque τ̂_a, one per joint, after the observer's state
+            self.state = np.zeros(self.state.size + model.n)

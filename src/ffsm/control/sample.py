@@ -54,7 +54,7 @@ def control_workspace(nb, m, n):
     """The temporaries of :func:`control_sample_ws` for a tree of nb bodies, n coordinates (nb − 1
     without mimic joints) and a task of m components: allocate once per run."""
     return (task_terms_workspace(nb, m, n), np.empty((18, m)), np.empty((2, m, n)), np.empty(6),
-            damped_solve_workspace(m), np.empty((2, n)), conditioning_workspace(m, n))
+            damped_solve_workspace(m), np.empty((3, n)), conditioning_workspace(m, n))
 
 
 @njit(cache=True, _nrt=False)
@@ -68,7 +68,7 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
     epsd, s, F, z, d1, d2, u, Dhat, sdot_hat = mv[8], mv[9], mv[10], mv[11], mv[12], mv[13], mv[14], mv[15], mv[16]
     w = mv[17]
     Be, G = mn[0], mn[1]
-    thd, proj = nvec[0], nvec[1]
+    thd, proj, delivered = nvec[0], nvec[1], nvec[2]
     m = sel.shape[0]
     n = tau.shape[0]
     task_terms_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt, gd, Vd, Vdd, sel, Vt_meas,
@@ -135,7 +135,18 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
     for j in range(n):
         if tau_max[j] > 0.0:
             tau[j] = min(tau_max[j], max(-tau_max[j], tau[j]))
-    _matvec_into(G, tau, sdot_hat)
+    if kind == ppastdo.KIND and params[8 * m + 1] > 0.0:
+        # THEORY §10d: the observer predicts with the mean torque the known lag delivers over the sample,
+        # τ̄ = τ + (τ̂_a − τ)(1 − e^{−ω_b T_s})/(ω_b T_s), and τ̂_a ← τ + (τ̂_a − τ) e^{−ω_b T_s}
+        wt = params[8 * m + 1] * Ts
+        decay = np.exp(-wt)
+        ta = state[1 + 4 * m:1 + 4 * m + n]
+        for j in range(n):
+            delivered[j] = tau[j] + (ta[j] - tau[j]) * (1.0 - decay) / wt
+            ta[j] = tau[j] + (ta[j] - tau[j]) * decay
+        _matvec_into(G, delivered, sdot_hat)
+    else:
+        _matvec_into(G, tau, sdot_hat)
     for k in range(m):
         sdot_hat[k] = F[k] + sdot_hat[k]
     if kind == ppastdo.KIND:

@@ -182,6 +182,7 @@ class Case:
                 raise ScenarioError(f"{self.source}: controllers.{kind}.discretization: only PPASTDO has an "
                                     "observer to discretize")
             gains["discretization"] = spec.discretization
+        gains.update(self._knows(kind))
         if spec.auto:
             names = ["lam"] + [g.name for g in CONTROLLERS[kind].gains]
             unknown = set(spec.explicit_gains) - set(names) - {"sigma_ratio", "damping", "null_damping",
@@ -190,6 +191,16 @@ class Case:
                 raise ScenarioError(f"{self.source}: controllers.{kind}.gains: unknown gain(s) {sorted(unknown)} "
                                     f"beside auto; expected {', '.join(names)}")
         return spec, gains
+
+    def _knows(self, kind: str) -> dict:
+        """The controller's options from its [controllers.KIND.knows] table (THEORY §10d)."""
+        spec = self.scenario.controllers[kind]
+        if spec.knows is None or spec.knows.actuator_bandwidth is None:
+            return {}
+        if kind != "PPASTDO":
+            raise ScenarioError(f"{self.source}: controllers.{kind}.knows: only PPASTDO uses what it knows (its "
+                                "observer predicts with the delivered torque, THEORY §10d)")
+        return {"actuator_bandwidth": float(spec.knows.actuator_bandwidth)}
 
     def controller(self, kind: str, nominal: Model | None = None) -> Controller:
         """A controller of this case, built from the nominal model with the scenario's gains."""
@@ -313,6 +324,7 @@ class Case:
             fixed = self._fixed_gains(kind) if with_fixed else {}
             if spec.discretization is not None:
                 fixed["discretization"] = spec.discretization
+            fixed.update(self._knows(kind))
             where = f"{self.source}: controllers.{kind}.gains" + ("" if given else ": auto")
             doing = f"verifying {kind}'s gains" if given else f"sizing {kind}'s auto gains"
             try:

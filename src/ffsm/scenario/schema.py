@@ -462,6 +462,14 @@ def _toml_type(x) -> str:
     return {str: "string", dict: "table", list: "list"}.get(type(x), type(x).__name__)
 
 
+class KnowsSpec(Strict):
+    """What a controller is told of the true plant beyond its rigid model (THEORY §10d): PP-ASTDO's observer then
+    predicts with the torque the plant receives instead of the command."""
+
+    actuator_bandwidth: Annotated[float, _feature("actuators.bandwidth", "a bandwidth")] | None = None
+    """f_b, Hz: the actuators' first-order lag as the controller believes it ([plant.actuators] bandwidth)."""
+
+
 class ControllerSpec(Strict):
     gains: dict[str, bool | float | list[float]] | Literal["auto"] = Field(
         default_factory=dict, description='the gains, or "auto" (sized from the model, THEORY §10c); '
@@ -470,6 +478,8 @@ class ControllerSpec(Strict):
     """actuator saturation |τ_k| ≤ τ_max, N m (one number or one per joint; none if absent)."""
     discretization: Literal["implicit", "explicit"] | None = Field(
         None, description="PP-ASTDO's observer discretization (THEORY §10b; default implicit)")
+    knows: KnowsSpec | None = None
+    """what PP-ASTDO is told of the plant beyond its rigid model (THEORY §10d); absent: nothing."""
 
     @field_validator("gains", mode="before")
     @classmethod

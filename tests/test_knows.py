@@ -1,0 +1,91 @@
+"""A PP-ASTDO that knows its actuator (THEORY §10d): the observer's prediction with the torque the known lag
+delivers, pinned to its formula; on P2 with a slow actuator it keeps the funnel the plain one loses, with the
+bandwidth known exactly or 25 % off; bad input refused by name."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import ffsm
+from ffsm.cli import app
+from ffsm.control import PPASTDO
+from ffsm.control.base import Desired, Measurement
+from ffsm.scenario.load import build
+from ffsm.sim.simulate import simulate
+
+SCEN = Path(__file__).parents[1] / "scenarios"
+TS = 1e-3
+
+
+def _first_step(bandwidth):
+    model = ffsm.planar_2dof()
+    task = ffsm.Task.of("planar_position", "tool")
+    funnel = ffsm.Funnel(0.1, 0.005, 1.0, 0.2)
+    c = PPASTDO(model, task, funnel, actuator_bandwidth=bandwidth)
+    q = model.configuration([0.3, 1.2])
+    v = np.zeros(model.nv)
+    g = ffsm.frame_pose(model, q, "tool")
+    gd = g.copy()
+    gd[:3, 3] += [0.03, -0.02, 0.0]
+    desired = Desired(gd, np.zeros(6), np.zeros(6))
+    meas = Measurement(q, v, g)
+    c.reset(0.0, meas, desired)
+    tau = c.step(0.0, meas, desired, TS)
+    return c, tau, c.signals["sdot_hat"]
+
+
+def test_the_observer_predicts_with_the_mean_delivered_torque_of_the_known_lag():
+    plain, tau, sdot0 = _first_step(None)
+    assert plain.state.size == 1 + 4 * 2 and plain.params[-1] == 0.0
+    coeff = {}
+    for bw in (6.0, 40.0):
+        c, tau_k, sdot = _first_step(bw)
+        np.testing.assert_array_equal(tau_k, tau)  # the command is the plain one's (D̂ = 0 at the first sample)
+        wt = 2 * math.pi * bw * TS
+        # τ̂_a starts at 0 (the plant's τ_a(0) = 0) and follows the lag's exact step
+        np.testing.assert_allclose(c.state[1 + 4 * 2:], tau * (1 - math.exp(-wt)), rtol=1e-14, atol=0)
+        coeff[bw] = (sdot, 1.0 - (1.0 - math.exp(-wt)) / wt)  # τ̄ = c τ from τ̂_a = 0
+    # sdot = F̂ + Ĝ τ̄ = F̂ + c (ŝ̇_plain − F̂): F̂ from one bandwidth, the other predicted from it
+    (s1, c1), (s2, c2) = coeff[6.0], coeff[40.0]
+    F = (s1 - c1 * sdot0) / (1.0 - c1)
+    np.testing.assert_allclose(s2, F + c2 * (sdot0 - F), rtol=1e-9, atol=1e-9)
+    assert np.all(np.abs(s1 - sdot0) > 1e-6)  # the prediction differs from the command's
+
+
+def _p2(bandwidth: float, knows: float | None) -> str:
+    t = (SCEN / "p2_uncertain.toml").read_text()
+    t = t[:t.index("[controllers.PPSMC]")] + t[t.index("[controllers.PPASTDO]"):t.index("[controllers.GJM")] + \
+        t[t.index("[timing]"):]
+    t = t.replace("horizon = 20.0", "horizon = 8.0")
+    knows_table = "" if knows is None else f"\n[controllers.PPASTDO.knows]\nactuator_bandwidth = {knows!r}\n"
+    return t + f"\n[plant.actuators]\nbandwidth = {bandwidth!r}\n" + knows_table
+
+
+@pytest.mark.parametrize("knows, kept", [(None, False), (6.0, True), (7.5, True), (4.8, True)])
+def test_p2_with_a_6_hz_actuator_keeps_the_funnel_when_the_observer_knows_it(knows, kept):
+    case = build(_p2(6.0, knows), "p2_6hz.toml", SCEN)
+    ds = simulate(case.plant, case.controller("PPASTDO"), case.trajectory, **case.sim_kwargs)
+    assert (ds.attrs["status"] == "ok") is kept, (knows, ds.attrs["status"])
+    if kept:
+        assert float(ds.margin.min()) > 0.1
+
+
+def test_the_knows_table_is_refused_by_name_where_it_does_not_apply():
+    runner = CliRunner()
+    text = _p2(6.0, 6.0)
+    bad = text.replace("[controllers.PPASTDO.knows]", "[controllers.PPASTDO.knows]\nstiffness = 1.0")
+    with pytest.raises(ffsm.FfsmError, match=r"controllers\.PPASTDO\.knows\.stiffness"):
+        build(bad, "bad.toml", SCEN)
+    with pytest.raises(ffsm.FfsmError, match=r"controllers\.PPASTDO\.knows\.actuator_bandwidth"):
+        build(text.replace("actuator_bandwidth = 6.0", "actuator_bandwidth = -1.0"), "bad.toml", SCEN)
+    smc = text.replace("[controllers.PPASTDO.knows]", "[controllers.PPSMC]\ngains = { lam = 30.0, K = 30.0 }\n\n"
+                       "[controllers.PPSMC.knows]")
+    case = build(smc, "smc.toml", SCEN)
+    with pytest.raises(ffsm.FfsmError, match=r"controllers\.PPSMC\.knows: only PPASTDO"):
+        case.controller("PPSMC")
+    assert runner  # the command line refuses the same (tests/test_hardening.py covers its one-line form)
