@@ -9,10 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
 import ffsm
-from ffsm.cli import app
 from ffsm.control import PPASTDO
 from ffsm.control.base import Desired, Measurement
 from ffsm.scenario.load import build
@@ -76,7 +74,6 @@ def test_p2_with_a_6_hz_actuator_keeps_the_funnel_when_the_observer_knows_it(kno
 
 
 def test_the_knows_table_is_refused_by_name_where_it_does_not_apply():
-    runner = CliRunner()
     text = _p2(6.0, 6.0)
     bad = text.replace("[controllers.PPASTDO.knows]", "[controllers.PPASTDO.knows]\nstiffness = 1.0")
     with pytest.raises(ffsm.FfsmError, match=r"controllers\.PPASTDO\.knows\.stiffness"):
@@ -88,4 +85,3 @@ def test_the_knows_table_is_refused_by_name_where_it_does_not_apply():
     case = build(smc, "smc.toml", SCEN)
     with pytest.raises(ffsm.FfsmError, match=r"controllers\.PPSMC\.knows: only PPASTDO"):
         case.controller("PPSMC")
-    assert runner  # the command line refuses the same (tests/test_hardening.py covers its one-line form)
