@@ -721,3 +721,98 @@ def test_the_naming_layer_names_the_fields_a_derived_value_was_made_of():
             raise ModelError("body 'x': mass 0 kg")
     with derived("s.toml", "x"):
         assert np.array([1e-300]) * np.array([1e-300]) == 0.0  # an underflow is a zero
+
+
+# --------------------------------------------------------------------------- issue 35: crafted folders, pages
+
+SECRET = "root:x:0:0:do-not-publish-7f3a"
+
+
+def _secret(tmp_path: Path) -> Path:
+    path = tmp_path / "secret.toml"  # a file of the user's, named by a folder handed over
+    path.write_text(f"# {SECRET}\n[meta]\nname = 'x'\n", encoding="utf-8")
+    return path
+
+
+def _robustness_folder(tmp_path: Path, **fields) -> Path:
+    import json
+
+    folder = tmp_path / "robust"
+    folder.mkdir(exist_ok=True)
+    study = {"ffsm_version": ffsm.__version__, "controllers": ["PPSMC"], "factors": {}, "boundaries": [],
+             "points": [], "seed": 1, "samples": 1, "nominal": True, "steps": 3, **fields}
+    (folder / "robustness.json").write_text(json.dumps(study), encoding="utf-8")
+    return folder
+
+
+def _sweep_folder(tmp_path: Path, **fields) -> Path:
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from ffsm.sweep.store import row_schema
+
+    folder = tmp_path / "sweep"
+    folder.mkdir(exist_ok=True)
+    row = {"sample": 0, "controller": "PPSMC", "seed": 3, "status": "ok", "message": "", "funnel_margin": 0.5,
+           "rms_error_final": 0.01}
+    pq.write_table(pa.Table.from_pylist([row], schema=row_schema([])), folder / "sweep.parquet")
+    (folder / "sweep.json").write_text(json.dumps({"seed": 1, "horizon": 0.1, "parameters": [], **fields}),
+                                       encoding="utf-8")
+    return folder
+
+
+@pytest.mark.parametrize("make", [_robustness_folder, _sweep_folder], ids=["robustness", "sweep"])
+def test_a_page_never_shows_a_file_its_folder_only_names(runner, tmp_path, make):
+    secret = _secret(tmp_path)
+    for named in ("/etc/passwd", str(secret)):
+        folder = make(tmp_path, scenario=named)
+        res = runner.invoke(app, ["report", str(folder)])
+        assert res.exit_code == 0, res.output
+        page = (folder / "report.html").read_text(encoding="utf-8")
+        assert SECRET not in page and "root:x:0:0" not in page
+        assert "records neither the scenario&#x27;s text nor its hash" in page, page[:3000]
+    # a hash recorded that is not the file's: still not shown, and said so
+    folder = make(tmp_path, scenario=str(secret), scenario_sha256="0" * 64)
+    assert runner.invoke(app, ["report", str(folder)]).exit_code == 0
+    page = (folder / "report.html").read_text(encoding="utf-8")
+    assert SECRET not in page and "its hash differs" in page
+
+
+def test_a_page_shows_the_scenario_its_folder_records(runner, tmp_path):
+    import hashlib
+
+    from ffsm.scenario import parse
+    from ffsm.sweep.store import scenario_digest
+
+    path = SCENARIOS / "p2_nominal.toml"
+    text = path.read_text(encoding="utf-8")
+    marker = text.splitlines()[0]
+    for make, digest in ((_robustness_folder, hashlib.sha256(text.encode()).hexdigest()),
+                         (_sweep_folder, scenario_digest(parse(text)))):
+        folder = make(tmp_path, scenario=str(path), scenario_sha256=digest)  # the file whose hash is recorded
+        assert runner.invoke(app, ["report", str(folder)]).exit_code == 0
+        assert html_text(folder / "report.html").count(marker) == 1
+        folder = make(tmp_path, scenario="/nowhere/x.toml", scenario_text=text)  # the text recorded
+        assert runner.invoke(app, ["report", str(folder)]).exit_code == 0
+        assert html_text(folder / "report.html").count(marker) == 1
+
+
+def html_text(path: Path) -> str:
+    import html
+
+    return html.unescape(path.read_text(encoding="utf-8"))
+
+
+def test_a_figure_is_embedded_only_if_it_is_the_image_its_name_says(tmp_path):
+    from ffsm.results.report import figure
+
+    secret = _secret(tmp_path)
+    for name, kind in (("funnel_rate.png", "a PNG"), ("x.gif", "a GIF"), ("x.svg", "an SVG")):
+        link = tmp_path / name  # a folder handed over: its figures links to a user's files
+        link.symlink_to(secret)
+        assert figure(link, "a figure") == f'<p class="note">{name}: not {kind} image, not shown</p>'
+    png = tmp_path / "real.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(8) + (300).to_bytes(4, "big") + (150).to_bytes(4, "big"))
+    assert 'src="data:image/png;base64,' in figure(png) and 'width="192" height="96"' in figure(png)

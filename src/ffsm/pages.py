@@ -276,6 +276,35 @@ def shown_path(path, folder) -> str:
         return p.name
 
 
+def recorded_scenario(texts, source: str | None, digest, digest_of, folder: Path) -> tuple[str | None, str]:
+    """(the scenario text a page shows, '') or (None, a note saying why none). A page is shared, so it shows
+    only what its folder records: the first of ``texts`` that is a text (an iterable, read lazily), else the
+    file ``source`` names when ``digest_of(its text)`` equals the ``digest`` the folder records. A file the
+    folder only names is never shown (its json may name any file: ``/etc/passwd``)."""
+    from ._files import read_text
+
+    for text in texts:
+        if isinstance(text, str) and text:
+            return text, ""
+    if not isinstance(source, str) or not source:
+        return None, "the folder records no scenario"
+    shown = shown_path(source, folder)
+    if not isinstance(digest, str) or not digest:
+        return None, (f"the folder records neither the scenario's text nor its hash, so the file it names "
+                      f"({shown}) is not shown")
+    try:
+        text = read_text(source, "a scenario file (TOML)")
+    except FfsmError:
+        return None, f"scenario text not found ({shown})"
+    try:
+        same = digest_of(text) == digest
+    except FfsmError:  # not even a scenario
+        same = False
+    if not same:
+        return None, f"{shown} is not the scenario the folder records (its hash differs), so it is not shown"
+    return text, ""
+
+
 def _replay_html(result: Path, label: str, element_id: str, max_frames: int, open_: bool,
                  looks: Looks | None = None) -> str:
     from .results.report import note
@@ -415,7 +444,6 @@ def _sweep_report(folder: Path, replays, max_frames: int, looks: Looks | None = 
     import pandas as pd
 
     from ._files import checked, read_json
-    from ._files import read_text as checked_text
     from .results.report import esc, figure, note, scenario_block, table
     from .sweep import controller_stats, worst_samples
 
@@ -452,17 +480,18 @@ def _sweep_report(folder: Path, replays, max_frames: int, looks: Looks | None = 
                                                          f"horizon {man.get('horizon', '?')} s",
                                                          f"drawn from {man.get('origin', '?')}"])]
     scenario_shown = shown_path(source, folder) if source else None
-    text = None
-    if source:
-        try:
-            text = checked_text(source, "the sweep's scenario file")
-        except FfsmError:  # moved, or not a file: the kept runs hold its text
-            text = None
-    if text is None and kept_runs:
-        text = _attrs(kept_runs[0][2] / "result.nc").get("scenario")
-    missing = note(f"scenario text not found ({scenario_shown or 'not recorded'})")
+
+    def digest_of(file_text: str) -> str:
+        from .scenario import parse
+        from .sweep.store import scenario_digest
+
+        return scenario_digest(parse(file_text, str(source)))
+
+    text, why = recorded_scenario((t for t in (man.get("scenario_text"), *(
+        _attrs(d / "result.nc").get("scenario") for _, _, d in kept_runs[:1]))), source,
+        man.get("scenario_sha256"), digest_of, folder)
     parts.append("<h2>Scenario</h2>" + (scenario_block(Path(source).stem if source else "scenario", str(text),
-                                                       scenario_shown) if text else missing))
+                                                       scenario_shown) if text else note(why)))
     if text:  # the controllers in the scenario's order, as the sweep's summary.md lists them
         import tomllib
 
@@ -526,8 +555,9 @@ def _sweep_report(folder: Path, replays, max_frames: int, looks: Looks | None = 
 def _robustness_report(folder: Path) -> tuple[str, str, bool]:
     """The page of an ``ffsm robustness`` folder: its boundary table, a figure per factor, every evaluated value
     (docs/robustness.md)."""
+    import hashlib
+
     from ._files import read_json
-    from ._files import read_text as checked_text
     from .results.report import esc, figure, note, scenario_block, table
     from .robustness import FACTORS
 
@@ -543,15 +573,11 @@ def _robustness_report(folder: Path) -> tuple[str, str, bool]:
                       f"seed {r.get('seed')}",
                       f"K = {r.get('steps')} bisection steps", f"ran with ffsm {r.get('ffsm_version', '?')}"])]
     source = r.get("scenario") if isinstance(r.get("scenario"), str) else None
-    text = None
-    if source:
-        try:
-            text = checked_text(source, "the study's scenario file")
-        except FfsmError:  # moved: the study holds its text
-            text = r.get("scenario_text") if isinstance(r.get("scenario_text"), str) else None
+    text, why = recorded_scenario([r.get("scenario_text")], source, r.get("scenario_sha256"),
+                                  lambda t: hashlib.sha256(t.encode()).hexdigest(), folder)
     shown = shown_path(source, folder) if source else None
-    parts.append("<h2>Scenario</h2>" + (scenario_block(Path(source).stem, str(text), shown) if text else
-                                        note(f"scenario text not found ({shown or 'not recorded'})")))
+    parts.append("<h2>Scenario</h2>" + (scenario_block(Path(source).stem if source else "scenario", str(text), shown)
+                                        if text else note(why)))
     cell = {(b.get("controller"), b.get("factor")): b.get("text", "") for b in r["boundaries"] if isinstance(b, dict)}
     meta = r.get("factors", {})
     heads = {n: f"{n}: {meta[n].get('words', '')} kept [{meta[n].get('unit', '')}]" for n in factors}

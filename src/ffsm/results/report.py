@@ -97,16 +97,23 @@ def figure(path, caption: str | None = None, *, lazy: bool = False) -> str:
     if not path.is_file():
         return ""
     cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""
+    # a page is shared: a file under a figure's name (a link to any file, in a folder handed over) is embedded
+    # only if it is the image its name says, never as whatever it holds
     if path.suffix.lower() == ".svg":
         svg = read_text(path, "a figure (SVG)")
         start = svg.find("<svg")
-        return f"<figure>{svg[start:] if start >= 0 else svg}{cap}</figure>"
-    data = read_bytes(path, "a figure (PNG)")
+        if start < 0:
+            return note(f"{path.name}: not an SVG image, not shown")
+        return f"<figure>{svg[start:]}{cap}</figure>"
+    gif = path.suffix.lower() == ".gif"
+    data = read_bytes(path, "a figure (GIF)" if gif else "a figure (PNG)")
+    if not data.startswith((b"GIF87a", b"GIF89a") if gif else b"\x89PNG\r\n\x1a\n") or len(data) < 24:
+        return note(f"{path.name}: not a {'GIF' if gif else 'PNG'} image, not shown")
     width = ""
-    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
+    if not gif:
         w, h = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
         width = f' width="{round(w * 96 / PNG_DPI)}" height="{round(h * 96 / PNG_DPI)}"'
-    mime = "image/gif" if path.suffix.lower() == ".gif" else "image/png"
+    mime = "image/gif" if gif else "image/png"
     uri = f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"
     load = ' loading="lazy" decoding="async"' if lazy else ""
     return f'<figure><img alt="{esc(caption or path.stem)}" src="{uri}"{width}{load}>{cap}</figure>'

@@ -155,14 +155,21 @@ def write_table(out: Path, df, schema, csv: bool = False) -> dict:
     return paths
 
 
+def scenario_digest(scenario) -> str:
+    """The hash ``sweep.json`` records of a sweep's scenario (a :class:`~ffsm.scenario.Scenario`): of what the
+    scenario means, so that a comment or a reordered table is the same sweep."""
+    return hashlib.sha256(scenario.model_dump_json().encode()).hexdigest()
+
+
 def manifest(case: Case, plan: Plan, horizon: float) -> dict:
     from .. import __version__
 
-    digest = hashlib.sha256(case.scenario.model_dump_json().encode()).hexdigest()
-    # the scenario's file resolved: the report finds it (and names it relative to the sweep) from any folder
+    # the scenario's file resolved (the page names it relative to the sweep) and its text: the page shows the
+    # text recorded here, never a file by the path a folder names (pages.recorded_scenario)
     source = case.source if case.source.startswith("<") else str(Path(case.source).resolve())
-    return {"scenario": source, "scenario_sha256": digest, "seed": plan.seed, "horizon": horizon,
-            "parameters": plan.columns, "origin": plan.origin, "ffsm_version": __version__}
+    return {"scenario": source, "scenario_sha256": scenario_digest(case.scenario), "scenario_text": case.text,
+            "seed": plan.seed, "horizon": horizon, "parameters": plan.columns, "origin": plan.origin,
+            "ffsm_version": __version__}
 
 
 def check_manifest(out: Path, man: dict) -> None:
