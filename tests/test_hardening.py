@@ -816,3 +816,49 @@ def test_a_figure_is_embedded_only_if_it_is_the_image_its_name_says(tmp_path):
     png = tmp_path / "real.png"
     png.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(8) + (300).to_bytes(4, "big") + (150).to_bytes(4, "big"))
     assert 'src="data:image/png;base64,' in figure(png) and 'width="192" height="96"' in figure(png)
+
+
+@pytest.mark.parametrize("fields, where", [
+    ({"factors": [1, 2]}, "factors: value [1, 2]: Input should be a valid dictionary"),
+    ({"factors": {"tau_max": 3}}, "factors.tau_max: value 3: Input should be a valid dictionary"),
+    ({"factors": {"tau_max": {"unit": 7}}}, "factors.tau_max.unit: value 7: Input should be a valid string"),
+    ({"points": [{"controller": "PPSMC", "factor": "tau_max", "value": 1.0, "samples": 1, "kept": 1,
+                  "statuses": [1]}]}, "points[0].statuses: value [1]: Input should be a valid dictionary"),
+    ({"points": [{"controller": "PPSMC", "factor": "tau_max", "value": "1", "samples": 1, "kept": 1}]},
+     "points[0].value: value '1': Input should be a valid number"),
+    ({"boundaries": [{"controller": "PPSMC", "factor": "tau_max", "refused": {"a": 1}}]},
+     "boundaries[0].refused: value {'a': 1}: Input should be a valid list"),
+    ({"boundaries": None}, "boundaries: value None: Input should be a valid list"),
+], ids=["factors", "factors.NAME", "factor-field", "statuses", "value", "refused", "boundaries"])
+def test_a_stored_study_of_the_wrong_shape_is_one_line(runner, tmp_path, fields, where):
+    folder = _robustness_folder(tmp_path, scenario_text="[meta]\n", **fields)
+    line = _refused(runner, ["report", str(folder)], f"robustness.json: {where}")
+    assert line.startswith(f"ffsm: error: {folder / 'robustness.json'}: ") and "robustness study" in line
+    assert not (folder / "report.html").exists()
+
+
+def test_a_sweep_manifest_of_the_wrong_shape_is_one_line(runner, tmp_path):
+    folder = _sweep_folder(tmp_path, parameters="mass")
+    _refused(runner, ["report", str(folder)], "sweep.json: parameters: value 'mass': Input should be a valid list")
+    folder = _sweep_folder(tmp_path, parameters=[], seed="1")
+    _refused(runner, ["report", str(folder)], "sweep.json: seed: value '1': Input should be a valid integer")
+
+
+def test_the_study_ffsm_writes_is_read_back_by_its_model(tmp_path):
+    from ffsm.pages import report
+    from ffsm.robustness import Point, ValueRefused, robustness
+    from ffsm.stored import RobustnessRecord, read_stored
+
+    def fake(kind, f, value):  # kept below 0.01 m, refused from there: every kind of record
+        if value >= 0.01:
+            raise ValueRefused(f"p2: --factor {f.name} = {value:g} {f.unit}: refused", "refused here")
+        return Point(kind, f.name, value, 1, 1, 0.1, None, {"ok": 1}, "d", "x")
+
+    robustness(SCENARIOS / "p2_uncertain.toml", tmp_path, controllers=["PPSMC"], factors=["tool_noise"],
+               evaluate=fake)
+    r = read_stored(tmp_path / "robustness.json", RobustnessRecord, "a robustness study (JSON)")
+    assert r.factors["tool_noise"].unit == "m" and r.boundaries[0].refused[0].reason == "refused here"
+    assert r.points[0].statuses == {"ok": 1} and r.points[0].median_margin is None
+    page = html_text(report(tmp_path))
+    assert r.boundaries[0].text in page and "refused here" in page
+

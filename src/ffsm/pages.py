@@ -443,8 +443,9 @@ def _chosen(items, replays, name, default):
 def _sweep_report(folder: Path, replays, max_frames: int, looks: Looks | None = None) -> tuple[str, str, bool]:
     import pandas as pd
 
-    from ._files import checked, read_json
+    from ._files import checked
     from .results.report import esc, figure, note, scenario_block, table
+    from .stored import SweepManifest, read_stored
     from .sweep import controller_stats, worst_samples
 
     table_path = checked(folder / "sweep.parquet", "a sweep's table (Parquet)", limit=None)
@@ -459,7 +460,8 @@ def _sweep_report(folder: Path, replays, max_frames: int, looks: Looks | None = 
                         f"{df['sample'].min()!r}, expected sample numbers ≥ 0")
     # every path the page reads or writes is made of names checked here, never of what the file says
     df["controller"] = [checked_name(k, "controller", table_path) for k in df["controller"]]
-    man = read_json(folder / "sweep.json", "a sweep's manifest (JSON)") if (folder / "sweep.json").exists() else {}
+    man = read_stored(folder / "sweep.json", SweepManifest, "a sweep's manifest (JSON)").model_dump(exclude_none=True) \
+        if (folder / "sweep.json").exists() else {}
     kinds = list(dict.fromkeys(df["controller"]))
     samples = int(df["sample"].max()) + 1
     params = [c for c in man.get("parameters", []) if c in df]
@@ -557,56 +559,49 @@ def _robustness_report(folder: Path) -> tuple[str, str, bool]:
     (docs/robustness.md)."""
     import hashlib
 
-    from ._files import read_json
     from .results.report import esc, figure, note, scenario_block, table
     from .robustness import FACTORS
+    from .stored import RobustnessRecord, read_stored
 
     path = folder / "robustness.json"
-    r = read_json(path, "a robustness study (JSON)")
-    if not isinstance(r, dict) or not isinstance(r.get("boundaries"), list) or not isinstance(r.get("points"), list):
-        raise FfsmError(f"{path}: expected the robustness.json ffsm robustness writes (boundaries and points)")
-    factors = [n for n in r.get("factors", {}) if n in FACTORS]  # paths are made of known names only
-    kinds = [checked_name(k, "controller", path) for k in r.get("controllers", [])]
-    draws = ("the scenario's own plant" if r.get("nominal") else f"{r.get('samples')} draws of its [sweep]")
+    r = read_stored(path, RobustnessRecord, "a robustness study (JSON)")
+    factors = [n for n in r.factors if n in FACTORS]  # paths are made of known names only
+    kinds = [checked_name(k, "controller", path) for k in r.controllers]
+    draws = "the scenario's own plant" if r.nominal else f"{r.samples} draws of its [sweep]"
     parts = [_header(f"Robustness: {folder.resolve().name}",
                      [f"{len(kinds)} controller(s) × {len(factors)} factor(s)", draws,
-                      f"seed {r.get('seed')}",
-                      f"K = {r.get('steps')} bisection steps", f"ran with ffsm {r.get('ffsm_version', '?')}"])]
-    source = r.get("scenario") if isinstance(r.get("scenario"), str) else None
-    text, why = recorded_scenario([r.get("scenario_text")], source, r.get("scenario_sha256"),
+                      f"seed {r.seed}", f"K = {r.steps} bisection steps", f"ran with ffsm {r.ffsm_version or '?'}"])]
+    text, why = recorded_scenario([r.scenario_text], r.scenario, r.scenario_sha256,
                                   lambda t: hashlib.sha256(t.encode()).hexdigest(), folder)
-    shown = shown_path(source, folder) if source else None
-    parts.append("<h2>Scenario</h2>" + (scenario_block(Path(source).stem if source else "scenario", str(text), shown)
+    shown = shown_path(r.scenario, folder) if r.scenario else None
+    parts.append("<h2>Scenario</h2>" + (scenario_block(Path(r.scenario or "scenario").stem, str(text), shown)
                                         if text else note(why)))
-    cell = {(b.get("controller"), b.get("factor")): b.get("text", "") for b in r["boundaries"] if isinstance(b, dict)}
-    meta = r.get("factors", {})
-    heads = {n: f"{n}: {meta[n].get('words', '')} kept [{meta[n].get('unit', '')}]" for n in factors}
+    cell = {(b.controller, b.factor): b.text for b in r.boundaries}
+    meta = r.factors
+    heads = {n: f"{n}: {meta[n].words} kept [{meta[n].unit}]" for n in factors}
     parts.append("<h2>Boundaries</h2><p>Each cell: the last value at which the funnel was kept on every draw – the "
                  "first at which it was not (a bracket ×2 from the benign value, then bisection).</p>")
     parts.append(table(["controller", *factors], [{"controller": k, **{n: cell.get((k, n), "") for n in factors}}
                                                   for k in kinds], headers=heads))
-    refused = [(b.get("controller"), b.get("factor"), x.get("value"), x.get("reason"))
-               for b in r["boundaries"] if isinstance(b, dict) for x in (b.get("refused") or []) if isinstance(x, dict)]
+    refused = [(b.controller, b.factor, x.value, x.reason) for b in r.boundaries for x in b.refused]
     if refused:  # why a value was not run (robustness.md lists the same)
         def item(k, n, v, why):
             value = f"{v:.4g}" if isinstance(v, float) else str(v)
-            unit = str(meta.get(n, {}).get("unit", ""))
-            return f"<li>{esc(str(k))}, <code>{esc(str(n))}</code> = {esc(value)} {esc(unit)}: {esc(str(why))}</li>"
+            unit = meta[n].unit if n in meta else ""
+            return f"<li>{esc(k)}, <code>{esc(n)}</code> = {esc(value)} {esc(unit)}: {esc(why)}</li>"
 
         parts.append("<p>Values ffsm refused to run (not kept: the boundary of what it can integrate or size, not a "
                      "loss of the funnel):</p><ul>" + "".join(item(*x) for x in refused) + "</ul>")
     for n in factors:
         m = meta[n]
-        parts.append(f"<h3>{esc(n)}</h3><p>{esc(m.get('what', ''))}; sets <code>{esc(m.get('field', ''))}</code>; "
-                     f"limit {esc(m.get('limit', ''))}.</p>")
+        parts.append(f"<h3>{esc(n)}</h3><p>{esc(m.what)}; sets <code>{esc(m.field)}</code>; limit {esc(m.limit)}.</p>")
         parts.append(figure(folder / f"robustness_{n}.png", f"worst funnel margin against {n}, one line per "
                                                             "controller: dashed the last value kept, dotted the "
                                                             "first not kept (× where ffsm refused to run it); 0 "
                                                             "the funnel's edge"))
     cols = ["controller", "factor", "value", "samples", "kept", "worst_margin", "median_margin", "statuses"]
-    rows = [{**{c: p.get(c) for c in cols}, "statuses": ", ".join(f"{k} {v}" for k, v in
-                                                                  (p.get("statuses") or {}).items())}
-            for p in r["points"] if isinstance(p, dict)]
+    rows = [{**p.model_dump(include=set(cols)), "statuses": ", ".join(f"{k} {v}" for k, v in p.statuses.items())}
+            for p in r.points]
     parts.append("<details><summary>Every evaluated value</summary>"
                  + table(cols, rows, numeric=["value", "samples", "kept", "worst_margin", "median_margin"])
                  + "</details>")
