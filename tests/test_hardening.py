@@ -862,3 +862,17 @@ def test_the_study_ffsm_writes_is_read_back_by_its_model(tmp_path):
     page = html_text(report(tmp_path))
     assert r.boundaries[0].text in page and "refused here" in page
 
+
+@pytest.mark.parametrize("args, flag", [
+    (["robustness", "P2", "--factor", "", "-o", "OUT"], "--factor ''"),
+    (["robustness", "P2", "--factor", "tool_noise,", "-o", "OUT"], "--factor 'tool_noise,'"),
+    (["robustness", "P2", "-c", "", "-o", "OUT"], "--controllers ''"),
+    (["sweep", "P2", "-n", "2", "-c", "PPSMC,,TaskSMC", "-o", "OUT"], "--controllers 'PPSMC,,TaskSMC'"),
+    (["run", "P2", "-c", " ", "-o", "OUT"], "--controllers ' '"),
+    (["check", "P2", "-c", ""], "--controllers ''"),
+], ids=["factor", "factor-trailing-comma", "robustness-c", "sweep-c", "run-c", "check-c"])
+def test_an_empty_name_is_refused_not_read_as_all(runner, tmp_path, args, flag):
+    args = [str(SCENARIOS / "p2_uncertain.toml") if a == "P2" else str(tmp_path / "out") if a == "OUT" else a
+            for a in args]
+    _refused(runner, args, f"{flag}: an empty name; expected one or more names separated by commas")
+    assert not (tmp_path / "out").exists()

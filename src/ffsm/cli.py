@@ -69,9 +69,16 @@ def _quiet_stdout() -> None:
         pass
 
 
-def _controllers(values: list[str] | None) -> list[str] | None:
-    """--controller/--controllers values: repeated or comma-separated."""
-    return [k.strip() for c in values or [] for k in c.split(",") if k.strip()] or None
+def _controllers(values: list[str] | None, flag: str = "--controllers") -> list[str] | None:
+    """--controller/--controllers (or ``flag``'s) values: repeated or comma-separated; None when none is given.
+    An empty name (``-c ''``, ``-c A,,B``) is refused: it would otherwise read as "none given", i.e. all."""
+    names = []
+    for c in values or []:
+        for k in c.split(","):
+            if not k.strip():
+                raise FfsmError(f"{flag} {c!r}: an empty name; expected one or more names separated by commas")
+            names.append(k.strip())
+    return names or None
 
 
 #: --controller and --controllers (and -c) on every command that takes them, as one option
@@ -445,7 +452,7 @@ def robustness(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file
     DIR/robustness.json, DIR/robustness.md and a figure per factor; ffsm report DIR renders them."""
     from .robustness import robustness as _robustness
 
-    r = _robustness(scenario, out, controllers=_controllers(controllers), factors=_controllers(factor),
+    r = _robustness(scenario, out, controllers=_controllers(controllers), factors=_controllers(factor, "--factor"),
                     samples=samples, steps=steps, workers=workers, scheduler=scheduler, horizon=horizon, seed=seed,
                     progress=progress, say=lambda line: typer.echo(line, err=True) if progress else None)
     md = r.paths["table"].read_text(encoding="utf-8")
