@@ -876,3 +876,48 @@ def test_an_empty_name_is_refused_not_read_as_all(runner, tmp_path, args, flag):
             for a in args]
     _refused(runner, args, f"{flag}: an empty name; expected one or more names separated by commas")
     assert not (tmp_path / "out").exists()
+
+
+def _tune_db(kind: str, path: Path) -> None:
+    import os
+    import sqlite3
+
+    if kind == "folder":
+        path.mkdir()
+    elif kind == "random":
+        path.write_bytes(np.random.default_rng(3).bytes(6000))
+    elif kind == "text":
+        path.write_text("trials = 3\n")
+    elif kind in ("truncated", "other"):
+        db = sqlite3.connect(path)
+        if kind == "other":  # another program's database: not Optuna's tables
+            db.execute("CREATE TABLE people (name TEXT)")
+            db.executemany("INSERT INTO people VALUES (?)", [("x" * 500,)] * 200)
+        else:  # an Optuna study's tables, then the file cut in half
+            db.executescript("CREATE TABLE studies (id INTEGER); CREATE TABLE version_info (v TEXT);")
+            db.executemany("INSERT INTO studies VALUES (?)", [(i,) for i in range(20000)])
+        db.commit()
+        db.close()
+        if kind == "truncated":
+            os.truncate(path, path.stat().st_size // 2)
+
+
+@pytest.mark.parametrize("kind, words", [
+    ("random", "not a readable SQLite database (file is not a database)"),
+    ("text", "not a readable SQLite database (file is not a database)"),
+    ("truncated", "not a readable SQLite database (database disk image is malformed)"),
+    ("folder", "is a folder, expected the tuning study ffsm tune keeps (SQLite)"),
+    ("other", "another program's SQLite database (tables people)"),
+])
+def test_a_tune_db_that_is_no_study_is_one_line_naming_it(runner, tmp_path, kind, words):
+    out = tmp_path / "tune"
+    out.mkdir()
+    db = out / "tune.db"
+    _tune_db(kind, db)
+    before = None if kind == "folder" else db.read_bytes()
+    line = _refused(runner, ["tune", str(SCENARIOS / "p2_sweep.toml"), "-c", "PPSMC", "--trials", "2", "-n", "1",
+                             "-o", str(out), "--no-progress"], str(db.resolve()), words)
+    assert "remove it to start the study over, or use another --out" in line
+    assert not (out / "trials").exists()  # refused before any trial
+    if before is not None:
+        assert db.read_bytes() == before  # the file is left as it was (another program's is not written to)

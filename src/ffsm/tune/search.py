@@ -153,6 +153,40 @@ def _box(case, kind: str) -> dict[str, tuple[float, float]]:
     return box
 
 
+#: the tables every Optuna study storage has (its schema's version and its studies)
+_STUDY_TABLES = frozenset({"studies", "version_info"})
+
+
+def study_storage(path: Path) -> str:
+    """The storage URL of the study kept in ``path`` (``OUT/tune.db``), after checking that the file, if there,
+    is such a study: a regular file, a SQLite database that reads whole, with the tables of one (an empty
+    database is a new study). Anything else (random bytes, a file cut short, a text file, a folder, another
+    program's SQLite database, which Optuna would add its tables to) is one line naming the file."""
+    import contextlib
+    import sqlite3
+
+    from .._files import checked
+
+    path = Path(path).resolve()
+    fix = "remove it to start the study over, or use another --out"
+    if path.exists() or path.is_symlink():
+        checked(path, f"the tuning study ffsm tune keeps (SQLite); {fix}", limit=None)
+        try:
+            with contextlib.closing(sqlite3.connect(path.as_uri() + "?mode=ro", uri=True)) as db:
+                health = db.execute("PRAGMA quick_check").fetchone()[0]
+                tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        except sqlite3.Error as exc:
+            raise FfsmError(f"{path}: not a readable SQLite database ({exc}), expected the tuning study ffsm tune "
+                            f"keeps; {fix}") from None
+        if health != "ok":
+            raise FfsmError(f"{path}: a damaged SQLite database ({str(health).splitlines()[0]}), expected the tuning "
+                            f"study ffsm tune keeps; {fix}")
+        if tables and not _STUDY_TABLES <= tables:
+            raise FfsmError(f"{path}: another program's SQLite database (tables {', '.join(sorted(tables)[:5])}), "
+                            f"expected the tuning study ffsm tune keeps; {fix}")
+    return f"sqlite:///{path}"
+
+
 def tune(scenario, out, controller: str, *, trials: int, samples: int, objectives=("margin",),
          min_margin: float | str = 0.0, verify_samples: int = VERIFY_SAMPLES, seed: int | None = None,
          workers: int | None = None, scheduler=None, horizon: float | None = None, progress: bool = False,
@@ -214,14 +248,20 @@ def tune(scenario, out, controller: str, *, trials: int, samples: int, objective
                 "objectives": list(objectives), "samples": samples, "seed": train_seed, "horizon": horizon,
                 "min_margin": min_margin,
                 "box": {g: list(b) for g, b in box.items()}}
-    storage = f"sqlite:///{(out / 'tune.db').resolve()}"
+    storage = study_storage(out / "tune.db")
     directions = [OBJECTIVES[o][1] for o in objectives]
     optuna.logging.set_verbosity(optuna.logging.WARNING)
 
     def study_for(k: int):
+        from sqlalchemy.exc import SQLAlchemyError
+
         sampler = optuna.samplers.TPESampler(seed=_seed_of(train_seed, k), n_startup_trials=min(8, max(2, trials // 3)))
-        return optuna.create_study(study_name="ffsm-tune", storage=storage, sampler=sampler,
-                                   directions=directions, load_if_exists=True)
+        try:
+            return optuna.create_study(study_name="ffsm-tune", storage=storage, sampler=sampler,
+                                       directions=directions, load_if_exists=True)
+        except SQLAlchemyError as exc:  # what study_storage could not see (a file changed since)
+            raise FfsmError(f"{out / 'tune.db'}: the tuning study cannot be opened ({type(exc).__name__}: "
+                            f"{str(exc.orig if getattr(exc, 'orig', None) else exc).splitlines()[0]})") from None
 
     study = study_for(0)
     stored = study.user_attrs.get("settings")
