@@ -921,3 +921,23 @@ def test_a_tune_db_that_is_no_study_is_one_line_naming_it(runner, tmp_path, kind
     assert not (out / "trials").exists()  # refused before any trial
     if before is not None:
         assert db.read_bytes() == before  # the file is left as it was (another program's is not written to)
+
+
+def test_a_robustness_study_limits_its_factors_by_the_horizon_it_runs(tmp_path):
+    """--horizon 0.2 on a 20 s scenario: the delay's limit min(2^10 samples, horizon / 4) and T_s's
+    min(2^6 T_s, horizon / 20) are of the 0.2 s runs (docs/robustness.md), and nothing above them is run."""
+    from ffsm.robustness import KEPT_TO_LIMIT, Point, robustness
+
+    asked = []
+
+    def fake(kind, f, value):  # kept everywhere: each search goes to its limit
+        asked.append((f.name, value))
+        return Point(kind, f.name, value, 1, 1, 0.1, 0.1, {"ok": 1}, "d", "x")
+
+    st = robustness(SCENARIOS / "p2_uncertain.toml", tmp_path, controllers=["PPSMC"], factors=["delay", "Ts"],
+                    horizon=0.2, evaluate=fake)
+    delay, ts = st.searches[("PPSMC", "delay")], st.searches[("PPSMC", "Ts")]
+    assert delay.status == ts.status == KEPT_TO_LIMIT
+    assert delay.limit == pytest.approx(0.2 / 4) and ts.limit == pytest.approx(0.2 / 20)
+    assert max(v for n, v in asked if n == "delay") <= 0.05 + 1e-12
+    assert max(v for n, v in asked if n == "Ts") <= 0.01 + 1e-12

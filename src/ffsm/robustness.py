@@ -38,7 +38,7 @@ import math
 import time
 import typing
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -511,6 +511,8 @@ def robustness(scenario, out, *, controllers: Sequence[str] | None = None, facto
         check_seed(seed, "--seed")
     if horizon is not None:
         check_timing(case, horizon)  # a horizon with no sample, or too long to log, before anything runs
+        # the case the points run: every factor's benign value and limit (delay, T_s) is of the asked horizon
+        case = replace(case, sim_kwargs={**case.sim_kwargs, "horizon": float(horizon)})
     text, base_dir = read_text(path), path.resolve().parent
     data = tomllib.loads(text)
     kinds = list(dict.fromkeys(controllers or case.scenario.controllers))
