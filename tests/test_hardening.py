@@ -941,3 +941,60 @@ def test_a_robustness_study_limits_its_factors_by_the_horizon_it_runs(tmp_path):
     assert delay.limit == pytest.approx(0.2 / 4) and ts.limit == pytest.approx(0.2 / 20)
     assert max(v for n, v in asked if n == "delay") <= 0.05 + 1e-12
     assert max(v for n, v in asked if n == "Ts") <= 0.01 + 1e-12
+
+
+def _stored_rows(folder: Path) -> None:
+    """A sample's part-file, as a sweep stores it (rows/s000000.PPSMC.parquet)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from ffsm.sweep.store import row_schema
+
+    (folder / "rows").mkdir(parents=True)
+    row = {"sample": 0, "controller": "PPSMC", "seed": 3, "status": "ok", "message": "", "funnel_margin": 0.5}
+    pq.write_table(pa.Table.from_pylist([row], schema=row_schema([])), folder / "rows" / "s000000.PPSMC.parquet")
+
+
+@pytest.mark.parametrize("manifest", ["", None, "{\"seed\": \"x\"}"], ids=["emptied", "removed", "wrong-type"])
+def test_stored_rows_without_a_readable_manifest_are_refused(runner, tmp_path, manifest):
+    out = tmp_path / "sweep"
+    _stored_rows(out)
+    if manifest is not None:
+        (out / "sweep.json").write_text(manifest)
+    line = _refused(runner, ["sweep", str(SCENARIOS / "p2_sweep.toml"), "-n", "2", "-c", "PPSMC", "--horizon", "0.05",
+                             "-o", str(out), "--no-progress"],
+                    f"{out}: holds 1 stored sample(s) in rows/ but no readable manifest (", "sweep.json",
+                    "what they are a sweep of is unknown")
+    assert len(list((out / "rows").iterdir())) == 1 and (manifest is None) == (not (out / "sweep.json").exists())
+    assert line
+
+
+def test_a_robustness_point_without_its_manifest_is_refused(runner, tmp_path):
+    import tomllib
+
+    from ffsm.robustness import FACTORS, _for, _tag
+
+    p2 = SCENARIOS / "p2_uncertain.toml"
+    f = FACTORS["tool_noise"]
+    benign = f.benign(_for(tomllib.loads(p2.read_text()), "PPSMC"), load(p2))
+    point = tmp_path / "robust" / "points" / "PPSMC" / "tool_noise" / _tag(benign) / "sweep"
+    _stored_rows(point)
+    (point / "sweep.json").write_text("")  # emptied: the margins stored are of an unknown scenario
+    _refused(runner, ["robustness", str(p2), "-c", "PPSMC", "--factor", "tool_noise", "--horizon", "0.05",
+                      "-o", str(tmp_path / "robust"), "--no-progress"],
+             f"--factor tool_noise = {_tag(benign)} m: {point}: holds 1 stored sample(s) in rows/ but no readable "
+             "manifest")
+
+
+def test_tune_trials_without_their_study_are_refused(runner, tmp_path):
+    import optuna
+
+    out = tmp_path / "tune"
+    _stored_rows(out / "trials" / "0123456789ab" / "sweep")
+    args = ["tune", str(SCENARIOS / "p2_sweep.toml"), "-c", "PPSMC", "--trials", "2", "-n", "1", "-o", str(out),
+            "--no-progress"]
+    _refused(runner, args, f"{out}: holds the stored samples of 1 trial(s) in trials/ but no tune.db")
+    assert not (out / "tune.db").exists()
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    optuna.create_study(study_name="ffsm-tune", storage=f"sqlite:///{out / 'tune.db'}")  # a study, no settings
+    _refused(runner, args, "1 trial(s) in trials/ but its tune.db records no settings")

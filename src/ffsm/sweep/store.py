@@ -173,18 +173,28 @@ def manifest(case: Case, plan: Plan, horizon: float) -> dict:
 
 
 def check_manifest(out: Path, man: dict) -> None:
+    """Refuse ``out`` if it holds a sweep of something else than ``man`` says, or stored rows whose manifest is
+    gone or unreadable (what they are a sweep of is unknown: they are never taken for this sweep's); then
+    write ``man`` as ``sweep.json``."""
+    from ..stored import SweepManifest, read_stored
+
     path = out / "sweep.json"
-    if path.exists():
+    stored = sorted((out / "rows").glob("s*.parquet"))
+    old = None
+    if path.exists() or path.is_symlink() or stored:
         try:
-            old = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            old = None
-        if old is not None:
-            for key, what in (("scenario_sha256", "scenario"), ("seed", "seed"), ("horizon", "horizon"),
-                              ("parameters", "drawn parameters")):
-                if old.get(key) != man[key]:
-                    raise FfsmError(f"{out}: holds a sweep with another {what} ({path.name}: {old.get(key)!r}); "
-                                    "use another --out, or remove the folder to start over")
+            old = read_stored(path, SweepManifest, "a sweep's manifest (JSON)").model_dump()
+        except FfsmError as exc:
+            if stored:
+                raise FfsmError(f"{out}: holds {len(stored)} stored sample(s) in rows/ but no readable manifest "
+                                f"({str(exc).splitlines()[0]}): what they are a sweep of is unknown; use another "
+                                "--out, or remove the folder to start over") from None
+    if old is not None:
+        for key, what in (("scenario_sha256", "scenario"), ("seed", "seed"), ("horizon", "horizon"),
+                          ("parameters", "drawn parameters")):
+            if old.get(key) != man[key]:
+                raise FfsmError(f"{out}: holds a sweep with another {what} ({path.name}: {old.get(key)!r}); "
+                                "use another --out, or remove the folder to start over")
     with atomic_path(path) as tmp:
         Path(tmp).write_text(json.dumps(man, indent=1) + "\n", encoding="utf-8")
 

@@ -263,9 +263,19 @@ def tune(scenario, out, controller: str, *, trials: int, samples: int, objective
             raise FfsmError(f"{out / 'tune.db'}: the tuning study cannot be opened ({type(exc).__name__}: "
                             f"{str(exc.orig if getattr(exc, 'orig', None) else exc).splitlines()[0]})") from None
 
+    # trials' stored samples are this study's only as its tune.db says (its settings): never without it
+    kept = sorted((out / "trials").glob("*/sweep/rows/s*.parquet"))
+    lost = (f"{out}: holds the stored samples of {len({p.parent.parent.parent for p in kept})} trial(s) in trials/ "
+            "but {}: what they are trials of is unknown; use another --out, or remove the folder to start over")
+    if kept and not (out / "tune.db").exists():
+        raise FfsmError(lost.format("no tune.db"))
     study = study_for(0)
     stored = study.user_attrs.get("settings")
     if stored is None:
+        if kept or study.get_trials(deepcopy=False):
+            raise FfsmError(lost.format("its tune.db records no settings") if kept else
+                            f"{out / 'tune.db'}: holds trials but no settings; use another --out, or remove the "
+                            "folder to start over")
         study.set_user_attr("settings", settings)
     elif stored != json.loads(json.dumps(settings)):
         diff = [k for k in settings if json.loads(json.dumps(settings))[k] != stored.get(k)]
