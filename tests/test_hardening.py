@@ -998,3 +998,68 @@ def test_tune_trials_without_their_study_are_refused(runner, tmp_path):
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     optuna.create_study(study_name="ffsm-tune", storage=f"sqlite:///{out / 'tune.db'}")  # a study, no settings
     _refused(runner, args, "1 trial(s) in trials/ but its tune.db records no settings")
+
+
+def _odd_meshes_urdf(folder: Path) -> Path:
+    """The Panda on its satellite, its link meshes no reader knows (a .step and an extension-less text file) and
+    a package:// mesh that climbs out of its package to a real STL beside it."""
+    import trimesh
+
+    from ffsm.testing import known_arm_urdf
+
+    (folder / "meshes").mkdir(parents=True)
+    (folder / "meshes" / "link.step").write_text(f"ISO-10303-21; {SECRET}\n")
+    (folder / "meshes" / "passwd").write_text(f"{SECRET}:/root:/bin/bash\n")
+    (folder / "share" / "my_pkg" / "meshes").mkdir(parents=True)
+    trimesh.creation.box(extents=(0.1, 0.1, 0.1)).export(folder / "outside.stl")  # readable, outside the package
+    xml = known_arm_urdf()
+    for link, name in (("panda_link1", "meshes/link.step"), ("panda_link2", "meshes/passwd"),
+                       ("panda_link3", "package://my_pkg/../../outside.stl")):
+        tag = f'<link name="{link}">'
+        xml = xml.replace(tag, f'{tag}<visual><geometry><mesh filename="{name}"/></geometry></visual>', 1)
+    path = folder / "odd.urdf"
+    path.write_text(xml, encoding="utf-8")
+    return path
+
+
+def test_a_mesh_no_reader_knows_is_a_capsule_and_package_paths_stay_in_their_package(tmp_path, monkeypatch):
+    from ffsm import load_urdf
+    from ffsm.results.visuals import locate_mesh, urdf_shapes
+    from ffsm.testing import KNOWN_ARM_TOOLS
+
+    monkeypatch.setenv("ROS_PACKAGE_PATH", str(tmp_path / "share"))
+    urdf = _odd_meshes_urdf(tmp_path)
+    model = load_urdf(urdf, tools=KNOWN_ARM_TOOLS)
+    got = urdf_shapes(model, urdf)
+    for link in ("panda_link1", "panda_link2", "panda_link3"):  # each drawn as a capsule, no mesh
+        kinds = {s.kind for s in got.shapes if s.body == model.body_names.index(link)}
+        assert kinds == {"capsule", "cylinder"}, (link, kinds)
+    notes = " ".join(got.notes)
+    assert "3 visual(s) not drawn" in notes and "link.step: not a mesh trimesh reads (" in notes
+    assert "passwd: not a mesh trimesh reads (NotImplementedError)" in notes and SECRET not in notes
+    assert "a path that leaves the package is not followed" in got.mesh_summary()
+    for name in ("package://../outside.stl", "package://./outside.stl", "package:///outside.stl"):
+        assert locate_mesh(name, tmp_path)[0] is None, name  # not a package's name: never a folder above
+    assert locate_mesh("package://my_pkg/meshes/../meshes", tmp_path)[0] is None  # inside, but not a file
+
+
+def test_view_of_a_urdf_with_meshes_no_reader_knows(runner, tmp_path, monkeypatch):
+    monkeypatch.setenv("ROS_PACKAGE_PATH", str(tmp_path / "share"))
+    _odd_meshes_urdf(tmp_path)
+    scenario = tmp_path / "odd.toml"
+    scenario.write_text(
+        'seed = 0\n[model]\nurdf = "odd.urdf"\ntools = { tool = "panda_hand_tcp" }\n'
+        "[initial]\ntheta = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]\n"
+        '[trajectory]\nkind = "circle"\nradius = 0.1\nomega = 0.6\nplane_u = [0.0, 1.0, 0.0]\n'
+        "plane_w = [0.0, 0.0, 1.0]\ninitial_error = [0.02, -0.02, 0.02]\n"
+        '[task]\ncomponents = "position"\nframe = "tool"\n'
+        "[funnel]\nrho0 = 0.1\nrho_inf = 0.005\nl = 1.0\ndelta = 0.3\n"
+        "[controllers.PPASTDO.gains]\nlam = 20.0\nK = 20.0\nalpha0 = 5.0\nalpha_min = 0.5\nomega = 400.0\n"
+        "gamma = 2.0\nmu = 0.02\neps_beta = 1.0\neta_alpha = 50.0\nnull_damping = 2.0\n"
+        "[timing]\nhorizon = 0.02\n", encoding="utf-8")
+    res = runner.invoke(app, ["run", str(scenario), "-c", "PPASTDO", "--no-figures", "-o", str(tmp_path / "run")])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["view", str(tmp_path / "run" / "result.nc")])
+    assert res.exit_code == 0, res.output
+    page = html_text(tmp_path / "run" / "view.html")
+    assert "passwd: not a mesh trimesh reads (NotImplementedError)" in page and SECRET not in page

@@ -302,11 +302,15 @@ def locate_mesh(filename: str, urdf_dir: Path, package_path=()) -> tuple[Path | 
     urdf_dir = Path(urdf_dir)
     if filename.startswith("package://"):
         pkg, _, rest = filename[len("package://"):].partition("/")
+        if pkg in ("", ".", "..") or "\\" in pkg:
+            return None, f"package://{pkg} (not a package's name)"
         hit = find_package(pkg, urdf_dir, package_path)
         if hit is None:
             return None, f"package://{pkg}"
         root, how = hit
         cand = root / rest
+        if not cand.resolve().is_relative_to(root.resolve()):  # package://PKG/../..: never out of the package
+            return None, f"package://{pkg} → {root} ({how}; a path that leaves the package is not followed)"
         return (cand if cand.is_file() else None), f"package://{pkg} → {root} ({how})"
     if filename.startswith("file://"):
         filename = filename[len("file://"):]
@@ -327,10 +331,19 @@ def _load_mesh(path: Path) -> list[tuple[np.ndarray, np.ndarray, tuple | None]]:
 
     import trimesh
 
+    from .._files import BINARY_LIMIT, checked
+
     logging.getLogger("trimesh").setLevel(logging.ERROR)
-    scene = trimesh.load(str(path), force="scene")
+    checked(path, "a mesh file", BINARY_LIMIT)
+    try:
+        scene = trimesh.load(str(path), force="scene")
+        nodes = list(scene.graph.nodes_geometry)
+    except Exception as exc:  # noqa: BLE001 (the reader's own failure on any file: a type it does not know, a
+        # reader module missing, bytes it cannot parse). The link falls back to a capsule; the note names the
+        # error's type only, never its text, which may quote the file (a page is shared)
+        raise ValueError(f"{path.name}: not a mesh trimesh reads ({type(exc).__name__})") from None
     out = []
-    for node in scene.graph.nodes_geometry:
+    for node in nodes:
         T, gname = scene.graph[node]
         g = scene.geometry[gname]
         if not hasattr(g, "faces") or len(g.faces) == 0:
