@@ -1063,3 +1063,40 @@ def test_view_of_a_urdf_with_meshes_no_reader_knows(runner, tmp_path, monkeypatc
     assert res.exit_code == 0, res.output
     page = html_text(tmp_path / "run" / "view.html")
     assert "passwd: not a mesh trimesh reads (NotImplementedError)" in page and SECRET not in page
+
+
+def _long_delay(tmp_path: Path, tool: str, horizon: str, ts: str) -> Path:
+    return _p2(tmp_path, "delay.toml", ("[timing]\nhorizon = 20.0\nTs = 0.001",
+                                        f"[plant.latency]\ntool = {tool}\n\n[timing]\nhorizon = {horizon}\nTs = {ts}"),
+               ("log_every = 10", "log_every = 1"))
+
+
+def test_a_delay_longer_than_the_run_sizes_its_ring_by_the_run(tmp_path):
+    """10 s of tool delay at T_s = 1e-7 s is 10⁸ samples; the run has 101: its ring holds 101 rows, not 10⁸
+    (6.7 GiB), and the run ends (within 3 GB of address space) with the first measurement held throughout."""
+    import resource
+
+    from ffsm.sim.features import Latency, PlantFeatures, ring_rows
+
+    f = PlantFeatures(latency=Latency(tool=10.0, compute=2e-7))
+    assert ring_rows(f, 1e-7, 101) == (101, 3) and ring_rows(f, 1e-7) == (10**8 + 1, 3)
+    assert ring_rows(PlantFeatures(latency=Latency(tool=3e-7)), 1e-7, 101) == (4, 1)  # shorter than the run
+    scenario = _long_delay(tmp_path, "10.0", "1e-5", "1e-7")
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
+
+    res = subprocess.run([FFSM, "run", str(scenario), "-c", "PPSMC", "--no-figures", "-o", str(tmp_path / "run")],
+                         capture_output=True, text=True, preexec_fn=limit, timeout=600)
+    assert res.returncode == 0, res.stderr
+    ds = read_result(tmp_path / "run" / "result.nc")
+    assert ds.attrs["status"] == "ok" and ds.sizes["time"] >= 100
+
+
+def test_delay_rings_beyond_the_memory_are_refused_naming_the_delay_and_ts(runner, tmp_path, monkeypatch):
+    # 1 MB: the rings of 10⁴ samples do not fit
+    monkeypatch.setattr(sys.modules["ffsm.scenario.load"], "memory_budget", lambda: 10**6)
+    scenario = _long_delay(tmp_path, "1.0", "10.0", "1e-4")
+    _refused(runner, ["check", str(scenario), "-c", "PPSMC"],
+             "delay.toml: plant.latency.tool = 1 s at timing.Ts = 0.0001 s over 100001 samples: delay rings of "
+             "0.00264 GB, more than the 0.001 GB a run may use here")

@@ -43,9 +43,10 @@ from ..sim.features import (
     PlantFeatures,
     check_features,
     feature_log_bytes,
+    feature_ring_bytes,
     feature_substeps,
 )
-from ..sim.simulate import check_run_size, check_seed, default_substeps
+from ..sim.simulate import check_run_size, check_seed, default_substeps, memory_budget
 from ..sim.world import Disturbance, Sensors, Sinusoid
 from .schema import Scenario, SubfieldError
 
@@ -655,11 +656,21 @@ def check_timing(case: Case, horizon: float | None = None) -> int:
              "log_every": "output.log_every", "substeps": "timing.substeps"}
     try:
         f = case.sim_kwargs.get("features")
-        return check_run_size(sc.timing.horizon if horizon is None else horizon, sc.timing.Ts, sc.output.log_every,
-                              sc.timing.substeps, nq=m.nq, nv=m.nv, n=m.n, m=case.task.m, names=names,
-                              extra_row=0 if f is None else feature_log_bytes(f, m))
+        K = check_run_size(sc.timing.horizon if horizon is None else horizon, sc.timing.Ts, sc.output.log_every,
+                           sc.timing.substeps, nq=m.nq, nv=m.nv, n=m.n, m=case.task.m, names=names,
+                           extra_row=0 if f is None else feature_log_bytes(f, m))
     except FfsmError as exc:
         raise ScenarioError(f"{case.source}: {exc}") from None
+    lat = f.latency if isinstance(f, PlantFeatures) else None
+    if lat is not None:  # the delay rings, sized by the run (features.ring_rows): a long run of long delays
+        need, budget = feature_ring_bytes(f, m, sc.timing.Ts, K + 1), memory_budget()
+        if need > budget:
+            key = max(("encoders", "base", "tool", "compute"), key=lambda k: getattr(lat, k))
+            raise ScenarioError(f"{case.source}: plant.latency.{key} = {getattr(lat, key):g} s at timing.Ts = "
+                                f"{sc.timing.Ts:g} s over {K + 1} samples: delay rings of {need / 1e9:.3g} GB, more "
+                                f"than the {budget / 1e9:.3g} GB a run may use here (half the memory available): "
+                                f"shorten plant.latency.{key} or the horizon, or lengthen timing.Ts")
+    return K
 
 
 def capture_target(spec, source: str, mass: float = 1.0, inertia: float = 1.0, offset=None,

@@ -255,6 +255,25 @@ def feature_log_bytes(features: PlantFeatures, plant: Model) -> int:
     return 8 * (2 * nf + plant.n)
 
 
+def ring_rows(features: PlantFeatures, Ts: float, samples: int | None = None) -> tuple[int, int]:
+    """(rows of the measurements' ring, rows of the commands' ring) of a run of ``samples`` control samples
+    (THEORY §12b): one more than the longest delay, but never more than the run's samples + 1. A delay of
+    the run's length or more reads the first measurement (delivers no command) at every sample whatever its
+    length, so the ring is sized by the run, not by the delay (10 s at T_s = 1e-7 s is 10⁸ samples)."""
+    d = features.latency.samples(Ts, features.where) if features.latency is not None else np.zeros(4, np.int64)
+    cap = None if samples is None else max(int(samples) - 1, 0)
+    ds, dc = int(max(d[0], d[1], d[2])), int(d[3])
+    if cap is not None:
+        ds, dc = min(ds, cap), min(dc, cap)
+    return ds + 1, dc + 1
+
+
+def feature_ring_bytes(features: PlantFeatures, plant: Model, Ts: float, samples: int) -> int:
+    """Bytes of a run's delay rings (:func:`ring_rows`): q, v and the tool pose per measurement, τ per command."""
+    Ls, Lc = ring_rows(features, Ts, samples)
+    return 8 * (Ls * (plant.nq + plant.nv + 16) + Lc * plant.n)
+
+
 def check_features(features: PlantFeatures, plant: Model, Ts: float, ts_name: str = "Ts") -> None:
     """Refuse a wrong value in one line before anything runs (everything :func:`feature_group` reads)."""
     names = plant.joint_names
@@ -406,11 +425,11 @@ def describe(features: PlantFeatures, plant: Model, q0: np.ndarray, Ts: float) -
 
 
 def feature_group(features: PlantFeatures, plant: Model, Ts: float, q0: np.ndarray, v0: np.ndarray,
-                  window_rows: int) -> tuple:
+                  window_rows: int, samples: int | None = None) -> tuple:
     """The compiled loop's ``feat`` group (:mod:`ffsm.sim.plant_kernels`) for a run, its state at the start:
     θ = q (a free-floating arm has no static deflection: gravity, if any, accelerates every body alike),
     θ̇ = q̇, τ_a = 0, the rings full of nothing yet (the loop's first sample fills what the delays read
-    before it)."""
+    before it), sized by the run's ``samples`` (:func:`ring_rows`)."""
     names = plant.joint_names
     n = plant.n
     w = features.where
@@ -433,8 +452,7 @@ def feature_group(features: PlantFeatures, plant: Model, Ts: float, q0: np.ndarr
     P = (flex_of, np.ascontiguousarray(K, float), np.ascontiguousarray(D, float), np.ascontiguousarray(B, float),
          np.ascontiguousarray(fric), iflags, act)
     x = np.concatenate([q0[7 + np.array(idx, dtype=np.int64)], v0[6 + np.array(idx, dtype=np.int64)]])
-    Ls = int(max(d[0], d[1], d[2])) + 1
-    Lc = int(d[3]) + 1
+    Ls, Lc = ring_rows(features, Ts, samples)
     nq, nv = plant.nq, plant.nv
     W = (np.ascontiguousarray(x, float), np.zeros(2 * nf), np.zeros((4, 2 * nf)), np.zeros(n), np.zeros((3, n)),
          np.zeros(n), np.zeros(n), np.zeros((Lc, n)), np.zeros((Ls, nq)), np.zeros((Ls, nv)), np.zeros((Ls, 4, 4)),
@@ -443,5 +461,5 @@ def feature_group(features: PlantFeatures, plant: Model, Ts: float, q0: np.ndarr
 
 
 __all__ = ["FlexibleJoints", "Friction", "Latency", "Actuators", "PlantFeatures", "feature_group", "check_features",
-           "describe", "natural_frequencies", "feature_log_bytes", "substeps_needed", "feature_substeps",
-           "friction_rows", "flexible_parameters", "RANGES", "SUBSTEP_CAP"]
+           "describe", "natural_frequencies", "feature_log_bytes", "feature_ring_bytes", "ring_rows",
+           "substeps_needed", "feature_substeps", "friction_rows", "flexible_parameters", "RANGES", "SUBSTEP_CAP"]

@@ -324,7 +324,7 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     loop_ws = workspace()
     feat = None
     if features is not None:
-        feat = feature_group(features, plant, Ts, q0, v0, W + 1)
+        feat = feature_group(features, plant, Ts, q0, v0, W + 1, samples=K + 1)
         win.extra = {"motor": feat[1][13], "tau_delivered": feat[1][14]}
         log.add_extra({k: a.shape[1] for k, a in win.extra.items()})
 
