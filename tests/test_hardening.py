@@ -1100,3 +1100,29 @@ def test_delay_rings_beyond_the_memory_are_refused_naming_the_delay_and_ts(runne
     _refused(runner, ["check", str(scenario), "-c", "PPSMC"],
              "delay.toml: plant.latency.tool = 1 s at timing.Ts = 0.0001 s over 100001 samples: delay rings of "
              "0.00264 GB, more than the 0.001 GB a run may use here")
+
+
+@pytest.mark.parametrize("which", ["nbi", "nbc"], ids=["index", "data"])
+def test_a_kernel_cache_file_cut_short_compiles_again_and_says_so(tmp_path, which):
+    """A cache file cut short (a full disk, a killed process): the kernel compiles again, one note names the
+    file, the cache is rewritten, and the next process loads it quietly."""
+    import os
+
+    (tmp_path / "kern.py").write_text("from numba import njit\n\n\n@njit(cache=True)\ndef twice(x):\n"
+                                      "    return 2 * x + 1\n")
+    script = f"import sys; sys.path.insert(0, {str(tmp_path)!r}); import ffsm, kern; print(kern.twice(20))"
+    env = {**os.environ, "FFSM_CACHE_DIR": str(tmp_path / "cache")}
+    env.pop("NUMBA_CACHE_DIR", None)
+
+    def run():
+        res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=600)
+        assert res.returncode == 0 and res.stdout.strip() == "41", res.stderr
+        return [x for x in res.stderr.splitlines() if x.startswith("ffsm:")]
+
+    assert run() == []
+    (cached,) = (tmp_path / "cache").rglob(f"kern.twice-*.{which}")
+    os.truncate(cached, cached.stat().st_size // 2)
+    (note,) = run()
+    assert note.startswith(f"ffsm: note: the kernel cache's {cached.name} in {cached.parent} cannot be read (")
+    assert "compiling that kernel again" in note
+    assert run() == []  # rewritten whole

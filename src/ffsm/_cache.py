@@ -137,10 +137,55 @@ def _save_safely() -> None:
     caching.IndexDataCacheFile.save = _locked_save
 
 
+#: the cache files found unreadable by this process (each said once)
+_UNREADABLE: set[str] = set()
+
+
+def _unreadable(path: str, exc: BaseException) -> None:
+    """Say, once per file, that a cache file could not be read and its kernel compiles again."""
+    if path not in _UNREADABLE:
+        _UNREADABLE.add(path)
+        print(f"ffsm: note: the kernel cache's {Path(path).name} in {Path(path).parent} cannot be read "
+              f"({type(exc).__name__}: cut short or damaged?): compiling that kernel again, the cache rewritten",
+              file=sys.stderr, flush=True)
+
+
+def _load_tolerantly() -> None:
+    """Make numba read an unreadable cache file as no entry, so that its kernel compiles again and the file is
+    rewritten: an index or a data file cut short (a full disk, a killed process) would otherwise stop every run
+    with numba's UnpicklingError until the user finds and deletes the cache. Whatever unpickling a damaged
+    file raises is the file's fault, and the kernel is compiled instead (the note says which file)."""
+    from numba.core import caching
+
+    cls = caching.IndexDataCacheFile
+    if getattr(cls, "_ffsm_tolerant", False):
+        return
+    load_index, load_data = cls._load_index, cls._load_data
+
+    def _load_index(self):
+        try:
+            return load_index(self)
+        except Exception as exc:  # noqa: BLE001 - any unpickling failure: an unreadable index is no index
+            _unreadable(self._index_path, exc)
+            return {}
+
+    def _load_data(self, name):
+        try:
+            return load_data(self, name)
+        except OSError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - as above; numba's load reads an OSError as no entry
+            _unreadable(self._data_path(name), exc)
+            raise OSError(f"{self._data_path(name)}: unreadable") from None
+
+    cls._load_index, cls._load_data, cls._ffsm_tolerant = _load_index, _load_data, True
+
+
 def configure() -> str:
     import numba
 
     _save_safely()
+    _load_tolerantly()
 
     parent = os.environ.get("FFSM_CACHE_DIR") or os.environ.get("NUMBA_CACHE_DIR")
     candidates = [Path(parent)] if parent else []
