@@ -1126,3 +1126,19 @@ def test_a_kernel_cache_file_cut_short_compiles_again_and_says_so(tmp_path, whic
     assert note.startswith(f"ffsm: note: the kernel cache's {cached.name} in {cached.parent} cannot be read (")
     assert "compiling that kernel again" in note
     assert run() == []  # rewritten whole
+
+
+@pytest.mark.parametrize("box, words", [
+    ("{ K = [1e-300, 1e300] }", "tune.box.K = [1e-300, 1e+300]: the auto gains scaled to a corner of the box "
+                                "(lam × 0.25, K × 1e+300, eta × 0.25) are refused (controllers.PPSMC.gains.K: "
+                                "value 3e+301: expected a gain with |x| ≤ 1e+12)"),
+    ("{ eta = [0.5, 1e300] }", "tune.box.eta = [0.5, 1e+300]: "),
+])
+def test_a_tune_box_whose_gains_ffsm_refuses_is_refused_before_any_trial(runner, tmp_path, box, words):
+    scenario = edited(SCENARIOS / "p2_sweep.toml", tmp_path / "box.toml",
+                      ("[sweep]\n", f"[tune]\nbox = {box}\n\n[sweep]\n"))
+    out = tmp_path / "tune"
+    line = _refused(runner, ["tune", str(scenario), "-c", "PPSMC", "--trials", "2", "-n", "1", "-o", str(out),
+                             "--no-progress"], f"box.toml: {words}")
+    assert "expected a box whose gains ffsm accepts" in line and "trials" not in line
+    assert not out.exists()  # nothing written, no trial run

@@ -153,6 +153,29 @@ def _box(case, kind: str) -> dict[str, tuple[float, float]]:
     return box
 
 
+def check_box(box: dict, auto_gains: dict, kind: str, text: str, base_dir: Path, source: str) -> None:
+    """Refuse, before any trial, a box whose gains ffsm would refuse: the scenario written with the gains at
+    each corner of the box (every factor at its low or high end) is validated as every trial's file is, and
+    the first refusal names ``tune.box`` and the gain it came from (``[1e-300, 1e300]`` would otherwise
+    pass and stop the study at its first trial, naming that trial's file)."""
+    import itertools
+
+    from ..scenario import parse
+
+    names = list(box)
+    for ends in itertools.product((0, 1), repeat=len(names)):
+        factors = {g: box[g][e] for g, e in zip(names, ends, strict=True)}
+        try:
+            parse(scenario_with_gains(text, base_dir, kind, scaled_gains(auto_gains, kind, factors)), source)
+        except FfsmError as exc:
+            why = str(exc).splitlines()[0].removeprefix(f"{source}: ")
+            hit = next((g for g in names for t in (g, *TUNED[kind][g]) if f"gains.{t}:" in why), None)
+            at = ", ".join(f"{g} × {f:g}" for g, f in factors.items())
+            where = f"tune.box.{hit} = [{box[hit][0]:g}, {box[hit][1]:g}]" if hit else "tune.box"
+            raise FfsmError(f"{source}: {where}: the auto gains scaled to a corner of the box ({at}) are refused "
+                            f"({why}); expected a box whose gains ffsm accepts") from None
+
+
 #: the tables every Optuna study storage has (its schema's version and its studies)
 _STUDY_TABLES = frozenset({"studies", "version_info"})
 
@@ -239,9 +262,10 @@ def tune(scenario, out, controller: str, *, trials: int, samples: int, objective
     missing = [g for g in TUNED[controller] if g not in auto_gains]
     for g in missing:
         box.pop(g)
+    text, base_dir = read_text(path), path.resolve().parent
+    check_box(box, auto_gains, controller, text, base_dir, str(path))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    text, base_dir = read_text(path), path.resolve().parent
     train_seed = plan.seed
     verify_seed = _seed_of(train_seed, _SALT)
     settings = {"scenario": hashlib.sha256(text.encode()).hexdigest()[:16], "controller": controller,
