@@ -1142,3 +1142,133 @@ def test_a_tune_box_whose_gains_ffsm_refuses_is_refused_before_any_trial(runner,
                              "--no-progress"], f"box.toml: {words}")
     assert "expected a box whose gains ffsm accepts" in line and "trials" not in line
     assert not out.exists()  # nothing written, no trial run
+
+
+# Ctrl-C in a study of many sweeps (ffsm robustness, ffsm tune): each value or trial is a sweep with its own SIGINT
+# handler; a SIGINT that lands anywhere, its finish() included, must stop the study
+
+STUDY_DRIVER = r"""
+import json, os, random, signal, sys, threading, time
+from pathlib import Path
+
+import ffsm.sweep.run
+from ffsm.robustness import robustness
+from ffsm.tune import tune
+
+work, scenarios, mode, count, seed = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3], int(sys.argv[4]), \
+    int(sys.argv[5])
+rng = random.Random(seed)
+plain_finish = ffsm.sweep.run.finish
+
+
+def study(j):
+    if j % 2 == 0:
+        return robustness(scenarios / "p2_uncertain.toml", work / f"r{j}", controllers=["PPSMC"],
+                          factors=["tool_noise"], steps=3, horizon=0.05, workers=1)
+    return tune(scenarios / "p2_sweep.toml", work / f"t{j}", "PPSMC", trials=30, samples=1, verify_samples=2,
+                horizon=0.05, workers=1)
+
+
+for j in range(count):
+    fired = []
+    if mode == "finish":  # the SIGINT lands inside a sweep's finish(), every time
+        def finish(*a, **k):
+            if not fired:
+                fired.append(time.monotonic())
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)  # the handler runs here, in finish()
+            return plain_finish(*a, **k)
+
+        ffsm.sweep.run.finish = finish
+    else:  # at a random moment
+        delay = rng.uniform(0.3, 6.0)
+
+        def fire(delay=delay):
+            time.sleep(delay)
+            fired.append(time.monotonic())
+            os.kill(os.getpid(), signal.SIGINT)
+
+        threading.Thread(target=fire, daemon=True).start()
+    row = {"study": j}
+    try:
+        study(j)
+        row["ended"] = "returned"
+    except KeyboardInterrupt:
+        row["ended"] = "interrupted"
+    end = time.monotonic()
+    time.sleep(0.1)
+    row["fired_before_end"] = bool(fired) and fired[0] < end
+    row["stop_s"] = end - fired[0] if fired and fired[0] < end else None
+    print(json.dumps(row), flush=True)
+    while not fired:  # a study that ended first: its signal still comes, then the next study
+        time.sleep(0.01)
+    time.sleep(0.1)
+"""
+
+
+def _cpu_seconds(pid: int) -> float:
+    """CPU time of a process and its descendants (Linux /proc): what a hung process does not spend."""
+    import os
+
+    tick, procs = os.sysconf("SC_CLK_TCK"), {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        procs[int(stat.parent.name)] = (int(fields[1]), (int(fields[11]) + int(fields[12])) / tick)
+    tree, grew = {pid}, True
+    while grew:
+        grew = False
+        for p, (ppid, _) in procs.items():
+            if ppid in tree and p not in tree:
+                tree.add(p)
+                grew = True
+    return sum(procs[p][1] for p in tree if p in procs)
+
+
+def _watched(args, *, idle: float = 60.0) -> list[dict]:
+    """Run ``args`` and collect its JSON lines; a hang is no new line and no CPU spent for ``idle`` seconds
+    (not a fixed wall time: a first run compiling the kernels for a minute is progress)."""
+    import json
+    import queue
+    import threading
+    import time
+
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
+    err: list[str] = []
+    threading.Thread(target=lambda: err.extend(proc.stderr), daemon=True).start()
+    rows, last, cpu = [], time.monotonic(), -1.0
+    while proc.poll() is None or not lines.empty():
+        try:
+            rows.append(json.loads(lines.get(timeout=1.0)))
+            last = time.monotonic()
+        except queue.Empty:
+            now_cpu = _cpu_seconds(proc.pid) if proc.poll() is None else cpu
+            if now_cpu > cpu + 0.05:
+                cpu, last = now_cpu, time.monotonic()
+            if time.monotonic() - last > idle:
+                proc.kill()
+                pytest.fail(f"no progress for {idle:.0f} s (no line, no CPU): hung after study {len(rows)}; "
+                            f"{''.join(err)[-2000:]}")
+    assert proc.wait() == 0, "".join(err)[-3000:]
+    return rows
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals, /proc")
+def test_a_ctrl_c_inside_a_sweeps_finish_stops_the_study(tmp_path):
+    rows = _watched([sys.executable, "-c", STUDY_DRIVER, str(tmp_path), str(SCENARIOS), "finish", "2", "0"])
+    assert [r["ended"] for r in rows] == ["interrupted", "interrupted"], rows  # robustness, then tune
+    assert all(r["stop_s"] < 10 for r in rows), rows
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals, /proc")
+def test_ctrl_c_at_random_times_always_stops_a_study(tmp_path):
+    rows = _watched([sys.executable, "-c", STUDY_DRIVER, str(tmp_path), str(SCENARIOS), "random", "8", "35"])
+    assert len(rows) == 8
+    for r in rows:  # a study either ended before its signal, or stopped at it
+        if r["fired_before_end"]:
+            assert r["ended"] == "interrupted" and r["stop_s"] < 10, rows
+    assert sum(r["fired_before_end"] for r in rows) >= 6, rows

@@ -151,9 +151,11 @@ def run_sweep(scenario, out, samples: int, *, controllers: Sequence[str] | None 
             kept = None if keep_results else KeptRuns(out, stored, keep_worst)
             ran = _execute(todo, job, case, kinds, out, schema, workers, scheduler, progress, stop, kept,
                            total=samples, initial=skipped, desc=desc)
-        interrupted = stop.is_set()
-        result = finish(out, samples, kinds, plan, case, csv=csv, figures=figures, interrupted=interrupted)
-    result.ran, result.skipped, result.interrupted = ran, skipped, interrupted
+        result = finish(out, samples, kinds, plan, case, csv=csv, figures=figures, interrupted=stop.is_set())
+    # read once the previous handler is back: a Ctrl-C at any moment up to here (in finish() too) set the flag,
+    # and one from here on is the caller's KeyboardInterrupt; a study of many sweeps (ffsm robustness, ffsm tune)
+    # stops either way
+    result.ran, result.skipped, result.interrupted = ran, skipped, stop.is_set()
     result.wall_time = time.perf_counter() - t_start
     return result
 
