@@ -1272,3 +1272,16 @@ def test_ctrl_c_at_random_times_always_stops_a_study(tmp_path):
         if r["fired_before_end"]:
             assert r["ended"] == "interrupted" and r["stop_s"] < 10, rows
     assert sum(r["fired_before_end"] for r in rows) >= 6, rows
+
+
+def test_joint_rates_that_leave_the_funnel_at_once_are_refused_under_initial_dtheta(runner, tmp_path):
+    """The start's fault named under its own field (the sizing's nominal run would stop at its first step):
+    the momentum file is tests/data/bad_scenarios/auto_nominal_run_stops_at_once.toml; here the joint rates."""
+    auto = (PPASTDO_GAINS, 'gains = "auto"')
+    fast = _p2(tmp_path, "fast.toml", ("dtheta = [0.0, 0.0]", "dtheta = [99.0, 0.0]"), auto)
+    _refused(runner, ["check", str(fast), "-c", "PPASTDO"],
+             "fast.toml: initial.dtheta: value [99.0, 0.0]: the initial velocity alone carries the tool out of the "
+             "funnel within the first control period (component ", "expected initial joint rates the funnel can hold")
+    slow = _p2(tmp_path, "slow.toml", ("dtheta = [0.0, 0.0]", "dtheta = [0.5, 0.0]"), auto)
+    res = runner.invoke(app, ["check", str(slow), "-c", "PPASTDO"])  # a drift the funnel holds: sized, not refused
+    assert res.exit_code == 0, res.output

@@ -217,6 +217,51 @@ class Case:
                 where += ".tau_max" if hit.group(1) == "tau_max" else f".gains.{hit.group(1)}"
             raise ScenarioError(f"{self.source}: {where}: {msg}") from None
 
+    def _drift_cause(self) -> str | None:
+        """The initial field whose motion alone carries the tool out of the funnel within the first control
+        period — the initial velocity held over T_s, before any torque can act (THEORY §7) — as
+        ``initial.FIELD: value V: …``; None when the start does not. A sizing whose nominal run then stops is
+        the start's fault, not the gains' (a momentum of 1e6 N s on P2 moves its tool by metres in 1 ms).
+        The field: the one whose removal keeps the tool in (``initial.momentum``, else ``initial.dtheta``)."""
+        from ..algorithms import integrate
+        from ..control.kernels import se3_error
+        from ..sim.world import initial_state
+
+        kw, ini, model = self.sim_kwargs, self.scenario.initial, self.nominal
+        Ts = kw["Ts"]
+        funnel = self.funnel.for_task(self.task.m)
+        gd0, gd1 = (tuple(map(np.asarray, self.trajectory.sample(t))) for t in (0.0, Ts))
+
+        def leaves(momentum, dtheta):
+            """(component, its error after one period, its bound) where the drift leaves the funnel, or None."""
+            q0, v0 = initial_state(model, kw["theta0"], dtheta, momentum, kw["base_position"], kw["base_quaternion"])
+            e0 = se3_error(frame_pose(model, q0, self.task.frame), np.zeros(6), *gd0)[0][self.task.index]
+            q1 = integrate(model, q0, v0, Ts)
+            e1 = se3_error(frame_pose(model, q1, self.task.frame), np.zeros(6), *gd1)[0][self.task.index]
+            lo, hi = funnel.bounds(Ts, funnel.sign(e0))
+            out = [k for k in range(self.task.m) if not (np.isfinite(e1[k]) and lo[k] < e1[k] < hi[k])]
+            return None if not out else (out[0], float(e1[out[0]]), float(hi[out[0]] if e1[out[0]] > 0 else lo[out[0]]))
+
+        try:
+            with np.errstate(all="ignore"):
+                hit = leaves(kw["momentum0"], kw["dtheta0"])
+                if hit is None:
+                    return None
+                field = next((name for name, without in (("momentum", (None, kw["dtheta0"])),
+                                                        ("dtheta", (kw["momentum0"], None)))
+                              if getattr(ini, name) is not None and np.any(getattr(ini, name))
+                              and leaves(*without) is None), None)
+        except (FfsmError, ValueError, np.linalg.LinAlgError):
+            return None
+        k, e1, bound = hit
+        name = self.task.names[k]
+        where = f"initial.{field}: value {_short(list(getattr(ini, field)))}" if field else \
+            "initial (dtheta, momentum)"
+        what = {"momentum": "an initial momentum", "dtheta": "initial joint rates"}.get(field, "an initial state")
+        return (f"{where}: the initial velocity alone carries the tool out of the funnel within the first control "
+                f"period (component {name}: e = {e1:.3g} at t = timing.Ts = {Ts:g} s, the funnel's bound "
+                f"{bound:.3g}), before any torque can act; expected {what} the funnel can hold")
+
     def _sizing_cause(self, exc: FfsmError) -> str:
         """A sizing's refusal with what it was computed on, where that is not the scenario as written: the nominal
         model on the desired motion the plant's start defines (its e(0) is not the declared one when [plant]
@@ -324,7 +369,9 @@ class Case:
                         trajectory_for=lambda model: build_trajectory(self.scenario, model, self.task, self.source)
                     )[kind]
             except FfsmError as exc:
-                raise ScenarioError(f"{where}: {self._sizing_cause(exc)}") from None
+                drift = self._drift_cause()  # the start's fault, not the gains': under the initial field
+                raise ScenarioError(f"{self.source}: {drift}" if drift else f"{where}: {self._sizing_cause(exc)}") \
+                    from None
             except np.linalg.LinAlgError as exc:
                 raise ScenarioError(f"{where}: the model is singular along the nominal run ({exc}): its masses, "
                                     "inertias or lengths (and a [capture]'s target) are too far apart for the "
