@@ -721,3 +721,567 @@ def test_the_naming_layer_names_the_fields_a_derived_value_was_made_of():
             raise ModelError("body 'x': mass 0 kg")
     with derived("s.toml", "x"):
         assert np.array([1e-300]) * np.array([1e-300]) == 0.0  # an underflow is a zero
+
+
+# --------------------------------------------------------------------------- issue 35: crafted folders, pages
+
+SECRET = "root:x:0:0:do-not-publish-7f3a"
+
+
+def _secret(tmp_path: Path) -> Path:
+    path = tmp_path / "secret.toml"  # a file of the user's, named by a folder handed over
+    path.write_text(f"# {SECRET}\n[meta]\nname = 'x'\n", encoding="utf-8")
+    return path
+
+
+def _robustness_folder(tmp_path: Path, **fields) -> Path:
+    import json
+
+    folder = tmp_path / "robust"
+    folder.mkdir(exist_ok=True)
+    study = {"ffsm_version": ffsm.__version__, "controllers": ["PPSMC"], "factors": {}, "boundaries": [],
+             "points": [], "seed": 1, "samples": 1, "nominal": True, "steps": 3, **fields}
+    (folder / "robustness.json").write_text(json.dumps(study), encoding="utf-8")
+    return folder
+
+
+def _sweep_folder(tmp_path: Path, **fields) -> Path:
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from ffsm.sweep.store import row_schema
+
+    folder = tmp_path / "sweep"
+    folder.mkdir(exist_ok=True)
+    row = {"sample": 0, "controller": "PPSMC", "seed": 3, "status": "ok", "message": "", "funnel_margin": 0.5,
+           "rms_error_final": 0.01}
+    pq.write_table(pa.Table.from_pylist([row], schema=row_schema([])), folder / "sweep.parquet")
+    (folder / "sweep.json").write_text(json.dumps({"seed": 1, "horizon": 0.1, "parameters": [], **fields}),
+                                       encoding="utf-8")
+    return folder
+
+
+@pytest.mark.parametrize("make", [_robustness_folder, _sweep_folder], ids=["robustness", "sweep"])
+def test_a_page_never_shows_a_file_its_folder_only_names(runner, tmp_path, make):
+    secret = _secret(tmp_path)
+    for named in ("/etc/passwd", str(secret)):
+        folder = make(tmp_path, scenario=named)
+        res = runner.invoke(app, ["report", str(folder)])
+        assert res.exit_code == 0, res.output
+        page = (folder / "report.html").read_text(encoding="utf-8")
+        assert SECRET not in page and "root:x:0:0" not in page
+        assert "records neither the scenario&#x27;s text nor its hash" in page, page[:3000]
+    # a hash recorded that is not the file's: still not shown, and said so
+    folder = make(tmp_path, scenario=str(secret), scenario_sha256="0" * 64)
+    assert runner.invoke(app, ["report", str(folder)]).exit_code == 0
+    page = (folder / "report.html").read_text(encoding="utf-8")
+    assert SECRET not in page and "its hash differs" in page
+
+
+def test_a_page_shows_the_scenario_its_folder_records(runner, tmp_path):
+    import hashlib
+
+    from ffsm.scenario import parse
+    from ffsm.sweep.store import scenario_digest
+
+    path = SCENARIOS / "p2_nominal.toml"
+    text = path.read_text(encoding="utf-8")
+    marker = text.splitlines()[0]
+    for make, digest in ((_robustness_folder, hashlib.sha256(text.encode()).hexdigest()),
+                         (_sweep_folder, scenario_digest(parse(text)))):
+        folder = make(tmp_path, scenario=str(path), scenario_sha256=digest)  # the file whose hash is recorded
+        assert runner.invoke(app, ["report", str(folder)]).exit_code == 0
+        assert html_text(folder / "report.html").count(marker) == 1
+        folder = make(tmp_path, scenario="/nowhere/x.toml", scenario_text=text)  # the text recorded
+        assert runner.invoke(app, ["report", str(folder)]).exit_code == 0
+        assert html_text(folder / "report.html").count(marker) == 1
+
+
+def html_text(path: Path) -> str:
+    import html
+
+    return html.unescape(path.read_text(encoding="utf-8"))
+
+
+def test_a_figure_is_embedded_only_if_it_is_the_image_its_name_says(tmp_path):
+    from ffsm.results.report import figure
+
+    secret = _secret(tmp_path)
+    for name, kind in (("funnel_rate.png", "a PNG"), ("x.gif", "a GIF"), ("x.svg", "an SVG")):
+        link = tmp_path / name  # a folder handed over: its figures links to a user's files
+        link.symlink_to(secret)
+        assert figure(link, "a figure") == f'<p class="note">{name}: not {kind} image, not shown</p>'
+    png = tmp_path / "real.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(8) + (300).to_bytes(4, "big") + (150).to_bytes(4, "big"))
+    assert 'src="data:image/png;base64,' in figure(png) and 'width="192" height="96"' in figure(png)
+
+
+@pytest.mark.parametrize("fields, where", [
+    ({"factors": [1, 2]}, "factors: value [1, 2]: Input should be a valid dictionary"),
+    ({"factors": {"tau_max": 3}}, "factors.tau_max: value 3: Input should be a valid dictionary"),
+    ({"factors": {"tau_max": {"unit": 7}}}, "factors.tau_max.unit: value 7: Input should be a valid string"),
+    ({"points": [{"controller": "PPSMC", "factor": "tau_max", "value": 1.0, "samples": 1, "kept": 1,
+                  "statuses": [1]}]}, "points[0].statuses: value [1]: Input should be a valid dictionary"),
+    ({"points": [{"controller": "PPSMC", "factor": "tau_max", "value": "1", "samples": 1, "kept": 1}]},
+     "points[0].value: value '1': Input should be a valid number"),
+    ({"boundaries": [{"controller": "PPSMC", "factor": "tau_max", "refused": {"a": 1}}]},
+     "boundaries[0].refused: value {'a': 1}: Input should be a valid list"),
+    ({"boundaries": None}, "boundaries: value None: Input should be a valid list"),
+], ids=["factors", "factors.NAME", "factor-field", "statuses", "value", "refused", "boundaries"])
+def test_a_stored_study_of_the_wrong_shape_is_one_line(runner, tmp_path, fields, where):
+    folder = _robustness_folder(tmp_path, scenario_text="[meta]\n", **fields)
+    line = _refused(runner, ["report", str(folder)], f"robustness.json: {where}")
+    assert line.startswith(f"ffsm: error: {folder / 'robustness.json'}: ") and "robustness study" in line
+    assert not (folder / "report.html").exists()
+
+
+def test_a_sweep_manifest_of_the_wrong_shape_is_one_line(runner, tmp_path):
+    folder = _sweep_folder(tmp_path, parameters="mass")
+    _refused(runner, ["report", str(folder)], "sweep.json: parameters: value 'mass': Input should be a valid list")
+    folder = _sweep_folder(tmp_path, parameters=[], seed="1")
+    _refused(runner, ["report", str(folder)], "sweep.json: seed: value '1': Input should be a valid integer")
+
+
+def test_the_study_ffsm_writes_is_read_back_by_its_model(tmp_path):
+    from ffsm.pages import report
+    from ffsm.robustness import Point, ValueRefused, robustness
+    from ffsm.stored import RobustnessRecord, read_stored
+
+    def fake(kind, f, value):  # kept below 0.01 m, refused from there: every kind of record
+        if value >= 0.01:
+            raise ValueRefused(f"p2: --factor {f.name} = {value:g} {f.unit}: refused", "refused here")
+        return Point(kind, f.name, value, 1, 1, 0.1, None, {"ok": 1}, "d", "x")
+
+    robustness(SCENARIOS / "p2_uncertain.toml", tmp_path, controllers=["PPSMC"], factors=["tool_noise"],
+               evaluate=fake)
+    r = read_stored(tmp_path / "robustness.json", RobustnessRecord, "a robustness study (JSON)")
+    assert r.factors["tool_noise"].unit == "m" and r.boundaries[0].refused[0].reason == "refused here"
+    assert r.points[0].statuses == {"ok": 1} and r.points[0].median_margin is None
+    page = html_text(report(tmp_path))
+    assert r.boundaries[0].text in page and "refused here" in page
+
+
+@pytest.mark.parametrize("args, flag", [
+    (["robustness", "P2", "--factor", "", "-o", "OUT"], "--factor ''"),
+    (["robustness", "P2", "--factor", "tool_noise,", "-o", "OUT"], "--factor 'tool_noise,'"),
+    (["robustness", "P2", "-c", "", "-o", "OUT"], "--controllers ''"),
+    (["sweep", "P2", "-n", "2", "-c", "PPSMC,,TaskSMC", "-o", "OUT"], "--controllers 'PPSMC,,TaskSMC'"),
+    (["run", "P2", "-c", " ", "-o", "OUT"], "--controllers ' '"),
+    (["check", "P2", "-c", ""], "--controllers ''"),
+], ids=["factor", "factor-trailing-comma", "robustness-c", "sweep-c", "run-c", "check-c"])
+def test_an_empty_name_is_refused_not_read_as_all(runner, tmp_path, args, flag):
+    args = [str(SCENARIOS / "p2_uncertain.toml") if a == "P2" else str(tmp_path / "out") if a == "OUT" else a
+            for a in args]
+    _refused(runner, args, f"{flag}: an empty name; expected one or more names separated by commas")
+    assert not (tmp_path / "out").exists()
+
+
+def _tune_db(kind: str, path: Path) -> None:
+    import os
+    import sqlite3
+
+    if kind == "folder":
+        path.mkdir()
+    elif kind == "random":
+        path.write_bytes(np.random.default_rng(3).bytes(6000))
+    elif kind == "text":
+        path.write_text("trials = 3\n")
+    elif kind in ("truncated", "other"):
+        db = sqlite3.connect(path)
+        if kind == "other":  # another program's database: not Optuna's tables
+            db.execute("CREATE TABLE people (name TEXT)")
+            db.executemany("INSERT INTO people VALUES (?)", [("x" * 500,)] * 200)
+        else:  # an Optuna study's tables, then the file cut in half
+            db.executescript("CREATE TABLE studies (id INTEGER); CREATE TABLE version_info (v TEXT);")
+            db.executemany("INSERT INTO studies VALUES (?)", [(i,) for i in range(20000)])
+        db.commit()
+        db.close()
+        if kind == "truncated":
+            os.truncate(path, path.stat().st_size // 2)
+
+
+@pytest.mark.parametrize("kind, words", [
+    ("random", "not a readable SQLite database (file is not a database)"),
+    ("text", "not a readable SQLite database (file is not a database)"),
+    ("truncated", "not a readable SQLite database (database disk image is malformed)"),
+    ("folder", "is a folder, expected the tuning study ffsm tune keeps (SQLite)"),
+    ("other", "another program's SQLite database (tables people)"),
+])
+def test_a_tune_db_that_is_no_study_is_one_line_naming_it(runner, tmp_path, kind, words):
+    out = tmp_path / "tune"
+    out.mkdir()
+    db = out / "tune.db"
+    _tune_db(kind, db)
+    before = None if kind == "folder" else db.read_bytes()
+    line = _refused(runner, ["tune", str(SCENARIOS / "p2_sweep.toml"), "-c", "PPSMC", "--trials", "2", "-n", "1",
+                             "-o", str(out), "--no-progress"], str(db.resolve()), words)
+    assert "remove it to start the study over, or use another --out" in line
+    assert not (out / "trials").exists()  # refused before any trial
+    if before is not None:
+        assert db.read_bytes() == before  # the file is left as it was (another program's is not written to)
+
+
+def test_a_robustness_study_limits_its_factors_by_the_horizon_it_runs(tmp_path):
+    """--horizon 0.2 on a 20 s scenario: the delay's limit min(2^10 samples, horizon / 4) and T_s's
+    min(2^6 T_s, horizon / 20) are of the 0.2 s runs (docs/robustness.md), and nothing above them is run."""
+    from ffsm.robustness import KEPT_TO_LIMIT, Point, robustness
+
+    asked = []
+
+    def fake(kind, f, value):  # kept everywhere: each search goes to its limit
+        asked.append((f.name, value))
+        return Point(kind, f.name, value, 1, 1, 0.1, 0.1, {"ok": 1}, "d", "x")
+
+    st = robustness(SCENARIOS / "p2_uncertain.toml", tmp_path, controllers=["PPSMC"], factors=["delay", "Ts"],
+                    horizon=0.2, evaluate=fake)
+    delay, ts = st.searches[("PPSMC", "delay")], st.searches[("PPSMC", "Ts")]
+    assert delay.status == ts.status == KEPT_TO_LIMIT
+    assert delay.limit == pytest.approx(0.2 / 4) and ts.limit == pytest.approx(0.2 / 20)
+    assert max(v for n, v in asked if n == "delay") <= 0.05 + 1e-12
+    assert max(v for n, v in asked if n == "Ts") <= 0.01 + 1e-12
+
+
+def _stored_rows(folder: Path) -> None:
+    """A sample's part-file, as a sweep stores it (rows/s000000.PPSMC.parquet)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from ffsm.sweep.store import row_schema
+
+    (folder / "rows").mkdir(parents=True)
+    row = {"sample": 0, "controller": "PPSMC", "seed": 3, "status": "ok", "message": "", "funnel_margin": 0.5}
+    pq.write_table(pa.Table.from_pylist([row], schema=row_schema([])), folder / "rows" / "s000000.PPSMC.parquet")
+
+
+@pytest.mark.parametrize("manifest", ["", None, "{\"seed\": \"x\"}"], ids=["emptied", "removed", "wrong-type"])
+def test_stored_rows_without_a_readable_manifest_are_refused(runner, tmp_path, manifest):
+    out = tmp_path / "sweep"
+    _stored_rows(out)
+    if manifest is not None:
+        (out / "sweep.json").write_text(manifest)
+    line = _refused(runner, ["sweep", str(SCENARIOS / "p2_sweep.toml"), "-n", "2", "-c", "PPSMC", "--horizon", "0.05",
+                             "-o", str(out), "--no-progress"],
+                    f"{out}: holds 1 stored sample(s) in rows/ but no readable manifest (", "sweep.json",
+                    "what they are a sweep of is unknown")
+    assert len(list((out / "rows").iterdir())) == 1 and (manifest is None) == (not (out / "sweep.json").exists())
+    assert line
+
+
+def test_a_robustness_point_without_its_manifest_is_refused(runner, tmp_path):
+    import tomllib
+
+    from ffsm.robustness import FACTORS, _for, _tag
+
+    p2 = SCENARIOS / "p2_uncertain.toml"
+    f = FACTORS["tool_noise"]
+    benign = f.benign(_for(tomllib.loads(p2.read_text()), "PPSMC"), load(p2))
+    point = tmp_path / "robust" / "points" / "PPSMC" / "tool_noise" / _tag(benign) / "sweep"
+    _stored_rows(point)
+    (point / "sweep.json").write_text("")  # emptied: the margins stored are of an unknown scenario
+    _refused(runner, ["robustness", str(p2), "-c", "PPSMC", "--factor", "tool_noise", "--horizon", "0.05",
+                      "-o", str(tmp_path / "robust"), "--no-progress"],
+             f"--factor tool_noise = {_tag(benign)} m: {point}: holds 1 stored sample(s) in rows/ but no readable "
+             "manifest")
+
+
+def test_tune_trials_without_their_study_are_refused(runner, tmp_path):
+    import optuna
+
+    out = tmp_path / "tune"
+    _stored_rows(out / "trials" / "0123456789ab" / "sweep")
+    args = ["tune", str(SCENARIOS / "p2_sweep.toml"), "-c", "PPSMC", "--trials", "2", "-n", "1", "-o", str(out),
+            "--no-progress"]
+    _refused(runner, args, f"{out}: holds the stored samples of 1 trial(s) in trials/ but no tune.db")
+    assert not (out / "tune.db").exists()
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    optuna.create_study(study_name="ffsm-tune", storage=f"sqlite:///{out / 'tune.db'}")  # a study, no settings
+    _refused(runner, args, "1 trial(s) in trials/ but its tune.db records no settings")
+
+
+def _odd_meshes_urdf(folder: Path) -> Path:
+    """The Panda on its satellite, its link meshes no reader knows (a .step and an extension-less text file) and
+    a package:// mesh that climbs out of its package to a real STL beside it."""
+    import trimesh
+
+    from ffsm.testing import known_arm_urdf
+
+    (folder / "meshes").mkdir(parents=True)
+    (folder / "meshes" / "link.step").write_text(f"ISO-10303-21; {SECRET}\n")
+    (folder / "meshes" / "passwd").write_text(f"{SECRET}:/root:/bin/bash\n")
+    (folder / "share" / "my_pkg" / "meshes").mkdir(parents=True)
+    trimesh.creation.box(extents=(0.1, 0.1, 0.1)).export(folder / "outside.stl")  # readable, outside the package
+    xml = known_arm_urdf()
+    for link, name in (("panda_link1", "meshes/link.step"), ("panda_link2", "meshes/passwd"),
+                       ("panda_link3", "package://my_pkg/../../outside.stl")):
+        tag = f'<link name="{link}">'
+        xml = xml.replace(tag, f'{tag}<visual><geometry><mesh filename="{name}"/></geometry></visual>', 1)
+    path = folder / "odd.urdf"
+    path.write_text(xml, encoding="utf-8")
+    return path
+
+
+def test_a_mesh_no_reader_knows_is_a_capsule_and_package_paths_stay_in_their_package(tmp_path, monkeypatch):
+    from ffsm import load_urdf
+    from ffsm.results.visuals import locate_mesh, urdf_shapes
+    from ffsm.testing import KNOWN_ARM_TOOLS
+
+    monkeypatch.setenv("ROS_PACKAGE_PATH", str(tmp_path / "share"))
+    urdf = _odd_meshes_urdf(tmp_path)
+    model = load_urdf(urdf, tools=KNOWN_ARM_TOOLS)
+    got = urdf_shapes(model, urdf)
+    for link in ("panda_link1", "panda_link2", "panda_link3"):  # each drawn as a capsule, no mesh
+        kinds = {s.kind for s in got.shapes if s.body == model.body_names.index(link)}
+        assert kinds == {"capsule", "cylinder"}, (link, kinds)
+    notes = " ".join(got.notes)
+    assert "3 visual(s) not drawn" in notes and "link.step: not a mesh trimesh reads (" in notes
+    assert "passwd: not a mesh trimesh reads (NotImplementedError)" in notes and SECRET not in notes
+    assert "a path that leaves the package is not followed" in got.mesh_summary()
+    for name in ("package://../outside.stl", "package://./outside.stl", "package:///outside.stl"):
+        assert locate_mesh(name, tmp_path)[0] is None, name  # not a package's name: never a folder above
+    assert locate_mesh("package://my_pkg/meshes/../meshes", tmp_path)[0] is None  # inside, but not a file
+
+
+def test_view_of_a_urdf_with_meshes_no_reader_knows(runner, tmp_path, monkeypatch):
+    monkeypatch.setenv("ROS_PACKAGE_PATH", str(tmp_path / "share"))
+    _odd_meshes_urdf(tmp_path)
+    scenario = tmp_path / "odd.toml"
+    scenario.write_text(
+        'seed = 0\n[model]\nurdf = "odd.urdf"\ntools = { tool = "panda_hand_tcp" }\n'
+        "[initial]\ntheta = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]\n"
+        '[trajectory]\nkind = "circle"\nradius = 0.1\nomega = 0.6\nplane_u = [0.0, 1.0, 0.0]\n'
+        "plane_w = [0.0, 0.0, 1.0]\ninitial_error = [0.02, -0.02, 0.02]\n"
+        '[task]\ncomponents = "position"\nframe = "tool"\n'
+        "[funnel]\nrho0 = 0.1\nrho_inf = 0.005\nl = 1.0\ndelta = 0.3\n"
+        "[controllers.PPASTDO.gains]\nlam = 20.0\nK = 20.0\nalpha0 = 5.0\nalpha_min = 0.5\nomega = 400.0\n"
+        "gamma = 2.0\nmu = 0.02\neps_beta = 1.0\neta_alpha = 50.0\nnull_damping = 2.0\n"
+        "[timing]\nhorizon = 0.02\n", encoding="utf-8")
+    res = runner.invoke(app, ["run", str(scenario), "-c", "PPASTDO", "--no-figures", "-o", str(tmp_path / "run")])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["view", str(tmp_path / "run" / "result.nc")])
+    assert res.exit_code == 0, res.output
+    page = html_text(tmp_path / "run" / "view.html")
+    assert "passwd: not a mesh trimesh reads (NotImplementedError)" in page and SECRET not in page
+
+
+def _long_delay(tmp_path: Path, tool: str, horizon: str, ts: str) -> Path:
+    return _p2(tmp_path, "delay.toml", ("[timing]\nhorizon = 20.0\nTs = 0.001",
+                                        f"[plant.latency]\ntool = {tool}\n\n[timing]\nhorizon = {horizon}\nTs = {ts}"),
+               ("log_every = 10", "log_every = 1"))
+
+
+def test_a_delay_longer_than_the_run_sizes_its_ring_by_the_run(tmp_path):
+    """10 s of tool delay at T_s = 1e-7 s is 10⁸ samples; the run has 101: its ring holds 101 rows, not 10⁸
+    (6.7 GiB), and the run ends (within 3 GB of address space) with the first measurement held throughout."""
+    import resource
+
+    from ffsm.sim.features import Latency, PlantFeatures, ring_rows
+
+    f = PlantFeatures(latency=Latency(tool=10.0, compute=2e-7))
+    assert ring_rows(f, 1e-7, 101) == (101, 3) and ring_rows(f, 1e-7) == (10**8 + 1, 3)
+    assert ring_rows(PlantFeatures(latency=Latency(tool=3e-7)), 1e-7, 101) == (4, 1)  # shorter than the run
+    scenario = _long_delay(tmp_path, "10.0", "1e-5", "1e-7")
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
+
+    res = subprocess.run([FFSM, "run", str(scenario), "-c", "PPSMC", "--no-figures", "-o", str(tmp_path / "run")],
+                         capture_output=True, text=True, preexec_fn=limit, timeout=600)
+    assert res.returncode == 0, res.stderr
+    ds = read_result(tmp_path / "run" / "result.nc")
+    assert ds.attrs["status"] == "ok" and ds.sizes["time"] >= 100
+
+
+def test_delay_rings_beyond_the_memory_are_refused_naming_the_delay_and_ts(runner, tmp_path, monkeypatch):
+    # 1 MB: the rings of 10⁴ samples do not fit
+    monkeypatch.setattr(sys.modules["ffsm.scenario.load"], "memory_budget", lambda: 10**6)
+    scenario = _long_delay(tmp_path, "1.0", "10.0", "1e-4")
+    _refused(runner, ["check", str(scenario), "-c", "PPSMC"],
+             "delay.toml: plant.latency.tool = 1 s at timing.Ts = 0.0001 s over 100001 samples: delay rings of "
+             "0.00264 GB, more than the 0.001 GB a run may use here")
+
+
+@pytest.mark.parametrize("which", ["nbi", "nbc"], ids=["index", "data"])
+def test_a_kernel_cache_file_cut_short_compiles_again_and_says_so(tmp_path, which):
+    """A cache file cut short (a full disk, a killed process): the kernel compiles again, one note names the
+    file, the cache is rewritten, and the next process loads it quietly."""
+    import os
+
+    (tmp_path / "kern.py").write_text("from numba import njit\n\n\n@njit(cache=True)\ndef twice(x):\n"
+                                      "    return 2 * x + 1\n")
+    script = f"import sys; sys.path.insert(0, {str(tmp_path)!r}); import ffsm, kern; print(kern.twice(20))"
+    env = {**os.environ, "FFSM_CACHE_DIR": str(tmp_path / "cache")}
+    env.pop("NUMBA_CACHE_DIR", None)
+
+    def run():
+        res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=600)
+        assert res.returncode == 0 and res.stdout.strip() == "41", res.stderr
+        return [x for x in res.stderr.splitlines() if x.startswith("ffsm:")]
+
+    assert run() == []
+    (cached,) = (tmp_path / "cache").rglob(f"kern.twice-*.{which}")
+    os.truncate(cached, cached.stat().st_size // 2)
+    (note,) = run()
+    assert note.startswith(f"ffsm: note: the kernel cache's {cached.name} in {cached.parent} cannot be read (")
+    assert "compiling that kernel again" in note
+    assert run() == []  # rewritten whole
+
+
+@pytest.mark.parametrize("box, words", [
+    ("{ K = [1e-300, 1e300] }", "tune.box.K = [1e-300, 1e+300]: the auto gains scaled to a corner of the box "
+                                "(lam × 0.25, K × 1e+300, eta × 0.25) are refused (controllers.PPSMC.gains.K: "
+                                "value 3e+301: expected a gain with |x| ≤ 1e+12)"),
+    ("{ eta = [0.5, 1e300] }", "tune.box.eta = [0.5, 1e+300]: "),
+])
+def test_a_tune_box_whose_gains_ffsm_refuses_is_refused_before_any_trial(runner, tmp_path, box, words):
+    scenario = edited(SCENARIOS / "p2_sweep.toml", tmp_path / "box.toml",
+                      ("[sweep]\n", f"[tune]\nbox = {box}\n\n[sweep]\n"))
+    out = tmp_path / "tune"
+    line = _refused(runner, ["tune", str(scenario), "-c", "PPSMC", "--trials", "2", "-n", "1", "-o", str(out),
+                             "--no-progress"], f"box.toml: {words}")
+    assert "expected a box whose gains ffsm accepts" in line and "trials" not in line
+    assert not out.exists()  # nothing written, no trial run
+
+
+# Ctrl-C in a study of many sweeps (ffsm robustness, ffsm tune): each value or trial is a sweep with its own SIGINT
+# handler; a SIGINT that lands anywhere, its finish() included, must stop the study
+
+STUDY_DRIVER = r"""
+import json, os, random, signal, sys, threading, time
+from pathlib import Path
+
+import ffsm.sweep.run
+from ffsm.robustness import robustness
+from ffsm.tune import tune
+
+work, scenarios, mode, count, seed = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3], int(sys.argv[4]), \
+    int(sys.argv[5])
+rng = random.Random(seed)
+plain_finish = ffsm.sweep.run.finish
+
+
+def study(j):
+    if j % 2 == 0:
+        return robustness(scenarios / "p2_uncertain.toml", work / f"r{j}", controllers=["PPSMC"],
+                          factors=["tool_noise"], steps=3, horizon=0.05, workers=1)
+    return tune(scenarios / "p2_sweep.toml", work / f"t{j}", "PPSMC", trials=30, samples=1, verify_samples=2,
+                horizon=0.05, workers=1)
+
+
+for j in range(count):
+    fired = []
+    if mode == "finish":  # the SIGINT lands inside a sweep's finish(), every time
+        def finish(*a, **k):
+            if not fired:
+                fired.append(time.monotonic())
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)  # the handler runs here, in finish()
+            return plain_finish(*a, **k)
+
+        ffsm.sweep.run.finish = finish
+    else:  # at a random moment
+        delay = rng.uniform(0.3, 6.0)
+
+        def fire(delay=delay):
+            time.sleep(delay)
+            fired.append(time.monotonic())
+            os.kill(os.getpid(), signal.SIGINT)
+
+        threading.Thread(target=fire, daemon=True).start()
+    row = {"study": j}
+    try:
+        study(j)
+        row["ended"] = "returned"
+    except KeyboardInterrupt:
+        row["ended"] = "interrupted"
+    end = time.monotonic()
+    time.sleep(0.1)
+    row["fired_before_end"] = bool(fired) and fired[0] < end
+    row["stop_s"] = end - fired[0] if fired and fired[0] < end else None
+    print(json.dumps(row), flush=True)
+    while not fired:  # a study that ended first: its signal still comes, then the next study
+        time.sleep(0.01)
+    time.sleep(0.1)
+"""
+
+
+def _cpu_seconds(pid: int) -> float:
+    """CPU time of a process and its descendants (Linux /proc): what a hung process does not spend."""
+    import os
+
+    tick, procs = os.sysconf("SC_CLK_TCK"), {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        procs[int(stat.parent.name)] = (int(fields[1]), (int(fields[11]) + int(fields[12])) / tick)
+    tree, grew = {pid}, True
+    while grew:
+        grew = False
+        for p, (ppid, _) in procs.items():
+            if ppid in tree and p not in tree:
+                tree.add(p)
+                grew = True
+    return sum(procs[p][1] for p in tree if p in procs)
+
+
+def _watched(args, *, idle: float = 60.0) -> list[dict]:
+    """Run ``args`` and collect its JSON lines; a hang is no new line and no CPU spent for ``idle`` seconds
+    (not a fixed wall time: a first run compiling the kernels for a minute is progress)."""
+    import json
+    import queue
+    import threading
+    import time
+
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
+    err: list[str] = []
+    threading.Thread(target=lambda: err.extend(proc.stderr), daemon=True).start()
+    rows, last, cpu = [], time.monotonic(), -1.0
+    while proc.poll() is None or not lines.empty():
+        try:
+            rows.append(json.loads(lines.get(timeout=1.0)))
+            last = time.monotonic()
+        except queue.Empty:
+            now_cpu = _cpu_seconds(proc.pid) if proc.poll() is None else cpu
+            if now_cpu > cpu + 0.05:
+                cpu, last = now_cpu, time.monotonic()
+            if time.monotonic() - last > idle:
+                proc.kill()
+                pytest.fail(f"no progress for {idle:.0f} s (no line, no CPU): hung after study {len(rows)}; "
+                            f"{''.join(err)[-2000:]}")
+    assert proc.wait() == 0, "".join(err)[-3000:]
+    return rows
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals, /proc")
+def test_a_ctrl_c_inside_a_sweeps_finish_stops_the_study(tmp_path):
+    rows = _watched([sys.executable, "-c", STUDY_DRIVER, str(tmp_path), str(SCENARIOS), "finish", "2", "0"])
+    assert [r["ended"] for r in rows] == ["interrupted", "interrupted"], rows  # robustness, then tune
+    assert all(r["stop_s"] < 10 for r in rows), rows
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals, /proc")
+def test_ctrl_c_at_random_times_always_stops_a_study(tmp_path):
+    rows = _watched([sys.executable, "-c", STUDY_DRIVER, str(tmp_path), str(SCENARIOS), "random", "8", "35"])
+    assert len(rows) == 8
+    for r in rows:  # a study either ended before its signal, or stopped at it
+        if r["fired_before_end"]:
+            assert r["ended"] == "interrupted" and r["stop_s"] < 10, rows
+    assert sum(r["fired_before_end"] for r in rows) >= 6, rows
+
+
+def test_joint_rates_that_leave_the_funnel_at_once_are_refused_under_initial_dtheta(runner, tmp_path):
+    """The start's fault named under its own field (the sizing's nominal run would stop at its first step):
+    the momentum file is tests/data/bad_scenarios/auto_nominal_run_stops_at_once.toml; here the joint rates."""
+    auto = (PPASTDO_GAINS, 'gains = "auto"')
+    fast = _p2(tmp_path, "fast.toml", ("dtheta = [0.0, 0.0]", "dtheta = [99.0, 0.0]"), auto)
+    _refused(runner, ["check", str(fast), "-c", "PPASTDO"],
+             "fast.toml: initial.dtheta: value [99.0, 0.0]: the initial velocity alone carries the tool out of the "
+             "funnel within the first control period (component ", "expected initial joint rates the funnel can hold")
+    slow = _p2(tmp_path, "slow.toml", ("dtheta = [0.0, 0.0]", "dtheta = [0.5, 0.0]"), auto)
+    res = runner.invoke(app, ["check", str(slow), "-c", "PPASTDO"])  # a drift the funnel holds: sized, not refused
+    assert res.exit_code == 0, res.output
