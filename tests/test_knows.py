@@ -85,3 +85,13 @@ def test_the_knows_table_is_refused_by_name_where_it_does_not_apply():
     case = build(smc, "smc.toml", SCEN)
     with pytest.raises(ffsm.FfsmError, match=r"controllers\.PPSMC\.knows: only PPASTDO"):
         case.controller("PPSMC")
+
+
+def test_knowing_the_plants_bandwidth_follows_the_declared_one():
+    case = build(_p2(6.0, None).replace("[plant.actuators]", '[controllers.PPASTDO.knows]\nactuator_bandwidth = '
+                                        '"plant"\n\n[plant.actuators]'), "p2_plant.toml", SCEN)
+    assert case.controller("PPASTDO").actuator_bandwidth == 6.0
+    text = _p2(6.0, None).replace("\n[plant.actuators]\nbandwidth = 6.0\n", "") + \
+        '\n[controllers.PPASTDO.knows]\nactuator_bandwidth = "plant"\n'
+    with pytest.raises(ffsm.FfsmError, match=r'knows\.actuator_bandwidth = "plant": the scenario declares no'):
+        build(text, "p2_none.toml", SCEN).controller("PPASTDO")

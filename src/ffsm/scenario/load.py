@@ -201,7 +201,14 @@ class Case:
         if kind != "PPASTDO":
             raise ScenarioError(f"{self.source}: controllers.{kind}.knows: only PPASTDO uses what it knows (its "
                                 "observer predicts with the delivered torque, THEORY §10d)")
-        return {"actuator_bandwidth": float(spec.knows.actuator_bandwidth)}
+        bw = spec.knows.actuator_bandwidth
+        if bw == "plant":
+            act = self.scenario.plant.actuators
+            if act is None or act.bandwidth is None:
+                raise ScenarioError(f"{self.source}: controllers.{kind}.knows.actuator_bandwidth = \"plant\": the "
+                                    "scenario declares no [plant.actuators] bandwidth; expected a bandwidth in Hz")
+            bw = act.bandwidth
+        return {"actuator_bandwidth": float(bw)}
 
     def controller(self, kind: str, nominal: Model | None = None) -> Controller:
         """A controller of this case, built from the nominal model with the scenario's gains."""

@@ -466,8 +466,10 @@ class KnowsSpec(Strict):
     """What a controller is told of the true plant beyond its rigid model (THEORY §10d): PP-ASTDO's observer then
     predicts with the torque the plant receives instead of the command."""
 
-    actuator_bandwidth: Annotated[float, _feature("actuators.bandwidth", "a bandwidth")] | None = None
-    """f_b, Hz: the actuators' first-order lag as the controller believes it ([plant.actuators] bandwidth)."""
+    actuator_bandwidth: (Annotated[float, _feature("actuators.bandwidth", "a bandwidth")] | Literal["plant"]
+                         | None) = None
+    """f_b, Hz: the actuators' first-order lag as the controller believes it; "plant": the [plant.actuators]
+    bandwidth the scenario declares (and a robustness study along it sets)."""
 
 
 class ControllerSpec(Strict):
