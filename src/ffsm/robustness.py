@@ -618,7 +618,8 @@ def robustness(scenario, out, *, controllers: Sequence[str] | None = None, facto
             except (ScenarioError, ControlError, ModelError) as exc:
                 line = str(exc).splitlines()[0]
                 raise ValueRefused(f"{where}: {line}", line.removeprefix(f"{path}: ")) from None
-            held_gains[kind, f.name] = dict(sized.gains)
+            options = ("discretization", "actuator_bandwidth")  # the controller's options, not gains: kept in
+            held_gains[kind, f.name] = {g: v for g, v in sized.gains.items() if g not in options}  # their tables
         return held_gains[kind, f.name]
 
     def sweep_point(kind: str, f: Factor, value: float) -> Point:
