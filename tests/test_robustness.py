@@ -214,9 +214,10 @@ def _printed_boundary_holds(printed: str, out: Path, kind: str, factor: str, tmp
     head = next(line for line in printed.splitlines() if line.startswith("| controller |"))
     col = 1 + next(i for i, h in enumerate(head.split("|")[2:]) if h.strip().startswith(factor))
     cell = row.split("|")[col + 1].strip()
-    m = re.fullmatch(r"([0-9.e+-]+)–([0-9.e+-]+) (.+)", cell)
+    m = re.fullmatch(r"([0-9.e+-]+)–([0-9.e+-]+) ([^(]+?)( \((knife edge|not monotone): .*\))?", cell)
     assert m, f"{kind} {factor}: {cell!r} is not a bracket"
     held, failed, unit = float(m[1]), float(m[2]), m[3]
+    assert m[5] != "not monotone", cell  # the boundary of a monotone margin (a knife edge is still one)
     assert unit == f.unit
     assert (held < failed) if f.up else (held > failed)
     for value, code in ((held, 0), (failed, 1)):

@@ -208,4 +208,4 @@ def test_every_verification_run_has_the_stressed_features(monkeypatch):
     verify_and_raise(pb, _bounds(), sg)
     assert sg.feasible and len(seen) == 2
     assert all(f.actuators.bandwidth == pytest.approx(8.0) for f in seen)
-    assert any("declared features, stressed (bandwidth ×0.8)" in n for n in sg.notes)
+    assert sg.plant_stress == "bandwidth ×0.8"
