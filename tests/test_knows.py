@@ -95,3 +95,14 @@ def test_knowing_the_plants_bandwidth_follows_the_declared_one():
         '\n[controllers.PPASTDO.knows]\nactuator_bandwidth = "plant"\n'
     with pytest.raises(ffsm.FfsmError, match=r'knows\.actuator_bandwidth = "plant": the scenario declares no'):
         build(text, "p2_none.toml", SCEN).controller("PPASTDO")
+
+
+def test_check_says_what_the_controller_knows(tmp_path):
+    from typer.testing import CliRunner
+
+    from ffsm.cli import app
+
+    f = tmp_path / "p2.toml"
+    f.write_text(_p2(6.0, 7.5).replace("horizon = 8.0", "horizon = 1.0"))
+    res = CliRunner().invoke(app, ["check", str(f)])
+    assert "knows: the actuators' lag, 7.5 Hz" in res.stdout, res.output

@@ -536,6 +536,9 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
         if c.model.n > case.task.m:
             gains += f", null_damping={_compact(c.common[2])}, null_stiffness={_compact(c.common[3])}"
         typer.echo(f"  controller {k}: {gains}")
+        if getattr(c, "actuator_bandwidth", None) is not None:
+            typer.echo(f"    knows: the actuators' lag, {c.actuator_bandwidth:g} Hz (its observer predicts with the "
+                       "delivered torque, THEORY §10d)")
         sized = None
         if spec.auto:
             sized = case.sized(k)
