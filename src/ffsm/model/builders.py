@@ -36,7 +36,9 @@ def planar_2dof(
     Joints are revolute about z. At Θ = 0 both links lie along the base's x axis:
     joint 1 at (``mount``, 0, 0) from the base CoM, joint 2 at ``mount + l1``, the
     tool (frame ``"tool"``) at ``mount + l1 + l2`` = 2.5 m. Inertias are principal
-    moments about each CoM (diagonal in the link frame).
+    moments about each CoM (diagonal in the link frame). The benchmark states no actuator limits:
+    effort and velocity limits are none known (``inf``; a scenario's plant then does not saturate
+    unless ``[plant.actuators] tau_max`` says so, THEORY §12b).
     """
     z = np.array([0.0, 0.0, 1.0])
     bodies = [
@@ -188,6 +190,9 @@ ETS_VII_TRM = (
 # "onorbitros": ets_vii/urdf/ets_vii.xacro of OnOrbitROS/Simulation (J. L. Ramón, commit c77030c, 2023, MIT), the
 # model whose simulation Ramón, Pomares & Felicetti (SIMPAT 127, 2023) compare with the flight data; its
 # pi = 3.14159265 taken as π. No inertial origin: every CoM at its link frame's origin, on the joint.
+# its every <limit> says effort="1000.0" velocity="0.5" (N m, rad/s): the simulation's setting, kept as that
+# transcription's actuator limits (the flight arm's ratings are in none of the three)
+ETS_VII_ONORBITROS_LIMITS = (1000.0, 0.5)
 ETS_VII_ONORBITROS = (
     (2552.0, (6221.0, 54.8, 118.1, 3581.0, -16.3, 7073.0)),
     (((-0.79, -0.29, 1.0), (0.0, 0.0, math.pi / 2), _Z, 35.0, _O, (1.22, -0.0731, 0.0007, 0.513, 0.113, 1.33)),
@@ -257,6 +262,10 @@ def ets_vii(source: str = "bmsd", balance_inertia: bool = False) -> Model:
       Pomares & Felicetti simulated against flight data (SIMPAT 127, 2023). It gives no CoMs (all on
       the joints) and no end effector: the tool is link 6's frame, on joint 6's axis.
 
+    Actuator limits: bMSd and TRM state none (``effort_limits`` and ``velocity_limits`` are ``inf``);
+    OnOrbitROS's xacro gives every joint ``<limit effort="1000.0" velocity="0.5">`` (N m, rad/s), kept
+    as that transcription's (its simulation's setting: the flight arm's ratings are in none of the three).
+
     Inertias that break the triangle inequality (bMSd links 2, 3, 5; TRM links 1, 2, 3; OnOrbitROS
     link 5) load as published with a :class:`~ffsm.errors.ModelWarning` each; ``balance_inertia=True``
     sets those to the mean of their principal moments instead (reported in ``model.warnings``).
@@ -270,6 +279,9 @@ def ets_vii(source: str = "bmsd", balance_inertia: bool = False) -> Model:
         bodies, tool = _ets_vii_bmsd()
     else:
         bodies, tool = _ets_vii_urdf(ETS_VII_TRM if source == "trm" else ETS_VII_ONORBITROS)
+    if source == "onorbitros":
+        for b in bodies[1:]:
+            b.effort, b.velocity = ETS_VII_ONORBITROS_LIMITS
     notes = balance_inertias(bodies) if balance_inertia else []
     return Model(bodies, [tool], name=f"ETS-VII ({source})", notes=notes)
 
@@ -302,7 +314,8 @@ def spart_chaser() -> Model:
     merges it, and stays a frame ``ee``; the tool (frame ``"tool"``) is there. One correction: the
     file's rounded angles 3.1416, 1.5708 and 1.570796 are taken as π and π/2, the evident intent
     (they differ by < 8e-6 rad). Every inertia is consistent. Θ = 0 stretches the arm along the
-    chaser's x; a start away from singularities is Θ = (0, 0.6, 0, −1.2, 0, 0.8, 0).
+    chaser's x; a start away from singularities is Θ = (0, 0.6, 0, −1.2, 0, 0.8, 0). The file's
+    joints are ``continuous`` with no ``<limit>``: effort and velocity limits are none known (``inf``).
     """
     m0, I0 = SPART_BASE
     bodies = _urdf_chain("chaser", m0, np.diag(I0),

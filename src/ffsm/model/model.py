@@ -53,7 +53,10 @@ class Body:
     frame at Θ = 0; ``axis`` is the joint axis in the link frame; ``com`` and
     ``inertia`` (3×3, about the CoM, link-frame axes) describe the mass (zero for a
     massless link, THEORY §2). ``mimic``: this joint follows another's and adds no
-    coordinate. The base is the body with ``parent = -1`` and ``joint_type = "base"``.
+    coordinate. ``limits``: the joint's position limits (lower, upper), None where none are known;
+    ``effort`` (N m, or N for a prismatic joint) and ``velocity`` (rad/s, or m/s) its actuator's
+    torque and speed limits, ``inf`` where none is known (THEORY §12b). The base is the body with
+    ``parent = -1`` and ``joint_type = "base"``.
     """
 
     name: str
@@ -67,6 +70,8 @@ class Body:
     inertia: np.ndarray
     limits: tuple[float, float] | None = None
     mimic: Mimic | None = None
+    effort: float = math.inf
+    velocity: float = math.inf
 
 
 @dataclass
@@ -530,6 +535,16 @@ class Model:
                     raise ModelError(f"{jw}: axis {_fmt(ax)} has zero length")
                 b.axis = ax / nrm
                 b.placement = _check_pose(f"{jw} placement", b.placement)
+                for what, unit in (("effort", "N m or N"), ("velocity", "rad/s or m/s")):
+                    x = getattr(b, what)
+                    try:
+                        x = float(x)
+                    except (TypeError, ValueError):
+                        x = math.nan
+                    if not x > 0.0:  # NaN, 0 and negatives; inf = none known
+                        raise ModelError(f"{jw}: {what} limit {getattr(b, what)!r}, expected a number > 0 {unit} "
+                                         "(inf: none known)")
+                    setattr(b, what, x)
                 if b.mimic is not None and not isinstance(b.mimic, Mimic):
                     try:
                         b.mimic = Mimic(*b.mimic)
@@ -618,6 +633,19 @@ class Model:
     def joint_names(self) -> list[str]:
         """The joints of Θ, in its order (joints that mimic another are not coordinates)."""
         return [self.bodies[i].joint_name for i in self.coords.bodies]
+
+    @property
+    def effort_limits(self) -> np.ndarray:
+        """The actuators' torque limits of Θ's joints (N m, N for a prismatic joint), in its order; ``inf``
+        where none is known (a URDF's ``<limit effort>`` absent or 0; THEORY §12b). A joint that mimics
+        another is driven through it: only the coordinates' own limits are listed."""
+        return np.array([self.bodies[i].effort for i in self.coords.bodies], dtype=float)
+
+    @property
+    def velocity_limits(self) -> np.ndarray:
+        """The joints' speed limits of Θ's joints (rad/s, m/s for a prismatic joint), in its order; ``inf``
+        where none is known (a URDF's ``<limit velocity>`` absent or 0)."""
+        return np.array([self.bodies[i].velocity for i in self.coords.bodies], dtype=float)
 
     @property
     def mimic_joints(self) -> dict[str, Mimic]:

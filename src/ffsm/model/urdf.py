@@ -10,8 +10,13 @@ Rules (THEORY §2):
   ``mimic="independent"`` the tag is ignored and the joint is a coordinate of its own
   (Pinocchio's default reading). On a fixed joint it is ignored (THEORY §2a);
 - ``revolute``, ``continuous`` (a revolute joint without limits, one coordinate)
-  and ``prismatic`` joints are kept, one body each; ``fixed`` joints are merged
-  into their parent body (mass, CoM and inertia combined with the parallel-axis
+  and ``prismatic`` joints are kept, one body each;
+- ``<limit lower= upper=>`` are a joint's position limits (not read on a ``continuous`` joint);
+  ``<limit effort= velocity=>`` its actuator's torque (N m, N) and speed (rad/s, m/s) limits, on
+  every moving joint, continuous ones too. An effort or velocity of 0, or absent, means none is
+  known — URDF writes 0 where a joint has no limit (a continuous joint's, a passive one's) — and
+  loads as ``inf`` (:attr:`~ffsm.model.Model.effort_limits`, THEORY §12b); a negative one is refused;
+- ``fixed`` joints are merged into their parent body (mass, CoM and inertia combined with the parallel-axis
   theorem) and the merged link stays reachable as a :class:`~ffsm.model.Frame`
   of that name;
 - URDF frames: child link frame = parent link frame · origin(xyz, rpy) · joint
@@ -127,6 +132,8 @@ class _Joint:
     limits: tuple[float, float] | None
     index: int  # document order
     mimic: Mimic | None = None  # as written; checked against the other joints later
+    effort: float = math.inf  # <limit effort>; inf: none known (absent or 0)
+    velocity: float = math.inf  # <limit velocity>; inf: none known
 
 
 class _Reader:
@@ -226,6 +233,7 @@ class _Reader:
         origin = self.origin(el, where)
         axis = None
         limits = None
+        effort = velocity = math.inf
         if jtype != "fixed":
             axis = self.numbers(el.find("axis"), "xyz", 3, where, (1.0, 0.0, 0.0))
             if np.linalg.norm(axis) < 1e-12:
@@ -240,6 +248,8 @@ class _Reader:
                 if lo > hi:
                     raise self.fail(f"{where}: limit lower {lo:g} > upper {hi:g}, expected lower <= upper")
                 limits = (lo, hi)
+            if lim is not None:
+                effort, velocity = (self.rating(lim, what, where) for what in ("effort", "velocity"))
         mimic = None
         mel = el.find("mimic")
         if mel is not None and jtype != "fixed":  # a fixed joint does not move: nothing to follow
@@ -248,7 +258,17 @@ class _Reader:
                 raise self.fail(f"{where}: <mimic> has no joint attribute, expected the name of the joint it follows")
             mimic = Mimic(src, self.number(mel, "multiplier", where, 1.0, URDF_MULTIPLIER),
                           self.number(mel, "offset", where, 0.0, URDF_LENGTH, "rad or m"))
-        return _Joint(jname, jtype, ends["parent"], ends["child"], origin, axis, limits, index, mimic)
+        return _Joint(jname, jtype, ends["parent"], ends["child"], origin, axis, limits, index, mimic, effort,
+                      velocity)
+
+    def rating(self, lim, what: str, where: str) -> float:
+        """``<limit effort=...>`` or ``velocity=``: the number, or inf where it is 0 or absent (none known)."""
+        x = self.number(lim, what, where, 0.0)
+        if x < 0.0:
+            unit = "N m or N" if what == "effort" else "rad/s or m/s"
+            raise self.fail(f"{where}: <limit {what}={_show(lim.get(what))}>, expected a {what} ≥ 0 {unit} "
+                            "(0: none known)")
+        return math.inf if x == 0.0 else x
 
 
 def _parse_xml(text, source: str):
@@ -437,7 +457,7 @@ def load_urdf_string(
             raise rd.fail(f"joint {j.name!r}: <mimic joint={mim.joint!r}> names {what}; expected a revolute, "
                           f"continuous or prismatic joint (or load with mimic='independent')")
         bodies.append(Body(lname, parent, _MOVING[j.type], j.name, placement, j.axis.copy(), mass, com,
-                           inertia, j.limits, mim))
+                           inertia, j.limits, mim, j.effort, j.velocity))
     notes = balance_inertias(bodies) if balance_inertia else []
 
     frames = [Frame(ln, located[ln][0], located[ln][1]) for ln in merged]
@@ -489,6 +509,11 @@ def _num(x) -> str:
     return repr(float(x) + 0.0)  # + 0.0: no '-0.0'
 
 
+def _rating(x) -> str:
+    """An effort or velocity limit as URDF writes it: 0 where none is known."""
+    return "0" if math.isinf(x) else _num(x)
+
+
 def _nums(xs) -> str:
     return " ".join(_num(x) for x in xs)
 
@@ -511,8 +536,9 @@ def to_urdf(model: Model) -> str:
 
     Bodies become links with their ``<inertial>``; revolute joints with limits stay
     ``revolute``, without limits they are written ``continuous``; a mimic joint keeps its
-    ``<mimic>``; every frame (tool or merged link) becomes a massless link on a fixed joint. URDF has no field for
-    gravity, nor does ffsm store effort or velocity limits (written as 0).
+    ``<mimic>``; every frame (tool or merged link) becomes a massless link on a fixed joint. Each joint's effort and
+    velocity limits are written in its ``<limit>`` (0 where none is known, URDF's convention, read back as none).
+    URDF has no field for gravity.
     """
     robot = _ET.Element("robot", name=model.name)
     robot.append(_ET.Comment(" written by ffsm.model.urdf.to_urdf; root link = satellite base "))
@@ -533,11 +559,12 @@ def to_urdf(model: Model) -> str:
         if b.mimic is not None:
             _ET.SubElement(j, "mimic", joint=b.mimic.joint, multiplier=_num(b.mimic.multiplier),
                            offset=_num(b.mimic.offset))
+        rating = {"effort": _rating(b.effort), "velocity": _rating(b.velocity)}
         if b.limits is not None:
-            _ET.SubElement(j, "limit", lower=_num(b.limits[0]), upper=_num(b.limits[1]), effort="0",
-                           velocity="0")
-        elif jtype == "prismatic":  # URDF requires <limit> here; no lower/upper = no limits for ffsm
-            _ET.SubElement(j, "limit", effort="0", velocity="0")
+            _ET.SubElement(j, "limit", lower=_num(b.limits[0]), upper=_num(b.limits[1]), **rating)
+        elif jtype == "prismatic" or rating["effort"] != "0" or rating["velocity"] != "0":
+            # URDF requires <limit> on a prismatic joint; no lower/upper = no position limits for ffsm
+            _ET.SubElement(j, "limit", **rating)
     for f in model.frames:
         _ET.SubElement(robot, "link", name=f.name)
         jn = f"{f.name}_fixed"
