@@ -151,3 +151,37 @@ def test_model_refuses_a_bad_limit(value):
     b[1].effort = value
     with pytest.raises(ModelError, match=r"joint 'joint1' of body 'link1': effort limit .* expected a number > 0"):
         ffsm.Model(b, name="P2")
+
+
+# ----------------------------------------------------------------------------- ffsm check
+def _check(*args):
+    from typer.testing import CliRunner
+
+    from ffsm.cli import app
+
+    return CliRunner().invoke(app, ["check", *map(str, args)])
+
+
+def test_check_prints_a_urdfs_limits():
+    r = _check(ROBOTS / "xarm7.urdf")
+    assert r.exit_code == 0, r.output
+    eff, vel = _etree_limits(ROBOTS / "xarm7.urdf", ffsm.load_urdf(ROBOTS / "xarm7.urdf").joint_names)
+    line = next(ln for ln in r.output.splitlines() if "actuator limits" in ln)
+    assert line.strip() == (f"actuator limits: effort [{', '.join(f'{x:g}' for x in eff)}] N m, "
+                            f"velocity [{', '.join(f'{x:g}' for x in vel)}] rad/s")
+
+
+def test_check_prints_a_scenarios_limits(tmp_path):
+    text = (ROOT / "scenarios/ur5_satellite.toml").read_text()
+    text = text.split("[controllers.PPASTDO]")[0] + "[controllers.GJMComputedTorque]\n" + \
+        "[timing]" + text.split("[timing]")[1]
+    f = tmp_path / "ur5.toml"
+    f.write_text(text.replace('urdf = "robots/', f'urdf = "{ROOT}/scenarios/robots/'))
+    r = _check(f)
+    assert r.exit_code == 0, r.output
+    lines = [ln.strip() for ln in r.output.splitlines() if "actuator limits" in ln]
+    assert lines == ["actuator limits: effort [150, 150, 150, 28, 28, 28] N m, velocity [3.15, 3.15, 3.15, 3.2, "
+                     "3.2, 3.2] rad/s"]
+    r = _check(ROOT / "scenarios/p2_nominal.toml")
+    assert r.exit_code == 0, r.output
+    assert "  actuator limits: none known (no effort or velocity limit stated)" in r.output.splitlines()

@@ -324,6 +324,25 @@ def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its
               "rerun to retry them", EXIT_FAILED)
 
 
+def _limits_line(m) -> str:
+    """One line of an arm's actuator limits per joint of Θ (THEORY §12b): effort and velocity, "none" where
+    none is known."""
+    import math
+
+    kinds = {m.bodies[i].joint_type for i in m.coords.bodies}
+    units = {"revolute": ("N m", "rad/s"), "prismatic": ("N", "m/s")}
+    eu = " or ".join(dict.fromkeys(units[k][0] for k in sorted(kinds)))
+    vu = " or ".join(dict.fromkeys(units[k][1] for k in sorted(kinds)))
+    eff, vel = m.effort_limits, m.velocity_limits
+    if not any(map(math.isfinite, [*eff, *vel])):
+        return "actuator limits: none known (no effort or velocity limit stated)"
+
+    def show(v):
+        return "[" + ", ".join("none" if math.isinf(x) else f"{x:.4g}" for x in v) + "]"
+
+    return f"actuator limits: effort {show(eff)} {eu}, velocity {show(vel)} {vu}"
+
+
 def _describe_urdf(path: Path, tools: dict, mimic: str, balance: bool) -> list[str]:
     """What ``ffsm check MODEL.urdf`` prints: what was understood of the file (THEORY §2, §2a)."""
     import warnings
@@ -345,6 +364,7 @@ def _describe_urdf(path: Path, tools: dict, mimic: str, balance: bool) -> list[s
         return f"{b.joint_name} ({b.joint_type}{lim})"
 
     lines.append("  joints (Θ order): " + (", ".join(joint(i) for i in co.bodies) or "none"))
+    lines.append(f"  {_limits_line(m)}")
     if mimics:
         lines.append("  mimic (coupled, no coordinate): " + "; ".join(
             f"{j} = {mm.multiplier:g} × {mm.joint} {'+' if mm.offset >= 0 else '−'} {abs(mm.offset):g}"
@@ -491,6 +511,7 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
     typer.echo(f"{path}: scenario {sc.meta.name!r}, seed {sc.seed}")
     typer.echo(f"  nominal model: {case.nominal}")
     typer.echo(f"  plant:         {case.plant}")
+    typer.echo(f"  {_limits_line(case.plant)}")
     typer.echo(f"  task: {', '.join(case.task.names)} of frame {case.task.frame or case.nominal.default_tool!r}")
     f = case.funnel
     typer.echo(f"  funnel: rho0 {f.rho0.tolist()}, rho_inf {f.rho_inf.tolist()}, l {f.l.tolist()}, "
