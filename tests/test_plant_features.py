@@ -407,7 +407,7 @@ def test_no_feature_and_zero_delays_are_todays_loop_bit_for_bit(p2, monkeypatch)
     none = _run(p2, ffsm.PlantFeatures(latency=ffsm.Latency()))  # declared but zero: dispatched to today's loop
     assert "tau_delivered" not in none and "plant_features" not in none.attrs
     # and the features' own path with zero delays, nothing else: the same numbers
-    monkeypatch.setattr(F.PlantFeatures, "declared", property(lambda self: True))
+    monkeypatch.setattr(F.PlantFeatures, "declared_for", lambda self, plant: True)
     forced = _run(p2, ffsm.PlantFeatures(latency=ffsm.Latency()))
     assert "tau_delivered" in forced
     for ds in (none, forced):

@@ -125,7 +125,9 @@ def _status_line(r) -> str:
     extra = "".join(f", {what} on {m[key]} samples" for key, what in
                     (("singular_samples", "damped (near singular)"), ("saturated_samples", "torque saturated"))
                     if m.get(key))
-    return f"{r.case:>14s}  {r.controller:<18s} {r.status:<17s} margin {margin_s:>7s}  rms_final {rms_s}{extra}"
+    sat = r.dataset.attrs.get("actuator_tau_max", "none")  # the plant's saturation (THEORY §12b)
+    return (f"{r.case:>14s}  {r.controller:<18s} {r.status:<17s} margin {margin_s:>7s}  rms_final {rms_s}{extra}"
+            f"  tau_max: {sat}")
 
 
 def _warn(lines) -> None:
@@ -526,9 +528,16 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
     if case.capture is not None:
         typer.echo(_capture_line(case))
     f = case.sim_kwargs.get("features")
-    features = "" if f is None else " and ".join(
-        w for w, x in (("flexible joints", f.joints), ("friction", f.friction), ("latency", f.latency),
-                       ("actuator dynamics", f.actuators)) if x is not None)
+    features = ""
+    if f is not None:
+        from .sim.features import saturation_text
+
+        a = f.actuators
+        features = " and ".join(
+            w for w, x in (("flexible joints", f.joints), ("friction", f.friction), ("latency", f.latency),
+                           ("actuator dynamics", a if a is not None and (a.bandwidth or a.rate_limit) else None),
+                           ("actuator saturation", saturation_text(a, case.plant, f.where) != "none" or None))
+            if x is not None)
     refused, said = [], set()
     for k in kinds:
         spec = sc.controllers[k]

@@ -47,7 +47,7 @@ from ..sim.features import (
 )
 from ..sim.simulate import check_run_size, check_seed, default_substeps
 from ..sim.world import Disturbance, Sensors, Sinusoid
-from .schema import Scenario, SubfieldError
+from .schema import ActuatorSpec, Scenario, SubfieldError
 
 
 def _compact(v) -> str:
@@ -624,19 +624,22 @@ def build_features(sc: Scenario, plant: Model, source: str, sim_kwargs: dict) ->
     (a delay not a whole number of samples, a stiff spring that needs more substeps than allowed or than
     timing.substeps gives) before anything runs; None when none is declared."""
     p = sc.plant
-    if p.joints is None and p.friction is None and p.latency is None and p.actuators is None:
-        return None
+    # [plant.actuators] absent or not, the delivered torque saturates at tau_max = "urdf" by default (THEORY §12b)
+    act = Actuators(**(p.actuators or ActuatorSpec()).model_dump())
     f = PlantFeatures(
         joints=None if p.joints is None else FlexibleJoints(**p.joints.model_dump()),
         friction=None if p.friction is None else Friction(**p.friction.model_dump()),
         latency=None if p.latency is None else Latency(**p.latency.model_dump()),
-        actuators=None if p.actuators is None else Actuators(**p.actuators.model_dump()), where="plant")
+        actuators=act, where="plant")
     Ts, substeps = sc.timing.Ts, sc.timing.substeps
     try:
         check_features(f, plant, Ts, "timing.Ts")
-        if sc.capture is not None and f.declared:
-            raise ControlError("plant: the plant's features with a [capture] are not supported yet (drop one of "
-                               "the two)")
+        if p.joints is None and p.friction is None and p.latency is None and p.actuators is None \
+                and not f.declared_for(plant):
+            return None  # no table and an arm that states no effort limit: today's plant
+        if sc.capture is not None and not f.actuators_only and f.declared_for(plant):
+            raise ControlError("plant: flexible joints, friction or latency with a [capture] are not supported yet "
+                               "(drop one of the two; the actuators' lag, rate limit and saturation are)")
         q0 = plant.configuration(sim_kwargs["theta0"], sim_kwargs["base_position"], sim_kwargs["base_quaternion"])
         nsub = default_substeps(Ts) if substeps is None else substeps
         feature_substeps(f, plant, q0, Ts, substeps, nsub, names={"substeps": "timing.substeps", "Ts": "timing.Ts"})

@@ -285,12 +285,36 @@ class LatencySpec(Strict):
 
 
 class ActuatorSpec(Strict):
-    """The actuators between the command and the joint (THEORY §12b), beside the controller's saturation."""
+    """The actuators between the command and the joint (THEORY §12b), beside the controller's saturation. Present or
+    not, the delivered torque saturates at the robot description's effort limits unless tau_max says otherwise."""
 
     bandwidth: Annotated[float, _feature("actuators.bandwidth", "a bandwidth")] | None = None
     """f_b, Hz: a first-order lag τ̇_a = 2π f_b (τ_cmd − τ_a) (absent: none)."""
     rate_limit: Annotated[float, _feature("actuators.rate_limit", "a torque rate")] | None = None
     """r, N·m/s: |τ̇_a| ≤ r (absent: none)."""
+    tau_max: Literal["urdf", "none"] | _per_joint(_feature("actuators.tau_max", "a torque bound")) = "urdf"
+    """τ_max, N·m: the delivered torque is clipped, |τ_a| ≤ τ_max, after the lag and rate limit: "urdf" (the robot
+    description's effort limits; none at a joint, or an arm, that states none), one number (every joint), a list over
+    the joints, a table {joint = value} (the others keep the description's), or "none" (THEORY §12b)."""
+
+    @field_validator("tau_max", mode="before")
+    @classmethod
+    def _tau_max(cls, v):
+        """One message for every wrong value (not one per member of the union)."""
+        w = _feature("actuators.tau_max", "a torque bound")
+
+        def number(x) -> bool:
+            return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and w.holds(x)
+
+        if isinstance(v, str):
+            ok = v in ("urdf", "none")
+        else:
+            vals = list(v.values()) if isinstance(v, dict) else v if isinstance(v, list) else [v]
+            ok = bool(vals) and all(number(x) for x in vals)
+        if ok:
+            return v
+        raise ValueError(f'expected "urdf" (the robot description\'s effort limits), "none", a torque bound '
+                         f'{w.text}, a list of them (one per joint) or a table {{joint = torque bound}}')
 
 
 class PlantSpec(Strict):
@@ -318,7 +342,8 @@ class PlantSpec(Strict):
     latency: LatencySpec | None = None
     """sensor and computation delays (THEORY §12b)."""
     actuators: ActuatorSpec | None = None
-    """actuator lag and torque-rate limit (THEORY §12b)."""
+    """actuator lag, torque-rate limit and saturation (THEORY §12b; absent: saturation at the description's effort
+    limits)."""
 
     @field_validator("mass", "inertia", "length")
     @classmethod

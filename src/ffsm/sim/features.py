@@ -40,6 +40,7 @@ RANGES = {
     "latency.compute": (0.0, 10.0, False, "s"),
     "actuators.bandwidth": (0.0, 1e5, True, "Hz"),
     "actuators.rate_limit": (0.0, 1e9, True, "N·m/s"),
+    "actuators.tau_max": (0.0, 1e6, True, "N·m"),
 }
 
 #: RK4 resolves an oscillation of ω with h ω ≤ this (amplitude error per step (hω)⁶/144 ≈ 2e-6, phase
@@ -162,11 +163,16 @@ class Latency:
 
 @dataclass
 class Actuators:
-    """First-order lag τ̇_a = ω_b (τ_cmd − τ_a), ω_b = 2π ``bandwidth`` (Hz; None: no lag) and a torque-rate
-    limit |τ̇_a| ≤ ``rate_limit`` (N·m/s; None: none), beside the controller's saturation (THEORY §12b)."""
+    """First-order lag τ̇_a = ω_b (τ_cmd − τ_a), ω_b = 2π ``bandwidth`` (Hz; None: no lag), a torque-rate
+    limit |τ̇_a| ≤ ``rate_limit`` (N·m/s; None: none) and a saturation |τ_a| ≤ ``tau_max`` after them, beside
+    the controller's own (THEORY §12b). ``tau_max``: "urdf" (the robot description's effort limits,
+    ``plant.effort_limits``: none at a joint that states none), one number (N·m, every joint), a list over
+    the joints, a table {joint name: value} (the joints it does not name keep the description's), or None /
+    "none": no saturation. A scenario's default is "urdf"; this class's is None."""
 
     bandwidth: float | None = None
     rate_limit: float | None = None
+    tau_max: str | float | Sequence[float] | Mapping[str, float] | None = None
 
 
 @dataclass
@@ -179,14 +185,22 @@ class PlantFeatures:
     actuators: Actuators | None = None
     where: str = field(default="features", repr=False, compare=False)
 
-    @property
-    def declared(self) -> bool:
-        """Whether any feature would change the plant (a latency of zero samples everywhere does not)."""
+    def declared_for(self, plant: Model) -> bool:
+        """Whether any feature would change ``plant`` (a latency of zero samples everywhere does not, nor a
+        saturation at the description's effort limits on an arm that states none)."""
         lat = self.latency
         zero_lat = lat is None or all(getattr(lat, k) == 0 for k in ("encoders", "base", "tool", "compute"))
         act = self.actuators
-        no_act = act is None or (act.bandwidth is None and act.rate_limit is None)
+        no_act = act is None or (act.bandwidth is None and act.rate_limit is None
+                                 and not np.isfinite(saturation_limits(act, plant, self.where)).any())
         return self.joints is not None or self.friction is not None or not zero_lat or not no_act
+
+    @property
+    def actuators_only(self) -> bool:
+        """No flexible joint, friction or latency (of more than zero samples): what a capture allows (THEORY §12a)."""
+        lat = self.latency
+        zero_lat = lat is None or all(getattr(lat, k) == 0 for k in ("encoders", "base", "tool", "compute"))
+        return self.joints is None and self.friction is None and zero_lat
 
     def as_dict(self) -> dict:
         """The features as plain data (stored in a result's attributes)."""
@@ -247,6 +261,41 @@ def actuator_parameters(act: Actuators | None, where: str = "features") -> np.nd
     return np.array([wb, r])
 
 
+def saturation_limits(act: Actuators | None, plant: Model, where: str = "features") -> np.ndarray:
+    """τ_max per joint of Θ (THEORY §12b), ``inf`` where the delivered torque is not clipped: from
+    ``act.tau_max`` ("urdf": ``plant.effort_limits``; a number, a list or a table; None or "none": none), or
+    one line naming the field, the value and what was expected."""
+    names = plant.joint_names
+    n = len(names)
+    tm = None if act is None else act.tau_max
+    if tm is None or (isinstance(tm, str) and tm == "none"):
+        return np.full(n, math.inf)
+    if isinstance(tm, str):
+        if tm != "urdf":
+            raise ControlError(f"{where}.actuators.tau_max = {tm!r}: expected \"urdf\" (the robot description's "
+                               f"effort limits), \"none\", a torque in {_range_text('actuators.tau_max')}, a list "
+                               f"of {n} (one per joint) or a table {{joint = torque}}")
+        return plant.effort_limits.copy()
+    if isinstance(tm, Mapping):  # the joints it names; the others keep the description's
+        out = plant.effort_limits.copy()
+        given = _resolve(where, "actuators.tau_max", tm, 1.0, names)
+        named = [names.index(k) for k in tm]
+        out[named] = given[named]
+        return out
+    return _resolve(where, "actuators.tau_max", tm, 1.0, names)
+
+
+def saturation_text(act: Actuators | None, plant: Model, where: str = "features") -> str:
+    """How a run's actuators saturate, as its attributes and summary line say it: "urdf [150, 150, …]",
+    "[20, 20]" (given), or "none"."""
+    lim = saturation_limits(act, plant, where)
+    if not np.isfinite(lim).any():
+        return "none"
+    tm = act.tau_max
+    src = "urdf " if isinstance(tm, str) else ("urdf+table " if isinstance(tm, Mapping) else "")
+    return src + "[" + ", ".join("none" if math.isinf(x) else f"{x:.4g}" for x in lim) + "]"
+
+
 def feature_log_bytes(features: PlantFeatures, plant: Model) -> int:
     """Bytes the features add to one logged sample: the motor states (2 per flexible joint) and τ_a (n)."""
     nf = 0
@@ -266,6 +315,7 @@ def check_features(features: PlantFeatures, plant: Model, Ts: float, ts_name: st
     if features.latency is not None:
         features.latency.samples(Ts, w, ts_name)
     actuator_parameters(features.actuators, w)
+    saturation_limits(features.actuators, plant, w)
 
 
 def natural_frequencies(features: PlantFeatures, plant: Model, q0: np.ndarray) -> tuple[list[int], np.ndarray]:
@@ -401,6 +451,9 @@ def describe(features: PlantFeatures, plant: Model, q0: np.ndarray, Ts: float) -
     if act[0] > 0 or act[1] > 0:
         lag = f"a {act[0] / (2 * math.pi):g} Hz lag" if act[0] > 0 else "no lag"
         parts.append(f"actuators with {lag}" + (f", ≤ {act[1]:g} N·m/s" if act[1] > 0 else ""))
+    sat = saturation_text(features.actuators, plant, features.where)
+    if sat != "none":
+        parts.append(f"the delivered torque saturated at tau_max: {sat} N·m")
     need, _ = substeps_needed(features, plant, q0, Ts)
     return f"plant features (THEORY §12b): {'; '.join(parts)}; they ask {need} substeps per sample"
 
@@ -429,9 +482,10 @@ def feature_group(features: PlantFeatures, plant: Model, Ts: float, q0: np.ndarr
         fric, has_f = np.ones((n, 5)), 0
     d = features.latency.samples(Ts, w) if features.latency is not None else np.zeros(4, dtype=np.int64)
     act = actuator_parameters(features.actuators, w)
+    tsat = np.ascontiguousarray(saturation_limits(features.actuators, plant, w), float)
     iflags = np.array([motor, has_f, d[0], d[1], d[2], d[3]], dtype=np.int64)
     P = (flex_of, np.ascontiguousarray(K, float), np.ascontiguousarray(D, float), np.ascontiguousarray(B, float),
-         np.ascontiguousarray(fric), iflags, act)
+         np.ascontiguousarray(fric), iflags, act, tsat)
     x = np.concatenate([q0[7 + np.array(idx, dtype=np.int64)], v0[6 + np.array(idx, dtype=np.int64)]])
     Ls = int(max(d[0], d[1], d[2])) + 1
     Lc = int(d[3]) + 1
@@ -443,5 +497,5 @@ def feature_group(features: PlantFeatures, plant: Model, Ts: float, q0: np.ndarr
 
 
 __all__ = ["FlexibleJoints", "Friction", "Latency", "Actuators", "PlantFeatures", "feature_group", "check_features",
-           "describe", "natural_frequencies", "feature_log_bytes", "substeps_needed", "feature_substeps",
-           "friction_rows", "flexible_parameters", "RANGES", "SUBSTEP_CAP"]
+           "describe", "natural_frequencies", "feature_log_bytes", "saturation_limits", "saturation_text",
+           "substeps_needed", "feature_substeps", "friction_rows", "flexible_parameters", "RANGES", "SUBSTEP_CAP"]

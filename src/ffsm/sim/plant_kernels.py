@@ -4,10 +4,11 @@ The loop (:func:`ffsm.sim.loop.run_chunk`) and the integrator (:func:`ffsm.sim.i
 take them as one optional group ``feat``, None when no feature is declared: numba then compiles both
 without a trace of them. ``feat = (P, W)`` (built by :func:`ffsm.sim.features.feature_group`):
 
-- ``P = (flex_of, K, D, B, fric, iflags, act)``: ``flex_of[j]`` the index of joint j among the flexible
+- ``P = (flex_of, K, D, B, fric, iflags, act, tsat)``: ``flex_of[j]`` the index of joint j among the flexible
   joints (−1: rigid), K, D, B (nf) their stiffness, damping and link-side rotor inertia N² J_rotor;
   ``fric`` (n, 5) the friction rows [F_c, F_s, v_s, F_v, ε]; ``iflags`` = [motor encoders, friction,
   d_enc, d_base, d_tool, d_compute] (the delays in samples); ``act`` = [ω_b, r] (0: no lag, no limit);
+  ``tsat`` (n) the saturation τ_max,j of the delivered torque (inf: none);
 - ``W = (x, xs, kx, tau_link, act_st, ta, tcmd, ring_tau, ring_q, ring_v, ring_g, q_enc, v_enc,
   L_motor, L_delivered)``: the motor state x = [θ (nf), θ̇ (nf)] advanced in place, its RK stage value
   and slopes, the link torques and actuator torques of a stage, the delivered torque τ_a (state), the
@@ -50,6 +51,21 @@ def actuator_at(tc, t0, wb, r, t):
 
 
 @njit(cache=True, _nrt=False)
+def saturate(a, tmax):
+    """sat(a) = min(τ_max, max(−τ_max, a)): the delivered torque within the actuator's limit (THEORY §12b);
+    τ_max = inf returns a itself, bit for bit."""
+    return min(tmax, max(-tmax, a))
+
+
+@njit(cache=True, _nrt=False)
+def delivered_at(tc, t0, wb, r, tmax, t):
+    """τ_a(t) = sat(lag and rate limit from τ_a(0) = t0 ∈ [−τ_max, τ_max] toward τ_cmd = tc) (THEORY §12b): the
+    lagged torque moves monotonically toward τ_cmd, so clipping it is the solution of the lag with τ_a kept
+    within ±τ_max (it reaches the bound and stays there while the command lies beyond it)."""
+    return saturate(actuator_at(tc, t0, wb, r, t), tmax)
+
+
+@njit(cache=True, _nrt=False)
 def feature_stage(feat, s, c_, qs, vs, tau_w, w):
     """RK stage s (at c_ = c_s h into the step) of the plant's joints: W's tau_link ← the torques the links
     see, and the motor state's slope kx[s] (THEORY §12b). ``tau_w``: this stage's link-side inputs (the
@@ -57,7 +73,7 @@ def feature_stage(feat, s, c_, qs, vs, tau_w, w):
 
     Rigid joint: τ_link = τ_w − τ_f(q̇). Flexible: τ_j = K(θ − q) + D(θ̇ − q̇), τ_link = τ_w + τ_j and
     B θ̈ = τ_a − τ_f(θ̇) − τ_j."""
-    flex_of, K, D, B, fric, iflags, act = feat[0]
+    flex_of, K, D, B, fric, iflags = feat[0][0], feat[0][1], feat[0][2], feat[0][3], feat[0][4], feat[0][5]
     W = feat[1]
     x, xs, kx, tau_link, act_st = W[0], W[1], W[2], W[3], W[4]
     nf = K.shape[0]
@@ -95,8 +111,9 @@ def feature_finish(feat, h):
 @njit(cache=True, _nrt=False)
 def feature_substep_inputs(feat, i, h, taud_i, tau_st):
     """Substep i's stage inputs: act_st[w] ← τ_a at the stage times (i + 0, ½, 1) h into the sample (the
-    actuator's closed form, exact), tau_st[w] ← the link-side inputs (τ_d, plus τ_a at a rigid joint)."""
-    flex_of, act = feat[0][0], feat[0][6]
+    actuator's closed form, exact, saturated), tau_st[w] ← the link-side inputs (τ_d, plus τ_a at a rigid
+    joint)."""
+    flex_of, act, tsat = feat[0][0], feat[0][6], feat[0][7]
     W = feat[1]
     act_st, ta, tcmd = W[4], W[5], W[6]
     wb, r = act[0], act[1]
@@ -104,7 +121,7 @@ def feature_substep_inputs(feat, i, h, taud_i, tau_st):
     for w in range(3):
         t = (i + coef[w]) * h
         for j in range(ta.shape[0]):
-            a = actuator_at(tcmd[j], ta[j], wb, r, t)
+            a = delivered_at(tcmd[j], ta[j], wb, r, tsat[j], t)
             act_st[w, j] = a
             if flex_of[j] < 0:
                 tau_st[w, j] = a + taud_i[w, j]
@@ -128,30 +145,30 @@ def feature_command(feat, k, tau):
 @njit(cache=True, _nrt=False)
 def feature_log(feat, row):
     """Row ``row`` of the motor log ← x, of the delivered-torque log ← τ_a just after t_k (the command's
-    value itself without a lag; with one, the state: τ_a is continuous)."""
-    act = feat[0][6]
+    value itself without a lag, saturated; with one, the state: τ_a is continuous)."""
+    act, tsat = feat[0][6], feat[0][7]
     W = feat[1]
     x, ta, tcmd, L_x, L_del = W[0], W[5], W[6], W[13], W[14]
     for k in range(x.shape[0]):
         L_x[row, k] = x[k]
     for j in range(ta.shape[0]):
-        L_del[row, j] = ta[j] if act[0] > 0.0 else actuator_at(tcmd[j], ta[j], 0.0, act[1], 0.0)
+        L_del[row, j] = ta[j] if act[0] > 0.0 else delivered_at(tcmd[j], ta[j], 0.0, act[1], tsat[j], 0.0)
 
 
 @njit(cache=True, _nrt=False)
 def feature_end_sample(feat, Ts):
-    """τ_a at the sample's end, from its start and the command held (the closed form at T_s). Returns
-    False if the motor state is not finite."""
-    act = feat[0][6]
+    """τ_a at the sample's end, from its start and the command held (the closed form at T_s, saturated).
+    Returns False if the motor state is not finite."""
+    act, tsat = feat[0][6], feat[0][7]
     W = feat[1]
     x, ta, tcmd = W[0], W[5], W[6]
     for j in range(ta.shape[0]):
-        ta[j] = actuator_at(tcmd[j], ta[j], act[0], act[1], Ts)
+        ta[j] = delivered_at(tcmd[j], ta[j], act[0], act[1], tsat[j], Ts)
     for k in range(x.shape[0]):
         if not np.isfinite(x[k]):
             return False
     return True
 
 
-__all__ = ["friction_torque", "actuator_at", "feature_stage", "feature_finish", "feature_substep_inputs",
-           "feature_command", "feature_log", "feature_end_sample"]
+__all__ = ["friction_torque", "actuator_at", "saturate", "delivered_at", "feature_stage", "feature_finish",
+           "feature_substep_inputs", "feature_command", "feature_log", "feature_end_sample"]

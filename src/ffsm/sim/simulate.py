@@ -27,7 +27,15 @@ from ..control.trajectory import Trajectory
 from ..errors import ControlError, FfsmError
 from ..model.model import Model
 from .capture import Capture, CaptureEvent, funnel_bounds
-from .features import PlantFeatures, check_features, feature_group, feature_log_bytes, feature_substeps
+from .features import (
+    PlantFeatures,
+    check_features,
+    feature_group,
+    feature_log_bytes,
+    feature_substeps,
+    saturation_limits,
+    saturation_text,
+)
 from .loop import STATUS_PLANT_NONFINITE, controller_args, loop_workspace, run_chunk, sense, tree_args
 from .world import Disturbance, Sensors, initial_state
 
@@ -240,16 +248,18 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
         if not isinstance(features, PlantFeatures):
             raise ControlError(f"simulate: features = {features!r}: expected an ffsm.PlantFeatures")
         check_features(features, plant, Ts)
-        if not features.declared:
-            features = None  # delays of zero samples and nothing else: today's plant (THEORY §12b)
+        if not features.declared_for(plant):
+            # delays of zero samples, a saturation at limits the arm does not state: today's plant (THEORY §12b)
+            features = None
     if features is not None:
         try:
             nsub = feature_substeps(features, plant, q0, Ts, substeps, nsub)
         except ControlError as exc:
             raise ControlError(f"simulate: {exc}") from None
-        if capture is not None:
-            raise ControlError(f"simulate: {features.where}: the plant's features with a capture are not supported "
-                               "yet (drop one of the two)")
+        if capture is not None and not features.actuators_only:
+            raise ControlError(f"simulate: {features.where}: flexible joints, friction or latency with a capture are "
+                               "not supported yet (drop one of the two; the actuators' lag, rate limit and saturation "
+                               "are)")
         lat = features.latency.samples(Ts, features.where) if features.latency is not None else np.zeros(4)
         if controller.kind == 0 and (np.any(lat[:3] > 0) or (features.joints is not None
                                                              and features.joints.encoders == "motor")):
@@ -440,6 +450,9 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
         attrs.update(cap.attrs(Ts, segments))
     if features is not None:
         attrs["plant_features"] = repr(features.as_dict())
+    # the plant's actuator saturation (THEORY §12b): "urdf [150, …]", "[20, 20]" or "none"
+    attrs["actuator_tau_max"] = "none" if features is None else saturation_text(features.actuators, plant,
+                                                                                features.where)
     return _dataset(plant, controller, log, event, attrs, seed=seed, Ts=Ts, nsub=nsub,
                     horizon=horizon, wall=wall,
                     momentum0=np.zeros(6) if momentum0 is None else np.asarray(momentum0, float), segments=segments,
@@ -652,7 +665,8 @@ def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall
         ds["motor_velocity"].attrs["description"] = "θ̇, the rotor's rate at the link side (THEORY §12b)"
     if "tau_delivered" in ds:
         ds["tau_delivered"].attrs["description"] = ("τ_a, the torque the actuators deliver just after t_k (the "
-                                                    "command τ_(k − d_c) through the lag and rate limit, THEORY §12b)")
+                                                    "command τ_(k − d_c) through the lag and rate limit, saturated "
+                                                    "at ±tau_max, THEORY §12b)")
     a = {
         "ffsm_version": __version__, "seed": int(seed), "controller": c.name, "plant": plant.name,
         "nominal_model": c.model.name, "Ts": float(Ts), "substeps": int(nsub), "horizon": float(horizon),
@@ -680,6 +694,12 @@ def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall
             a["violation_margin"] = float(event.margin)
             a["violation_error"] = float(event.error)
     warnings = run_warnings(plant, t, log.q[:nrow], log.v[:nrow])
+    if features is not None and nrow:  # the plant's saturation (THEORY §12b), on the samples kept
+        lim = saturation_limits(features.actuators, plant, features.where)
+        at = np.any(np.abs(log.extra["tau_delivered"][:nrow]) >= lim * (1.0 - 1e-12), axis=1)
+        a["actuator_saturated_rows"] = int(at.sum())
+        if at.any():
+            warnings.append(f"actuators at tau_max on {at.sum()} of {nrow} logged samples ({100 * at.mean():.3g} %)")
     if a["singular_samples"]:
         warnings.insert(0, f"task near singular on {a['singular_samples']} samples (damped pseudo-inverse used)")
     if a["saturated_samples"]:
