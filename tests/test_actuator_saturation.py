@@ -192,3 +192,54 @@ def test_a_capture_runs_with_the_saturation_and_refuses_the_other_features():
     with pytest.raises(ScenarioError, match=r"flexible joints, friction or latency with a \[capture\] are not "
                                             r"supported yet"):
         build(text + "\n[plant.friction]\n", "cap.toml", SCEN)
+
+
+# ----------------------------------------------------------------------------- speed limits: reported
+def test_velocity_excess_by_hand():
+    per, above = F.velocity_excess(np.array([[1.0, -4.0], [-3.0, 0.5], [0.5, 9.0]]), np.array([2.0, math.inf]))
+    assert per[0] == 0.5 and math.isnan(per[1])
+    assert above.tolist() == [False, True, False]
+
+
+def test_a_joint_over_its_velocity_limit_is_a_warning_and_a_metric_not_a_status(ref):
+    from ffsm.results.metrics import metrics
+
+    case = _p2(None)
+    peak = np.abs(ref.v.values[:, 6:]).max(axis=0)
+    plant = case.plant.copy()
+    plant.bodies[1].velocity = float(0.5 * peak[0])  # joint1 twice over; joint2 states none
+    kw = dict(case.sim_kwargs)
+    kw.update(horizon=1.0, log_every=1)
+    ds = ffsm.simulate(plant, case.controller("PPASTDO"), case.trajectory, **kw)
+    _same(ds, ref)  # a speed limit changes nothing in the plant
+    assert ds.attrs["status"] == ref.attrs["status"] == "ok"
+    m = metrics(ds)
+    assert m["velocity_limit_excess"] == pytest.approx(peak[0] / (0.5 * peak[0]) - 1.0, rel=1e-12)
+    assert m["per_joint"]["velocity_limit_excess"] == {"joint1": m["velocity_limit_excess"], "joint2": None}
+    over = np.abs(ds.v.values[:, 6]) > 0.5 * peak[0]
+    dt = float(ds.time.values[1] - ds.time.values[0])
+    assert m["velocity_limit_time"] == pytest.approx(over.sum() * dt, rel=1e-12) and over.any()
+    assert "joint 'joint1' reached" in ds.attrs["warning"] and "100 % over its velocity limit" in ds.attrs["warning"]
+    # and none known: no metric, no warning
+    m0 = metrics(ref)
+    assert m0["velocity_limit_excess"] is None and m0["velocity_limit_time"] is None
+    assert "velocity limit" not in ref.attrs.get("warning", "")
+
+
+def test_the_run_summary_line_says_the_saturation(tmp_path):
+    from typer.testing import CliRunner
+
+    from ffsm.cli import app
+
+    f = tmp_path / "p2.toml"
+    f.write_text(P2.read_text() +
+                 "\n[plant.actuators]\ntau_max = [3.0, 2.0]\n")
+    r = CliRunner().invoke(app, ["run", str(f), "-o", str(tmp_path / "out"), "-c", "PPASTDO", "--horizon", "0.2",
+                                 "--no-figures"])
+    assert r.exit_code in (0, 1), r.output
+    line = next(ln for ln in r.output.splitlines() if "PPASTDO" in ln and "margin" in ln)
+    assert line.endswith("tau_max: [3, 2]"), line
+    r = CliRunner().invoke(app, ["run", str(P2), "-o", str(tmp_path / "out0"), "-c", "PPASTDO", "--horizon", "0.2",
+                                 "--no-figures"])
+    line = next(ln for ln in r.output.splitlines() if "PPASTDO" in ln and "margin" in ln)
+    assert line.endswith("tau_max: none"), line

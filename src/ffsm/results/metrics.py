@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from ..sim.features import velocity_excess
 from .io import atomic_path
 
 #: columns of summary.csv, in order (API.md "Results"), then the extra ones this module adds
@@ -34,7 +35,7 @@ _WORST = {"funnel_margin": "min", "settling_time": "max", "rms_error_final": "ma
 _UNITS = {"funnel_margin": "", "settling_time": "s", "rms_error_final": "m or rad", "overshoot": "m or rad",
           "control_energy": "N² m² s", "total_variation": "N m", "base_attitude_max": "rad",
           "momentum_drift_max": "N s, N m s", "stop_time": "s", "D_hat_rel_rms": "", "capture_margin": "",
-          "capture_energy_lost": "J"}
+          "capture_energy_lost": "J", "velocity_limit_excess": "", "velocity_limit_time": "s"}
 
 
 def unit_of(column: str) -> str:
@@ -75,6 +76,18 @@ def _parse_list(value) -> np.ndarray | None:
         return np.atleast_1d(np.asarray(value, dtype=float))
     except (TypeError, ValueError):
         return None
+
+
+def _none_as_inf(value):
+    """An attribute list whose None entries mean "none known" (``joint_velocity_limits``), with inf for them."""
+    if isinstance(value, str):
+        try:
+            value = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            return None
+    if isinstance(value, (list, tuple)):
+        return [math.inf if x is None else x for x in value]
+    return value
 
 
 def funnel_sign(ds: xr.Dataset) -> np.ndarray:
@@ -211,7 +224,10 @@ def metrics(ds: xr.Dataset) -> dict:
     Scalars: ``control_energy`` ∫‖τ‖² dt (trapezoid), ``total_variation``
     Σ_t Σ_j |Δτ_j| (chattering), ``base_attitude_max`` the largest rotation angle
     of the base from its initial attitude (rad), ``momentum_drift_max``
-    max_t ‖h_I(t) − h_I(0)‖ (the 6-vector [linear; angular]); and the run's
+    max_t ‖h_I(t) − h_I(0)‖ (the 6-vector [linear; angular]); ``velocity_limit_excess``, the largest
+    |θ̇_j|/limit_j − 1 over the logged samples and the joints whose speed limit is known (> 0: a joint went
+    over its limit; None: none known; per joint in ``per_joint``) and ``velocity_limit_time``, the logged
+    time with some joint over its limit (s) — a report, not a status (THEORY §12b); and the run's
     ``status``, ``stop_time``, ``controller``, ``seed``.
     """
     a = ds.attrs
@@ -307,6 +323,15 @@ def metrics(ds: xr.Dataset) -> dict:
         out["total_variation"] = _f(np.sum(tv))
     else:
         out["control_energy"] = out["total_variation"] = None
+    # the joints' speed against their limits (THEORY §12b): a report, not a status
+    vlim = _parse_list(_none_as_inf(a.get("joint_velocity_limits")))
+    out["velocity_limit_excess"] = out["velocity_limit_time"] = None
+    if vlim is not None and "v" in ds and t.size and vlim.size == len(joints) and np.isfinite(vlim).any():
+        per_v, above = velocity_excess(ds["v"].values[:, 6:], vlim)
+        per_joint["velocity_limit_excess"] = {jn: _f(per_v[j]) if np.isfinite(vlim[j]) else None
+                                              for j, jn in enumerate(joints)}
+        out["velocity_limit_excess"] = _f(np.nanmax(per_v))
+        out["velocity_limit_time"] = _f(above.sum() * (t[1] - t[0]) if t.size > 1 else 0.0)
     out["per_joint"] = per_joint
 
     # the base and the momentum (THEORY §4, §14)

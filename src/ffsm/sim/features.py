@@ -296,6 +296,20 @@ def saturation_text(act: Actuators | None, plant: Model, where: str = "features"
     return src + "[" + ", ".join("none" if math.isinf(x) else f"{x:.4g}" for x in lim) + "]"
 
 
+def velocity_excess(rates: np.ndarray, limits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Joint rates against their speed limits (``model.velocity_limits``, THEORY §12b): (per joint, max over the
+    samples of |θ̇_j|/limit_j − 1, NaN where no limit is known (or no sample); per sample, whether some joint is
+    above its limit). ``rates``: (samples, n)."""
+    rates = np.asarray(rates, float).reshape(-1, len(limits))
+    lim = np.asarray(limits, float)
+    known = np.isfinite(lim)
+    ratio = np.abs(rates[:, known]) / lim[known]
+    per = np.full(lim.shape, np.nan)
+    if rates.shape[0]:
+        per[known] = ratio.max(axis=0) - 1.0
+    return per, np.any(ratio > 1.0, axis=1) if known.any() else np.zeros(rates.shape[0], dtype=bool)
+
+
 def feature_log_bytes(features: PlantFeatures, plant: Model) -> int:
     """Bytes the features add to one logged sample: the motor states (2 per flexible joint) and τ_a (n)."""
     nf = 0
@@ -498,4 +512,5 @@ def feature_group(features: PlantFeatures, plant: Model, Ts: float, q0: np.ndarr
 
 __all__ = ["FlexibleJoints", "Friction", "Latency", "Actuators", "PlantFeatures", "feature_group", "check_features",
            "describe", "natural_frequencies", "feature_log_bytes", "saturation_limits", "saturation_text",
+           "velocity_excess",
            "substeps_needed", "feature_substeps", "friction_rows", "flexible_parameters", "RANGES", "SUBSTEP_CAP"]

@@ -35,6 +35,7 @@ from .features import (
     feature_substeps,
     saturation_limits,
     saturation_text,
+    velocity_excess,
 )
 from .loop import STATUS_PLANT_NONFINITE, controller_args, loop_workspace, run_chunk, sense, tree_args
 from .world import Disturbance, Sensors, initial_state
@@ -486,6 +487,17 @@ def run_warnings(plant: Model, t: np.ndarray, q: np.ndarray, v: np.ndarray) -> l
             unit = "rad" if b.joint_type == "revolute" else "m"
             out.append(f"joint {b.joint_name!r} went to {worst:.4g} {unit}, past its stated limits [{lo:.4g}, "
                        f"{hi:.4g}] {unit}")
+    # speed limits (THEORY §12b): a warning, not a status — a velocity limit is a motor's rating, not the task's
+    lim = plant.velocity_limits
+    if v.shape[0] and np.isfinite(lim).any():
+        per, above = velocity_excess(v[:, 6:], lim)
+        dt = float(t[1] - t[0]) if t.size > 1 else 0.0
+        for j in np.flatnonzero(per > 0.0):
+            b = body_of[plant.joint_names[j]]
+            unit = "rad/s" if b.joint_type == "revolute" else "m/s"
+            peak = float(np.abs(v[:, 6 + j]).max())
+            out.append(f"joint {b.joint_name!r} reached {peak:.4g} {unit}, {100 * per[j]:.3g} % over its velocity "
+                       f"limit {lim[j]:.4g} {unit} (some joint over its limit for {above.sum() * dt:.3g} s)")
     return out
 
 
@@ -676,6 +688,8 @@ def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall
         "gains": repr({k: v.tolist() for k, v in c.gain_values.items()}),
         "funnel_rho0": segments[0][1].rho0.tolist(), "funnel_rho_inf": segments[0][1].rho_inf.tolist(),
         "funnel_l": segments[0][1].l.tolist(), "funnel_delta": segments[0][1].delta.tolist(),
+        # the joints' speed limits, None where none is known (THEORY §12b; metrics' velocity_limit_excess)
+        "joint_velocity_limits": [float(x) if np.isfinite(x) else None for x in plant.velocity_limits],
     }
     # the full sample rate's sums, whatever log_every is (THEORY §14: chattering shows in Σ|Δτ|), up to
     # the last row kept
