@@ -490,14 +490,14 @@ def run_warnings(plant: Model, t: np.ndarray, q: np.ndarray, v: np.ndarray) -> l
     # speed limits (THEORY §12b): a warning, not a status — a velocity limit is a motor's rating, not the task's
     lim = plant.velocity_limits
     if v.shape[0] and np.isfinite(lim).any():
-        per, above = velocity_excess(v[:, 6:], lim)
+        per, _ = velocity_excess(v[:, 6:], lim)
         dt = float(t[1] - t[0]) if t.size > 1 else 0.0
         for j in np.flatnonzero(per > 0.0):
             b = body_of[plant.joint_names[j]]
             unit = "rad/s" if b.joint_type == "revolute" else "m/s"
-            peak = float(np.abs(v[:, 6 + j]).max())
-            out.append(f"joint {b.joint_name!r} reached {peak:.4g} {unit}, {100 * per[j]:.3g} % over its velocity "
-                       f"limit {lim[j]:.4g} {unit} (some joint over its limit for {above.sum() * dt:.3g} s)")
+            rate = np.abs(v[:, 6 + j])
+            out.append(f"joint {b.joint_name!r} reached {rate.max():.4g} {unit}, {100 * per[j]:.3g} % over its "
+                       f"velocity limit {lim[j]:.4g} {unit} (over it for {(rate > lim[j]).sum() * dt:.3g} s)")
     return out
 
 
