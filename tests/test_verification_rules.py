@@ -26,7 +26,8 @@ M = 2
 
 def _problem(fixed=()):
     return SimpleNamespace(Ts=TS, fixed=dict.fromkeys(fixed, 1.0), task=SimpleNamespace(names=("x", "y"), m=M),
-                           features=None, nominal=SimpleNamespace(joint_names=["j1", "j2"]))
+                           features=None, nominal=SimpleNamespace(joint_names=["j1", "j2"],
+                                                                  effort_limits=np.full(2, np.inf)))
 
 
 def _bounds():
@@ -164,12 +165,13 @@ def test_the_declared_features_are_stressed_by_their_rule():
     from ffsm.sim.features import Actuators, FlexibleJoints, Friction, Latency, PlantFeatures
 
     names = ["a", "b", "c"]
+    plant = SimpleNamespace(joint_names=names, effort_limits=np.full(3, np.inf))
     f = PlantFeatures(
         joints=FlexibleJoints(stiffness={"b": 5e4}, damping=3.0, rotor_inertia=2e-5, flexible=["a", "b"]),
         friction=Friction(coulomb=[0.1, 0.2, 0.3], static=[0.2, 0.3, 0.4], viscous=0.05, smoothing=1e-2),
         latency=Latency(encoders=2e-3, base=0.0, tool=1e-3, compute=0.0),
         actuators=Actuators(bandwidth=30.0, rate_limit=None), where="plant")
-    s, said = gain_check.stressed_features(f, names, 1e-3)
+    s, said = gain_check.stressed_features(f, plant, 1e-3)
     # the flexible joints' stiffness ×0.8 (a joint a table leaves out at the default 2e4), the rest as declared
     np.testing.assert_array_equal(s.joints.stiffness, [0.8 * 2e4, 0.8 * 5e4])
     assert (s.joints.damping, s.joints.rotor_inertia, s.joints.flexible) == (3.0, 2e-5, ["a", "b"])
@@ -184,10 +186,10 @@ def test_the_declared_features_are_stressed_by_their_rule():
     assert said == "stiffness ×0.8, friction ×1.2, delays encoders 3, tool 2 samples, bandwidth ×0.8"
     assert f.joints.stiffness == {"b": 5e4} and f.latency.encoders == 2e-3  # the declared ones untouched
     # a delay is rounded up to whole samples of another T_s (the advice's), then one longer
-    np.testing.assert_array_equal(gain_check.stressed_features(f, names, 1.5e-3)[0].latency.samples(1.5e-3),
+    np.testing.assert_array_equal(gain_check.stressed_features(f, plant, 1.5e-3)[0].latency.samples(1.5e-3),
                                   [3, 0, 2, 0])
-    assert gain_check.stressed_features(None, names, 1e-3) == (None, "")
-    assert gain_check.stressed_features(PlantFeatures(latency=Latency()), names, 1e-3) == (None, "")
+    assert gain_check.stressed_features(None, plant, 1e-3) == (None, "")
+    assert gain_check.stressed_features(PlantFeatures(latency=Latency()), plant, 1e-3) == (None, "")
 
 
 def test_every_verification_run_has_the_stressed_features(monkeypatch):

@@ -77,19 +77,21 @@ def _scaled(sin, size: int):
     return Sinusoid(np.broadcast_to(np.asarray(sin.amplitude, float), (size,)) * STRESS, sin.omega, sin.phase)
 
 
-def stressed_features(features, names: list[str], Ts: float):
+def stressed_features(features, plant: Model, Ts: float):
     """(features, what was stressed) of the verification runs (THEORY §10c step 4, §12b): the declared
     [plant.*] features made worse by what a declared value may be off by — each flexible joint's stiffness
     and the actuators' bandwidth and rate limit ×(1 − FEATURE_STRESS), the friction's Coulomb, static and
     viscous terms ×(1 + FEATURE_STRESS), every declared delay one sample longer (a delay in seconds rounded
     up to whole samples of ``Ts`` first, so that the same features can be verified at another T_s). The
-    rotors' inertia, the damping and the smoothing stay as declared. (None, "") when none is declared."""
+    rotors' inertia, the damping, the smoothing and the actuators' saturation (a motor's rating, THEORY §12b)
+    stay as declared. (None, "") when none is declared for ``plant``."""
     from dataclasses import replace
 
-    from .features import _FLEX_DEFAULTS, RANGES, _resolve, flexible_indices, friction_rows
+    from .features import _FLEX_DEFAULTS, RANGES, _resolve, flexible_indices, friction_rows, saturation_limits
 
-    if features is None or not features.declared:
+    if features is None or not features.declared_for(plant):
         return None, ""
+    names = plant.joint_names
     w, down, up = features.where, 1.0 - FEATURE_STRESS, 1.0 + FEATURE_STRESS
     out, said = features, []
     if features.joints is not None:
@@ -120,6 +122,8 @@ def stressed_features(features, names: list[str], Ts: float):
             rate_limit=None if act.rate_limit is None else down * act.rate_limit))
         said.append(" and ".join(x for x, v in (("bandwidth", act.bandwidth), ("rate limit", act.rate_limit))
                                  if v is not None) + f" ×{down:g}")
+    if np.isfinite(saturation_limits(act, plant, w)).any():
+        said.append("torque limits as declared")
     return out, ", ".join(said)
 
 
@@ -209,7 +213,7 @@ def verify_and_raise(pb: Problem, b: Bounds, sg: SizedGains, progress=None) -> N
     sg.margin_required = req
     k_crit = int(np.argmax(sg.need)) if sg.need is not None else 0
     runs = verification_runs(pb, b, k_crit)
-    features, sg.plant_stress = stressed_features(pb.features, pb.nominal.joint_names, pb.Ts)
+    features, sg.plant_stress = stressed_features(pb.features, pb.nominal, pb.Ts)
     gains = {k: (np.array(v, float) if np.ndim(v) else v) for k, v in sg.gains.items()}
     for g in ("lam", "K"):
         if g in gains and not np.ndim(gains[g]):
@@ -337,7 +341,7 @@ def feature_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
     from .features import _FLEX_DEFAULTS, _resolve, flexible_indices, friction_rows
 
     f, name, names = pb.features, sg.controller, pb.nominal.joint_names
-    if f is None or not f.declared:
+    if f is None or not f.declared_for(pb.nominal):
         return
     b = _bounds(pb)
 
