@@ -287,7 +287,8 @@ def tune(scenario, out, controller: str, *, trials: int, samples: int, objective
         best = Evaluation(gains, samples, int(best_t.user_attrs["kept"]), float(best_t.user_attrs["worst_margin"]),
                           None, None, dict(zip(objectives, best_t.values, strict=True)),
                           out / best_t.user_attrs["folder"])
-    # verification on fresh draws: the winner and the auto gains, the same samples of another seed
+    # verification on fresh draws: the winner and the auto gains, the same samples of another seed, each with every
+    # objective's value (the searched ones and the others: tune.json states margin, TV and energy of both)
     vdir = out / "verify"
     vdir.mkdir(exist_ok=True)
     say(f"verifying on {verify_samples} fresh draws (seed {verify_seed})")
@@ -296,8 +297,9 @@ def tune(scenario, out, controller: str, *, trials: int, samples: int, objective
         vp = vdir / "tuned.toml"
         vp.write_text(scenario_with_gains(text, base_dir, controller, best.gains), encoding="utf-8")
         tuned = _evaluate(vp, vdir / "tuned" / Path(best_t.user_attrs["folder"]).name, verify_samples, controller,
-                          verify_seed, objectives, gains=best.gains, **kw)
-    auto = _evaluate(ap, vdir / "auto", verify_samples, controller, verify_seed, objectives, gains=auto_plain, **kw)
+                          verify_seed, tuple(OBJECTIVES), gains=best.gains, **kw)
+    auto = _evaluate(ap, vdir / "auto", verify_samples, controller, verify_seed, tuple(OBJECTIVES), gains=auto_plain,
+                     **kw)
     result = TuneResult(out, controller, objectives, len(complete), len(feasible), best, tuned, auto, auto_refused,
                         train_seed, verify_seed, history, pareto, min_margin=floor)
     from .page import write_outputs
