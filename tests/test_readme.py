@@ -257,18 +257,28 @@ def test_every_command_the_readme_shows_runs_as_written(tmp_path, monkeypatch):
 
     monkeypatch.setattr(R, "robustness", lambda *a, **k: real(*a, **{**k, "evaluate": kept}))
     lines = readme_commands()
-    assert sum(x.startswith("ffsm robustness") for x in lines) == 4 and any(x.startswith("ffsm tune") for x in lines)
+    assert sum(x.startswith("ffsm robustness") for x in lines) == 6 and sum(x.startswith("ffsm tune")
+                                                                             for x in lines) == 4
     _shortened_scenarios(tmp_path)
+    # the scenario copies the tables' commands name, as tools/readme_tables.py writes them (of the shortened files)
+    T = _tables_tool()
+    T.write_generated(tmp_path, T.TABLES.values(), tmp_path / "scenarios")
     monkeypatch.chdir(tmp_path)
     runner = CliRunner()
     for line in lines:
+        if "xarm7_capture_sweep.toml" in line:  # NOT_RUN's reason; the tuning table's test runs a P2 row
+            continue
         t0 = time.perf_counter()
-        res = runner.invoke(app, _shortened(line))
+        args = _shortened(line) + (["--verify-samples", "2"] if line.startswith("ffsm tune") else [])
+        res = runner.invoke(app, args)
         print(f"{time.perf_counter() - t0:6.1f} s  {line}")
         assert res.exit_code == 0, f"README: {line}\n{res.output}"
         assert "Traceback" not in res.output
-    for out in ("robust/p2", "robust/p2_drives", "robust/ur5", "robust/ur5_drives"):
+    for out in ("robust/p2", "robust/p2_drives", "robust/ur5", "robust/xarm7", "robust/ur5_drives",
+                "robust/ur5_stiff"):
         assert (tmp_path / out / "robustness.md").is_file(), out
+    for out in ("tune/xarm7_ppsmc", "tune/p2", "tune/p2_tv"):
+        assert (tmp_path / out / "tune.json").is_file(), out
     assert (tmp_path / "robust" / "p2" / "report.html").is_file()
 
 
@@ -315,3 +325,154 @@ def test_every_command_the_docs_show_runs_as_written(tmp_path, monkeypatch):
     assert (tmp_path / "sweeps" / "xarm7" / "sweep.parquet").is_file()
     assert (tmp_path / "capture" / "PPASTDO" / "result.nc").is_file()
     assert (tmp_path / "arm.html").is_file() and (tmp_path / "SWEEP" / "report.html").is_file()
+
+
+# --------------------------------------------------------------------------- the robustness and tuning tables
+
+def _tables_tool():
+    """tools/readme_tables.py, imported (it is a script, not a module of ffsm)."""
+    import importlib.util
+
+    path = README.parent / "tools" / "readme_tables.py"
+    spec = importlib.util.spec_from_file_location("readme_tables", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("readme_tables", mod)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _shell_lines(block: str) -> list[str]:
+    return [x.strip() for b in re.findall(r"```\n(.*?)```", block, flags=re.S) for x in b.splitlines() if x.strip()]
+
+
+def _rows(block: str) -> list[list[str]]:
+    """The table rows of a README block (header and rule left out), each a list of its cells."""
+    rows = [[c.strip() for c in line.strip().strip("|").split("|")] for line in block.splitlines()
+            if line.startswith("| ")]
+    return rows[1:]
+
+
+_NUM = r"−?[\d.]+(?:e−?\d+)?"
+
+
+def _robust_cell_numbers(text: str) -> list[tuple[str, float | None, float | None]]:
+    """Each '; '-separated part of a robustness cell as (kind, held, failed), read back from its words."""
+    T = _tables_tool()
+    out = []
+    for part in text.split("; "):
+        if m := re.fullmatch(rf"({_NUM})–({_NUM})(?: \(.*\))?", part):
+            out.append(("bracketed", T.parse_num(m.group(1)), T.parse_num(m.group(2))))
+        elif m := re.fullmatch(rf"kept up to the limit ({_NUM})", part):
+            out.append(("kept_to_limit", T.parse_num(m.group(1)), None))
+        elif m := re.fullmatch(rf"fails at the benign value ({_NUM})(?: \(margin ({_NUM})\))?", part):
+            out.append(("failed_at_benign", None, T.parse_num(m.group(1))))
+        elif m := re.fullmatch(rf"kept up to ({_NUM})", part):  # "kept up to h; v refused [i]": two parts
+            out.append(("refused", T.parse_num(m.group(1)), None))
+        elif m := re.fullmatch(rf"({_NUM}) refused \[\d+\](?: \(.*\))?", part):
+            kind, held, _ = out.pop()
+            assert kind == "refused", text
+            out.append(("refused", held, T.parse_num(m.group(1))))
+        else:
+            raise AssertionError(f"a cell the test cannot read: {text!r}")
+    return out
+
+
+def test_the_readme_tables_stand_between_their_markers_and_name_their_commands():
+    """Each table tools/readme_tables.py writes is a marked block of README.md, showing the commands the tool runs
+    (as it runs them), naming each command's output folder with its wall time, and saying when it was measured;
+    the tool's estimate of a table's time is read from those stated times."""
+    T = _tables_tool()
+    text = README.read_text(encoding="utf-8")
+    assert set(T.TABLES) == {"robustness-p2", "robustness-arms", "tune"}
+    walls = T.stated_walls(text)
+    for name, table in T.TABLES.items():
+        block = _between(text, name)
+        assert _shell_lines(block) == [c.line for c in table.commands], name
+        assert f"`python3 tools/readme_tables.py --only {name}`" in block
+        assert "Measured at ffsm " in block or "Measured before `tools/readme_tables.py` existed" in block
+        for c in table.commands:
+            assert f"`{c.out}`: " in block.split("Wall clock of each command")[1], (name, c.out)
+            if c.args[1].startswith("generated/"):  # a scenario copy the README says what it is
+                assert f"`{c.args[1]}`: " in block, c.args[1]
+        rows = _rows(block)
+        assert rows and all(len(r) == len(_rows(block)[0]) for r in rows), name
+        if name == "tune":  # every case names the command that made it by its --out
+            cases = [r[0] for r in rows if r[0]]
+            assert len(cases) == len(table.commands)
+            for case, c in zip(cases, table.commands, strict=True):
+                assert f"`{c.out}`" in case
+    assert walls["robust/p2"] > 0 and "robust/ur5_stiff" not in walls  # a time the README does not state
+    assert "no time stated" in T.estimate(["robustness-arms"], text)
+    # the interpretation quotes no number of the tables (it reads them; the tool writes them)
+    claim = text[text.index("What it says about the paper's claim"):text.index("## Speed")]
+    for _, rows in ((n, _rows(_between(text, n))) for n in ("robustness-p2", "robustness-arms")):
+        for r in rows:
+            for c in r[1:]:
+                for x in re.findall(_NUM, c):
+                    assert f" {x} " not in claim and f" {x}," not in claim, x
+
+
+def test_the_written_tables_are_what_their_commands_wrote(tmp_path):
+    """tools/readme_tables.py --short on the P2 robustness table (its two commands, shortened) and the tuning table's
+    --min-margin row: every number of the written rows is the one robustness.json / tune.json holds, the
+    values evaluated are the points stored, and the README copy's other text is README.md's."""
+    import json
+
+    T = _tables_tool()
+    written = T.main(["--short", "--only", "robustness-p2", "--keep", str(tmp_path)])
+    assert written == tmp_path / "README.md"
+    copy = written.read_text(encoding="utf-8")
+    original = README.read_text(encoding="utf-8")
+    assert copy.replace(_between(copy, "robustness-p2"), "") == original.replace(_between(original, "robustness-p2"),
+                                                                                 "")
+    block = _between(copy, "robustness-p2")
+    studies = {c.out: json.loads((tmp_path / c.out / "robustness.json").read_text()) for c in T.ROBUST_P2.commands}
+    assert _shell_lines(block) == ["ffsm " + " ".join(c.shortened()) for c in T.ROBUST_P2.commands]
+    assert f"ffsm {studies['robust/p2']['ffsm_version']}, commit " in block
+    label = {v: k for k, v in T.LABELS.items()}
+    rows = _rows(block)
+    assert [label[r[0]] for r in rows] == studies["robust/p2"]["controllers"] == ["PPSMC", "PPASTDO"]
+    group = T.ROBUST_P2.groups[0]
+    checked = 0
+    for r in rows:
+        kind = label[r[0]]
+        for col, text in zip(T.ROBUST_P2.columns, r[1:], strict=True):
+            (got,) = _robust_cell_numbers(text)
+            b = next(b for b in studies[group.outs[col.factor][0]]["boundaries"]
+                     if (b["controller"], b["factor"]) == (kind, col.factor))
+            assert got[0] == b["status"], (kind, col.factor, text)
+            for shown, stored in zip(got[1:], (b["held"], b["failed"]), strict=True):
+                if shown is not None:
+                    assert shown == pytest.approx(stored * col.scale, rel=6e-4), (kind, col.factor, text)
+                    checked += 1
+    assert checked >= 8
+    for out, s in studies.items():
+        assert re.search(rf"`{out}`: {len(s['points'])} values, \d+ s wall", block), out
+    # the tuning table: one case, its two rows from tune.json (the torque columns over the kept runs)
+    import dataclasses
+
+    row = next(c for c in T.TUNE.commands if c.out == "tune/p2")
+    tblock = T.run_table(dataclasses.replace(T.TUNE, commands=[row]), tmp_path, True)
+    r = json.loads((tmp_path / "tune" / "p2" / "tune.json").read_text())
+    (tuned, auto) = _rows(tblock)
+    assert "`tune/p2`" in tuned[0] and f"{r['trials']} trials × {r['best_training']['samples']} draws" in tuned[0]
+    assert (tuned[1], auto[1]) == ("tuned", "auto")
+    for cells, ev in ((tuned, r["tuned_verification"]), (auto, r["auto_verification"])):
+        assert cells[2] == f"{ev['kept']}/{ev['samples']}"
+        lo, hi = (float(x) for x in re.fullmatch(r"\[([\d.]+), ([\d.]+)\] %", cells[3]).groups())
+        assert (lo, hi) == pytest.approx([100 * ev["wilson_95"][0], 100 * ev["wilson_95"][1]], abs=0.051)
+        for shown, stored in zip(cells[4:7], (ev["worst_margin"], ev["values"]["tv"], ev["values"]["energy"]),
+                                 strict=True):
+            assert T.parse_num(shown) == pytest.approx(stored, rel=6e-4)
+    # TV and energy over the kept runs of the verification sweep, whatever the search's objective
+    ver = pd_read(Path(r["tuned_verification"]["folder"]), tmp_path)
+    kept = ver[ver["status"] == "ok"]
+    assert T.parse_num(tuned[5]) == pytest.approx(float(kept["total_variation"].max()), rel=6e-4)
+    assert T.parse_num(tuned[6]) == pytest.approx(float(kept["control_energy"].max()), rel=6e-4)
+    assert re.search(r"`tune/p2`: \d+ s wall", tblock)
+
+
+def pd_read(folder: Path, work: Path):
+    import pandas as pd
+
+    return pd.read_parquet((folder if folder.is_absolute() else work / folder) / "sweep.parquet")

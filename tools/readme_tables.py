@@ -100,16 +100,16 @@ GENERATED = {
 }
 
 
-def write_generated(work: Path, tables) -> None:
-    """``work/generated/``: the scenario copies of :data:`GENERATED` the ``tables``' commands name (URDF paths made
-    absolute)."""
+def write_generated(work: Path, tables, source: Path = ROOT / "scenarios") -> None:
+    """``work/generated/``: the scenario copies of :data:`GENERATED` the ``tables``' commands name, of the files in
+    ``source`` (URDF paths made absolute)."""
     from ffsm.scenario.load import load, scenario_text_for
 
     (work / "generated").mkdir(parents=True, exist_ok=True)
-    for name, (source, edit, _) in GENERATED.items():
+    for name, (shipped, edit, _) in GENERATED.items():
         if not any(f"generated/{name}" in c.line for t in tables for c in t.commands):
             continue
-        path = ROOT / "scenarios" / source
+        path = source / shipped
         text = path.read_text(encoding="utf-8")
         case = load(path)
         kinds = list(tomllib.loads(text)["controllers"])
