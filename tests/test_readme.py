@@ -476,3 +476,33 @@ def pd_read(folder: Path, work: Path):
     import pandas as pd
 
     return pd.read_parquet((folder if folder.is_absolute() else work / folder) / "sweep.parquet")
+
+
+def test_a_robustness_cell_says_each_kind_of_boundary_with_the_studys_numbers():
+    """Every status of a boundary (robustness.json) written as a cell and read back: the held and failed values in
+    the column's unit, the benign value's margin where it failed there, one note per refusal shared by the
+    controllers refused at the same value for the same reason."""
+    T = _tables_tool()
+    col = T.Column("delay [ms]", "delay", 1e3)
+
+    def b(kind, status, held, failed, refused=(), shape=None, held_margin=None):
+        return {"controller": kind, "factor": "delay", "status": status, "held": held, "failed": failed,
+                "shape": shape, "held_margin": held_margin, "refused": [{"value": v, "reason": r} for v, r in refused]}
+
+    study = {"scenario": "scenarios/x.toml", "controllers": ["A", "B", "C", "D", "E"],
+             "boundaries": [b("A", "bracketed", 0.011, 0.012), b("B", "kept_to_limit", 5.0, None),
+                            b("C", "failed_at_benign", None, 0.0), b("D", "refused", 0.00725, 0.00875,
+                                                                     [(0.00875, "too stiff")]),
+                            b("E", "refused", 0.0005, 0.00875, [(0.00875, "too stiff")], "knife_edge", 0.0012)],
+             "points": [{"controller": "C", "factor": "delay", "value": 0.0, "worst_margin": -7.4e-5}]}
+    notes: dict = {}
+    cells = {k: T.cell(study, k, col, notes) for k in study["controllers"]}
+    assert _robust_cell_numbers(cells["A"]) == [("bracketed", 11.0, 12.0)]
+    assert _robust_cell_numbers(cells["B"]) == [("kept_to_limit", 5000.0, None)]
+    assert _robust_cell_numbers(cells["C"]) == [("failed_at_benign", None, 0.0)]
+    assert cells["C"].endswith("(margin −7.4e−5)")
+    assert _robust_cell_numbers(cells["D"]) == [("refused", 7.25, 8.75)]
+    assert _robust_cell_numbers(cells["E"]) == [("refused", 0.5, 8.75)] and "knife edge: margin 0.0012" in cells["E"]
+    assert cells["D"].endswith("refused [1]") and "refused [1]" in cells["E"]
+    assert list(notes.items()) == [(("x.toml", "delay", "8.75", "too stiff"), ["D", "E"])]
+    assert T.cell(study, "A", T.Column("f", "friction"), notes) == "not run"

@@ -221,9 +221,10 @@ def _margin_at(study: dict, kind: str, factor: str, value: float) -> float | Non
     return at[-1] if at else None
 
 
-def cell(study: dict, kind: str, col: Column, refusals: list) -> str:
+def cell(study: dict, kind: str, col: Column, refusals: dict) -> str:
     """One controller's boundary along ``col.factor`` in ``study`` (robustness.json), in ``col``'s unit; a refusal's
-    reason appended to ``refusals`` and marked by its number."""
+    reason kept in ``refusals`` (the same value and reason for two controllers: one note) and marked by its
+    number."""
     b = _boundary(study, kind, col.factor)
     if b is None:
         return "not run"
@@ -237,9 +238,9 @@ def cell(study: dict, kind: str, col: Column, refusals: list) -> str:
     text = f"{h}–{f}"
     if b["status"] == "refused":
         for r in b["refused"]:
-            at = num(r["value"] * col.scale)
-            refusals.append(f"`{Path(study['scenario']).name}`, {kind}, `{col.factor}` = {at}: {r['reason']}")
-        text = f"kept up to {h}; {f} refused [{len(refusals)}]"
+            key = (Path(study["scenario"]).name, col.factor, num(r["value"] * col.scale), r["reason"])
+            refusals.setdefault(key, []).append(LABELS.get(kind, kind))
+        text = f"kept up to {h}; {f} refused [{list(refusals).index(key) + 1}]"
     if b["shape"] == "knife_edge":
         text += f" (knife edge: margin {num(b['held_margin'])})"
     elif b["shape"] == "not_monotone":
@@ -285,7 +286,7 @@ def _walls(table: Table, walls: dict, counts: dict | None = None) -> str:
 
 def robustness_block(table: Table, studies: dict, walls: dict, short: bool = False) -> str:
     """The block of a robustness table, from each command's robustness.json (``studies``, by --out)."""
-    refusals: list = []
+    refusals: dict = {}
     lines = ["| " + ("arm, controller" if table.groups[0].label else "P2, controller") + " | "
              + " | ".join(c.header for c in table.columns) + " |", "|---|" + "---|" * len(table.columns)]
     for g in table.groups:
@@ -300,8 +301,11 @@ def robustness_block(table: Table, studies: dict, walls: dict, short: bool = Fal
     body = [_commands_block(table, short), table.intro + " " + _measured(version, table.name, short), "", *lines, ""]
     if refusals:
         body += ["Values ffsm refused to run (not a loss of the funnel: the reach of what it integrates or sizes, "
-                 "THEORY §12b):", "", *(f"[{i}] {r}" + ("  " if i < len(refusals) else "")
-                                         for i, r in enumerate(refusals, 1)), ""]
+                 "THEORY §12b):", ""]
+        for i, ((scen, factor, at, why), kinds) in enumerate(refusals.items(), 1):
+            body.append(f"[{i}] `{scen}`, {' and '.join(kinds)}, `{factor}` = {at}: {why}"
+                        + ("  " if i < len(refusals) else ""))
+        body.append("")
     body.append(_walls(table, walls, {o: len(s["points"]) for o, s in studies.items()}))
     return "\n".join(body) + "\n"
 
