@@ -46,6 +46,7 @@ class Command:
     """One ``ffsm`` command of a table, as the README shows it, and the folder it writes (its ``--out``)."""
 
     args: tuple[str, ...]
+    short_horizon: str = SHORT_HORIZON  # --short's horizon (a capture's: past its t_c)
 
     @property
     def line(self) -> str:
@@ -57,8 +58,9 @@ class Command:
 
     def shortened(self) -> list[str]:
         """The arguments with few steps, trials and draws and a short horizon (``--short``)."""
-        short = ({"--steps": "1", "--horizon": SHORT_HORIZON, "-c": "PPSMC,PPASTDO"} if self.args[0] == "robustness"
-                 else {"--trials": "2", "--samples": "2", "--verify-samples": "4", "--horizon": SHORT_HORIZON})
+        h = self.short_horizon
+        short = ({"--steps": "1", "--horizon": h, "-c": "PPSMC,PPASTDO"} if self.args[0] == "robustness"
+                 else {"--trials": "2", "--samples": "2", "--verify-samples": "4", "--horizon": h})
         args = list(self.args)
         for flag, value in short.items():
             if flag == "-c" and flag in args:  # the command's own selection kept
@@ -70,9 +72,9 @@ class Command:
         return args
 
 
-def cmd(line: str) -> Command:
+def cmd(line: str, short_horizon: str = SHORT_HORIZON) -> Command:
     assert line.startswith("ffsm "), line
-    return Command(tuple(line.split()[1:]))
+    return Command(tuple(line.split()[1:]), short_horizon)
 
 
 # --------------------------------------------------------------------------- scenario copies the commands name
@@ -189,7 +191,8 @@ TUNE_ROWS = [
     ("P2 sweep, `--objective tv` (no `--min-margin`)",
      cmd("ffsm tune scenarios/p2_sweep.toml -c PPASTDO --objective tv --trials 30 --samples 20 --out tune/p2_tv")),
     ("xArm 7 capture sweep (targets drawn: mass, inertia, grasp offset, tumble; 12 s at 4 kHz)",
-     cmd("ffsm tune scenarios/xarm7_capture_sweep.toml -c PPASTDO --trials 16 --samples 20 --out tune/capture")),
+     cmd("ffsm tune scenarios/xarm7_capture_sweep.toml -c PPASTDO --trials 16 --samples 20 --out tune/capture",
+         short_horizon="6.3")),  # t_c = 6 s
 ]
 TUNE = Table("tune", [c for _, c in TUNE_ROWS],
              "Each case: the winner (tuned) and the auto gains on the same fresh draws, which no trial saw; the "
