@@ -360,6 +360,7 @@ def _robust_cell_numbers(text: str) -> list[tuple[str, float | None, float | Non
     T = _tables_tool()
     out = []
     for part in text.split("; "):
+        part = re.sub(r" \(`[^`]+`\)$", "", part)  # the folder of a cell's second study
         if m := re.fullmatch(rf"({_NUM})–({_NUM})(?: \(.*\))?", part):
             out.append(("bracketed", T.parse_num(m.group(1)), T.parse_num(m.group(2))))
         elif m := re.fullmatch(rf"kept up to the limit ({_NUM})", part):
@@ -396,6 +397,10 @@ def test_the_readme_tables_stand_between_their_markers_and_name_their_commands()
                 assert f"`{c.args[1]}`: " in block, c.args[1]
         rows = _rows(block)
         assert rows and all(len(r) == len(_rows(block)[0]) for r in rows), name
+        if name != "tune" and "Measured at ffsm " in block:  # every cell in the words the tool writes
+            for r in rows:
+                for c in r[1:]:
+                    assert c == "not run" or _robust_cell_numbers(c), (name, c)
         if name == "tune":  # every case names the command that made it by its --out
             cases = [r[0] for r in rows if r[0]]
             assert len(cases) == len(table.commands)

@@ -298,7 +298,9 @@ def robustness_block(table: Table, studies: dict, walls: dict, short: bool = Fal
             cells = []
             for col in table.columns:
                 outs = [o for o in g.outs[col.factor] if kind in studies[o]["controllers"]]
-                cells.append("; ".join(cell(studies[o], kind, col, refusals) for o in outs) if outs else "not run")
+                parts = [cell(studies[o], kind, col, refusals) + ("" if i == 0 else f" (`{o}`)")
+                         for i, o in enumerate(outs)]  # a second study's part names its folder
+                cells.append("; ".join(parts) if parts else "not run")
             lines.append(f"| {g.label}{LABELS.get(kind, kind)} | " + " | ".join(cells) + " |")
     version = studies[table.commands[0].out]["ffsm_version"]
     body = [_commands_block(table, short), table.intro + " " + _measured(version, table.name, short), "", *lines, ""]
