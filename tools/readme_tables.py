@@ -167,8 +167,7 @@ ROBUST_ARMS = Table(
          "--out robust/ur5"),
      cmd("ffsm robustness scenarios/xarm7_satellite.toml -c PPSMC,PPASTDO --factor delay,bandwidth,friction --steps 2 "
          "--out robust/xarm7"),
-     cmd("ffsm robustness scenarios/ur5_drives.toml -c PPSMC,PPASTDO --factor stiffness --steps 2 "
-         "--out robust/ur5_drives"),
+     cmd("ffsm robustness scenarios/ur5_drives.toml -c PPSMC --factor stiffness --steps 2 --out robust/ur5_drives"),
      cmd("ffsm robustness generated/ur5_drives_stiff.toml -c PPASTDO --factor stiffness --steps 2 "
          "--out robust/ur5_stiff")],
     "The shipped 6- and 7-joint arms on their satellites (4 kHz, auto gains). Each cell: the last value kept – "
@@ -298,8 +297,8 @@ def robustness_block(table: Table, studies: dict, walls: dict, short: bool = Fal
             cells = []
             for col in table.columns:
                 outs = [o for o in g.outs[col.factor] if kind in studies[o]["controllers"]]
-                parts = [cell(studies[o], kind, col, refusals) + ("" if i == 0 else f" (`{o}`)")
-                         for i, o in enumerate(outs)]  # a second study's part names its folder
+                parts = [cell(studies[o], kind, col, refusals) + ("" if o == g.outs[col.factor][0] else f" (`{o}`)")
+                         for o in outs]  # a second study's part names its folder
                 cells.append("; ".join(parts) if parts else "not run")
             lines.append(f"| {g.label}{LABELS.get(kind, kind)} | " + " | ".join(cells) + " |")
     version = studies[table.commands[0].out]["ffsm_version"]
