@@ -42,8 +42,13 @@ def test_the_childs_p2_run_compiles_what_other_arms_run(monkeypatch):
     for name, kind, horizon in [("ur5_satellite.toml", "PPSMC", 0.05), ("p2_uncertain.toml", "GJMComputedTorque", 0.05),
                                 ("xarm7_capture.toml", "PPASTDO", 6.2)]:
         other = load(SCENARIO_DIR / name)
+        saturated = other.sim_kwargs.pop("features", None)  # the URDF arms' actuators saturate at their effort
         types = _loop_types(monkeypatch, lambda o=other, k=kind, h=horizon: simulate_case(o, k, horizon=h))
         assert types == child, name
+        if saturated is not None:  # the features' specialisation of the loop: compiled at a first such run
+            other.sim_kwargs["features"] = saturated
+            types = _loop_types(monkeypatch, lambda o=other, k=kind: simulate_case(o, k, horizon=0.05))
+            assert types != child, name
 
 
 class _Proc:
