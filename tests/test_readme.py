@@ -174,7 +174,10 @@ SHORT = {
     # the capture once the first funnel is inside the restarted one (t_c ≥ 1.1 s), a short berth, and no
     # figures (a 7-joint run's figures take longer than its runs)
     "xarm7_capture.toml": [("time = 6.0 ", "time = 1.2 "), ("duration = 4.0", "duration = 0.05"),
-                           ("horizon = 12.0", "horizon = 1.25"), ("log_every = 8", "log_every = 8\nfigures = false")],
+                           ("horizon = 12.0", "horizon = 1.25"), ("log_every = 8", "log_every = 8\nfigures = false"),
+                           # a 50 ms berth asks torques beyond the xArm 7's effort limits: unlimited here (the
+                           # commands are what is tested, not the saturation: tests/test_actuator_saturation.py)
+                           ("", '\n[plant.actuators]\ntau_max = "none"\n')],
 }
 
 
@@ -216,7 +219,7 @@ def _shortened_scenarios(folder: Path) -> None:
             text = path.read_text(encoding="utf-8")
             for old, new in SHORT[path.name]:
                 assert old in text, (path.name, old)
-                text = text.replace(old, new, 1)
+                text = text + new if not old else text.replace(old, new, 1)  # "": appended
             target.write_text(text, encoding="utf-8")
         else:
             target.symlink_to(path)

@@ -627,9 +627,11 @@ def test_the_satellite_and_the_arm_show_with_meshes_and_without(mounted, pin, ru
 SHIPPED = Path(__file__).parents[1] / "scenarios"
 
 
-def _shipped(tmp_path_factory, name: str, edits=(), horizon: float | None = None):
+def _shipped(tmp_path_factory, name: str, edits=(), horizon: float | None = None, unlimited: bool = False):
     """(result.nc, case) of a shipped scenario's PP-ASTDO run, shortened by ``edits`` (old, new) of its text, as
-    `ffsm run` writes it (its source the shipped file, so the replay rebuilds its plant and finds its URDF)."""
+    `ffsm run` writes it (its source the shipped file, so the replay rebuilds its plant and finds its URDF).
+    ``unlimited``: the actuators without their saturation (a motion shortened this much asks torques beyond the
+    arm's effort limits; these tests are of the page, not of the saturation)."""
     from ffsm.scenario import build
     from ffsm.study import simulate_case, write_run
 
@@ -637,6 +639,9 @@ def _shipped(tmp_path_factory, name: str, edits=(), horizon: float | None = None
     for old, new in edits:
         assert old in text, old
         text = text.replace(old, new)
+    if unlimited:
+        assert "[plant.actuators]" not in text
+        text += '\n[plant.actuators]\ntau_max = "none"\n'
     case = build(text, str(SHIPPED / name), SHIPPED)
     ds = simulate_case(case, "PPASTDO", horizon=horizon)
     assert ds.attrs["status"] == "ok", ds.attrs["status"]
@@ -662,7 +667,7 @@ XARM_CAPTURE = [("time = 6.0 ", "time = 0.6 "), ("duration = 4.0", "duration = 0
 
 @pytest.fixture(scope="module")
 def xarm_capture(tmp_path_factory):
-    return _shipped(tmp_path_factory, "xarm7_capture.toml", XARM_CAPTURE)
+    return _shipped(tmp_path_factory, "xarm7_capture.toml", XARM_CAPTURE, unlimited=True)
 
 
 def _box_corners(mass: float, inertia, com) -> np.ndarray:
