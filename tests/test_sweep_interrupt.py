@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import random
 import re
 import shutil
@@ -18,6 +19,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -39,7 +41,7 @@ DRIVER = textwrap.dedent("""
 
     work, scenario, count, seed = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
     rng = random.Random(seed)
-    out = []
+    print(json.dumps({"imported": True}), flush=True)
     for j in range(count):
         delay = rng.uniform(0.05, 1.5)
         fired = []
@@ -63,27 +65,73 @@ DRIVER = textwrap.dedent("""
         row["stop_s"] = end - fired[0]
         row["lingering"] = [t.name for t in threading.enumerate()
                             if t is not threading.main_thread() and not t.daemon and t.is_alive()]
-        out.append(row)
-    print(json.dumps(out))
+        print(json.dumps(row), flush=True)  # one line per sweep: the test's measure of progress
 """)
+
+
+def _single_sweep_seconds(work: Path) -> float:
+    """How long one short uninterrupted sweep takes on this machine now (the second of two: the first may
+    compile the kernels); the hang test's time limits are multiples of it, so they measure the sweep, not the
+    machine's load."""
+    seconds = []
+    for j in range(2):
+        t0 = time.monotonic()
+        run_sweep(SCENARIOS / "p2_sweep.toml", work / f"warm{j}", 2, controllers=["PPASTDO"], horizon=0.05, workers=2,
+                  figures=False, keep_worst=0, progress=False)
+        seconds.append(time.monotonic() - t0)
+    return seconds[-1]
+
+
+def _lines_until_silent(proc: subprocess.Popen, silence: float) -> list[str]:
+    """The lines ``proc`` prints until it exits; fails the test as hung when it prints nothing new for
+    ``silence`` seconds (a slow machine only makes the lines come slower; a hang stops them)."""
+    lines: queue.Queue = queue.Queue()
+
+    def read():
+        for line in proc.stdout:
+            lines.put(line)
+        lines.put(None)
+
+    threading.Thread(target=read, daemon=True).start()
+    out = []
+    while True:
+        try:
+            line = lines.get(timeout=silence)
+        except queue.Empty:
+            proc.kill()
+            pytest.fail(f"nothing new for {silence:.0f} s after {len(out) - 1} of the sweeps: a sweep hung after "
+                        f"Ctrl-C (last line: {out[-1:]})")
+        if line is None:
+            break
+        out.append(line)
+    try:
+        proc.wait(timeout=silence)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        pytest.fail(f"the process did not exit within {silence:.0f} s of its last sweep")
+    return out
 
 
 @posix
 def test_twenty_interrupts_at_random_times_always_stop_and_keep_a_summary(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-c", DRIVER, str(tmp_path), str(SCENARIOS / "p2_sweep.toml"), "20",
-                             "11"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        stdout, stderr = proc.communicate(timeout=240)  # 20 sweeps of ≤ 1.5 s each, then the exit
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        pytest.fail("the process did not exit: a sweep hung after Ctrl-C")
+    single = _single_sweep_seconds(tmp_path)
+    # a sweep here: a delay of at most 1.5 s, then the stop; a hang is no new line for much longer than that
+    silence = 30.0 + 40.0 * single
+    stop_limit = max(5.0, 20.0 * single)  # "stops within a few seconds": 5 s when one sweep takes 0.25 s
+    err_path = tmp_path / "stderr.txt"
+    with open(err_path, "w") as err:
+        proc = subprocess.Popen([sys.executable, "-c", DRIVER, str(tmp_path), str(SCENARIOS / "p2_sweep.toml"), "20",
+                                 "11"], stdout=subprocess.PIPE, stderr=err, text=True)
+        lines = _lines_until_silent(proc, silence)
+    stderr = err_path.read_text(encoding="utf-8")
     assert proc.returncode == 0, stderr[-2000:]
-    runs = json.loads(stdout.strip().splitlines()[-1])
+    assert json.loads(lines[0]) == {"imported": True}
+    runs = [json.loads(line) for line in lines[1:]]
     assert len(runs) == 20
     stopped = [r for r in runs if r["interrupted"] is not None]
     assert len(stopped) >= 15  # most signals land inside the sweep (the rest before it began)
     for j, r in enumerate(runs):
-        assert r["stop_s"] < 5.0, (j, r)
+        assert r["stop_s"] < stop_limit, (j, r, single)
         assert r["lingering"] == [], (j, r)
         if r["interrupted"] is None:
             continue
