@@ -257,7 +257,8 @@ def test_study_report_names_scenarios_relative_to_it_with_units(runner, tmp_path
     text = (study / "report.html").read_text(encoding="utf-8")
     assert str(tmp_path) not in text and "zq_user_folder" not in text  # the folders of the one who wrote it
     assert "(../mine.toml)" in text
-    assert "(scenarios/p2_uncertain.toml (shipped with ffsm))" in text
+    assert "(scenarios/p2_uncertain.toml, shipped with ffsm)" in text
+    assert "shipped with ffsm)" not in text.replace("(scenarios/p2_uncertain.toml, shipped with ffsm)", "")
     head = text[text.index('<table class="data sortable summary">'):]
     head = head[:head.index("</thead>")]
     for col, unit in (("total_<wbr>variation", "N m"), ("settling_<wbr>time", "s"),

@@ -516,6 +516,7 @@ def test_the_target_is_drawn_where_the_run_puts_it(mounted, pin, runner, open_pa
     F = p["frames"]["count"]
     tgt = _f32(p["target"]["pose"]).reshape(F, 7)
     ds = read_result(mounted / "run" / "result.nc")
+    assert any(n.endswith("(its momentum as recorded, THEORY §12a), then moves with the tool") for n in p["notes"])
     I = np.array(TARGET["inertia"])
     half = 0.5 * np.sqrt(6 * (I.sum() - 2 * I) / TARGET["mass"])
     corners = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)]) * half + TARGET["com"]
@@ -789,6 +790,30 @@ def test_the_xarm_in_the_browser_with_its_meshes_and_without(xarm, runner, open_
         assert want.sum() > 300 and _iou(got, want) > 0.8, (meshes, _iou(got, want))
         _assert_arm(scene, case.plant, shapes, f"xArm meshes={meshes}")
         scene.shoot(f"replay_xarm7_{'meshes' if meshes else 'capsules'}.png")
+    _assert_plot_numbers(opened, result)
+
+
+def _assert_plot_numbers(opened, result: Path) -> None:
+    """The small plot of a 6-component run: every row numbers +ρ∞ and −ρ∞ (docs/pages.md), and each row's label
+    ("e_x [m]") sits above its numbers, covering none (a number's text, 10 px, rises about 8 px above its tick's
+    y + 3); the header's time span is the time bar's."""
+    from ffsm.results.metrics import funnel_rho_inf
+
+    ds = read_result(result)
+    comps = [str(c) for c in ds["component"].values]
+    assert len(comps) == 6
+    ticks = opened.page.evaluate("ffsmViewers[0].plotTicks()")
+    labels = {x["component"]: x["baseline"] for x in opened.page.evaluate("ffsmViewers[0].plotLabels()")}
+    assert sorted(labels) == sorted(comps)
+    for comp, rho in zip(comps, funnel_rho_inf(ds), strict=True):
+        row = [t for t in ticks if t["component"] == comp]
+        values = [t["value"] for t in row]
+        assert any(abs(v - rho) < 1e-9 for v in values) and any(abs(v + rho) < 1e-9 for v in values), (comp, values)
+        assert all(t["y"] + 3 - 8 > labels[comp] for t in row), (comp, labels[comp], row)
+    clock = opened.page.locator(".fv-clock").inner_text()  # "t = 0.00 s / 1.00 s"
+    end = clock.split("/")[-1].strip()
+    sub = opened.page.locator(".fv-sub").inner_text()
+    assert f" to {end}," in sub, (clock, sub)
 
 
 def test_the_xarm_capture_in_the_browser(xarm_capture, runner, open_page):

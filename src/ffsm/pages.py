@@ -257,6 +257,9 @@ def _attrs(path: Path) -> dict:
     return {}
 
 
+SHIPPED = ", shipped with ffsm"  # after a shipped scenario's name, as a page shows it (shown_path)
+
+
 def shown_path(path, folder) -> str:
     """A file as a page shows it: relative to the page's folder (``../scenarios/p2.toml``), one of ffsm's shipped
     scenarios by its name there, never the absolute path of someone's folders (the page is shared)."""
@@ -269,7 +272,7 @@ def shown_path(path, folder) -> str:
         return text
     p = Path(text).resolve()
     if p.parent == SCENARIO_DIR.resolve():
-        return f"scenarios/{p.name} (shipped with ffsm)"
+        return f"scenarios/{p.name}{SHIPPED}"
     try:
         return Path(os.path.relpath(p, Path(folder).resolve())).as_posix()
     except ValueError:  # another drive
@@ -595,7 +598,7 @@ def rerun_command(manifest: dict, scenario: str | None, sample: int, controller:
 
     if not scenario:
         return None
-    words = ["ffsm", "run", scenario.removesuffix(" (shipped with ffsm)"), "--sweep-sample", str(sample),
+    words = ["ffsm", "run", scenario.removesuffix(SHIPPED), "--sweep-sample", str(sample),
              "-c", controller]
     if manifest.get("seed") is not None:
         words += ["--seed", str(int(manifest["seed"]))]

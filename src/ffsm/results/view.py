@@ -159,7 +159,7 @@ def replay_payload(ds: xr.Dataset, model=None, shapes: Shapes | None = None, *,
                       "axes": 0.6 * float(max(sides))}
             notes.append(f"the target ({cap.mass:.3g} kg, drawn as the box of its inertia) drifts free until "
                          f"t_c = {cap.time:.3g} s (its momentum as recorded, THEORY §12a), then moves with "
-                         f"{cap.frame}")
+                         f"the {cap.frame}")
     prow = _thin(t.size, plot_points)
     tool_path = ds["tool_position"].values[prow]
     des_path = pd[prow] if pd is not None else tool_path[:0]
@@ -180,7 +180,7 @@ def replay_payload(ds: xr.Dataset, model=None, shapes: Shapes | None = None, *,
         status = str(a.get("status", "ok"))
         if "violation_time" in a:
             status += f" at t = {float(a['violation_time']):.3f} s ({a.get('violation_component')})"
-        subtitle = f"{status}; {t.size} samples over {t[-1] - t[0]:.3g} s, {rows.size} frames shown; " \
+        subtitle = f"{status}; {t.size} samples from {t[0]:.2f} to {t[-1]:.2f} s, {rows.size} frames shown; " \
                    f"ffsm {a.get('ffsm_version', '?')}"
     return {
         "title": title, "subtitle": subtitle, "notes": notes, "scale": scale, "base_axes": base_axes,

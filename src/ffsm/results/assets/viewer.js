@@ -42,7 +42,10 @@
 
   // ------------------------------------------------------------------ the small plot: e_k in its funnel
   // y on a symmetric-log scale, linear within ±ρ∞ (as the GIF's panels), so that the funnel's
-  // opening and its steady state both show.
+  // opening and its steady state both show. Each row is its label's strip, then the plot below it (so that
+  // the label covers neither a number nor the funnel), and at least ROW_MIN px tall: the canvas grows with
+  // the components (six rows in 300 px left ±ρ∞ a few px from 0, with no room for their numbers).
+  const ROW_MIN = 76, LABEL_H = 12, TICK_GAP = 11;
   function Plot(canvas, p, events) {
     events = events || [];
     const m = p.components.length;
@@ -54,7 +57,8 @@
     const t0 = n ? t[0] : 0, t1 = n > 1 ? t[n - 1] : t0 + 1;
     let bg = null, w = 0, h = 0, dpr = 1;
     const pad = { l: 46, r: 8, t: 6, b: 18 };
-    let yTicks = [];
+    let yTicks = [], labels = [];
+    canvas.style.height = Math.max(300, pad.t + pad.b + m * ROW_MIN) + "px";
 
     // a tick's number: two significant digits, a power of ten as 1e−3
     function tickText(y) {
@@ -63,18 +67,18 @@
       const s = a >= 0.01 && a < 1000 ? String(+a.toPrecision(2)) : a.toExponential(0).replace("e-", "e−").replace("e+", "e");
       return (y < 0 ? "−" : "") + s;
     }
-    // the values to number on a row: 0, ±ρ∞ and the powers of ten above it up to the largest |y| drawn,
-    // the most telling first; a label is kept where it is at least 11 px from those already kept
+    // the values to number on a row: ±ρ∞, 0 and the powers of ten above ρ∞ up to the largest |y| drawn,
+    // the most telling first; a label is kept where it is at least TICK_GAP px from those already kept
     function rowTicks(k, Y, rowTop, rowH) {
       const cand = [0, Y.c];
       const hiDec = Math.floor(Math.log10(1.1 * (Y.top || Y.c)));
       for (let d = hiDec; d > Math.log10(Y.c) + 1e-9; d--) cand.push(Math.pow(10, d));
-      const order = [0, Y.c, cand[2], -(cand[2] || Y.c), -Y.c, ...cand.slice(3)].filter((v) => v !== undefined);
+      const order = [Y.c, -Y.c, 0, cand[2], -cand[2], ...cand.slice(3)].filter((v) => Number.isFinite(v));
       const kept = [];
       for (const v of order) {
         const py = Y.f(v);
         if (py < rowTop + 4 || py > rowTop + rowH - 2) continue;
-        if (kept.some((o) => Math.abs(o.y - py) < 11 || o.value === v)) continue;
+        if (kept.some((o) => Math.abs(o.y - py) < TICK_GAP || o.value === v)) continue;
         kept.push({ component: p.components[k], value: v, y: py, text: tickText(v) });
       }
       return kept;
@@ -101,10 +105,10 @@
       g.scale(dpr, dpr);
       g.font = "10px sans-serif";
       const rowH = (h - pad.t - pad.b) / Math.max(m, 1);
-      yTicks = [];
+      yTicks = []; labels = [];
       for (let k = 0; k < m; k++) {
-        const top = pad.t + k * rowH;
-        const Y = yMap(k, top, rowH);
+        const top = pad.t + k * rowH + LABEL_H, areaH = rowH - LABEL_H; // the plot, below the label's strip
+        const Y = yMap(k, top, areaH);
         // funnel band
         g.fillStyle = "rgba(158,202,225,0.55)";
         g.beginPath();
@@ -130,15 +134,16 @@
         for (let i = 0; i < n; i++) g.lineTo(xMap(t[i]), Y.f(col(k, e, i)));
         g.stroke();
         g.fillStyle = "#222";
-        g.fillText("e_" + p.components[k] + " [" + p.units[k] + "]", pad.l + 3, top + 10);
+        g.fillText("e_" + p.components[k] + " [" + p.units[k] + "]", pad.l + 3, top - 3);
+        labels.push({ component: p.components[k], baseline: top - 3 });
         g.fillStyle = "#666";
         g.textAlign = "right";
         g.fillText("±ρ∞", w - pad.r - 2, Y.f(Y.c) - 2);
         // the y axis: its numbers (symmetric-log scale, so each is labelled where it falls)
         g.strokeStyle = "#888"; g.lineWidth = 1;
-        g.beginPath(); g.moveTo(pad.l, top + 2); g.lineTo(pad.l, top + rowH - 2); g.stroke();
+        g.beginPath(); g.moveTo(pad.l, top + 2); g.lineTo(pad.l, top + areaH - 2); g.stroke();
         g.fillStyle = "#444";
-        for (const tk of rowTicks(k, Y, top, rowH)) {
+        for (const tk of rowTicks(k, Y, top, areaH)) {
           g.beginPath(); g.moveTo(pad.l - 3, tk.y); g.lineTo(pad.l, tk.y); g.stroke();
           g.fillText(tk.text, pad.l - 4, tk.y + 3);
           yTicks.push(tk);
@@ -147,9 +152,9 @@
       }
       drawEvents(g);
       g.fillStyle = "#444";
-      g.fillText(t0.toFixed(0) + " s", pad.l, h - 4);
+      g.fillText(fmtTime(t0), pad.l, h - 4); // as the time bar writes them
       g.textAlign = "right";
-      g.fillText(t1.toFixed(1) + " s", w - pad.r, h - 4);
+      g.fillText(fmtTime(t1), w - pad.r, h - 4);
       g.textAlign = "left";
     }
 
@@ -164,7 +169,7 @@
       let last = 0;
       while (last + 1 < n && t[last + 1] <= now) last++;
       for (let k = 0; k < m; k++) {
-        const Y = yMap(k, pad.t + k * rowH, rowH);
+        const Y = yMap(k, pad.t + k * rowH + LABEL_H, rowH - LABEL_H);
         g.strokeStyle = "#111"; g.lineWidth = 1.2;
         g.beginPath();
         for (let i = 0; i <= last; i++) g.lineTo(xMap(t[i]), Y.f(col(k, e, i)));
@@ -191,7 +196,8 @@
     function timeAt(x) {
       return t0 + Math.min(1, Math.max(0, (x - pad.l) / (w - pad.l - pad.r))) * (t1 - t0);
     }
-    return { draw: draw, timeAt: timeAt, reset: () => { bg = null; }, ticks: () => yTicks.slice() };
+    return { draw: draw, timeAt: timeAt, reset: () => { bg = null; }, ticks: () => yTicks.slice(),
+             labels: () => labels.slice() };
   }
 
   // ------------------------------------------------------------------ the 3-D scene
@@ -315,6 +321,7 @@
     const plot = data.plot ? Plot(plotCanvas, data.plot, events) : null;
     if (!plot) plotCanvas.remove();
     api.plotTicks = () => (plot ? plot.ticks() : []); // the y-axis numbers of the small plot (tests read them)
+    api.plotLabels = () => (plot ? plot.labels() : []); // each row's label, with its text's baseline
 
     let renderer = null, scene, camera, controls, nodes = [], tool, des, trail, baseTrail, stick = null, tgt = null;
     let props = []; // what is neither a body, the tool nor the target: grid, axes, paths (hidden by only())
