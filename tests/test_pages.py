@@ -453,25 +453,25 @@ def test_report_of_a_sweep(runner, tmp_path, open_page):
     sample, seed, command = int(cells[0]), cells[1], cells[-1]
     row = df[(df["sample"] == sample) & (df["controller"] == "PPASTDO")].iloc[0]
     assert seed == str(int(row["seed"])) and "e+" not in seed
-    assert command.startswith(f"ffsm run scenarios/p2_sweep.toml --sweep-sample {sample} -c PPASTDO --seed ")
+    assert command.startswith(f"ffsm run scenario.toml --sweep-sample {sample} -c PPASTDO --seed ")
     assert "--horizon 1 " in command
     import shlex
+    import subprocess
+    import sys
 
-    here = tmp_path / "rerun-here"
-    here.mkdir()
-    (here / "scenarios").symlink_to(SCENARIOS)
-    cwd = os.getcwd()
-    os.chdir(here)
-    try:
-        res = runner.invoke(app, [*shlex.split(command)[1:], "--no-figures"])
-    finally:
-        os.chdir(cwd)
-    assert res.exit_code == 0, res.output
+    # the ffsm program, run in the sweep's folder as the page says (nothing else there: the sweep's own copy of
+    # its scenario), from a copy of that folder moved elsewhere
+    moved = tmp_path / "elsewhere" / "sweep"
+    shutil.copytree(out, moved)
+    ffsm = shutil.which("ffsm", path=os.path.dirname(sys.executable)) or shutil.which("ffsm")
+    argv = ([ffsm] if ffsm else [sys.executable, "-m", "ffsm.cli"]) + shlex.split(command)[1:]
+    res = subprocess.run([*argv, "--no-figures"], cwd=moved, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
     import json
 
-    m = json.loads((here / f"rerun/s{sample:06d}" / "metrics.json").read_text(encoding="utf-8"))
+    m = json.loads((moved / f"rerun/s{sample:06d}" / "metrics.json").read_text(encoding="utf-8"))
     assert min(m["per_component"]["funnel_margin"].values()) == pytest.approx(row["funnel_margin"], rel=1e-12)
-    assert read_result(here / f"rerun/s{sample:06d}" / "result.nc").attrs["seed"] == row["seed"]
+    assert read_result(moved / f"rerun/s{sample:06d}" / "result.nc").attrs["seed"] == row["seed"]
     for a in links.all():
         assert (out / a.get_attribute("href")).is_file()
     assert len(opened.viewers()) == 1  # the worst kept run of the first controller, open

@@ -291,3 +291,26 @@ def test_nothing_to_draw_or_to_scale_is_refused(work):
         path.write_text(text)
         res = CliRunner().invoke(app, ["sweep", str(path), "-n", "2", "-o", str(work / "nothing_out")])
         assert res.exit_code == 2 and res.stderr.count("\n") == 1 and what in res.stderr, res.stderr
+
+
+def test_a_sweep_keeps_a_copy_of_its_scenario_that_runs_from_anywhere(tmp_path):
+    """The sweep's folder holds ``scenario.toml``, the file its report's rerun commands name: the scenario's own
+    text, a relative URDF path made absolute, so that the copy moved anywhere draws the same samples."""
+    from ffsm.scenario.load import copy_text
+    from ffsm.sweep.store import SCENARIO_COPY
+
+    out = tmp_path / "p2"
+    run_sweep(SCENARIOS / "p2_sweep.toml", out, 1, controllers=["PPASTDO"], horizon=0.05, workers=1, figures=False)
+    assert (out / SCENARIO_COPY).read_text(encoding="utf-8") == (SCENARIOS / "p2_sweep.toml").read_text("utf-8")
+    text = (SCENARIOS / "xarm7_sweep.toml").read_text(encoding="utf-8")
+    assert 'urdf = "robots/xarm7.urdf"' in text
+    elsewhere = tmp_path / "elsewhere" / SCENARIO_COPY
+    elsewhere.parent.mkdir()
+    elsewhere.write_text(copy_text(text, SCENARIOS), encoding="utf-8")
+    original, copy = load(SCENARIOS / "xarm7_sweep.toml"), load(elsewhere)
+    assert copy.scenario.model.urdf == str((SCENARIOS / "robots" / "xarm7.urdf").resolve())
+    assert copy.nominal.body_names == original.nominal.body_names and len(copy.nominal.bodies) == 8
+    a, b = sample_case(original, plan_of(original), 3), sample_case(copy, plan_of(copy), 3)
+    assert [x.mass for x in a.plant.bodies] == [x.mass for x in b.plant.bodies]
+    assert np.array_equal(a.sim_kwargs["theta0"], b.sim_kwargs["theta0"])
+    assert a.sim_kwargs["seed"] == b.sim_kwargs["seed"]

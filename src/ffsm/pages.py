@@ -421,6 +421,7 @@ def _sweep_report(folder: Path, replays, max_frames: int, looks: Looks | None = 
     from ._files import read_text as checked_text
     from .results.report import esc, figure, note, scenario_block, table
     from .sweep import controller_stats, worst_samples
+    from .sweep.store import SCENARIO_COPY
 
     table_path = checked(folder / "sweep.parquet", "a sweep's table (Parquet)", limit=None)
     try:
@@ -501,10 +502,12 @@ def _sweep_report(folder: Path, replays, max_frames: int, looks: Looks | None = 
                  "funnel margin. A sample links to the replay of its run when the run was kept (failed runs always; "
                  "every run with --keep-results). <code>seed</code> is the run's own seed (sensor noise); the "
                  "command beside it, run in this folder, reruns the sample: its drawn plant, state and seed.</p>")
+    # the sweep's copy of its scenario, in this folder (a sweep of an older ffsm kept none: its file as shown)
+    rerun_scenario = SCENARIO_COPY if (folder / SCENARIO_COPY).is_file() else scenario_shown
     for k in kinds:
         w = worst[k].to_dict("records")
         for r in w:
-            r["rerun"] = rerun_command(man, scenario_shown, int(r["sample"]), k)
+            r["rerun"] = rerun_command(man, rerun_scenario, int(r["sample"]), k)
         links = {}
         for i, r in enumerate(w):
             res = run_of(r["sample"], k)
@@ -592,8 +595,8 @@ def _robustness_report(folder: Path) -> tuple[str, str, bool]:
 
 def rerun_command(manifest: dict, scenario: str | None, sample: int, controller: str) -> str | None:
     """The command that reruns one sample of a sweep (``ffsm run … --sweep-sample``) from the sweep's folder, with
-    ``scenario`` as :func:`shown_path` shows it (a shipped scenario as ``scenarios/NAME``, as in a checkout of ffsm);
-    None when the sweep's manifest does not say what it was run from."""
+    ``scenario`` the file there to run (the sweep's ``scenario.toml``), or as :func:`shown_path` shows it (a shipped
+    scenario as ``scenarios/NAME``, as in a checkout of ffsm); None when nothing says what it was run from."""
     import shlex
 
     if not scenario:

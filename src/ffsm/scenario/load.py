@@ -800,6 +800,24 @@ def read_text(path: str | Path) -> str:
     return checked_text(path, "a scenario file (TOML)", error=ScenarioError)
 
 
+def _absolute_urdf(data: dict, base_dir: Path) -> bool:
+    """Make a relative ``model.urdf`` in a scenario's TOML data absolute (against ``base_dir``); whether it was."""
+    model = data.get("model", {})
+    if isinstance(model.get("urdf"), str) and not Path(model["urdf"]).is_absolute():
+        model["urdf"] = str((Path(base_dir) / model["urdf"]).resolve())
+        return True
+    return False
+
+
+def copy_text(text: str, base_dir: Path) -> str:
+    """A scenario's text as a copy of it written elsewhere (a sweep's ``scenario.toml``) runs it: the text itself,
+    unless its URDF path is relative, which is then made absolute (the rest as read)."""
+    import tomli_w
+
+    data = tomllib.loads(text)
+    return tomli_w.dumps(data) if _absolute_urdf(data, base_dir) else text
+
+
 def scenario_text_for(text: str, base_dir: Path, controllers, edit=None) -> str:
     """The scenario's text with only ``controllers`` (their tables as given), no ``[tune]``, a relative URDF path
     made absolute (the file is written elsewhere, e.g. in an output folder), and ``edit(data)`` applied to its
@@ -809,9 +827,7 @@ def scenario_text_for(text: str, base_dir: Path, controllers, edit=None) -> str:
     data = tomllib.loads(text)
     data["controllers"] = {k: dict(data["controllers"][k]) for k in controllers}
     data.pop("tune", None)
-    model = data.get("model", {})
-    if isinstance(model.get("urdf"), str) and not Path(model["urdf"]).is_absolute():
-        model["urdf"] = str((Path(base_dir) / model["urdf"]).resolve())
+    _absolute_urdf(data, base_dir)
     if edit is not None:
         edit(data)
     return tomli_w.dumps(data)

@@ -41,6 +41,7 @@ from .store import (
     KeptRuns,
     SweepResult,
     check_manifest,
+    keep_scenario,
     lock,
     manifest,
     read_rows,
@@ -128,6 +129,7 @@ def run_sweep(scenario, out, samples: int, *, controllers: Sequence[str] | None 
     schema = row_schema(plan.columns)
     with lock(out), stop_on_sigint() as stop:
         check_manifest(out, manifest(case, plan, eff_horizon))
+        keep_scenario(out, case)
         for stale in (out / "rows").glob(".*.tmp*"):  # a temporary of a sweep killed mid-write
             with contextlib.suppress(OSError):
                 stale.unlink()

@@ -7,7 +7,7 @@ finished sample; rerunning the same command skips what is stored. At the end
 ``sweep.parquet`` (and ``sweep.csv`` on request) holds the table sorted by (sample,
 controller). ``sweep.json`` records what the stored rows are a sweep *of*
 (scenario, seed, horizon), and a rerun into the same folder with anything else is
-refused.
+refused; ``scenario.toml`` is a copy of the scenario (the file a sample's rerun names).
 """
 
 from __future__ import annotations
@@ -180,6 +180,20 @@ def check_manifest(out: Path, man: dict) -> None:
                                     "use another --out, or remove the folder to start over")
     with atomic_path(path) as tmp:
         Path(tmp).write_text(json.dumps(man, indent=1) + "\n", encoding="utf-8")
+
+
+SCENARIO_COPY = "scenario.toml"  # the sweep's scenario, kept in its folder: the file its report's reruns name
+
+
+def keep_scenario(out: Path, case: Case) -> Path:
+    """Write the scenario a sweep runs into its folder (``scenario.toml``; a relative URDF path made absolute), so
+    that ``ffsm run scenario.toml --sweep-sample I`` run there reruns a sample wherever the original file is."""
+    from ..scenario.load import copy_text
+
+    path = out / SCENARIO_COPY
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(copy_text(case.text, case.base_dir), encoding="utf-8")
+    return path
 
 
 @contextlib.contextmanager
