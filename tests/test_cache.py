@@ -119,15 +119,46 @@ def test_the_wait_names_what_compiles_and_counts_it():
     assert len(shown) == 3
 
 
+def test_the_compile_line_moves_while_one_kernel_compiles_for_long(monkeypatch):
+    """A kernel that compiles for many seconds (the closed loop's parts take 30 s on a loaded machine) keeps its
+    line live: rewritten every half second with its seconds, until the outermost compile ends; then nothing."""
+    import time
+    from types import SimpleNamespace
+
+    from ffsm import _status
+
+    def _slow_kernel():
+        pass
+
+    monkeypatch.setattr(_status, "_on", {"enabled": True, "active": False, "compiling": False})
+    term = _Terminal()
+    line = _cache._compile_listener(term)
+    ev = SimpleNamespace(data={"dispatcher": SimpleNamespace(py_func=_slow_kernel)})
+    line.on_start(ev)
+    assert _status._on["compiling"]  # the study's bar leaves the terminal to it meanwhile
+    time.sleep(1.8)
+    redrawn = [x for x in term.text if x.startswith("\r") and x.endswith("\x1b[K") and "_slow_kernel" in x]
+    assert len(redrawn) >= 2, term.text
+    import re
+
+    seconds = re.search(r"ffsm: compiling .*_slow_kernel \(0 kernels compiled, (\d+) s\)", redrawn[-1])
+    assert seconds and int(seconds.group(1)) >= 1, redrawn[-1]  # its time moved
+    line.on_end(ev)
+    assert term.text[-1] == "\r\x1b[K" and not _status._on["compiling"]
+    n = len(term.text)
+    time.sleep(1.2)
+    assert len(term.text) == n  # the ticking stopped with the compile
+
+
 def test_the_compile_line_shows_only_on_a_terminal_of_the_command_line(monkeypatch):
     from ffsm import _status
 
     monkeypatch.setattr(_cache, "_listening", [])
-    monkeypatch.setattr(_status, "_on", {"enabled": True, "active": False})
+    monkeypatch.setattr(_status, "_on", {"enabled": True, "active": False, "compiling": False})
     assert not _cache.show_compiling(_Terminal(tty=False))  # a pipe, a log file
-    monkeypatch.setattr(_status, "_on", {"enabled": False, "active": False})
+    monkeypatch.setattr(_status, "_on", {"enabled": False, "active": False, "compiling": False})
     assert not _cache.show_compiling(_Terminal())  # a library call
-    monkeypatch.setattr(_status, "_on", {"enabled": True, "active": False})
+    monkeypatch.setattr(_status, "_on", {"enabled": True, "active": False, "compiling": False})
     from numba.core import event
 
     term = _Terminal()

@@ -185,6 +185,56 @@ def test_ffsm_check_shows_which_controller_it_sizes_on_a_terminal(tmp_path):
     assert piped.returncode == 0 and "sizing" not in piped.stderr  # off in a pipe: nothing for a log to hold
 
 
+def _on_a_terminal(argv: list[str], env: dict) -> tuple[int, list[tuple[float, bytes]]]:
+    """Run ``argv`` with stdout and stderr on a pseudo-terminal of 40 × 120 characters: its exit code and what it
+    wrote, chunk by chunk, each with the time it came (s from the start)."""
+    import fcntl
+    import pty
+    import select
+    import struct
+    import termios
+    import time
+
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: the command, its output on the terminal
+        try:
+            os.execve(argv[0], argv, env)
+        finally:
+            os._exit(127)
+    fcntl.ioctl(fd, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 120, 0, 0))
+    t0, chunks = time.monotonic(), []
+    while True:
+        if select.select([fd], [], [], 1.0)[0]:
+            try:
+                data = os.read(fd, 65536)
+            except OSError:  # the terminal closed: the child ended
+                break
+            if not data:
+                break
+            chunks.append((time.monotonic() - t0, data))
+    _, status = os.waitpid(pid, 0)
+    os.close(fd)
+    return os.waitstatus_to_exitcode(status), chunks
+
+
+def test_every_phase_of_reproduce_shows_a_live_line_on_a_terminal(tmp_path):
+    """``ffsm reproduce`` in a terminal: from its first line to its last, the terminal is never left unchanged for
+    more than 3 s (its live lines are redrawn every half second: ffsm._status.kept_live) — through the loading of
+    the scenarios, the runs and their GIF, the figures after them and the report. It once showed nothing for two
+    minutes while the runs went on (the study's bar was redrawn only when a run's figures were done)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src"), "TERM": "xterm"}
+    code, chunks = _on_a_terminal([sys.executable, "-c", "from ffsm.cli import main; main()", "reproduce",
+                                   "--out", str(tmp_path / "study"), "--horizon", "0.3"], env)
+    text = b"".join(d for _, d in chunks).decode(errors="replace")
+    assert code == 0, text[-2000:]
+    for said in ("loading the study's scenarios", "p2_nominal, p2_uncertain:", "10/10",
+                 "writing the summary and comparison figures", "key_figure.png", "report.html"):
+        assert said in text, said
+    times = [t for t, _ in chunks]
+    gaps = sorted((b - a, a) for a, b in zip(times[:-1], times[1:], strict=True))
+    assert gaps[-1][0] < 3.0, (gaps[-3:], text[-1500:])
+
+
 def test_the_study_bar_names_what_it_runs(tmp_path, capsys):
     cases = [load(SCENARIOS / "p2_nominal.toml")]
     run_study(cases, tmp_path, controllers=["PPASTDO"], figures=False, progress=True, horizon=0.05)

@@ -252,26 +252,54 @@ def _compile_listener(stream):
     """A listener of numba's ``numba:compile`` events that keeps one line of ``stream`` up to date with the
     kernel compiling now, how many have compiled and for how long; the line is cleared when the
     outermost compile ends (a progress bar on that line takes it back at its next update)."""
+    import contextlib
+    import threading
+
     from numba.core import event
 
+    from . import _status
+
     class CompileLine(event.Listener):
-        depth, done, t0 = 0, 0, None
+        depth, done, t0, name, live = 0, 0, None, "", None
+        lock = threading.Lock()
+
+        def text(self) -> str:
+            return f"ffsm: compiling {self.name} ({self.done} kernels compiled, {time.perf_counter() - self.t0:.0f} s)"
+
+        def tick(self):  # the same line again, its seconds moving while one kernel compiles for long
+            with self.lock:
+                if self.depth > 0:
+                    stream.write(f"\r{self.text()}\x1b[K")
+                    stream.flush()
 
         def on_start(self, ev):
             f = ev.data["dispatcher"].py_func
             if self.t0 is None:
                 self.t0 = time.perf_counter()
-            self.depth += 1
-            stream.write(f"\r\x1b[Kffsm: compiling {f.__module__.removeprefix('ffsm.')}.{f.__qualname__} "
-                         f"({self.done} kernels compiled, {time.perf_counter() - self.t0:.0f} s)")
-            stream.flush()
+            with self.lock:
+                self.depth += 1
+                self.name = f"{f.__module__.removeprefix('ffsm.')}.{f.__qualname__}"
+                if not _status._on["active"]:  # a waiting line (rich's) has the terminal: its spinner shows
+                    stream.write(f"\r\x1b[K{self.text()}")
+                    stream.flush()
+            if self.depth == 1:
+                _status._on["compiling"] = True
+                self.live = contextlib.ExitStack()
+                self.live.enter_context(_status.kept_live(self.tick, during_compiles=True))
 
         def on_end(self, ev):
-            self.depth -= 1
-            self.done += 1
-            if self.depth == 0:
-                stream.write("\r\x1b[K")
-                stream.flush()
+            with self.lock:
+                self.depth -= 1
+                self.done += 1
+                outermost = self.depth == 0
+                if outermost and not _status._on["active"]:
+                    stream.write("\r\x1b[K")
+                    stream.flush()
+            if outermost:
+                live, self.live = self.live, None
+                _status._on["compiling"] = False
+                if live is not None:
+                    live.close()
 
     return CompileLine()
 

@@ -243,21 +243,22 @@ def reproduce(out: Annotated[Path, typer.Option("--out", "-o", help="Output fold
     leaves it 0, as for ffsm run.
     """
     from ._cache import notify_first_run
+    from ._status import waiting
     from .scenario import load
     from .scenario.load import check_timing
     from .study import SCENARIO_DIR, STUDY_SCENARIOS
     from .study import reproduce as _reproduce
 
+    notify_first_run()  # say why the first run of a version is slow, before it is (loading compiles too)
     if horizon is not None:
-        for name in STUDY_SCENARIOS:
-            check_timing(load(SCENARIO_DIR / name), horizon)
-    notify_first_run()  # say why the first run of a version is slow, before it is
+        with waiting("ffsm: loading the study's scenarios"):  # the kernels load from the cache: seconds
+            for name in STUDY_SCENARIOS:
+                check_timing(load(SCENARIO_DIR / name), horizon)
     results = _reproduce(out, progress=True, animation=animation, horizon=horizon, figures=figures)
     for r in results:
         typer.echo(_status_line(r))
     typer.echo(f"summary: {out / 'summary.md'}")
     if report and results:
-        from ._status import waiting
         from .pages import report as _report
 
         with waiting(f"writing {out / 'report.html'} (the study's page, with its 3-D replay)"):

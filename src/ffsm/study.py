@@ -7,12 +7,14 @@ set of scenario files × their controllers with ``summary.csv``/``summary.md``;
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import xarray as xr
 
+from . import _status
 from ._drawing import Drawers
 from .errors import FfsmError
 from .results import (
@@ -151,11 +153,14 @@ def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | 
     cases = list(cases)
     jobs = [(c, k) for c in cases for k in (controllers or list(c.scenario.controllers))]
     bar = None
+    live = contextlib.ExitStack()
     if progress:
         from tqdm import tqdm
 
         _compile_before_the_bar(jobs)
         bar = tqdm(total=len(jobs), unit="run", desc=", ".join(c.name for c in cases))  # what it runs
+        if _status.on_a_terminal():  # its time moves between runs (a run, its GIF, the last figures)
+            live.enter_context(_status.kept_live(bar.refresh))
     failing = True  # until the loop ends normally
     drawers = Drawers(len(jobs)) if figures else None  # the run figures drawn beside the runs
     try:
@@ -182,16 +187,19 @@ def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | 
                 draw_error = drawers.wait()  # the bar reaches its end with the last run's figures
             except KeyboardInterrupt:  # Ctrl-C while waiting for them: the summary is still written
                 again = True
+        live.close()
         if bar is not None:
             bar.close()
         if results:
             try:
-                write_summary([summary_row(r.case, r.controller, r.metrics) for r in results], out)
-                if figures:
-                    for case in cases:
-                        runs = {r.controller: r.dataset for r in results if r.case == case.name}
-                        if runs:
-                            _figures().plot_comparison(runs, case_folder(out, case.name, len(cases)) / "comparison.png")
+                with _status.waiting(f"writing the summary{' and comparison figures' * figures} in {out}"):
+                    write_summary([summary_row(r.case, r.controller, r.metrics) for r in results], out)
+                    if figures:
+                        for case in cases:
+                            runs = {r.controller: r.dataset for r in results if r.case == case.name}
+                            if runs:
+                                _figures().plot_comparison(runs, case_folder(out, case.name, len(cases))
+                                                           / "comparison.png")
             except (OSError, RuntimeError):
                 if not failing:  # else the error already on its way says more
                     raise
@@ -205,11 +213,13 @@ def run_study(cases: Iterable[Case], out: Path, *, controllers: Sequence[str] | 
 def reproduce(out: Path, *, progress: bool = False, animation: bool = True, horizon: float | None = None,
               figures: bool = True) -> list[RunResult]:
     """The paper's 2-DOF study: P2 nominal and uncertain × PP-SMC, PP-ASTDO and the three baselines."""
-    cases = [load(SCENARIO_DIR / name) for name in STUDY_SCENARIOS]
+    with _status.waiting("ffsm: loading the study's scenarios"):  # their kernels load from the cache: seconds
+        cases = [load(SCENARIO_DIR / name) for name in STUDY_SCENARIOS]
     anim = [("p2_uncertain", "PPASTDO")] if animation else []
     results = run_study(cases, out, figures=figures, animate_runs=anim, progress=progress, horizon=horizon)
     if figures:
         unc = {r.controller: r.dataset for r in results if r.case == "p2_uncertain"}
         if unc:
-            _figures().plot_normalized(unc, Path(out) / "key_figure.png")
+            with _status.waiting(f"drawing {Path(out) / 'key_figure.png'}"):
+                _figures().plot_normalized(unc, Path(out) / "key_figure.png")
     return results
