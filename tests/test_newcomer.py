@@ -181,8 +181,67 @@ def test_ffsm_check_shows_which_controller_it_sizes_on_a_terminal(tmp_path):
     assert proc.returncode == 0, seen
     assert b"p2_nominal: sizing PPASTDO's auto gains (a nominal run of 0.3 s" in seen
     assert out.rstrip().endswith("ok")
+    # in a pipe, one line per stage for a log to hold (and no live line's control characters); a fresh store of
+    # sized gains, else the terminal's check above stored them and this one would size nothing
+    env["FFSM_SIZED_DIR"] = str(tmp_path / "sized-piped")
     piped = subprocess.run(exe, capture_output=True, text=True, env=env, timeout=300)
-    assert piped.returncode == 0 and "sizing" not in piped.stderr  # off in a pipe: nothing for a log to hold
+    assert piped.returncode == 0, piped.stderr
+    stages = [ln for ln in piped.stderr.splitlines() if ln.startswith("ffsm: p2_nominal: ")]
+    assert stages[0].startswith("ffsm: p2_nominal: sizing PPASTDO's auto gains (a nominal run of 0.3 s")
+    assert any("verifying PPASTDO's gains (round 1): run 1/" in ln for ln in stages), stages
+    assert len(stages) == len(set(stages)) and "\r" not in piped.stderr and "\x1b" not in piped.stderr
+
+
+def test_a_checks_sized_gains_are_kept_for_the_run_and_the_next_check(tmp_path, monkeypatch):
+    """``ffsm check`` of a scenario with auto gains keeps what it sized and verified on disk: ``ffsm run`` of the
+    same file and a second check size nothing (the sizing is not called again) and say the same gains; a change to
+    the scenario's text sizes afresh, and so does a change to the arm's URDF (its contents are in the key)."""
+    import importlib
+
+    import ffsm.sim.gain_check as gain_check
+    from ffsm.scenario import sized_store
+
+    load_module = importlib.import_module("ffsm.scenario.load")  # the module (ffsm.scenario.load is a function)
+    monkeypatch.setenv("FFSM_SIZED_DIR", str(tmp_path / "sized"))
+    calls = []
+    real = gain_check.size_gains
+    monkeypatch.setattr(gain_check, "size_gains", lambda *a, **k: calls.append(k["controllers"]) or real(*a, **k))
+    path = _auto_p2(tmp_path)
+    runner = CliRunner()
+
+    def fresh_process():  # what a new `ffsm` process starts with: nothing sized in memory
+        monkeypatch.setattr(load_module, "_SIZED", {})
+
+    fresh_process()
+    first = runner.invoke(app, ["check", str(path)])
+    assert first.exit_code == 0, first.output
+    assert calls == [("PPASTDO",)] and len(list((tmp_path / "sized").glob("*.json"))) == 1
+    fresh_process()
+    run = runner.invoke(app, ["run", str(path), "-c", "PPASTDO", "--out", str(tmp_path / "run"), "--no-figures"])
+    assert run.exit_code == 0, run.output
+    assert calls == [("PPASTDO",)]  # the run started from the check's gains
+    fresh_process()
+    again = runner.invoke(app, ["check", str(path)])
+    assert again.exit_code == 0 and calls == [("PPASTDO",)]
+    assert again.stdout == first.stdout and "sizing" not in again.stderr  # the same verdict and gains, at once
+    # another text: sized again (a comment is text too)
+    path.write_text(path.read_text(encoding="utf-8") + "\n# edited\n", encoding="utf-8")
+    fresh_process()
+    assert runner.invoke(app, ["check", str(path)]).exit_code == 0 and calls == [("PPASTDO",)] * 2
+    # the URDF's contents are in the key: the same text, an edited arm file, another key
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text((SCENARIOS / "robots" / "xarm7.urdf").read_text(encoding="utf-8"), encoding="utf-8")
+    text = path.read_text(encoding="utf-8")
+    before = sized_store.key(text, "PPASTDO", True, urdf)
+    assert sized_store.key(text, "PPASTDO", True, urdf) == before
+    urdf.write_text(urdf.read_text(encoding="utf-8").replace('<mass value="', '<mass value="1', 1), encoding="utf-8")
+    assert sized_store.key(text, "PPASTDO", True, urdf) != before
+    assert sized_store.key(text, "PPASTDO", False, urdf) != sized_store.key(text, "PPASTDO", True, urdf)
+    # a stored file that is not what is expected is ignored (sized again), never trusted
+    for f in (tmp_path / "sized").glob("*.json"):
+        f.write_text('{"format": 1, "sized": {"gains": 3}}', encoding="utf-8")
+    fresh_process()
+    assert runner.invoke(app, ["check", str(path)]).exit_code == 0 and calls == [("PPASTDO",)] * 3
 
 
 def _on_a_terminal(argv: list[str], env: dict) -> tuple[int, list[tuple[float, bytes]]]:

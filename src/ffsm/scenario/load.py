@@ -297,6 +297,13 @@ class Case:
 
         key = (_sizing_key(self.text), kind, with_fixed)
         if key not in _SIZED:
+            from . import sized_store
+
+            stored_as = sized_store.key(key[0], kind, with_fixed, self._urdf_path())
+            kept = sized_store.load(stored_as)  # a check's or run's sizing of this very text, arm and ffsm
+            if kept is not None:
+                _SIZED[key] = kept
+                return kept
             from .._status import waiting
             from ..sim.gain_check import size_gains
 
@@ -309,7 +316,7 @@ class Case:
             where = f"{self.source}: controllers.{kind}.gains: auto"
             try:
                 with waiting(f"{self.name}: sizing {kind}'s auto gains (a nominal run of {kw['horizon']:g} s, "
-                             "THEORY §10c)") as say, np.errstate(all="ignore"), warnings.catch_warnings():
+                             "THEORY §10c)", log=True) as say, np.errstate(all="ignore"), warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)
                     sized = size_gains(
                         self.nominal, self.task, self.funnel, self.trajectory, Ts=kw["Ts"], horizon=kw["horizon"],
@@ -333,7 +340,16 @@ class Case:
                 raise ScenarioError(f"{where}: the sizing gave {bad[0]} = {sized.gains[bad[0]]}: the bounds along "
                                     "the nominal run are not finite (THEORY §10c)")
             _SIZED[key] = sized
+            sized_store.save(stored_as, sized)
         return _SIZED[key]
+
+    def _urdf_path(self) -> Path | None:
+        """The arm's URDF file (None for a built-in model)."""
+        urdf = self.scenario.model.urdf
+        if urdf is None:
+            return None
+        path = Path(urdf)
+        return path if path.is_absolute() else Path(self.base_dir) / path
 
 
 _SIZED: dict = {}
