@@ -319,6 +319,34 @@ def test_the_shipped_xarm_finds_the_installed_example_robot_data(monkeypatch):
     assert sum(s.kind == "mesh" for s in got.shapes) >= 8
 
 
+def test_without_example_robot_data_the_line_says_how_to_get_the_meshes(monkeypatch):
+    """A user who installed ffsm alone: the shipped xArm 7's package://example-robot-data meshes are not found, the
+    arm is drawn as capsules, and the printed line says how to get them — the extra pyproject.toml declares, which
+    does pull example-robot-data."""
+    import tomllib
+
+    from ffsm import load_urdf
+    from ffsm.results import visuals
+
+    for var in ("ROS_PACKAGE_PATH", "AMENT_PREFIX_PATH", "CMAKE_PREFIX_PATH"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setattr(visuals, "_python_share", lambda pkg: [])  # no installed example-robot-data
+    urdf = Path(__file__).parents[1] / "scenarios" / "robots" / "xarm7.urdf"
+    model = load_urdf(urdf, tools={"tool": "link7"}, base={"mass": 80.0, "inertia": [8.5] * 3}, mount=MOUNT)
+    got = visuals.urdf_shapes(model, urdf)
+    assert got.found == {} and got.missing == {"package://example-robot-data": 8}
+    line = got.mesh_summary()
+    assert line.startswith("xarm7.urdf: meshes: 0 of 8 files found: 8 not found (package://example-robot-data: ")
+    assert line.endswith("; pass --package-path DIR, or pip install 'ffsm[view]' installs example-robot-data, "
+                         "which ships them)"), line
+    assert not any(s.kind == "mesh" for s in got.shapes)
+    project = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text(encoding="utf-8"))["project"]
+    assert any(d.startswith("example-robot-data") for d in project["optional-dependencies"]["view"])
+    # a package no extra provides gets no such advice
+    other = visuals.Shapes(missing={"package://my_arm_description": 3}, urdf="mine.urdf").mesh_summary()
+    assert other.endswith("; pass --package-path DIR)") and "pip install" not in other
+
+
 def test_the_satellite_is_drawn_and_joined_to_the_mount(mounted):
     """With the arm's meshes (one on its base link, merged into the satellite body) and without: the satellite is
     the box of its inertia at its CoM, a pedestal goes from it to the mount point, and without meshes a capsule

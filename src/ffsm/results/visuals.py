@@ -69,9 +69,20 @@ class Shapes:
             return None
         parts = [f"{n} in {where}" for where, n in self.found.items()]
         parts += [f"{n} not found ({where}" + (": looked in " + ", ".join(PACKAGE_SEARCH) + "; pass --package-path "
-                                                 "DIR" if where.startswith("package://") else "") + ")"
-                  for where, n in self.missing.items()]
+                                                 "DIR" + _how_to_get(where) if where.startswith("package://") else "")
+                  + ")" for where, n in self.missing.items()]
         return f"{self.urdf}: meshes: {n_found} of {n_found + n_missing} files found: " + "; ".join(parts)
+
+
+#: the ROS packages whose meshes the shipped scenarios' URDFs name, and how a user who installed only ffsm gets them
+#: (an extra of pyproject.toml)
+MESH_PACKAGES = {"example-robot-data": "pip install 'ffsm[view]' installs example-robot-data, which ships them"}
+
+
+def _how_to_get(where: str) -> str:
+    """``; HOW`` for a missing ``package://PKG`` that :data:`MESH_PACKAGES` knows, else nothing."""
+    how = MESH_PACKAGES.get(where.removeprefix("package://"))
+    return f", or {how}" if how else ""
 
 
 def _axis_pose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
