@@ -435,3 +435,22 @@ def test_a_source_needs_a_builtin_that_has_several(tmp_path):
     msg = str(exc.value)
     assert "\n" not in msg and "s.toml" in msg and "source = 'trm'" in msg and "builtin = 'ets_vii'" in msg
     assert "builtin = 'spart_chaser'" in msg
+
+
+def test_the_ets_vii_pages_numbers_are_the_ones_its_script_computes():
+    """docs/ets_vii.md's "What the differences do" is what tools/ets_vii_numbers.py writes (bMSd's M*₅₅ at the
+    start, 1.5646, once printed 1.57, now 1.56), and the diagonal it prints is ffsm's own."""
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).parents[1]
+    spec = importlib.util.spec_from_file_location("ets_vii_numbers", root / "tools" / "ets_vii_numbers.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    arms = tool.models()
+    diag = tool.start_diagonals(arms)
+    assert diag["bmsd"][4] == pytest.approx(1.5646, abs=5e-5)
+    page = (root / "docs" / "ets_vii.md").read_text(encoding="utf-8")
+    held = page[page.index(tool.START):page.index(tool.END) + len(tool.END)]
+    assert held == tool.section(arms)
+    assert "3.65, 1.56, 0.259) for bMSd" in " ".join(held.split())
