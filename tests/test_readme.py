@@ -315,3 +315,17 @@ def test_every_command_the_docs_show_runs_as_written(tmp_path, monkeypatch):
     assert (tmp_path / "sweeps" / "xarm7" / "sweep.parquet").is_file()
     assert (tmp_path / "capture" / "PPASTDO" / "result.nc").is_file()
     assert (tmp_path / "arm.html").is_file() and (tmp_path / "SWEEP" / "report.html").is_file()
+
+
+def test_the_cold_start_times_are_the_benchmarks_and_name_its_commands():
+    """README's start-up times are benchmarks/bench_cold_start.py's rows (benchmarks/results/cold_start.json), each
+    said of the command that row runs: the first reproduce it times is `ffsm reproduce --no-animation`."""
+    import json
+
+    rows = {r["label"]: r["wall"] for r in json.loads((README.parent / "benchmarks" / "results" / "cold_start.json")
+                                                      .read_text(encoding="utf-8"))["rows"]}
+    text = " ".join(README.read_text(encoding="utf-8").split())
+    first = rows["first `ffsm reproduce --no-animation` (empty cache)"]
+    assert f"the first `ffsm reproduce --no-animation` with an empty cache {first:.0f} s" in text
+    assert f"a warm `ffsm run` of it {rows['warm `ffsm run` P2, PPASTDO']:.1f} s" in text
+    assert "`ffsm reproduce` (no animation)" not in text
