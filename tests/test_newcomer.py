@@ -181,15 +181,9 @@ def test_ffsm_check_shows_which_controller_it_sizes_on_a_terminal(tmp_path):
     assert proc.returncode == 0, seen
     assert b"p2_nominal: sizing PPASTDO's auto gains (a nominal run of 0.3 s" in seen
     assert out.rstrip().endswith("ok")
-    # in a pipe, one line per stage for a log to hold (and no live line's control characters); a fresh store of
-    # sized gains, else the terminal's check above stored them and this one would size nothing
-    env["FFSM_SIZED_DIR"] = str(tmp_path / "sized-piped")
+    env["FFSM_SIZED_DIR"] = str(tmp_path / "sized-piped")  # a fresh store: the check above stored its sizing
     piped = subprocess.run(exe, capture_output=True, text=True, env=env, timeout=300)
-    assert piped.returncode == 0, piped.stderr
-    stages = [ln for ln in piped.stderr.splitlines() if ln.startswith("ffsm: p2_nominal: ")]
-    assert stages[0].startswith("ffsm: p2_nominal: sizing PPASTDO's auto gains (a nominal run of 0.3 s")
-    assert any("verifying PPASTDO's gains (round 1): run 1/" in ln for ln in stages), stages
-    assert len(stages) == len(set(stages)) and "\r" not in piped.stderr and "\x1b" not in piped.stderr
+    assert piped.returncode == 0 and "sizing" not in piped.stderr  # off in a pipe: nothing for a log to hold
 
 
 def test_a_checks_sized_gains_are_kept_for_the_run_and_the_next_check(tmp_path, monkeypatch):

@@ -76,26 +76,9 @@ def shown() -> bool:
 
 
 @contextlib.contextmanager
-def waiting(text: str, *, log: bool = False) -> Iterator[Callable[[str], None]]:
+def waiting(text: str) -> Iterator[Callable[[str], None]]:
     """Show ``text`` as a live line on stderr while the block runs (module docstring); nested blocks show the
-    outer line only. Yields ``say(line)``, which replaces the text (a no-op when nothing shows). With ``log``, a
-    wait of minutes (the auto gains' sizing): where stderr is not a terminal, the command line prints the text and
-    each new ``say`` as a line of its own instead (one per stage, for a log to hold)."""
-    if log and _on["enabled"] and not _on["active"] and not on_a_terminal():
-        said = [text]
-        print(f"ffsm: {text}", file=sys.stderr, flush=True)
-
-        def say(line: str) -> None:
-            if line != said[-1]:
-                said.append(line)
-                print(f"ffsm: {line}", file=sys.stderr, flush=True)
-
-        _on["active"] = True  # nested waits say nothing more
-        try:
-            yield say
-        finally:
-            _on["active"] = False
-        return
+    outer line only. Yields ``say(line)``, which replaces the text (a no-op when nothing shows)."""
     if not shown():
         yield lambda line: None
         return

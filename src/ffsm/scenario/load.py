@@ -316,7 +316,7 @@ class Case:
             where = f"{self.source}: controllers.{kind}.gains: auto"
             try:
                 with waiting(f"{self.name}: sizing {kind}'s auto gains (a nominal run of {kw['horizon']:g} s, "
-                             "THEORY §10c)", log=True) as say, np.errstate(all="ignore"), warnings.catch_warnings():
+                             "THEORY §10c)") as say, np.errstate(all="ignore"), warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)
                     sized = size_gains(
                         self.nominal, self.task, self.funnel, self.trajectory, Ts=kw["Ts"], horizon=kw["horizon"],
