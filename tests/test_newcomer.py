@@ -231,6 +231,7 @@ def test_a_checks_sized_gains_are_kept_for_the_run_and_the_next_check(tmp_path, 
     urdf.write_text(urdf.read_text(encoding="utf-8").replace('<mass value="', '<mass value="1', 1), encoding="utf-8")
     assert sized_store.key(text, "PPASTDO", True, urdf) != before
     assert sized_store.key(text, "PPASTDO", False, urdf) != sized_store.key(text, "PPASTDO", True, urdf)
+    assert sized_store.key(text, "PPASTDO", True, urdf, given=True) != sized_store.key(text, "PPASTDO", True, urdf)
     # a stored file that is not what is expected is ignored (sized again), never trusted
     for f in (tmp_path / "sized").glob("*.json"):
         f.write_text('{"format": 1, "sized": {"gains": 3}}', encoding="utf-8")

@@ -279,6 +279,35 @@ def shown_path(path, folder) -> str:
         return p.name
 
 
+def recorded_scenario(texts, source: str | None, digest, digest_of, folder: Path) -> tuple[str | None, str]:
+    """(the scenario text a page shows, '') or (None, a note saying why none). A page is shared, so it shows
+    only what its folder records: the first of ``texts`` that is a text (an iterable, read lazily), else the
+    file ``source`` names when ``digest_of(its text)`` equals the ``digest`` the folder records. A file the
+    folder only names is never shown (its json may name any file: ``/etc/passwd``)."""
+    from ._files import read_text
+
+    for text in texts:
+        if isinstance(text, str) and text:
+            return text, ""
+    if not isinstance(source, str) or not source:
+        return None, "the folder records no scenario"
+    shown = shown_path(source, folder)
+    if not isinstance(digest, str) or not digest:
+        return None, (f"the folder records neither the scenario's text nor its hash, so the file it names "
+                      f"({shown}) is not shown")
+    try:
+        text = read_text(source, "a scenario file (TOML)")
+    except FfsmError:
+        return None, f"scenario text not found ({shown})"
+    try:
+        same = digest_of(text) == digest
+    except FfsmError:  # not even a scenario
+        same = False
+    if not same:
+        return None, f"{shown} is not the scenario the folder records (its hash differs), so it is not shown"
+    return text, ""
+
+
 def _replay_html(result: Path, label: str, element_id: str, max_frames: int, open_: bool,
                  looks: Looks | None = None) -> str:
     from .results.report import note
@@ -417,9 +446,9 @@ def _chosen(items, replays, name, default):
 def _sweep_report(folder: Path, replays, max_frames: int, looks: Looks | None = None) -> tuple[str, str, bool]:
     import pandas as pd
 
-    from ._files import checked, read_json
-    from ._files import read_text as checked_text
+    from ._files import checked
     from .results.report import esc, figure, note, scenario_block, table
+    from .stored import SweepManifest, read_stored
     from .sweep import controller_stats, worst_samples
     from .sweep.store import SCENARIO_COPY
 
@@ -435,7 +464,8 @@ def _sweep_report(folder: Path, replays, max_frames: int, looks: Looks | None = 
                         f"{df['sample'].min()!r}, expected sample numbers ≥ 0")
     # every path the page reads or writes is made of names checked here, never of what the file says
     df["controller"] = [checked_name(k, "controller", table_path) for k in df["controller"]]
-    man = read_json(folder / "sweep.json", "a sweep's manifest (JSON)") if (folder / "sweep.json").exists() else {}
+    man = read_stored(folder / "sweep.json", SweepManifest, "a sweep's manifest (JSON)").model_dump(exclude_none=True) \
+        if (folder / "sweep.json").exists() else {}
     kinds = list(dict.fromkeys(df["controller"]))
     samples = int(df["sample"].max()) + 1
     params = [c for c in man.get("parameters", []) if c in df]
@@ -456,17 +486,18 @@ def _sweep_report(folder: Path, replays, max_frames: int, looks: Looks | None = 
                                                          f"horizon {man.get('horizon', '?')} s",
                                                          f"drawn from {man.get('origin', '?')}"])]
     scenario_shown = shown_path(source, folder) if source else None
-    text = None
-    if source:
-        try:
-            text = checked_text(source, "the sweep's scenario file")
-        except FfsmError:  # moved, or not a file: the kept runs hold its text
-            text = None
-    if text is None and kept_runs:
-        text = _attrs(kept_runs[0][2] / "result.nc").get("scenario")
-    missing = note(f"scenario text not found ({scenario_shown or 'not recorded'})")
+
+    def digest_of(file_text: str) -> str:
+        from .scenario import parse
+        from .sweep.store import scenario_digest
+
+        return scenario_digest(parse(file_text, str(source)))
+
+    text, why = recorded_scenario((t for t in (man.get("scenario_text"), *(
+        _attrs(d / "result.nc").get("scenario") for _, _, d in kept_runs[:1]))), source,
+        man.get("scenario_sha256"), digest_of, folder)
     parts.append("<h2>Scenario</h2>" + (scenario_block(Path(source).stem if source else "scenario", str(text),
-                                                       scenario_shown) if text else missing))
+                                                       scenario_shown) if text else note(why)))
     if text:  # the controllers in the scenario's order, as the sweep's summary.md lists them
         import tomllib
 
@@ -532,61 +563,51 @@ def _sweep_report(folder: Path, replays, max_frames: int, looks: Looks | None = 
 def _robustness_report(folder: Path) -> tuple[str, str, bool]:
     """The page of an ``ffsm robustness`` folder: its boundary table, a figure per factor, every evaluated value
     (docs/robustness.md)."""
-    from ._files import read_json
-    from ._files import read_text as checked_text
+    import hashlib
+
     from .results.report import esc, figure, note, scenario_block, table
     from .robustness import FACTORS
+    from .stored import RobustnessRecord, read_stored
 
     path = folder / "robustness.json"
-    r = read_json(path, "a robustness study (JSON)")
-    if not isinstance(r, dict) or not isinstance(r.get("boundaries"), list) or not isinstance(r.get("points"), list):
-        raise FfsmError(f"{path}: expected the robustness.json ffsm robustness writes (boundaries and points)")
-    factors = [n for n in r.get("factors", {}) if n in FACTORS]  # paths are made of known names only
-    kinds = [checked_name(k, "controller", path) for k in r.get("controllers", [])]
-    draws = ("the scenario's own plant" if r.get("nominal") else f"{r.get('samples')} draws of its [sweep]")
+    r = read_stored(path, RobustnessRecord, "a robustness study (JSON)")
+    factors = [n for n in r.factors if n in FACTORS]  # paths are made of known names only
+    kinds = [checked_name(k, "controller", path) for k in r.controllers]
+    draws = "the scenario's own plant" if r.nominal else f"{r.samples} draws of its [sweep]"
     parts = [_header(f"Robustness: {folder.resolve().name}",
                      [f"{len(kinds)} controller(s) × {len(factors)} factor(s)", draws,
-                      f"seed {r.get('seed')}",
-                      f"K = {r.get('steps')} bisection steps", f"ran with ffsm {r.get('ffsm_version', '?')}"])]
-    source = r.get("scenario") if isinstance(r.get("scenario"), str) else None
-    text = None
-    if source:
-        try:
-            text = checked_text(source, "the study's scenario file")
-        except FfsmError:  # moved: the study holds its text
-            text = r.get("scenario_text") if isinstance(r.get("scenario_text"), str) else None
-    shown = shown_path(source, folder) if source else None
-    parts.append("<h2>Scenario</h2>" + (scenario_block(Path(source).stem, str(text), shown) if text else
-                                        note(f"scenario text not found ({shown or 'not recorded'})")))
-    cell = {(b.get("controller"), b.get("factor")): b.get("text", "") for b in r["boundaries"] if isinstance(b, dict)}
-    meta = r.get("factors", {})
-    heads = {n: f"{n}: {meta[n].get('words', '')} kept [{meta[n].get('unit', '')}]" for n in factors}
+                      f"seed {r.seed}", f"K = {r.steps} bisection steps", f"ran with ffsm {r.ffsm_version or '?'}"])]
+    text, why = recorded_scenario([r.scenario_text], r.scenario, r.scenario_sha256,
+                                  lambda t: hashlib.sha256(t.encode()).hexdigest(), folder)
+    shown = shown_path(r.scenario, folder) if r.scenario else None
+    parts.append("<h2>Scenario</h2>" + (scenario_block(Path(r.scenario or "scenario").stem, str(text), shown)
+                                        if text else note(why)))
+    cell = {(b.controller, b.factor): b.text for b in r.boundaries}
+    meta = r.factors
+    heads = {n: f"{n}: {meta[n].words} kept [{meta[n].unit}]" for n in factors}
     parts.append("<h2>Boundaries</h2><p>Each cell: the last value at which the funnel was kept on every draw – the "
                  "first at which it was not (a bracket ×2 from the benign value, then bisection).</p>")
     parts.append(table(["controller", *factors], [{"controller": k, **{n: cell.get((k, n), "") for n in factors}}
                                                   for k in kinds], headers=heads))
-    refused = [(b.get("controller"), b.get("factor"), x.get("value"), x.get("reason"))
-               for b in r["boundaries"] if isinstance(b, dict) for x in (b.get("refused") or []) if isinstance(x, dict)]
+    refused = [(b.controller, b.factor, x.value, x.reason) for b in r.boundaries for x in b.refused]
     if refused:  # why a value was not run (robustness.md lists the same)
         def item(k, n, v, why):
             value = f"{v:.4g}" if isinstance(v, float) else str(v)
-            unit = str(meta.get(n, {}).get("unit", ""))
-            return f"<li>{esc(str(k))}, <code>{esc(str(n))}</code> = {esc(value)} {esc(unit)}: {esc(str(why))}</li>"
+            unit = meta[n].unit if n in meta else ""
+            return f"<li>{esc(k)}, <code>{esc(n)}</code> = {esc(value)} {esc(unit)}: {esc(why)}</li>"
 
         parts.append("<p>Values ffsm refused to run (not kept: the boundary of what it can integrate or size, not a "
                      "loss of the funnel):</p><ul>" + "".join(item(*x) for x in refused) + "</ul>")
     for n in factors:
         m = meta[n]
-        parts.append(f"<h3>{esc(n)}</h3><p>{esc(m.get('what', ''))}; sets <code>{esc(m.get('field', ''))}</code>; "
-                     f"limit {esc(m.get('limit', ''))}.</p>")
+        parts.append(f"<h3>{esc(n)}</h3><p>{esc(m.what)}; sets <code>{esc(m.field)}</code>; limit {esc(m.limit)}.</p>")
         parts.append(figure(folder / f"robustness_{n}.png", f"worst funnel margin against {n}, one line per "
                                                             "controller: dashed the last value kept, dotted the "
                                                             "first not kept (× where ffsm refused to run it); 0 "
                                                             "the funnel's edge"))
     cols = ["controller", "factor", "value", "samples", "kept", "worst_margin", "median_margin", "statuses"]
-    rows = [{**{c: p.get(c) for c in cols}, "statuses": ", ".join(f"{k} {v}" for k, v in
-                                                                  (p.get("statuses") or {}).items())}
-            for p in r["points"] if isinstance(p, dict)]
+    rows = [{**p.model_dump(include=set(cols)), "statuses": ", ".join(f"{k} {v}" for k, v in p.statuses.items())}
+            for p in r.points]
     parts.append("<details><summary>Every evaluated value</summary>"
                  + table(cols, rows, numeric=["value", "samples", "kept", "worst_margin", "median_margin"])
                  + "</details>")

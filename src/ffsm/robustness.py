@@ -38,7 +38,7 @@ import math
 import time
 import typing
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -236,8 +236,9 @@ FACTORS: dict[str, Factor] = {f.name: f for f in (
            limit=lambda d, c: 2.0**-20 * (_first(d, "plant.joints", "stiffness")
                                           or _default("plant.joints", "stiffness", 1e4)),
            apply=_set_stiffness, words="lowest"),
-    Factor("friction", "the joints' Coulomb friction (static kept at its ratio to it, ≥ 1; the other "
-           "[plant.friction] fields the scenario's or their defaults)", "N m", "up",
+    Factor("friction", "the joints' Coulomb friction (static kept at its ratio to it, ≥ 1, or equal to it where "
+           "the scenario declares no coulomb and static; the other [plant.friction] fields the scenario's or their "
+           "defaults)", "N m", "up",
            "plant.friction.coulomb, static", "2^16 × the benign value", table="plant.friction",
            benign=lambda d, c: _first(d, "plant.friction", "coulomb") or 1e-3,
            limit=lambda d, c: 2.0**16 * (_first(d, "plant.friction", "coulomb") or 1e-3),
@@ -324,10 +325,13 @@ class Search:
     bracket: tuple[float | None, float | None]
     evaluated: list = field(default_factory=list)
     refused: list = field(default_factory=list)
+    held_margin: float | None = None  # the worst margin at ``held`` (:func:`sharpen`)
+    checked: list = field(default_factory=list)  # (value, kept) of the values checked below ``held``
+    shape: str = ""  # "", KNIFE_EDGE or NOT_MONOTONE (:func:`sharpen`)
 
     @property
     def evaluations(self) -> int:
-        return len(self.evaluated)
+        return len(self.evaluated) + len(self.checked)
 
 
 def search(kept_at: Callable[[float], bool], benign: float, limit: float, *, up: bool, steps: int,
@@ -416,6 +420,53 @@ def search(kept_at: Callable[[float], bool], benign: float, limit: float, *, up:
     return done(BRACKETED, h, f, b, lim, bracket)
 
 
+#: how sharp a boundary is (THEORY §14a): values checked on the benign side of the one held, and the margin
+#: there below which it is a knife edge (a fraction of the funnel's tight side δ)
+CHECKS = 3
+KNIFE_FRACTION = 0.01
+KNIFE_EDGE, NOT_MONOTONE = "knife edge", "not monotone"
+
+
+def sharpen(s: Search, kept_at: Callable[[float], bool], held_margin: float | None, delta: float, *, up: bool,
+            quantum: float | None = None) -> Search:
+    """How sharp the boundary of ``s`` is, before it is printed (THEORY §14a): its worst margin at the held
+    value, and CHECKS values on the benign side of it (a delay: the CHECKS samples below; a geometric factor:
+    steps of the final bracket's ratio, at most ×2 each), stopping at the benign value. A value checked there
+    that is lost (or refused) makes it NOT_MONOTONE: the study's answer is not a boundary; else a margin at the
+    held value below KNIFE_FRACTION δ makes it a KNIFE_EDGE: the error rides the funnel's wall there, and any
+    value near it may go either way."""
+    s.held_margin = held_margin
+    if s.status not in (BRACKETED, REFUSED) or s.held is None:
+        return s
+    seen = dict(s.evaluated)
+    if quantum is not None:
+        n_h, n_b = int(round(s.held / quantum)), int(round(s.benign / quantum))
+        values = [float(f"{n * quantum:.12g}") for n in range(n_h - 1, max(n_b - 1, n_h - 1 - CHECKS), -1)]
+    else:
+        q = min(max(s.failed / s.held, s.held / s.failed), 2.0)
+        values, v = [], s.held
+        for _ in range(CHECKS):
+            v = rounded(v / q if up else v * q)
+            if (v < s.benign) if up else (v > s.benign):
+                break
+            values.append(v)
+    for v in values:
+        if v in seen:
+            ok = seen[v]
+        else:
+            try:
+                ok = bool(kept_at(v))
+            except ValueRefused:
+                ok = False
+            s.checked.append((v, ok))
+        if not ok:
+            s.shape = NOT_MONOTONE
+            return s
+    if held_margin is not None and held_margin < KNIFE_FRACTION * delta:
+        s.shape = KNIFE_EDGE
+    return s
+
+
 # --------------------------------------------------------------------------- one evaluated value
 
 
@@ -478,9 +529,15 @@ def held_text(f: Factor, s: Search) -> str:
         return f"failed at the benign value {v(s.failed)} {f.unit}"
     if s.status == KEPT_TO_LIMIT:
         return f"kept up to the limit {v(s.held)} {f.unit}"
+    sharp = ""
+    if s.shape == NOT_MONOTONE:
+        lost = next(x for x, ok in s.checked if not ok)
+        sharp = f" (not monotone: {v(lost)} {f.unit}, better, was lost)"
+    elif s.shape == KNIFE_EDGE:
+        sharp = f" (knife edge: worst margin {s.held_margin:.2g} at {v(s.held)})"
     if s.status == REFUSED:
-        return f"kept up to {v(s.held)} {f.unit}; {v(s.failed)} {f.unit} refused"
-    return f"{v(s.held)}–{v(s.failed)} {f.unit}"
+        return f"kept up to {v(s.held)} {f.unit}; {v(s.failed)} {f.unit} refused{sharp}"
+    return f"{v(s.held)}–{v(s.failed)} {f.unit}{sharp}"
 
 
 def robustness(scenario, out, *, controllers: Sequence[str] | None = None, factors: Sequence[str] | None = None,
@@ -511,6 +568,8 @@ def robustness(scenario, out, *, controllers: Sequence[str] | None = None, facto
         check_seed(seed, "--seed")
     if horizon is not None:
         check_timing(case, horizon)  # a horizon with no sample, or too long to log, before anything runs
+        # the case the points run: every factor's benign value and limit (delay, T_s) is of the asked horizon
+        case = replace(case, sim_kwargs={**case.sim_kwargs, "horizon": float(horizon)})
     text, base_dir = read_text(path), path.resolve().parent
     data = tomllib.loads(text)
     kinds = list(dict.fromkeys(controllers or case.scenario.controllers))
@@ -535,12 +594,43 @@ def robustness(scenario, out, *, controllers: Sequence[str] | None = None, facto
     if nominal and samples > 1:
         say(f"{path} has no [sweep]: the scenario's own plant, one run per value (--samples {samples} ignored)")
 
+    held_gains: dict = {}
+
+    def benign_gains(kind: str, f: Factor) -> dict | None:
+        """Along a plant-feature factor, the auto gains sized and verified at the benign value (the declared
+        plant's features included, THEORY §10c), held at every value: the study measures the controller, not
+        the sizing's verdict at each value (THEORY §14a). None: the controller's gains are explicit."""
+        spec = case.scenario.controllers[kind]
+        if f.table is None or not f.table.startswith("plant.") or not spec.auto:
+            return None
+        if (kind, f.name) not in held_gains:
+            from .scenario.load import build
+
+            def at_benign(d):
+                f.apply(d, f.benign(_for(data, kind), case), case)
+            btext = scenario_text_for(text, base_dir, [kind], at_benign)
+            where = f"{path}: --factor {f.name} = {_tag(f.benign(_for(data, kind), case))} {f.unit}"
+            try:
+                bcase = build(btext, str(path), base_dir)
+                sized = bcase.sized(kind)
+                if not sized.feasible:
+                    bcase.controller(kind)  # raises the refusal, in its words
+            except (ScenarioError, ControlError, ModelError) as exc:
+                line = str(exc).splitlines()[0]
+                raise ValueRefused(f"{where}: {line}", line.removeprefix(f"{path}: ")) from None
+            options = ("discretization", "actuator_bandwidth")  # the controller's options, not gains: kept in
+            held_gains[kind, f.name] = {g: v for g, v in sized.gains.items() if g not in options}  # their tables
+        return held_gains[kind, f.name]
+
     def sweep_point(kind: str, f: Factor, value: float) -> Point:
         folder = out / "points" / kind / f.name / _tag(value)
         folder.mkdir(parents=True, exist_ok=True)
+        held = benign_gains(kind, f)
 
         def edit(d):
             f.apply(d, value, case)
+            if held is not None:
+                d["controllers"][kind]["gains"] = held
         spath = folder / "scenario.toml"
         spath.write_text(scenario_text_for(text, base_dir, [kind], edit), encoding="utf-8")
         try:
@@ -590,7 +680,12 @@ def robustness(scenario, out, *, controllers: Sequence[str] | None = None, facto
                     return p.held
 
                 benign, limit = f.benign(_for(data, kind), case), f.limit(_for(data, kind), case)
-                s = search(kept_at, benign, limit, up=f.up, steps=steps, quantum=_ts(data) if f.integer else None)
+                quantum = _ts(data) if f.integer else None
+                s = search(kept_at, benign, limit, up=f.up, steps=steps, quantum=quantum)
+                at = [p.worst_margin for p in study.points if (p.controller, p.factor, p.value) == (kind, f.name,
+                                                                                                 s.held)]
+                sharpen(s, kept_at, at[-1] if at else None, float(np.min(case.funnel.delta)), up=f.up,
+                        quantum=quantum)
                 study.searches[(kind, f.name)] = s
                 say(f"{kind} {f.name}: {held_text(f, s)} ({s.evaluations} evaluations)")
     finally:
@@ -623,6 +718,8 @@ def summary(study: Study) -> dict:
             "boundaries": [{"controller": k, "factor": n, "status": s.status, "held": s.held, "failed": s.failed,
                             "benign": s.benign, "limit": s.limit, "bracket": list(s.bracket),
                             "evaluations": s.evaluations, "text": held_text(FACTORS[n], s),
+                            "held_margin": s.held_margin, "shape": s.shape,
+                            "checked": [{"value": v, "kept": ok} for v, ok in s.checked],
                             "refused": [{"value": v, "reason": why} for v, why in s.refused]}
                            for (k, n), s in study.searches.items()],
             "points": [asdict(p) for p in study.points]}

@@ -43,9 +43,10 @@ from ..sim.features import (
     PlantFeatures,
     check_features,
     feature_log_bytes,
+    feature_ring_bytes,
     feature_substeps,
 )
-from ..sim.simulate import check_run_size, check_seed, default_substeps
+from ..sim.simulate import check_run_size, check_seed, default_substeps, memory_budget
 from ..sim.world import Disturbance, Sensors, Sinusoid
 from .schema import Scenario, SubfieldError
 
@@ -182,6 +183,7 @@ class Case:
                 raise ScenarioError(f"{self.source}: controllers.{kind}.discretization: only PPASTDO has an "
                                     "observer to discretize")
             gains["discretization"] = spec.discretization
+        gains.update(self._knows(kind))
         if spec.auto:
             names = ["lam"] + [g.name for g in CONTROLLERS[kind].gains]
             unknown = set(spec.explicit_gains) - set(names) - {"sigma_ratio", "damping", "null_damping",
@@ -190,6 +192,23 @@ class Case:
                 raise ScenarioError(f"{self.source}: controllers.{kind}.gains: unknown gain(s) {sorted(unknown)} "
                                     f"beside auto; expected {', '.join(names)}")
         return spec, gains
+
+    def _knows(self, kind: str) -> dict:
+        """The controller's options from its [controllers.KIND.knows] table (THEORY §10d)."""
+        spec = self.scenario.controllers[kind]
+        if spec.knows is None or spec.knows.actuator_bandwidth is None:
+            return {}
+        if kind != "PPASTDO":
+            raise ScenarioError(f"{self.source}: controllers.{kind}.knows: only PPASTDO uses what it knows (its "
+                                "observer predicts with the delivered torque, THEORY §10d)")
+        bw = spec.knows.actuator_bandwidth
+        if bw == "plant":
+            act = self.scenario.plant.actuators
+            if act is None or act.bandwidth is None:
+                raise ScenarioError(f"{self.source}: controllers.{kind}.knows.actuator_bandwidth = \"plant\": the "
+                                    "scenario declares no [plant.actuators] bandwidth; expected a bandwidth in Hz")
+            bw = act.bandwidth
+        return {"actuator_bandwidth": float(bw)}
 
     def controller(self, kind: str, nominal: Model | None = None) -> Controller:
         """A controller of this case, built from the nominal model with the scenario's gains."""
@@ -215,6 +234,51 @@ class Case:
             if hit:
                 where += ".tau_max" if hit.group(1) == "tau_max" else f".gains.{hit.group(1)}"
             raise ScenarioError(f"{self.source}: {where}: {msg}") from None
+
+    def _drift_cause(self) -> str | None:
+        """The initial field whose motion alone carries the tool out of the funnel within the first control
+        period — the initial velocity held over T_s, before any torque can act (THEORY §7) — as
+        ``initial.FIELD: value V: …``; None when the start does not. A sizing whose nominal run then stops is
+        the start's fault, not the gains' (a momentum of 1e6 N s on P2 moves its tool by metres in 1 ms).
+        The field: the one whose removal keeps the tool in (``initial.momentum``, else ``initial.dtheta``)."""
+        from ..algorithms import integrate
+        from ..control.kernels import se3_error
+        from ..sim.world import initial_state
+
+        kw, ini, model = self.sim_kwargs, self.scenario.initial, self.nominal
+        Ts = kw["Ts"]
+        funnel = self.funnel.for_task(self.task.m)
+        gd0, gd1 = (tuple(map(np.asarray, self.trajectory.sample(t))) for t in (0.0, Ts))
+
+        def leaves(momentum, dtheta):
+            """(component, its error after one period, its bound) where the drift leaves the funnel, or None."""
+            q0, v0 = initial_state(model, kw["theta0"], dtheta, momentum, kw["base_position"], kw["base_quaternion"])
+            e0 = se3_error(frame_pose(model, q0, self.task.frame), np.zeros(6), *gd0)[0][self.task.index]
+            q1 = integrate(model, q0, v0, Ts)
+            e1 = se3_error(frame_pose(model, q1, self.task.frame), np.zeros(6), *gd1)[0][self.task.index]
+            lo, hi = funnel.bounds(Ts, funnel.sign(e0))
+            out = [k for k in range(self.task.m) if not (np.isfinite(e1[k]) and lo[k] < e1[k] < hi[k])]
+            return None if not out else (out[0], float(e1[out[0]]), float(hi[out[0]] if e1[out[0]] > 0 else lo[out[0]]))
+
+        try:
+            with np.errstate(all="ignore"):
+                hit = leaves(kw["momentum0"], kw["dtheta0"])
+                if hit is None:
+                    return None
+                field = next((name for name, without in (("momentum", (None, kw["dtheta0"])),
+                                                        ("dtheta", (kw["momentum0"], None)))
+                              if getattr(ini, name) is not None and np.any(getattr(ini, name))
+                              and leaves(*without) is None), None)
+        except (FfsmError, ValueError, np.linalg.LinAlgError):
+            return None
+        k, e1, bound = hit
+        name = self.task.names[k]
+        where = f"initial.{field}: value {_short(list(getattr(ini, field)))}" if field else \
+            "initial (dtheta, momentum)"
+        what = {"momentum": "an initial momentum", "dtheta": "initial joint rates"}.get(field, "an initial state")
+        return (f"{where}: the initial velocity alone carries the tool out of the funnel within the first control "
+                f"period (component {name}: e = {e1:.3g} at t = timing.Ts = {Ts:g} s, the funnel's bound "
+                f"{bound:.3g}), before any torque can act; expected {what} the funnel can hold")
 
     def _sizing_cause(self, exc: FfsmError) -> str:
         """A sizing's refusal with what it was computed on, where that is not the scenario as written: the nominal
@@ -286,20 +350,27 @@ class Case:
         return f"controllers.{kind}.gains: auto: {alone.why(Ts, rho_inf)} (and with {set_} set beside auto)"
 
 
-    def sized(self, kind: str, *, with_fixed: bool = True):
+    def verified(self, kind: str):
+        """Controller ``kind``'s explicit gains (a funnel law's, not auto) run on the verification runs of the auto
+        gains, the declared plant's features included (THEORY §10c step 4, :func:`ffsm.sim.gain_check.verify_given`):
+        what ``ffsm check`` says of them. Computed once per scenario text."""
+        return self.sized(kind, given=True)
+
+    def sized(self, kind: str, *, with_fixed: bool = True, given: bool = False):
         """The auto gains of controller ``kind`` (THEORY §10c), computed once per scenario text and seed-free;
-        ``with_fixed=False``: sized without the gains set beside auto (what :meth:`_refusal` compares with).
+        ``with_fixed=False``: sized without the gains set beside auto (what :meth:`_refusal` compares with);
+        ``given``: not sized, the explicit gains verified (:meth:`verified`).
 
         The one place where the sizing's failures become refusals: one line under ``controllers.KIND.gains``
         whatever stops it (a nominal run that ends at once, a singular matrix along it), and no numpy warning
         reaches the terminal (the values it would warn of are refused by the finiteness checks instead)."""
         import warnings
 
-        key = (_sizing_key(self.text), kind, with_fixed)
+        key = (_sizing_key(self.text), kind, with_fixed, given)
         if key not in _SIZED:
             from . import sized_store
 
-            stored_as = sized_store.key(key[0], kind, with_fixed, self._urdf_path())
+            stored_as = sized_store.key(key[0], kind, with_fixed, self._urdf_path(), given)
             kept = sized_store.load(stored_as)  # a check's or run's sizing of this very text, arm and ffsm
             if kept is not None:
                 _SIZED[key] = kept
@@ -313,9 +384,11 @@ class Case:
             fixed = self._fixed_gains(kind) if with_fixed else {}
             if spec.discretization is not None:
                 fixed["discretization"] = spec.discretization
-            where = f"{self.source}: controllers.{kind}.gains: auto"
+            fixed.update(self._knows(kind))
+            where = f"{self.source}: controllers.{kind}.gains" + ("" if given else ": auto")
+            doing = f"verifying {kind}'s gains" if given else f"sizing {kind}'s auto gains"
             try:
-                with waiting(f"{self.name}: sizing {kind}'s auto gains (a nominal run of {kw['horizon']:g} s, "
+                with waiting(f"{self.name}: {doing} (a nominal run of {kw['horizon']:g} s, "
                              "THEORY §10c)") as say, np.errstate(all="ignore"), warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)
                     sized = size_gains(
@@ -327,10 +400,13 @@ class Case:
                         # the advice (a T_s and a ρ∞ that pass) is for the sized gains, not for fixed ones
                         advise=not (with_fixed and self._fixed_gains(kind)),
                         progress=self.progress or (lambda line: say(f"{self.name}: {line}")),
-                        trajectory_for=lambda model: build_trajectory(self.scenario, model, self.task, self.source)
+                        trajectory_for=lambda model: build_trajectory(self.scenario, model, self.task, self.source),
+                        features=kw.get("features"), given={kind: self._declared(kind)[1]} if given else None,
                     )[kind]
             except FfsmError as exc:
-                raise ScenarioError(f"{where}: {self._sizing_cause(exc)}") from None
+                drift = self._drift_cause()  # the start's fault, not the gains': under the initial field
+                raise ScenarioError(f"{self.source}: {drift}" if drift else f"{where}: {self._sizing_cause(exc)}") \
+                    from None
             except np.linalg.LinAlgError as exc:
                 raise ScenarioError(f"{where}: the model is singular along the nominal run ({exc}): its masses, "
                                     "inertias or lengths (and a [capture]'s target) are too far apart for the "
@@ -671,11 +747,21 @@ def check_timing(case: Case, horizon: float | None = None) -> int:
              "log_every": "output.log_every", "substeps": "timing.substeps"}
     try:
         f = case.sim_kwargs.get("features")
-        return check_run_size(sc.timing.horizon if horizon is None else horizon, sc.timing.Ts, sc.output.log_every,
-                              sc.timing.substeps, nq=m.nq, nv=m.nv, n=m.n, m=case.task.m, names=names,
-                              extra_row=0 if f is None else feature_log_bytes(f, m))
+        K = check_run_size(sc.timing.horizon if horizon is None else horizon, sc.timing.Ts, sc.output.log_every,
+                           sc.timing.substeps, nq=m.nq, nv=m.nv, n=m.n, m=case.task.m, names=names,
+                           extra_row=0 if f is None else feature_log_bytes(f, m))
     except FfsmError as exc:
         raise ScenarioError(f"{case.source}: {exc}") from None
+    lat = f.latency if isinstance(f, PlantFeatures) else None
+    if lat is not None:  # the delay rings, sized by the run (features.ring_rows): a long run of long delays
+        need, budget = feature_ring_bytes(f, m, sc.timing.Ts, K + 1), memory_budget()
+        if need > budget:
+            key = max(("encoders", "base", "tool", "compute"), key=lambda k: getattr(lat, k))
+            raise ScenarioError(f"{case.source}: plant.latency.{key} = {getattr(lat, key):g} s at timing.Ts = "
+                                f"{sc.timing.Ts:g} s over {K + 1} samples: delay rings of {need / 1e9:.3g} GB, more "
+                                f"than the {budget / 1e9:.3g} GB a run may use here (half the memory available): "
+                                f"shorten plant.latency.{key} or the horizon, or lengthen timing.Ts")
+    return K
 
 
 def capture_target(spec, source: str, mass: float = 1.0, inertia: float = 1.0, offset=None,

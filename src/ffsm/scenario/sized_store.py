@@ -4,12 +4,12 @@ minutes on a 7-joint arm).
 
 A result is stored as JSON in ``sized/`` beside the compiled kernels' folders (:func:`ffsm._cache.configure`'s
 parent folder: ``~/.cache/ffsm`` by default, ``FFSM_CACHE_DIR`` to choose; ``FFSM_SIZED_DIR`` names this folder
-itself), one file per key. The key is a hash of
-everything the sizing reads: the scenario's text without its seed lines (the sizing does not draw), the
-controller and whether the gains set beside auto take part, the contents of the arm's URDF, ffsm's version and the
-text of ffsm's own modules (an edited checkout sizes afresh), and numpy's version. A file that cannot be read or
-does not hold what is expected is ignored (sized again, and rewritten); a folder that cannot be written keeps
-nothing, silently — the gains are then sized as before.
+itself), one file per key. The key is a hash of everything the sizing reads: the scenario's text without its
+seed lines (the sizing does not draw), the controller, whether the gains set beside auto take part and whether
+it is the explicit gains' verification, the contents of the arm's URDF, ffsm's version and the text of ffsm's
+own modules (an edited checkout sizes afresh), and numpy's version. A file that cannot be read or does not hold
+what is expected is ignored (sized again, and rewritten); a folder that cannot be written keeps nothing,
+silently — the gains are then sized as before.
 """
 
 from __future__ import annotations
@@ -54,10 +54,12 @@ def folder() -> Path | None:
     return Path(cache).parent / "sized"
 
 
-def key(text: str, kind: str, with_fixed: bool, urdf: Path | None) -> str:
-    """The file name of one sizing's result (module docstring)."""
+def key(text: str, kind: str, with_fixed: bool, urdf: Path | None, given: bool = False) -> str:
+    """The file name of one sizing's result (module docstring); ``given``: the explicit gains' verification
+    (``Case.verified``), not a sizing."""
     h = hashlib.sha256(_code_hash().encode())
-    h.update(b"\0" + text.encode() + b"\0" + kind.encode() + (b"\0fixed" if with_fixed else b"\0alone"))
+    h.update(b"\0" + text.encode() + b"\0" + kind.encode() + (b"\0fixed" if with_fixed else b"\0alone")
+             + (b"\0given" if given else b"\0auto"))
     if urdf is not None:
         try:
             h.update(b"\0urdf\0" + urdf.read_bytes())

@@ -155,29 +155,46 @@ def write_table(out: Path, df, schema, csv: bool = False) -> dict:
     return paths
 
 
+def scenario_digest(scenario) -> str:
+    """The hash ``sweep.json`` records of a sweep's scenario (a :class:`~ffsm.scenario.Scenario`): of what the
+    scenario means, so that a comment or a reordered table is the same sweep."""
+    return hashlib.sha256(scenario.model_dump_json().encode()).hexdigest()
+
+
 def manifest(case: Case, plan: Plan, horizon: float) -> dict:
     from .. import __version__
 
-    digest = hashlib.sha256(case.scenario.model_dump_json().encode()).hexdigest()
-    # the scenario's file resolved: the report finds it (and names it relative to the sweep) from any folder
+    # the scenario's file resolved (the page names it relative to the sweep) and its text: the page shows the
+    # text recorded here, never a file by the path a folder names (pages.recorded_scenario)
     source = case.source if case.source.startswith("<") else str(Path(case.source).resolve())
-    return {"scenario": source, "scenario_sha256": digest, "seed": plan.seed, "horizon": horizon,
-            "parameters": plan.columns, "origin": plan.origin, "ffsm_version": __version__}
+    return {"scenario": source, "scenario_sha256": scenario_digest(case.scenario), "scenario_text": case.text,
+            "seed": plan.seed, "horizon": horizon, "parameters": plan.columns, "origin": plan.origin,
+            "ffsm_version": __version__}
 
 
 def check_manifest(out: Path, man: dict) -> None:
+    """Refuse ``out`` if it holds a sweep of something else than ``man`` says, or stored rows whose manifest is
+    gone or unreadable (what they are a sweep of is unknown: they are never taken for this sweep's); then
+    write ``man`` as ``sweep.json``."""
+    from ..stored import SweepManifest, read_stored
+
     path = out / "sweep.json"
-    if path.exists():
+    stored = sorted((out / "rows").glob("s*.parquet"))
+    old = None
+    if path.exists() or path.is_symlink() or stored:
         try:
-            old = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            old = None
-        if old is not None:
-            for key, what in (("scenario_sha256", "scenario"), ("seed", "seed"), ("horizon", "horizon"),
-                              ("parameters", "drawn parameters")):
-                if old.get(key) != man[key]:
-                    raise FfsmError(f"{out}: holds a sweep with another {what} ({path.name}: {old.get(key)!r}); "
-                                    "use another --out, or remove the folder to start over")
+            old = read_stored(path, SweepManifest, "a sweep's manifest (JSON)").model_dump()
+        except FfsmError as exc:
+            if stored:
+                raise FfsmError(f"{out}: holds {len(stored)} stored sample(s) in rows/ but no readable manifest "
+                                f"({str(exc).splitlines()[0]}): what they are a sweep of is unknown; use another "
+                                "--out, or remove the folder to start over") from None
+    if old is not None:
+        for key, what in (("scenario_sha256", "scenario"), ("seed", "seed"), ("horizon", "horizon"),
+                          ("parameters", "drawn parameters")):
+            if old.get(key) != man[key]:
+                raise FfsmError(f"{out}: holds a sweep with another {what} ({path.name}: {old.get(key)!r}); "
+                                "use another --out, or remove the folder to start over")
     with atomic_path(path) as tmp:
         Path(tmp).write_text(json.dumps(man, indent=1) + "\n", encoding="utf-8")
 

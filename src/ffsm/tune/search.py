@@ -135,8 +135,11 @@ def _evaluate(path: Path, out: Path, samples: int, kind: str, seed: int, objecti
     values = {}
     for name in objectives:
         col, _, pick = OBJECTIVES[name]
-        x = df[col].astype(float)
-        values[name] = float(pick(x.fillna(-1.0 if name == "margin" else math.inf)))
+        if name == "margin":  # over every run: a run that left the funnel has its (negative) margin
+            values[name] = float(pick(margin)) if len(df) else -1.0
+        else:  # the torque of the runs that kept the funnel (a run cut short at a violation says nothing of it)
+            x = df[col].astype(float)[ok]
+            values[name] = float(pick(x.fillna(math.inf))) if len(x) else math.inf
     return Evaluation(gains, samples, int(ok.sum()), float(margin.min()),
                       None if worst is None else int(df["sample"].values[worst]),
                       None if worst is None else int(df["seed"].values[worst]), values, out)
@@ -151,6 +154,63 @@ def _box(case, kind: str) -> dict[str, tuple[float, float]]:
                             f"of {', '.join(TUNED[kind])}")
         box[g] = (float(rng[0]), float(rng[1]))
     return box
+
+
+def check_box(box: dict, auto_gains: dict, kind: str, text: str, base_dir: Path, source: str) -> None:
+    """Refuse, before any trial, a box whose gains ffsm would refuse: the scenario written with the gains at
+    each corner of the box (every factor at its low or high end) is validated as every trial's file is, and
+    the first refusal names ``tune.box`` and the gain it came from (``[1e-300, 1e300]`` would otherwise
+    pass and stop the study at its first trial, naming that trial's file)."""
+    import itertools
+
+    from ..scenario import parse
+
+    names = list(box)
+    for ends in itertools.product((0, 1), repeat=len(names)):
+        factors = {g: box[g][e] for g, e in zip(names, ends, strict=True)}
+        try:
+            parse(scenario_with_gains(text, base_dir, kind, scaled_gains(auto_gains, kind, factors)), source)
+        except FfsmError as exc:
+            why = str(exc).splitlines()[0].removeprefix(f"{source}: ")
+            hit = next((g for g in names for t in (g, *TUNED[kind][g]) if f"gains.{t}:" in why), None)
+            at = ", ".join(f"{g} × {f:g}" for g, f in factors.items())
+            where = f"tune.box.{hit} = [{box[hit][0]:g}, {box[hit][1]:g}]" if hit else "tune.box"
+            raise FfsmError(f"{source}: {where}: the auto gains scaled to a corner of the box ({at}) are refused "
+                            f"({why}); expected a box whose gains ffsm accepts") from None
+
+
+#: the tables every Optuna study storage has (its schema's version and its studies)
+_STUDY_TABLES = frozenset({"studies", "version_info"})
+
+
+def study_storage(path: Path) -> str:
+    """The storage URL of the study kept in ``path`` (``OUT/tune.db``), after checking that the file, if there,
+    is such a study: a regular file, a SQLite database that reads whole, with the tables of one (an empty
+    database is a new study). Anything else (random bytes, a file cut short, a text file, a folder, another
+    program's SQLite database, which Optuna would add its tables to) is one line naming the file."""
+    import contextlib
+    import sqlite3
+
+    from .._files import checked
+
+    path = Path(path).resolve()
+    fix = "remove it to start the study over, or use another --out"
+    if path.exists() or path.is_symlink():
+        checked(path, f"the tuning study ffsm tune keeps (SQLite); {fix}", limit=None)
+        try:
+            with contextlib.closing(sqlite3.connect(path.as_uri() + "?mode=ro", uri=True)) as db:
+                health = db.execute("PRAGMA quick_check").fetchone()[0]
+                tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        except sqlite3.Error as exc:
+            raise FfsmError(f"{path}: not a readable SQLite database ({exc}), expected the tuning study ffsm tune "
+                            f"keeps; {fix}") from None
+        if health != "ok":
+            raise FfsmError(f"{path}: a damaged SQLite database ({str(health).splitlines()[0]}), expected the tuning "
+                            f"study ffsm tune keeps; {fix}")
+        if tables and not _STUDY_TABLES <= tables:
+            raise FfsmError(f"{path}: another program's SQLite database (tables {', '.join(sorted(tables)[:5])}), "
+                            f"expected the tuning study ffsm tune keeps; {fix}")
+    return f"sqlite:///{path}"
 
 
 def tune(scenario, out, controller: str, *, trials: int, samples: int, objectives=("margin",),
@@ -205,27 +265,44 @@ def tune(scenario, out, controller: str, *, trials: int, samples: int, objective
     missing = [g for g in TUNED[controller] if g not in auto_gains]
     for g in missing:
         box.pop(g)
+    text, base_dir = read_text(path), path.resolve().parent
+    check_box(box, auto_gains, controller, text, base_dir, str(path))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    text, base_dir = read_text(path), path.resolve().parent
     train_seed = plan.seed
     verify_seed = _seed_of(train_seed, _SALT)
     settings = {"scenario": hashlib.sha256(text.encode()).hexdigest()[:16], "controller": controller,
                 "objectives": list(objectives), "samples": samples, "seed": train_seed, "horizon": horizon,
                 "min_margin": min_margin,
                 "box": {g: list(b) for g, b in box.items()}}
-    storage = f"sqlite:///{(out / 'tune.db').resolve()}"
+    storage = study_storage(out / "tune.db")
     directions = [OBJECTIVES[o][1] for o in objectives]
     optuna.logging.set_verbosity(optuna.logging.WARNING)
 
     def study_for(k: int):
-        sampler = optuna.samplers.TPESampler(seed=_seed_of(train_seed, k), n_startup_trials=min(8, max(2, trials // 3)))
-        return optuna.create_study(study_name="ffsm-tune", storage=storage, sampler=sampler,
-                                   directions=directions, load_if_exists=True)
+        from sqlalchemy.exc import SQLAlchemyError
 
+        sampler = optuna.samplers.TPESampler(seed=_seed_of(train_seed, k), n_startup_trials=min(8, max(2, trials // 3)))
+        try:
+            return optuna.create_study(study_name="ffsm-tune", storage=storage, sampler=sampler,
+                                       directions=directions, load_if_exists=True)
+        except SQLAlchemyError as exc:  # what study_storage could not see (a file changed since)
+            raise FfsmError(f"{out / 'tune.db'}: the tuning study cannot be opened ({type(exc).__name__}: "
+                            f"{str(exc.orig if getattr(exc, 'orig', None) else exc).splitlines()[0]})") from None
+
+    # trials' stored samples are this study's only as its tune.db says (its settings): never without it
+    kept = sorted((out / "trials").glob("*/sweep/rows/s*.parquet"))
+    lost = (f"{out}: holds the stored samples of {len({p.parent.parent.parent for p in kept})} trial(s) in trials/ "
+            "but {}: what they are trials of is unknown; use another --out, or remove the folder to start over")
+    if kept and not (out / "tune.db").exists():
+        raise FfsmError(lost.format("no tune.db"))
     study = study_for(0)
     stored = study.user_attrs.get("settings")
     if stored is None:
+        if kept or study.get_trials(deepcopy=False):
+            raise FfsmError(lost.format("its tune.db records no settings") if kept else
+                            f"{out / 'tune.db'}: holds trials but no settings; use another --out, or remove the "
+                            "folder to start over")
         study.set_user_attr("settings", settings)
     elif stored != json.loads(json.dumps(settings)):
         diff = [k for k in settings if json.loads(json.dumps(settings))[k] != stored.get(k)]
@@ -289,11 +366,11 @@ def tune(scenario, out, controller: str, *, trials: int, samples: int, objective
     vdir.mkdir(exist_ok=True)
     say(f"verifying on {verify_samples} fresh draws (seed {verify_seed})")
     tuned = None
-    if best is not None:
+    if best is not None:  # the winner's own folder: more trials may find another winner, verified anew
         vp = vdir / "tuned.toml"
         vp.write_text(scenario_with_gains(text, base_dir, controller, best.gains), encoding="utf-8")
-        tuned = _evaluate(vp, vdir / "tuned", verify_samples, controller, verify_seed, objectives, gains=best.gains,
-                          **kw)
+        tuned = _evaluate(vp, vdir / "tuned" / Path(best_t.user_attrs["folder"]).name, verify_samples, controller,
+                          verify_seed, objectives, gains=best.gains, **kw)
     auto = _evaluate(ap, vdir / "auto", verify_samples, controller, verify_seed, objectives, gains=auto_plain, **kw)
     result = TuneResult(out, controller, objectives, len(complete), len(feasible), best, tuned, auto, auto_refused,
                         train_seed, verify_seed, history, pareto, min_margin=floor)
