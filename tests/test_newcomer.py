@@ -181,8 +181,112 @@ def test_ffsm_check_shows_which_controller_it_sizes_on_a_terminal(tmp_path):
     assert proc.returncode == 0, seen
     assert b"p2_nominal: sizing PPASTDO's auto gains (a nominal run of 0.3 s" in seen
     assert out.rstrip().endswith("ok")
+    env["FFSM_SIZED_DIR"] = str(tmp_path / "sized-piped")  # a fresh store: the check above stored its sizing
     piped = subprocess.run(exe, capture_output=True, text=True, env=env, timeout=300)
     assert piped.returncode == 0 and "sizing" not in piped.stderr  # off in a pipe: nothing for a log to hold
+
+
+def test_a_checks_sized_gains_are_kept_for_the_run_and_the_next_check(tmp_path, monkeypatch):
+    """``ffsm check`` of a scenario with auto gains keeps what it sized and verified on disk: ``ffsm run`` of the
+    same file and a second check size nothing (the sizing is not called again) and say the same gains; a change to
+    the scenario's text sizes afresh, and so does a change to the arm's URDF (its contents are in the key)."""
+    import importlib
+
+    import ffsm.sim.gain_check as gain_check
+    from ffsm.scenario import sized_store
+
+    load_module = importlib.import_module("ffsm.scenario.load")  # the module (ffsm.scenario.load is a function)
+    monkeypatch.setenv("FFSM_SIZED_DIR", str(tmp_path / "sized"))
+    calls = []
+    real = gain_check.size_gains
+    monkeypatch.setattr(gain_check, "size_gains", lambda *a, **k: calls.append(k["controllers"]) or real(*a, **k))
+    path = _auto_p2(tmp_path)
+    runner = CliRunner()
+
+    def fresh_process():  # what a new `ffsm` process starts with: nothing sized in memory
+        monkeypatch.setattr(load_module, "_SIZED", {})
+
+    fresh_process()
+    first = runner.invoke(app, ["check", str(path)])
+    assert first.exit_code == 0, first.output
+    assert calls == [("PPASTDO",)] and len(list((tmp_path / "sized").glob("*.json"))) == 1
+    fresh_process()
+    run = runner.invoke(app, ["run", str(path), "-c", "PPASTDO", "--out", str(tmp_path / "run"), "--no-figures"])
+    assert run.exit_code == 0, run.output
+    assert calls == [("PPASTDO",)]  # the run started from the check's gains
+    fresh_process()
+    again = runner.invoke(app, ["check", str(path)])
+    assert again.exit_code == 0 and calls == [("PPASTDO",)]
+    assert again.stdout == first.stdout and "sizing" not in again.stderr  # the same verdict and gains, at once
+    # another text: sized again (a comment is text too)
+    path.write_text(path.read_text(encoding="utf-8") + "\n# edited\n", encoding="utf-8")
+    fresh_process()
+    assert runner.invoke(app, ["check", str(path)]).exit_code == 0 and calls == [("PPASTDO",)] * 2
+    # the URDF's contents are in the key: the same text, an edited arm file, another key
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text((SCENARIOS / "robots" / "xarm7.urdf").read_text(encoding="utf-8"), encoding="utf-8")
+    text = path.read_text(encoding="utf-8")
+    before = sized_store.key(text, "PPASTDO", True, urdf)
+    assert sized_store.key(text, "PPASTDO", True, urdf) == before
+    urdf.write_text(urdf.read_text(encoding="utf-8").replace('<mass value="', '<mass value="1', 1), encoding="utf-8")
+    assert sized_store.key(text, "PPASTDO", True, urdf) != before
+    assert sized_store.key(text, "PPASTDO", False, urdf) != sized_store.key(text, "PPASTDO", True, urdf)
+    assert sized_store.key(text, "PPASTDO", True, urdf, given=True) != sized_store.key(text, "PPASTDO", True, urdf)
+    # a stored file that is not what is expected is ignored (sized again), never trusted
+    for f in (tmp_path / "sized").glob("*.json"):
+        f.write_text('{"format": 1, "sized": {"gains": 3}}', encoding="utf-8")
+    fresh_process()
+    assert runner.invoke(app, ["check", str(path)]).exit_code == 0 and calls == [("PPASTDO",)] * 3
+
+
+def _on_a_terminal(argv: list[str], env: dict) -> tuple[int, list[tuple[float, bytes]]]:
+    """Run ``argv`` with stdout and stderr on a pseudo-terminal of 40 × 120 characters: its exit code and what it
+    wrote, chunk by chunk, each with the time it came (s from the start)."""
+    import fcntl
+    import pty
+    import select
+    import struct
+    import termios
+    import time
+
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: the command, its output on the terminal
+        try:
+            os.execve(argv[0], argv, env)
+        finally:
+            os._exit(127)
+    fcntl.ioctl(fd, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 120, 0, 0))
+    t0, chunks = time.monotonic(), []
+    while True:
+        if select.select([fd], [], [], 1.0)[0]:
+            try:
+                data = os.read(fd, 65536)
+            except OSError:  # the terminal closed: the child ended
+                break
+            if not data:
+                break
+            chunks.append((time.monotonic() - t0, data))
+    _, status = os.waitpid(pid, 0)
+    os.close(fd)
+    return os.waitstatus_to_exitcode(status), chunks
+
+
+def test_every_phase_of_reproduce_shows_a_live_line_on_a_terminal(tmp_path):
+    """``ffsm reproduce`` in a terminal: from its first line to its last, the terminal is never left unchanged for
+    more than 3 s (its live lines are redrawn every half second: ffsm._status.kept_live) — through the loading of
+    the scenarios, the runs and their GIF, the figures after them and the report. It once showed nothing for two
+    minutes while the runs went on (the study's bar was redrawn only when a run's figures were done)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src"), "TERM": "xterm"}
+    code, chunks = _on_a_terminal([sys.executable, "-c", "from ffsm.cli import main; main()", "reproduce",
+                                   "--out", str(tmp_path / "study"), "--horizon", "0.3"], env)
+    text = b"".join(d for _, d in chunks).decode(errors="replace")
+    assert code == 0, text[-2000:]
+    for said in ("loading the study's scenarios", "p2_nominal, p2_uncertain:", "10/10",
+                 "writing the summary and comparison figures", "key_figure.png", "report.html"):
+        assert said in text, said
+    times = [t for t, _ in chunks]
+    gaps = sorted((b - a, a) for a, b in zip(times[:-1], times[1:], strict=True))
+    assert gaps[-1][0] < 3.0, (gaps[-3:], text[-1500:])
 
 
 def test_the_study_bar_names_what_it_runs(tmp_path, capsys):
@@ -257,7 +361,8 @@ def test_study_report_names_scenarios_relative_to_it_with_units(runner, tmp_path
     text = (study / "report.html").read_text(encoding="utf-8")
     assert str(tmp_path) not in text and "zq_user_folder" not in text  # the folders of the one who wrote it
     assert "(../mine.toml)" in text
-    assert "(scenarios/p2_uncertain.toml (shipped with ffsm))" in text
+    assert "(scenarios/p2_uncertain.toml, shipped with ffsm)" in text
+    assert "shipped with ffsm)" not in text.replace("(scenarios/p2_uncertain.toml, shipped with ffsm)", "")
     head = text[text.index('<table class="data sortable summary">'):]
     head = head[:head.index("</thead>")]
     for col, unit in (("total_<wbr>variation", "N m"), ("settling_<wbr>time", "s"),

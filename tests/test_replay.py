@@ -319,6 +319,34 @@ def test_the_shipped_xarm_finds_the_installed_example_robot_data(monkeypatch):
     assert sum(s.kind == "mesh" for s in got.shapes) >= 8
 
 
+def test_without_example_robot_data_the_line_says_how_to_get_the_meshes(monkeypatch):
+    """A user who installed ffsm alone: the shipped xArm 7's package://example-robot-data meshes are not found, the
+    arm is drawn as capsules, and the printed line says how to get them — the extra pyproject.toml declares, which
+    does pull example-robot-data."""
+    import tomllib
+
+    from ffsm import load_urdf
+    from ffsm.results import visuals
+
+    for var in ("ROS_PACKAGE_PATH", "AMENT_PREFIX_PATH", "CMAKE_PREFIX_PATH"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setattr(visuals, "_python_share", lambda pkg: [])  # no installed example-robot-data
+    urdf = Path(__file__).parents[1] / "scenarios" / "robots" / "xarm7.urdf"
+    model = load_urdf(urdf, tools={"tool": "link7"}, base={"mass": 80.0, "inertia": [8.5] * 3}, mount=MOUNT)
+    got = visuals.urdf_shapes(model, urdf)
+    assert got.found == {} and got.missing == {"package://example-robot-data": 8}
+    line = got.mesh_summary()
+    assert line.startswith("xarm7.urdf: meshes: 0 of 8 files found: 8 not found (package://example-robot-data: ")
+    assert line.endswith("; pass --package-path DIR, or pip install 'ffsm[view]' installs example-robot-data, "
+                         "which ships them)"), line
+    assert not any(s.kind == "mesh" for s in got.shapes)
+    project = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text(encoding="utf-8"))["project"]
+    assert any(d.startswith("example-robot-data") for d in project["optional-dependencies"]["view"])
+    # a package no extra provides gets no such advice
+    other = visuals.Shapes(missing={"package://my_arm_description": 3}, urdf="mine.urdf").mesh_summary()
+    assert other.endswith("; pass --package-path DIR)") and "pip install" not in other
+
+
 def test_the_satellite_is_drawn_and_joined_to_the_mount(mounted):
     """With the arm's meshes (one on its base link, merged into the satellite body) and without: the satellite is
     the box of its inertia at its CoM, a pedestal goes from it to the mount point, and without meshes a capsule
@@ -516,6 +544,7 @@ def test_the_target_is_drawn_where_the_run_puts_it(mounted, pin, runner, open_pa
     F = p["frames"]["count"]
     tgt = _f32(p["target"]["pose"]).reshape(F, 7)
     ds = read_result(mounted / "run" / "result.nc")
+    assert any(n.endswith("(its momentum as recorded, THEORY §12a), then moves with the tool") for n in p["notes"])
     I = np.array(TARGET["inertia"])
     half = 0.5 * np.sqrt(6 * (I.sum() - 2 * I) / TARGET["mass"])
     corners = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)]) * half + TARGET["com"]
@@ -794,6 +823,30 @@ def test_the_xarm_in_the_browser_with_its_meshes_and_without(xarm, runner, open_
         assert want.sum() > 300 and _iou(got, want) > 0.8, (meshes, _iou(got, want))
         _assert_arm(scene, case.plant, shapes, f"xArm meshes={meshes}")
         scene.shoot(f"replay_xarm7_{'meshes' if meshes else 'capsules'}.png")
+    _assert_plot_numbers(opened, result)
+
+
+def _assert_plot_numbers(opened, result: Path) -> None:
+    """The small plot of a 6-component run: every row numbers +ρ∞ and −ρ∞ (docs/pages.md), and each row's label
+    ("e_x [m]") sits above its numbers, covering none (a number's text, 10 px, rises about 8 px above its tick's
+    y + 3); the header's time span is the time bar's."""
+    from ffsm.results.metrics import funnel_rho_inf
+
+    ds = read_result(result)
+    comps = [str(c) for c in ds["component"].values]
+    assert len(comps) == 6
+    ticks = opened.page.evaluate("ffsmViewers[0].plotTicks()")
+    labels = {x["component"]: x["baseline"] for x in opened.page.evaluate("ffsmViewers[0].plotLabels()")}
+    assert sorted(labels) == sorted(comps)
+    for comp, rho in zip(comps, funnel_rho_inf(ds), strict=True):
+        row = [t for t in ticks if t["component"] == comp]
+        values = [t["value"] for t in row]
+        assert any(abs(v - rho) < 1e-9 for v in values) and any(abs(v + rho) < 1e-9 for v in values), (comp, values)
+        assert all(t["y"] + 3 - 8 > labels[comp] for t in row), (comp, labels[comp], row)
+    clock = opened.page.locator(".fv-clock").inner_text()  # "t = 0.00 s / 1.00 s"
+    end = clock.split("/")[-1].strip()
+    sub = opened.page.locator(".fv-sub").inner_text()
+    assert f" to {end}," in sub, (clock, sub)
 
 
 def test_the_xarm_capture_in_the_browser(xarm_capture, runner, open_page):

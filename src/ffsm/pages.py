@@ -257,6 +257,9 @@ def _attrs(path: Path) -> dict:
     return {}
 
 
+SHIPPED = ", shipped with ffsm"  # after a shipped scenario's name, as a page shows it (shown_path)
+
+
 def shown_path(path, folder) -> str:
     """A file as a page shows it: relative to the page's folder (``../scenarios/p2.toml``), one of ffsm's shipped
     scenarios by its name there, never the absolute path of someone's folders (the page is shared)."""
@@ -269,7 +272,7 @@ def shown_path(path, folder) -> str:
         return text
     p = Path(text).resolve()
     if p.parent == SCENARIO_DIR.resolve():
-        return f"scenarios/{p.name} (shipped with ffsm)"
+        return f"scenarios/{p.name}{SHIPPED}"
     try:
         return Path(os.path.relpath(p, Path(folder).resolve())).as_posix()
     except ValueError:  # another drive
@@ -447,6 +450,7 @@ def _sweep_report(folder: Path, replays, max_frames: int, looks: Looks | None = 
     from .results.report import esc, figure, note, scenario_block, table
     from .stored import SweepManifest, read_stored
     from .sweep import controller_stats, worst_samples
+    from .sweep.store import SCENARIO_COPY
 
     table_path = checked(folder / "sweep.parquet", "a sweep's table (Parquet)", limit=None)
     try:
@@ -529,10 +533,12 @@ def _sweep_report(folder: Path, replays, max_frames: int, looks: Looks | None = 
                  "funnel margin. A sample links to the replay of its run when the run was kept (failed runs always; "
                  "every run with --keep-results). <code>seed</code> is the run's own seed (sensor noise); the "
                  "command beside it, run in this folder, reruns the sample: its drawn plant, state and seed.</p>")
+    # the sweep's copy of its scenario, in this folder (a sweep of an older ffsm kept none: its file as shown)
+    rerun_scenario = SCENARIO_COPY if (folder / SCENARIO_COPY).is_file() else scenario_shown
     for k in kinds:
         w = worst[k].to_dict("records")
         for r in w:
-            r["rerun"] = rerun_command(man, scenario_shown, int(r["sample"]), k)
+            r["rerun"] = rerun_command(man, rerun_scenario, int(r["sample"]), k)
         links = {}
         for i, r in enumerate(w):
             res = run_of(r["sample"], k)
@@ -610,13 +616,13 @@ def _robustness_report(folder: Path) -> tuple[str, str, bool]:
 
 def rerun_command(manifest: dict, scenario: str | None, sample: int, controller: str) -> str | None:
     """The command that reruns one sample of a sweep (``ffsm run … --sweep-sample``) from the sweep's folder, with
-    ``scenario`` as :func:`shown_path` shows it (a shipped scenario as ``scenarios/NAME``, as in a checkout of ffsm);
-    None when the sweep's manifest does not say what it was run from."""
+    ``scenario`` the file there to run (the sweep's ``scenario.toml``), or as :func:`shown_path` shows it (a shipped
+    scenario as ``scenarios/NAME``, as in a checkout of ffsm); None when nothing says what it was run from."""
     import shlex
 
     if not scenario:
         return None
-    words = ["ffsm", "run", scenario.removesuffix(" (shipped with ffsm)"), "--sweep-sample", str(sample),
+    words = ["ffsm", "run", scenario.removesuffix(SHIPPED), "--sweep-sample", str(sample),
              "-c", controller]
     if manifest.get("seed") is not None:
         words += ["--seed", str(int(manifest["seed"]))]

@@ -368,6 +368,13 @@ class Case:
 
         key = (_sizing_key(self.text), kind, with_fixed, given)
         if key not in _SIZED:
+            from . import sized_store
+
+            stored_as = sized_store.key(key[0], kind, with_fixed, self._urdf_path(), given)
+            kept = sized_store.load(stored_as)  # a check's or run's sizing of this very text, arm and ffsm
+            if kept is not None:
+                _SIZED[key] = kept
+                return kept
             from .._status import waiting
             from ..sim.gain_check import size_gains
 
@@ -409,7 +416,16 @@ class Case:
                 raise ScenarioError(f"{where}: the sizing gave {bad[0]} = {sized.gains[bad[0]]}: the bounds along "
                                     "the nominal run are not finite (THEORY §10c)")
             _SIZED[key] = sized
+            sized_store.save(stored_as, sized)
         return _SIZED[key]
+
+    def _urdf_path(self) -> Path | None:
+        """The arm's URDF file (None for a built-in model)."""
+        urdf = self.scenario.model.urdf
+        if urdf is None:
+            return None
+        path = Path(urdf)
+        return path if path.is_absolute() else Path(self.base_dir) / path
 
 
 _SIZED: dict = {}
@@ -889,6 +905,24 @@ def read_text(path: str | Path) -> str:
     return checked_text(path, "a scenario file (TOML)", error=ScenarioError)
 
 
+def _absolute_urdf(data: dict, base_dir: Path) -> bool:
+    """Make a relative ``model.urdf`` in a scenario's TOML data absolute (against ``base_dir``); whether it was."""
+    model = data.get("model", {})
+    if isinstance(model.get("urdf"), str) and not Path(model["urdf"]).is_absolute():
+        model["urdf"] = str((Path(base_dir) / model["urdf"]).resolve())
+        return True
+    return False
+
+
+def copy_text(text: str, base_dir: Path) -> str:
+    """A scenario's text as a copy of it written elsewhere (a sweep's ``scenario.toml``) runs it: the text itself,
+    unless its URDF path is relative, which is then made absolute (the rest as read)."""
+    import tomli_w
+
+    data = tomllib.loads(text)
+    return tomli_w.dumps(data) if _absolute_urdf(data, base_dir) else text
+
+
 def scenario_text_for(text: str, base_dir: Path, controllers, edit=None) -> str:
     """The scenario's text with only ``controllers`` (their tables as given), no ``[tune]``, a relative URDF path
     made absolute (the file is written elsewhere, e.g. in an output folder), and ``edit(data)`` applied to its
@@ -898,9 +932,7 @@ def scenario_text_for(text: str, base_dir: Path, controllers, edit=None) -> str:
     data = tomllib.loads(text)
     data["controllers"] = {k: dict(data["controllers"][k]) for k in controllers}
     data.pop("tune", None)
-    model = data.get("model", {})
-    if isinstance(model.get("urdf"), str) and not Path(model["urdf"]).is_absolute():
-        model["urdf"] = str((Path(base_dir) / model["urdf"]).resolve())
+    _absolute_urdf(data, base_dir)
     if edit is not None:
         edit(data)
     return tomli_w.dumps(data)
