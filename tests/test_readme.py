@@ -275,7 +275,12 @@ def test_every_command_the_readme_shows_runs_as_written(tmp_path, monkeypatch):
         args = _shortened(line) + (["--verify-samples", "2"] if line.startswith("ffsm tune") else [])
         res = runner.invoke(app, args)
         print(f"{time.perf_counter() - t0:6.1f} s  {line}")
-        assert res.exit_code == 0, f"README: {line}\n{res.output}"
+        # a shortened search (2 trials of 2 draws, 50 ms) may find no gains that keep the funnel: exit 1 with its
+        # report written, the command's documented outcome (docs/tuning.md), not a failure to run it
+        no_gains = (line.startswith("ffsm tune") and res.exit_code == 1
+                    and "no trial kept the funnel on every training draw" in res.output
+                    and (tmp_path / args[args.index("--out") + 1] / "report.html").is_file())
+        assert res.exit_code == 0 or no_gains, f"README: {line}\n{res.output}"
         assert "Traceback" not in res.output
     for out in ("robust/p2", "robust/p2_drives", "robust/ur5", "robust/xarm7", "robust/ur5_drives",
                 "robust/ur5_stiff"):
