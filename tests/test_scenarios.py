@@ -141,6 +141,10 @@ def test_good_scenarios_pass_check(runner):
     # the corpus's originals are fine: the errors above come from the edits
     for name in ("p2_nominal.toml", "p2_uncertain.toml"):
         res = runner.invoke(app, ["check", str(SCENARIOS / name)])
+        if name == "p2_uncertain.toml":  # the paper's PP-SMC gains fail a stressed verification run: its verdict,
+            assert res.exit_code == 2, res.output  # one line (tests/test_plant_verification.py)
+            assert res.stderr.count("\n") == 1 and "controllers.PPSMC.gains: the gains given fail" in res.stderr
+            continue
         assert res.exit_code == 0, res.output
         assert res.stdout.splitlines()[-1] == "ok"
         assert res.stderr == ""
