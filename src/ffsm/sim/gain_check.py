@@ -77,6 +77,27 @@ def _scaled(sin, size: int):
     return Sinusoid(np.broadcast_to(np.asarray(sin.amplitude, float), (size,)) * STRESS, sin.omega, sin.phase)
 
 
+def _stiffness(features, names: list[str]) -> np.ndarray:
+    """The flexible joints' declared stiffness, one per flexible joint (``features.flexible_parameters``)."""
+    from .features import flexible_parameters
+
+    return flexible_parameters(features.joints, names, features.where)[1]
+
+
+def _scaled_friction(features, names: list[str], k: float):
+    """The declared friction with its Coulomb, static and viscous terms ×k (each at most its field's range), the
+    Stribeck velocity and the smoothing as declared, per joint."""
+    from dataclasses import replace
+
+    from .features import RANGES, friction_rows
+
+    rows = friction_rows(features.friction, names, features.where)
+    top = {key: RANGES[f"friction.{key}"][1] for key in ("coulomb", "static", "viscous")}
+    return replace(features.friction, coulomb=np.minimum(k * rows[:, 0], top["coulomb"]).tolist(),
+                   static=np.minimum(k * rows[:, 1], top["static"]).tolist(), stribeck_velocity=rows[:, 2].tolist(),
+                   viscous=np.minimum(k * rows[:, 3], top["viscous"]).tolist(), smoothing=rows[:, 4].tolist())
+
+
 def stressed_features(features, plant: Model, Ts: float):
     """(features, what was stressed) of the verification runs (THEORY §10c step 4, §12b): the declared
     [plant.*] features made worse by what a declared value may be off by — each flexible joint's stiffness
@@ -87,7 +108,7 @@ def stressed_features(features, plant: Model, Ts: float):
     stay as declared. (None, "") when none is declared for ``plant``."""
     from dataclasses import replace
 
-    from .features import _FLEX_DEFAULTS, RANGES, _resolve, flexible_indices, friction_rows, saturation_limits
+    from .features import saturation_limits
 
     if features is None or not features.declared_for(plant):
         return None, ""
@@ -95,18 +116,10 @@ def stressed_features(features, plant: Model, Ts: float):
     w, down, up = features.where, 1.0 - FEATURE_STRESS, 1.0 + FEATURE_STRESS
     out, said = features, []
     if features.joints is not None:
-        fj = features.joints
-        sub = [names[i] for i in flexible_indices(fj, names, w)]
-        K = _resolve(w, "joints.stiffness", fj.stiffness, _FLEX_DEFAULTS["stiffness"], sub)
-        out = replace(out, joints=replace(fj, stiffness=(down * K).tolist()))
+        out = replace(out, joints=replace(features.joints, stiffness=(down * _stiffness(features, names)).tolist()))
         said.append(f"stiffness ×{down:g}")
     if features.friction is not None:
-        rows = friction_rows(features.friction, names, w)
-        top = {k: RANGES[f"friction.{k}"][1] for k in ("coulomb", "static", "viscous")}
-        out = replace(out, friction=replace(
-            features.friction, coulomb=np.minimum(up * rows[:, 0], top["coulomb"]).tolist(),
-            static=np.minimum(up * rows[:, 1], top["static"]).tolist(), stribeck_velocity=rows[:, 2].tolist(),
-            viscous=np.minimum(up * rows[:, 3], top["viscous"]).tolist(), smoothing=rows[:, 4].tolist()))
+        out = replace(out, friction=_scaled_friction(features, names, up))
         said.append(f"friction ×{up:g}")
     lat = features.latency
     if lat is not None:
@@ -338,7 +351,6 @@ def feature_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
     factor, rounded down). Stored in ``sg.feature_advice``."""
     from dataclasses import replace
 
-    from .features import _FLEX_DEFAULTS, _resolve, flexible_indices, friction_rows
 
     f, name, names = pb.features, sg.controller, pb.nominal.joint_names
     if f is None or not f.declared_for(pb.nominal):
@@ -382,9 +394,7 @@ def feature_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
         if (said := _first_accepted(faster, _UP, up=True)) is not None:
             out.append(said)
     if f.joints is not None:
-        fj = f.joints
-        sub = [names[i] for i in flexible_indices(fj, names, f.where)]
-        K = _resolve(f.where, "joints.stiffness", fj.stiffness, _FLEX_DEFAULTS["stiffness"], sub)
+        fj, K = f.joints, _stiffness(f, names)
 
         def stiffer(k):
             cand = [_round(x * k, up=True) for x in K]
@@ -395,13 +405,8 @@ def feature_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
         if (said := _first_accepted(stiffer, _UP, up=True)) is not None:
             out.append(said)
     if f.friction is not None:
-        rows = friction_rows(f.friction, names, f.where)
-
         def lighter(k):
-            fr = replace(f.friction, coulomb=(k * rows[:, 0]).tolist(), static=(k * rows[:, 1]).tolist(),
-                         viscous=(k * rows[:, 3]).tolist(), stribeck_velocity=rows[:, 2].tolist(),
-                         smoothing=rows[:, 4].tolist())
-            return (passes(replace(f, friction=fr), f"friction ×{k:g}"),
+            return (passes(replace(f, friction=_scaled_friction(f, names, k)), f"friction ×{k:g}"),
                     f"friction ×{k:g} of the declared (Coulomb, static and viscous) keeps it")
 
         if (said := _first_accepted(lighter, _DOWN, up=False)) is not None:
