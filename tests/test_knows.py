@@ -106,3 +106,23 @@ def test_check_says_what_the_controller_knows(tmp_path):
     f.write_text(_p2(6.0, 7.5).replace("horizon = 8.0", "horizon = 1.0"))
     res = CliRunner().invoke(app, ["check", str(f)])
     assert "knows: the actuators' lag, 7.5 Hz" in res.stdout, res.output
+
+
+def test_a_bandwidth_advised_to_a_controller_that_knows_the_plants_is_accepted_when_followed():
+    """knows = "plant": the refusal's bandwidth was verified with the controller knowing that bandwidth, as the
+    scenario followed makes it (its advice once ignored the belief moving with the plant)."""
+    import re
+
+    def text(bw):
+        t = (SCEN / "p2_uncertain.toml").read_text().replace("horizon = 20.0", "horizon = 2.0")
+        t = t[:t.index("[controllers.PPSMC]")] + '[controllers.PPASTDO]\ngains = "auto"\n\n' + t[t.index("[timing]"):]
+        return t + f'\n[plant.actuators]\nbandwidth = {bw!r}\n\n[controllers.PPASTDO.knows]\n' \
+            'actuator_bandwidth = "plant"\n'
+
+    sg = build(text(0.5), "p2_slow.toml", SCEN).sized("PPASTDO")
+    assert not sg.feasible
+    said = next(a for a in sg.feature_advice if a.startswith("actuators.bandwidth"))
+    bw = float(re.match(r"actuators\.bandwidth ≥ ([0-9.e+]+) Hz", said).group(1))
+    followed = build(text(bw), "p2_followed.toml", SCEN)
+    assert followed.controller("PPASTDO").actuator_bandwidth == bw
+    assert followed.sized("PPASTDO").feasible

@@ -402,6 +402,7 @@ class Case:
                         progress=self.progress or (lambda line: say(f"{self.name}: {line}")),
                         trajectory_for=lambda model: build_trajectory(self.scenario, model, self.task, self.source),
                         features=kw.get("features"), given={kind: self._declared(kind)[1]} if given else None,
+                        knows_plant=(spec.knows is not None and spec.knows.actuator_bandwidth == "plant"),
                     )[kind]
             except FfsmError as exc:
                 drift = self._drift_cause()  # the start's fault, not the gains': under the initial field

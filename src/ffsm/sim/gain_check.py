@@ -357,9 +357,9 @@ def feature_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
         return
     b = _bounds(pb)
 
-    def passes(features, what):
+    def passes(features, what, **fixed):
         _say(progress, f"{name} refused on the declared plant: verifying with {what}")
-        v = _verified(pb.at(features=features), b, name)
+        v = _verified(pb.at(features=features, fixed={**pb.fixed, **fixed}), b, name)
         return v is not None and v.feasible
 
     out = []
@@ -388,7 +388,10 @@ def feature_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
             cand = _round(x * k, up=True)
             if key == "bandwidth" and cand * pb.Ts > 1.0:  # a lag shorter than a sample: beyond what is searched
                 return None, None
-            return (passes(replace(f, actuators=replace(act, **{key: cand})), f"actuators.{key} = {cand:g} {unit}"),
+            # a controller told to know the plant's bandwidth ("plant", THEORY §10d) knows the candidate's
+            belief = {"actuator_bandwidth": cand} if key == "bandwidth" and pb.knows_plant else {}
+            return (passes(replace(f, actuators=replace(act, **{key: cand})), f"actuators.{key} = {cand:g} {unit}",
+                           **belief),
                     f"actuators.{key} ≥ {cand:g} {unit} (declared {x:g}) keeps it")
 
         if (said := _first_accepted(faster, _UP, up=True)) is not None:
@@ -528,7 +531,7 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
                capture: Capture | None = None, target_range: TargetRange = TargetRange(),
                tau_max=None, fixed: dict | None = None, verify: bool = True, advise: bool = True,
                progress=None, trajectory_for=None, features=None, given: dict | None = None,
-               **initial) -> dict[str, SizedGains]:
+               knows_plant: bool = False, **initial) -> dict[str, SizedGains]:
     """Gains for each of ``controllers``, sized from the model (module docstring; THEORY §10c).
 
     ``initial``: the rest of the initial state as :func:`ffsm.simulate` takes it (dtheta0,
@@ -550,14 +553,16 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
     declared e(0), not from the error the given trajectory would leave on another model. ``features``: the
     true plant's declared features (``ffsm.PlantFeatures``, THEORY §12b): the controller's model stays rigid,
     and every verification run has them, stressed (:func:`stressed_features`). ``given``: {controller: gains}
-    set explicitly: those are not sized but verified as they are (:func:`verify_given`).
+    set explicitly: those are not sized but verified as they are (:func:`verify_given`). ``knows_plant``: the
+    controller's ``actuator_bandwidth`` (in ``fixed``) is the plant's declared one (THEORY §10d), so that an
+    advised bandwidth is verified with the controller knowing it.
     """
     for name in controllers:
         if name not in SIZABLE:
             raise ControlError(f"gains = 'auto': no sizing rule for controller {name!r}; sizable: "
                                f"{', '.join(SIZABLE)}")
     pb = Problem(nominal, task, funnel, trajectory, Ts, horizon, theta0, uncertainty, disturbance, samples, capture,
-                 target_range, dict(initial), tau_max, dict(fixed or {}), trajectory_for, features)
+                 target_range, dict(initial), tau_max, dict(fixed or {}), trajectory_for, features, knows_plant)
     out: dict[str, SizedGains] = {}
     for name in controllers:
         if given and name in given:

@@ -234,6 +234,7 @@ class Problem:
     fixed: dict = field(default_factory=dict)
     trajectory_for: object = None  # model → its desired trajectory, anchored where that model starts
     features: object = None  # the true plant's declared features (THEORY §12b), which the verification runs have
+    knows_plant: bool = False  # the controller's actuator_bandwidth follows the plant's declared one (§10d)
 
     def at(self, **changes) -> Problem:
         return replace(self, **changes)
