@@ -1196,14 +1196,16 @@ for j in range(count):
     except KeyboardInterrupt:
         row["ended"] = "interrupted"
     end = time.monotonic()
+    late = False
     try:  # a study that ended first: its signal still comes (and is this driver's, not the study's to handle)
         time.sleep(0.1)
         while not fired:
             time.sleep(0.01)
         time.sleep(0.1)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # delivered after the study returned (the timer fired as it returned): not its
+        late = True
         time.sleep(0.1)
-    row["fired_before_end"] = bool(fired) and fired[0] < end
+    row["fired_before_end"] = bool(fired) and fired[0] < end and not late
     row["stop_s"] = end - fired[0] if fired and fired[0] < end else None
     print(json.dumps(row), flush=True)
 """
