@@ -1279,6 +1279,81 @@ def test_ctrl_c_at_random_times_always_stops_a_study(tmp_path):
     assert sum(r["fired_before_end"] for r in rows) >= 6, rows
 
 
+
+LOST_DRIVER = r"""
+import json, os, signal, sys
+from pathlib import Path
+
+import ffsm.robustness, ffsm.tune.search
+
+work, scenarios = Path(sys.argv[1]), Path(sys.argv[2])
+signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+class Finaliser:
+    def __del__(self):  # the garbage collector's code: a KeyboardInterrupt raised here is dropped by CPython
+        os.kill(os.getpid(), signal.SIGINT)
+        for _ in range(1000):  # the handler runs at one of these bytecodes, inside __del__
+            pass
+
+
+def losing(module, name, at, sweeps, lost):
+    plain, calls = getattr(module, name), []
+
+    def wrapped(*a, **k):
+        calls.append(1)
+        if len(calls) == at:
+            lost.append(len(sweeps))  # the sweeps begun before the Ctrl-C
+            Finaliser()  # dropped at once: the SIGINT lands in its __del__
+        return plain(*a, **k)
+    setattr(module, name, wrapped)
+
+
+def counting(module):
+    plain, calls = module.run_sweep, []
+
+    def wrapped(*a, **k):
+        calls.append(1)
+        return plain(*a, **k)
+    module.run_sweep = wrapped
+    return calls
+
+
+rows = []
+for study, module, name in (("tune", ffsm.tune.search, "scenario_with_gains"),
+                            ("robustness", ffsm.robustness, "scenario_text_for")):
+    sweeps, lost = counting(module), []
+    losing(module, name, 3, sweeps, lost)
+    try:
+        if study == "tune":
+            ffsm.tune.search.tune(scenarios / "p2_sweep.toml", work / "t", "PPSMC", trials=12, samples=1,
+                                  verify_samples=1, horizon=0.02, workers=1)
+        else:
+            ffsm.robustness.robustness(scenarios / "p2_uncertain.toml", work / "r", controllers=["PPSMC"],
+                                       factors=["tool_noise"], steps=6, horizon=0.02, workers=1)
+        ended = "returned"
+    except KeyboardInterrupt:
+        ended = "interrupted"
+    print(json.dumps({"study": study, "ended": ended, "sweeps": len(sweeps), "before": lost}), flush=True)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals")
+def test_a_ctrl_c_a_finaliser_swallows_still_stops_the_study(tmp_path):
+    """CPython drops a KeyboardInterrupt its handler raises inside a finaliser or a weakref callback ("Exception
+    ignored in …"); a study the Ctrl-C reached there went on to its end (the random Ctrl-C test above met it in
+    a WeakKeyDictionary's callback). Here the SIGINT lands in an object's __del__ before a study's third sweep
+    is built: the study still stops, at that sweep (ffsm._sigint records the signal; the next sweep checks)."""
+    out = subprocess.run([sys.executable, "-c", LOST_DRIVER, str(tmp_path), str(SCENARIOS)], capture_output=True,
+                         text=True, timeout=900)
+    import json
+
+    rows = [json.loads(line) for line in out.stdout.splitlines() if line.startswith("{")]
+    assert [r["ended"] for r in rows] == ["interrupted", "interrupted"], (rows, out.stderr[-2000:])
+    assert "Exception ignored" in out.stderr  # the interrupt was indeed lost where it landed
+    for r in rows:  # the sweep after the lost Ctrl-C is the last begun (it checks first, and stops)
+        assert r["before"] and r["sweeps"] == r["before"][0] + 1, rows
+
 def test_joint_rates_that_leave_the_funnel_at_once_are_refused_under_initial_dtheta(runner, tmp_path):
     """The start's fault named under its own field (the sizing's nominal run would stop at its first step):
     the momentum file is tests/data/bad_scenarios/auto_nominal_run_stops_at_once.toml; here the joint rates."""

@@ -211,3 +211,42 @@ def test_every_verification_run_has_the_stressed_features(monkeypatch):
     assert sg.feasible and len(seen) == 2
     assert all(f.actuators.bandwidth == pytest.approx(8.0) for f in seen)
     assert sg.plant_stress == "bandwidth ×0.8"
+
+
+@pytest.mark.parametrize("kind", ["PPSMC", "PPASTDO"])
+@pytest.mark.parametrize("at", [0, 1], ids=["nominal run", "verification run"])
+def test_a_ctrl_c_during_the_sizing_or_the_verification_stops_it_and_stores_no_verdict(monkeypatch, tmp_path, kind,
+                                                                                         at):
+    """A Ctrl-C inside a sizing's own run (the nominal run, a verification run) is no verdict on the gains: it
+    raises KeyboardInterrupt (the study stops) and nothing is kept on disk. A run made for the user keeps what
+    it computed and says "interrupted"; a computation's run must not turn that into "the gains left the funnel"
+    (which a study took for a refused value and went on, a Ctrl-C lost)."""
+    import importlib
+    from pathlib import Path
+
+    from ffsm.scenario.load import build, check_start
+
+    sim_module = importlib.import_module("ffsm.sim.simulate")  # the module (ffsm.sim.simulate is the function)
+    monkeypatch.setenv("FFSM_SIZED_DIR", str(tmp_path / "sized"))
+    path = Path(__file__).resolve().parents[1] / "scenarios" / "ur5_satellite.toml"
+    case = build(path.read_text(), str(path), path.parent)
+    runs, chunks = [], []
+    plain_simulate, plain_chunk = sim_module.simulate, sim_module.run_chunk
+
+    def simulate(*a, **k):
+        runs.append(1)
+        return plain_simulate(*a, **k)
+
+    def run_chunk(*a, **k):
+        if len(runs) > at:  # the Ctrl-C lands in run number `at` (0: the nominal run)
+            chunks.append(1)
+            raise KeyboardInterrupt
+        return plain_chunk(*a, **k)
+
+    monkeypatch.setattr(sim_module, "simulate", simulate)
+    monkeypatch.setattr(sim_module, "run_chunk", run_chunk)
+    with pytest.raises(KeyboardInterrupt):
+        check_start(case, [kind])
+    assert chunks and len(runs) == at + 1  # it landed in that run, and no run followed it
+    stored = tmp_path / "sized"
+    assert not stored.exists() or not any(p.is_file() for p in stored.rglob("*"))

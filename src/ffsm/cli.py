@@ -13,6 +13,7 @@ from typing import Annotated
 
 import typer
 
+from ._sigint import recorded
 from .errors import FfsmError, Refused
 
 # rich_markup_mode=None: plain help, so that "[sweep]" and "[default: …]" stay text and option names are
@@ -39,7 +40,8 @@ def _guard(fn):
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
-            return fn(*args, **kwargs)
+            with recorded():  # a Ctrl-C is never lost in a finaliser (ffsm._sigint)
+                return fn(*args, **kwargs)
         except typer.Exit:
             raise
         except FfsmError as exc:

@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._sigint import interruptible
 from .errors import ControlError, FfsmError, ModelError, ScenarioError
 from .scenario import Case, load
 from .scenario.load import check_timing, read_text, scenario_text_for
@@ -540,6 +541,7 @@ def held_text(f: Factor, s: Search) -> str:
     return f"{v(s.held)}–{v(s.failed)} {f.unit}{sharp}"
 
 
+@interruptible
 def robustness(scenario, out, *, controllers: Sequence[str] | None = None, factors: Sequence[str] | None = None,
                samples: int = 1, steps: int = STEPS, workers: int | None = None, scheduler=None,
                horizon: float | None = None, seed: int | None = None, progress: bool = False, say=None,

@@ -194,11 +194,11 @@ def _corner_labels(unc: Uncertainty) -> list[str]:
 def run_one(pb: Problem, name: str, gains: dict, plant, disturbance, features=None) -> Verification:
     """One verification run: the smallest margin of each component (the violation's where it left);
     ``features``: the true plant's (stressed) features."""
-    from .simulate import simulate
+    from .simulate import computed, simulate
 
     ctrl = CONTROLLERS[name](pb.nominal, pb.task, pb.funnel, tau_max=pb.tau_max, **gains)
-    ds = simulate(plant, ctrl, pb.trajectory_of(plant), horizon=pb.horizon, Ts=pb.Ts, theta0=pb.theta0,
-                  disturbance=disturbance, capture=pb.capture, features=features, **pb.initial)
+    ds = computed(simulate(plant, ctrl, pb.trajectory_of(plant), horizon=pb.horizon, Ts=pb.Ts, theta0=pb.theta0,
+                           disturbance=disturbance, capture=pb.capture, features=features, **pb.initial))
     m = pb.task.m
     marg = ds.margin.values
     margin = np.nanmin(marg, axis=0) if marg.shape[0] else np.full(m, -1.0)

@@ -12,6 +12,7 @@ import numpy as np
 
 from .._cache import wait_for_the_loop
 from .._pure import pure
+from .._sigint import check
 from ..control.base import (
     SIGNALS,
     STATUS_NONFINITE,
@@ -379,6 +380,7 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     wall0 = _time.perf_counter()
     try:
         for w0 in range(0, K + 1, W):
+            check()  # a Ctrl-C a finaliser swallowed (ffsm._sigint) stops the run here, as one the loop met
             w1 = min(K + 1, w0 + W)
             if w0 > 0:
                 win.shift(done - 1 - base)  # the last sample run becomes row 0
@@ -499,6 +501,15 @@ def run_warnings(plant: Model, t: np.ndarray, q: np.ndarray, v: np.ndarray) -> l
             out.append(f"joint {b.joint_name!r} reached {rate.max():.4g} {unit}, {100 * per[j]:.3g} % over its "
                        f"velocity limit {lim[j]:.4g} {unit} (over it for {(rate > lim[j]).sum() * dt:.3g} s)")
     return out
+
+
+def computed(ds):
+    """``ds``, a run made inside a computation (the sizing's nominal run, a verification run): one a Ctrl-C cut
+    short raises KeyboardInterrupt again, so that the Ctrl-C stops the computation (a user's run keeps what it
+    computed and says "interrupted"; for a sizing, an interrupted run is no verdict on the gains)."""
+    if ds.attrs.get("status") == "interrupted":
+        raise KeyboardInterrupt
+    return ds
 
 
 # the per-sample logs of the compiled loop, in its ``logs`` order (loop.run_chunk): a window fills them,

@@ -270,7 +270,7 @@ class Bounds:
 
 def _bounds(pb: Problem) -> Bounds:
     """Steps 1–2 of THEORY §10c: the nominal closed loop and the bounds along it."""
-    from .simulate import simulate
+    from .simulate import computed, simulate
 
     nominal, task, Ts = pb.nominal, pb.task, pb.Ts
     funnel = pb.funnel.for_task(task.m)
@@ -301,8 +301,8 @@ def _bounds(pb: Problem) -> Bounds:
     if n > m:
         prov.update(null_damping=2 * wN, null_stiffness=wN * wN)
     ideal = None if capture is None else replace(capture, estimate=capture.target.body)
-    ds = simulate(nominal, PPASTDO(nominal, task, funnel, **prov), pb.trajectory_of(nominal), horizon=pb.horizon, Ts=Ts,
-                  theta0=pb.theta0, capture=ideal, **pb.initial)
+    ds = computed(simulate(nominal, PPASTDO(nominal, task, funnel, **prov), pb.trajectory_of(nominal),
+                           horizon=pb.horizon, Ts=Ts, theta0=pb.theta0, capture=ideal, **pb.initial))
     notes = []
     T = ds.sizes["time"]
     if ds.attrs["status"] != "ok":

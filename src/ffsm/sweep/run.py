@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._sigint import check, record
 from ..errors import FfsmError
 from ..scenario import Case, build, check_start
 from ..scenario.load import check_timing, read_text
@@ -68,6 +69,7 @@ def stop_on_sigint():
         return
 
     def handler(signum, frame):
+        record()  # the study this sweep belongs to stops too (ffsm._sigint)
         if stop.is_set():
             raise KeyboardInterrupt
         stop.set()
@@ -94,6 +96,7 @@ def run_sweep(scenario, out, samples: int, *, controllers: Sequence[str] | None 
     taking one line, is told so once the input is checked. ``nominal``: one sample, the scenario's own case as
     ``ffsm run`` runs it (:func:`~ffsm.sweep.plan.plan_of`); ``desc``: the progress bar's label.
     """
+    check()  # a Ctrl-C an earlier step of the study lost (ffsm._sigint): this sweep does not start
     t_start = time.perf_counter()
     path = Path(scenario)
     text = read_text(path)

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._sigint import interruptible
 from ..errors import FfsmError
 from ..scenario import load
 from ..scenario.load import read_text, scenario_text_for
@@ -213,6 +214,7 @@ def study_storage(path: Path) -> str:
     return f"sqlite:///{path}"
 
 
+@interruptible
 def tune(scenario, out, controller: str, *, trials: int, samples: int, objectives=("margin",),
          min_margin: float | str = 0.0, verify_samples: int = VERIFY_SAMPLES, seed: int | None = None,
          workers: int | None = None, scheduler=None, horizon: float | None = None, progress: bool = False,
