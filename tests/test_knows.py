@@ -92,9 +92,13 @@ def test_knowing_the_plants_bandwidth_follows_the_declared_one():
                                         '"plant"\n\n[plant.actuators]'), "p2_plant.toml", SCEN)
     assert case.controller("PPASTDO").actuator_bandwidth == 6.0
     text = _p2(6.0, None).replace("\n[plant.actuators]\nbandwidth = 6.0\n", "") + \
-        '\n[controllers.PPASTDO.knows]\nactuator_bandwidth = "plant"\n'
-    with pytest.raises(ffsm.FfsmError, match=r'knows\.actuator_bandwidth = "plant": the scenario declares no'):
-        build(text, "p2_none.toml", SCEN).controller("PPASTDO")
+        '\n[controllers.PPASTDO.knows]\nactuator_bandwidth = "plant"\ndelay = "plant"\n'
+    c = build(text, "p2_none.toml", SCEN).controller("PPASTDO")  # none declared: none known, the plain observer
+    assert c.actuator_bandwidth is None and c.delay_samples == 0
+    plain = build(text.replace('\n[controllers.PPASTDO.knows]\nactuator_bandwidth = "plant"\ndelay = "plant"\n', ""),
+                  "p2.toml", SCEN).controller("PPASTDO")
+    np.testing.assert_array_equal(c.params, plain.params)
+    assert c.state.size == plain.state.size
 
 
 def test_check_says_what_the_controller_knows(tmp_path):
@@ -126,3 +130,80 @@ def test_a_bandwidth_advised_to_a_controller_that_knows_the_plants_is_accepted_w
     followed = build(text(bw), "p2_followed.toml", SCEN)
     assert followed.controller("PPASTDO").actuator_bandwidth == bw
     assert followed.sized("PPASTDO").feasible
+
+
+def _steps(delay_samples, count):
+    """``count`` samples of a PP-ASTDO knowing ``delay_samples`` at one measurement and one time (F̂, Ĝ fixed):
+    per sample its s, D̂ and ŝ̇."""
+    model = ffsm.planar_2dof()
+    task = ffsm.Task.of("planar_position", "tool")
+    c = PPASTDO(model, task, ffsm.Funnel(0.1, 0.005, 1.0, 0.2), delay_samples=delay_samples)
+    q = model.configuration([0.3, 1.2])
+    g = ffsm.frame_pose(model, q, "tool")
+    gd = g.copy()
+    gd[:3, 3] += [0.03, -0.02, 0.0]
+    desired, meas = Desired(gd, np.zeros(6), np.zeros(6)), Measurement(q, np.zeros(model.nv), g)
+    c.reset(0.0, meas, desired)
+    out = []
+    for _ in range(count):
+        c.step(0.0, meas, desired, TS)
+        out.append({k: np.array(c.signals[k], float) for k in ("s", "D_hat", "sdot_hat")})
+    return c, out
+
+
+def test_a_known_delay_predicts_the_measured_s_with_the_command_that_moved_it_and_acts_on_s_carried_over_it():
+    """THEORY §10d, d = 2 samples, P2 (m = n = 2, so Ĝτ = u exactly): ŝ̇_k = F̂ + Ĝτ_{k−2} (the ring's oldest, zero
+    before the start), and u_k = −F̂ − K ŝ_k − D̂_k with ŝ_k = s + T_s(2(F̂ + D̂_k) + Ĝτ_{k−1} + Ĝτ_{k−2})."""
+    c, r = _steps(2, 5)
+    K = c.params[:2]
+    assert c.params[8 * 2 + 2] == 2.0 and c.state.size == 1 + 4 * 2 + 2 * 2
+    F = r[0]["sdot_hat"]
+    np.testing.assert_array_equal(r[1]["sdot_hat"], F)  # τ_{−1} = τ_{−2} = 0: F̂ alone, twice
+    assert np.all(np.abs(F) > 1e-6)
+    s = r[0]["s"]
+    u = [r[k + 2]["sdot_hat"] - F for k in range(3)]  # Ĝτ_k, read two samples later
+    np.testing.assert_allclose(u[0], -F - K * (s + TS * 2 * F), rtol=1e-9)  # D̂_0 = 0, no command yet
+    D2 = r[2]["D_hat"]
+    pred = s + TS * (2 * (F + D2) + u[1] + u[0])
+    np.testing.assert_allclose(u[2], -F - K * pred - D2, rtol=1e-9)
+    plain, rp = _steps(0, 1)
+    assert plain.state.size == 1 + 4 * 2 and plain.params[8 * 2 + 2] == 0.0
+    np.testing.assert_allclose(rp[0]["sdot_hat"] - F, -F - K * s, rtol=1e-9)  # the plain law on the measured s
+
+
+def _p2_delay(latency: dict, knows) -> str:
+    t = (SCEN / "p2_uncertain.toml").read_text()
+    t = t[:t.index("[controllers.PPSMC]")] + t[t.index("[controllers.PPASTDO]"):t.index("[controllers.GJM")] + \
+        t[t.index("[timing]"):]
+    t = t.replace("horizon = 20.0", "horizon = 8.0")
+    knows_table = "" if knows is None else f"\n[controllers.PPASTDO.knows]\ndelay = {knows!r}\n"
+    return t + "\n[plant.latency]\n" + "".join(f"{k} = {v!r}\n" for k, v in latency.items()) + knows_table
+
+
+ALL_4MS = {"encoders": 0.004, "base": 0.004, "tool": 0.004}
+
+
+@pytest.mark.parametrize("latency, knows, kept", [
+    (ALL_4MS, None, False), (ALL_4MS, "plant", True), (ALL_4MS, 0.002, True), (ALL_4MS, 0.006, True),
+    ({"encoders": 0.002, "base": 0.002, "tool": 0.002, "compute": 0.002}, "plant", True),
+])
+def test_p2_with_four_samples_of_delay_keeps_the_funnel_when_the_controller_knows_it(latency, knows, kept):
+    case = build(_p2_delay(latency, knows), "p2_delay.toml", SCEN)
+    c = case.controller("PPASTDO")
+    if knows == "plant":
+        assert c.delay_samples == 4  # the longest sensor delay plus the computation's
+    ds = simulate(case.plant, c, case.trajectory, **case.sim_kwargs)
+    assert (ds.attrs["status"] == "ok") is kept, (latency, knows, ds.attrs["status"])
+    if kept:
+        assert float(ds.margin.min()) > 0.1
+
+
+@pytest.mark.parametrize("knows, latency, message", [
+    (0.0015, ALL_4MS, r"controllers\.PPASTDO\.knows\.delay = 0\.0015 s is 1\.5 samples .*expected a whole number of "
+                      r"samples \(0\.001 s or 0\.002 s\)"),
+    (0.065, ALL_4MS, r"controllers\.PPASTDO\.knows\.delay = 0\.065 s is 65 samples .*expected at most 64"),
+])
+def test_a_known_delay_that_is_not_one_is_refused_by_name(knows, latency, message):
+    text = _p2_delay(latency, knows)
+    with pytest.raises(ffsm.FfsmError, match=message):
+        build(text, "bad.toml", SCEN).controller("PPASTDO")

@@ -260,7 +260,7 @@ def test_every_command_the_readme_shows_runs_as_written(tmp_path, monkeypatch):
 
     monkeypatch.setattr(R, "robustness", lambda *a, **k: real(*a, **{**k, "evaluate": kept}))
     lines = readme_commands()
-    assert sum(x.startswith("ffsm robustness") for x in lines) == 6 and sum(x.startswith("ffsm tune")
+    assert sum(x.startswith("ffsm robustness") for x in lines) == 9 and sum(x.startswith("ffsm tune")
                                                                              for x in lines) == 4
     _shortened_scenarios(tmp_path)
     # the scenario copies the tables' commands name, as tools/readme_tables.py writes them (of the shortened files)
@@ -283,7 +283,7 @@ def test_every_command_the_readme_shows_runs_as_written(tmp_path, monkeypatch):
         assert res.exit_code == 0 or no_gains, f"README: {line}\n{res.output}"
         assert "Traceback" not in res.output
     for out in ("robust/p2", "robust/p2_drives", "robust/ur5", "robust/xarm7", "robust/ur5_drives",
-                "robust/ur5_stiff"):
+                "robust/ur5_stiff", "robust/p2_knows", "robust/ur5_knows", "robust/xarm7_knows"):
         assert (tmp_path / out / "robustness.md").is_file(), out
     for out in ("tune/xarm7_ppsmc", "tune/p2", "tune/p2_tv"):
         assert (tmp_path / out / "tune.json").is_file(), out
@@ -406,7 +406,7 @@ def test_the_readme_tables_stand_between_their_markers_and_name_their_commands()
     the tool's estimate of a table's time is read from those stated times."""
     T = _tables_tool()
     text = README.read_text(encoding="utf-8")
-    assert set(T.TABLES) == {"robustness-p2", "robustness-arms", "tune"}
+    assert set(T.TABLES) == {"robustness-p2", "robustness-arms", "robustness-knows", "tune"}
     walls = T.stated_walls(text)
     for name, table in T.TABLES.items():
         block = _between(text, name)
@@ -432,7 +432,7 @@ def test_the_readme_tables_stand_between_their_markers_and_name_their_commands()
     assert "no time stated" in T.estimate(["robustness-arms"], text)
     # the interpretation quotes no number of the tables (it reads them; the tool writes them)
     claim = text[text.index("What it says about the paper's claim"):text.index("## Speed")]
-    for _, rows in ((n, _rows(_between(text, n))) for n in ("robustness-p2", "robustness-arms")):
+    for _, rows in ((n, _rows(_between(text, n))) for n in ("robustness-p2", "robustness-arms", "robustness-knows")):
         for r in rows:
             for c in r[1:]:
                 for x in re.findall(_NUM, c):

@@ -91,8 +91,17 @@ def _ur5_drives_stiff(data: dict, case) -> None:
     f.apply(data, 1000.0 * f.benign(data, case), case)  # the damping with it, each joint's damping ratio kept
 
 
+def _knows_plant(data: dict, case) -> None:
+    data["controllers"]["PPASTDO"]["knows"] = {"delay": "plant", "actuator_bandwidth": "plant"}
+
+
+_KNOWS = "with `[controllers.PPASTDO.knows] delay = \"plant\", actuator_bandwidth = \"plant\"`"
+
 #: generated/NAME: (the shipped scenario it copies, the edit, what the README says of it)
 GENERATED = {
+    "p2_knows.toml": ("p2_uncertain.toml", _knows_plant, f"`scenarios/p2_uncertain.toml` {_KNOWS}"),
+    "ur5_knows.toml": ("ur5_satellite.toml", _knows_plant, f"`scenarios/ur5_satellite.toml` {_KNOWS}"),
+    "xarm7_knows.toml": ("xarm7_satellite.toml", _knows_plant, f"`scenarios/xarm7_satellite.toml` {_KNOWS}"),
     "xarm7_sweep_ppsmc.toml": ("xarm7_sweep.toml", _xarm7_sweep_ppsmc,
                                "`scenarios/xarm7_sweep.toml` with a `[controllers.PPSMC] gains = \"auto\"` table "
                                "(the shipped file has PP-ASTDO alone)"),
@@ -145,6 +154,7 @@ class Table:
     columns: list = field(default_factory=list)
     groups: list = field(default_factory=list)
     after: str = ""  # a shell block that follows the table's commands, not run (e.g. ffsm report)
+    suffix: str = ""  # after each row's controller name
 
 
 LABELS = {"PPSMC": "PP-SMC", "PPASTDO": "PP-ASTDO", "SuperTwisting": "super-twisting (PP-ASTDO's surface, no observer)",
@@ -180,6 +190,21 @@ ROBUST_ARMS = Table(
      Group("xArm 7, ", {"delay": ["robust/xarm7"], "bandwidth": ["robust/xarm7"], "friction": ["robust/xarm7"],
                         "stiffness": []})])
 
+ROBUST_KNOWS = Table(
+    "robustness-knows",
+    [cmd("ffsm robustness generated/p2_knows.toml -c PPASTDO --factor delay,bandwidth --steps 3 --out robust/p2_knows"),
+     cmd("ffsm robustness generated/ur5_knows.toml -c PPASTDO --factor delay,bandwidth --steps 2 "
+         "--out robust/ur5_knows"),
+     cmd("ffsm robustness generated/xarm7_knows.toml -c PPASTDO --factor delay,bandwidth --steps 2 "
+         "--out robust/xarm7_knows")],
+    "PP-ASTDO told the plant's delay and actuator lag (THEORY §10d: at every value of the study it knows the "
+    "value), the studies of the tables above otherwise. Each cell: the last value kept – the first lost.",
+    [Column("sensor delay (all sensors) [ms]", "delay", 1e3), Column("actuator bandwidth [Hz]", "bandwidth")],
+    [Group("P2, ", {"delay": ["robust/p2_knows"], "bandwidth": ["robust/p2_knows"]}),
+     Group("UR5, ", {"delay": ["robust/ur5_knows"], "bandwidth": ["robust/ur5_knows"]}),
+     Group("xArm 7, ", {"delay": ["robust/xarm7_knows"], "bandwidth": ["robust/xarm7_knows"]})],
+    suffix=" knowing its delay and lag")
+
 #: the tuning table: (the case's words, the command)
 TUNE_ROWS = [
     ("xArm 7 sweep at 1 kHz", cmd("ffsm tune generated/xarm7_sweep_ppsmc.toml -c PPSMC --trials 20 --samples 10 "
@@ -197,7 +222,7 @@ TUNE = Table("tune", [c for _, c in TUNE_ROWS],
              "Each case: the winner (tuned) and the auto gains on the same fresh draws, which no trial saw; the "
              "torque columns over the runs that kept the funnel.")
 
-TABLES = {t.name: t for t in (ROBUST_P2, ROBUST_ARMS, TUNE)}
+TABLES = {t.name: t for t in (ROBUST_P2, ROBUST_ARMS, ROBUST_KNOWS, TUNE)}
 
 
 # --------------------------------------------------------------------------- numbers → markdown
@@ -300,7 +325,7 @@ def robustness_block(table: Table, studies: dict, walls: dict, short: bool = Fal
                 parts = [cell(studies[o], kind, col, refusals) + ("" if o == g.outs[col.factor][0] else f" (`{o}`)")
                          for o in outs]  # a second study's part names its folder
                 cells.append("; ".join(parts) if parts else "not run")
-            lines.append(f"| {g.label}{LABELS.get(kind, kind)} | " + " | ".join(cells) + " |")
+            lines.append(f"| {g.label}{LABELS.get(kind, kind)}{table.suffix} | " + " | ".join(cells) + " |")
     version = studies[table.commands[0].out]["ffsm_version"]
     body = [_commands_block(table, short), table.intro + " " + _measured(version, table.name, short), "", *lines, ""]
     if refusals:

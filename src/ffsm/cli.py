@@ -572,6 +572,11 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
         if getattr(c, "actuator_bandwidth", None) is not None:
             typer.echo(f"    knows: the actuators' lag, {c.actuator_bandwidth:g} Hz (its observer predicts with the "
                        "delivered torque, THEORY §10d)")
+        if getattr(c, "delay_samples", 0):
+            d_s = c.delay_samples * case.scenario.timing.Ts
+            typer.echo(f"    knows: the loop's delay, {c.delay_samples} samples ({d_s:g} s; its observer predicts "
+                       "with the command that moved what it measures, its law acts on s predicted over the delay, "
+                       "THEORY §10d)")
         sized = None
         if spec.auto:
             sized = case.sized(k)

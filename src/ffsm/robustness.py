@@ -620,8 +620,9 @@ def robustness(scenario, out, *, controllers: Sequence[str] | None = None, facto
             except (ScenarioError, ControlError, ModelError) as exc:
                 line = str(exc).splitlines()[0]
                 raise ValueRefused(f"{where}: {line}", line.removeprefix(f"{path}: ")) from None
-            options = ("discretization", "actuator_bandwidth")  # the controller's options, not gains: kept in
-            held_gains[kind, f.name] = {g: v for g, v in sized.gains.items() if g not in options}  # their tables
+            # the controller's options, not gains: kept in their tables
+            options = ("discretization", "actuator_bandwidth", "delay_samples")
+            held_gains[kind, f.name] = {g: v for g, v in sized.gains.items() if g not in options}
         return held_gains[kind, f.name]
 
     def sweep_point(kind: str, f: Factor, value: float) -> Point:

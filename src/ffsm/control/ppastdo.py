@@ -25,6 +25,7 @@ from ..errors import ControlError
 from .base import FunnelController, Gain
 
 KIND = 2
+DELAY_SAMPLES_MAX = 64  # the longest delay the controller predicts over (its ring of commands)
 
 
 @njit(cache=True, inline="always")
@@ -111,12 +112,18 @@ def advance(params, state, Ts, s, sdot_hat, Dhat, m):
 
 
 @njit(cache=True, _nrt=False)
-def step_into(params, state, Ts, s, F, m, u, Dhat):
-    """u ← −F̂ − K s − D̂, with D̂ into Dhat."""
+def law_into(params, s, F, Dhat, m, u):
+    """u ← −F̂ − K s − D̂ (THEORY §10)."""
     K = params[0:m]
-    observe_into(params, state, s, m, Dhat, Ts)
     for k in range(m):
         u[k] = -F[k] - K[k] * s[k] - Dhat[k]
+
+
+@njit(cache=True, _nrt=False)
+def step_into(params, state, Ts, s, F, m, u, Dhat):
+    """u ← −F̂ − K s − D̂, with D̂ into Dhat."""
+    observe_into(params, state, s, m, Dhat, Ts)
+    law_into(params, s, F, Dhat, m, u)
 
 
 @njit(cache=True)
@@ -137,6 +144,9 @@ class PPASTDO(FunnelController):
     ``"implicit"`` (default) or ``"explicit"`` (THEORY §10b). ``actuator_bandwidth`` (Hz): the plant's
     first-order actuator lag as the controller knows it; the observer then predicts with the torque that
     lag delivers over each sample instead of the command (THEORY §10d). None: the command.
+    ``delay_samples``: the loop's delay as the controller knows it, in samples (the sensors' delay and the
+    computation's, THEORY §10d): the observer predicts the measured s with the command that moved it, and
+    the law acts on s predicted over the delay. 0: none.
     """
 
     kind = KIND
@@ -148,18 +158,28 @@ class PPASTDO(FunnelController):
     state_size_per_component = 4
     DISCRETIZATIONS = ("implicit", "explicit")
 
-    def __init__(self, model, task, funnel, *, discretization: str = "implicit", actuator_bandwidth=None, **kw):
+    def __init__(self, model, task, funnel, *, discretization: str = "implicit", actuator_bandwidth=None,
+                 delay_samples: int = 0, **kw):
         if discretization not in self.DISCRETIZATIONS:
             raise ControlError(f"PPASTDO: discretization {discretization!r}, expected one of "
                                f"{', '.join(self.DISCRETIZATIONS)}")
         if actuator_bandwidth is not None and not (isinstance(actuator_bandwidth, (int, float))
                                                    and math.isfinite(actuator_bandwidth) and actuator_bandwidth > 0):
             raise ControlError(f"PPASTDO: actuator_bandwidth {actuator_bandwidth!r}, expected a bandwidth > 0 Hz")
+        if isinstance(delay_samples, bool) or not isinstance(delay_samples, (int, np.integer)) \
+                or not 0 <= delay_samples <= DELAY_SAMPLES_MAX:
+            raise ControlError(f"PPASTDO: delay_samples {delay_samples!r}, expected a whole number of samples in "
+                               f"[0, {DELAY_SAMPLES_MAX}]")
         super().__init__(model, task, funnel, **kw)
         self.discretization = discretization
+        self.delay_samples = int(delay_samples)
         self.actuator_bandwidth = None if actuator_bandwidth is None else float(actuator_bandwidth)
         wb = 0.0 if actuator_bandwidth is None else 2.0 * math.pi * float(actuator_bandwidth)
-        # [gains (8m), implicit, ω_b of the actuator it knows (0: none, THEORY §10d)]
-        self.params = np.concatenate([self.params, [1.0 if discretization == "implicit" else 0.0, wb]])
-        if wb > 0.0:  # the modelled delivered torque τ̂_a, one per joint, after the observer's state
-            self.state = np.zeros(self.state.size + model.n)
+        # [gains (8m), implicit, ω_b of the actuator it knows (0: none), the delay it knows in samples (THEORY §10d)]
+        self.params = np.concatenate([self.params, [1.0 if discretization == "implicit" else 0.0, wb,
+                                                    float(self.delay_samples)]])
+        # after the observer's state: the modelled delivered torque τ̂_a (n, with ω_b), then the last d commands
+        # (d × n, newest first)
+        extra = (model.n if wb > 0.0 else 0) + self.delay_samples * model.n
+        if extra:
+            self.state = np.zeros(self.state.size + extra)

@@ -49,11 +49,18 @@ def _matvec_into(A, x, out):
         out[r] = acc
 
 
+@njit(cache=True, inline="always")
+def _ring_start(params, m, n):
+    """Where PP-ASTDO's ring of its last commands starts in its state: after the observer's 1 + 4m entries and
+    the modelled delivered torque's n when it knows a lag (THEORY §10d)."""
+    return 1 + 4 * m + (n if params[8 * m + 1] > 0.0 else 0)
+
+
 @njit(cache=True)
 def control_workspace(nb, m, n):
     """The temporaries of :func:`control_sample_ws` for a tree of nb bodies, n coordinates (nb − 1
     without mimic joints) and a task of m components: allocate once per run."""
-    return (task_terms_workspace(nb, m, n), np.empty((18, m)), np.empty((2, m, n)), np.empty(6),
+    return (task_terms_workspace(nb, m, n), np.empty((19, m)), np.empty((2, m, n)), np.empty(6),
             damped_solve_workspace(m), np.empty((3, n)), conditioning_workspace(m, n))
 
 
@@ -66,7 +73,7 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
     tws, mv, mn, Vt, dws, nvec, cws = ws
     e, ed, fe, rho, rhod, rhodd, margin, eps = mv[0], mv[1], mv[2], mv[3], mv[4], mv[5], mv[6], mv[7]
     epsd, s, F, z, d1, d2, u, Dhat, sdot_hat = mv[8], mv[9], mv[10], mv[11], mv[12], mv[13], mv[14], mv[15], mv[16]
-    w = mv[17]
+    w, s_pred = mv[17], mv[18]
     Be, G = mn[0], mn[1]
     thd, proj, delivered = nvec[0], nvec[1], nvec[2]
     m = sel.shape[0]
@@ -98,6 +105,19 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
     on_s = kind == ppsmc.KIND or kind == ppastdo.KIND or kind == baselines.KIND_SUPER_TWISTING
     if kind == ppsmc.KIND:
         ppsmc.step_into(params, state, Ts, s, F, m, u)
+    elif kind == ppastdo.KIND and params[8 * m + 2] > 0.0:
+        # THEORY §10d, a known delay of d samples: the law acts on s predicted over it from the measured one,
+        # ŝ = s + T_s Σ_{i=1..d} (F̂ + Ĝ τ_{k−i} + D̂), the last d commands kept newest first
+        nd = int(params[8 * m + 2])
+        ring = state[_ring_start(params, m, n):]
+        ppastdo.observe_into(params, state, s, m, Dhat, Ts)
+        for k in range(m):
+            acc = nd * (F[k] + Dhat[k])
+            for i in range(nd):
+                for j in range(n):
+                    acc += G[k, j] * ring[i * n + j]
+            s_pred[k] = s[k] + Ts * acc
+        ppastdo.law_into(params, s_pred, F, Dhat, m, u)
     elif kind == ppastdo.KIND:
         ppastdo.step_into(params, state, Ts, s, F, m, u, Dhat)
     elif kind == baselines.KIND_GJM:
@@ -135,6 +155,21 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
     for j in range(n):
         if tau_max[j] > 0.0:
             tau[j] = min(tau_max[j], max(-tau_max[j], tau[j]))
+    # the command that moves the measured s over the next sample: this one, or with a known delay of d samples
+    # the one issued d samples ago (THEORY §10d)
+    nd = int(params[8 * m + 2]) if kind == ppastdo.KIND else 0
+    if nd > 0:
+        ring = state[_ring_start(params, m, n):]
+        for j in range(n):
+            delivered[j] = ring[(nd - 1) * n + j]
+        for i in range(nd - 1, 0, -1):  # the ring one sample on: this command becomes the newest
+            for j in range(n):
+                ring[i * n + j] = ring[(i - 1) * n + j]
+        for j in range(n):
+            ring[j] = tau[j]
+    else:
+        for j in range(n):
+            delivered[j] = tau[j]
     if kind == ppastdo.KIND and params[8 * m + 1] > 0.0:
         # THEORY §10d: the observer predicts with the mean torque the known lag delivers over the sample,
         # τ̄ = τ + (τ̂_a − τ)(1 − e^{−ω_b T_s})/(ω_b T_s), and τ̂_a ← τ + (τ̂_a − τ) e^{−ω_b T_s}
@@ -142,11 +177,10 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
         decay = np.exp(-wt)
         ta = state[1 + 4 * m:1 + 4 * m + n]
         for j in range(n):
-            delivered[j] = tau[j] + (ta[j] - tau[j]) * (1.0 - decay) / wt
-            ta[j] = tau[j] + (ta[j] - tau[j]) * decay
-        _matvec_into(G, delivered, sdot_hat)
-    else:
-        _matvec_into(G, tau, sdot_hat)
+            cmd = delivered[j]
+            delivered[j] = cmd + (ta[j] - cmd) * (1.0 - decay) / wt
+            ta[j] = cmd + (ta[j] - cmd) * decay
+    _matvec_into(G, delivered, sdot_hat)
     for k in range(m):
         sdot_hat[k] = F[k] + sdot_hat[k]
     if kind == ppastdo.KIND:

@@ -28,6 +28,7 @@ from ..control import (
     Task,
 )
 from ..control.base import Controller
+from ..control.ppastdo import DELAY_SAMPLES_MAX
 from ..control.trajectory import Trajectory
 from ..errors import ControlError, FfsmError, ModelError, Refused, ScenarioError
 from ..lie import exp_se3
@@ -196,19 +197,39 @@ class Case:
     def _knows(self, kind: str) -> dict:
         """The controller's options from its [controllers.KIND.knows] table (THEORY §10d)."""
         spec = self.scenario.controllers[kind]
-        if spec.knows is None or spec.knows.actuator_bandwidth is None:
+        knows = spec.knows
+        if knows is None or (knows.actuator_bandwidth is None and knows.delay is None):
             return {}
         if kind != "PPASTDO":
             raise ScenarioError(f"{self.source}: controllers.{kind}.knows: only PPASTDO uses what it knows (its "
                                 "observer predicts with the delivered torque, THEORY §10d)")
-        bw = spec.knows.actuator_bandwidth
-        if bw == "plant":
+        out = {}
+        bw = knows.actuator_bandwidth
+        if bw == "plant":  # the plant's as declared: no lag declared, none known (a study along a factor sets it)
             act = self.scenario.plant.actuators
-            if act is None or act.bandwidth is None:
-                raise ScenarioError(f"{self.source}: controllers.{kind}.knows.actuator_bandwidth = \"plant\": the "
-                                    "scenario declares no [plant.actuators] bandwidth; expected a bandwidth in Hz")
-            bw = act.bandwidth
-        return {"actuator_bandwidth": float(bw)}
+            bw = None if act is None else act.bandwidth
+        if bw is not None:
+            out["actuator_bandwidth"] = float(bw)
+        if knows.delay is not None:
+            out["delay_samples"] = self._known_delay(kind, knows.delay)
+        return out
+
+    def _known_delay(self, kind: str, delay) -> int:
+        """The delay PP-ASTDO knows, in samples of timing.Ts (THEORY §10d): a whole number of them, or "plant": the
+        declared [plant.latency]'s longest sensor delay plus the computation's."""
+        Ts = self.scenario.timing.Ts
+        where = f"{self.source}: controllers.{kind}.knows"
+        if delay == "plant":  # as declared: no [plant.latency], no delay
+            lat = self.scenario.plant.latency
+            return 0 if lat is None else Latency(lat.encoders, lat.base, lat.tool, lat.compute).loop_samples(Ts, where)
+        try:
+            k = int(Latency(encoders=float(delay)).samples(Ts, where)[0])
+        except ControlError as exc:
+            raise ScenarioError(str(exc).replace(".latency.encoders", ".delay")) from None
+        if k > DELAY_SAMPLES_MAX:
+            raise ScenarioError(f"{where}.delay = {delay:g} s is {k} samples of timing.Ts = {Ts:g} s: expected at most "
+                                f"{DELAY_SAMPLES_MAX} samples (the controller predicts over its last commands)")
+        return k
 
     def controller(self, kind: str, nominal: Model | None = None) -> Controller:
         """A controller of this case, built from the nominal model with the scenario's gains."""
@@ -402,7 +423,8 @@ class Case:
                         progress=self.progress or (lambda line: say(f"{self.name}: {line}")),
                         trajectory_for=lambda model: build_trajectory(self.scenario, model, self.task, self.source),
                         features=kw.get("features"), given={kind: self._declared(kind)[1]} if given else None,
-                        knows_plant=(spec.knows is not None and spec.knows.actuator_bandwidth == "plant"),
+                        knows_plant=frozenset() if spec.knows is None else frozenset(
+                            k for k in ("actuator_bandwidth", "delay") if getattr(spec.knows, k) == "plant"),
                     )[kind]
             except FfsmError as exc:
                 drift = self._drift_cause()  # the start's fault, not the gains': under the initial field

@@ -494,7 +494,11 @@ class KnowsSpec(Strict):
     actuator_bandwidth: (Annotated[float, _feature("actuators.bandwidth", "a bandwidth")] | Literal["plant"]
                          | None) = None
     """f_b, Hz: the actuators' first-order lag as the controller believes it; "plant": the [plant.actuators]
-    bandwidth the scenario declares (and a robustness study along it sets)."""
+    bandwidth the scenario declares (and a robustness study along it sets; none declared: no lag known)."""
+    delay: Annotated[float, _feature("latency.encoders", "a delay")] | Literal["plant"] | None = None
+    """d, s, a whole number of samples: the loop's delay as the controller believes it (the sensors' and the
+    computation's together); "plant": the [plant.latency] the scenario declares, its longest sensor delay plus
+    the computation's (none declared: no delay; THEORY §10d)."""
 
 
 class ControllerSpec(Strict):

@@ -160,6 +160,12 @@ class Latency:
             out.append(int(k))
         return np.array(out, dtype=np.int64)
 
+    def loop_samples(self, Ts: float, where: str = "features") -> int:
+        """The loop's delay as PP-ASTDO's prediction takes it (THEORY §10d): the longest sensor delay plus the
+        computation's, in samples."""
+        d = self.samples(Ts, where)
+        return int(max(d[:3]) + d[3])
+
 
 @dataclass
 class Actuators:

@@ -370,7 +370,10 @@ def feature_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
             good, lo, hi = None, 0, d - 1  # the largest passing delay below the declared one, by bisection
             while lo <= hi:
                 mid = (lo + hi) // 2
-                if passes(replace(f, latency=replace(lat, **{key: mid * pb.Ts})), f"latency.{key} = {mid} samples"):
+                cand = replace(lat, **{key: mid * pb.Ts})
+                # a controller told to know the plant's delay ("plant", THEORY §10d) knows the candidate's
+                belief = {"delay_samples": cand.loop_samples(pb.Ts)} if "delay" in pb.knows_plant else {}
+                if passes(replace(f, latency=cand), f"latency.{key} = {mid} samples", **belief):
                     good, lo = mid, mid + 1
                 else:
                     hi = mid - 1
@@ -389,7 +392,8 @@ def feature_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
             if key == "bandwidth" and cand * pb.Ts > 1.0:  # a lag shorter than a sample: beyond what is searched
                 return None, None
             # a controller told to know the plant's bandwidth ("plant", THEORY §10d) knows the candidate's
-            belief = {"actuator_bandwidth": cand} if key == "bandwidth" and pb.knows_plant else {}
+            belief = {"actuator_bandwidth": cand} if key == "bandwidth" and "actuator_bandwidth" in pb.knows_plant \
+                else {}
             return (passes(replace(f, actuators=replace(act, **{key: cand})), f"actuators.{key} = {cand:g} {unit}",
                            **belief),
                     f"actuators.{key} ≥ {cand:g} {unit} (declared {x:g}) keeps it")
@@ -531,7 +535,7 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
                capture: Capture | None = None, target_range: TargetRange = TargetRange(),
                tau_max=None, fixed: dict | None = None, verify: bool = True, advise: bool = True,
                progress=None, trajectory_for=None, features=None, given: dict | None = None,
-               knows_plant: bool = False, **initial) -> dict[str, SizedGains]:
+               knows_plant=frozenset(), **initial) -> dict[str, SizedGains]:
     """Gains for each of ``controllers``, sized from the model (module docstring; THEORY §10c).
 
     ``initial``: the rest of the initial state as :func:`ffsm.simulate` takes it (dtheta0,
@@ -553,16 +557,17 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
     declared e(0), not from the error the given trajectory would leave on another model. ``features``: the
     true plant's declared features (``ffsm.PlantFeatures``, THEORY §12b): the controller's model stays rigid,
     and every verification run has them, stressed (:func:`stressed_features`). ``given``: {controller: gains}
-    set explicitly: those are not sized but verified as they are (:func:`verify_given`). ``knows_plant``: the
-    controller's ``actuator_bandwidth`` (in ``fixed``) is the plant's declared one (THEORY §10d), so that an
-    advised bandwidth is verified with the controller knowing it.
+    set explicitly: those are not sized but verified as they are (:func:`verify_given`). ``knows_plant``: what
+    of the plant the controller knows as declared (THEORY §10d; "actuator_bandwidth", "delay", in ``fixed``), so
+    that an advised bandwidth or delay is verified with the controller knowing it.
     """
     for name in controllers:
         if name not in SIZABLE:
             raise ControlError(f"gains = 'auto': no sizing rule for controller {name!r}; sizable: "
                                f"{', '.join(SIZABLE)}")
     pb = Problem(nominal, task, funnel, trajectory, Ts, horizon, theta0, uncertainty, disturbance, samples, capture,
-                 target_range, dict(initial), tau_max, dict(fixed or {}), trajectory_for, features, knows_plant)
+                 target_range, dict(initial), tau_max, dict(fixed or {}), trajectory_for, features,
+                 frozenset(knows_plant))
     out: dict[str, SizedGains] = {}
     for name in controllers:
         if given and name in given:

@@ -234,7 +234,8 @@ class Problem:
     fixed: dict = field(default_factory=dict)
     trajectory_for: object = None  # model → its desired trajectory, anchored where that model starts
     features: object = None  # the true plant's declared features (THEORY §12b), which the verification runs have
-    knows_plant: bool = False  # the controller's actuator_bandwidth follows the plant's declared one (§10d)
+    # what of the plant the controller knows as the scenario declares it ("plant", §10d): "actuator_bandwidth", "delay"
+    knows_plant: frozenset = frozenset()
 
     def at(self, **changes) -> Problem:
         return replace(self, **changes)
