@@ -201,7 +201,10 @@ def test_p2_with_four_samples_of_delay_keeps_the_funnel_when_the_controller_know
 @pytest.mark.parametrize("knows, latency, message", [
     (0.0015, ALL_4MS, r"controllers\.PPASTDO\.knows\.delay = 0\.0015 s is 1\.5 samples .*expected a whole number of "
                       r"samples \(0\.001 s or 0\.002 s\)"),
-    (0.065, ALL_4MS, r"controllers\.PPASTDO\.knows\.delay = 0\.065 s is 65 samples .*expected at most 64"),
+    (1.025, ALL_4MS, r"controllers\.PPASTDO\.knows\.delay = 1\.025 s is 1025 samples .*expected at most 1024"),
+    ("plant", {"encoders": 1.0, "compute": 0.025},
+     r"controllers\.PPASTDO\.knows\.delay = \"plant\" \(the declared \[plant\.latency\], longest sensor delay plus "
+     r"the computation's\) is 1025 samples .*expected at most 1024"),
 ])
 def test_a_known_delay_that_is_not_one_is_refused_by_name(knows, latency, message):
     text = _p2_delay(latency, knows)

@@ -25,7 +25,7 @@ from ..errors import ControlError
 from .base import FunnelController, Gain
 
 KIND = 2
-DELAY_SAMPLES_MAX = 64  # the longest delay the controller predicts over (its ring of commands)
+DELAY_SAMPLES_MAX = 2**10  # the longest delay the controller predicts over (its ring of commands): the plant's
 
 
 @njit(cache=True, inline="always")

@@ -107,16 +107,18 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
         ppsmc.step_into(params, state, Ts, s, F, m, u)
     elif kind == ppastdo.KIND and params[8 * m + 2] > 0.0:
         # THEORY §10d, a known delay of d samples: the law acts on s predicted over it from the measured one,
-        # ŝ = s + T_s Σ_{i=1..d} (F̂ + Ĝ τ_{k−i} + D̂), the last d commands kept newest first
+        # ŝ = s + T_s (d (F̂ + D̂) + Ĝ Σ_{i=1..d} τ_{k−i}), the last d commands kept newest first
         nd = int(params[8 * m + 2])
         ring = state[_ring_start(params, m, n):]
         ppastdo.observe_into(params, state, s, m, Dhat, Ts)
-        for k in range(m):
-            acc = nd * (F[k] + Dhat[k])
+        for j in range(n):
+            acc = 0.0
             for i in range(nd):
-                for j in range(n):
-                    acc += G[k, j] * ring[i * n + j]
-            s_pred[k] = s[k] + Ts * acc
+                acc += ring[i * n + j]
+            delivered[j] = acc  # Σ τ_{k−i} (the vector is free until the observer's torque below)
+        _matvec_into(G, delivered, s_pred)
+        for k in range(m):
+            s_pred[k] = s[k] + Ts * (nd * (F[k] + Dhat[k]) + s_pred[k])
         ppastdo.law_into(params, s_pred, F, Dhat, m, u)
     elif kind == ppastdo.KIND:
         ppastdo.step_into(params, state, Ts, s, F, m, u, Dhat)

@@ -221,13 +221,16 @@ class Case:
         where = f"{self.source}: controllers.{kind}.knows"
         if delay == "plant":  # as declared: no [plant.latency], no delay
             lat = self.scenario.plant.latency
-            return 0 if lat is None else Latency(lat.encoders, lat.base, lat.tool, lat.compute).loop_samples(Ts, where)
-        try:
-            k = int(Latency(encoders=float(delay)).samples(Ts, where)[0])
-        except ControlError as exc:
-            raise ScenarioError(str(exc).replace(".latency.encoders", ".delay")) from None
+            k = 0 if lat is None else Latency(lat.encoders, lat.base, lat.tool, lat.compute).loop_samples(Ts, where)
+            said = '"plant" (the declared [plant.latency], longest sensor delay plus the computation\'s)'
+        else:
+            try:
+                k = int(Latency(encoders=float(delay)).samples(Ts, where)[0])
+            except ControlError as exc:
+                raise ScenarioError(str(exc).replace(".latency.encoders", ".delay")) from None
+            said = f"{delay:g} s"
         if k > DELAY_SAMPLES_MAX:
-            raise ScenarioError(f"{where}.delay = {delay:g} s is {k} samples of timing.Ts = {Ts:g} s: expected at most "
+            raise ScenarioError(f"{where}.delay = {said} is {k} samples of timing.Ts = {Ts:g} s: expected at most "
                                 f"{DELAY_SAMPLES_MAX} samples (the controller predicts over its last commands)")
         return k
 
