@@ -591,8 +591,10 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
             worst = min(sized.verification, key=lambda v: float(min(v.margin)))
             typer.echo(f"ffsm: error: {case.source}: controllers.{k}.gains: the gains given fail the verification "
                        f"runs (THEORY §10c): on the stressed run '{worst.label}' the funnel margin fell to "
-                       f"{float(min(worst.margin)):.3g} (needed ≥ {float(min(sized.margin_required)):.3g}); "
-                       f"gains = \"auto\" sizes them for this plant", err=True)
+                       f"{float(min(worst.margin)):.3g} (needed ≥ {float(min(sized.margin_required)):.3g})"
+                       + ("" if sized.torque is None else  # the actuators' limits are what they fail on (§10e)
+                          f"; the funnel is not kept within the actuators' torque limits ({sized.torque.text()})")
+                       + "; gains = \"auto\" sizes them for this plant", err=True)
         for note in ([] if sized is None else sized.notes):
             typer.echo(f"    note: {note}")
     if refused:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import inspect
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -403,6 +404,7 @@ class Case:
                         trajectory_for=lambda model: build_trajectory(self.scenario, model, self.task, self.source),
                         features=kw.get("features"), given={kind: self._declared(kind)[1]} if given else None,
                         knows_plant=(spec.knows is not None and spec.knows.actuator_bandwidth == "plant"),
+                        motion_edit=self._motion_edit,
                     )[kind]
             except FfsmError as exc:
                 drift = self._drift_cause()  # the start's fault, not the gains': under the initial field
@@ -419,6 +421,60 @@ class Case:
             _SIZED[key] = sized
             sized_store.save(stored_as, sized)
         return _SIZED[key]
+
+    def _motion_edit(self, what: str, k: float):
+        """[trajectory] edited for a torque refusal's advice (THEORY §10e), as ``Problem.motion_edit`` asks:
+        ``what`` = "longer" (a point-to-point's duration ×k, rounded up to two digits, the horizon keeping the time
+        after the motion; a circle's period ×k, its omega rounded down), "smaller" (the displacement and rotation,
+        or a circle's radius, ×k) or "initial_error" (×k). (The sizing's changes, the edit as the scenario writes
+        it), or None where it does not apply."""
+        from ..sim.gain_check import _round
+
+        sc, tr, horizon = self.scenario, self.scenario.trajectory, self.sim_kwargs["horizon"]
+        point = tr.kind == "point_to_point"
+
+        def vec(x):
+            return [float(f"{k * v:.4g}") for v in x]
+
+        def text(x):
+            return "[" + ", ".join(f"{v:g}" for v in x) + "]"
+
+        if what == "longer" and point:
+            d = _round(tr.duration * k, up=True)
+            horizon = float(f"{horizon + d - tr.duration:.6g}")
+            new = {"duration": d}
+            said = (f"trajectory.duration = {d:g} s with timing.horizon = {horizon:g} s (declared {tr.duration:g} "
+                    f"and {self.sim_kwargs['horizon']:g}: the motion slower, the time after it kept)")
+        elif what == "longer":
+            w = math.copysign(_round(abs(tr.omega) / k, up=False), tr.omega)
+            new = {"omega": w}
+            said = f"trajectory.omega = {w:g} rad/s (declared {tr.omega:g}: a period {abs(tr.omega / w):.3g}× as long)"
+        elif what == "smaller" and point:
+            if not (any(tr.displacement) or any(tr.rotation)):
+                return None
+            new = {"displacement": vec(tr.displacement), "rotation": vec(tr.rotation)}
+            said = (f"trajectory.displacement = {text(new['displacement'])} m and trajectory.rotation = "
+                    f"{text(new['rotation'])} rad (×{k:g} of the declared)")
+        elif what == "smaller":
+            new = {"radius": float(f"{k * tr.radius:.4g}")}
+            said = f"trajectory.radius = {new['radius']:g} m (declared {tr.radius:g})"
+        elif what == "initial_error":
+            if not tr.initial_error or not any(tr.initial_error):  # a circle given by its center has none
+                return None
+            new = {"initial_error": vec(tr.initial_error)}
+            said = f"trajectory.initial_error = {text(new['initial_error'])} (×{k:g} of the declared)"
+        else:
+            return None
+        edited = sc.model_copy(update={"trajectory": tr.model_copy(update=new)})
+
+        def trajectory_for(model):
+            return build_trajectory(edited, model, self.task, self.source)
+
+        try:
+            first = trajectory_for(self.nominal)
+        except FfsmError:
+            return None
+        return {"trajectory": first, "trajectory_for": trajectory_for, "horizon": horizon}, said
 
     def _urdf_path(self) -> Path | None:
         """The arm's URDF file (None for a built-in model)."""

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..sim.sizing import SizedGains, Verification
+from ..sim.sizing import SizedGains, TorqueShortfall, Verification
 
 FORMAT = 1  # of the stored JSON; another is ignored
 
@@ -91,8 +91,9 @@ def _decode(x):
 
 
 def _to_json(sized: SizedGains) -> str:
-    fields = {k: _encode(v) for k, v in vars(sized).items() if k != "verification"}
+    fields = {k: _encode(v) for k, v in vars(sized).items() if k not in ("verification", "torque")}
     fields["verification"] = [{k: _encode(v) for k, v in vars(r).items()} for r in sized.verification]
+    fields["torque"] = None if sized.torque is None else {k: _encode(v) for k, v in vars(sized.torque).items()}
     return json.dumps({"format": FORMAT, "sized": fields})
 
 
@@ -103,6 +104,8 @@ def _from_json(text: str) -> SizedGains:
     fields = {k: _decode(v) for k, v in data["sized"].items()}
     fields["verification"] = [Verification(**{k: _decode(v) for k, v in r.items()})
                               for r in data["sized"].get("verification", [])]
+    torque = data["sized"].get("torque")
+    fields["torque"] = None if torque is None else TorqueShortfall(**{k: _decode(v) for k, v in torque.items()})
     sized = SizedGains(**fields)
     if not isinstance(sized.gains, dict) or not isinstance(sized.D_bar, np.ndarray):
         raise ValueError("not a stored sizing")

@@ -207,6 +207,9 @@ def run_one(pb: Problem, name: str, gains: dict, plant, disturbance, features=No
     lo, hi = joint_limits(pb.nominal)
     th = ds.q.values[:, 7:]
     past = np.zeros(pb.nominal.n) if not th.shape[0] else np.maximum(lo - th.min(axis=0), th.max(axis=0) - hi)
+    got = ds["tau_delivered"].values if "tau_delivered" in ds else ds.tau.values  # what the plant received
+    peak = np.abs(got).max(axis=0) if got.shape[0] else np.zeros(pb.nominal.n)
+    sat = int(ds.attrs.get("actuator_saturated_rows", 0))
     if status != "ok":
         k = ds.attrs.get("violation_component")
         names = list(pb.task.names)
@@ -215,7 +218,45 @@ def run_one(pb: Problem, name: str, gains: dict, plant, disturbance, features=No
             margin[names.index(k)] = min(margin[names.index(k)], -1e-9 if vm is None else float(vm))
         else:
             margin[:] = np.minimum(margin, -1e-9)
-    return Verification("", margin, status, np.maximum(past, 0.0))
+    return Verification("", margin, status, np.maximum(past, 0.0), peak, sat)
+
+
+def limits_lifted(features, plant: Model):
+    """The features with the actuators' saturation lifted (``tau_max = "none"``), the rest as they are; None when
+    nothing else is declared (THEORY §10e: the run a torque refusal compares with)."""
+    from dataclasses import replace
+
+    if features is None or features.actuators is None:
+        return features
+    out = replace(features, actuators=replace(features.actuators, tau_max="none"))
+    return out if out.declared_for(plant) else None
+
+
+def torque_limits(features, plant: Model) -> np.ndarray:
+    """τ_max per joint of the (stressed) features' actuators (inf: none; all inf without features)."""
+    from .features import saturation_limits
+
+    if features is None:
+        return np.full(plant.n, np.inf)
+    return saturation_limits(features.actuators, plant, features.where)
+
+
+def _torque_short(pb: Problem, name: str, gains: dict, v: Verification, plant, dist, features, req,
+                  sg: SizedGains) -> bool:
+    """A thin verification run ``v`` that saturated: run it again with the limits lifted; when that keeps the
+    required margin, the torque limits are what it failed on (THEORY §10e): say so in ``sg.torque`` and return
+    True (the gains are not raised: higher gains ask more torque)."""
+    from .sizing import TorqueShortfall
+
+    lim = torque_limits(features, pb.nominal)
+    if v.saturated == 0 or not np.isfinite(lim).any():
+        return False
+    free = run_one(pb, name, gains, plant, dist, limits_lifted(features, pb.nominal))
+    if np.any(free.margin < req):
+        return False
+    sg.torque = TorqueShortfall(v.label, list(pb.nominal.joint_names), lim, free.peak_tau,
+                                float(np.min(v.margin)), float(np.min(free.margin)))
+    return True
 
 
 def verify_and_raise(pb: Problem, b: Bounds, sg: SizedGains, progress=None) -> None:
@@ -244,12 +285,17 @@ def verify_and_raise(pb: Problem, b: Bounds, sg: SizedGains, progress=None) -> N
                 runs.insert(0, runs.pop(i))
                 break
         sg.gains, sg.verification = gains, results
+        if thin.any() and _torque_short(pb, name, gains, results[-1], plant, dist, features, req, sg):
+            sg.feasible = False
+            break
+        sg.torque = None
         past = np.max([v.past_limits for v in results], axis=0)
         if not thin.any() and np.any(past > 1e-6) and b.n > m and rnd < RAISE_ROUNDS:
             if _raise_null(pb, gains, past, results, sg):
                 continue
         if not thin.any():
             sg.feasible = True
+            _note_saturation(results, pb, sg)
             if not sg.analytic_feasible:
                 sg.notes.append(f"the bounds ask λ up to {float(np.max(sg.need)):.3g} > 0.2/T_s = {lam_max:.3g}; "
                                 "the gains clipped there kept the funnel on every verification run")
@@ -264,6 +310,22 @@ def verify_and_raise(pb: Problem, b: Bounds, sg: SizedGains, progress=None) -> N
             gains[g] = np.where(thin, np.minimum(gains[g] * RAISE, lam_max), gains[g])
         sg.notes.append(f"raised {' and '.join(room)} ×{RAISE:g} on {', '.join(comps)}: the margin fell to "
                         f"{float(np.min(worst.margin)):.3g} on the verification run '{worst.label}'")
+
+
+def _note_saturation(results: list[Verification], pb: Problem, sg: SizedGains) -> None:
+    """Accepted gains whose verification runs saturated the actuators: a note says on how many samples, and the
+    largest |τ| per joint beside the limits (THEORY §10e: kept under the limits, not within them)."""
+    hit = [v for v in results if v.saturated]
+    if not hit:
+        return
+    peak = np.max([v.peak_tau for v in results], axis=0)
+    sg.notes.append(f"the delivered torque sat at the actuators' limits on {sum(v.saturated for v in hit)} samples of "
+                    f"{len(hit)} of the {len(results)} verification runs (peak |τ| per joint {_short(peak)} N·m); the "
+                    "funnel kept δ/4 with it (THEORY §10e)")
+
+
+def _short(x) -> str:
+    return "[" + ", ".join(f"{v:.3g}" for v in np.atleast_1d(x)) + "]"
 
 
 def _raise_null(pb: Problem, gains: dict, past, results, sg: SizedGains) -> bool:
@@ -425,6 +487,80 @@ def feature_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
     sg.feature_advice = out
 
 
+#: the torque advice's search (THEORY §10e): factors on the declared value, in this order, then REFINE bisections
+_LONGER = (2.0, 4.0, 8.0)  # the motion's duration (a circle's period)
+_WIDER = (2.0, 4.0, 8.0)  # rho0
+_SLOWER = (0.5, 0.25, 0.125, 0.0625)  # l
+_SMALLER = (0.5, 0.25, 0.125)  # the motion's size, the initial error
+ORIENTATION_RHO_MAX = 0.57  # an orientation funnel stays below 1/√3 (THEORY §6)
+
+
+def _list(x) -> str:
+    x = np.atleast_1d(x)
+    return f"{x[0]:g}" if np.all(x == x[0]) else "[" + ", ".join(f"{v:g}" for v in x) + "]"
+
+
+def torque_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
+    """For a controller refused at the actuators' torque limits (``sg.torque``, THEORY §10e): the edits of the
+    scenario at which the whole sizing and verification, under the same limits, accept it — a longer motion (a
+    point-to-point's duration with the horizon keeping the time after it, a circle's period), a smaller motion, a
+    smaller initial error (``pb.motion_edit``), a wider ρ0, a slower l, each alone as the first of a few factors
+    then REFINE bisections (each value rounded to two digits away from the declared one), and the controller told
+    the limits (its own ``tau_max`` at the plant's, so that what it predicts with is what the motors give). Each
+    edit named was itself accepted. Stored in ``sg.torque_advice``."""
+    name, f = sg.controller, pb.funnel.for_task(pb.task.m)
+
+    def passes(p: Problem, what: str) -> bool:
+        _say(progress, f"{name} refused at the torque limits: re-sizing and verifying with {what}")
+        try:
+            return size_one(p, name, verify=True).feasible
+        except ControlError:  # its nominal run cannot start, or its plant cannot be run
+            return False
+
+    out = []
+    for what, factors, up in (("longer", _LONGER, True), ("smaller", _SMALLER, False),
+                              ("initial_error", _SMALLER, False)):
+        if pb.motion_edit is None:
+            break
+
+        def edited(k, what=what):
+            e = pb.motion_edit(what, k)
+            if e is None:
+                return None, None
+            changes, said = e
+            return passes(pb.at(**changes), said), f"{said} keeps it"
+
+        if (said := _first_accepted(edited, factors, up=up)) is not None:
+            out.append(said)
+    orient = np.array([c.startswith("r") for c in pb.task.names])
+
+    def wider(k):
+        rho0 = np.array([min(_round(x * k, up=True), ORIENTATION_RHO_MAX) if o else _round(x * k, up=True)
+                         for x, o in zip(f.rho0, orient, strict=True)])
+        if not np.any(rho0 > f.rho0):
+            return None, None
+        said = f"funnel.rho0 = {_list(rho0)} (declared {_list(f.rho0)})"
+        return passes(pb.at(funnel=Funnel(rho0, f.rho_inf, f.l, f.delta)), said), f"{said} keeps it"
+
+    def slower(k):
+        l_rate = np.array([_round(x * k, up=False) for x in f.l])
+        said = f"funnel.l = {_list(l_rate)} (declared {_list(f.l)})"
+        return passes(pb.at(funnel=Funnel(f.rho0, f.rho_inf, l_rate, f.delta)), said), f"{said} keeps it"
+
+    for fn, factors, up in ((wider, _WIDER, True), (slower, _SLOWER, False)):
+        if (said := _first_accepted(fn, factors, up=up)) is not None:
+            out.append(said)
+    lim = torque_limits(pb.features, pb.nominal)  # the declared ones (the verification keeps them as declared)
+    if pb.tau_max is None and np.all(np.isfinite(lim)):
+        said = f"controllers.{name}.tau_max = {_list(lim)}"
+        _say(progress, f"{name} refused at the torque limits: verifying with {said}")
+        v = _verified(pb.at(tau_max=lim.tolist()), _bounds(pb), name)
+        if v is not None and v.feasible:
+            out.append(f"{said} (the controller told the limits: it predicts with the torque the motors give) "
+                       "keeps it")
+    sg.torque_advice = out
+
+
 def search_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
     """For a refused controller: the largest T_s (two significant digits, rounded down) and the smallest ρ∞
     (rounded up) found at which the whole sizing and verification accept it (THEORY §10c)."""
@@ -531,7 +667,7 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
                capture: Capture | None = None, target_range: TargetRange = TargetRange(),
                tau_max=None, fixed: dict | None = None, verify: bool = True, advise: bool = True,
                progress=None, trajectory_for=None, features=None, given: dict | None = None,
-               knows_plant: bool = False, **initial) -> dict[str, SizedGains]:
+               knows_plant: bool = False, motion_edit=None, **initial) -> dict[str, SizedGains]:
     """Gains for each of ``controllers``, sized from the model (module docstring; THEORY §10c).
 
     ``initial``: the rest of the initial state as :func:`ffsm.simulate` takes it (dtheta0,
@@ -555,14 +691,16 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
     and every verification run has them, stressed (:func:`stressed_features`). ``given``: {controller: gains}
     set explicitly: those are not sized but verified as they are (:func:`verify_given`). ``knows_plant``: the
     controller's ``actuator_bandwidth`` (in ``fixed``) is the plant's declared one (THEORY §10d), so that an
-    advised bandwidth is verified with the controller knowing it.
+    advised bandwidth is verified with the controller knowing it. ``motion_edit``: the scenario's motion edited
+    for a torque refusal's advice (:func:`torque_advice`; :class:`ffsm.sim.sizing.Problem`).
     """
     for name in controllers:
         if name not in SIZABLE:
             raise ControlError(f"gains = 'auto': no sizing rule for controller {name!r}; sizable: "
                                f"{', '.join(SIZABLE)}")
     pb = Problem(nominal, task, funnel, trajectory, Ts, horizon, theta0, uncertainty, disturbance, samples, capture,
-                 target_range, dict(initial), tau_max, dict(fixed or {}), trajectory_for, features, knows_plant)
+                 target_range, dict(initial), tau_max, dict(fixed or {}), trajectory_for, features, knows_plant,
+                 motion_edit)
     out: dict[str, SizedGains] = {}
     for name in controllers:
         if given and name in given:
@@ -575,6 +713,8 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
         if not sg.feasible and advise and name in FUNNEL_LAWS:
             search_advice(pb, sg, progress=progress)
             feature_advice(pb, sg, progress=progress)
+            if sg.torque is not None:
+                torque_advice(pb, sg, progress=progress)
         sg.gains = {k: (float(v[0]) if np.ndim(v) and np.allclose(v, v[0]) else
                         (np.asarray(v, float).tolist() if np.ndim(v) else float(v)))
                     for k, v in sg.gains.items()}
@@ -586,4 +726,5 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
 
 __all__ = ["size_gains", "size_one", "FUNNEL_LAWS", "STRESS", "FEATURE_STRESS", "MARGIN_FRACTION",
            "stressed_features", "verify_given", "feature_advice", "verify_and_raise", "search_advice",
-           "verification_runs", "worst_phase", "stressed", "steady_start"]
+           "verification_runs", "worst_phase", "stressed", "steady_start", "torque_advice", "limits_lifted",
+           "torque_limits"]

@@ -43,7 +43,7 @@ from ..model.payload import with_payload
 from .capture import Capture
 from .world import Disturbance
 
-__all__ = ["Uncertainty", "TargetRange", "SizedGains", "Verification", "Problem", "SIZABLE"]
+__all__ = ["Uncertainty", "TargetRange", "SizedGains", "Verification", "TorqueShortfall", "Problem", "SIZABLE"]
 
 LAMBDA_L = 30.0  # λ = K = 30 l by default (30 s⁻¹ for l = 1 s⁻¹, the hand-sized P2 value)...
 LAMBDA_TS = 0.03  # ...but at most 0.03/T_s, so that a slow T_s keeps its margin
@@ -82,6 +82,31 @@ class Verification:
     margin: np.ndarray
     status: str
     past_limits: np.ndarray | None = None  # how far each joint went past its stated limits (0: within)
+    peak_tau: np.ndarray | None = None  # the largest |τ| the plant received, per joint (the delivered torque)
+    saturated: int = 0  # the samples at which some joint's delivered torque sat at its limit (THEORY §10e)
+
+
+@dataclass
+class TorqueShortfall:
+    """Why a controller is refused at the actuators' torque limits (THEORY §10e): a verification run left the
+    funnel (or came closer than δ/4) with the delivered torque saturated, and the same run with the limits lifted
+    kept δ/4. ``needed``: that run's largest |τ| per joint with the limits lifted, the torque it would need."""
+
+    label: str  # the verification run
+    joints: list[str]
+    limits: np.ndarray  # τ_max per joint (inf: none)
+    needed: np.ndarray  # peak |τ| per joint of the run with the limits lifted
+    margin: float  # the smallest margin of the run under the limits
+    margin_lifted: float  # the smallest margin of the same run with the limits lifted
+
+    def text(self) -> str:
+        """The torque it would need, per joint, beside each joint's limit."""
+        over = [j for j, x, lim in zip(self.joints, self.needed, self.limits, strict=True) if x > lim]
+        lims = ", ".join("none" if not np.isfinite(x) else f"{x:g}" for x in self.limits)
+        return (f"on the stressed run '{self.label}' the delivered torque saturated and the funnel margin fell to "
+                f"{self.margin:.3g}; with the limits lifted the same run keeps it (margin {self.margin_lifted:.3g}) "
+                f"with peak |τ| per joint {_compact(self.needed)} N·m against the limits [{lims}] N·m "
+                f"(over on {', '.join(over) if over else 'no joint'})")
 
 
 @dataclass
@@ -104,6 +129,8 @@ class SizedGains:
     advice_notes: list[str] = field(default_factory=list)
     plant_stress: str = ""  # how the declared plant features were stressed on the verification runs ("": none)
     feature_advice: list[str] = field(default_factory=list)  # verified values of the features that keep it
+    torque: TorqueShortfall | None = None  # refused at the actuators' torque limits (THEORY §10e)
+    torque_advice: list[str] = field(default_factory=list)  # verified edits that keep it within the limits
 
     @property
     def verified_margin(self) -> np.ndarray | None:
@@ -128,6 +155,12 @@ class SizedGains:
             fix += f", or rho_inf ≥ [{reach}] (now {now}) at this T_s"
         else:
             fix += f"; no rho_inf below rho0 keeps it at this T_s (now {now})"
+        if self.torque is not None:  # the actuators' limits are what it failed on (THEORY §10e)
+            what = "; ".join(self.torque_advice + self.feature_advice) or (
+                "none of a longer or smaller motion, a smaller initial error, a wider rho0, a slower l or the "
+                "controller told the limits keeps it within the searched range")
+            return (f"{self.controller}: the funnel is not kept within the actuators' torque limits "
+                    f"({self.torque.text()}): {what}; {fix if fix.startswith('no ') else 'it ' + fix}")
         if self.plant_stress:  # the features of the declared plant (THEORY §12b) are part of what it failed on
             what = "; ".join(self.feature_advice) or "no single feature relaxed within the searched range keeps it"
             return (f"{self.controller}: the funnel is not kept on the declared plant (its features stressed: "
@@ -235,6 +268,9 @@ class Problem:
     trajectory_for: object = None  # model → its desired trajectory, anchored where that model starts
     features: object = None  # the true plant's declared features (THEORY §12b), which the verification runs have
     knows_plant: bool = False  # the controller's actuator_bandwidth follows the plant's declared one (§10d)
+    # the scenario's motion edited: (what, factor) → (changes to this Problem, the edit as the scenario says it), or
+    # None where it does not apply (what: "longer", "smaller", "initial_error"; THEORY §10e's advice)
+    motion_edit: object = None
 
     def at(self, **changes) -> Problem:
         return replace(self, **changes)

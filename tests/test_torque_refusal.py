@@ -1,0 +1,156 @@
+"""Auto gains under the actuators' torque limits (THEORY §10e): a controller whose verification runs leave the
+funnel with the delivered torque saturated, and keep it with the limits lifted, is refused with the torque it
+would need per joint (the peak |τ| of that very run with the limits lifted, beside each joint's limit) and the
+edits of the scenario that, sized and verified again under the same limits, are accepted.
+
+The case: P2's uncertain scenario (THEORY §13) with auto PP-SMC, a 2 s horizon and its actuators limited to
+100 N m: the auto gains ask some 1.6e4 N m for the first samples (the funnel's transient from e(0)), and the
+saturated runs overshoot the tight side of the funnel.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import ffsm
+import ffsm.sim.gain_check as gain_check
+from ffsm.cli import app
+from ffsm.scenario.load import build
+
+SCEN = Path(__file__).parents[1] / "scenarios"
+KIND = "PPSMC"
+LIMIT = 100.0
+
+
+def p2_limited(edit=lambda text: text, tau_max=LIMIT) -> str:
+    """P2's uncertain case with auto PP-SMC alone, a 2 s horizon and [plant.actuators] tau_max; ``edit``: the
+    advice followed on the text."""
+    text = (SCEN / "p2_uncertain.toml").read_text().replace("horizon = 20.0", "horizon = 2.0")
+    text = text[:text.index("[controllers.PPSMC]")] + f'[controllers.{KIND}]\ngains = "auto"\n\n' + \
+        text[text.index("[timing]"):]
+    return edit(text) + f"\n[plant.actuators]\ntau_max = {tau_max}\n"
+
+
+@pytest.fixture(scope="module")
+def refused():
+    """The refused sizing, every verification run it made (the arguments and the result) and its progress lines."""
+    calls, lines = [], []
+    real = gain_check.run_one
+
+    def spy(pb, name, gains, plant, disturbance, features=None):
+        v = real(pb, name, gains, plant, disturbance, features)
+        calls.append((pb, name, {k: np.copy(x) if np.ndim(x) else x for k, x in gains.items()}, plant, disturbance,
+                      features, v))
+        return v
+
+    gain_check.run_one = spy
+    try:
+        case = build(p2_limited(), "p2_limited.toml", SCEN)
+        case.progress = lines.append
+        sg = case.sized(KIND)
+    finally:
+        gain_check.run_one = real
+    return case, sg, calls, lines
+
+
+def test_the_refusal_names_the_torque_the_run_would_need(refused):
+    case, sg, calls, _ = refused
+    assert not sg.feasible and sg.torque is not None
+    t = sg.torque
+    np.testing.assert_array_equal(t.limits, [LIMIT, LIMIT])
+    # the run that failed under the limits, and the same run with them lifted: the first call whose features have
+    # no saturation left (P2 states nothing else, so none), right after the saturated one
+    k = next(i for i, c in enumerate(calls) if c[5] is None)
+    (pb, name, gains, plant, dist, feats, v), lifted = calls[k - 1], calls[k]
+    assert feats is not None and np.array_equal(gain_check.torque_limits(feats, plant), [LIMIT, LIMIT])
+    assert v.saturated > 0 and float(v.margin.min()) < 0.25 * 0.2 and float(v.margin.min()) == t.margin
+    assert lifted[3] is plant and lifted[4] is dist and all(np.array_equal(lifted[2][g], gains[g]) for g in gains)
+    # the needed torque is that run's peak |τ| with the limits lifted, simulated here again from what it was given
+    ctrl = getattr(ffsm, name)(pb.nominal, pb.task, pb.funnel, tau_max=pb.tau_max, **gains)
+    ds = ffsm.simulate(plant, ctrl, pb.trajectory_of(plant), horizon=pb.horizon, Ts=pb.Ts, theta0=pb.theta0,
+                       disturbance=dist, **pb.initial)
+    assert ds.attrs["status"] == "ok"
+    np.testing.assert_array_equal(t.needed, np.abs(ds.tau.values).max(axis=0))
+    assert t.margin_lifted == pytest.approx(float(np.nanmin(ds.margin.values)), abs=1e-12)
+    assert t.margin_lifted >= 0.25 * 0.2 and np.all(t.needed > t.limits)
+    # and the line says it: the needed peak per joint beside each joint's limit
+    line = case._refusal(KIND, sg)
+    assert "\n" not in line and "not kept within the actuators' torque limits" in line
+    assert f"peak |τ| per joint [{t.needed[0]:.3g}, {t.needed[1]:.3g}] N·m against the limits [100, 100] N·m" in line
+    assert "(over on joint1, joint2)" in line and f"'{t.label}'" in line
+    assert not any("raised" in n for n in sg.notes)  # higher gains would ask more torque: none raised
+
+
+def _advised(sg, pattern: str) -> re.Match:
+    said = [a for a in sg.torque_advice if re.match(pattern, a)]
+    assert len(said) == 1, sg.torque_advice
+    return re.match(pattern, said[0])
+
+
+def test_the_advised_value_is_the_last_one_the_search_accepted(refused):
+    """funnel.l: the factors ½, ¼, … then bisections; the value printed is the one the last accepted candidate
+    had, and every candidate the search tried closer to the declared l was refused (checked here by sizing it)."""
+    _, sg, _, lines = refused
+    advised = float(_advised(sg, r"funnel\.l = ([0-9.]+) \(declared 1\) keeps it$").group(1))
+    tried = [float(x) for x in re.findall(r"with funnel\.l = ([0-9.]+) \(declared 1\)", "\n".join(lines))]
+    assert tried[0] == 0.5 and advised in tried and 0.0 < advised < 1.0
+    closer = [x for x in tried if x > advised]
+    assert closer and max(closer) == 0.5
+    assert {x: _accepted(x) for x in (advised, min(closer))} == {advised: True, min(closer): False}
+
+
+def _accepted(l_rate: float) -> bool:
+    """Whether the scenario with funnel.l = l_rate is accepted (sized and verified; no advice searched for)."""
+    case = build(p2_limited(lambda t: t.replace("l = 1.0", f"l = {l_rate!r}")), "p2_l.toml", SCEN)
+    saved = {k: getattr(gain_check, k) for k in ("search_advice", "feature_advice", "torque_advice")}
+    for k in saved:
+        setattr(gain_check, k, lambda *a, **kw: None)
+    try:
+        return case.sized(KIND).feasible
+    finally:
+        for k, f in saved.items():
+            setattr(gain_check, k, f)
+
+
+@pytest.mark.parametrize("what", ["initial_error", "l"])
+def test_the_advice_followed_is_accepted_and_keeps_the_funnel_within_the_limits(refused, what, tmp_path):
+    _, sg, _, _ = refused
+    if what == "l":
+        x = _advised(sg, r"funnel\.l = ([0-9.]+) \(declared 1\) keeps it$").group(1)
+        text = p2_limited(lambda t: t.replace("l = 1.0", f"l = {x}"))
+    else:
+        x = _advised(sg, r"trajectory\.initial_error = (\[[-0-9., ]+\]) \(×[0-9.]+ of the declared\) keeps it$")
+        text = p2_limited(lambda t: t.replace("initial_error = [-0.05, 0.05]", f"initial_error = {x.group(1)}"))
+    path = tmp_path / "followed.toml"
+    path.write_text(text)
+    r = CliRunner().invoke(app, ["check", str(path)])
+    assert r.exit_code == 0 and r.output.rstrip().endswith("ok"), r.output
+    assert "the delivered torque sat at the actuators' limits" in r.output  # kept under the limits, saturated
+    case = build(text, str(path), SCEN)
+    ds = ffsm.simulate(case.plant, case.controller(KIND), case.trajectory, **{**case.sim_kwargs, "log_every": 1})
+    assert ds.attrs["status"] == "ok" and float(np.nanmin(ds.margin.values)) > 0.0
+    delivered = np.abs(ds.tau_delivered.values)
+    assert delivered.max() <= LIMIT and np.any(delivered == LIMIT)  # within the limits, which bind
+
+
+def test_check_prints_the_torque_refusal_in_one_line(refused, tmp_path):
+    path = tmp_path / "p2_limited.toml"
+    path.write_text(p2_limited())
+    r = CliRunner().invoke(app, ["check", str(path)])
+    assert r.exit_code == 2, r.output
+    err = [ln for ln in r.output.splitlines() if ln.startswith("ffsm: error:")]
+    assert len(err) == 1 and "controllers.PPSMC.gains: auto: PPSMC: the funnel is not kept within the actuators' " \
+        "torque limits" in err[0] and "keeps it" in err[0]
+
+
+def test_a_limit_the_runs_never_reach_changes_no_verdict():
+    """Limits far above what the runs ask: accepted, no torque refusal, no saturation note."""
+    sg = build(p2_limited(tau_max=1e5), "p2_wide.toml", SCEN).sized(KIND)
+    assert sg.feasible and sg.torque is None
+    assert all(v.saturated == 0 for v in sg.verification)
+    assert not any("sat at the actuators' limits" in n for n in sg.notes)
