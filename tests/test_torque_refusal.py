@@ -78,6 +78,8 @@ def test_the_refusal_names_the_torque_the_run_would_need(refused):
     np.testing.assert_array_equal(t.needed, np.abs(ds.tau.values).max(axis=0))
     assert t.margin_lifted == pytest.approx(float(np.nanmin(ds.margin.values)), abs=1e-12)
     assert t.margin_lifted >= 0.25 * 0.2 and np.all(t.needed > t.limits)
+    # THEORY §10e: the transient asks it, more than a hundred times the limit within the first tenth of a second
+    assert t.needed[0] > 100 * LIMIT and ds.time.values[np.argmax(np.abs(ds.tau.values[:, 0]))] < 0.1
     # and the line says it: the needed peak per joint beside each joint's limit
     line = case._refusal(KIND, sg)
     assert "\n" not in line and "not kept within the actuators' torque limits" in line
