@@ -10,6 +10,7 @@ saturated runs overshoot the tight side of the funnel.
 
 from __future__ import annotations
 
+import contextlib
 import re
 from pathlib import Path
 
@@ -106,17 +107,24 @@ def test_the_advised_value_is_the_last_one_the_search_accepted(refused):
     assert {x: _accepted(x) for x in (advised, min(closer))} == {advised: True, min(closer): False}
 
 
-def _accepted(l_rate: float) -> bool:
-    """Whether the scenario with funnel.l = l_rate is accepted (sized and verified; no advice searched for)."""
-    case = build(p2_limited(lambda t: t.replace("l = 1.0", f"l = {l_rate!r}")), "p2_l.toml", SCEN)
+@contextlib.contextmanager
+def _no_advice():
+    """Sizings within search no advice (their verdict alone)."""
     saved = {k: getattr(gain_check, k) for k in ("search_advice", "feature_advice", "torque_advice")}
     for k in saved:
         setattr(gain_check, k, lambda *a, **kw: None)
     try:
-        return case.sized(KIND).feasible
+        yield
     finally:
         for k, f in saved.items():
             setattr(gain_check, k, f)
+
+
+def _accepted(l_rate: float) -> bool:
+    """Whether the scenario with funnel.l = l_rate is accepted (sized and verified; no advice searched for)."""
+    case = build(p2_limited(lambda t: t.replace("l = 1.0", f"l = {l_rate!r}")), "p2_l.toml", SCEN)
+    with _no_advice():
+        return case.sized(KIND).feasible
 
 
 @pytest.mark.parametrize("what", ["initial_error", "l"])
@@ -156,3 +164,18 @@ def test_a_limit_the_runs_never_reach_changes_no_verdict():
     assert sg.feasible and sg.torque is None
     assert all(v.saturated == 0 for v in sg.verification)
     assert not any("sat at the actuators' limits" in n for n in sg.notes)
+
+
+def test_a_urdf_arm_with_a_fast_funnel_is_refused_at_its_urdf_limits():
+    """scenarios/ur5_satellite.toml with funnel l = 6 (a 4 s horizon): auto PP-SMC's verification runs saturate at
+    the UR5's URDF effort limits (the default) and leave δ/4; with the limits lifted the same run keeps it, asking
+    more than the limit on every joint."""
+    text = (SCEN / "ur5_satellite.toml").read_text()
+    text = text.replace("\nl = 1.0", "\nl = 6.0").replace("horizon = 8.0", "horizon = 4.0")
+    case = build(text, str(SCEN / "ur5_fast_funnel.toml"), SCEN)
+    with _no_advice():
+        sg = case.sized(KIND)
+    assert not sg.feasible and sg.torque is not None
+    np.testing.assert_array_equal(sg.torque.limits, [150, 150, 150, 28, 28, 28])  # the URDF's, by default
+    assert np.all(sg.torque.needed > sg.torque.limits) and sg.torque.margin < 0.05 <= sg.torque.margin_lifted
+    assert "the funnel is not kept within the actuators' torque limits" in case._refusal(KIND, sg)

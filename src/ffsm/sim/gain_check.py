@@ -248,9 +248,9 @@ def _torque_short(pb: Problem, name: str, gains: dict, v: Verification, plant, d
     True (the gains are not raised: higher gains ask more torque)."""
     from .sizing import TorqueShortfall
 
-    lim = torque_limits(features, pb.nominal)
-    if v.saturated == 0 or not np.isfinite(lim).any():
+    if v.saturated == 0:  # it never reached a limit (or none is declared)
         return False
+    lim = torque_limits(features, pb.nominal)
     free = run_one(pb, name, gains, plant, dist, limits_lifted(features, pb.nominal))
     if np.any(free.margin < req):
         return False
