@@ -28,11 +28,11 @@ KIND = "PPSMC"
 LIMIT = 100.0
 
 
-def p2_limited(edit=lambda text: text, tau_max=LIMIT) -> str:
-    """P2's uncertain case with auto PP-SMC alone, a 2 s horizon and [plant.actuators] tau_max; ``edit``: the
-    advice followed on the text."""
+def p2_limited(edit=lambda text: text, tau_max=LIMIT, kind=KIND) -> str:
+    """P2's uncertain case with one auto controller (PP-SMC), a 2 s horizon and [plant.actuators] tau_max;
+    ``edit``: the advice followed on the text."""
     text = (SCEN / "p2_uncertain.toml").read_text().replace("horizon = 20.0", "horizon = 2.0")
-    text = text[:text.index("[controllers.PPSMC]")] + f'[controllers.{KIND}]\ngains = "auto"\n\n' + \
+    text = text[:text.index("[controllers.PPSMC]")] + f'[controllers.{kind}]\ngains = "auto"\n\n' + \
         text[text.index("[timing]"):]
     return edit(text) + f"\n[plant.actuators]\ntau_max = {tau_max}\n"
 
@@ -179,3 +179,26 @@ def test_a_urdf_arm_with_a_fast_funnel_is_refused_at_its_urdf_limits():
     np.testing.assert_array_equal(sg.torque.limits, [150, 150, 150, 28, 28, 28])  # the URDF's, by default
     assert np.all(sg.torque.needed > sg.torque.limits) and sg.torque.margin < 0.05 <= sg.torque.margin_lifted
     assert "the funnel is not kept within the actuators' torque limits" in case._refusal(KIND, sg)
+
+
+def test_an_observer_told_the_limits_does_not_wind_up_and_the_advice_says_so(tmp_path):
+    """P2 with auto PP-ASTDO at 1000 N m: refused at the limits (its observer estimates the torque the motors do
+    not give as a disturbance and feeds it back); told the limits (its own tau_max at the plant's, THEORY §10e) it
+    is accepted, which the refusal says, and followed, the run keeps the funnel within the limits."""
+    kind, limit = "PPASTDO", 1000.0
+    sg = build(p2_limited(tau_max=limit, kind=kind), "p2_astdo.toml", SCEN).sized(kind)
+    assert not sg.feasible and sg.torque is not None and np.all(sg.torque.needed[:1] > limit)
+    said = "controllers.PPASTDO.tau_max = 1000 (the controller told the limits: it predicts with the torque the " \
+        "motors give) keeps it"
+    assert said in sg.torque_advice
+    text = p2_limited(lambda t: t.replace('gains = "auto"\n', 'gains = "auto"\ntau_max = 1000\n', 1),
+                      tau_max=limit, kind=kind)
+    path = tmp_path / "told.toml"
+    path.write_text(text)
+    r = CliRunner().invoke(app, ["check", str(path)])
+    assert r.exit_code == 0 and r.output.rstrip().endswith("ok"), r.output
+    case = build(text, str(path), SCEN)
+    ds = ffsm.simulate(case.plant, case.controller(kind), case.trajectory, **{**case.sim_kwargs, "log_every": 1})
+    assert ds.attrs["status"] == "ok" and float(np.nanmin(ds.margin.values)) > 0.0
+    delivered = np.abs(ds.tau_delivered.values)
+    assert delivered.max() <= limit and np.any(delivered == limit)
