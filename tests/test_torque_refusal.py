@@ -202,3 +202,27 @@ def test_an_observer_told_the_limits_does_not_wind_up_and_the_advice_says_so(tmp
     assert ds.attrs["status"] == "ok" and float(np.nanmin(ds.margin.values)) > 0.0
     delivered = np.abs(ds.tau_delivered.values)
     assert delivered.max() <= limit and np.any(delivered == limit)
+
+
+@pytest.mark.parametrize("stress", ["torque limits as declared", "bandwidth ×0.8, torque limits as declared"])
+def test_the_refusal_line_by_hand(stress):
+    """SizedGains.why for a torque refusal: the needed peaks beside the limits (none where a joint states none),
+    the joints over, the advice, and the other stressed features where there are some."""
+    from ffsm.sim.sizing import SizedGains, TorqueShortfall, Verification
+
+    t = TorqueShortfall("corner A", ["a", "b", "c"], np.array([10.0, np.inf, 5.0]), np.array([12.5, 300.0, 4.0]),
+                        -0.01, 0.19)
+    sg = SizedGains("PPSMC", {}, np.array([3.0]), np.array([1.0]), feasible=False, torque=t, plant_stress=stress,
+                    verification=[Verification("corner A", np.array([-0.01]), "funnel_violation")],
+                    margin_required=np.array([0.05]), torque_advice=["funnel.l = 0.5 (declared 1) keeps it"],
+                    feature_advice=["SuperTwisting keeps it (auto gains, smallest margin 0.1 on its verification runs)"])
+    line = sg.why(1e-3, [0.005])
+    assert line.startswith("PPSMC: the funnel is not kept within the actuators' torque limits")
+    assert ("on the declared plant (its features stressed: bandwidth ×0.8, torque limits as declared)" in line) == \
+        stress.startswith("bandwidth")
+    assert ("on the stressed run 'corner A' the delivered torque saturated and the funnel margin fell to -0.01; with "
+            "the limits lifted the same run keeps it (margin 0.19) with peak |τ| per joint [12.5, 300, 4] N·m against "
+            "the limits [10, none, 5] N·m (over on a)): funnel.l = 0.5 (declared 1) keeps it; SuperTwisting keeps "
+            "it") in line
+    assert line.endswith("no T_s found that keeps it (searched down to a tenth of this one); no rho_inf below rho0 "
+                         "keeps it at this T_s (now 0.005)")

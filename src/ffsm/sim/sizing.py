@@ -159,7 +159,9 @@ class SizedGains:
             what = "; ".join(self.torque_advice + self.feature_advice) or (
                 "none of a longer or smaller motion, a smaller initial error, a wider rho0, a slower l or the "
                 "controller told the limits keeps it within the searched range")
-            return (f"{self.controller}: the funnel is not kept within the actuators' torque limits "
+            others = self.plant_stress.replace("torque limits as declared", "").strip(", ")
+            where = f" on the declared plant (its features stressed: {self.plant_stress})" if others else ""
+            return (f"{self.controller}: the funnel is not kept within the actuators' torque limits{where} "
                     f"({self.torque.text()}): {what}; {fix if fix.startswith('no ') else 'it ' + fix}")
         if self.plant_stress:  # the features of the declared plant (THEORY §12b) are part of what it failed on
             what = "; ".join(self.feature_advice) or "no single feature relaxed within the searched range keeps it"
