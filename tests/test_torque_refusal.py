@@ -226,3 +226,17 @@ def test_the_refusal_line_by_hand(stress):
             "it") in line
     assert line.endswith("no T_s found that keeps it (searched down to a tenth of this one); no rho_inf below rho0 "
                          "keeps it at this T_s (now 0.005)")
+
+
+def test_a_stored_torque_refusal_reads_back_the_same(refused):
+    """The sizing kept on disk (a second check answers from it) keeps the torque refusal and its advice."""
+    from ffsm.scenario import sized_store
+
+    case, sg, _, _ = refused
+    back = sized_store._from_json(sized_store._to_json(sg))
+    assert back.torque is not None and back.torque.label == sg.torque.label
+    np.testing.assert_array_equal(back.torque.needed, sg.torque.needed)
+    np.testing.assert_array_equal(back.torque.limits, sg.torque.limits)
+    assert back.torque_advice == sg.torque_advice and [v.saturated for v in back.verification] == \
+        [v.saturated for v in sg.verification]
+    assert back.why(0.001, case.funnel.rho_inf) == sg.why(0.001, case.funnel.rho_inf)
