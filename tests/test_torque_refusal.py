@@ -4,7 +4,7 @@ would need per joint (the peak |τ| of that very run with the limits lifted, bes
 edits of the scenario that, sized and verified again under the same limits, are accepted.
 
 The case: P2's uncertain scenario (THEORY §13) with auto PP-SMC, a 2 s horizon and its actuators limited to
-100 N m: the auto gains ask some 1.6e4 N m for the first samples (the funnel's transient from e(0)), and the
+100 N m: the auto gains ask more than a hundred times that in the first samples (the transient from e(0)), and the
 saturated runs overshoot the tight side of the funnel.
 """
 
@@ -86,7 +86,8 @@ def test_the_refusal_names_the_torque_the_run_would_need(refused):
     assert "\n" not in line and "not kept within the actuators' torque limits" in line
     assert f"peak |τ| per joint [{t.needed[0]:.3g}, {t.needed[1]:.3g}] N·m against the limits [100, 100] N·m" in line
     assert "(over on joint1, joint2)" in line and f"'{t.label}'" in line
-    assert not any("raised" in n for n in sg.notes)  # higher gains would ask more torque: none raised
+    # the run is of the final gains, those reported (raised where the margin was thin, THEORY §10c step 4)
+    assert all(np.array_equal(np.broadcast_to(sg.gains[g], np.shape(gains[g])), gains[g]) for g in gains)
 
 
 def _advised(sg, pattern: str) -> re.Match:
@@ -215,7 +216,8 @@ def test_the_refusal_line_by_hand(stress):
     sg = SizedGains("PPSMC", {}, np.array([3.0]), np.array([1.0]), feasible=False, torque=t, plant_stress=stress,
                     verification=[Verification("corner A", np.array([-0.01]), "funnel_violation")],
                     margin_required=np.array([0.05]), torque_advice=["funnel.l = 0.5 (declared 1) keeps it"],
-                    feature_advice=["SuperTwisting keeps it (auto gains, smallest margin 0.1 on its verification runs)"])
+                    feature_advice=["SuperTwisting keeps it (auto gains, smallest margin 0.1 on its verification "
+                                    "runs)"])
     line = sg.why(1e-3, [0.005])
     assert line.startswith("PPSMC: the funnel is not kept within the actuators' torque limits")
     assert ("on the declared plant (its features stressed: bandwidth ×0.8, torque limits as declared)" in line) == \

@@ -243,9 +243,9 @@ def torque_limits(features, plant: Model) -> np.ndarray:
 
 def _torque_short(pb: Problem, name: str, gains: dict, v: Verification, plant, dist, features, req,
                   sg: SizedGains) -> bool:
-    """A thin verification run ``v`` that saturated: run it again with the limits lifted; when that keeps the
-    required margin, the torque limits are what it failed on (THEORY §10e): say so in ``sg.torque`` and return
-    True (the gains are not raised: higher gains ask more torque)."""
+    """The verification run ``v`` that refused the final ``gains``, if it saturated: run it again with the limits
+    lifted; when that keeps the required margin, the torque limits are what it failed on (THEORY §10e): say so in
+    ``sg.torque`` and return True."""
     from .sizing import TorqueShortfall
 
     if v.saturated == 0:  # it never reached a limit (or none is declared)
@@ -285,10 +285,6 @@ def verify_and_raise(pb: Problem, b: Bounds, sg: SizedGains, progress=None) -> N
                 runs.insert(0, runs.pop(i))
                 break
         sg.gains, sg.verification = gains, results
-        if thin.any() and _torque_short(pb, name, gains, results[-1], plant, dist, features, req, sg):
-            sg.feasible = False
-            break
-        sg.torque = None
         past = np.max([v.past_limits for v in results], axis=0)
         if not thin.any() and np.any(past > 1e-6) and b.n > m and rnd < RAISE_ROUNDS:
             if _raise_null(pb, gains, past, results, sg):
@@ -304,6 +300,7 @@ def verify_and_raise(pb: Problem, b: Bounds, sg: SizedGains, progress=None) -> N
         room = [g for g in raisable if np.any(gains[g][thin] < lam_max * (1 - 1e-12))]
         if not room or rnd == RAISE_ROUNDS:
             sg.feasible = False
+            _torque_short(pb, name, gains, worst, plant, dist, features, req, sg)  # the limits what it failed on?
             break
         comps = [pb.task.names[k] for k in np.flatnonzero(thin)]
         for g in room:
