@@ -10,7 +10,10 @@ a funnel margin of at least ``MARGIN_FRACTION`` δ (a quarter of the tight side)
 where it does not, λ and K are raised on the thin components (×1.5, at most 0.2/T_s) and the runs
 repeated. A controller is accepted only when every run keeps that margin; otherwise it is refused, and
 the T_s and ρ∞ a refusal names are found by redoing the whole sizing and verification at each
-candidate, so that a number it names is one at which the same procedure accepts the controller.
+candidate, so that a number it names is one at which the same procedure accepts the controller. A refusal whose
+run saturated the actuators and keeps δ/4 with their limits lifted is a refusal at the torque limits (THEORY
+§10e): it names the torque that run would need per joint and the edits of the scenario that, sized and verified
+again under the limits, are accepted (:func:`torque_advice`).
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from .sizing import (
     Uncertainty,
     Verification,
     _bounds,
+    _compact,
     _corners,
     _rules,
     _ts_estimate,
@@ -291,7 +295,7 @@ def verify_and_raise(pb: Problem, b: Bounds, sg: SizedGains, progress=None) -> N
                 continue
         if not thin.any():
             sg.feasible = True
-            _note_saturation(results, pb, sg)
+            _note_saturation(results, sg)
             if not sg.analytic_feasible:
                 sg.notes.append(f"the bounds ask λ up to {float(np.max(sg.need)):.3g} > 0.2/T_s = {lam_max:.3g}; "
                                 "the gains clipped there kept the funnel on every verification run")
@@ -309,7 +313,7 @@ def verify_and_raise(pb: Problem, b: Bounds, sg: SizedGains, progress=None) -> N
                         f"{float(np.min(worst.margin)):.3g} on the verification run '{worst.label}'")
 
 
-def _note_saturation(results: list[Verification], pb: Problem, sg: SizedGains) -> None:
+def _note_saturation(results: list[Verification], sg: SizedGains) -> None:
     """Accepted gains whose verification runs saturated the actuators: a note says on how many samples, and the
     largest |τ| per joint beside the limits (THEORY §10e: kept under the limits, not within them)."""
     hit = [v for v in results if v.saturated]
@@ -317,12 +321,8 @@ def _note_saturation(results: list[Verification], pb: Problem, sg: SizedGains) -
         return
     peak = np.max([v.peak_tau for v in results], axis=0)
     sg.notes.append(f"the delivered torque sat at the actuators' limits on {sum(v.saturated for v in hit)} samples of "
-                    f"{len(hit)} of the {len(results)} verification runs (peak |τ| per joint {_short(peak)} N·m); the "
-                    "funnel kept δ/4 with it (THEORY §10e)")
-
-
-def _short(x) -> str:
-    return "[" + ", ".join(f"{v:.3g}" for v in np.atleast_1d(x)) + "]"
+                    f"{len(hit)} of the {len(results)} verification runs (peak |τ| per joint {_compact(peak)} N·m); "
+                    "the funnel kept δ/4 with it (THEORY §10e)")
 
 
 def _raise_null(pb: Problem, gains: dict, past, results, sg: SizedGains) -> bool:
