@@ -11,6 +11,7 @@ saturated runs overshoot the tight side of the funnel.
 from __future__ import annotations
 
 import contextlib
+import math
 import re
 from pathlib import Path
 
@@ -109,9 +110,9 @@ def test_the_advised_value_is_the_last_one_the_search_accepted(refused):
 
 
 @contextlib.contextmanager
-def _no_advice():
-    """Sizings within search no advice (their verdict alone)."""
-    saved = {k: getattr(gain_check, k) for k in ("search_advice", "feature_advice", "torque_advice")}
+def _no_advice(skip=("search_advice", "feature_advice", "torque_advice")):
+    """Sizings within search none of the advice ``skip`` names (their verdict alone, or the rest)."""
+    saved = {k: getattr(gain_check, k) for k in skip}
     for k in saved:
         setattr(gain_check, k, lambda *a, **kw: None)
     try:
@@ -187,7 +188,8 @@ def test_an_observer_told_the_limits_does_not_wind_up_and_the_advice_says_so(tmp
     not give as a disturbance and feeds it back); told the limits (its own tau_max at the plant's, THEORY §10e) it
     is accepted, which the refusal says, and followed, the run keeps the funnel within the limits."""
     kind, limit = "PPASTDO", 1000.0
-    sg = build(p2_limited(tau_max=limit, kind=kind), "p2_astdo.toml", SCEN).sized(kind)
+    with _no_advice(("search_advice", "feature_advice", "_first_accepted")):  # the told line alone is searched
+        sg = build(p2_limited(tau_max=limit, kind=kind), "p2_astdo.toml", SCEN).sized(kind)
     assert not sg.feasible and sg.torque is not None and np.all(sg.torque.needed[:1] > limit)
     said = "controllers.PPASTDO.tau_max = 1000 (the controller told the limits: it predicts with the torque the " \
         "motors give) keeps it"
@@ -242,3 +244,34 @@ def test_a_stored_torque_refusal_reads_back_the_same(refused):
     assert back.torque_advice == sg.torque_advice and [v.saturated for v in back.verification] == \
         [v.saturated for v in sg.verification]
     assert back.why(0.001, case.funnel.rho_inf) == sg.why(0.001, case.funnel.rho_inf)
+
+
+def test_a_longer_or_smaller_motion_the_refusal_names_is_accepted_and_keeps_the_funnel(tmp_path):
+    """P2's circle at 2 rad/s from e(0) = (−0.005, 0.005) m at 20 N m: refused at the limits; the circle's omega and
+    radius the refusal names (a longer period, a smaller motion), each written into the scenario, are accepted and
+    the run keeps the funnel with the delivered torque within the limits."""
+    limit = 20.0
+
+    def fast(t):
+        return t.replace("omega = 0.5 ", "omega = 2.0 ").replace("initial_error = [-0.05, 0.05]",
+                                                                 "initial_error = [-0.005, 0.005]")
+
+    with _no_advice(("search_advice", "feature_advice")):
+        sg = build(p2_limited(fast, tau_max=limit), "p2_fast.toml", SCEN).sized(KIND)
+    assert not sg.feasible and sg.torque is not None
+    omega = _advised(sg, r"trajectory\.omega = ([0-9.]+) rad/s \(declared 2: a period ([0-9.]+)× as long\) keeps it$")
+    period = 2.0 / float(omega.group(1))  # printed to three digits
+    assert 0.0 < float(omega.group(1)) < 2.0 and abs(float(omega.group(2)) - period) <= 0.5 * 10 ** (
+        math.floor(math.log10(period)) - 2)
+    radius = _advised(sg, r"trajectory\.radius = ([0-9.]+) m \(declared 0\.2\) keeps it$").group(1)
+    for edit in (lambda t: fast(t).replace("omega = 2.0 ", f"omega = {omega.group(1)} "),
+                 lambda t: fast(t).replace("radius = 0.2", f"radius = {radius}")):
+        text = p2_limited(edit, tau_max=limit)
+        path = tmp_path / "followed.toml"
+        path.write_text(text)
+        r = CliRunner().invoke(app, ["check", str(path)])
+        assert r.exit_code == 0 and r.output.rstrip().endswith("ok"), r.output
+        case = build(text, str(path), SCEN)
+        ds = ffsm.simulate(case.plant, case.controller(KIND), case.trajectory, **{**case.sim_kwargs, "log_every": 1})
+        assert ds.attrs["status"] == "ok" and float(np.nanmin(ds.margin.values)) > 0.0
+        assert np.abs(ds.tau_delivered.values).max() <= limit
