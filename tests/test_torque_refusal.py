@@ -275,3 +275,36 @@ def test_a_longer_or_smaller_motion_the_refusal_names_is_accepted_and_keeps_the_
         ds = ffsm.simulate(case.plant, case.controller(KIND), case.trajectory, **{**case.sim_kwargs, "log_every": 1})
         assert ds.attrs["status"] == "ok" and float(np.nanmin(ds.margin.values)) > 0.0
         assert np.abs(ds.tau_delivered.values).max() <= limit
+
+
+def test_a_point_to_points_motion_edits_are_the_scenario_edited_as_they_say():
+    """Case._motion_edit on the UR5's point-to-point: what each edit says is what its trajectory and horizon are —
+    the scenario text edited as written gives the same desired motion at every sampled time."""
+    from ffsm.scenario.load import build_trajectory
+
+    text = (SCEN / "ur5_satellite.toml").read_text()
+    case = build(text, str(SCEN / "ur5.toml"), SCEN)
+    times = np.linspace(0.0, 13.0, 27)
+    for what, k, said, edit, horizon in (
+            ("longer", 2.0, "trajectory.duration = 10 s with timing.horizon = 13 s (declared 5 and 8: the motion "
+                            "slower, the time after it kept)", {"duration = 5.0": "duration = 10.0"}, 13.0),
+            ("smaller", 0.5, "trajectory.displacement = [0.05, 0.04, -0.03] m and trajectory.rotation = [0.15, -0.1, "
+                             "0.125] rad (×0.5 of the declared)",
+             {"displacement = [0.10, 0.08, -0.06]": "displacement = [0.05, 0.04, -0.03]",
+              "rotation = [0.3, -0.2, 0.25]": "rotation = [0.15, -0.1, 0.125]"}, 8.0),
+            ("initial_error", 0.25, "trajectory.initial_error = [0.005, -0.00375, 0.0025, 0.01, -0.0125, 0.0075] "
+                                    "(×0.25 of the declared)",
+             {"initial_error = [0.02, -0.015, 0.01, 0.04, -0.05, 0.03]":
+              "initial_error = [0.005, -0.00375, 0.0025, 0.01, -0.0125, 0.0075]"}, 8.0)):
+        changes, line = case._motion_edit(what, k)
+        assert line == said and changes["horizon"] == horizon
+        edited = text
+        for a, b in edit.items():
+            assert a in edited
+            edited = edited.replace(a, b)
+        other = build(edited, str(SCEN / "ur5.toml"), SCEN)
+        want = build_trajectory(other.scenario, case.nominal, case.task, "x").sample_many(times)
+        got = changes["trajectory_for"](case.nominal).sample_many(times)
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(changes["trajectory"].sample_many(times)[0], want[0])
