@@ -308,3 +308,24 @@ def test_a_point_to_points_motion_edits_are_the_scenario_edited_as_they_say():
         for a, b in zip(got, want, strict=True):
             np.testing.assert_array_equal(a, b)
         np.testing.assert_array_equal(changes["trajectory"].sample_many(times)[0], want[0])
+
+
+def test_explicit_gains_refused_at_the_limits_say_the_torque_too(tmp_path):
+    """P2's explicit PP-ASTDO gains (kept by the verification runs without limits) at 2 N m: `ffsm check` refuses them,
+    and its line names the torque the run would need beside the limits."""
+    text = (SCEN / "p2_uncertain.toml").read_text().replace("horizon = 20.0", "horizon = 2.0")
+    text = text[:text.index("[controllers.PPSMC]")] + text[text.index("[controllers.PPASTDO]"):
+                                                           text.index("[controllers.GJMComputedTorque]")] + \
+        text[text.index("[timing]"):]
+    path = tmp_path / "p2_given.toml"
+    path.write_text(text)
+    assert CliRunner().invoke(app, ["check", str(path)]).exit_code == 0  # unlimited: kept
+    path.write_text(text + "\n[plant.actuators]\ntau_max = 2.0\n")
+    r = CliRunner().invoke(app, ["check", str(path)])
+    assert r.exit_code == 2, r.output
+    err = [ln for ln in r.output.splitlines() if ln.startswith("ffsm: error:")]
+    assert len(err) == 1 and "controllers.PPASTDO.gains: the gains given fail the verification runs" in err[0]
+    sg = build(path.read_text(), str(path), SCEN).verified("PPASTDO")
+    assert sg.torque is not None
+    assert f"; the funnel is not kept within the actuators' torque limits ({sg.torque.text()})" in err[0]
+    assert "against the limits [2, 2] N·m" in err[0]
