@@ -72,9 +72,13 @@ class Controller:
     sigma_ratio·σ_max(Ĝ), with λ_max = damping·σ_max), ``null_damping`` and ``null_stiffness``
     (k_n ≥ 0 in 1/s and k_p ≥ 0 in 1/s²: when n > m, τ += −M̂* P_N (k_n Θ̇ + k_p (Θ − Θ_0)) holds the
     self-motion that the task leaves free, about the first measurement's Θ_0, without touching the
-    task (THEORY §6); 0 = off, the default). "Near singular" is measured on the task's kinematic
-    map, σ_min/σ_max < sigma_ratio (THEORY §6).
+    task (THEORY §6); 0 = off, the default). ``null_motion``: ``"hold"`` (that term, the default) or
+    ``"reaction_null"``: the self-motion's velocity tracks the one that cancels the base rotation the joints
+    make, τ += −M̂* P_N k_n (Θ̇ − v*) (reaction null space, THEORY §6; needs null_damping > 0, no mimic joints).
+    "Near singular" is measured on the task's kinematic map, σ_min/σ_max < sigma_ratio (THEORY §6).
     """
+
+    NULL_MOTIONS: ClassVar[tuple[str, ...]] = ("hold", "reaction_null")
 
     kind: ClassVar[int] = 0
     gains: ClassVar[tuple[Gain, ...]] = ()
@@ -85,7 +89,7 @@ class Controller:
 
     def __init__(self, model: Model, task: Task, funnel: Funnel, *, lam=30.0, tau_max=None,
                  sigma_ratio: float = 1e-3, damping: float = 0.05, null_damping: float = 0.0,
-                 null_stiffness: float = 0.0, **gains):
+                 null_stiffness: float = 0.0, null_motion: str = "hold", **gains):
         task.check_model(model)
         self.model, self.task = model, task
         self.funnel = funnel.for_task(task.m)
@@ -111,9 +115,23 @@ class Controller:
         for key, val in (("null_damping", null_damping), ("null_stiffness", null_stiffness)):
             if not (np.isfinite(val) and val >= 0):
                 raise ControlError(f"{type(self).__name__}: {key} {val} must be finite and ≥ 0")
-        # [σ ratio, damping, k_n, k_p, Θ_0 (n, set at reset)]
+        if null_motion not in self.NULL_MOTIONS:
+            raise ControlError(f"{type(self).__name__}: null_motion {null_motion!r}, expected one of "
+                               f"{', '.join(self.NULL_MOTIONS)}")
+        rns = null_motion == "reaction_null"
+        if rns and not null_damping > 0:
+            raise ControlError(f"{type(self).__name__}: null_motion 'reaction_null' steers the self-motion's "
+                               "velocity with null_damping, which is 0; expected null_damping > 0")
+        if rns and model.arrays.mimic is not None:
+            raise ControlError(f"{type(self).__name__}: null_motion 'reaction_null' on a model with mimic joints "
+                               "is not supported (its base coupling is taken from the unreduced inertia)")
+        self.null_motion = null_motion
+        # [σ ratio, damping, k_n, k_p, Θ_0 (n, set at reset), reaction null space (1: on), the joints' velocity
+        # limits the reaction null space's velocity keeps within (n; 0: none stated)]
+        vmax = np.asarray(model.velocity_limits, float)
         self.common = np.concatenate([[sigma_ratio, damping, float(null_damping), float(null_stiffness)],
-                                      np.zeros(model.n)])
+                                      np.zeros(model.n), [1.0 if rns else 0.0],
+                                      np.where(np.isfinite(vmax), vmax, 0.0)])
         self.body, self.offset = model.frame(task.frame)
         self.state = np.zeros(1 + self.state_size_per_component * m)
         self.sign = np.ones(m)
@@ -142,7 +160,7 @@ class Controller:
         self.sign = funnel_sign_at_start(self.task, self.funnel, meas, desired)
         self.t0 = float(t)
         self.state[:] = 0.0
-        self.common[4:] = np.asarray(meas.q, float)[7:]
+        self.common[4:4 + self.model.n] = np.asarray(meas.q, float)[7:]
 
     def step(self, t: float, meas: Measurement, desired: Desired, Ts: float = 1e-3) -> np.ndarray:
         """τ for this sample; ``self.signals`` gets e, ė, ε, s, F̂ + Ĝτ, D̂, α, margin."""

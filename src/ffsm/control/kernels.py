@@ -622,3 +622,116 @@ def switch(s, phi):
 @njit(cache=True)
 def sgn(x):
     return np.where(x > 0.0, 1.0, np.where(x < 0.0, -1.0, 0.0))
+
+
+RNS_DAMPING = 1e-4  # μ²/tr S of the reaction-null-space solve (reaction_null_velocity_into)
+
+
+@njit(cache=True, _nrt=False)
+def within_velocity_limits(v, vmax):
+    """v scaled by one factor (its direction kept) so that |v_j| ≤ vmax_j at every joint that states a limit
+    (vmax_j > 0): the reaction null space asks no joint for more than its limit (THEORY §6)."""
+    scale = 1.0
+    for j in range(v.shape[0]):
+        if vmax[j] > 0.0 and abs(v[j]) * scale > vmax[j]:
+            scale = vmax[j] / abs(v[j])
+    for j in range(v.shape[0]):
+        v[j] *= scale
+
+
+@njit(cache=True)
+def reaction_null_workspace(m, n):
+    """The temporaries of :func:`reaction_null_velocity_into`: (A_ω 3×n, W n×3, chol(A) m×m, S 3×3, (2, n), 3)."""
+    return np.empty((3, n)), np.empty((n, 3)), np.empty((m, m)), np.empty((3, 3)), np.empty((2, n)), np.empty(3)
+
+
+@njit(cache=True, _nrt=False)
+def _null_project(Bk, C, x, out, tmp):
+    """out ← P_N x = x − J_kᵀ A⁻¹ J_k x, with J_k = ``Bk`` (m×n) and chol(A) = ``C`` (A = J_k J_kᵀ)."""
+    m, n = Bk.shape
+    for k in range(m):
+        acc = 0.0
+        for j in range(n):
+            acc += Bk[k, j] * x[j]
+        tmp[k] = acc
+    for i in range(m):
+        acc = tmp[i]
+        for k in range(i):
+            acc -= C[i, k] * tmp[k]
+        tmp[i] = acc / C[i, i]
+    for i in range(m - 1, -1, -1):
+        acc = tmp[i]
+        for k in range(i + 1, m):
+            acc -= C[k, i] * tmp[k]
+        tmp[i] = acc / C[i, i]
+    for j in range(n):
+        acc = x[j]
+        for k in range(m):
+            acc -= Bk[k, j] * tmp[k]
+        out[j] = acc
+
+
+@njit(cache=True, _nrt=False)
+def reaction_null_velocity_into(L, Bk, A, x, vstar, ws):
+    """v* ∈ null(J_k): the self-motion that cancels, as far as the null space reaches, the base rotation the
+    joints' motion makes (reaction null space, THEORY §6).
+
+    With the system's momentum fixed, ω_b = −A_ω Θ̇ + (the momentum's part), A_ω the angular rows of
+    H_bb⁻¹H_bm (§4); from H = L Lᵀ, base first (``L``, :func:`tool_dynamics_ws`), H_bb⁻¹H_bm = L_bb⁻ᵀ L_mbᵀ,
+    whose rows 3–5 a back-substitution gives first. With Θ̇_r = Θ̇ − P_N Θ̇ the motion that moves the task
+    (``x`` = Θ̇; J_k = ``Bk`` and its Gram matrix A = J_k J_kᵀ of :func:`kinematic_conditioning_into`),
+    v* = argmin over v ∈ null(J_k) of |A_ω(Θ̇_r + v)|² (damped): with W = P_N A_ωᵀ and S = A_ω W,
+    v* = −W (S + μ²I)⁻¹ A_ω Θ̇_r, μ² = RNS_DAMPING · tr S: a direction of S a thousand times weaker than the
+    strongest (a light wrist's, or one the null space barely reaches) is not chased at any joint speed.
+    """
+    aw, W, C, S, nv2, y3 = ws
+    m, n = Bk.shape
+    xr, tmp = nv2[0], nv2[1]
+    for r in range(5, 2, -1):  # rows 5, 4, 3 of X: L_bbᵀ X = L_mbᵀ
+        for j in range(n):
+            acc = L[6 + j, r]
+            for k in range(r + 1, 6):
+                acc -= L[k, r] * aw[k - 3, j]
+            aw[r - 3, j] = acc / L[r, r]
+    for r in range(m):
+        for c in range(r + 1):
+            C[r, c] = A[r, c]
+    cholesky_inplace(C)
+    _null_project(Bk, C, x, xr, tmp)
+    for j in range(n):
+        xr[j] = x[j] - xr[j]  # Θ̇_r = Θ̇ − P_N Θ̇
+    for i in range(3):
+        _null_project(Bk, C, aw[i], vstar, tmp)
+        for j in range(n):
+            W[j, i] = vstar[j]
+    tr = 0.0
+    for i in range(3):
+        acc = 0.0
+        for j in range(n):
+            acc += aw[i, j] * xr[j]
+        y3[i] = acc
+        for c in range(3):
+            acc = 0.0
+            for j in range(n):
+                acc += aw[i, j] * W[j, c]
+            S[i, c] = acc
+        tr += S[i, i]
+    mu2 = RNS_DAMPING * tr + 1e-300
+    for i in range(3):
+        S[i, i] += mu2
+    cholesky_inplace(S)
+    for i in range(3):
+        acc = y3[i]
+        for k in range(i):
+            acc -= S[i, k] * y3[k]
+        y3[i] = acc / S[i, i]
+    for i in range(2, -1, -1):
+        acc = y3[i]
+        for k in range(i + 1, 3):
+            acc -= S[k, i] * y3[k]
+        y3[i] = acc / S[i, i]
+    for j in range(n):
+        acc = 0.0
+        for i in range(3):
+            acc -= W[j, i] * y3[i]
+        vstar[j] = acc

@@ -23,11 +23,14 @@ from .kernels import (
     damped_solve_workspace,
     kinematic_conditioning_into,
     mstar_times_into,
+    reaction_null_velocity_into,
+    reaction_null_workspace,
     redundant_solve_into,
     surface_terms_into,
     task_terms_workspace,
     task_terms_ws,
     task_torque_into,
+    within_velocity_limits,
 )
 
 
@@ -61,7 +64,7 @@ def control_workspace(nb, m, n):
     """The temporaries of :func:`control_sample_ws` for a tree of nb bodies, n coordinates (nb − 1
     without mimic joints) and a task of m components: allocate once per run."""
     return (task_terms_workspace(nb, m, n), np.empty((19, m)), np.empty((2, m, n)), np.empty(6),
-            damped_solve_workspace(m), np.empty((3, n)), conditioning_workspace(m, n))
+            damped_solve_workspace(m), np.empty((3, n)), conditioning_workspace(m, n), reaction_null_workspace(m, n))
 
 
 @njit(cache=True, _nrt=False)
@@ -70,7 +73,7 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
                       use_measured_twist, gd, Vd, Vdd, tau, sig, ws, mim=None):
     """:func:`control_sample` with its temporaries in ``ws`` (:func:`control_workspace`): allocation-free.
     ``mim``: None, or the nominal model's mimic tuple (:mod:`ffsm.algorithms.mimic`)."""
-    tws, mv, mn, Vt, dws, nvec, cws = ws
+    tws, mv, mn, Vt, dws, nvec, cws, rws = ws
     e, ed, fe, rho, rhod, rhodd, margin, eps = mv[0], mv[1], mv[2], mv[3], mv[4], mv[5], mv[6], mv[7]
     epsd, s, F, z, d1, d2, u, Dhat, sdot_hat = mv[8], mv[9], mv[10], mv[11], mv[12], mv[13], mv[14], mv[15], mv[16]
     w, s_pred = mv[17], mv[18]
@@ -131,9 +134,18 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
     # of the task's kinematic map J_k = SΠĴ_g. Ĝ M̂* P_N = r J_k P_N = 0: the task is left exactly
     # alone, and the self-motion obeys ẍ = −k_n ẋ − k_p x whatever the link inertias
     null = kind != 0 and n > m and common.shape[0] >= 4 + n and (common[2] > 0.0 or common[3] > 0.0)
-    if null:
+    rns = null and common.shape[0] > 4 + n and common[4 + n] > 0.0
+    if rns and kappa >= ratio:
+        # reaction null space (THEORY §6): the self-motion's velocity tracks v*, the one that cancels the base
+        # rotation the joints make; H = L Lᵀ from the tool dynamics, J_k and its Gram matrix from the conditioning
+        reaction_null_velocity_into(tws[0][1][0], cws[1], cws[2], v[6:], proj, rws)
+        within_velocity_limits(proj, common[5 + n:5 + 2 * n])
         for j in range(n):
-            thd[j] = common[2] * v[6 + j] + common[3] * (q[7 + j] - common[4 + j])
+            thd[j] = common[2] * (v[6 + j] - proj[j])
+    elif null:  # the hold about Θ_0 (near a singularity with the reaction null space: its damping alone)
+        kp = 0.0 if rns else common[3]
+        for j in range(n):
+            thd[j] = common[2] * v[6 + j] + kp * (q[7 + j] - common[4 + j])
     if kind != 0 and kappa >= ratio:
         # well conditioned: the task torque and the self-motion term from one solve (task_torque_into);
         # the law acts on ṡ = F + Gτ with G = diag(r) B_e, or on ë = f_e + B_e τ (w = 1)

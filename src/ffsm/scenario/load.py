@@ -184,6 +184,8 @@ class Case:
                 raise ScenarioError(f"{self.source}: controllers.{kind}.discretization: only PPASTDO has an "
                                     "observer to discretize")
             gains["discretization"] = spec.discretization
+        if spec.null_motion is not None:
+            gains["null_motion"] = spec.null_motion
         gains.update(self._knows(kind))
         if spec.auto:
             names = ["lam"] + [g.name for g in CONTROLLERS[kind].gains]
@@ -405,6 +407,8 @@ class Case:
             fixed = self._fixed_gains(kind) if with_fixed else {}
             if spec.discretization is not None:
                 fixed["discretization"] = spec.discretization
+            if spec.null_motion is not None:
+                fixed["null_motion"] = spec.null_motion
             fixed.update(self._knows(kind))
             where = f"{self.source}: controllers.{kind}.gains" + ("" if given else ": auto")
             doing = f"verifying {kind}'s gains" if given else f"sizing {kind}'s auto gains"

@@ -511,6 +511,9 @@ class ControllerSpec(Strict):
         None, description="PP-ASTDO's observer discretization (THEORY §10b; default implicit)")
     knows: KnowsSpec | None = None
     """what PP-ASTDO is told of the plant beyond its rigid model (THEORY §10d); absent: nothing."""
+    null_motion: Literal["hold", "reaction_null"] | None = None
+    """n > m, the self-motion: "hold" (about the first measurement, the default) or "reaction_null" (its velocity
+    the one that cancels the base rotation the joints make, THEORY §6)."""
 
     @field_validator("gains", mode="before")
     @classmethod
