@@ -15,7 +15,6 @@ import pytest
 import ffsm
 from ffsm.control.kernels import RNS_DAMPING, reaction_null_velocity_into, reaction_null_workspace
 from ffsm.scenario.load import build
-from ffsm.sim.simulate import simulate
 
 SCEN = Path(__file__).parents[1] / "scenarios"
 SAT = {"mass": 300.0, "inertia": [50.0, 50.0, 50.0], "com": [0.0, 0.0, 0.0]}
@@ -60,8 +59,70 @@ def test_the_reaction_null_velocity_is_its_formula_and_cancels_the_base_rotation
         assert 0.1 * w_task < w_rns < 0.9 * w_task
 
 
-def _xarm_position(null_motion: str | None) -> str:
-    t = (SCEN / "xarm7_satellite.toml").read_text()
-    t = t.replace('components = "pose"', 'components = "position"')
-    t = t.replace("[controllers.PPSMC]", "[controllers.PPSMC_unused]") if "[controllers.PPSMC]" in t else t
-    return t + ("" if null_motion is None else "")
+def _tool():
+    import importlib.util
+    import sys
+
+    path = Path(__file__).parents[1] / "tools" / "reaction_null_numbers.py"
+    spec = importlib.util.spec_from_file_location("reaction_null_numbers", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("reaction_null_numbers", mod)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_reaction_null_space_turns_the_xarms_base_less_and_keeps_the_funnel():
+    """The README's case (tools/reaction_null_numbers.py): the xArm 7 with a position task (n − m = 4), 6 s at 1 kHz,
+    the same gains: with the self-motion spent on the base its largest rotation is well below the hold's."""
+    T = _tool()
+    hold, rns = (T.run("xarm7_satellite.toml", nm) for nm in ("hold", "reaction_null"))
+    assert hold["status"] == rns["status"] == "ok" and rns["margin"] > 0.1
+    assert rns["base_attitude_max"] < 0.8 * hold["base_attitude_max"], (hold, rns)
+
+
+def test_a_reaction_null_space_where_the_task_takes_every_joint_is_refused_saying_why():
+    model = ffsm.planar_2dof()
+    with pytest.raises(ffsm.FfsmError, match=r"null_motion 'reaction_null' .*\(n = 2 joints, m = 2 components\): none "
+                                             r"is left; expected an arm with n > m"):
+        ffsm.PPASTDO(model, ffsm.Task.of("planar_position", "tool"), ffsm.Funnel(0.1, 0.005, 1.0, 0.2),
+                     null_damping=10.0, null_motion="reaction_null")
+    with pytest.raises(ffsm.FfsmError, match=r"null_motion 'sideways', expected one of hold, reaction_null"):
+        ffsm.PPASTDO(_arm(), ffsm.Task.of("position", "tool"), ffsm.Funnel(0.1, 0.005, 1.0, 0.2),
+                     null_damping=10.0, null_motion="sideways")
+    text = (SCEN / "xarm7_satellite.toml").read_text().replace('[controllers.PPASTDO]\n',
+                                                               '[controllers.PPASTDO]\nnull_motion = "sideways"\n')
+    with pytest.raises(ffsm.FfsmError, match=r"controllers\.PPASTDO\.null_motion"):
+        build(text, "bad.toml", SCEN)
+
+
+def test_without_reaction_null_the_common_options_are_the_hold():
+    """The hold's layout is unchanged: Θ_0 at [4, 4 + n), the flag off (the loop's hold term, bit for bit)."""
+    c = ffsm.PPASTDO(_arm(), ffsm.Task.of("position", "tool"), ffsm.Funnel(0.1, 0.005, 1.0, 0.2),
+                     null_damping=10.0, null_stiffness=25.0)
+    n = c.model.n
+    assert c.common.shape == (5 + 2 * n,) and c.common[4 + n] == 0.0
+    np.testing.assert_array_equal(c.common[5 + n:], c.model.velocity_limits)
+
+
+def test_the_reaction_null_velocity_is_scaled_to_keep_every_joint_within_its_limit():
+    """within_velocity_limits: the largest s ∈ [0, 1] with |Θ̇_r + s v| ≤ max(limit, |Θ̇_r|) at every joint that states
+    a limit; a joint without one (0) does not bind."""
+    from ffsm.control.kernels import within_velocity_limits
+
+    rng = np.random.default_rng(7)
+    tight = 0
+    for _ in range(200):
+        xr, v0 = rng.normal(size=6), 3.0 * rng.normal(size=6)
+        vmax = np.where(rng.random(6) < 0.2, 0.0, rng.uniform(0.5, 2.0, size=6))
+        v = v0.copy()
+        within_velocity_limits(v, xr, vmax)
+        s = v[np.argmax(np.abs(v0))] / v0[np.argmax(np.abs(v0))]
+        np.testing.assert_allclose(v, s * v0, rtol=1e-12)  # one factor, the direction kept
+        assert 0.0 <= s <= 1.0
+        lim = vmax > 0
+        assert np.all(np.abs(xr + v)[lim] <= np.maximum(vmax, np.abs(xr))[lim] * (1 + 1e-12))
+        if s < 1.0:  # the largest such factor: some limited joint is at its bound
+            slack = np.maximum(vmax, np.abs(xr))[lim] - np.abs(xr + v)[lim]
+            assert slack.min() < 1e-9
+            tight += 1
+    assert tight > 50

@@ -119,6 +119,11 @@ class Controller:
             raise ControlError(f"{type(self).__name__}: null_motion {null_motion!r}, expected one of "
                                f"{', '.join(self.NULL_MOTIONS)}")
         rns = null_motion == "reaction_null"
+        if rns and model.n <= task.m:
+            raise ControlError(f"{type(self).__name__}: null_motion 'reaction_null' spends the self-motion the task "
+                               f"leaves free on the base, and the task takes every joint (n = {model.n} joints, "
+                               f"m = {task.m} components): none is left; expected an arm with n > m (n − m ≥ 3 "
+                               "holds all three attitude axes), or a task of fewer components")
         if rns and not null_damping > 0:
             raise ControlError(f"{type(self).__name__}: null_motion 'reaction_null' steers the self-motion's "
                                "velocity with null_damping, which is 0; expected null_damping > 0")

@@ -628,13 +628,16 @@ RNS_DAMPING = 1e-4  # μ²/tr S of the reaction-null-space solve (reaction_null_
 
 
 @njit(cache=True, _nrt=False)
-def within_velocity_limits(v, vmax):
-    """v scaled by one factor (its direction kept) so that |v_j| ≤ vmax_j at every joint that states a limit
-    (vmax_j > 0): the reaction null space asks no joint for more than its limit (THEORY §6)."""
+def within_velocity_limits(v, xr, vmax):
+    """v scaled by the largest factor s ∈ [0, 1] (its direction kept) with which the joint rates it asks,
+    xr + s v, stay within each stated limit (vmax_j > 0), or within |xr_j| where the task's own rate xr_j
+    already passes it: the reaction null space makes no joint faster than its limit (THEORY §6)."""
     scale = 1.0
     for j in range(v.shape[0]):
-        if vmax[j] > 0.0 and abs(v[j]) * scale > vmax[j]:
-            scale = vmax[j] / abs(v[j])
+        if vmax[j] > 0.0 and v[j] != 0.0:
+            b = max(vmax[j], abs(xr[j]))
+            most = (b - xr[j]) / v[j] if v[j] > 0.0 else (b + xr[j]) / -v[j]
+            scale = min(scale, max(most, 0.0))
     for j in range(v.shape[0]):
         v[j] *= scale
 
