@@ -7,10 +7,11 @@ calls typical), and three arms ffsm does not ship (example-robot-data's UR10, Ki
 UR5 scenario's satellite and task) with drives, friction, a sensor delay and an actuator lag.
 
     python3 tools/check_then_run.py                 # every case; writes the table into docs/gains.md
-    python3 tools/check_then_run.py --only ur10      # the cases whose name contains it (table printed, not written)
+    python3 tools/check_then_run.py --only ur10,p2   # the cases whose name contains one of these
 
 Each case's scenario, the two commands' output and verdicts are kept in ``--work`` (default
-``check_then_run/``), so a case already done is not run again.
+``check_then_run/``), with the commit they were measured at, so a case already done at this commit is not run
+again. The table holds every case measured in ``--work`` and names the commit of each and the cases not measured.
 """
 
 from __future__ import annotations
@@ -124,7 +125,9 @@ def run_case(name: str, text: str, work: Path) -> dict:
     path = folder / "scenario.toml"
     done = folder / "verdict.json"
     if done.exists() and path.exists() and path.read_text(encoding="utf-8") == text:
-        return json.loads(done.read_text(encoding="utf-8"))
+        kept = json.loads(done.read_text(encoding="utf-8"))
+        if kept.get("_commit") == _commit():
+            return kept
     path.write_text(text, encoding="utf-8")
     kinds = [k for k in KINDS if k in tomllib.loads(text).get("controllers", {})]
     verdict = {}
@@ -140,8 +143,26 @@ def run_case(name: str, text: str, work: Path) -> dict:
             (folder / f"run_{kind}.txt").write_text(run.stdout + run.stderr, encoding="utf-8")
             row.update(_run_verdict(out))
         verdict[kind] = row
+    verdict["_commit"] = _commit()
     done.write_text(json.dumps(verdict, indent=1), encoding="utf-8")
     return verdict
+
+
+def stored(name: str, text: str, work: Path) -> dict | None:
+    """A case's verdicts kept in ``work`` for this very scenario text (at whatever commit), or None."""
+    folder = work / name
+    done, path = folder / "verdict.json", folder / "scenario.toml"
+    if done.exists() and path.exists() and path.read_text(encoding="utf-8") == text:
+        return json.loads(done.read_text(encoding="utf-8"))
+    return None
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short=10", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "no git checkout"
 
 
 def _run_verdict(out: Path) -> dict:
@@ -163,32 +184,39 @@ def _cell(row: dict) -> str:
     return f"**ok → {row.get('run')}{where}**"
 
 
-def table(results: dict[str, tuple[str, dict]]) -> str:
-    head = "| case | features | PP-SMC: check → run | PP-ASTDO: check → run |\n|---|---|---|---|\n"
+def table(results: dict[str, tuple[str, dict]], missing: list[str]) -> str:
+    head = ("| case | features | PP-SMC: check → run | PP-ASTDO: check → run | at commit |\n"
+            "|---|---|---|---|---|\n")
     body = "".join(f"| `{name}` | {added} | {_cell(v['PPSMC']) if 'PPSMC' in v else '—'} | "
-                   f"{_cell(v['PPASTDO']) if 'PPASTDO' in v else '—'} |\n" for name, (added, v) in results.items())
-    lost = sum(1 for _, v in results.values() for r in v.values() if r["check"] == "ok" and r.get("run") != "ok")
-    return head + body + f"\n\"Check ok, then lost\": {lost} of {sum(len(v) for _, v in results.values())}.\n"
+                   f"{_cell(v['PPASTDO']) if 'PPASTDO' in v else '—'} | {v.get('_commit', '?')} |\n"
+                   for name, (added, v) in results.items())
+    rows = [r for _, v in results.values() for k, r in v.items() if k in KINDS]
+    lost = sum(1 for r in rows if r["check"] == "ok" and r.get("run") != "ok")
+    tail = f" Not measured yet: {', '.join(f'`{n}`' for n in missing)}." if missing else ""
+    return head + body + f"\n\"Check ok, then lost\": {lost} of {len(rows)} checked.{tail}\n"
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", default=None)
+    ap.add_argument("--only", default=None, help="comma-separated parts of case names")
     ap.add_argument("--work", type=Path, default=ROOT / "check_then_run")
     a = ap.parse_args(argv)
-    results = {}
+    wanted = None if a.only is None else [w.strip() for w in a.only.split(",")]
+    results, missing = {}, []
     for name, (added, text) in cases().items():
-        if a.only and a.only not in name:
-            continue
-        print(f"{name}: checking and running …", file=sys.stderr, flush=True)
-        results[name] = (added, run_case(name, text, a.work))
-        print(f"{name}: {json.dumps(results[name][1])}", file=sys.stderr, flush=True)
-    md = table(results)
+        if wanted is None or any(w in name for w in wanted):
+            print(f"{name}: checking and running …", file=sys.stderr, flush=True)
+            results[name] = (added, run_case(name, text, a.work))
+            print(f"{name}: {json.dumps(results[name][1])}", file=sys.stderr, flush=True)
+        elif (kept := stored(name, text, a.work)) is not None:
+            results[name] = (added, kept)
+        else:
+            missing.append(name)
+    md = table(results, missing)
     print(md)
-    if a.only is None:
-        doc = DOC.read_text(encoding="utf-8")
-        i, j = doc.index(BEGIN) + len(BEGIN), doc.index(END)
-        DOC.write_text(doc[:i] + "\n" + md + doc[j:], encoding="utf-8")
+    doc = DOC.read_text(encoding="utf-8")
+    i, j = doc.index(BEGIN) + len(BEGIN), doc.index(END)
+    DOC.write_text(doc[:i] + "\n" + md + doc[j:], encoding="utf-8")
     return 0
 
 
