@@ -457,7 +457,7 @@ class Case:
         after the motion; a circle's period ×k, its omega rounded down), "smaller" (the displacement and rotation,
         or a circle's radius, ×k) or "initial_error" (×k). (The sizing's changes, the edit as the scenario writes
         it), or None where it does not apply."""
-        from ..sim.gain_check import _round
+        from ..sim.gain_check import two_digits
 
         sc, tr, horizon = self.scenario, self.scenario.trajectory, self.sim_kwargs["horizon"]
         point = tr.kind == "point_to_point"
@@ -469,13 +469,13 @@ class Case:
             return "[" + ", ".join(f"{v:g}" for v in x) + "]"
 
         if what == "longer" and point:
-            d = _round(tr.duration * k, up=True)
+            d = two_digits(tr.duration * k, up=True)
             horizon = float(f"{horizon + d - tr.duration:.6g}")
             new = {"duration": d}
             said = (f"trajectory.duration = {d:g} s with timing.horizon = {horizon:g} s (declared {tr.duration:g} "
                     f"and {self.sim_kwargs['horizon']:g}: the motion slower, the time after it kept)")
         elif what == "longer":
-            w = math.copysign(_round(abs(tr.omega) / k, up=False), tr.omega)
+            w = math.copysign(two_digits(abs(tr.omega) / k, up=False), tr.omega)
             new = {"omega": w}
             said = f"trajectory.omega = {w:g} rad/s (declared {tr.omega:g}: a period {abs(tr.omega / w):.3g}× as long)"
         elif what == "smaller" and point:

@@ -344,7 +344,7 @@ def _raise_null(pb: Problem, gains: dict, past, results, sg: SizedGains) -> bool
     return True
 
 
-def _round(x: float, up: bool) -> float:
+def two_digits(x: float, up: bool) -> float:
     """x to two significant digits, rounded in the safe direction; the float a user types for it."""
     e = math.floor(math.log10(x)) - 1
     mant = x / 10.0 ** e
@@ -390,7 +390,7 @@ def _first_accepted(try_factor, factors, up: bool):
             break
         bad = k
     for _ in range(REFINE if good is not None else 0):
-        mid = _round(math.sqrt(bad * good), up=up)
+        mid = two_digits(math.sqrt(bad * good), up=up)
         if not min(bad, good) < mid < max(bad, good):
             break
         ok, lab = try_factor(mid)
@@ -447,7 +447,7 @@ def feature_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
             continue
 
         def faster(k, key=key, unit=unit, x=x):
-            cand = _round(x * k, up=True)
+            cand = two_digits(x * k, up=True)
             if key == "bandwidth" and cand * pb.Ts > 1.0:  # a lag shorter than a sample: beyond what is searched
                 return None, None
             # a controller told to know the plant's bandwidth ("plant", THEORY §10d) knows the candidate's
@@ -463,7 +463,7 @@ def feature_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
         fj, K = f.joints, _stiffness(f, names)
 
         def stiffer(k):
-            cand = [_round(x * k, up=True) for x in K]
+            cand = [two_digits(x * k, up=True) for x in K]
             return (passes(replace(f, joints=replace(fj, stiffness=cand)), f"joints {k:g}× stiffer"),
                     f"joints {k:g}× stiffer (joints.stiffness = [{', '.join(f'{x:g}' for x in cand)}] N·m/rad) "
                     "keep it")
@@ -536,7 +536,7 @@ def torque_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
     orient = np.array([c.startswith("r") for c in pb.task.names])
 
     def wider(k):
-        rho0 = np.array([min(_round(x * k, up=True), ORIENTATION_RHO_MAX) if o else _round(x * k, up=True)
+        rho0 = np.array([min(two_digits(x * k, up=True), ORIENTATION_RHO_MAX) if o else two_digits(x * k, up=True)
                          for x, o in zip(f.rho0, orient, strict=True)])
         if not np.any(rho0 > f.rho0):
             return None, None
@@ -544,7 +544,7 @@ def torque_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
         return passes(pb.at(funnel=Funnel(rho0, f.rho_inf, f.l, f.delta)), said), f"{said} keeps it"
 
     def slower(k):
-        l_rate = np.array([_round(x * k, up=False) for x in f.l])
+        l_rate = np.array([two_digits(x * k, up=False) for x in f.l])
         said = f"funnel.l = {_list(l_rate)} (declared {_list(f.l)})"
         return passes(pb.at(funnel=Funnel(f.rho0, f.rho_inf, l_rate, f.delta)), said), f"{said} keeps it"
 
@@ -570,15 +570,15 @@ def search_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
     lam_max = LAMBDA_TS_MAX / pb.Ts
     # T_s: from the bounds' estimate (or half this T_s) down by halves, then two bisection steps
     est = _ts_estimate(pb.Ts, sg.need, ts_power) if not sg.analytic_feasible else 0.5 * pb.Ts
-    cand, good, bad = _round(min(est, 0.7 * pb.Ts), up=False), None, pb.Ts
+    cand, good, bad = two_digits(min(est, 0.7 * pb.Ts), up=False), None, pb.Ts
     while cand >= SEARCH_FLOOR * pb.Ts:
         _say(progress, f"{name} refused at T_s = {pb.Ts:g} s: re-sizing and verifying at T_s = {cand:g} s")
         if _passes(pb.at(Ts=cand), name):
             good = cand
             break
-        bad, cand = cand, _round(0.5 * cand, up=False)
+        bad, cand = cand, two_digits(0.5 * cand, up=False)
     for _ in range(2 if good is not None else 0):
-        mid = _round(math.sqrt(good * bad), up=False)
+        mid = two_digits(math.sqrt(good * bad), up=False)
         if not good < mid < bad:
             break
         _say(progress, f"{name}: refining the T_s it needs, trying {mid:g} s")
@@ -606,7 +606,7 @@ def search_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
     cap = float(np.min((0.95 * f.rho0 / f.rho_inf)[short]))  # every short component stays below its ρ0
 
     def funnel_at(k):
-        rho = np.where(short, [min(_round(x * k, up=True), _round(0.95 * r0, up=False))
+        rho = np.where(short, [min(two_digits(x * k, up=True), two_digits(0.95 * r0, up=False))
                                for x, r0 in zip(f.rho_inf, f.rho0, strict=True)], f.rho_inf)
         return rho, (None if np.any(rho >= f.rho0) or np.all(rho <= f.rho_inf) else Funnel(f.rho0, rho, f.l, f.delta))
 
