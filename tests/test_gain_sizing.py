@@ -28,7 +28,7 @@ from ffsm.cli import app
 from ffsm.control import CONTROLLERS, PPASTDO
 from ffsm.model.urdf import to_urdf
 from ffsm.scenario.load import build, build_trajectory, sizing_inputs
-from ffsm.sim.gain_check import _round, size_gains
+from ffsm.sim.gain_check import two_digits, size_gains
 from ffsm.sim.sizing import _ts_estimate
 from pinocchio_bridge import PinBridge
 
@@ -166,7 +166,7 @@ def test_ts_estimate_is_where_the_need_meets_the_limit():
 @given(st.floats(1e-7, 1e4, allow_nan=False))
 def test_advice_rounding_is_in_the_safe_direction(x):
     """A T_s is rounded down, a ρ∞ up, to two significant digits (what a user types back)."""
-    down, up = _round(x, up=False), _round(x, up=True)
+    down, up = two_digits(x, up=False), two_digits(x, up=True)
     assert down <= x * (1 + 1e-12) and up >= x * (1 - 1e-12)
     assert up / x < 1.1 + 1e-9 and x / down < 1.1 + 1e-9
     for y in (down, up):
@@ -226,7 +226,7 @@ def test_a_refusals_advice_followed_both_ways_is_accepted_and_keeps_the_funnel(t
     for kind in kinds:
         assert f"controller {kind}: refused" in res.stdout
         ts, rho = _refusal(res, kind)
-        assert ts < Ts and _round(ts, up=False) == ts
+        assert ts < Ts and two_digits(ts, up=False) == ts
         follow = [p2_text(ts, length=True)]
         assert rho is not None, (kind, res.stderr)  # a ρ∞ below ρ0 exists in every one of these cases
         if rho is not None:
