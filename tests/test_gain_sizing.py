@@ -28,7 +28,7 @@ from ffsm.cli import app
 from ffsm.control import CONTROLLERS, PPASTDO
 from ffsm.model.urdf import to_urdf
 from ffsm.scenario.load import build, build_trajectory, sizing_inputs
-from ffsm.sim.gain_check import two_digits, size_gains
+from ffsm.sim.gain_check import size_gains, two_digits
 from ffsm.sim.sizing import _ts_estimate
 from pinocchio_bridge import PinBridge
 
