@@ -24,6 +24,13 @@ TS = 1e-3
 M = 2
 
 
+@pytest.fixture(autouse=True)
+def _sequential(monkeypatch):
+    """The faked runs count their calls in this process: the verification runs them here, in order
+    (``FFSM_VERIFY_WORKERS=1``; tests/test_verify_parallel.py compares that with the runs on every core)."""
+    monkeypatch.setenv("FFSM_VERIFY_WORKERS", "1")
+
+
 def _problem(fixed=()):
     return SimpleNamespace(Ts=TS, fixed=dict.fromkeys(fixed, 1.0), task=SimpleNamespace(names=("x", "y"), m=M),
                            features=None, nominal=SimpleNamespace(joint_names=["j1", "j2"],

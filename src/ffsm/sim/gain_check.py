@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 
+from .._forked import in_order
 from ..control import CONTROLLERS
 from ..control.funnel import Funnel
 from ..control.task import Task
@@ -234,13 +235,17 @@ def verify_and_raise(pb: Problem, b: Bounds, sg: SizedGains, progress=None) -> N
     raisable = [g for g in ("lam", "K") if g in gains and g not in pb.fixed]
     for rnd in range(RAISE_ROUNDS + 1):
         results, thin = [], np.zeros(m, bool)
-        for i, (label, plant, dist) in enumerate(runs):
+        # the round's runs are independent: on every core, taken in order (ffsm._forked), as the plain loop would
+        _say(progress, f"verifying {name}'s gains (round {rnd + 1}): {len(runs)} runs")
+        order = in_order(lambda i, runs=runs: run_one(pb, name, gains, runs[i][1], runs[i][2], features), len(runs))
+        for i, v in enumerate(order):
+            label = runs[i][0]
             _say(progress, f"verifying {name}'s gains (round {rnd + 1}): run {i + 1}/{len(runs)}, {label}")
-            v = run_one(pb, name, gains, plant, dist, features)
             v.label = label
             results.append(v)
             thin |= v.margin < req
             if thin.any():  # the next round starts with the run that found it
+                order.close()
                 runs.insert(0, runs.pop(i))
                 break
         sg.gains, sg.verification = gains, results

@@ -67,6 +67,9 @@ def _worker_init(parent: int) -> None:
     with it (a SIGKILLed sweep leaves no orphan workers; on Linux, through PR_SET_PDEATHSIG)."""
     import signal
 
+    from .._forked import mark_worker
+
+    mark_worker()  # a sample's own sizing runs its verification here, in order: no pool inside a pool
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):

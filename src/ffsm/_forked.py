@@ -1,0 +1,100 @@
+"""Independent computations of one process run on every core: forked workers, results in order.
+
+:func:`in_order` yields ``task(0)``, ``task(1)``, … ``task(n − 1)`` in that order, each computed in a worker
+forked from this process (Linux), so that the task — a closure over models, trajectories and compiled
+kernels that could not be pickled — is inherited, not sent: only the index goes out and the result comes
+back. The results are those of the sequential loop bit for bit (the same code on the same inputs in a copy
+of the same process). The consumer may stop early (``break``): the tasks not yet started are cancelled and
+the workers ended. A Ctrl-C reaches the parent alone (the workers ignore SIGINT, as a sweep's do,
+:func:`ffsm.sweep.execute._worker_init`), which ends the workers within seconds and raises KeyboardInterrupt.
+
+Where forking is not possible or not useful it is the plain loop: one core, one task, no ``fork`` start
+method, or inside a worker already (a sweep's sample, one of these tasks): a pool never starts a pool.
+``FFSM_VERIFY_WORKERS`` caps the workers (``1``: the sequential loop), :func:`workers` says how many.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import os
+import sys
+from collections.abc import Callable, Iterator
+
+_ENV = "FFSM_VERIFY_WORKERS"
+_state = {"worker": False, "task": None}
+
+
+def mark_worker() -> None:
+    """This process is a pool's worker (a sweep's or :func:`in_order`'s): it starts no pool of its own."""
+    _state["worker"] = True
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def workers(n: int) -> int:
+    """How many workers :func:`in_order` starts for ``n`` tasks (1: it runs them here, in order)."""
+    import multiprocessing as mp
+
+    if _state["worker"] or mp.current_process().daemon or "fork" not in mp.get_all_start_methods() \
+            or not sys.platform.startswith("linux"):
+        return 1
+    most = _cores()
+    cap = os.environ.get(_ENV, "").strip()
+    if cap:
+        try:
+            most = min(most, max(1, int(cap)))
+        except ValueError:
+            pass  # an unreadable cap is no cap: every core
+    return max(1, min(most, int(n)))
+
+
+def _init(parent: int) -> None:
+    from .sweep.execute import _worker_init
+
+    _worker_init(parent)  # marks this process a worker (mark_worker), leaves Ctrl-C to the parent
+
+
+def _call(i: int):
+    return _state["task"](i)
+
+
+def in_order(task: Callable[[int], object], n: int) -> Iterator:
+    """``task(i)`` for i = 0 … n − 1, yielded in order (module docstring)."""
+    k = workers(n)
+    if k <= 1:
+        for i in range(n):
+            yield task(i)
+        return
+    import multiprocessing as mp
+
+    from .sweep.execute import stop_processes
+
+    _state["task"] = task  # the workers fork at the first submit and inherit it
+    pool = cf.ProcessPoolExecutor(k, mp_context=mp.get_context("fork"), initializer=_init, initargs=(os.getpid(),))
+    done = False
+    try:
+        futures = [pool.submit(_call, i) for i in range(n)]
+        for f in futures:
+            yield f.result()
+        done = True
+    finally:
+        _state["task"] = None
+        if done:
+            pool.shutdown(wait=True)
+        else:  # stopped early, by the consumer, an error or a Ctrl-C: end the workers now
+            procs = list((getattr(pool, "_processes", None) or {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            stop_processes(procs)
+            manager = getattr(pool, "_executor_manager_thread", None)
+            if manager is not None:
+                with contextlib.suppress(RuntimeError):
+                    manager.join(timeout=2.0)
+
+
+__all__ = ["in_order", "workers", "mark_worker"]
