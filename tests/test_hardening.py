@@ -20,6 +20,7 @@ import pytest
 from typer.testing import CliRunner
 
 import ffsm
+from ffsm._status import PROGRESS
 from ffsm.cli import app
 from ffsm.errors import ControlError, ModelError, ResultError, ScenarioError
 from ffsm.model.model import Body, Model
@@ -42,10 +43,11 @@ def runner() -> CliRunner:
 
 def ffsm_lines(stderr: str) -> list[str]:
     """ffsm's own lines on stderr (a progress bar, redrawn with carriage returns, is not one; nor is the
-    notice that a cold cache compiles the kernels, nor the note of the controllers -c left out)."""
+    notice that a cold cache compiles the kernels, nor the note of the controllers -c left out, nor a stage line
+    a pipe gets, ffsm._status.PROGRESS)."""
     return [x.strip() for x in re.split(r"[\r\n]", stderr)
             if x.strip().startswith("ffsm:") and not x.strip().startswith(("ffsm: first run of this version",
-                                                                           "ffsm: note: not selected"))]
+                                                                           "ffsm: note: not selected", PROGRESS))]
 
 
 def one_line(stderr: str) -> str:
@@ -239,7 +241,7 @@ def test_a_base_lighter_than_its_arm_is_reported_by_check(runner, tmp_path):
     line = one_line(res.stderr)
     assert line.startswith("ffsm: warning: ") and "light.toml" in line
     assert "the base 'base' (0.5 kg) is lighter than the bodies it carries (7 kg)" in line
-    assert runner.invoke(app, ["check", str(SCENARIOS / "p2_nominal.toml")]).stderr == ""
+    assert ffsm_lines(runner.invoke(app, ["check", str(SCENARIOS / "p2_nominal.toml")]).stderr) == []
 
 
 def test_a_stock_arm_on_a_light_root_is_reported(runner, tmp_path):

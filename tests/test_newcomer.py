@@ -133,16 +133,58 @@ def test_a_wait_shows_its_line_on_a_terminal_only(monkeypatch):
     with _status.waiting("sizing PPASTDO's auto gains"):
         assert not _status.shown()  # one line at a time
     assert "sizing PPASTDO's auto gains" in tty.getvalue()
-    pipe = io.StringIO()
+    pipe = io.StringIO()  # a pipe or a log file: one line per stage, none for a run of a series
     monkeypatch.setattr(sys, "stderr", pipe)
-    with _status.waiting("sizing PPASTDO's auto gains"):
-        pass
-    assert pipe.getvalue() == ""
+    with _status.waiting("sizing PPASTDO's auto gains") as say:
+        say("verifying PPASTDO's gains (round 1): 8 runs")
+        for i in range(8):
+            say(f"verifying PPASTDO's gains (round 1): run {i + 1}/8, mass ×1.2")
+        say("verifying PPASTDO's gains (round 1): 8 runs")  # the same stage again: not repeated
+        say("PPASTDO refused at T_s = 0.001 s: re-sizing and verifying at T_s = 0.0005 s")
+    lines = pipe.getvalue().splitlines()
+    assert [re.sub(r"^ffsm: progress \[\d+\.\d s\]: ", "", x) for x in lines] == [
+        "sizing PPASTDO's auto gains", "verifying PPASTDO's gains (round 1): 8 runs",
+        "PPASTDO refused at T_s = 0.001 s: re-sizing and verifying at T_s = 0.0005 s"], lines
+    assert all(x.startswith(_status.PROGRESS) for x in lines)
     monkeypatch.setitem(_status._on, "enabled", False)  # a library call, even on a terminal
     monkeypatch.setattr(sys, "stderr", tty := _Terminal())
     with _status.waiting("sizing"):
         pass
     assert tty.getvalue() == ""
+
+
+def test_a_check_to_a_pipe_says_each_stage_and_its_refusal_last(tmp_path):
+    """``ffsm check`` with stderr to a pipe (a log file): a line per stage as it begins — the sizing, each
+    verification round, each candidate of the advice's searches — with the seconds since the start, then the
+    refusal as the one ``ffsm: error:`` line, last; the same check on a terminal would show them as a live line."""
+    text = (SCENARIOS / "p2_uncertain.toml").read_text(encoding="utf-8")
+    text, n = re.subn(r"\[controllers\.(PPASTDO|GJMComputedTorque|TaskSMC|SuperTwisting)\]\ngains = [^\n]*\n", "",
+                      text)
+    assert n == 4  # PP-SMC alone, on auto, with a funnel too tight for it at 4 ms under a larger disturbance
+    edits = (("horizon = 20.0", "horizon = 3.0"), ("rho_inf = 0.005", "rho_inf = 0.0005"),
+             ("Ts = 0.001", "Ts = 0.004"), ("amplitude = 0.5", "amplitude = 5.0"),
+             ("gains = { lam = 30.0, K = 30.0, eta = 600.0 }", 'gains = "auto"'))
+    for a, b in edits:
+        assert a in text
+        text = text.replace(a, b)
+    path = tmp_path / "tight.toml"
+    path.write_text(text, encoding="utf-8")
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src"), "FFSM_SIZED_DIR": str(tmp_path / "sized")}
+    proc = subprocess.run([sys.executable, "-m", "ffsm.cli", "check", str(path)], capture_output=True, text=True,
+                          env=env, timeout=900)
+    lines = proc.stderr.splitlines()
+    stages = [x for x in lines if x.startswith(_status.PROGRESS)]
+    rest = [x for x in lines if not x.startswith(_status.PROGRESS) and not x.startswith("ffsm: first run")]
+    assert proc.returncode == 2 and len(rest) == 1 and rest[0].startswith("ffsm: error: ") and lines[-1] == rest[0], \
+        proc.stderr
+    said = [re.fullmatch(r"ffsm: progress \[(\d+\.\d) s\]: (.*)", x).groups() for x in stages]
+    times, words = [float(t) for t, _ in said], [w for _, w in said]
+    assert times == sorted(times)
+    assert any("sizing PPSMC's auto gains" in w for w in words)
+    assert any(re.search(r"verifying PPSMC's gains \(round 1\): \d+ runs?$", w) for w in words)
+    assert any("re-sizing and verifying at T_s = " in w for w in words)  # the advice's search, each candidate
+    assert not any(re.search(r": run \d+/\d+", w) for w in words)  # the runs of a round are not stages
+    assert len(words) == len(set(words))
 
 
 def _auto_p2(tmp_path: Path) -> Path:

@@ -17,6 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 import ffsm
+from ffsm._status import PROGRESS
 from ffsm.cli import app
 from ffsm.errors import ScenarioError
 from ffsm.model.urdf import to_urdf
@@ -50,8 +51,16 @@ def assert_names(path: Path, line: str) -> None:
         assert want is None or want in line, f"{path.name}: {key} {want!r} not in {line!r}"
 
 
-def one_line(stderr: str) -> str:
+def refusal_lines(stderr: str) -> list[str]:
+    """stderr without the stage lines a pipe gets (ffsm._status.PROGRESS), which all come before the rest."""
     lines = stderr.splitlines()
+    stages = [i for i, x in enumerate(lines) if x.startswith(PROGRESS)]
+    assert stages == list(range(len(stages))), f"a stage line after the refusal:\n{stderr}"
+    return lines[len(stages):]
+
+
+def one_line(stderr: str) -> str:
+    lines = refusal_lines(stderr)
     assert len(lines) == 1, f"expected exactly one line on stderr, got {len(lines)}:\n{stderr}"
     assert "Traceback" not in stderr
     return lines[0]
@@ -143,11 +152,11 @@ def test_good_scenarios_pass_check(runner):
         res = runner.invoke(app, ["check", str(SCENARIOS / name)])
         if name == "p2_uncertain.toml":  # the paper's PP-SMC gains fail a stressed verification run: its verdict,
             assert res.exit_code == 2, res.output  # one line (tests/test_plant_verification.py)
-            assert res.stderr.count("\n") == 1 and "controllers.PPSMC.gains: the gains given fail" in res.stderr
+            assert "controllers.PPSMC.gains: the gains given fail" in one_line(res.stderr)
             continue
         assert res.exit_code == 0, res.output
         assert res.stdout.splitlines()[-1] == "ok"
-        assert res.stderr == ""
+        assert refusal_lines(res.stderr) == []
 
 
 def test_relative_urdf_resolves_against_scenario_file(tmp_path, monkeypatch, runner):

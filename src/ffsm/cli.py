@@ -549,7 +549,7 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
                            ("actuator dynamics", a if a is not None and (a.bandwidth or a.rate_limit) else None),
                            ("actuator saturation", saturation_text(a, case.plant, f.where) != "none" or None))
             if x is not None)
-    refused, said = [], set()
+    refused, said, errors = [], set(), []  # the refusals, said after every controller's stage lines (ffsm._status)
     for k in kinds:
         spec = sc.controllers[k]
         try:
@@ -563,7 +563,7 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
             line = str(exc).splitlines()[0]
             if line not in said:  # a refusal every controller shares (a start outside the funnel) is said once
                 said.add(line)
-                typer.echo(f"ffsm: error: {line}", err=True)
+                errors.append(f"ffsm: error: {line}")
             continue
         gains = ", ".join(f"{g}={_compact(v)}" for g, v in c.gain_values.items())
         if c.model.n > case.task.m:
@@ -589,12 +589,14 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
         if sized is not None and not spec.auto and not sized.feasible:
             refused.append(k)
             worst = min(sized.verification, key=lambda v: float(min(v.margin)))
-            typer.echo(f"ffsm: error: {case.source}: controllers.{k}.gains: the gains given fail the verification "
-                       f"runs (THEORY §10c): on the stressed run '{worst.label}' the funnel margin fell to "
-                       f"{float(min(worst.margin)):.3g} (needed ≥ {float(min(sized.margin_required)):.3g}); "
-                       f"gains = \"auto\" sizes them for this plant", err=True)
+            errors.append(f"ffsm: error: {case.source}: controllers.{k}.gains: the gains given fail the verification "
+                          f"runs (THEORY §10c): on the stressed run '{worst.label}' the funnel margin fell to "
+                          f"{float(min(worst.margin)):.3g} (needed ≥ {float(min(sized.margin_required)):.3g}); "
+                          f"gains = \"auto\" sizes them for this plant")
         for note in ([] if sized is None else sized.notes):
             typer.echo(f"    note: {note}")
+    for line in errors:
+        typer.echo(line, err=True)
     if refused:
         raise typer.Exit(EXIT_BAD_INPUT)
     typer.echo("ok")

@@ -236,7 +236,7 @@ def verify_and_raise(pb: Problem, b: Bounds, sg: SizedGains, progress=None) -> N
     for rnd in range(RAISE_ROUNDS + 1):
         results, thin = [], np.zeros(m, bool)
         # the round's runs are independent: on every core, taken in order (ffsm._forked), as the plain loop would
-        _say(progress, f"verifying {name}'s gains (round {rnd + 1}): {len(runs)} runs")
+        _say(progress, f"verifying {name}'s gains (round {rnd + 1}): {len(runs)} run{'s' * (len(runs) != 1)}")
         order = in_order(lambda i, runs=runs: run_one(pb, name, gains, runs[i][1], runs[i][2], features), len(runs))
         for i, v in enumerate(order):
             label = runs[i][0]
