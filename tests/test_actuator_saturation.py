@@ -243,3 +243,43 @@ def test_the_run_summary_line_says_the_saturation(tmp_path):
                                  "--no-figures"])
     line = next(ln for ln in r.output.splitlines() if "PPASTDO" in ln and "margin" in ln)
     assert line.endswith("tau_max: none"), line
+
+
+def test_the_torque_metrics_are_the_commands_at_every_sample_beside_the_limit():
+    """metrics' per-joint ``torque_peak`` is the command's largest |τ_j| over every sample, whatever log_every
+    keeps, and ``torque_rms`` √(∫τ_j² dt / T); on a saturating plant the peak is the command's (above the limit,
+    what the gains ask), the delivered torque within it. A sweep's row carries both as per-joint lists."""
+    import json
+
+    from ffsm.results import metrics
+    from ffsm.sweep.job import TORQUE_COLUMNS
+
+    # a small e(0): PP-SMC's largest torque comes two samples in, between the rows log_every = 7 keeps
+    text = P2.read_text().replace("initial_error = [-0.05, 0.05]", "initial_error = [-0.001, 0.001]")
+    lim = [60.0, 15.0]
+    case = build(text + f"\n[plant.actuators]\ntau_max = [{lim[0]!r}, {lim[1]!r}]\n", "p2.toml", SCEN)
+    every = _run(case, "PPSMC")
+    kw = dict(case.sim_kwargs, horizon=1.0, log_every=7)
+    sparse = ffsm.simulate(case.plant, case.controller("PPSMC"), case.trajectory, **kw)
+    full = np.abs(every.tau.values).max(axis=0)
+    m_every, m_sparse = metrics(every), metrics(sparse)
+    for m in (m_every, m_sparse):
+        got = [m["per_joint"]["torque_peak"][j] for j in m["joints"]]
+        assert got == full.tolist()  # every sample's, not the rows kept
+        assert all(g > x for g, x in zip(got, lim, strict=True))  # the command asked more than the motor gives
+    assert np.abs(sparse.tau.values).max(axis=0).tolist() != full.tolist()  # the rows kept miss the peak here
+    assert np.all(np.abs(every.tau_delivered.values).max(axis=0) <= np.array(lim))
+    t = every.time.values
+    for j, name in enumerate(m_every["joints"]):
+        energy = np.trapezoid(every.tau.values[:, j] ** 2, t)
+        assert m_every["per_joint"]["torque_rms"][name] == pytest.approx(math.sqrt(energy / (t[-1] - t[0])),
+                                                                           rel=1e-12)
+    from ffsm.sweep.job import Job, run_sample
+
+    job = Job(case.text, "p2.toml", str(SCEN), 0, 0, ("PPSMC",), horizon=1.0, nominal=True)
+    row = run_sample(job)["rows"][0]
+    assert set(TORQUE_COLUMNS) <= set(row)
+    assert json.loads(row["torque_peak"]) == [m_every["per_joint"]["torque_peak"][j] for j in m_every["joints"]]
+    as_run = metrics(ffsm.simulate(case.plant, case.controller("PPSMC"), case.trajectory,
+                                   **dict(case.sim_kwargs, horizon=1.0)))  # the scenario's log_every, as the job
+    assert json.loads(row["torque_rms"]) == [as_run["per_joint"]["torque_rms"][j] for j in as_run["joints"]]

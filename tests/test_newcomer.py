@@ -112,10 +112,12 @@ def test_open_without_a_browser_says_so_and_exits_1(runner, short_run, monkeypat
     assert res.exit_code == 1, res.output
     page = Path(res.stdout.strip())
     assert page.is_file() and opened == [page.resolve().as_uri()]
-    assert res.stderr.strip() == f"ffsm: --open: no web browser could be started here; open {page} yourself"
+    said = [x for x in res.stderr.splitlines() if not x.startswith(_status.PROGRESS)]  # a stage line: the page
+    assert said == [f"ffsm: --open: no web browser could be started here; open {page} yourself"]
     monkeypatch.setattr(webbrowser, "open", lambda url, *a, **k: opened.append(url) or True)
     res = runner.invoke(app, [command, str(target), "--open"])
-    assert res.exit_code == 0 and res.stderr == "", res.output
+    assert res.exit_code == 0 and [x for x in res.stderr.splitlines() if not x.startswith(_status.PROGRESS)] == [], \
+        res.output
 
 
 # --------------------------------------------------------------------------- live lines
@@ -225,7 +227,12 @@ def test_ffsm_check_shows_which_controller_it_sizes_on_a_terminal(tmp_path):
     assert out.rstrip().endswith("ok")
     env["FFSM_SIZED_DIR"] = str(tmp_path / "sized-piped")  # a fresh store: the check above stored its sizing
     piped = subprocess.run(exe, capture_output=True, text=True, env=env, timeout=300)
-    assert piped.returncode == 0 and "sizing" not in piped.stderr  # off in a pipe: nothing for a log to hold
+    # in a pipe: no live line (no carriage return, no escape code), a line per stage instead, each said once
+    lines = piped.stderr.splitlines()
+    assert piped.returncode == 0 and "\r" not in piped.stderr and "\x1b" not in piped.stderr, piped.stderr
+    assert lines and all(x.startswith(_status.PROGRESS) for x in lines if "first run" not in x), piped.stderr
+    assert any("p2_nominal: sizing PPASTDO's auto gains (a nominal run of 0.3 s" in x for x in lines)
+    assert len(lines) == len(set(lines))
 
 
 def test_a_checks_sized_gains_are_kept_for_the_run_and_the_next_check(tmp_path, monkeypatch):

@@ -491,11 +491,21 @@ def test_the_written_tables_are_what_their_commands_wrote(tmp_path):
         for shown, stored in zip(cells[4:7], (ev["worst_margin"], ev["values"]["tv"], ev["values"]["energy"]),
                                  strict=True):
             assert T.parse_num(shown) == pytest.approx(stored, rel=6e-4)
-    # TV and energy over the kept runs of the verification sweep, whatever the search's objective
+    # TV, energy and the torque per joint over the kept runs of the verification sweep, whatever the search's objective
     ver = pd_read(Path(r["tuned_verification"]["folder"]), tmp_path)
     kept = ver[ver["status"] == "ok"]
     assert T.parse_num(tuned[5]) == pytest.approx(float(kept["total_variation"].max()), rel=6e-4)
     assert T.parse_num(tuned[6]) == pytest.approx(float(kept["control_energy"].max()), rel=6e-4)
+    peaks = np.array([json.loads(x) for x in kept["torque_peak"]]).max(axis=0)
+    rms = np.array([json.loads(x) for x in kept["torque_rms"]]).max(axis=0)
+    assert [T.parse_num(x) for x in tuned[7].split()] == pytest.approx(peaks.tolist(), rel=6e-4)
+    assert tuned[8] == "no limit known" and r["tau_limits"] == [None, None]  # P2 states none
+    assert "actuator limits [N m]: none known" in tuned[0]
+    assert T.parse_num(tuned[9]) == pytest.approx(float(rms.max()), rel=6e-4)
+    # an arm with limits: the largest peak over its limit, and which joint
+    ev = {"torque_peak": [300.0, 10.0], "wilson_95": [0.5, 1.0], "kept": 1, "samples": 1, "worst_margin": 0.1,
+          "values": {}, "torque_rms": [1.0, 2.0]}
+    assert T._ev_cells(ev, [150.0, 28.0])[5:] == ["300 10", "2 (joint 1)", "2"]
     assert re.search(r"`tune/p2`: \d+ s wall", tblock)
 
 

@@ -193,3 +193,94 @@ def test_min_margin_auto_asks_every_feasible_trial_for_the_auto_gains_margin(tmp
     assert r.min_margin == pytest.approx(auto_train, rel=1e-12) and auto_train > 0
     for h in r.history:
         assert h["feasible"] == (h["kept"] == 3 and h["worst_margin"] >= auto_train)
+
+
+def test_the_torque_per_joint_is_over_the_kept_runs(monkeypatch, tmp_path):
+    """An evaluation's peak |τ| and RMS τ per joint: the largest of each joint's over the runs that kept the funnel
+    (a run cut at its violation, with the largest torque here, is left out), a joint with no value none."""
+    from types import SimpleNamespace
+
+    from ffsm.tune import search as ts
+
+    table = pd.DataFrame({"controller": ["PPSMC"] * 3, "status": ["ok", "funnel_violation", "ok"],
+                          "funnel_margin": [0.1, -0.02, 0.05], "total_variation": [70.0, 1666.0, 75.0],
+                          "control_energy": [3.0, 99.0, 4.0], "sample": [0, 1, 2], "seed": [5, 6, 7],
+                          "torque_peak": ["[10.0, 2.0, null]", "[900.0, 900.0, 900.0]", "[4.0, 3.0, null]"],
+                          "torque_rms": ["[1.0, 0.5, null]", "[90.0, 90.0, 90.0]", "[2.0, 0.25, null]"]})
+    monkeypatch.setattr(ts, "run_sweep", lambda *a, **k: SimpleNamespace(interrupted=False, table=table))
+    ev = ts._evaluate(tmp_path / "s.toml", tmp_path, 3, "PPSMC", 0, ("margin", "tv", "energy"), workers=1,
+                      scheduler=None, horizon=None, progress=False, gains={})
+    assert ev.torque == {"torque_peak": [10.0, 3.0, None], "torque_rms": [2.0, 0.5, None]}
+    none_kept = table.assign(status="funnel_violation")
+    monkeypatch.setattr(ts, "run_sweep", lambda *a, **k: SimpleNamespace(interrupted=False, table=none_kept))
+    ev = ts._evaluate(tmp_path / "s.toml", tmp_path, 3, "PPSMC", 0, ("margin",), workers=1, scheduler=None,
+                      horizon=None, progress=False, gains={})
+    assert ev.torque == {"torque_peak": None, "torque_rms": None}
+
+
+def test_a_tune_on_a_urdf_arm_runs_and_reports_within_its_actuators_limits(tmp_path):
+    """The xArm 7 sweep (PP-ASTDO on auto): every trial and verification file keeps the plant's saturation at the
+    URDF's effort limits (the torque the plant receives is the clipped command), and the winner's report — tune.json,
+    the printed lines, the page — sets each joint's peak |τ| (the largest over the kept runs of the verification
+    sweep's per-joint lists), RMS τ, TV and energy beside the auto gains' on the same draws and the joint's limit."""
+    from ffsm.sim.features import saturation_limits
+
+    xarm = SCEN / "xarm7_sweep.toml"
+    out = tmp_path / "xarm"
+    res = CliRunner().invoke(app, ["tune", str(xarm), "-c", "PPASTDO", "--trials", "1", "-n", "1",
+                                   "--verify-samples", "2", "--horizon", "0.3", "-j", "1", "-o", str(out)])
+    assert res.exit_code in (0, 1), res.output
+    s = json.loads((out / "tune.json").read_text())
+    efforts = [50.0, 50.0, 30.0, 30.0, 30.0, 20.0, 20.0]  # the xArm 7's URDF (tests/test_actuator_limits.py)
+    assert s["tau_limits"] == efforts and len(s["joints"]) == 7
+    files = [*(out / "trials").glob("*/scenario.toml"), out / "auto.toml", *(out / "verify").glob("tuned.toml")]
+    assert len(files) >= 2
+    for f in files:
+        c = load(f)
+        feats = c.sim_kwargs["features"]
+        assert saturation_limits(feats.actuators, c.plant, feats.where).tolist() == efforts, f
+    for key, label in (("tuned_verification", "tuned"), ("auto_verification", "auto")):
+        ev = s[key]
+        if ev is None:
+            continue
+        rows = pd.read_parquet(Path(ev["folder"]) / "sweep.parquet")
+        kept = rows[rows["status"] == "ok"]
+        if len(kept):
+            peaks = np.array([json.loads(x) for x in kept["torque_peak"]])
+            rms = np.array([json.loads(x) for x in kept["torque_rms"]])
+            assert ev["torque_peak"] == peaks.max(axis=0).tolist() and ev["torque_rms"] == rms.max(axis=0).tolist()
+            assert ev["values"]["tv"] == float(kept["total_variation"].max())
+        line = next(x for x in res.stdout.splitlines() if x.strip().startswith(label))
+        nxt = res.stdout.splitlines()[res.stdout.splitlines().index(line) + 1]
+        assert "largest tv " in line and "energy " in line
+        if len(kept):
+            assert nxt.strip().startswith("peak |τ| per joint [N m] (limit): ") and "(50)" in nxt and "(20)" in nxt
+    page = (out / "report.html").read_text()
+    assert "the plant delivers the command clipped there" in page and "auto peak / limit" in page
+    torque = page[page.index("the plant delivers the command clipped there"):]
+    assert all(f">{j}<" in torque for j in s["joints"])
+
+
+def test_a_baseline_auto_refuses_is_labelled_as_such(tmp_path):
+    """Where auto sizing refuses the controller (PP-SMC on P2 at 4 ms with a funnel too tight for it), the auto
+    gains beside the winner are its clipped gains, which gains = "auto" would not run: tune.json, the printed
+    lines and the page say so in those words."""
+    from ffsm.tune.search import AUTO_REFUSED
+
+    text = P2.read_text(encoding="utf-8")
+    for a, b in (("rho_inf = 0.005", "rho_inf = 0.0005"), ("Ts = 0.001", "Ts = 0.004"),
+                 ("gains = { lam = 30.0, K = 30.0, eta = 600.0 }", 'gains = "auto"')):
+        assert a in text
+        text = text.replace(a, b)
+    f = tmp_path / "p2_tight.toml"
+    f.write_text(text, encoding="utf-8")
+    out = tmp_path / "o"
+    res = CliRunner().invoke(app, ["tune", str(f), "-c", "PPSMC", "--trials", "1", "-n", "1", "--verify-samples", "1",
+                                   "--horizon", "0.3", "-j", "1", "-o", str(out), "--no-progress"])
+    assert res.exit_code in (0, 1), res.output
+    s = json.loads((out / "tune.json").read_text())
+    assert s["auto_refused"] and s["auto_label"] == f"auto ({AUTO_REFUSED})"
+    assert AUTO_REFUSED == 'refused by auto at this T_s; its clipped gains, not runnable with gains = "auto"'
+    assert f"(auto: {AUTO_REFUSED})" in res.stdout
+    assert "refused by auto at this T_s; its clipped gains, not runnable with gains = &quot;auto&quot;" in \
+        (out / "report.html").read_text()

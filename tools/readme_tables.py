@@ -195,7 +195,9 @@ TUNE_ROWS = [
 ]
 TUNE = Table("tune", [c for _, c in TUNE_ROWS],
              "Each case: the winner (tuned) and the auto gains on the same fresh draws, which no trial saw; the "
-             "torque columns over the runs that kept the funnel.")
+             "torque columns over the runs that kept the funnel, of the torque the controller commands (the plant "
+             "delivers it clipped at the actuator limits the case names; peak / limit above 1: the gains ask more "
+             "than the motor gives; joints in the arm's order).")
 
 TABLES = {t.name: t for t in (ROBUST_P2, ROBUST_ARMS, TUNE)}
 
@@ -314,28 +316,50 @@ def robustness_block(table: Table, studies: dict, walls: dict, short: bool = Fal
     return "\n".join(body) + "\n"
 
 
-def _ev_cells(ev: dict) -> list[str]:
+def _peaks(ev: dict, limits: list) -> tuple[str, str]:
+    """(each joint's peak |τ| over the kept runs, space-separated; the largest peak/limit and its joint)."""
+    peak = ev.get("torque_peak")
+    if not peak:
+        return "", ""
+    shown = " ".join("—" if x is None else num(x) for x in peak)
+    ratios = [(x / lim, j) for j, (x, lim) in enumerate(zip(peak, limits, strict=True)) if x is not None and lim]
+    if not ratios:
+        return shown, "no limit known"
+    r, j = max(ratios)
+    return shown, f"{num(r)} (joint {j + 1})"
+
+
+def _ev_cells(ev: dict, limits: list) -> list[str]:
     lo, hi = ev["wilson_95"]
     v = ev["values"]
+    rms = [x for x in ev.get("torque_rms") or [] if x is not None]
     return [f"{ev['kept']}/{ev['samples']}", f"[{100 * lo:.1f}, {100 * hi:.1f}] %", num(ev["worst_margin"]),
-            num(v["tv"]) if "tv" in v else "", num(v["energy"]) if "energy" in v else ""]
+            num(v["tv"]) if "tv" in v else "", num(v["energy"]) if "energy" in v else "", *_peaks(ev, limits),
+            num(max(rms)) if rms else ""]
+
+
+def _limits_text(limits: list) -> str:
+    return "none known" if not any(limits) else " ".join("—" if x is None else num(x) for x in limits)
 
 
 def tune_block(table: Table, results: dict, walls: dict, short: bool = False) -> str:
     """The tuning table's block, from each command's tune.json (``results``, by --out)."""
     lines = ["| case | gains | funnel kept | 95 % Wilson | worst margin | largest TV [N m] | "
-             "largest energy [N² m² s] |", "|---|---|---:|---|---:|---:|---:|"]
+             "largest energy [N² m² s] | peak \\|τ\\| per joint [N m] | largest peak / limit | largest RMS τ [N m] |",
+             "|---|---|---:|---|---:|---:|---:|---|---:|---:|"]
     words_of = {c.out: w for w, c in TUNE_ROWS}
     for c in table.commands:
         r, words = results[c.out], words_of[c.out]
+        limits = r.get("tau_limits") or []
         case = (f"{LABELS.get(r['controller'], r['controller'])}, {words}, {r['trials']} trials × "
-                f"{r['best_training']['samples'] if r['best_training'] else '?'} draws, `{c.out}`")
+                f"{r['best_training']['samples'] if r['best_training'] else '?'} draws, `{c.out}`; actuator limits "
+                f"[N m]: {_limits_text(limits)}")
         if r["tuned_verification"] is None:
-            lines.append(f"| {case} | tuned: no trial kept the funnel on every training draw | | | | | |")
+            lines.append(f"| {case} | tuned: no trial kept the funnel on every training draw | | | | | | | | |")
         else:
-            lines.append(f"| {case} | tuned | " + " | ".join(_ev_cells(r["tuned_verification"])) + " |")
-        auto = "auto (refused by auto here: its clipped gains)" if r["auto_refused"] else "auto"
-        lines.append(f"| | {auto} | " + " | ".join(_ev_cells(r["auto_verification"])) + " |")
+            lines.append(f"| {case} | tuned | " + " | ".join(_ev_cells(r["tuned_verification"], limits)) + " |")
+        auto = r.get("auto_label") or ("auto (refused by auto)" if r["auto_refused"] else "auto")
+        lines.append(f"| | {auto} | " + " | ".join(_ev_cells(r["auto_verification"], limits)) + " |")
     samples = sorted({r["auto_verification"]["samples"] for r in results.values()})
     version = results[table.commands[0].out]["ffsm_version"]
     return "\n".join([_commands_block(table, short),

@@ -422,6 +422,7 @@ def tune(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its 
     Exit code 1 when no trial kept the funnel on every training draw (nothing is claimed)."""
     from .sweep.report import wilson_interval
     from .tune import tune as _tune
+    from .tune.search import AUTO_REFUSED
 
     try:
         floor = min_margin if min_margin == "auto" else float(min_margin)
@@ -437,16 +438,33 @@ def tune(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its 
             continue
         lo, hi = wilson_interval(e.kept, e.samples)
         typer.echo(f"  {label:<6} on {e.samples} fresh draws: funnel kept {e.kept}/{e.samples} "
-                   f"[{100 * lo:.1f}, {100 * hi:.1f}] % (95 % Wilson), worst margin {e.worst_margin:.4g}"
-                   + "".join(f", {o} {e.values[o]:.4g}" for o in r.objectives if o != "margin"))
+                   f"[{100 * lo:.1f}, {100 * hi:.1f}] % (95 % Wilson), worst margin {e.worst_margin:.4g}, "
+                   f"largest tv {e.values['tv']:.4g} N m, energy {e.values['energy']:.4g} N² m² s")
+        typer.echo(f"         {_torque_line(e, r)}")
     if r.auto_refused:
-        typer.echo("  (auto sizing refuses it here; 'auto' is its clipped gains)")
+        typer.echo(f"  (auto: {AUTO_REFUSED})")
     for key in ("gains", "report"):
         if key in r.paths:
             typer.echo(str(r.paths[key]))
     if r.tuned is None:
         typer.echo("ffsm: no trial kept the funnel on every training draw: no tuned gains", err=True)
         raise typer.Exit(1)
+
+
+def _torque_line(e, r) -> str:
+    """One evaluation's torque per joint over its kept runs: peak |τ| (its actuator limit), then the RMS."""
+    peak, rms = e.torque.get("torque_peak"), e.torque.get("torque_rms")
+    if not peak:
+        return "torque: no run kept the funnel"
+
+    def at(j, x):
+        lim = r.tau_limits[j] if j < len(r.tau_limits) else None
+        return "—" if x is None else f"{x:.3g}" + ("" if lim is None else f" ({lim:.3g})")
+
+    known = any(x is not None for x in r.tau_limits)
+    return (f"peak |τ| per joint [N m]{' (limit)' if known else ', no limit known'}: "
+            + " ".join(at(j, x) for j, x in enumerate(peak))
+            + "; RMS τ: " + " ".join("—" if x is None else f"{x:.3g}" for x in rms or []))
 
 
 @app.command(short_help="Each controller's limit along one plant factor, by bisection.")

@@ -35,7 +35,8 @@ _WORST = {"funnel_margin": "min", "settling_time": "max", "rms_error_final": "ma
 _UNITS = {"funnel_margin": "", "settling_time": "s", "rms_error_final": "m or rad", "overshoot": "m or rad",
           "control_energy": "N² m² s", "total_variation": "N m", "base_attitude_max": "rad",
           "momentum_drift_max": "N s, N m s", "stop_time": "s", "D_hat_rel_rms": "", "capture_margin": "",
-          "capture_energy_lost": "J", "velocity_limit_excess": "", "velocity_limit_time": "s"}
+          "capture_energy_lost": "J", "velocity_limit_excess": "", "velocity_limit_time": "s",
+          "torque_peak": "N m", "torque_rms": "N m"}
 
 
 def unit_of(column: str) -> str:
@@ -222,7 +223,10 @@ def metrics(ds: xr.Dataset) -> dict:
     - ``D_hat_rel_rms`` (observer controllers): RMS(D̂_k − D_k)/RMS(D_k) after 2 s.
 
     Scalars: ``control_energy`` ∫‖τ‖² dt (trapezoid), ``total_variation``
-    Σ_t Σ_j |Δτ_j| (chattering), ``base_attitude_max`` the largest rotation angle
+    Σ_t Σ_j |Δτ_j| (chattering) — each also per joint in ``per_joint``, beside ``torque_peak`` (max_t |τ_j|)
+    and ``torque_rms`` (√(∫τ_j² dt / T)); τ is the controller's command, which a plant with [plant.actuators]
+    saturation delivers clipped (its ``tau_delivered``), so that a peak above the joint's limit says how much
+    more the gains ask than the motor gives —, ``base_attitude_max`` the largest rotation angle
     of the base from its initial attitude (rad), ``momentum_drift_max``
     max_t ‖h_I(t) − h_I(0)‖ (the 6-vector [linear; angular]); ``velocity_limit_excess``, the largest
     |θ̇_j|/limit_j − 1 over the logged samples and the joints whose speed limit is known (> 0: a joint went
@@ -319,6 +323,14 @@ def metrics(ds: xr.Dataset) -> dict:
             energy = list(full_energy)
         per_joint["control_energy"] = {jn: _f(energy[j]) for j, jn in enumerate(joints)}
         per_joint["total_variation"] = {jn: _f(tv[j]) for j, jn in enumerate(joints)}
+        # the command's largest |τ_j| (every sample when simulate summed it) and its RMS over the run, √(∫τ_j² dt / T)
+        peak = _parse_list(ds.attrs.get("torque_peak_per_joint"))
+        if peak is None or peak.size != tau.shape[1]:
+            peak = np.max(np.abs(tau), axis=0)
+        span = float(t[-1] - t[0])
+        per_joint["torque_peak"] = {jn: _f(peak[j]) for j, jn in enumerate(joints)}
+        per_joint["torque_rms"] = {jn: _f(math.sqrt(max(energy[j], 0.0) / span)) if span > 0 else None
+                                   for j, jn in enumerate(joints)}
         out["control_energy"] = _f(sum(energy))
         out["total_variation"] = _f(np.sum(tv))
     else:

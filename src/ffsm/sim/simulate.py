@@ -554,7 +554,8 @@ class _Window:
 class _Log:
     """The kept log of a run: every log_every-th complete sample, and what is summed at the full sample
     rate up to the last row kept, whatever log_every is: the effort (THEORY §14: chattering shows in
-    Σ|Δτ|) and the samples whose torque sat at its bound ``tau_max`` (> 0 where a joint has one)."""
+    Σ|Δτ|), the samples whose torque sat at its bound ``tau_max`` (> 0 where a joint has one) and each
+    joint's largest |τ|."""
 
     def __init__(self, rows, every, nq, nv, n, m, tau_max):
         self.every = every
@@ -564,7 +565,7 @@ class _Log:
         self.extra = {}
         tmax = np.asarray(tau_max, float).reshape(-1)
         self.tau_max = tmax if tmax.size == n and np.any(tmax > 0) else None
-        zero = (np.zeros(n), np.zeros(n), 0)  # (Σ|Δτ|, ∫τ² dt, saturated samples)
+        zero = (np.zeros(n), np.zeros(n), 0, np.zeros(n))  # (Σ|Δτ|, ∫τ² dt, saturated samples, max |τ|)
         # (complete samples kept: all below it; samples run whose sums are in: all below it; rows filled;
         # the last row's sample; the sums so far; the sums up to the last row kept)
         self.state = (0, 0, 0, 0, zero, zero)
@@ -601,10 +602,12 @@ class _Log:
         else:
             at = (self.tau_max > 0) & (np.abs(win.tau[kr - base]) >= self.tau_max * (1.0 - 1e-12))
             d_sat = np.cumsum(np.any(at, axis=1))
+        d_pk = np.maximum.accumulate(np.abs(win.tau[kr - base]), axis=0)
 
         def plus(j_step, j_sample):
             return (acc[0] + (d_tv[j_step - 1] if j_step else 0.0), acc[1] + (d_en[j_step - 1] if j_step else 0.0),
-                    acc[2] + (int(d_sat[j_sample - 1]) if j_sample else 0))
+                    acc[2] + (int(d_sat[j_sample - 1]) if j_sample else 0),
+                    np.maximum(acc[3], d_pk[j_sample - 1]) if j_sample else acc[3])
 
         if kept.size:
             last = int(kept[-1])
@@ -618,9 +621,9 @@ class _Log:
         return self.state[2]
 
     @property
-    def full_rate(self) -> tuple[int, np.ndarray, np.ndarray, int]:
-        """(the last row's sample, Σ|Δτ|, ∫τ² dt, saturated samples), at the full sample rate up to the
-        last row kept."""
+    def full_rate(self) -> tuple[int, np.ndarray, np.ndarray, int, np.ndarray]:
+        """(the last row's sample, Σ|Δτ|, ∫τ² dt, saturated samples, max |τ| per joint), at the full sample
+        rate up to the last row kept."""
         return (self.state[3], *self.state[5])
 
 
@@ -704,11 +707,12 @@ def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall
     }
     # the full sample rate's sums, whatever log_every is (THEORY §14: chattering shows in Σ|Δτ|), up to
     # the last row kept
-    last, tv, energy, saturated = log.full_rate
+    last, tv, energy, saturated, peak = log.full_rate
     a["saturated_samples"] = int(saturated)
     if last > 0:
         a["total_variation_per_joint"] = tv.tolist()
         a["control_energy_per_joint"] = energy.tolist()
+        a["torque_peak_per_joint"] = peak.tolist()  # the command's largest |τ| (THEORY §14), every sample
     if event is not None:
         a["stop_time"] = float(event.time)
         if event.reason:

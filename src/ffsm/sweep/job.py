@@ -22,9 +22,15 @@ from ..scenario import Case, build
 from ..study import simulate_case
 from .plan import Plan, plan_of, sample_case
 
-#: metric columns of a row: summary.csv's (API.md "Results"), where a violation happened and the funnel
-#: margin after a capture's t_c (THEORY §12a; empty without a capture)
-METRIC_COLUMNS = SUMMARY_COLUMNS[3:] + EXTRA_COLUMNS + ("violation_time", "violation_component", "capture_margin")
+#: the per-joint torque columns of a row: the command's largest |τ_j| and its RMS, a JSON list in the joints' order
+#: (metrics' ``per_joint``; what ``ffsm tune`` sets beside the actuators' limits)
+TORQUE_COLUMNS = ("torque_peak", "torque_rms")
+#: metric columns of a row: summary.csv's (API.md "Results"), where a violation happened, the funnel margin after
+#: a capture's t_c (THEORY §12a; empty without a capture) and the per-joint torque (TORQUE_COLUMNS)
+METRIC_COLUMNS = SUMMARY_COLUMNS[3:] + EXTRA_COLUMNS + ("violation_time", "violation_component", "capture_margin") \
+    + TORQUE_COLUMNS
+#: the columns that hold text (the rest are numbers)
+TEXT_COLUMNS = ("violation_component", *TORQUE_COLUMNS)
 #: statuses that say the machinery failed, not the controller: stored, but rerun by the next invocation
 RETRY_STATUSES = ("error", "worker_crash")
 #: a run refused before it started (e.g. a drawn initial error outside the funnel): a result, not retried
@@ -128,6 +134,9 @@ def run_sample(job: Job) -> dict:
         row.update({k: v for k, v in summary_row(case.name, kind, m).items() if k in METRIC_COLUMNS})
         viol = m.get("violation") or {}
         row["violation_time"], row["violation_component"] = viol.get("time"), viol.get("component")
+        for col in TORQUE_COLUMNS:
+            per = m["per_joint"].get(col)
+            row[col] = None if per is None else json.dumps([per[j] for j in m["joints"]])
         rows.append(row)
         if job.keep_results or (status != "ok" and job.ship_failed):
             keep[kind] = ds

@@ -23,7 +23,7 @@ from ..errors import FfsmError
 from ..results import write_result
 from ..results.io import atomic_path
 from ..scenario import Case
-from .job import METRIC_COLUMNS, RETRY_STATUSES
+from .job import METRIC_COLUMNS, RETRY_STATUSES, TEXT_COLUMNS
 from .plan import Plan
 
 
@@ -33,7 +33,7 @@ def row_schema(columns: Sequence[str]):
     fields = [("sample", pa.int64()), ("controller", pa.string()), ("seed", pa.int64()), ("status", pa.string()),
               ("message", pa.string())]
     fields += [(c, pa.float64()) for c in columns]
-    fields += [(c, pa.string() if c == "violation_component" else pa.float64()) for c in METRIC_COLUMNS]
+    fields += [(c, pa.string() if c in TEXT_COLUMNS else pa.float64()) for c in METRIC_COLUMNS]
     return pa.schema(fields)
 
 

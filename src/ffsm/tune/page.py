@@ -42,13 +42,41 @@ def _summary(result) -> dict:
         lo, hi = e.wilson
         return {"samples": e.samples, "kept": e.kept, "wilson_95": [lo, hi], "worst_margin": e.worst_margin,
                 "worst_sample": e.worst_sample, "worst_seed": e.worst_seed, "values": e.values, "gains": e.gains,
-                "folder": str(e.folder)}
+                "folder": str(e.folder), **{k: e.torque.get(k) for k in ("torque_peak", "torque_rms")}}
 
     return {"ffsm_version": __version__, "controller": result.controller, "objectives": list(result.objectives),
             "trials": result.trials, "feasible": result.feasible, "train_seed": result.train_seed,
             "verify_seed": result.verify_seed, "auto_refused": result.auto_refused, "best_training": ev(result.best),
             "tuned_verification": ev(result.tuned), "auto_verification": ev(result.auto), "pareto": result.pareto,
-            "min_margin": result.min_margin, "history": result.history}
+            "min_margin": result.min_margin, "joints": result.joints, "tau_limits": result.tau_limits,
+            "auto_label": auto_label(result), "history": result.history}
+
+
+def auto_label(result) -> str:
+    """What the auto gains are called beside the winner: "auto", or, where auto sizing refuses the controller,
+    its clipped gains said to be so (:data:`ffsm.tune.search.AUTO_REFUSED`)."""
+    from .search import AUTO_REFUSED
+
+    return f"auto ({AUTO_REFUSED})" if result.auto_refused else "auto"
+
+
+def torque_rows(result) -> list[dict]:
+    """Per joint, the winner's and the auto gains' largest |τ| and RMS τ on the same fresh draws (their kept runs)
+    beside the joint's actuator limit, and the peak over the limit (> 1: the command asks more than the motor
+    gives, and the plant delivers it clipped)."""
+    rows = []
+    for j, name in enumerate(result.joints):
+        lim = result.tau_limits[j] if j < len(result.tau_limits) else None
+        row = {"joint": name, "limit_N_m": lim}
+        for label, e in (("tuned", result.tuned), ("auto", result.auto)):
+            t = {} if e is None else e.torque
+            peak = (t.get("torque_peak") or [None] * len(result.joints))[j]
+            rms = (t.get("torque_rms") or [None] * len(result.joints))[j]
+            row[f"{label}_peak"] = peak
+            row[f"{label}_peak/limit"] = None if peak is None or lim is None else peak / lim
+            row[f"{label}_rms"] = rms
+        rows.append(row)
+    return rows
 
 
 def _figures(result, out: Path) -> dict:
@@ -120,20 +148,31 @@ def _page(result, case, scenario: Path, figs: dict) -> str:
              f"seed {result.verify_seed}</p>"]
     if result.auto_refused:
         parts.append(note(f"auto sizing refuses this controller here: {result.auto_refused}. Its clipped gains are "
-                          "the search's centre and the comparison below."))
+                          "the search's centre and the comparison below, labelled "
+                          f"<em>{esc(auto_label(result))}</em>."))
     parts.append(scenario_block(scenario.name, case.text, shown_path(scenario, out)))
     parts.append("<h2>Verification on fresh draws</h2>")
     rows = []
-    for label, e in (("tuned", result.tuned), ("auto", result.auto)):
+    for label, e in (("tuned", result.tuned), (auto_label(result), result.auto)):
         if e is None:
             continue
         lo, hi = e.wilson
         rows.append({"gains": label, "samples": e.samples, "kept": e.kept, "kept_%": 100.0 * e.kept / e.samples,
                      "wilson_low_%": 100 * lo, "wilson_high_%": 100 * hi, "worst_margin": e.worst_margin,
-                     **{o: e.values[o] for o in result.objectives if o != "margin"}})
-    cols = ["gains", "samples", "kept", "kept_%", "wilson_low_%", "wilson_high_%", "worst_margin",
-            *[o for o in result.objectives if o != "margin"]]
+                     "tv": e.values.get("tv"), "energy": e.values.get("energy")})
+    cols = ["gains", "samples", "kept", "kept_%", "wilson_low_%", "wilson_high_%", "worst_margin", "tv", "energy"]
     parts.append(table(cols, rows, numeric=cols[1:]))
+    parts.append("<p>tv: the largest torque total variation [N m], energy: the largest control energy [N² m² s], over "
+                 "the runs that kept the funnel. The torque per joint on the same runs, beside the actuators' limit "
+                 "(the plant delivers the command clipped there; peak/limit &gt; 1: the gains ask more than the "
+                 "motor gives):</p>")
+    tcols = ["joint", "limit_N_m", "tuned_peak", "tuned_peak/limit", "tuned_rms", "auto_peak", "auto_peak/limit",
+             "auto_rms"]
+    heads = {"limit_N_m": "limit", "tuned_peak": "tuned peak |τ|", "tuned_peak/limit": "tuned peak / limit",
+             "tuned_rms": "tuned RMS τ", "auto_peak": "auto peak |τ|", "auto_peak/limit": "auto peak / limit",
+             "auto_rms": "auto RMS τ"}
+    parts.append(table(tcols, torque_rows(result), numeric=tcols[1:], headers=heads,
+                       units={c: "N m" for c in tcols[1:] if "/" not in c}))
     if result.tuned is None:
         parts.append(note("no trial kept the funnel on every training draw: no tuned gains are claimed"))
     else:

@@ -41,6 +41,7 @@ from ..errors import FfsmError
 from ..scenario import load
 from ..scenario.load import read_text, scenario_text_for
 from ..sweep import plan_of, run_sweep, wilson_interval
+from ..sweep.job import TORQUE_COLUMNS
 
 #: the gains a search scales, per controller: gain → the gains tied to it (scaled by the same factor)
 TUNED = {
@@ -54,6 +55,8 @@ DEFAULT_BOX = (0.25, 4.0)
 OBJECTIVES = {"margin": ("funnel_margin", "maximize", min), "tv": ("total_variation", "minimize", max),
               "energy": ("control_energy", "minimize", max)}
 VERIFY_SAMPLES = 200
+#: how the auto gains are named where auto sizing refuses the controller (their clipped gains are the baseline)
+AUTO_REFUSED = 'refused by auto at this T_s; its clipped gains, not runnable with gains = "auto"'
 _SALT = 0x7E57  # the verification seed is drawn from (training seed, _SALT)
 
 
@@ -69,6 +72,9 @@ class Evaluation:
     worst_seed: int | None
     values: dict  # objective name → its value over the runs
     folder: Path
+    #: over the runs that kept the funnel, per joint (the joints' order): the command's largest |τ_j|
+    #: (``torque_peak``) and the largest RMS (``torque_rms``), N m; None without a kept run
+    torque: dict = field(default_factory=dict)
 
     @property
     def wilson(self) -> tuple[float, float]:
@@ -94,6 +100,8 @@ class TuneResult:
     pareto: list = field(default_factory=list)  # trial numbers on the feasible Pareto front (two objectives)
     min_margin: float = 0.0  # the worst training margin a feasible trial kept at least (0: the funnel kept)
     paths: dict = field(default_factory=dict)
+    joints: list = field(default_factory=list)  # the plant's joints, the order of Evaluation.torque
+    tau_limits: list = field(default_factory=list)  # the plant's actuator limit per joint, N m (None: none)
 
 
 def _seed_of(*words: int) -> int:
@@ -143,7 +151,31 @@ def _evaluate(path: Path, out: Path, samples: int, kind: str, seed: int, objecti
             values[name] = float(pick(x.fillna(math.inf))) if len(x) else math.inf
     return Evaluation(gains, samples, int(ok.sum()), float(margin.min()),
                       None if worst is None else int(df["sample"].values[worst]),
-                      None if worst is None else int(df["seed"].values[worst]), values, out)
+                      None if worst is None else int(df["seed"].values[worst]), values, out, _torque(df[ok]))
+
+
+def _torque(kept) -> dict:
+    """Per joint, over the runs ``kept`` (rows that kept the funnel): the largest of each TORQUE_COLUMNS list."""
+    out = {}
+    for col in TORQUE_COLUMNS:
+        rows = [json.loads(x) for x in (kept[col] if col in kept else ()) if isinstance(x, str)]
+        if rows:
+            a = np.array([[math.nan if v is None else v for v in r] for r in rows], float)
+            out[col] = [None if not np.isfinite(x) else float(x) for x in np.nanmax(np.where(np.isnan(a), -np.inf, a),
+                                                                                     axis=0)]
+        else:
+            out[col] = None
+    return out
+
+
+def actuator_limits(case) -> list:
+    """The plant's saturation per joint (THEORY §12b: [plant.actuators] tau_max, the URDF's effort by default),
+    N m, None where the torque is not clipped: what a trial's runs deliver at most."""
+    from ..sim.features import saturation_limits
+
+    f = case.sim_kwargs.get("features")
+    lim = np.full(case.plant.n, np.inf) if f is None else saturation_limits(f.actuators, case.plant, f.where)
+    return [float(x) if np.isfinite(x) else None for x in lim]
 
 
 def _box(case, kind: str) -> dict[str, tuple[float, float]]:
@@ -377,7 +409,8 @@ def tune(scenario, out, controller: str, *, trials: int, samples: int, objective
     auto = _evaluate(ap, vdir / "auto", verify_samples, controller, verify_seed, tuple(OBJECTIVES), gains=auto_plain,
                      **kw)
     result = TuneResult(out, controller, objectives, len(complete), len(feasible), best, tuned, auto, auto_refused,
-                        train_seed, verify_seed, history, pareto, min_margin=floor)
+                        train_seed, verify_seed, history, pareto, min_margin=floor, joints=list(case.plant.joint_names),
+                        tau_limits=actuator_limits(case))
     from .page import write_outputs
 
     result.paths = write_outputs(result, case, path)
