@@ -160,9 +160,10 @@ def test_a_check_to_a_pipe_says_each_stage_and_its_refusal_last(tmp_path):
     verification round, each candidate of the advice's searches — with the seconds since the start, then the
     refusal as the one ``ffsm: error:`` line, last; the same check on a terminal would show them as a live line."""
     text = (SCENARIOS / "p2_uncertain.toml").read_text(encoding="utf-8")
-    text, n = re.subn(r"\[controllers\.(PPASTDO|GJMComputedTorque|TaskSMC|SuperTwisting)\]\ngains = [^\n]*\n", "",
-                      text)
-    assert n == 4  # PP-SMC alone, on auto, with a funnel too tight for it at 4 ms under a larger disturbance
+    text, n = re.subn(r"\[controllers\.(GJMComputedTorque|TaskSMC|SuperTwisting)\]\ngains = [^\n]*\n", "", text)
+    assert n == 3  # PP-SMC and PP-ASTDO on auto, a funnel too tight for PP-SMC at 4 ms under a larger disturbance
+    text, n = re.subn(r"(\[controllers\.PPASTDO\]\n)gains = [^\n]*\n", r'\1gains = "auto"\n', text)
+    assert n == 1
     edits = (("horizon = 20.0", "horizon = 3.0"), ("rho_inf = 0.005", "rho_inf = 0.0005"),
              ("Ts = 0.001", "Ts = 0.004"), ("amplitude = 0.5", "amplitude = 5.0"),
              ("gains = { lam = 30.0, K = 30.0, eta = 600.0 }", 'gains = "auto"'))
@@ -186,6 +187,9 @@ def test_a_check_to_a_pipe_says_each_stage_and_its_refusal_last(tmp_path):
     assert any(re.search(r"verifying PPSMC's gains \(round 1\): \d+ runs?$", w) for w in words)
     assert any("re-sizing and verifying at T_s = " in w for w in words)  # the advice's search, each candidate
     assert not any(re.search(r": run \d+/\d+", w) for w in words)  # the runs of a round are not stages
+    # PP-SMC refused, PP-ASTDO then sized and accepted: its stages too come before PP-SMC's refusal
+    assert any("sizing PPASTDO's auto gains" in w for w in words) and "controllers.PPSMC.gains" in rest[0]
+    assert "  controller PPASTDO: " in proc.stdout and "  controller PPSMC: refused" in proc.stdout
     assert len(words) == len(set(words))
 
 
