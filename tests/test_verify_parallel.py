@@ -4,6 +4,7 @@ that stops it."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -131,6 +132,19 @@ def test_ctrl_c_stops_the_runs_on_every_core_and_leaves_no_worker(tmp_path):
         print("finished")
     """), encoding="utf-8")
     proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _interrupt_and_check(proc, tmp_path)
+    finally:  # a failed check leaves no process behind
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        for pid in (int(x) for x in (tmp_path / "workers").read_text().split()) if (tmp_path / "workers").exists() \
+                else ():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
+def _interrupt_and_check(proc, tmp_path):
     t0 = time.monotonic()
     while time.monotonic() - t0 < 120 and not ((tmp_path / "workers").exists()
                                                 and len((tmp_path / "workers").read_text().split()) >= 2):
