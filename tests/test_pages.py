@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from ffsm._status import PROGRESS
 from ffsm.cli import app
 from ffsm.results import read_result, write_result
 from ffsm.results.visuals import urdf_shapes
@@ -485,20 +486,31 @@ def test_report_of_a_sweep(runner, tmp_path, open_page):
     shoot(opened, "report_sweep.png", full_page=True)
 
 
+def _refusal(stderr: str) -> list[str]:
+    """stderr after the stage lines a pipe gets first (``ffsm: progress …``, ffsm._status): the refusal's one line."""
+    lines = stderr.splitlines()
+    stages = [i for i, x in enumerate(lines) if x.startswith(PROGRESS)]
+    assert stages == list(range(len(stages))), stderr  # every stage line before the refusal
+    rest = lines[len(stages):]
+    assert len(rest) == 1, stderr
+    return rest
+
+
 def test_report_refuses_what_is_not_a_study(runner, tmp_path, p2_run):
     empty = tmp_path / "empty"
     empty.mkdir()
     for folder, words in ((empty, "not a study, sweep or robustness folder"), (tmp_path / "nope", "not a folder")):
         res = runner.invoke(app, ["report", str(folder)])
         assert res.exit_code == 2, res.output
-        assert len(res.stderr.splitlines()) == 1 and str(folder) in res.stderr and words in res.stderr
+        (line,) = _refusal(res.stderr)
+        assert str(folder) in line and words in line
     # one `ffsm run` folder is a study of one run
     res = runner.invoke(app, ["report", str(p2_run.parent)])
     assert res.exit_code == 0, res.output
     text = (p2_run.parent / "report.html").read_text(encoding="utf-8")
     assert ">p2_uncertain</a>" in text and "3-D replay: p2_uncertain / PPASTDO" in text
     res = runner.invoke(app, ["report", str(p2_run.parent), "--replay", "p2/none"])
-    assert res.exit_code == 2 and "--replay 'p2/none'" in res.stderr and len(res.stderr.splitlines()) == 1
+    assert res.exit_code == 2 and "--replay 'p2/none'" in "".join(_refusal(res.stderr))
 
 
 def test_reproduce_writes_its_report(runner, tmp_path, open_page):
