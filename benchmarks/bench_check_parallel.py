@@ -69,7 +69,24 @@ def block(res: dict) -> str:
             f"`ffsm check {res['scenario']}` with an empty sized-gains cache takes {seq['wall_s']:.0f} s with the "
             f"verification runs one after the other (`FFSM_VERIFY_WORKERS=1`) and {par['wall_s']:.0f} s on "
             f"{res['cores']} cores: **{seq['wall_s'] / par['wall_s']:.2f}×** (median of {res['pairs']} runs each; "
-            f"exit {par['exit']}, \"{par['last_line']}\").\n")
+            f"exit {par['exit']}, \"{par['last_line']}\")." + _busy(res) + "\n")
+
+
+def _autogroup() -> str | None:
+    try:
+        return Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip()
+    except OSError:
+        return None
+
+
+def _busy(res: dict) -> str:
+    """What a ratio measured on a busy machine says (the load at or above the cores at some start)."""
+    if max(r["load1"] for r in res["runs"]) < res["cores"]:
+        return ""
+    group = (" and Linux schedules a session's processes as one group (`kernel.sched_autogroup_enabled` = 1 "
+             "here), so more of them get no more of the machine" if res.get("autogroup") == "1" else "")
+    return (f" The load was at or above the {res['cores']} cores: other sessions held the cores the workers would "
+            f"use{group}; the ratio says the machine was busy, not what the workers gain on free cores.")
 
 
 def main(argv=None) -> dict:
@@ -91,6 +108,7 @@ def main(argv=None) -> dict:
                                                             "cpu_s": 0.5 * (rows[0]["cpu_s"] + rows[1]["cpu_s"])}
 
     res = {"scenario": str(scenario), "cores": _cores(), "pairs": 2, "machine": machine_info(), "runs": runs,
+           "autogroup": _autogroup(),
            "sequential": median([r for r in runs if r["workers"] == 1]),
            "parallel": median([r for r in runs if r["workers"] != 1])}
     args.json.parent.mkdir(parents=True, exist_ok=True)
