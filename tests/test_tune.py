@@ -15,6 +15,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
+from ffsm._status import PROGRESS
 from ffsm.cli import app
 from ffsm.scenario import load
 from ffsm.sweep import sample_case
@@ -282,5 +283,6 @@ def test_a_baseline_auto_refuses_is_labelled_as_such(tmp_path):
     assert s["auto_refused"] and s["auto_label"] == f"auto ({AUTO_REFUSED})"
     assert AUTO_REFUSED == 'refused by auto at this T_s; its clipped gains, not runnable with gains = "auto"'
     assert f"(auto: {AUTO_REFUSED})" in res.stdout
+    assert not any(x.startswith(PROGRESS) for x in res.stderr.splitlines()), res.stderr  # --no-progress: no stage
     assert "refused by auto at this T_s; its clipped gains, not runnable with gains = &quot;auto&quot;" in \
         (out / "report.html").read_text()

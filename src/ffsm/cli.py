@@ -312,6 +312,7 @@ def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its
     from .sweep.report import wilson_interval
     from .sweep.run import run_sweep
 
+    _no_progress(progress)
     kinds = _controllers(controllers)
     r = run_sweep(scenario, out, samples, controllers=kinds, workers=workers, scheduler=scheduler, horizon=horizon,
                   seed=seed, csv=csv, keep_results=keep_results, keep_worst=keep_worst, figures=figures,
@@ -424,6 +425,8 @@ def tune(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its 
     from .tune import tune as _tune
     from .tune.search import AUTO_REFUSED
 
+    _no_progress(progress)
+
     try:
         floor = min_margin if min_margin == "auto" else float(min_margin)
     except ValueError:
@@ -449,6 +452,14 @@ def tune(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its 
     if r.tuned is None:
         typer.echo("ffsm: no trial kept the funnel on every training draw: no tuned gains", err=True)
         raise typer.Exit(1)
+
+
+def _no_progress(progress: bool) -> None:
+    """--no-progress: no live line on a terminal and no stage line in a pipe either (ffsm._status)."""
+    if not progress:
+        from ._status import enable
+
+        enable(False)
 
 
 def _torque_line(e, r) -> str:
@@ -495,6 +506,7 @@ def robustness(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file
     DIR/robustness.json, DIR/robustness.md and a figure per factor; ffsm report DIR renders them."""
     from .robustness import robustness as _robustness
 
+    _no_progress(progress)
     r = _robustness(scenario, out, controllers=_controllers(controllers), factors=_controllers(factor, "--factor"),
                     samples=samples, steps=steps, workers=workers, scheduler=scheduler, horizon=horizon, seed=seed,
                     progress=progress, say=lambda line: typer.echo(line, err=True) if progress else None)
