@@ -312,6 +312,7 @@ def sweep(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its
     from .sweep.report import wilson_interval
     from .sweep.run import run_sweep
 
+    _no_progress(progress)
     kinds = _controllers(controllers)
     r = run_sweep(scenario, out, samples, controllers=kinds, workers=workers, scheduler=scheduler, horizon=horizon,
                   seed=seed, csv=csv, keep_results=keep_results, keep_worst=keep_worst, figures=figures,
@@ -422,6 +423,9 @@ def tune(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its 
     Exit code 1 when no trial kept the funnel on every training draw (nothing is claimed)."""
     from .sweep.report import wilson_interval
     from .tune import tune as _tune
+    from .tune.search import AUTO_REFUSED
+
+    _no_progress(progress)
 
     try:
         floor = min_margin if min_margin == "auto" else float(min_margin)
@@ -437,16 +441,41 @@ def tune(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its 
             continue
         lo, hi = wilson_interval(e.kept, e.samples)
         typer.echo(f"  {label:<6} on {e.samples} fresh draws: funnel kept {e.kept}/{e.samples} "
-                   f"[{100 * lo:.1f}, {100 * hi:.1f}] % (95 % Wilson), worst margin {e.worst_margin:.4g}"
-                   + "".join(f", {o} {e.values[o]:.4g}" for o in r.objectives if o != "margin"))
+                   f"[{100 * lo:.1f}, {100 * hi:.1f}] % (95 % Wilson), worst margin {e.worst_margin:.4g}, "
+                   f"largest tv {e.values['tv']:.4g} N m, energy {e.values['energy']:.4g} N² m² s")
+        typer.echo(f"         {_torque_line(e, r)}")
     if r.auto_refused:
-        typer.echo("  (auto sizing refuses it here; 'auto' is its clipped gains)")
+        typer.echo(f"  (auto: {AUTO_REFUSED})")
     for key in ("gains", "report"):
         if key in r.paths:
             typer.echo(str(r.paths[key]))
     if r.tuned is None:
         typer.echo("ffsm: no trial kept the funnel on every training draw: no tuned gains", err=True)
         raise typer.Exit(1)
+
+
+def _no_progress(progress: bool) -> None:
+    """--no-progress: no live line on a terminal and no stage line in a pipe either (ffsm._status)."""
+    if not progress:
+        from ._status import enable
+
+        enable(False)
+
+
+def _torque_line(e, r) -> str:
+    """One evaluation's torque per joint over its kept runs: peak |τ| (its actuator limit), then the RMS."""
+    peak, rms = e.torque.get("torque_peak"), e.torque.get("torque_rms")
+    if not peak:
+        return "torque: no run kept the funnel"
+
+    def at(j, x):
+        lim = r.tau_limits[j] if j < len(r.tau_limits) else None
+        return "—" if x is None else f"{x:.3g}" + ("" if lim is None else f" ({lim:.3g})")
+
+    known = any(x is not None for x in r.tau_limits)
+    return (f"peak |τ| per joint [N m]{' (limit)' if known else ', no limit known'}: "
+            + " ".join(at(j, x) for j, x in enumerate(peak))
+            + "; RMS τ: " + " ".join("—" if x is None else f"{x:.3g}" for x in rms or []))
 
 
 @app.command(short_help="Each controller's limit along one plant factor, by bisection.")
@@ -477,6 +506,7 @@ def robustness(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file
     DIR/robustness.json, DIR/robustness.md and a figure per factor; ffsm report DIR renders them."""
     from .robustness import robustness as _robustness
 
+    _no_progress(progress)
     r = _robustness(scenario, out, controllers=_controllers(controllers), factors=_controllers(factor, "--factor"),
                     samples=samples, steps=steps, workers=workers, scheduler=scheduler, horizon=horizon, seed=seed,
                     progress=progress, say=lambda line: typer.echo(line, err=True) if progress else None)
@@ -549,7 +579,7 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
                            ("actuator dynamics", a if a is not None and (a.bandwidth or a.rate_limit) else None),
                            ("actuator saturation", saturation_text(a, case.plant, f.where) != "none" or None))
             if x is not None)
-    refused, said = [], set()
+    refused, said, errors = [], set(), []  # the refusals, said after every controller's stage lines (ffsm._status)
     for k in kinds:
         spec = sc.controllers[k]
         try:
@@ -563,7 +593,7 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
             line = str(exc).splitlines()[0]
             if line not in said:  # a refusal every controller shares (a start outside the funnel) is said once
                 said.add(line)
-                typer.echo(f"ffsm: error: {line}", err=True)
+                errors.append(f"ffsm: error: {line}")
             continue
         gains = ", ".join(f"{g}={_compact(v)}" for g, v in c.gain_values.items())
         if c.model.n > case.task.m:
@@ -594,14 +624,16 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
         if sized is not None and not spec.auto and not sized.feasible:
             refused.append(k)
             worst = min(sized.verification, key=lambda v: float(min(v.margin)))
-            typer.echo(f"ffsm: error: {case.source}: controllers.{k}.gains: the gains given fail the verification "
-                       f"runs (THEORY §10c): on the stressed run '{worst.label}' the funnel margin fell to "
-                       f"{float(min(worst.margin)):.3g} (needed ≥ {float(min(sized.margin_required)):.3g})"
-                       + ("" if sized.torque is None else  # the actuators' limits are what they fail on (§10e)
-                          f"; the funnel is not kept within the actuators' torque limits ({sized.torque.text()})")
-                       + "; gains = \"auto\" sizes them for this plant", err=True)
+            errors.append(f"ffsm: error: {case.source}: controllers.{k}.gains: the gains given fail the verification "
+                          f"runs (THEORY §10c): on the stressed run '{worst.label}' the funnel margin fell to "
+                          f"{float(min(worst.margin)):.3g} (needed ≥ {float(min(sized.margin_required)):.3g})"
+                          + ("" if sized.torque is None else  # the actuators' limits are what they fail on (§10e)
+                             f"; the funnel is not kept within the actuators' torque limits ({sized.torque.text()})")
+                          + "; gains = \"auto\" sizes them for this plant")
         for note in ([] if sized is None else sized.notes):
             typer.echo(f"    note: {note}")
+    for line in errors:
+        typer.echo(line, err=True)
     if refused:
         raise typer.Exit(EXIT_BAD_INPUT)
     typer.echo("ok")
