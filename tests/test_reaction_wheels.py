@@ -135,3 +135,146 @@ def test_rotors_heavier_than_the_base_are_refused():
     Iz = float(p2.bodies[0].inertia[2, 2])
     with pytest.raises(ModelError, match=r"base\.wheels\.inertia.*lighter than the base"):
         plant_with_wheels(p2, ReactionWheels([[0, 0, 1]], 1.01 * Iz))
+
+
+# ----------------------------------------------------------------------------------- in the closed loop
+
+P2_NOMINAL = "scenarios/p2_nominal.toml"
+
+
+@pytest.fixture(scope="module")
+def p2case():
+    from ffsm.scenario.load import load
+
+    return load(P2_NOMINAL)
+
+
+def _run(case, horizon=2.0, **kw):
+    args = dict(case.sim_kwargs, horizon=horizon, log_every=1)
+    args.update(kw)
+    return ffsm.simulate(case.plant, case.controller("PPASTDO"), case.trajectory, **args)
+
+
+def _inertial_wheel_momentum(ds, wheels):
+    """Ad_{g_ib0⁻¹}ᵀ [0; h_w] = [0; R_ib0 A J φ̇]: the wheels' momentum relative to the base, inertial axes."""
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_quat(ds.q.values[:, 3:7]).as_matrix()
+    hw = ds.wheel_speed.values * wheels.inertia @ wheels.axes  # Σ_i J_i φ̇_i a_i, base frame, per row
+    return np.einsum("kij,kj->ki", R, hw)
+
+
+TWO_WHEELS = dict(axes=[[0.3, 0.0, 1.0], [0.0, 1.0, 0.2]], inertia=[0.05, 0.03], friction=[0.02, 0.01])
+
+
+def test_total_momentum_is_conserved_with_the_wheels_driven(p2case):
+    """Controlled floating (the wheels driven hard), a nonzero Ψ0, friction: the total momentum (base + arm +
+    wheels) stays Ψ0 to the integrator's error, while the wheels take up a momentum many orders larger, which the
+    base and the arm alone do not keep."""
+    wheels = ffsm.ReactionWheels(**TWO_WHEELS, speed0=[40.0, -25.0])
+    psi0 = np.array([0.2, -0.1, 0.0, 0.0, 0.05, 0.3])
+    ds = _run(p2case, wheels=wheels, momentum0=psi0,
+              base_control=ffsm.BaseControl("controlled-floating", kp=80.0, kd=60.0))
+    assert ds.attrs["status"] == "ok" and ds.attrs["base_mode"] == "controlled-floating"
+    h = ds.momentum.values
+    hw = _inertial_wheel_momentum(ds, wheels)
+    drift = np.abs(h - psi0).max()
+    moved = np.abs(hw - hw[0]).max()  # what the wheels exchanged with the base and the arm
+    print(f"\ntotal momentum drift {drift:.2e} against {moved:.3g} N m s exchanged with the wheels")
+    assert moved > 0.5
+    assert drift <= 1e-9 * max(moved, np.linalg.norm(psi0))
+    # the base and the arm alone: their momentum changed by what the wheels took
+    arm_base = h.copy()
+    arm_base[:, 3:] -= hw
+    assert np.abs(arm_base - arm_base[0]).max() > 0.4 * moved
+
+
+def test_free_wheels_keep_their_absolute_spin_and_friction_takes_it_at_its_rate(p2case):
+    """Free floating: τ_w = 0, so each rotor's absolute spin Ω_i = a_iᵀω_b + φ̇_i changes only by its friction,
+    J_i Ω̇_i = −c_i φ̇_i (THEORY §12c): without friction it is constant, with it J_i ΔΩ_i = −c_i ∫φ̇_i dt."""
+    for friction in ([0.0, 0.0], [0.02, 0.01]):
+        wheels = ffsm.ReactionWheels(TWO_WHEELS["axes"], TWO_WHEELS["inertia"], friction=friction,
+                                     speed0=[6.0, -4.5])
+        ds = _run(p2case, wheels=wheels, horizon=1.5)
+        assert ds.attrs["status"] == "ok"
+        assert np.all(ds.wheel_torque.values == 0.0)
+        dphi = ds.wheel_speed.values
+        omega = ds.v.values[:, 3:6] @ wheels.axes.T + dphi
+        t = ds.time.values
+        lost = -np.array(friction) / wheels.inertia * np.concatenate(
+            [np.zeros((1, 2)), np.cumsum(0.5 * (dphi[1:] + dphi[:-1]) * np.diff(t)[:, None], axis=0)])
+        dev = np.abs(omega - omega[0] - lost).max()
+        print(f"\nfriction {friction}: absolute spin off its law by {dev:.1e} rad/s (moved {np.ptp(dphi):.3g})")
+        assert dev < 1e-7 * np.abs(omega).max()
+        assert np.ptp(dphi, axis=0).min() > 1e-3  # the wheels' relative spin did change: the base turned under them
+
+
+def _turned(ds):
+    """The base's rotation from its initial attitude at each row, rad."""
+    qz = ds.q.values[:, 3:7]
+    return 2.0 * np.arccos(np.clip(np.abs(qz @ qz[0]), 0.0, 1.0))
+
+
+HOLD = dict(kp=2700.0, kd=190.0)  # P2's base, I = 6.667 kg m²: ω_n = 20 rad/s, ζ = 0.71 (THEORY §12c)
+
+
+def test_the_controlled_base_holds_its_attitude(p2case):
+    wheels = ffsm.ReactionWheels([[0, 0, 1]], 0.05)
+    free = _run(p2case, wheels=wheels)
+    held = _run(p2case, wheels=wheels, base_control=ffsm.BaseControl("controlled-floating", **HOLD))
+    assert free.attrs["status"] == held.attrs["status"] == "ok"
+    a_free, a_held = _turned(free).max(), _turned(held).max()
+    print(f"\nP2, 2 s: base turned up to {np.degrees(a_free):.3g}° free, {np.degrees(a_held):.3g}° held")
+    assert a_free > 0.1 and a_held < 0.15 * a_free
+    assert _turned(held)[-1] < 0.05 * _turned(free)[-1]
+
+
+def test_the_wheel_torques_stay_within_their_limit(p2case):
+    wheels = ffsm.ReactionWheels([[0, 0, 1], [0.6, 0.0, 0.8]], 0.05, torque_max=[5.0, 3.0])
+    held = _run(p2case, wheels=wheels, base_control=ffsm.BaseControl("controlled-floating", **HOLD))
+    tw = held.wheel_torque.values
+    assert np.all(np.abs(tw) <= [5.0, 3.0])
+    ratio = np.abs(tw) / [5.0, 3.0]
+    assert np.isclose(ratio.max(), 1.0)  # the limit was reached
+    # scaled as one vector: where one wheel is at its limit the torques keep the direction A⁺ gives
+    assert held.attrs["wheel_torque_saturated_rows"] > 0 and "at torque_max" in held.attrs["warning"]
+
+
+def test_a_wheel_at_its_speed_limit_gets_no_torque_that_spins_it_further(p2case):
+    """At or over its limit a wheel gets no torque that spins it further; with no friction its absolute spin is then
+    kept (its relative spin still moves as the base turns under it, THEORY §12c)."""
+    wheels = ffsm.ReactionWheels([[0, 0, 1]], 0.05, torque_max=5.0, speed_max=4.0)
+    ds = _run(p2case, wheels=wheels, base_control=ffsm.BaseControl("controlled-floating", **HOLD))
+    rate, tw = ds.wheel_speed.values[:, 0], ds.wheel_torque.values[:, 0]
+    at = np.abs(rate) >= 4.0
+    assert at.sum() > 10
+    assert np.all(tw[at] * rate[at] <= 0.0) and np.any(tw[at] == 0.0)
+    omega = ds.v.values[:, 5] + rate  # the absolute spin about z
+    idle = np.flatnonzero(tw[:-1] == 0.0)
+    assert idle.size > 10 and np.abs(omega[idle + 1] - omega[idle]).max() < 1e-9 * np.abs(omega).max()
+    assert ds.attrs["wheel_speed_excess"] > 0.0 and "over its speed limit" in ds.attrs["warning"]
+
+
+def test_the_attitude_controller_runs_at_its_own_rate(p2case):
+    wheels = ffsm.ReactionWheels([[0, 0, 1]], 0.05)
+    ds = _run(p2case, horizon=0.2, wheels=wheels,
+              base_control=ffsm.BaseControl("controlled-floating", kp=50.0, kd=40.0, rate=100.0))
+    tw = ds.wheel_torque.values[:, 0]
+    k = np.arange(tw.size)
+    changes = np.flatnonzero(np.diff(tw) != 0.0) + 1
+    assert changes.size > 5 and np.all(k[changes] % 10 == 0)  # a new torque every 10 samples of 1 ms, held between
+    with pytest.raises(ModelError, match=r"base\.control\.rate = 300 Hz .* whole number .* 333\.333 or 250 Hz"):
+        ffsm.BaseControl("controlled-floating", kp=1.0, kd=1.0, rate=300.0).every(1e-3)
+
+
+def test_without_wheels_the_run_is_the_one_of_the_loop_without_them(p2case):
+    """A free-floating base without wheels (declared as such) is dispatched to today's loop: no wheel variables,
+    the same numbers as a run that never heard of wheels (compared with the loop before wheels existed, bit for bit,
+    when this was written: q, ν, τ, e, momentum of three shipped P2 scenarios)."""
+    ref = _run(p2case, horizon=0.5)
+    same = _run(p2case, horizon=0.5, base_control=ffsm.BaseControl())
+    assert "wheel_speed" not in same and "base_mode" not in same.attrs
+    for var in ("q", "v", "tau", "e", "momentum"):
+        assert np.array_equal(ref[var].values, same[var].values), var
+    with pytest.raises(ffsm.ControlError, match="controlled-floating' needs reaction wheels"):
+        _run(p2case, horizon=0.5, base_control=ffsm.BaseControl("controlled-floating", kp=1.0, kd=1.0))

@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import inspect
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ from ..lie import exp_se3
 from ..model import BUILTINS, load_urdf
 from ..model.model import Model
 from ..model.payload import Payload, with_payload
+from ..model.wheels import BaseControl, ReactionWheels, plant_with_wheels
 from ..sim.capture import Capture, Target
 from ..sim.features import (
     Actuators,
@@ -706,6 +708,7 @@ def build(text: str, source: str = "<scenario>", base_dir: Path | None = None, s
     features = build_features(sc, plant, source, sim_kwargs)
     if features is not None:
         sim_kwargs["features"] = features
+    sim_kwargs.update(build_wheels(sc, plant, source))
     case = Case(sc, text, source, base_dir, nominal, plant, task, funnel, trajectory, disturbance, sensors,
                 sim_kwargs)
     check_timing(case)
@@ -739,6 +742,30 @@ def build_features(sc: Scenario, plant: Model, source: str, sim_kwargs: dict) ->
     except ControlError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
     return f
+
+
+def build_wheels(sc: Scenario, plant: Model, source: str) -> dict:
+    """``{wheels, base_control}`` of ``simulate`` from [base.wheels] and [base.control] (THEORY §12c), checked
+    against the plant and the timing before anything runs (rotors the base cannot hold, a rate that is not a whole
+    number of samples, wheels beside a capture, not supported yet); {} without them."""
+    b = sc.base
+    if b is None or (b.wheels is None and b.control.mode == "free-floating"):
+        return {}
+    try:
+        w = b.wheels
+        wheels = ReactionWheels(w.axes, w.inertia, math.inf if w.torque_max is None else w.torque_max,
+                                math.inf if w.speed_max is None else w.speed_max, w.friction, w.speed0,
+                                where="base.wheels")
+        c = b.control
+        control = BaseControl(c.mode, c.kp, c.kd, c.rate, c.attitude, where="base.control")
+        control.every(sc.timing.Ts)
+        plant_with_wheels(plant, wheels)
+    except ModelError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    if sc.capture is not None:
+        raise ScenarioError(f"{source}: base.wheels: reaction wheels with a [capture] are not supported yet (drop one "
+                            "of the two)")
+    return {"wheels": wheels, "base_control": control}
 
 
 def check_timing(case: Case, horizon: float | None = None) -> int:

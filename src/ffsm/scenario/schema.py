@@ -355,6 +355,81 @@ class PlantSpec(Strict):
         return v
 
 
+#: the reaction wheels' ranges (THEORY §12c): past any spacecraft's wheels or control moment gyros
+WHEEL_INERTIA = Within("a rotor inertia", "kg m²", 1e6, 0.0, lo_open=True)
+WHEEL_TORQUE = Within("a wheel torque limit", "N m", 1e6, 0.0, lo_open=True)
+WHEEL_SPEED = Within("a wheel speed limit", "rad/s", 1e5, 0.0, lo_open=True)
+WHEEL_SPIN = Within("a wheel speed", "rad/s", 1e5)
+WHEEL_FRICTION = Within("a viscous coefficient", "N m s/rad", 1e6, 0.0)
+ATTITUDE_GAIN = Within("an attitude gain", "N m/rad or N m s/rad", 1e9, 0.0, lo_open=True)
+CONTROL_RATE = Within("a control rate", "Hz", 1e6, 0.0, lo_open=True)
+
+
+def _per_wheel_value(w: Within):
+    """One number (every wheel) or a list of one per wheel."""
+    x = Annotated[float, w]
+    return x | list[x]
+
+
+class WheelsSpec(Strict):
+    """Reaction wheels on the base (THEORY §12c): each a rotor spinning about its axis, fixed in the base frame. The
+    base ([model] base, or the model's root body) is the satellite with its wheels locked: it holds the rotors' mass
+    and inertia. Each number: one for every wheel, or a list of one per wheel (in the order of `axes`)."""
+
+    axes: Annotated[list[vec(3)], Field(min_length=1)]
+    """each wheel's spin axis in the base frame (normalised), e.g. [[1, 0, 0], [0, 1, 0], [0, 0, 1]]."""
+    inertia: _per_wheel_value(WHEEL_INERTIA)
+    """J, kg m²: each rotor's inertia about its axis."""
+    torque_max: _per_wheel_value(WHEEL_TORQUE) | None = None
+    """N m: each motor's torque limit (absent: none)."""
+    speed_max: _per_wheel_value(WHEEL_SPEED) | None = None
+    """rad/s: each wheel's speed limit, relative to the base (absent: none)."""
+    friction: _per_wheel_value(WHEEL_FRICTION) = 0.0
+    """N m s/rad: viscous friction between rotor and base."""
+    speed0: _per_wheel_value(WHEEL_SPIN) = 0.0
+    """rad/s: the initial spin, relative to the base (initial.momentum is the total, the wheels' included)."""
+
+
+class BaseControlSpec(Strict):
+    """The base's mode (THEORY §12c)."""
+
+    mode: Literal["free-floating", "controlled-floating"] = "free-floating"
+    """free-floating: the wheels, if any, are free (no motor torque); controlled-floating: a quaternion-feedback
+    attitude controller drives the wheels to hold the base's attitude (its position is free)."""
+    kp: Annotated[float, ATTITUDE_GAIN] | None = None
+    """k_p, N m/rad: τ_c = −2 k_p ε − k_d ω̂_b, ε the attitude error quaternion's vector part (needed when
+    controlled)."""
+    kd: Annotated[float, ATTITUDE_GAIN] | None = None
+    """k_d, N m s/rad (needed when controlled)."""
+    rate: Annotated[float, CONTROL_RATE] | None = None
+    """Hz: the attitude controller's rate, a whole number of samples timing.Ts (absent: every sample)."""
+    attitude: Vec4 | None = None
+    """the base attitude held, quaternion [x, y, z, w] (absent: the initial one)."""
+
+    @model_validator(mode="after")
+    def _gains(self):
+        if self.mode == "controlled-floating" and (self.kp is None or self.kd is None):
+            missing = " and ".join(k for k in ("kp", "kd") if getattr(self, k) is None)
+            raise ValueError(f"mode = 'controlled-floating' needs the attitude gains {missing} (N m/rad, N m s/rad)")
+        return self
+
+
+class SatelliteSpec(Strict):
+    """The satellite's own actuators (THEORY §12c)."""
+
+    wheels: WheelsSpec | None = None
+    """reaction wheels, [base.wheels]."""
+    control: BaseControlSpec = Field(default_factory=BaseControlSpec)
+    """the base's mode and attitude controller, [base.control]."""
+
+    @model_validator(mode="after")
+    def _wheels_to_act_with(self):
+        if self.control.mode == "controlled-floating" and self.wheels is None:
+            raise ValueError("control.mode = 'controlled-floating' needs reaction wheels to act with: a [base.wheels] "
+                             "table")
+        return self
+
+
 class InitialSpec(Strict):
     theta: list[Annotated[float, JOINT]]
     """Θ(0), one value per joint (rad, or m for a prismatic joint)."""
@@ -875,6 +950,8 @@ class Scenario(Strict):
     """a target grasped mid-run (THEORY §12a, docs/capture.md)."""
     tune: TuneSpec | None = None
     """what ffsm tune searches (docs/tuning.md)."""
+    base: SatelliteSpec | None = None
+    """the satellite's own actuators: reaction wheels and the base's mode (THEORY §12c)."""
 
     _check_seed = field_validator("seed")(classmethod(lambda cls, v: _seed(v)))
 

@@ -65,7 +65,7 @@ def rkmk4_workspace(nb, nq, nv):
 
 @njit(cache=True, _nrt=False)
 def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h, ws, qn, vn,
-                    stage0_ready=False, mim=None, feat=None):
+                    stage0_ready=False, mim=None, feat=None, visc=None):
     """One RKMK4 step of (q, ν) into (qn, νn), which may be q and ν themselves; τ (3, n) and
     F_base (3, 6) at the step's start, middle and end.
 
@@ -78,6 +78,9 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
     ``feat``: None, or the plant's features (:mod:`ffsm.sim.plant_kernels`, THEORY §12b): τ is then the
     link-side input, each stage's joint torques come from the stage's state (springs, friction) and the
     motor state is integrated in the same stages (the Euclidean part of the tableau), in place.
+    ``visc``: None, or (c, scratch): a viscous torque −c_j θ̇_j on each joint at each stage's rates (the reaction
+    wheels' friction, THEORY §12c; c is 0 on the arm's joints); with ``feat`` too, the joints past the features'
+    (the wheels, after Θ) take their τ as given.
     """
     (Rrel, prel, Vb, cv), aba_tmp, (R3, p3, qs, vs, u, negu, kq, kv) = ws
     nv = v.shape[0]
@@ -123,6 +126,12 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
         else:
             feature_stage(feat, s, coef[s] * h, qs, vs, tau[w], w)
             tw = feat[1][3]
+        if visc is not None:  # the joints after the features' (the wheels') take τ as given
+            vc, vt = visc
+            nt = tw.shape[0]
+            for j in range(vc.shape[0]):
+                vt[j] = (tw[j] if j < nt else tau[w, j]) - vc[j] * vs[6 + j]
+            tw = vt
         if mim is None:
             if s > 0 or not stage0_ready:
                 joint_transforms_pose(parent, jtype, placement, S, Rs, ps, qs, Rrel, prel)

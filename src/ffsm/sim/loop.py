@@ -20,6 +20,11 @@ them; inside, ``pmim`` and ``nmim`` are their mimic tuples
 ``feat``: the plant's features (flexible joints, friction, latency, actuators; THEORY §12b,
 :mod:`ffsm.sim.plant_kernels`), None when none is declared — the loop is then compiled without a
 trace of them, today's loop bit for bit.
+
+``whl``: the base's reaction wheels and their controller (THEORY §12c, :mod:`ffsm.sim.wheel_kernels`), None
+without wheels — compiled without a trace of them too. With them the plant's arrays are those of the tree with
+the wheels (their joints after Θ): its kinematics, momentum (the total, wheels included) and integration run on
+the extended state the group holds, the loop's (q, ν) being its arm's part.
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ from ..control.sample import control_sample_ws, control_workspace
 from ..lie import exp_so3_into, rot_to_quat_into
 from .integrator import rkmk4_step_into, rkmk4_workspace
 from .plant_kernels import feature_command, feature_end_sample, feature_log, feature_substep_inputs
+from .wheel_kernels import wheel_command, wheel_inputs, wheel_log, wheel_state_in, wheel_state_out
 
 # stop reasons beyond the controller's own statuses
 STATUS_PLANT_NONFINITE = 3
@@ -231,7 +237,7 @@ def loop_workspace(nb, nq, nv, nb_nominal, m, pcmap=None, ncmap=None):
 
 @njit(cache=True, _nrt=False)
 def run_chunk(k0, k1, k_last, k_base, plant, nominal, controller, world, state, logs, ws, pmim=None, nmim=None,
-              feat=None):
+              feat=None, whl=None):
     """Samples k0 ≤ k < k1 (k_last: the final sample). Returns (status, k): status 0 = reached k1.
 
     The arguments travel in groups, plain tuples (numba passes them as cheaply as
@@ -246,7 +252,8 @@ def run_chunk(k0, k1, k_last, k_base, plant, nominal, controller, world, state, 
     - ``logs``: ``(q, v, tau, sig, D, mom, tool, sing)``;
     - ``ws``, ``pmim``, ``nmim``: :func:`loop_workspace` of the two models (the mimic tuples, None
       without mimic joints: numba then compiles the loop without a trace of them);
-    - ``feat``: the plant's features (module docstring), None without them.
+    - ``feat``: the plant's features (module docstring), None without them;
+    - ``whl``: the reaction wheels (module docstring), None without them.
 
     The inputs of ``world`` (gd, Vd, Vdd, taud, fbase, noise, tau_ext) and the logs hold sample k in
     row k − k_base, so that a caller can stage and log a long run one bounded window at a time; with
@@ -270,9 +277,15 @@ def run_chunk(k0, k1, k_last, k_base, plant, nominal, controller, world, state, 
     for r in range(8):
         for c in range(sig.shape[1]):
             sig[r, c] = 0.0
-    Rrel, prel, V, cv = rk_ws[0]
+    if whl is None:
+        rkw, hs, qp, vp, qnp, vnp = rk_ws, h_scr, state_q, state_v, qn, vn
+    else:  # the plant's tree with its wheels: its own workspace and extended state (THEORY §12c)
+        Wh = whl[1]
+        rkw, hs, qp, vp, qnp, vnp = Wh[5], Wh[6], Wh[0], Wh[1], Wh[2], Wh[3]
+    Rrel, prel, V, cv = rkw[0]
     qm, vm, gm = s_ws[0], s_ws[1], s_ws[2]
     n = state_v.shape[0] - 6
+    nv_arm = state_v.shape[0]
     m = sel.shape[0]
     h = Ts / nsub
     for k in range(k0, k1):
@@ -281,11 +294,13 @@ def run_chunk(k0, k1, k_last, k_base, plant, nominal, controller, world, state, 
         t = k * Ts - t0  # the funnel's time (a capture may restart it, THEORY §12a)
         r_ = k - k_base  # this sample's row in the inputs and logs
         # the plant's kinematics at (q, ν): the logged outputs, and the first RKMK4 stage's
+        if whl is not None:
+            wheel_state_in(whl, q, v)  # (q_x, ν_x) = [q; φ], [ν; φ̇]
         if pmim is None:
-            kinematics_into(pp, pj, pP, pS, q, v, Rrel, prel, V, cv)
+            kinematics_into(pp, pj, pP, pS, qp, vp, Rrel, prel, V, cv)
         else:
             kinematics_mimic_into(pp, pj, pP, pS, q, v, Rrel, prel, V, cv, pmim)
-        plant_outputs_from(pp, pI, p_body, p_off, q, Rrel, prel, V, gt_true, h_inertial, h_scr, R_scr)
+        plant_outputs_from(pp, pI, p_body, p_off, qp, Rrel, prel, V, gt_true, h_inertial, hs, R_scr)
         if feat is None:
             sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise[r_], quant, tool_from_nominal, gt_true,
                        s_ws, nmim)
@@ -309,6 +324,9 @@ def run_chunk(k0, k1, k_last, k_base, plant, nominal, controller, world, state, 
             for c in range(m):
                 L_sig[r_, r, c] = sig[r, c]
         L_sing[r_] = singular
+        if whl is not None:
+            wheel_command(whl, k, qm, vm, nv_arm)  # the base attitude controller (THEORY §12c)
+            wheel_log(whl, r_, nv_arm)
         if feat is not None:
             feature_command(feat, k, tau)  # the command held over this sample (THEORY §12b: τ_{k − d_c})
             feature_log(feat, r_)
@@ -338,12 +356,22 @@ def run_chunk(k0, k1, k_last, k_base, plant, nominal, controller, world, state, 
             # one call with a run-time flag: two calls with the constants True and False made numba compile
             # (and LLVM inline) two specialisations of the whole step (docs/benchmarks.md, "Cold start")
             first = i == 0
-            q_i, v_i = (q, v) if first else (qn, vn)
-            rkmk4_step_into(pp, pj, pP, pS, pI, pg, q_i, v_i, tau_st, fbase[kf, i], h, rk_ws, qn, vn, first, pmim,
-                            feat)
+            if whl is None:
+                q_i, v_i = (q, v) if first else (qn, vn)
+                rkmk4_step_into(pp, pj, pP, pS, pI, pg, q_i, v_i, tau_st, fbase[kf, i], h, rk_ws, qn, vn, first, pmim,
+                                feat)
+            else:
+                wheel_inputs(whl, tau_st)
+                q_i, v_i = (qp, vp) if first else (qnp, vnp)
+                rkmk4_step_into(pp, pj, pP, pS, pI, pg, q_i, v_i, whl[1][4], fbase[kf, i], h, rkw, qnp, vnp, first,
+                                pmim, feat, whl[0][3])
         ok = True
         if feat is not None:
             ok = feature_end_sample(feat, Ts)
+        if whl is not None:
+            if not (ok and wheel_state_out(whl, state_q, state_v)):
+                return STATUS_PLANT_NONFINITE, k
+            continue
         for x in qn:
             if not np.isfinite(x):
                 ok = False

@@ -27,6 +27,7 @@ from ..control.kernels import se3_error
 from ..control.trajectory import Trajectory
 from ..errors import ControlError, FfsmError
 from ..model.model import Model
+from ..model.wheels import BaseControl, ReactionWheels, plant_with_wheels
 from .capture import Capture, CaptureEvent, funnel_bounds
 from .features import (
     PlantFeatures,
@@ -39,6 +40,7 @@ from .features import (
     velocity_excess,
 )
 from .loop import STATUS_PLANT_NONFINITE, controller_args, loop_workspace, run_chunk, sense, tree_args
+from .wheel_kernels import wheel_group
 from .world import Disturbance, Sensors, initial_state
 
 if TYPE_CHECKING:  # xarray (with pandas) costs ~0.4 s to import: only a run's output needs it
@@ -205,7 +207,8 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
              base_position=(0.0, 0.0, 0.0), base_quaternion=(0.0, 0.0, 0.0, 1.0),
              disturbance: Disturbance | None = None, sensors: Sensors | None = None, log_every: int = 1,
              seed: int = 0, progress: bool = False, attrs: dict | None = None,
-             capture: Capture | None = None, features: PlantFeatures | None = None) -> xr.Dataset:
+             capture: Capture | None = None, features: PlantFeatures | None = None,
+             wheels: ReactionWheels | None = None, base_control: BaseControl | None = None) -> xr.Dataset:
     """Run ``controller`` (built on the nominal model) against ``plant`` and log the run.
 
     The controller is sampled every ``Ts`` (zero-order hold), the plant integrated by
@@ -228,6 +231,12 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     substeps (a stiff spring, a steep friction) or refuse the run with the numbers; none declared (or
     delays of zero samples) runs today's loop bit for bit. The run then also logs the motor states and
     the delivered torque.
+
+    ``wheels`` (:class:`ffsm.ReactionWheels`) and ``base_control`` (:class:`ffsm.BaseControl`): the base's reaction
+    wheels and its mode (THEORY §12c): free-floating (the wheels free) or controlled-floating (a quaternion-feedback
+    attitude controller drives the wheels in the same compiled loop). The plant is then ``plant`` with the wheels on
+    their own joints (the declared base holds the rotors, locked); the run also logs ``wheel_speed`` and
+    ``wheel_torque``, and its ``momentum`` is the total, wheels included. No wheels: today's loop bit for bit.
     """
     seed = check_seed(seed)
     n = plant.n
@@ -238,14 +247,21 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     m = controller.task.m
     K = check_run_size(horizon, Ts, log_every, substeps, nq=plant.nq, nv=plant.nv, n=n, m=m,
                        names={k: f"simulate: {k}" for k in _NAMES},
-                       extra_row=0 if features is None else feature_log_bytes(features, plant))
+                       extra_row=(0 if features is None else feature_log_bytes(features, plant))
+                       + (0 if wheels is None else 16 * wheels.n))  # the wheels' log: φ̇ and τ_w
     nsub = default_substeps(Ts) if substeps is None else int(substeps)
     log_every = int(log_every)
     disturbance = disturbance or Disturbance()
     sensors = sensors or Sensors()
     rng = np.random.default_rng(seed)
     theta0 = np.zeros(n) if theta0 is None else theta0
-    q0, v0 = initial_state(plant, theta0, dtheta0, momentum0, base_position, base_quaternion)
+    wheel_setup = None
+    if wheels is not None or (base_control is not None and base_control.controlled):
+        wheel_setup = wheel_plant(plant, wheels, base_control, capture, theta0, dtheta0, momentum0,
+                                  base_position, base_quaternion)
+        q0, v0 = wheel_setup[1][:plant.nq], wheel_setup[2][:plant.nv]
+    else:
+        q0, v0 = initial_state(plant, theta0, dtheta0, momentum0, base_position, base_quaternion)
     if features is not None:
         if not isinstance(features, PlantFeatures):
             raise ControlError(f"simulate: features = {features!r}: expected an ffsm.PlantFeatures")
@@ -322,7 +338,8 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
 
         bar = tqdm(total=K + 1, unit="sample", desc=f"{c.name}", leave=False)
 
-    args = (tree_args(plant, c.task.frame), tree_args(nominal, c.task.frame), controller_args(c),
+    args = (tree_args(plant if wheel_setup is None else wheel_setup[0], c.task.frame),
+            tree_args(nominal, c.task.frame), controller_args(c),
             (Ts, nsub, win.gd, win.Vd, win.Vdd, win.taud, win.fbase, win.noise, quant, nominal_tool, win.tau_ext),
             (state_q, state_v), win.logs)
 
@@ -339,12 +356,20 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
         feat = feature_group(features, plant, Ts, q0, v0, W + 1, samples=K + 1)
         win.extra = {"motor": feat[1][13], "tau_delivered": feat[1][14]}
         log.add_extra({k: a.shape[1] for k, a in win.extra.items()})
+    whl = None
+    if wheel_setup is not None:
+        plant_x, q0x, v0x = wheel_setup
+        hold = base_quaternion if base_control is None or base_control.attitude is None else base_control.attitude
+        whl = wheel_group(wheels, base_control, plant_x, q0x, v0x, W + 1, Ts, np.asarray(hold, float)
+                          / np.linalg.norm(np.asarray(hold, float)))
+        win.extra = {"wheels": whl[1][8]}
+        log.add_extra({"wheels": 2 * wheels.n})
 
     if models[0].arrays.mimic is None and models[1].arrays.mimic is None:
         wait_for_the_loop()  # a first run's loop may be compiling in a second process (ffsm.precompile)
 
     def advance(k0, k1, base):
-        return run_chunk(k0, k1, K, base, *args, *loop_ws, feat)
+        return run_chunk(k0, k1, K, base, *args, *loop_ws, feat, whl)
 
     k_cap = cap.k if cap is not None and cap.reached_by else -1  # the capture's sample, if the run has it
 
@@ -456,10 +481,41 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     # the plant's actuator saturation (THEORY §12b): "urdf [150, …]", "[20, 20]" or "none"
     attrs["actuator_tau_max"] = "none" if features is None else saturation_text(features.actuators, plant,
                                                                                 features.where)
+    if wheel_setup is not None:
+        attrs["base_mode"] = "free-floating" if base_control is None else base_control.mode
+        attrs["base_wheels"] = repr(wheels.as_dict())
+        if base_control is not None:
+            attrs["base_control"] = repr(base_control.as_dict())
     return _dataset(plant, controller, log, event, attrs, seed=seed, Ts=Ts, nsub=nsub,
                     horizon=horizon, wall=wall,
                     momentum0=np.zeros(6) if momentum0 is None else np.asarray(momentum0, float), segments=segments,
-                    features=features)
+                    features=features, wheels=wheels if wheel_setup is not None else None)
+
+
+def wheel_plant(plant: Model, wheels, base_control, capture, theta0, dtheta0, momentum0, base_position,
+                base_quaternion):
+    """(the plant's tree with its wheels, q_x0, ν_x0) (THEORY §12c): the initial base twist from the total momentum
+    Ψ0, the wheels spinning at their ``speed0``. Refused, one line: a controlled-floating mode without wheels, and
+    (not yet) wheels with a capture."""
+    if wheels is None:
+        raise ControlError(f"simulate: {base_control.where}.mode = 'controlled-floating' needs reaction wheels "
+                           "(base.wheels) to act with")
+    if not isinstance(wheels, ReactionWheels):
+        raise ControlError(f"simulate: wheels = {wheels!r}: expected an ffsm.ReactionWheels")
+    if base_control is not None and not isinstance(base_control, BaseControl):
+        raise ControlError(f"simulate: base_control = {base_control!r}: expected an ffsm.BaseControl")
+    if capture is not None:
+        raise ControlError(f"simulate: {wheels.where} with a capture is not supported yet (drop one of the two)")
+    try:
+        plant_x = plant_with_wheels(plant, wheels)
+    except FfsmError as exc:
+        raise ControlError(f"simulate: {exc}") from None
+    dth = np.zeros(plant.n) if dtheta0 is None else np.asarray(dtheta0, float).reshape(-1)
+    if dth.shape != (plant.n,):
+        raise ControlError(f"initial state: {dth.size} joint rates given, expected {plant.n}")
+    q0x, v0x = initial_state(plant_x, np.concatenate([np.asarray(theta0, float).reshape(-1), np.zeros(wheels.n)]),
+                             np.concatenate([dth, wheels.speed0]), momentum0, base_position, base_quaternion)
+    return plant_x, q0x, v0x
 
 
 #: a base that turns through more than this during a run (∫‖ω_b‖ dt, rad) is reported: it spins
@@ -625,7 +681,7 @@ class _Log:
 
 
 def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall, momentum0, segments,
-             features=None):
+             features=None, wheels=None):
     from .. import __version__
 
     nrow = log.rows
@@ -674,6 +730,11 @@ def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall
     }
     if flexible:
         coords["flexible_joint"] = flexible
+    if wheels is not None:  # THEORY §12c
+        nw = wheels.n
+        data["wheel_speed"] = (("time", "wheel"), log.extra["wheels"][:nrow, :nw])
+        data["wheel_torque"] = (("time", "wheel"), log.extra["wheels"][:nrow, nw:])
+        coords["wheel"] = [f"wheel_{i + 1}" for i in range(nw)]
     import xarray as xr
 
     ds = xr.Dataset(data, coords=coords)
@@ -681,6 +742,11 @@ def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall
     ds["tau"].attrs["units"] = "N m (or N for prismatic joints)"
     ds["momentum"].attrs["description"] = ("inertial momentum [linear; angular] about the inertial origin (with a "
                                            "capture: of the chaser and the target, THEORY §12a)")
+    if "wheel_speed" in ds:
+        ds["wheel_speed"].attrs["description"] = ("φ̇, each reaction wheel's spin relative to the base, rad/s "
+                                                  "(THEORY §12c)")
+        ds["wheel_torque"].attrs["description"] = ("τ_w, each wheel's motor torque held over the sample (on the rotor "
+                                                   "about +a_i, on the base about −a_i), N m (THEORY §12c)")
     ds["D"].attrs["description"] = "lumped disturbance: residual of the controller's s-dynamics (THEORY §8)"
     ds["margin"].attrs["description"] = "min(e - lower, upper - e)/rho (THEORY §14)"
     if "motor_position" in ds:
@@ -731,6 +797,18 @@ def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall
         warnings.insert(1 if a["singular_samples"] else 0, f"torque saturated on {a['saturated_samples']} samples")
     if warnings:
         a["warning"] = "; ".join(warnings)
+    if wheels is not None and nrow:
+        w_rate = np.abs(log.extra["wheels"][:nrow, :wheels.n])
+        excess = float(np.max(w_rate / wheels.speed_max) - 1.0)
+        a["wheel_speed_excess"] = excess
+        if excess > 0.0:
+            warnings.append(f"a reaction wheel went {100 * excess:.3g} % over its speed limit")
+        tsat = np.any(np.abs(log.extra["wheels"][:nrow, wheels.n:]) >= wheels.torque_max * (1.0 - 1e-12), axis=1)
+        a["wheel_torque_saturated_rows"] = int(tsat.sum())
+        if tsat.any():
+            warnings.append(f"reaction wheels at torque_max on {tsat.sum()} of {nrow} logged samples")
+        if warnings:
+            a["warning"] = "; ".join(warnings)
     a.update(attrs)
     ds.attrs.update({k: (v if isinstance(v, (str, int, float)) else str(v)) for k, v in a.items()})
     return ds
