@@ -525,6 +525,10 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
     typer.echo(f"  nominal model: {case.nominal}")
     typer.echo(f"  plant:         {case.plant}")
     typer.echo(f"  {_limits_line(case.plant)}")
+    if case.sim_kwargs.get("wheels") is not None:  # THEORY §12c
+        from .model.wheels import describe_base
+
+        typer.echo(f"  {describe_base(case.sim_kwargs['wheels'], case.sim_kwargs['base_control'], sc.timing.Ts)}")
     typer.echo(f"  task: {', '.join(case.task.names)} of frame {case.task.frame or case.nominal.default_tool!r}")
     f = case.funnel
     typer.echo(f"  funnel: rho0 {f.rho0.tolist()}, rho_inf {f.rho_inf.tolist()}, l {f.l.tolist()}, "

@@ -165,6 +165,20 @@ class BaseControl:
         return out
 
 
+def describe_base(wheels: ReactionWheels, control: BaseControl | None, Ts: float) -> str:
+    """One line of what ``ffsm check`` understood of [base.wheels] and [base.control] (THEORY §12c)."""
+    def show(v, unit):
+        return "[" + ", ".join("none" if math.isinf(x) else f"{x:.4g}" for x in v) + f"] {unit}"
+
+    mode = "free-floating" if control is None else control.mode
+    ctl = ""
+    if control is not None and control.controlled:
+        ctl = f" (k_p {control.kp:g} N m/rad, k_d {control.kd:g} N m s/rad, every {control.every(Ts)} sample(s))"
+    return (f"base: {mode}{ctl}; {wheels.n} reaction wheel(s): axes {np.round(wheels.axes, 4).tolist()}, J "
+            f"{show(wheels.inertia, 'kg m²')}, torque_max {show(wheels.torque_max, 'N m')}, speed_max "
+            f"{show(wheels.speed_max, 'rad/s')}")
+
+
 def wheel_joint_names(model: Model, wheels: ReactionWheels) -> list[str]:
     """The wheels' joint (and body) names, wheel_1 … wheel_N, refused if the model uses one already."""
     names = [f"wheel_{i + 1}" for i in range(wheels.n)]
@@ -202,4 +216,4 @@ def plant_with_wheels(model: Model, wheels: ReactionWheels) -> Model:
                  warn=False)
 
 
-__all__ = ["ReactionWheels", "BaseControl", "plant_with_wheels", "wheel_joint_names", "MODES"]
+__all__ = ["ReactionWheels", "BaseControl", "plant_with_wheels", "wheel_joint_names", "describe_base", "MODES"]

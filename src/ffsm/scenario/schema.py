@@ -410,7 +410,8 @@ class BaseControlSpec(Strict):
     def _gains(self):
         if self.mode == "controlled-floating" and (self.kp is None or self.kd is None):
             missing = " and ".join(k for k in ("kp", "kd") if getattr(self, k) is None)
-            raise ValueError(f"mode = 'controlled-floating' needs the attitude gains {missing} (N m/rad, N m s/rad)")
+            raise ValueError(f"mode = 'controlled-floating' needs the attitude gains {missing} (kp in N m/rad, kd in "
+                             "N m s/rad)")
         return self
 
 
