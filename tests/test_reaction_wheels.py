@@ -278,3 +278,20 @@ def test_without_wheels_the_run_is_the_one_of_the_loop_without_them(p2case):
         assert np.array_equal(ref[var].values, same[var].values), var
     with pytest.raises(ffsm.ControlError, match="controlled-floating' needs reaction wheels"):
         _run(p2case, horizon=0.5, base_control=ffsm.BaseControl("controlled-floating", kp=1.0, kd=1.0))
+
+
+def test_the_wheels_run_beside_the_plant_features_and_the_momentum_is_still_kept(p2case):
+    """Flexible joints, friction and an actuator lag on the arm (THEORY §12b) with the wheels driven: the features act
+    on the arm's joints, the wheels' joints take their torques as given; the total momentum is kept (the springs,
+    friction and motors being internal) and each wheel's spin follows its own law."""
+    feats = ffsm.PlantFeatures(joints=ffsm.FlexibleJoints(stiffness=1e5, rotor_inertia=1e-6),
+                               friction=ffsm.Friction(smoothing=1e-2), actuators=ffsm.Actuators(bandwidth=200.0))
+    wheels = ffsm.ReactionWheels([[0, 0, 1]], 0.05, friction=0.01, torque_max=20.0)
+    ds = _run(p2case, horizon=1.0, features=feats, wheels=wheels,
+              base_control=ffsm.BaseControl("controlled-floating", **HOLD))
+    assert ds.attrs["status"] == "ok" and "motor_position" in ds and "wheel_speed" in ds
+    h = ds.momentum.values
+    hw = _inertial_wheel_momentum(ds, wheels)
+    moved = np.abs(hw - hw[0]).max()
+    assert moved > 0.3 and np.abs(h - h[0]).max() <= 1e-9 * moved
+    assert _turned(ds).max() < 0.03

@@ -362,8 +362,8 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
         hold = base_quaternion if base_control is None or base_control.attitude is None else base_control.attitude
         whl = wheel_group(wheels, base_control, plant_x, q0x, v0x, W + 1, Ts, np.asarray(hold, float)
                           / np.linalg.norm(np.asarray(hold, float)))
-        win.extra = {"wheels": whl[1][8]}
-        log.add_extra({"wheels": 2 * wheels.n})
+        win.extra = {**win.extra, "wheels": whl[1][8]}  # beside the features' logs, if any
+        log.add_extra({k: a.shape[1] for k, a in win.extra.items()})
 
     if models[0].arrays.mimic is None and models[1].arrays.mimic is None:
         wait_for_the_loop()  # a first run's loop may be compiling in a second process (ffsm.precompile)
