@@ -295,3 +295,16 @@ def test_the_wheels_run_beside_the_plant_features_and_the_momentum_is_still_kept
     moved = np.abs(hw - hw[0]).max()
     assert moved > 0.3 and np.abs(h - h[0]).max() <= 1e-9 * moved
     assert _turned(ds).max() < 0.03
+
+
+def test_the_metrics_report_the_wheels_momentum_and_saturation_time(p2case):
+    from ffsm.results.metrics import metrics
+
+    wheels = ffsm.ReactionWheels([[0, 0, 1], [1, 0, 0]], [0.05, 0.04], torque_max=[5.0, 5.0])
+    ds = _run(p2case, horizon=1.0, wheels=wheels, base_control=ffsm.BaseControl("controlled-floating", **HOLD))
+    m = metrics(ds)
+    hw = np.linalg.norm(ds.wheel_speed.values * [0.05, 0.04] @ wheels.axes, axis=1)
+    assert m["wheel_momentum_max"] == pytest.approx(hw.max(), rel=1e-12) and hw.max() > 0.1
+    at = (np.abs(ds.wheel_torque.values) >= 5.0 * (1 - 1e-12)).any(axis=1)
+    assert at.any() and m["wheel_torque_saturated_time"] == pytest.approx(at.sum() * 1e-3)
+    assert "wheel_momentum_max" not in metrics(_run(p2case, horizon=0.1))

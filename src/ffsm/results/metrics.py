@@ -35,7 +35,8 @@ _WORST = {"funnel_margin": "min", "settling_time": "max", "rms_error_final": "ma
 _UNITS = {"funnel_margin": "", "settling_time": "s", "rms_error_final": "m or rad", "overshoot": "m or rad",
           "control_energy": "N² m² s", "total_variation": "N m", "base_attitude_max": "rad",
           "momentum_drift_max": "N s, N m s", "stop_time": "s", "D_hat_rel_rms": "", "capture_margin": "",
-          "capture_energy_lost": "J", "velocity_limit_excess": "", "velocity_limit_time": "s"}
+          "capture_energy_lost": "J", "velocity_limit_excess": "", "velocity_limit_time": "s",
+          "wheel_momentum_max": "N m s", "wheel_torque_saturated_time": "s"}
 
 
 def unit_of(column: str) -> str:
@@ -204,6 +205,26 @@ def _worst(values: Mapping[str, float | None], how: str) -> float | None:
 # --------------------------------------------------------------------------- metrics
 
 
+def wheel_metrics(ds: xr.Dataset, t: np.ndarray) -> dict:
+    """The reaction wheels' metrics of a run that has them (THEORY §12c), else {}: ``wheel_momentum_max`` the
+    largest ‖h_w‖ = ‖Σ_i J_i φ̇_i a_i‖ (their momentum relative to the base) over the logged samples,
+    ``wheel_torque_saturated_time`` the logged time with some wheel at its torque limit."""
+    import ast
+
+    if "wheel_speed" not in ds or "base_wheels" not in ds.attrs:
+        return {}
+    w = ast.literal_eval(ds.attrs["base_wheels"])
+    axes, J = np.asarray(w["axes"], float), np.asarray(w["inertia"], float)
+    tmax = np.array([np.inf if x == "inf" else float(x) for x in w["torque_max"]])
+    if not t.size:
+        return {"wheel_momentum_max": None, "wheel_torque_saturated_time": None}
+    hw = (ds["wheel_speed"].values * J) @ axes
+    at = np.any(np.abs(ds["wheel_torque"].values) >= tmax * (1.0 - 1e-12), axis=1)
+    dt = float(t[1] - t[0]) if t.size > 1 else 0.0
+    return {"wheel_momentum_max": _f(np.max(np.linalg.norm(hw, axis=1))),
+            "wheel_torque_saturated_time": _f(at.sum() * dt)}
+
+
 def metrics(ds: xr.Dataset) -> dict:
     """THEORY §14's metrics of one run, per component where they are per component.
 
@@ -347,6 +368,7 @@ def metrics(ds: xr.Dataset) -> dict:
         out["momentum_drift_max"] = _f(np.max(np.linalg.norm(h - h[0], axis=1)))
     else:
         out["momentum_drift_max"] = None
+    out.update(wheel_metrics(ds, t))
     out["capture"] = capture_metrics(ds)
     return out
 
