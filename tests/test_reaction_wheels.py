@@ -308,3 +308,22 @@ def test_the_metrics_report_the_wheels_momentum_and_saturation_time(p2case):
     at = (np.abs(ds.wheel_torque.values) >= 5.0 * (1 - 1e-12)).any(axis=1)
     assert at.any() and m["wheel_torque_saturated_time"] == pytest.approx(at.sum() * 1e-3)
     assert "wheel_momentum_max" not in metrics(_run(p2case, horizon=0.1))
+
+
+def test_wheels_on_a_model_with_mimic_joints_are_refused_and_their_names_must_be_free():
+    from ffsm.model.model import Body, Mimic, Model
+
+    I3 = np.eye(3) * 0.1
+
+    def body(name, parent, jt="revolute", mimic=None):
+        g = np.eye(4)
+        g[0, 3] = 0.3 if parent >= 0 else 0.0
+        return Body(name, parent, jt, None if jt == "base" else f"j_{name}", g, np.array([0.0, 0.0, 1.0]),
+                    1.0 if jt != "base" else 50.0, np.zeros(3), I3 if jt != "base" else np.eye(3) * 5.0, mimic=mimic)
+
+    mim = Model([body("base", -1, "base"), body("a", 0), body("b", 1, mimic=Mimic("j_a", 1.0, 0.0))])
+    with pytest.raises(ModelError, match=r"base\.wheels: reaction wheels on a model with mimic joints are not "):
+        plant_with_wheels(mim, ReactionWheels([[0, 0, 1]], 0.1))
+    taken = Model([body("base", -1, "base"), body("wheel_1", 0)])
+    with pytest.raises(ModelError, match=r"already has a body, joint or frame named 'wheel_1'"):
+        plant_with_wheels(taken, ReactionWheels([[0, 0, 1]], 0.1))
