@@ -327,3 +327,25 @@ def test_wheels_on_a_model_with_mimic_joints_are_refused_and_their_names_must_be
     taken = Model([body("base", -1, "base"), body("wheel_1", 0)])
     with pytest.raises(ModelError, match=r"already has a body, joint or frame named 'wheel_1'"):
         plant_with_wheels(taken, ReactionWheels([[0, 0, 1]], 0.1))
+
+
+def test_the_base_twist_the_arm_sees_is_the_declared_models_with_the_wheels_momentum_taken_from_psi0():
+    """THEORY §12c: V_b = H_bb⁻¹(Ad_{g_ib0}ᵀ Ψ0 − [0; h_w] − H_bm Θ̇) with the declared (locked-wheel) model's H, Ψ0
+    the total momentum and h_w = A J φ̇: to the arm, the wheels' momentum is a part of Ψ0."""
+    from ffsm.algorithms.momentum import wrench_inertial_to_base
+
+    arm, _, _ = _ur5()
+    wheels = ReactionWheels(AXES, J_WHEEL)
+    plant = plant_with_wheels(arm, wheels)
+    rng = np.random.default_rng(12)
+    for _ in range(3):
+        q = arm.configuration(rng.uniform(-2, 2, arm.n), rng.normal(size=3), rng.normal(size=4))
+        v, dphi = rng.normal(size=arm.nv), rng.normal(size=4) * 100.0
+        psi = ffsm.momentum(plant, np.concatenate([q, np.zeros(4)]), np.concatenate([v, dphi]))
+        H = ffsm.mass_matrix(arm, q)
+        hw = wheels.A @ (wheels.inertia * dphi)
+        rhs = wrench_inertial_to_base(q, psi) - np.concatenate([np.zeros(3), hw]) - H[:6, 6:] @ v[6:]
+        assert np.allclose(np.linalg.solve(H[:6, :6], rhs), v[:6], rtol=0, atol=1e-10 * np.abs(v).max())
+        # and without the wheels' part the formula is off by what they hold
+        wrong = np.linalg.solve(H[:6, :6], rhs + np.concatenate([np.zeros(3), hw]))
+        assert np.abs(wrong - v[:6]).max() > 1e-3
