@@ -349,3 +349,21 @@ def test_the_base_twist_the_arm_sees_is_the_declared_models_with_the_wheels_mome
         # and without the wheels' part the formula is off by what they hold
         wrong = np.linalg.solve(H[:6, :6], rhs + np.concatenate([np.zeros(3), hw]))
         assert np.abs(wrong - v[:6]).max() > 1e-3
+
+
+@pytest.mark.parametrize(("kwargs", "words"), [
+    ({"mode": "free-flying"}, ["base.control.mode", "'free-flying'", "'controlled-floating'"]),
+    ({"mode": "controlled-floating", "kd": 1.0}, ["base.control.kp", "None", "gain > 0"]),
+    ({"mode": "controlled-floating", "kp": 1.0, "kd": -2.0}, ["base.control.kd", "-2.0", "gain > 0"]),
+    ({"rate": 0.0}, ["base.control.rate", "0.0", "> 0 Hz"]),
+    ({"attitude": [0, 0, 0, 0]}, ["base.control.attitude", "quaternion"]),
+])
+def test_a_bad_base_control_is_refused_in_one_line(kwargs, words):
+    from ffsm.model.wheels import BaseControl
+
+    with pytest.raises(ModelError) as exc:
+        BaseControl(**kwargs)
+    msg = str(exc.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg, (w, msg)
