@@ -1,0 +1,81 @@
+"""The compiled loop with reaction wheels on the base (THEORY §12c) against the loop without them.
+
+    python benchmarks/bench_wheels.py [--rounds N] [--runs N] [--write]
+
+P2 nominal, PP-ASTDO (default gains), T_s = 1 ms, 20 s, one substep. Rows, each the compiled loop's time per sample
+(``loop_clock``: the ``run_chunk`` calls only), median over the runs of every round, the three loops interleaved run
+by run (so that the machine's load drifts over all alike), in one process after a warm-up run of each: no wheel;
+one wheel about z, free (free-floating); the same wheel holding the base (controlled-floating, k_p = 2700 N m/rad,
+k_d = 190 N m s/rad). ``--write`` puts the table between the markers of docs/wheels.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import statistics
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+from _common import loop_clock, p2_nominal  # noqa: E402
+
+
+def measure(rounds: int, runs: int) -> dict:
+    import ffsm
+
+    model, ctrl, traj, th0 = p2_nominal()
+    wheel = ffsm.ReactionWheels([[0.0, 0.0, 1.0]], 0.05)
+    cases = {"none": {}, "free": {"wheels": wheel},
+             "held": {"wheels": wheel, "base_control": ffsm.BaseControl("controlled-floating", kp=2700.0, kd=190.0)}}
+    per = {k: [] for k in cases}
+    status = {}
+    for i in range(rounds * runs + 1):
+        for name, kw in cases.items():
+            with loop_clock() as acc:
+                ds = ffsm.simulate(model, ctrl, traj, horizon=20.0, Ts=1e-3, substeps=1, theta0=th0, **kw)
+            status[name] = ds.attrs["status"]
+            if i:  # the first of each warms up
+                per[name].append(acc["cpu"] / acc["samples"])
+    return {"cpu_per_sample": {k: statistics.median(v) for k, v in per.items()}, "status": status,
+            "rounds": rounds, "runs": runs,
+            "ratios": {k: [a / b for a, b in zip(per[k], per["none"], strict=True)] for k in ("free", "held")}}
+
+
+def markdown(res: dict) -> str:
+    c = res["cpu_per_sample"]
+    us = lambda x: f"{x * 1e6:.2f} µs"  # noqa: E731
+    lines = [f"P2 nominal, PP-ASTDO (default gains), T_s = 1 ms, 20 s, 1 substep; the compiled loop's CPU time per "
+             f"sample, median of {res['rounds'] * res['runs']} runs, the three loops interleaved "
+             "(`python3 benchmarks/bench_wheels.py --write`):", "",
+             "| loop | per sample | against no wheel |", "|---|---:|---:|",
+             f"| no wheel | {us(c['none'])} | |",
+             f"| one wheel, free floating | {us(c['free'])} | {c['free'] / c['none']:.2f}× |",
+             f"| one wheel holding the base (controlled floating) | {us(c['held'])} | {c['held'] / c['none']:.2f}× |",
+             "", f"Statuses: {res['status']}; ratio held/none run by run: "
+             f"{', '.join(f'{x:.2f}' for x in res['ratios']['held'])}."]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--write", action="store_true")
+    a = ap.parse_args()
+    md = markdown(measure(a.rounds, a.runs))
+    print(md)
+    if a.write:
+        path = ROOT / "docs/wheels.md"
+        text = path.read_text(encoding="utf-8")
+        pat = re.compile(r"(<!-- wheel-bench:start -->\n).*?(<!-- wheel-bench:end -->)", re.S)
+        if not pat.search(text):
+            raise SystemExit("docs/wheels.md has no wheel-bench markers")
+        path.write_text(pat.sub(lambda m: m.group(1) + md + m.group(2), text), encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
