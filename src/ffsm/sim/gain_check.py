@@ -309,7 +309,8 @@ def verify_and_raise(pb: Problem, b: Bounds, sg: SizedGains, progress=None) -> N
         room = [g for g in raisable if np.any(gains[g][thin] < lam_max * (1 - 1e-12))]
         if not room or rnd == RAISE_ROUNDS:
             sg.feasible = False
-            _torque_short(pb, name, gains, worst, plant, dist, features, req, sg)  # the limits what it failed on?
+            # the limits what it failed on? (the thin run, moved to the front of the runs above)
+            _torque_short(pb, name, gains, worst, runs[0][1], runs[0][2], features, req, sg)
             break
         comps = [pb.task.names[k] for k in np.flatnonzero(thin)]
         for g in room:
