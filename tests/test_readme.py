@@ -431,7 +431,7 @@ def test_the_readme_tables_stand_between_their_markers_and_name_their_commands()
     assert walls["robust/p2"] > 0 and "robust/ur5_stiff" not in walls  # a time the README does not state
     assert "no time stated" in T.estimate(["robustness-arms"], text)
     # the interpretation quotes no number of the tables (it reads them; the tool writes them)
-    claim = text[text.index("What it says about the paper's claim"):text.index("## Speed")]
+    claim = text[text.index("What it says about the paper's claim"):text.index("**A PP-ASTDO that knows its arm.**")]
     for _, rows in ((n, _rows(_between(text, n))) for n in ("robustness-p2", "robustness-arms", "robustness-knows")):
         for r in rows:
             for c in r[1:]:

@@ -11,6 +11,7 @@ saturated runs overshoot the tight side of the funnel.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import math
 import re
 from pathlib import Path
@@ -38,9 +39,27 @@ def p2_limited(edit=lambda text: text, tau_max=LIMIT, kind=KIND) -> str:
     return edit(text) + f"\n[plant.actuators]\ntau_max = {tau_max}\n"
 
 
+@pytest.fixture(autouse=True)
+def _in_order(monkeypatch):
+    """The verification runs in this process, one after the other, so that a spy on them sees every one
+    (tests/test_verify_parallel.py compares that with the runs on every core)."""
+    monkeypatch.setenv("FFSM_VERIFY_WORKERS", "1")
+
+
 @pytest.fixture(scope="module")
-def refused():
-    """The refused sizing, every verification run it made (the arguments and the result) and its progress lines."""
+def refused(tmp_path_factory):
+    """The refused sizing, every verification run it made (the arguments and the result) and its progress lines:
+    sized here, in this process, run after run (not read from what another test sized)."""
+    load = importlib.import_module("ffsm.scenario.load")  # the module (ffsm.scenario.load is the function)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("FFSM_VERIFY_WORKERS", "1")
+        mp.setenv("FFSM_SIZED_DIR", str(tmp_path_factory.mktemp("sized")))
+        mp.setattr(load, "_SIZED", {})
+        return _refused()
+
+
+def _refused():
     calls, lines = [], []
     real = gain_check.run_one
 

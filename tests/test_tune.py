@@ -266,7 +266,7 @@ def test_a_baseline_auto_refuses_is_labelled_as_such(tmp_path):
     """Where auto sizing refuses the controller (PP-SMC on P2 at 4 ms with a funnel too tight for it), the auto
     gains beside the winner are its clipped gains, which gains = "auto" would not run: tune.json, the printed
     lines and the page say so in those words."""
-    from ffsm.tune.search import AUTO_REFUSED
+    from ffsm.tune.page import AUTO_REFUSED
 
     text = P2.read_text(encoding="utf-8")
     for a, b in (("rho_inf = 0.005", "rho_inf = 0.0005"), ("Ts = 0.001", "Ts = 0.004"),

@@ -7,6 +7,7 @@ outcome of a whole sizing."""
 
 from __future__ import annotations
 
+import importlib
 import math
 from types import SimpleNamespace
 
@@ -228,13 +229,14 @@ def test_a_ctrl_c_during_the_sizing_or_the_verification_stops_it_and_stores_no_v
     raises KeyboardInterrupt (the study stops) and nothing is kept on disk. A run made for the user keeps what
     it computed and says "interrupted"; a computation's run must not turn that into "the gains left the funnel"
     (which a study took for a refused value and went on, a Ctrl-C lost)."""
-    import importlib
     from pathlib import Path
 
+    load = importlib.import_module("ffsm.scenario.load")  # the module (ffsm.scenario.load is the function)
     from ffsm.scenario.load import build, check_start
 
     sim_module = importlib.import_module("ffsm.sim.simulate")  # the module (ffsm.sim.simulate is the function)
     monkeypatch.setenv("FFSM_SIZED_DIR", str(tmp_path / "sized"))
+    monkeypatch.setattr(load, "_SIZED", {})  # sized afresh here, whatever this process sized before
     path = Path(__file__).resolve().parents[1] / "scenarios" / "ur5_satellite.toml"
     case = build(path.read_text(), str(path), path.parent)
     runs, chunks = [], []

@@ -97,13 +97,13 @@ def test_a_pool_worker_runs_its_verification_in_order(monkeypatch):
 
 @pytest.mark.skipif(not MANY, reason="one core, or no fork: the verification runs in order here")
 def test_the_sweeps_workers_say_they_are_workers():
-    """execute._worker_init (a sweep's worker) marks the process, so that its sample's sizing starts no pool."""
+    """_forked.worker_init (a sweep's workers' initializer) marks the process: its sample's sizing starts no pool."""
     import concurrent.futures as cf
     import multiprocessing as mp
 
-    from ffsm.sweep.execute import _worker_init
+    from ffsm._forked import worker_init
 
-    with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("fork"), initializer=_worker_init,
+    with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("fork"), initializer=worker_init,
                                 initargs=(os.getpid(),)) as pool:
         assert pool.submit(_forked.workers, 8).result() == 1
 

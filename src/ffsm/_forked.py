@@ -6,7 +6,7 @@ kernels that could not be pickled — is inherited, not sent: only the index goe
 back. The results are those of the sequential loop bit for bit (the same code on the same inputs in a copy
 of the same process). The consumer may stop early (``break``): the tasks not yet started are cancelled and
 the workers ended. A Ctrl-C reaches the parent alone (the workers ignore SIGINT, as a sweep's do,
-:func:`ffsm.sweep.execute._worker_init`), which ends the workers within seconds and raises KeyboardInterrupt.
+:func:`worker_init`), which ends the workers within seconds and raises KeyboardInterrupt.
 
 Where forking is not possible or not useful it is the plain loop: one core, one task, no ``fork`` start
 method, or inside a worker already (a sweep's sample, one of these tasks): a pool never starts a pool.
@@ -54,10 +54,36 @@ def workers(n: int) -> int:
     return max(1, min(most, int(n)))
 
 
-def _init(parent: int) -> None:
-    from .sweep.execute import _worker_init
+def worker_init(parent: int) -> None:
+    """Pool workers leave Ctrl-C to the parent, which stops the sweep and keeps what is stored, and die
+    with it (a SIGKILLed sweep leaves no orphan workers; on Linux, through PR_SET_PDEATHSIG)."""
+    import signal
 
-    _worker_init(parent)  # marks this process a worker (mark_worker), leaves Ctrl-C to the parent
+    mark_worker()  # a sample's own sizing runs its verification here, in order: no pool inside a pool
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
+        if os.getppid() != parent:  # the parent died before prctl took effect
+            os._exit(0)
+
+
+JOIN = 2.0  # s: the longest close(cancel=True) waits for a worker process or the pool's own thread
+
+
+def stop_processes(procs) -> None:
+    """End worker processes now: SIGTERM, then SIGKILL those still alive after a short wait."""
+    for p in procs:
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            p.terminate()
+    for p in procs:
+        with contextlib.suppress(OSError, ValueError, AttributeError, AssertionError):
+            p.join(timeout=JOIN)
+            if p.is_alive():
+                p.kill()
+                p.join(timeout=JOIN)
 
 
 def _call(i: int):
@@ -73,10 +99,9 @@ def in_order(task: Callable[[int], object], n: int) -> Iterator:
         return
     import multiprocessing as mp
 
-    from .sweep.execute import stop_processes
-
     _state["task"] = task  # the workers fork at the first submit and inherit it
-    pool = cf.ProcessPoolExecutor(k, mp_context=mp.get_context("fork"), initializer=_init, initargs=(os.getpid(),))
+    pool = cf.ProcessPoolExecutor(k, mp_context=mp.get_context("fork"), initializer=worker_init,
+                                  initargs=(os.getpid(),))
     done = False
     try:
         futures = [pool.submit(_call, i) for i in range(n)]
@@ -97,4 +122,4 @@ def in_order(task: Callable[[int], object], n: int) -> Iterator:
                     manager.join(timeout=2.0)
 
 
-__all__ = ["in_order", "workers", "mark_worker"]
+__all__ = ["in_order", "workers", "mark_worker", "worker_init", "stop_processes", "JOIN"]

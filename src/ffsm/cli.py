@@ -423,7 +423,7 @@ def tune(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (its 
     Exit code 1 when no trial kept the funnel on every training draw (nothing is claimed)."""
     from .sweep.report import wilson_interval
     from .tune import tune as _tune
-    from .tune.search import AUTO_REFUSED
+    from .tune.page import AUTO_REFUSED
 
     _no_progress(progress)
 

@@ -19,6 +19,7 @@ import sys
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 
+from .._forked import JOIN, stop_processes, worker_init
 from ..errors import FfsmError
 from ..scenario import Case
 from ..sim import simulate
@@ -62,24 +63,6 @@ def executor_for(workers: int | None, scheduler, case: Case, controllers: Sequen
                                                                              controllers)
 
 
-def _worker_init(parent: int) -> None:
-    """Pool workers leave Ctrl-C to the parent, which stops the sweep and keeps what is stored, and die
-    with it (a SIGKILLed sweep leaves no orphan workers; on Linux, through PR_SET_PDEATHSIG)."""
-    import signal
-
-    from .._forked import mark_worker
-
-    mark_worker()  # a sample's own sizing runs its verification here, in order: no pool inside a pool
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if sys.platform.startswith("linux"):
-        with contextlib.suppress(OSError, AttributeError):
-            import ctypes
-
-            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
-        if os.getppid() != parent:  # the parent died before prctl took effect
-            os._exit(0)
-
-
 def _warm(case: Case, controllers: Sequence[str]) -> None:
     """Load the compiled kernels (numba's on-disk cache) in this process before the pool forks from it."""
     kw = dict(case.sim_kwargs, horizon=4 * case.sim_kwargs["Ts"])
@@ -121,7 +104,7 @@ class PoolExecutor(SampleExecutor):
         self.executor = self._new()
 
     def _new(self) -> cf.Executor:
-        return cf.ProcessPoolExecutor(self.workers, mp_context=self.ctx, initializer=_worker_init,
+        return cf.ProcessPoolExecutor(self.workers, mp_context=self.ctx, initializer=worker_init,
                                       initargs=(os.getpid(),))
 
     @property
@@ -149,23 +132,7 @@ class PoolExecutor(SampleExecutor):
         stop_processes(procs)
         manager = getattr(ex, "_executor_manager_thread", None)
         if manager is not None:  # it notices the dead workers and ends; never wait on it for long
-            manager.join(timeout=_JOIN)
-
-
-_JOIN = 2.0  # s: the longest close(cancel=True) waits for a worker process or the pool's own thread
-
-
-def stop_processes(procs) -> None:
-    """End worker processes now: SIGTERM, then SIGKILL those still alive after a short wait."""
-    for p in procs:
-        with contextlib.suppress(OSError, ValueError, AttributeError):
-            p.terminate()
-    for p in procs:
-        with contextlib.suppress(OSError, ValueError, AttributeError, AssertionError):
-            p.join(timeout=_JOIN)
-            if p.is_alive():
-                p.kill()
-                p.join(timeout=_JOIN)
+            manager.join(timeout=JOIN)
 
 
 class DaskExecutor(SampleExecutor):

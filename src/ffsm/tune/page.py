@@ -12,6 +12,9 @@ import numpy as np
 
 from .. import __version__
 
+#: how the auto gains are named where auto sizing refuses the controller (their clipped gains are the baseline)
+AUTO_REFUSED = 'refused by auto at this T_s; its clipped gains, not runnable with gains = "auto"'
+
 
 def _interval(ev) -> str:
     lo, hi = ev.wilson
@@ -54,9 +57,7 @@ def _summary(result) -> dict:
 
 def auto_label(result) -> str:
     """What the auto gains are called beside the winner: "auto", or, where auto sizing refuses the controller,
-    its clipped gains said to be so (:data:`ffsm.tune.search.AUTO_REFUSED`)."""
-    from .search import AUTO_REFUSED
-
+    its clipped gains said to be so (:data:`AUTO_REFUSED`)."""
     return f"auto ({AUTO_REFUSED})" if result.auto_refused else "auto"
 
 

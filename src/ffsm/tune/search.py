@@ -55,8 +55,6 @@ DEFAULT_BOX = (0.25, 4.0)
 OBJECTIVES = {"margin": ("funnel_margin", "maximize", min), "tv": ("total_variation", "minimize", max),
               "energy": ("control_energy", "minimize", max)}
 VERIFY_SAMPLES = 200
-#: how the auto gains are named where auto sizing refuses the controller (their clipped gains are the baseline)
-AUTO_REFUSED = 'refused by auto at this T_s; its clipped gains, not runnable with gains = "auto"'
 _SALT = 0x7E57  # the verification seed is drawn from (training seed, _SALT)
 
 
