@@ -34,13 +34,15 @@ IMG = ROOT / "docs" / "img"
 SWEEP_SAMPLES = 100
 
 
-def ffsm(*args: str, cwd: Path = ROOT) -> float:
-    """Run the ffsm command (of this interpreter's environment) and return its wall time in seconds."""
+def ffsm(*args: str, cwd: Path = ROOT, outcome: str | None = None) -> float:
+    """Run the ffsm command (of this interpreter's environment) and return its wall time in seconds; ``outcome``:
+    a line of its stderr with which exit code 1 is the command's documented answer, not a failure to run it
+    (``ffsm tune``'s "no trial kept the funnel on every training draw", docs/tuning.md)."""
     exe = shutil.which("ffsm", path=str(Path(sys.executable).parent)) or shutil.which("ffsm")
     t = time.perf_counter()
     proc = subprocess.run([exe, *args], cwd=cwd, capture_output=True, text=True)
     wall = time.perf_counter() - t
-    if proc.returncode != 0:
+    if proc.returncode != 0 and not (outcome and proc.returncode == 1 and outcome in proc.stderr):
         sys.exit(f"ffsm {' '.join(args)}: exit code {proc.returncode}\n{proc.stderr[-2000:]}")
     print(f"ffsm {' '.join(args)}: {wall:.1f} s", file=sys.stderr)
     return wall

@@ -423,7 +423,9 @@ def run_table(table: Table, work: Path, short: bool) -> str:
     walls, outputs = {}, {}
     for c in table.commands:
         args = c.shortened() if short else list(c.args)
-        walls[c.out] = ffsm(*args, cwd=work)  # as the README shows it (its progress lines captured)
+        # as the README shows it (its progress lines captured); a search that found no gains is an answer
+        walls[c.out] = ffsm(*args, cwd=work, outcome="no trial kept the funnel on every training draw"
+                            if c.args[0] == "tune" else None)
         kind = "robustness.json" if c.args[0] == "robustness" else "tune.json"
         outputs[c.out] = json.loads((work / c.out / kind).read_text(encoding="utf-8"))
     if table.commands[0].args[0] == "tune":
