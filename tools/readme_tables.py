@@ -84,13 +84,6 @@ def _xarm7_sweep_ppsmc(data: dict, case) -> None:
     data["controllers"]["PPSMC"] = {"gains": "auto"}
 
 
-def _ur5_drives_stiff(data: dict, case) -> None:
-    from ffsm.robustness import FACTORS
-
-    f = FACTORS["stiffness"]
-    f.apply(data, 1000.0 * f.benign(data, case), case)  # the damping with it, each joint's damping ratio kept
-
-
 def _knows_plant(data: dict, case) -> None:
     data["controllers"]["PPASTDO"]["knows"] = {"delay": "plant", "actuator_bandwidth": "plant"}
 
@@ -105,9 +98,6 @@ GENERATED = {
     "xarm7_sweep_ppsmc.toml": ("xarm7_sweep.toml", _xarm7_sweep_ppsmc,
                                "`scenarios/xarm7_sweep.toml` with a `[controllers.PPSMC] gains = \"auto\"` table "
                                "(the shipped file has PP-ASTDO alone)"),
-    "ur5_drives_stiff.toml": ("ur5_drives.toml", _ur5_drives_stiff,
-                              "`scenarios/ur5_drives.toml` with every joint stiffness ×1000 (the damping ratios "
-                              "kept), the benign value of a study bracketed down"),
 }
 
 
@@ -177,16 +167,15 @@ ROBUST_ARMS = Table(
          "--out robust/ur5"),
      cmd("ffsm robustness scenarios/xarm7_satellite.toml -c PPSMC,PPASTDO --factor delay,bandwidth,friction --steps 2 "
          "--out robust/xarm7"),
-     cmd("ffsm robustness scenarios/ur5_drives.toml -c PPSMC --factor stiffness --steps 2 --out robust/ur5_drives"),
-     cmd("ffsm robustness generated/ur5_drives_stiff.toml -c PPASTDO --factor stiffness --steps 2 "
-         "--out robust/ur5_stiff")],
+     cmd("ffsm robustness scenarios/ur5_drives.toml -c PPSMC,PPASTDO --factor stiffness --steps 2 "
+         "--out robust/ur5_drives")],
     "The shipped 6- and 7-joint arms on their satellites (4 kHz, auto gains). Each cell: the last value kept – "
     "the first lost.",
     [Column("sensor delay (all sensors) [ms]", "delay", 1e3), Column("actuator bandwidth [Hz]", "bandwidth"),
      Column("Coulomb friction [N m]", "friction"),
      Column("joint stiffness, `ur5_drives` [N m/rad at the shoulder; elbow ½, wrists ⅒]", "stiffness")],
     [Group("UR5, ", {"delay": ["robust/ur5"], "bandwidth": ["robust/ur5"], "friction": ["robust/ur5"],
-                     "stiffness": ["robust/ur5_drives", "robust/ur5_stiff"]}),
+                     "stiffness": ["robust/ur5_drives"]}),
      Group("xArm 7, ", {"delay": ["robust/xarm7"], "bandwidth": ["robust/xarm7"], "friction": ["robust/xarm7"],
                         "stiffness": []})])
 
