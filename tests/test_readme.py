@@ -260,7 +260,7 @@ def test_every_command_the_readme_shows_runs_as_written(tmp_path, monkeypatch):
 
     monkeypatch.setattr(R, "robustness", lambda *a, **k: real(*a, **{**k, "evaluate": kept}))
     lines = readme_commands()
-    assert sum(x.startswith("ffsm robustness") for x in lines) == 9 and sum(x.startswith("ffsm tune")
+    assert sum(x.startswith("ffsm robustness") for x in lines) == 8 and sum(x.startswith("ffsm tune")
                                                                              for x in lines) == 4
     _shortened_scenarios(tmp_path)
     # the scenario copies the tables' commands name, as tools/readme_tables.py writes them (of the shortened files)
@@ -283,7 +283,7 @@ def test_every_command_the_readme_shows_runs_as_written(tmp_path, monkeypatch):
         assert res.exit_code == 0 or no_gains, f"README: {line}\n{res.output}"
         assert "Traceback" not in res.output
     for out in ("robust/p2", "robust/p2_drives", "robust/ur5", "robust/xarm7", "robust/ur5_drives",
-                "robust/ur5_stiff", "robust/p2_knows", "robust/ur5_knows", "robust/xarm7_knows"):
+                "robust/p2_knows", "robust/ur5_knows", "robust/xarm7_knows"):
         assert (tmp_path / out / "robustness.md").is_file(), out
     for out in ("tune/xarm7_ppsmc", "tune/p2", "tune/p2_tv"):
         assert (tmp_path / out / "tune.json").is_file(), out
@@ -428,8 +428,11 @@ def test_the_readme_tables_stand_between_their_markers_and_name_their_commands()
             assert len(cases) == len(table.commands)
             for case, c in zip(cases, table.commands, strict=True):
                 assert f"`{c.out}`" in case
-    assert walls["robust/p2"] > 0 and "robust/ur5_stiff" not in walls  # a time the README does not state
-    assert "no time stated" in T.estimate(["robustness-arms"], text)
+    assert walls["robust/p2"] > 0
+    # a command whose time the README does not state: the estimate says so
+    unstated = re.sub(r"`robust/ur5_drives`: [^;.]* wall", "`robust/ur5_drives`: no time stated", text)
+    assert "robust/ur5_drives" not in T.stated_walls(unstated)
+    assert "robust/ur5_drives: no time stated" in T.estimate(["robustness-arms"], unstated)
     # the interpretation quotes no number of the tables (it reads them; the tool writes them)
     claim = text[text.index("What it says about the paper's claim"):text.index("**A PP-ASTDO that knows its arm.**")]
     for _, rows in ((n, _rows(_between(text, n))) for n in ("robustness-p2", "robustness-arms", "robustness-knows")):
