@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import subprocess
 import sys
@@ -347,9 +348,11 @@ def _ev_cells(ev: dict, limits: list) -> list[str]:
     lo, hi = ev["wilson_95"]
     v = ev["values"]
     rms = [x for x in ev.get("torque_rms") or [] if x is not None]
+    def over_kept(name):  # none kept: no torque to state (the objectives' inf)
+        return "" if name not in v else num(v[name]) if math.isfinite(v[name]) else "— (no run kept the funnel)"
+
     return [f"{ev['kept']}/{ev['samples']}", f"[{100 * lo:.1f}, {100 * hi:.1f}] %", num(ev["worst_margin"]),
-            num(v["tv"]) if "tv" in v else "", num(v["energy"]) if "energy" in v else "", *_peaks(ev, limits),
-            num(max(rms)) if rms else ""]
+            over_kept("tv"), over_kept("energy"), *_peaks(ev, limits), num(max(rms)) if rms else ""]
 
 
 def _limits_text(limits: list) -> str:
@@ -365,8 +368,9 @@ def tune_block(table: Table, results: dict, walls: dict, short: bool = False) ->
     for c in table.commands:
         r, words = results[c.out], words_of[c.out]
         limits = r.get("tau_limits") or []
+        args = c.shortened() if short else list(c.args)  # as it ran
         case = (f"{LABELS.get(r['controller'], r['controller'])}, {words}, {r['trials']} trials × "
-                f"{r['best_training']['samples'] if r['best_training'] else '?'} draws, `{c.out}`; actuator limits "
+                f"{args[args.index('--samples') + 1]} draws, `{c.out}`; actuator limits "
                 f"[N m]: {_limits_text(limits)}")
         if r["tuned_verification"] is None:
             lines.append(f"| {case} | tuned: no trial kept the funnel on every training draw | | | | | | | | |")
