@@ -644,33 +644,26 @@ def within_velocity_limits(v, xr, vmax):
 
 @njit(cache=True)
 def reaction_null_workspace(m, n):
-    """The temporaries of :func:`reaction_null_velocity_into`: (A_ω 3×n, W n×3, chol(A) m×m, S 3×3, (2, n), 3)."""
-    return np.empty((3, n)), np.empty((n, 3)), np.empty((m, m)), np.empty((3, 3)), np.empty((2, n)), np.empty(3)
+    """The temporaries of :func:`reaction_null_velocity_into`: (A_ω 3×n, W n×3, chol(A) m×m, S 3×3, Θ̇_r (n), an m×1
+    and a 3×1 right-hand side for :func:`~ffsm.algorithms.generalized.cholesky_solve_factored`)."""
+    return (np.empty((3, n)), np.empty((n, 3)), np.empty((m, m)), np.empty((3, 3)), np.empty(n), np.empty((m, 1)),
+            np.empty((3, 1)))
 
 
 @njit(cache=True, _nrt=False)
 def _null_project(Bk, C, x, out, tmp):
-    """out ← P_N x = x − J_kᵀ A⁻¹ J_k x, with J_k = ``Bk`` (m×n) and chol(A) = ``C`` (A = J_k J_kᵀ)."""
+    """out ← P_N x = x − J_kᵀ A⁻¹ J_k x, with J_k = ``Bk`` (m×n), chol(A) = ``C`` (A = J_k J_kᵀ), ``tmp`` m×1."""
     m, n = Bk.shape
     for k in range(m):
         acc = 0.0
         for j in range(n):
             acc += Bk[k, j] * x[j]
-        tmp[k] = acc
-    for i in range(m):
-        acc = tmp[i]
-        for k in range(i):
-            acc -= C[i, k] * tmp[k]
-        tmp[i] = acc / C[i, i]
-    for i in range(m - 1, -1, -1):
-        acc = tmp[i]
-        for k in range(i + 1, m):
-            acc -= C[k, i] * tmp[k]
-        tmp[i] = acc / C[i, i]
+        tmp[k, 0] = acc
+    cholesky_solve_factored(C, tmp)
     for j in range(n):
         acc = x[j]
         for k in range(m):
-            acc -= Bk[k, j] * tmp[k]
+            acc -= Bk[k, j] * tmp[k, 0]
         out[j] = acc
 
 
@@ -687,9 +680,8 @@ def reaction_null_velocity_into(L, Bk, A, x, vstar, ws):
     v* = −W (S + μ²I)⁻¹ A_ω Θ̇_r, μ² = RNS_DAMPING · tr S: a direction of S a thousand times weaker than the
     strongest (a light wrist's, or one the null space barely reaches) is not chased at any joint speed.
     """
-    aw, W, C, S, nv2, y3 = ws
+    aw, W, C, S, xr, tmp, y3 = ws
     m, n = Bk.shape
-    xr, tmp = nv2[0], nv2[1]
     for r in range(5, 2, -1):  # rows 5, 4, 3 of X: L_bbᵀ X = L_mbᵀ
         for j in range(n):
             acc = L[6 + j, r]
@@ -712,7 +704,7 @@ def reaction_null_velocity_into(L, Bk, A, x, vstar, ws):
         acc = 0.0
         for j in range(n):
             acc += aw[i, j] * xr[j]
-        y3[i] = acc
+        y3[i, 0] = acc
         for c in range(3):
             acc = 0.0
             for j in range(n):
@@ -723,18 +715,9 @@ def reaction_null_velocity_into(L, Bk, A, x, vstar, ws):
     for i in range(3):
         S[i, i] += mu2
     cholesky_inplace(S)
-    for i in range(3):
-        acc = y3[i]
-        for k in range(i):
-            acc -= S[i, k] * y3[k]
-        y3[i] = acc / S[i, i]
-    for i in range(2, -1, -1):
-        acc = y3[i]
-        for k in range(i + 1, 3):
-            acc -= S[k, i] * y3[k]
-        y3[i] = acc / S[i, i]
+    cholesky_solve_factored(S, y3)
     for j in range(n):
         acc = 0.0
         for i in range(3):
-            acc -= W[j, i] * y3[i]
+            acc -= W[j, i] * y3[i, 0]
         vstar[j] = acc

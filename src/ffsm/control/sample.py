@@ -141,7 +141,7 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
         # reaction null space (THEORY §6): the self-motion's velocity tracks v*, the one that cancels the base
         # rotation the joints make; H = L Lᵀ from the tool dynamics, J_k and its Gram matrix from the conditioning
         reaction_null_velocity_into(tws[0][1][0], cws[1], cws[2], v[6:], proj, rws)
-        within_velocity_limits(proj, rws[4][0], common[5 + n:5 + 2 * n])  # rws[4][0]: Θ̇_r
+        within_velocity_limits(proj, rws[4], common[5 + n:5 + 2 * n])  # rws[4]: Θ̇_r
         for j in range(n):
             thd[j] = common[2] * (v[6 + j] - proj[j])
     elif null:  # the hold about Θ_0 (near a singularity with the reaction null space: its damping alone)
