@@ -46,13 +46,81 @@ def test_the_observer_predicts_with_the_mean_delivered_torque_of_the_known_lag()
         np.testing.assert_array_equal(tau_k, tau)  # the command is the plain one's (D̂ = 0 at the first sample)
         wt = 2 * math.pi * bw * TS
         # τ̂_a starts at 0 (the plant's τ_a(0) = 0) and follows the lag's exact step
-        np.testing.assert_allclose(c.state[1 + 4 * 2:], tau * (1 - math.exp(-wt)), rtol=1e-14, atol=0)
+        np.testing.assert_allclose(c.state[1 + 4 * 2:1 + 4 * 2 + 2], tau * (1 - math.exp(-wt)), rtol=1e-14, atol=0)
         coeff[bw] = (sdot, 1.0 - (1.0 - math.exp(-wt)) / wt)  # τ̄ = c τ from τ̂_a = 0
     # sdot = F̂ + Ĝ τ̄ = F̂ + c (ŝ̇_plain − F̂): F̂ from one bandwidth, the other predicted from it
     (s1, c1), (s2, c2) = coeff[6.0], coeff[40.0]
     F = (s1 - c1 * sdot0) / (1.0 - c1)
     np.testing.assert_allclose(s2, F + c2 * (sdot0 - F), rtol=1e-9, atol=1e-9)
     assert np.all(np.abs(s1 - sdot0) > 1e-6)  # the prediction differs from the command's
+
+
+def test_the_command_leads_the_laws_torque_by_the_known_lags_inverse():
+    """THEORY §10d: τ_k = τ*_k + (τ*_k − τ*_{k−1})/(ω̂_b T_s), none at the first sample; τ*_k the law's torque, which
+    a controller that knows no lag gives from the same observer state and measurement."""
+    model = ffsm.planar_2dof()
+    task = ffsm.Task.of("planar_position", "tool")
+    funnel = ffsm.Funnel(0.1, 0.005, 1.0, 0.2)
+    bw = 6.0
+    wt = 2 * math.pi * bw * TS
+    lag, plain = PPASTDO(model, task, funnel, actuator_bandwidth=bw), PPASTDO(model, task, funnel)
+    obs = 1 + 4 * 2  # the observer's state, the same layout in both
+    assert lag.state.size == obs + 2 * model.n + 1 and plain.state.size == obs
+    q0 = model.configuration([0.3, 1.2])
+    g0 = ffsm.frame_pose(model, q0, "tool")
+    gd = g0.copy()
+    gd[:3, 3] += [0.03, -0.02, 0.0]
+    desired = Desired(gd, np.zeros(6), np.zeros(6))
+    lag.reset(0.0, Measurement(q0, np.zeros(model.nv), g0), desired)
+    plain.reset(0.0, Measurement(q0, np.zeros(model.nv), g0), desired)
+    laws, cmds = [], []
+    for k, th in enumerate(([0.3, 1.2], [0.31, 1.18], [0.33, 1.15])):  # the arm moved: τ* changes sample to sample
+        q = model.configuration(th)
+        meas = Measurement(q, np.zeros(model.nv), ffsm.frame_pose(model, q, "tool"))
+        plain.state[:obs] = lag.state[:obs]
+        laws.append(plain.step(k * TS, meas, desired, TS))
+        cmds.append(lag.step(k * TS, meas, desired, TS))
+    np.testing.assert_array_equal(cmds[0], laws[0])  # no lead at the first sample
+    for k in (1, 2):
+        assert np.all(np.abs(laws[k] - laws[k - 1]) > 1e-6)
+        np.testing.assert_allclose(cmds[k], laws[k] + (laws[k] - laws[k - 1]) / wt, rtol=1e-12)
+
+
+# PP-ASTDO's gains sized by `gains = "auto"` for scenarios/xarm7_satellite.toml on its benign plant (no lag): the
+# controller whose lag the test varies
+XARM7_GAINS = """
+[controllers.PPASTDO.gains]
+lam = [35.27786518865499, 30.0, 30.0, 30.0, 30.0, 30.0]
+K = [35.27786518865499, 30.0, 30.0, 30.0, 30.0, 30.0]
+alpha0 = [39387.22, 31221.98, 20922.70, 34337.80, 42943.04, 135695.46]
+alpha_min = [39387.22, 31221.98, 20922.70, 34337.80, 42943.04, 135695.46]
+omega = [39387.22, 31221.98, 20922.70, 34337.80, 42943.04, 135695.46]
+gamma = 2.0
+mu = [0.004102835, 0.003252290, 0.002179448, 0.003576854, 0.004473233, 0.014134944]
+eps_beta = 1.0
+eta_alpha = [39387.22, 31221.98, 20922.70, 34337.80, 42943.04, 135695.46]
+null_damping = 60.0
+null_stiffness = 900.0
+"""
+
+
+@pytest.mark.parametrize("knows, kept", [(None, False), (8.0, True), (10.0, True), (6.4, True)])
+def test_the_xarm7_with_an_8_hz_actuator_keeps_its_funnel_when_the_controller_knows_the_lag(knows, kept):
+    """The light wrist (rz): its lumped D in s-units changes by ~1e5 per second, so a cancellation delivered through
+    the lag without the lead leaves Ḋ/ω_b in ṡ and the funnel is left (THEORY §10d); the plain observer leaves it at
+    0.18 s. Knowing the lag exactly or 25 % off, the lead keeps it."""
+    t = (SCEN / "xarm7_satellite.toml").read_text()
+    t = t[:t.index("[controllers.PPASTDO]")] + "[controllers.PPASTDO]" + XARM7_GAINS + \
+        t[t.index("[timing]"):]
+    t = t.replace("horizon = 8.0", "horizon = 2.0")
+    t += "\n[plant.actuators]\nbandwidth = 8.0\n"
+    if knows is not None:
+        t += f"\n[controllers.PPASTDO.knows]\nactuator_bandwidth = {knows!r}\n"
+    case = build(t, "xarm7_8hz.toml", SCEN)
+    ds = simulate(case.plant, case.controller("PPASTDO"), case.trajectory, **case.sim_kwargs)
+    assert (ds.attrs["status"] == "ok") is kept, (knows, ds.attrs["status"])
+    if kept:
+        assert float(ds.margin.min()) > 0.15
 
 
 def _p2(bandwidth: float, knows: float | None) -> str:
@@ -123,7 +191,7 @@ def test_a_bandwidth_advised_to_a_controller_that_knows_the_plants_is_accepted_w
         return t + f'\n[plant.actuators]\nbandwidth = {bw!r}\n\n[controllers.PPASTDO.knows]\n' \
             'actuator_bandwidth = "plant"\n'
 
-    sg = build(text(0.5), "p2_slow.toml", SCEN).sized("PPASTDO")
+    sg = build(text(0.1), "p2_slow.toml", SCEN).sized("PPASTDO")
     assert not sg.feasible
     said = next(a for a in sg.feature_advice if a.startswith("actuators.bandwidth"))
     bw = float(re.match(r"actuators\.bandwidth ≥ ([0-9.e+]+) Hz", said).group(1))

@@ -93,3 +93,16 @@ def test_check_verifies_explicit_gains_of_a_funnel_law_and_refuses_those_that_fa
     assert margins["GJMComputedTorque"] is None and margins["TaskSMC"] is None
     ok = CliRunner().invoke(app, ["check", str(SCEN / "p2_uncertain.toml"), "-c", "PPASTDO"])
     assert ok.exit_code == 0 and ok.stdout.splitlines()[-1] == "ok"
+
+
+@pytest.mark.parametrize("noise, kept", [(0.0, True), (5e-4, False)])
+def test_the_verification_runs_have_the_declared_sensors_noise(noise, kept):
+    """A camera whose tool position is 0.5 mm noisy (ρ∞ = 5 mm, δρ∞ = 1 mm): P2's given PP-ASTDO gains leave the
+    funnel in the run, and the verification, which draws the declared noise, refuses them; noiseless, both keep
+    it. Without the sensors in the verification runs the noisy case was accepted, then lost."""
+    t = (SCEN / "p2_uncertain.toml").read_text().replace("horizon = 20.0", "horizon = 8.0")
+    t = t[:t.index("[controllers.PPSMC]")] + t[t.index("[controllers.PPASTDO]"):t.index("[controllers.GJM")] + \
+        t[t.index("[timing]"):]
+    case = build(t + f"\n[sensors]\ntool_position = {noise!r}\n", "p2_noisy.toml", SCEN)
+    assert (run(case, "PPASTDO").attrs["status"] == "ok") is kept
+    assert case.sized("PPASTDO", given=True).feasible is kept

@@ -259,3 +259,4 @@ def test_a_ctrl_c_during_the_sizing_or_the_verification_stops_it_and_stores_no_v
     assert chunks and len(runs) == at + 1  # it landed in that run, and no run followed it
     stored = tmp_path / "sized"
     assert not stored.exists() or not any(p.is_file() for p in stored.rglob("*"))
+

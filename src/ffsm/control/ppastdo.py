@@ -143,7 +143,8 @@ class PPASTDO(FunnelController):
     (β = 2 ε α), ``eta_alpha`` (α's growth rate below α_min). ``discretization``:
     ``"implicit"`` (default) or ``"explicit"`` (THEORY §10b). ``actuator_bandwidth`` (Hz): the plant's
     first-order actuator lag as the controller knows it; the observer then predicts with the torque that
-    lag delivers over each sample instead of the command (THEORY §10d). None: the command.
+    lag delivers over each sample instead of the command, and the command leads the law's torque by the lag's
+    inverse (THEORY §10d). None: neither.
     ``delay_samples``: the loop's delay as the controller knows it, in samples (the sensors' delay and the
     computation's, THEORY §10d): the observer predicts the measured s with the command that moved it, and
     the law acts on s predicted over the delay. 0: none.
@@ -178,8 +179,8 @@ class PPASTDO(FunnelController):
         # [gains (8m), implicit, ω_b of the actuator it knows (0: none), the delay it knows in samples (THEORY §10d)]
         self.params = np.concatenate([self.params, [1.0 if discretization == "implicit" else 0.0, wb,
                                                     float(self.delay_samples)]])
-        # after the observer's state: the modelled delivered torque τ̂_a (n, with ω_b), then the last d commands
-        # (d × n, newest first)
-        extra = (model.n if wb > 0.0 else 0) + self.delay_samples * model.n
+        # after the observer's state, with ω_b: the modelled delivered torque τ̂_a (n), the law's last torque (n)
+        # and the flag that it was issued (1, for the command's lead); then the last d commands (d × n, newest first)
+        extra = (2 * model.n + 1 if wb > 0.0 else 0) + self.delay_samples * model.n
         if extra:
             self.state = np.zeros(self.state.size + extra)

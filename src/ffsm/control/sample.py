@@ -54,9 +54,10 @@ def _matvec_into(A, x, out):
 
 @njit(cache=True, inline="always")
 def _ring_start(params, m, n):
-    """Where PP-ASTDO's ring of its last commands starts in its state: after the observer's 1 + 4m entries and
-    the modelled delivered torque's n when it knows a lag (THEORY §10d)."""
-    return 1 + 4 * m + (n if params[8 * m + 1] > 0.0 else 0)
+    """Where PP-ASTDO's ring of its last commands starts in its state: after the observer's 1 + 4m entries and,
+    when it knows a lag (THEORY §10d), the modelled delivered torque τ̂_a (n), the law's last torque τ*_{k−1} (n)
+    and the flag that one was issued (1)."""
+    return 1 + 4 * m + (2 * n + 1 if params[8 * m + 1] > 0.0 else 0)
 
 
 @njit(cache=True)
@@ -166,6 +167,18 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
             mstar_times_into(L, x)  # M̂* P_N (…), with L = chol(M̂*)
             for j in range(n):
                 tau[j] = tau[j] - x[j, 0]
+    if kind == ppastdo.KIND and params[8 * m + 1] > 0.0:
+        # THEORY §10d, a known lag: the command leads the law's torque by the lag's inverse, 1 + s/ω_b,
+        # τ_k = τ*_k + (τ*_k − τ*_{k−1})/(ω_b T_s) (none at the first sample), before the torque limits
+        wt = params[8 * m + 1] * Ts
+        prev = state[1 + 4 * m + n:1 + 4 * m + 2 * n]
+        started = state[1 + 4 * m + 2 * n] > 0.0
+        for j in range(n):
+            law = tau[j]
+            if started:
+                tau[j] = law + (law - prev[j]) / wt
+            prev[j] = law
+        state[1 + 4 * m + 2 * n] = 1.0
     for j in range(n):
         if tau_max[j] > 0.0:
             tau[j] = min(tau_max[j], max(-tau_max[j], tau[j]))

@@ -434,7 +434,7 @@ class Case:
                         features=kw.get("features"), given={kind: self._declared(kind)[1]} if given else None,
                         knows_plant=frozenset() if spec.knows is None else frozenset(
                             k for k in ("actuator_bandwidth", "delay") if getattr(spec.knows, k) == "plant"),
-                        motion_edit=self._motion_edit,
+                        motion_edit=self._motion_edit, sensors=self.sensors,
                     )[kind]
             except FfsmError as exc:
                 drift = self._drift_cause()  # the start's fault, not the gains': under the initial field

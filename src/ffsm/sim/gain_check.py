@@ -203,7 +203,8 @@ def run_one(pb: Problem, name: str, gains: dict, plant, disturbance, features=No
 
     ctrl = CONTROLLERS[name](pb.nominal, pb.task, pb.funnel, tau_max=pb.tau_max, **gains)
     ds = computed(simulate(plant, ctrl, pb.trajectory_of(plant), horizon=pb.horizon, Ts=pb.Ts, theta0=pb.theta0,
-                           disturbance=disturbance, capture=pb.capture, features=features, **pb.initial))
+                           disturbance=disturbance, capture=pb.capture, features=features, sensors=pb.sensors,
+                           seed=pb.seed, **pb.initial))
     m = pb.task.m
     marg = ds.margin.values
     margin = np.nanmin(marg, axis=0) if marg.shape[0] else np.full(m, -1.0)
@@ -674,7 +675,8 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
                capture: Capture | None = None, target_range: TargetRange = TargetRange(),
                tau_max=None, fixed: dict | None = None, verify: bool = True, advise: bool = True,
                progress=None, trajectory_for=None, features=None, given: dict | None = None,
-               knows_plant=frozenset(), motion_edit=None, **initial) -> dict[str, SizedGains]:
+               knows_plant=frozenset(), motion_edit=None, sensors=None, seed: int = 0,
+               **initial) -> dict[str, SizedGains]:
     """Gains for each of ``controllers``, sized from the model (module docstring; THEORY §10c).
 
     ``initial``: the rest of the initial state as :func:`ffsm.simulate` takes it (dtheta0,
@@ -700,7 +702,10 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
     of the plant the controller knows as declared (THEORY §10d; "actuator_bandwidth", "delay", in ``fixed``), so
     that an advised bandwidth or delay is verified with the controller knowing it.
     ``motion_edit``: the scenario's motion edited
-    for a torque refusal's advice (:func:`torque_advice`; :class:`ffsm.sim.sizing.Problem`).
+    for a torque refusal's advice (:func:`torque_advice`; :class:`ffsm.sim.sizing.Problem`). ``sensors``
+    (``ffsm.Sensors``) and ``seed``: the declared sensors, their noise drawn from ``seed``, in every verification
+    run (the nominal run that the bounds are taken along stays exact). A scenario's sizing draws it from seed 0
+    whatever the scenario's seed, so that its sized gains do not depend on the run's draw.
     """
     for name in controllers:
         if name not in SIZABLE:
@@ -708,7 +713,7 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
                                f"{', '.join(SIZABLE)}")
     pb = Problem(nominal, task, funnel, trajectory, Ts, horizon, theta0, uncertainty, disturbance, samples, capture,
                  target_range, dict(initial), tau_max, dict(fixed or {}), trajectory_for, features,
-                 frozenset(knows_plant), motion_edit)
+                 frozenset(knows_plant), motion_edit, sensors, int(seed))
     out: dict[str, SizedGains] = {}
     for name in controllers:
         if given and name in given:

@@ -274,6 +274,8 @@ class Problem:
     # the scenario's motion edited: (what, factor) → (changes to this Problem, the edit as the scenario says it), or
     # None where it does not apply (what: "longer", "smaller", "initial_error"; THEORY §10e's advice)
     motion_edit: object = None
+    sensors: object = None  # the declared sensors (noise, quantization; §12), which the verification runs have
+    seed: int = 0  # their noise's seed
 
     def at(self, **changes) -> Problem:
         return replace(self, **changes)
