@@ -159,3 +159,33 @@ def _interrupt_and_check(proc, tmp_path):
     for pid in workers:
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+@pytest.mark.skipif(not MANY, reason="one core, or no fork: the verification runs in order here")
+def test_a_sample_starts_no_pool_whatever_executor_runs_it(monkeypatch):
+    """A Dask worker is not one of our pool's (no initializer marks it) and runs tasks in threads: while a sweep's
+    sample runs, in any process or thread, its sizing runs in order; two samples side by side, one ending does not
+    unmark the other; after them, every core again."""
+    import threading
+
+    from ffsm.sweep import job
+
+    monkeypatch.delenv("FFSM_VERIFY_WORKERS", raising=False)
+    monkeypatch.setattr(job, "_run_sample", lambda j: _forked.workers(8))
+    assert job.run_sample(None) == 1
+    assert _forked.workers(8) >= 2
+    inside, release, seen = threading.Event(), threading.Event(), []
+
+    def long_sample():
+        with _forked.running_a_sample():
+            inside.set()
+            release.wait(10)
+
+    t = threading.Thread(target=long_sample)
+    t.start()
+    inside.wait(10)
+    assert job.run_sample(None) == 1  # this sample ended while the other still runs
+    seen.append(_forked.workers(8))
+    release.set()
+    t.join(10)
+    assert seen == [1] and _forked.workers(8) >= 2

@@ -9,7 +9,8 @@ the workers ended. A Ctrl-C reaches the parent alone (the workers ignore SIGINT,
 :func:`worker_init`), which ends the workers within seconds and raises KeyboardInterrupt.
 
 Where forking is not possible or not useful it is the plain loop: one core, one task, no ``fork`` start
-method, or inside a worker already (a sweep's sample, one of these tasks): a pool never starts a pool.
+method, or inside a worker already (one of these tasks, a sweep's pool worker, or while a sweep's sample runs
+here, :func:`running_a_sample`, wherever its executor put it): a pool never starts a pool.
 ``FFSM_VERIFY_WORKERS`` caps the workers (``1``: the sequential loop), :func:`workers` says how many.
 """
 
@@ -19,15 +20,32 @@ import concurrent.futures as cf
 import contextlib
 import os
 import sys
+import threading
 from collections.abc import Callable, Iterator
 
 _ENV = "FFSM_VERIFY_WORKERS"
-_state = {"worker": False, "task": None}
+_state = {"worker": False, "task": None, "samples": 0}
+_samples_lock = threading.Lock()
 
 
 def mark_worker() -> None:
     """This process is a pool's worker (a sweep's or :func:`in_order`'s): it starts no pool of its own."""
     _state["worker"] = True
+
+
+@contextlib.contextmanager
+def running_a_sample():
+    """While a sweep's sample runs here — in a local pool's worker, a Dask worker (whose processes no
+    initializer of ours marks, and which run tasks in threads) or in the sweep's own process — its sizing
+    starts no pool: a sample is already one of many run side by side. A count, not a flag, so that a
+    thread's sample ending does not unmark another's still running."""
+    with _samples_lock:
+        _state["samples"] += 1
+    try:
+        yield
+    finally:
+        with _samples_lock:
+            _state["samples"] -= 1
 
 
 def _cores() -> int:
@@ -41,8 +59,8 @@ def workers(n: int) -> int:
     """How many workers :func:`in_order` starts for ``n`` tasks (1: it runs them here, in order)."""
     import multiprocessing as mp
 
-    if _state["worker"] or mp.current_process().daemon or "fork" not in mp.get_all_start_methods() \
-            or not sys.platform.startswith("linux"):
+    if _state["worker"] or _state["samples"] > 0 or mp.current_process().daemon \
+            or "fork" not in mp.get_all_start_methods() or not sys.platform.startswith("linux"):
         return 1
     most = _cores()
     cap = os.environ.get(_ENV, "").strip()

@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from .._forked import running_a_sample
 from ..errors import FfsmError
 from ..results import metrics, summary_row
 from ..results.metrics import EXTRA_COLUMNS, SUMMARY_COLUMNS
@@ -102,8 +103,14 @@ def run_sample(job: Job) -> dict:
     """Run one sample with each of the job's controllers (in a worker process).
 
     Returns ``{"sample", "rows", "datasets"}``: a row per controller, and the
-    Datasets to keep (every run with ``keep_results``, else the failed ones if ``ship_failed``).
+    Datasets to keep (every run with ``keep_results``, else the failed ones if ``ship_failed``). Its sizing
+    starts no pool of its own (``ffsm._forked.running_a_sample``), whatever executor runs it.
     """
+    with running_a_sample():
+        return _run_sample(job)
+
+
+def _run_sample(job: Job) -> dict:
     _test_hooks(job.sample)
     case, plan = _prepared(job)
     seed = plan.sample_seed(job.sample)
