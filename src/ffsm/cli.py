@@ -627,10 +627,8 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
                        f"{_compact(sized.margin_required)}")
         if sized is not None and not spec.auto and not sized.feasible:
             refused.append(k)
-            worst = min(sized.verification, key=lambda v: float(min(v.margin)))
             errors.append(f"ffsm: error: {case.source}: controllers.{k}.gains: the gains given fail the verification "
-                          f"runs (THEORY §10c): on the stressed run '{worst.label}' the funnel margin fell to "
-                          f"{float(min(worst.margin)):.3g} (needed ≥ {float(min(sized.margin_required)):.3g})"
+                          f"runs (THEORY §10c): {sized.worst_run()}"
                           + ("" if sized.torque is None else  # the actuators' limits are what they fail on (§10e)
                              f"; the funnel is not kept within the actuators' torque limits ({sized.torque.text()})")
                           + "; gains = \"auto\" sizes them for this plant")

@@ -367,10 +367,7 @@ class Case:
         alone = self.sized(kind, with_fixed=False)
         set_ = ", ".join(f"{k} = {_short(v)}" for k, v in fixed.items())
         if alone.feasible:
-            worst = min(sized.verification, key=lambda v: float(np.min(v.margin)), default=None)
-            seen = "" if worst is None else (f": on the stressed run '{worst.label}' the funnel margin fell to "
-                                             f"{float(np.min(worst.margin)):.3g} (needed ≥ "
-                                             f"{float(np.min(sized.margin_required)):.3g})")
+            seen = sized.worst_run() and f": {sized.worst_run()}"
             first = next(iter(fixed))
             return (f"controllers.{kind}.gains.{first}: value {_short(fixed[first])}: the gains set beside auto "
                     f"({set_}) fail the verification runs the sized gains pass (THEORY §10c){seen}; without them "

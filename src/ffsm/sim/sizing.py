@@ -139,12 +139,17 @@ class SizedGains:
             return None
         return np.min([v.margin for v in self.verification], axis=0)
 
-    def why(self, Ts: float, rho_inf) -> str:
-        """One line: why this controller cannot keep the funnel at this T_s, and what would."""
-        worst = min(self.verification, key=lambda v: float(np.min(v.margin))) if self.verification else None
-        seen = "" if worst is None else (f"; on the stressed run '{worst.label}' its funnel margin fell to "
+    def worst_run(self) -> str:
+        """"on the stressed run 'LABEL' the funnel margin fell to m (needed ≥ r)" of the verification run that came
+        closest, "" without verification runs."""
+        worst = min(self.verification, key=lambda v: float(np.min(v.margin)), default=None)
+        return "" if worst is None else (f"on the stressed run '{worst.label}' the funnel margin fell to "
                                          f"{float(np.min(worst.margin)):.3g} (needed ≥ "
                                          f"{float(np.min(self.margin_required)):.3g})")
+
+    def why(self, Ts: float, rho_inf) -> str:
+        """One line: why this controller cannot keep the funnel at this T_s, and what would."""
+        seen = self.worst_run() and f"; {self.worst_run()}"
         now = ", ".join(f"{x:.3g}" for x in np.atleast_1d(rho_inf))
         if self.Ts_needed is None:
             fix = "no T_s found that keeps it (searched down to a tenth of this one)"
