@@ -622,6 +622,8 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
             plant = (f" of the declared plant with its {features} (stressed: {sized.plant_stress}, THEORY §12b)"
                      if sized.plant_stress else "")
             runs = len(sized.verification)
+            if case.sim_kwargs.get("wheels") is not None:  # every run has them (THEORY §10c step 4, §12c)
+                plant += ", with the base's reaction wheels and its controller as declared (THEORY §12c)"
             typer.echo(f"    verified on {runs} stressed run{'s' if runs > 1 else ''}{plant} (THEORY §10c): smallest "
                        f"funnel margin {_compact(sized.verified_margin)}, required ≥ "
                        f"{_compact(sized.margin_required)}")

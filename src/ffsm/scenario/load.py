@@ -426,6 +426,8 @@ class Case:
                         theta0=kw["theta0"], uncertainty=unc, disturbance=dist, controllers=(kind,),
                         dtheta0=kw["dtheta0"], momentum0=kw["momentum0"], base_position=kw["base_position"],
                         base_quaternion=kw["base_quaternion"], capture=self.declared_capture(),
+                        # the base's wheels and controller as declared (THEORY §10c step 4, §12c): in every run
+                        **{k: kw[k] for k in ("wheels", "base_control") if kw.get(k) is not None},
                         target_range=target_range(self), tau_max=spec.tau_max, fixed=fixed,
                         # the advice (a T_s and a ρ∞ that pass) is for the sized gains, not for fixed ones
                         advise=not (with_fixed and self._fixed_gains(kind)),

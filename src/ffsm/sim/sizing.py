@@ -41,6 +41,7 @@ from ..errors import ControlError
 from ..model.model import Model
 from ..model.payload import with_payload
 from .capture import Capture
+from .wheel_sizing import envelope, wheel_wrench_along
 from .world import Disturbance
 
 __all__ = ["Uncertainty", "TargetRange", "SizedGains", "Verification", "TorqueShortfall", "Problem", "SIZABLE"]
@@ -307,10 +308,32 @@ class Bounds:
     SPA: np.ndarray  # per sample, SΠA_t (m × n): how each joint torque moves each component
 
 
-def _bounds(pb: Problem) -> Bounds:
-    """Steps 1–2 of THEORY §10c: the nominal closed loop and the bounds along it."""
+def nominal_run(pb: Problem, **initial):
+    """Step 1 of THEORY §10c: the nominal closed loop along the desired trajectory (the nominal plant, no
+    disturbance, the provisional PP-ASTDO; a capture's target known exactly; the base's wheels and controller as
+    declared, ``initial`` replacing what ``pb.initial`` says, e.g. ``wheels`` with their speed limits lifted)."""
     from .simulate import computed, simulate
 
+    nominal, task, Ts = pb.nominal, pb.task, pb.Ts
+    funnel = pb.funnel.for_task(task.m)
+    l_rate = float(np.max(funnel.l))
+    if pb.capture is not None and pb.capture.funnel is not None:
+        l_rate = max(l_rate, float(np.max(pb.capture.funnel.for_task(task.m).l)))
+    # the defaults do not grow with the sample rate: a faster T_s buys accuracy, not a harsher
+    # transient (λ² e(0) sets the first torques)
+    lam0 = min(LAMBDA_L * l_rate, LAMBDA_TS / Ts)
+    wN = min(NULL_RATE, NULL_TS / Ts)
+    prov = dict(lam=lam0, K=lam0, alpha0=10.0, discretization="implicit")
+    if nominal.n > task.m:
+        prov.update(null_damping=2 * wN, null_stiffness=wN * wN)
+    ideal = None if pb.capture is None else replace(pb.capture, estimate=pb.capture.target.body)
+    return computed(simulate(nominal, PPASTDO(nominal, task, funnel, **prov), pb.trajectory_of(nominal),
+                             horizon=pb.horizon, Ts=Ts, theta0=pb.theta0, capture=ideal,
+                             **{**pb.initial, **initial}))
+
+
+def _bounds(pb: Problem) -> Bounds:
+    """Steps 1–2 of THEORY §10c: the nominal closed loop and the bounds along it."""
     nominal, task, Ts = pb.nominal, pb.task, pb.Ts
     funnel = pb.funnel.for_task(task.m)
     m, n = task.m, nominal.n
@@ -336,12 +359,7 @@ def _bounds(pb: Problem) -> Bounds:
     # transient (λ² e(0) sets the first torques)
     lam0 = min(LAMBDA_L * l_rate, LAMBDA_TS / Ts)
     wN = min(NULL_RATE, NULL_TS / Ts)
-    prov = dict(lam=lam0, K=lam0, alpha0=10.0, discretization="implicit")
-    if n > m:
-        prov.update(null_damping=2 * wN, null_stiffness=wN * wN)
-    ideal = None if capture is None else replace(capture, estimate=capture.target.body)
-    ds = computed(simulate(nominal, PPASTDO(nominal, task, funnel, **prov), pb.trajectory_of(nominal),
-                           horizon=pb.horizon, Ts=Ts, theta0=pb.theta0, capture=ideal, **pb.initial))
+    ds = nominal_run(pb)
     notes = []
     T = ds.sizes["time"]
     if ds.attrs["status"] != "ok":
@@ -367,7 +385,12 @@ def _bounds(pb: Problem) -> Bounds:
         corners_after = [with_payload(c, frame_c, p) for c in (corners or [nominal])
                          for p in _payload_candidates(capture, pb.target_range)]
 
+    # the base's wheels and controller (THEORY §12c): the wrench they put on the locked model, along the nominal run
+    # (which has them), its envelope between the bound's samples
+    wheels = pb.initial.get("wheels")
+    F_w = None if wheels is None or "wheel_speed" not in ds else envelope(wheel_wrench_along(ds, wheels), idx)
     D_ext = np.zeros((len(idx), m))
+    D_w = np.zeros((len(idx), m))  # the wheels' share of D_ext
     D_mod = np.zeros((len(idx), m))
     de_kin = np.zeros((len(idx), m))
     SPA = np.zeros((len(idx), m, n))
@@ -380,6 +403,9 @@ def _bounds(pb: Problem) -> Bounds:
         a_t, A_t, A_b = _tool_terms(model_k, q, v, frame)
         SPA[k] = SP @ A_t
         D_ext[k] = np.abs(SPA[k]) @ tau_bar + np.abs(SP @ A_b) @ wb_bar
+        if F_w is not None:  # ΔD = SΠ J_t H⁻¹ [F_w; 0] = SΠA_b F_w
+            D_w[k] = np.abs(SP @ A_b) @ F_w[k]
+            D_ext[k] += D_w[k]
         nom_acc = a_t + A_t @ tau
         Jt = frame_jacobian(nominal, q, frame)
         X = None
@@ -416,6 +442,11 @@ def _bounds(pb: Problem) -> Bounds:
             notes.append(f"after t_c the model error returns p = {float(p_k[after].max()):.3g} ≥ 1 of the control "
                          "(THEORY §12a): the controller's model of the target is too far from the truth for the "
                          "bounds to hold; declare a closer [capture] estimate")
+    if F_w is not None:
+        control = pb.initial.get("base_control")
+        notes.append(f"the base's wheels ({'free-floating' if control is None else control.mode}): their torque on "
+                     f"the base along the nominal run up to {float(np.abs(F_w[:, 3:]).max()):.3g} N·m, up to "
+                     f"{_compact((r_k * D_w * gain[:, None]).max(axis=0))} of |D| (s-units, THEORY §12c)")
     lam_kin = r * de_kin.max(axis=0) / (0.5 * eps_room)  # ε ≈ r Δė / λ within half the room (THEORY §10a)
     if n > m and np.any(tau_bar > 0):
         wN = _null_rate(pb, Q, tau_bar, omega_d, wN, notes)
