@@ -117,3 +117,76 @@ def test_auto_gains_sized_on_the_declared_base_keep_the_funnel_there(p2_slow, ki
     # the free-floating sizing's gains on the declared base: not what the check promised
     d_free = _run(held, kind, gains=sf.gains)
     assert d_free.attrs["status"] == "funnel_violation"
+
+
+# ----------------------------------------------------------------------------------- wheels with a capture
+
+TWO_WHEELS = dict(axes=[[0.3, 0.0, 1.0], [0.0, 1.0, 0.2]], inertia=[0.05, 0.03], friction=[0.02, 0.01])
+
+
+def _p2_target():
+    from test_capture import _grasp
+
+    return ffsm.Payload(1.5, [0.1, 0.0, 0.0], np.diag([0.002, 0.01, 0.01]), _grasp([0, 0, 0.3], [0.05, 0, 0]),
+                        name="target")
+
+
+def test_the_impact_with_wheels_keeps_the_total_momentum_and_each_rotors_absolute_spin():
+    """The grasp on the tree with the wheels (THEORY §12a, §12c): the target joins the arm's last body, the wheels stay
+    on the base; the system's momentum (base, arm, wheels and target) is the same after to round-off, and a wheel
+    takes no impulse, so its absolute spin a_iᵀω_b + φ̇_i does not change while the base's rate jumps."""
+    from ffsm.algorithms import mass_matrix, momentum
+    from ffsm.model.payload import with_payload
+    from ffsm.sim.capture import impact
+
+    arm, tgt = ffsm.planar_2dof(), _p2_target()
+    wheels = ReactionWheels(**TWO_WHEELS)
+    tree = plant_with_wheels(arm, wheels)
+    merged = with_payload(tree, "tool", tgt)
+    # the target on the tree with wheels is the merged arm with the wheels: the two constructions agree
+    q = np.concatenate([arm.configuration([0.3, 1.2], [0.1, -0.2, 0.0], [0.1, 0.2, -0.1, 0.97]), [0.4, -1.0]])
+    other = plant_with_wheels(with_payload(arm, "tool", tgt), wheels)
+    assert np.allclose(mass_matrix(merged, q), mass_matrix(other, q), rtol=0, atol=1e-12)
+    rng = np.random.default_rng(3)
+    v = np.concatenate([rng.normal(size=arm.nv) * 0.3, [120.0, -80.0]])
+    r = impact(tree, merged, q, v, "tool", ffsm.Target(tgt, np.array([0.05, -0.1, 0.02, 0.1, -0.2, 0.3])))
+    assert np.abs(r.momentum_after - r.momentum_before).max() < 1e-13 * np.abs(r.momentum_before).max()
+    assert np.abs(momentum(merged, q, r.v_plus) - r.momentum_before).max() < 1e-12
+    spin = wheels.axes @ v[3:6] + v[arm.nv:]
+    spin_after = wheels.axes @ r.v_plus[3:6] + r.v_plus[arm.nv:]
+    assert np.abs(r.v_plus[3:6] - v[3:6]).max() > 1e-3  # the base's rate jumps...
+    assert np.allclose(spin_after, spin, rtol=1e-13, atol=0)  # ...each rotor's absolute spin does not
+    assert r.energy_lost == pytest.approx(r.energy_lost_formula, rel=1e-9)
+
+
+def test_a_capture_with_the_base_held_by_wheels_keeps_the_total_momentum_in_the_closed_loop():
+    """P2 holding its base with three skewed wheels grasps a tumbling target at t_c = 1.5 s: the logged momentum (the
+    whole system's, target included before t_c) is constant across the impact to round-off and over the run to the
+    integrator's error; the wheels take up the momentum the target brought about the base, and bring the base back
+    to its attitude."""
+    arm, tgt = ffsm.planar_2dof(), _p2_target()
+    task = ffsm.Task.of("planar_position")
+    q0 = arm.configuration([0.3, 1.2])
+    p0 = ffsm.frame_pose(arm, q0, "tool")[:3, 3]
+    traj = ffsm.Circle(p0 - np.array([-0.05, 0.05, 0.0]) - np.array([0.2, 0.0, 0.0]), 0.2, 0.5)
+    c = ffsm.PPASTDO(arm, task, ffsm.Funnel(0.1, 0.005, 1.0, 0.2), lam=30.0, K=30.0)
+    cap = ffsm.Capture(1.5, ffsm.Target(tgt, np.array([0.02, -0.03, 0.0, 0.0, 0.0, 0.1])),
+                       estimate=tgt.scaled(0.8, 1.2), funnel=ffsm.Funnel(0.05, 0.005, 2.0, 0.2))
+    wheels = ffsm.ReactionWheels([[0.3, 0.0, 1.0], [0.0, 1.0, 0.2], [1.0, 0.0, 0.0]], [0.05, 0.03, 0.04],
+                                 torque_max=20.0, friction=[0.02, 0.01, 0.0])
+    ds = ffsm.simulate(arm, c, traj, horizon=3.0, Ts=1e-3, theta0=[0.3, 1.2], capture=cap, wheels=wheels,
+                       base_control=ffsm.BaseControl("controlled-floating", kp=2700.0, kd=190.0))
+    a = ds.attrs
+    assert a["status"] == "ok" and a["capture_status"] == "done"
+    kc = int(round(a["capture_time"] / a["Ts"]))
+    h = ds["momentum"].values
+    steps = np.abs(np.diff(h, axis=0)).max(axis=1)
+    assert steps[kc - 1] < 1e-13 * np.abs(h).max()
+    assert np.abs(h - h[0]).max() < 1e-9
+    assert a["capture_momentum_jump"] < 1e-13
+    assert np.linalg.norm(np.asarray(eval(a["capture_target_momentum"]))) > 1e-3
+    # the wheels' momentum about z changes at the grasp and holds what the base would have taken
+    hw = ds.wheel_speed.values * wheels.inertia @ wheels.axes
+    assert abs(hw[kc + 5, 2] - hw[kc - 1, 2]) > 1e-3
+    turned = 2.0 * np.arccos(np.clip(np.abs(ds.q.values[:, 3:7] @ ds.q.values[0, 3:7]), 0.0, 1.0))
+    assert np.degrees(turned[-1]) < 0.02  # the grasp jolts it (by about 1.6°), the wheels bring it back

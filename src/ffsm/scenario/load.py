@@ -833,7 +833,7 @@ def build_features(sc: Scenario, plant: Model, source: str, sim_kwargs: dict) ->
 def build_wheels(sc: Scenario, plant: Model, source: str) -> dict:
     """``{wheels, base_control}`` of ``simulate`` from [base.wheels] and [base.control] (THEORY §12c), checked
     against the plant and the timing before anything runs (rotors the base cannot hold, a rate that is not a whole
-    number of samples, wheels beside a capture, not supported yet); {} without them."""
+    number of samples); {} without them."""
     b = sc.base
     if b is None or (b.wheels is None and b.control.mode == "free-floating"):
         return {}
@@ -848,9 +848,6 @@ def build_wheels(sc: Scenario, plant: Model, source: str) -> dict:
         plant_with_wheels(plant, wheels)
     except ModelError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
-    if sc.capture is not None:
-        raise ScenarioError(f"{source}: base.wheels: reaction wheels with a [capture] are not supported yet (drop one "
-                            "of the two)")
     return {"wheels": wheels, "base_control": control}
 
 

@@ -125,7 +125,8 @@ def impact(chaser: Model, merged: Model, q, v, frame: str | None, target: Target
 class CaptureEvent:
     """What :func:`ffsm.simulate` does at t_c: the models after it and the impact on the state."""
 
-    def __init__(self, capture: Capture, plant: Model, nominal: Model, frame: str | None, Ts: float, K: int):
+    def __init__(self, capture: Capture, plant: Model, nominal: Model, frame: str | None, Ts: float, K: int,
+                 tree: Model | None = None):
         if np.any(plant.gravity != 0.0):
             raise ControlError("capture: the plant has gravity; a capture's momentum bookkeeping assumes orbit "
                                "(gravity = 0)")
@@ -141,11 +142,17 @@ class CaptureEvent:
         est = capture.estimate
         self.nominal_after = nominal if est is None else with_payload(nominal, self.frame, est)
         self.plant_before = plant
+        # the tree the loop integrates: the plant, or the plant with its reaction wheels on their own joints after
+        # Θ (THEORY §12c), the target joining the same body of it (the wheels stay on the base)
+        self.tree_before = plant if tree is None else tree
+        self.tree_after = self.plant_after if tree is None else with_payload(tree, self.frame, capture.target.body)
         self.result: Impact | None = None
 
     def apply(self, q: np.ndarray, v: np.ndarray) -> Impact:
-        """ν ← ν⁺ in place (the configuration does not change); returns the impact."""
-        self.result = impact(self.plant_before, self.plant_after, q, v, self.frame, self.capture.target)
+        """ν ← ν⁺ in place (the configuration does not change); returns the impact. (q, ν) are the state of the
+        tree the loop integrates: with reaction wheels, [q; φ], [ν; φ̇] — a wheel takes no impulse (its motor torque
+        is finite), so its absolute spin a_iᵀω_b + φ̇_i is the same after (THEORY §12a, §12c)."""
+        self.result = impact(self.tree_before, self.tree_after, q, v, self.frame, self.capture.target)
         v[:] = self.result.v_plus
         return self.result
 

@@ -257,8 +257,8 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     theta0 = np.zeros(n) if theta0 is None else theta0
     wheel_setup = None
     if wheels is not None or (base_control is not None and base_control.controlled):
-        wheel_setup = wheel_plant(plant, wheels, base_control, capture, theta0, dtheta0, momentum0,
-                                  base_position, base_quaternion)
+        wheel_setup = wheel_plant(plant, wheels, base_control, theta0, dtheta0, momentum0, base_position,
+                                  base_quaternion)
         q0, v0 = wheel_setup[1][:plant.nq], wheel_setup[2][:plant.nv]
     else:
         q0, v0 = initial_state(plant, theta0, dtheta0, momentum0, base_position, base_quaternion)
@@ -290,7 +290,8 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     nominal_tool = sensors.tool_pose == "nominal"
     c = controller
     external = c.kind == 0
-    cap = None if capture is None else CaptureEvent(capture, plant, nominal, c.task.frame, Ts, K)
+    cap = None if capture is None else CaptureEvent(capture, plant, nominal, c.task.frame, Ts, K,
+                                                    None if wheel_setup is None else wheel_setup[0])
     models = [plant, nominal]  # the plant and the controller's model now (a capture changes both)
 
     # one window of staged inputs and of the full-rate log; row 0 is the sample before the window
@@ -378,12 +379,16 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
         restart's refusal (an error at t_c outside the restarted funnel: the run ends there) or None."""
         nonlocal args, loop_ws
         try:
-            cap.apply(state_q, state_v)
+            if whl is None:
+                cap.apply(state_q, state_v)
+            else:  # the extended state [q; φ], [ν; φ̇] takes the impact; the loop's (q, ν) is its arm's part
+                cap.apply(whl[1][0], whl[1][1])
+                state_v[:] = whl[1][1][:state_v.shape[0]]
         except (FfsmError, np.linalg.LinAlgError, FloatingPointError) as exc:
             # the run keeps what it computed up to t_c; its status says why it stopped there
             return Event("capture_failed", k * Ts, reason=f"capture: the impact could not be computed ({exc})")
         models[:] = [cap.plant_after, cap.nominal_after]
-        args = (tree_args(cap.plant_after, c.task.frame), tree_args(cap.nominal_after, c.task.frame), *args[2:])
+        args = (tree_args(cap.tree_after, c.task.frame), tree_args(cap.nominal_after, c.task.frame), *args[2:])
         loop_ws = workspace()
         if capture.funnel is None:
             return None
@@ -492,11 +497,9 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
                     features=features, wheels=wheels if wheel_setup is not None else None)
 
 
-def wheel_plant(plant: Model, wheels, base_control, capture, theta0, dtheta0, momentum0, base_position,
-                base_quaternion):
+def wheel_plant(plant: Model, wheels, base_control, theta0, dtheta0, momentum0, base_position, base_quaternion):
     """(the plant's tree with its wheels, q_x0, ν_x0) (THEORY §12c): the initial base twist from the total momentum
-    Ψ0, the wheels spinning at their ``speed0``. Refused, one line: a controlled-floating mode without wheels, and
-    (not yet) wheels with a capture."""
+    Ψ0, the wheels spinning at their ``speed0``. Refused, one line: a controlled-floating mode without wheels."""
     if wheels is None:
         raise ControlError(f"simulate: {base_control.where}.mode = 'controlled-floating' needs reaction wheels "
                            "(base.wheels) to act with")
@@ -504,8 +507,6 @@ def wheel_plant(plant: Model, wheels, base_control, capture, theta0, dtheta0, mo
         raise ControlError(f"simulate: wheels = {wheels!r}: expected an ffsm.ReactionWheels")
     if base_control is not None and not isinstance(base_control, BaseControl):
         raise ControlError(f"simulate: base_control = {base_control!r}: expected an ffsm.BaseControl")
-    if capture is not None:
-        raise ControlError(f"simulate: {wheels.where} with a capture is not supported yet (drop one of the two)")
     try:
         plant_x = plant_with_wheels(plant, wheels)
     except FfsmError as exc:
