@@ -190,3 +190,55 @@ def test_a_capture_with_the_base_held_by_wheels_keeps_the_total_momentum_in_the_
     assert abs(hw[kc + 5, 2] - hw[kc - 1, 2]) > 1e-3
     turned = 2.0 * np.arccos(np.clip(np.abs(ds.q.values[:, 3:7] @ ds.q.values[0, 3:7]), 0.0, 1.0))
     assert np.degrees(turned[-1]) < 0.02  # the grasp jolts it (by about 1.6°), the wheels bring it back
+
+
+# ----------------------------------------------------------------------------------- a wheel too small
+
+def _held_and_turned(ds):
+    turned = 2.0 * np.arccos(np.clip(np.abs(ds.q.values[:, 3:7] @ ds.q.values[0, 3:7]), 0.0, 1.0))
+    return float(np.degrees(turned).max())
+
+
+def test_check_says_a_wheel_is_too_small_and_its_numbers_hold_the_base(tmp_path):
+    """p2_wheels with its wheel's speed limit at 5 rad/s (0.25 N m s): `ffsm check` says in one line, naming
+    base.wheels and the wheel, that it would saturate, with the momentum needed (the task's run with the limit lifted
+    peaks at 44.8 rad/s, 2.24 N m s), the available one and the inertia and speed limit that hold it; the run as
+    declared does saturate the wheel and lets the base turn; each of the printed values, written into the scenario,
+    keeps the wheel below its limit, the base held and the funnel."""
+    from typer.testing import CliRunner
+
+    from ffsm.cli import app
+
+    text = (ROOT / "scenarios/p2_wheels.toml").read_text().replace("speed_max = 600.0 ", "speed_max = 5.0 ")
+    path = tmp_path / "p2_small_wheel.toml"
+    path.write_text(text.replace('"robots/', f'"{ROOT}/scenarios/robots/'))
+    res = CliRunner().invoke(app, ["check", str(path), "-c", "PPASTDO"])
+    assert res.exit_code == 0, res.output
+    said = [ln for ln in res.output.splitlines() if "would saturate" in ln]
+    assert len(said) == 1, res.output
+    line = said[0]
+    assert "base.wheels: wheel 1 would saturate" in line
+    hit = re.search(r"needs ([\d.]+) N m s of it \(([\d.]+) rad/s\), it holds ([\d.]+) N m s .*inertia ≥ ([\d.]+) "
+                    r"kg m² .* speed_max ≥ ([\d.]+) rad/s", line)
+    assert hit, line
+    need, speed, avail, J_adv, w_adv = map(float, hit.groups())
+    assert avail == pytest.approx(0.05 * 5.0)
+    assert need == pytest.approx(0.05 * speed, rel=2e-3) and need > avail
+    # as declared: the wheel reaches its limit and the base is not held as it is with room to spin
+    case = build(text, "p2_small_wheel.toml", base_dir=ROOT / "scenarios")
+    ds = _run(case, "PPASTDO")
+    assert ds.attrs["wheel_speed_excess"] >= 0.0
+    turned_small = _held_and_turned(ds)
+    roomy = _held_and_turned(_run(build((ROOT / "scenarios/p2_wheels.toml").read_text(), "p2_wheels.toml",
+                                        base_dir=ROOT / "scenarios"), "PPASTDO"))
+    assert turned_small > 3.0 * roomy
+    # following each printed number
+    for edited in (text.replace("inertia = 0.05 ", f"inertia = {J_adv!r} "),
+                   text.replace("speed_max = 5.0 ", f"speed_max = {w_adv!r} ")):
+        assert edited != text
+        c = build(edited, "p2_advised.toml", base_dir=ROOT / "scenarios")
+        assert not c.wheel_capacity()[1] or all("would saturate" not in ln for ln in c.wheel_capacity()[1])
+        d = _run(c, "PPASTDO")
+        assert d.attrs["status"] == "ok"
+        assert d.attrs["wheel_speed_excess"] < 0.0
+        assert _held_and_turned(d) < 1.5 * roomy

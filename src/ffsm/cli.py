@@ -559,6 +559,12 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
         from .model.wheels import describe_base
 
         typer.echo(f"  {describe_base(case.sim_kwargs['wheels'], case.sim_kwargs['base_control'], sc.timing.Ts)}")
+        needs, lines = case.wheel_capacity()  # the task's wheel momentum against J φ̇_max (THEORY §12c)
+        for line in lines:
+            typer.echo(f"  warning: {line}")
+        if needs and not lines:
+            typer.echo("  wheels: the task needs at most " + ", ".join(
+                f"{w.needed:.3g} of {w.available:.3g} N m s (wheel {w.wheel})" for w in needs) + " (THEORY §12c)")
     typer.echo(f"  task: {', '.join(case.task.names)} of frame {case.task.frame or case.nominal.default_tool!r}")
     f = case.funnel
     typer.echo(f"  funnel: rho0 {f.rho0.tolist()}, rho_inf {f.rho_inf.tolist()}, l {f.l.tolist()}, "

@@ -378,6 +378,31 @@ class Case:
         return f"controllers.{kind}.gains: auto: {alone.why(Ts, rho_inf)} (and with {set_} set beside auto)"
 
 
+    def wheel_capacity(self):
+        """(each wheel's need, the lines ``ffsm check`` prints) of the scenario's reaction wheels against the task
+        (THEORY §12c, "The wheels' capacity"; :func:`ffsm.sim.wheel_sizing.capacity`): the task run on the plant
+        under the declared disturbance with the wheels' speed limits lifted. ([], []) without wheels; computed once
+        per scenario text."""
+        kw = self.sim_kwargs
+        if kw.get("wheels") is None:
+            return [], []
+        key = (_sizing_key(self.text), "wheel capacity")
+        if key not in _SIZED:
+            from ..sim.sizing import Problem
+            from ..sim.wheel_sizing import capacity
+
+            pb = Problem(self.nominal, self.task, self.funnel, self.trajectory, kw["Ts"], kw["horizon"], kw["theta0"],
+                         capture=self.declared_capture(),
+                         initial={k: kw[k] for k in ("dtheta0", "momentum0", "base_position", "base_quaternion",
+                                                      "wheels", "base_control")},
+                         trajectory_for=lambda model: build_trajectory(self.scenario, model, self.task, self.source))
+            try:
+                _SIZED[key] = capacity(pb, self.plant, self.disturbance)
+            except FfsmError as exc:
+                raise ScenarioError(f"{self.source}: base.wheels: the task's run with the wheels could not be made "
+                                    f"({exc})") from None
+        return _SIZED[key]
+
     def verified(self, kind: str):
         """Controller ``kind``'s explicit gains (a funnel law's, not auto) run on the verification runs of the auto
         gains, the declared plant's features included (THEORY §10c step 4, :func:`ffsm.sim.gain_check.verify_given`):

@@ -308,10 +308,12 @@ class Bounds:
     SPA: np.ndarray  # per sample, SΠA_t (m × n): how each joint torque moves each component
 
 
-def nominal_run(pb: Problem, **initial):
+def nominal_run(pb: Problem, plant: Model | None = None, **initial):
     """Step 1 of THEORY §10c: the nominal closed loop along the desired trajectory (the nominal plant, no
     disturbance, the provisional PP-ASTDO; a capture's target known exactly; the base's wheels and controller as
-    declared, ``initial`` replacing what ``pb.initial`` says, e.g. ``wheels`` with their speed limits lifted)."""
+    declared). ``plant`` in place of the nominal one, and ``initial`` (simulate's arguments) replacing what
+    ``pb.initial`` says, e.g. ``wheels`` with their speed limits lifted and a ``disturbance`` (THEORY §12c, the
+    wheels' capacity)."""
     from .simulate import computed, simulate
 
     nominal, task, Ts = pb.nominal, pb.task, pb.Ts
@@ -327,7 +329,8 @@ def nominal_run(pb: Problem, **initial):
     if nominal.n > task.m:
         prov.update(null_damping=2 * wN, null_stiffness=wN * wN)
     ideal = None if pb.capture is None else replace(pb.capture, estimate=pb.capture.target.body)
-    return computed(simulate(nominal, PPASTDO(nominal, task, funnel, **prov), pb.trajectory_of(nominal),
+    plant = nominal if plant is None else plant
+    return computed(simulate(plant, PPASTDO(nominal, task, funnel, **prov), pb.trajectory_of(plant),
                              horizon=pb.horizon, Ts=Ts, theta0=pb.theta0, capture=ideal,
                              **{**pb.initial, **initial}))
 
