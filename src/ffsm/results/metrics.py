@@ -37,7 +37,8 @@ _UNITS = {"funnel_margin": "", "settling_time": "s", "rms_error_final": "m or ra
           "momentum_drift_max": "N s, N m s", "stop_time": "s", "D_hat_rel_rms": "", "capture_margin": "",
           "capture_energy_lost": "J", "velocity_limit_excess": "", "velocity_limit_time": "s",
           "torque_peak": "N m", "torque_rms": "N m",
-          "wheel_momentum_max": "N m s", "wheel_torque_saturated_time": "s"}
+          "wheel_momentum_max": "N m s", "wheel_torque_saturated_time": "s", "wheel_speed_peak": "rad/s",
+          "wheel_speed_excess": ""}
 
 
 def unit_of(column: str) -> str:
@@ -209,7 +210,9 @@ def _worst(values: Mapping[str, float | None], how: str) -> float | None:
 def wheel_metrics(ds: xr.Dataset, t: np.ndarray) -> dict:
     """The reaction wheels' metrics of a run that has them (THEORY §12c), else {}: ``wheel_momentum_max`` the
     largest ‖h_w‖ = ‖Σ_i J_i φ̇_i a_i‖ (their momentum relative to the base) over the logged samples,
-    ``wheel_torque_saturated_time`` the logged time with some wheel at its torque limit."""
+    ``wheel_torque_saturated_time`` the logged time with some wheel at its torque limit, ``wheel_speed_peak`` the
+    largest |φ̇_i| (rad/s) and ``wheel_speed_excess`` max_i |φ̇_i|/φ̇_max,i − 1 (≥ 0: a wheel reached its speed limit;
+    None when no wheel states one)."""
     import ast
 
     if "wheel_speed" not in ds or "base_wheels" not in ds.attrs:
@@ -217,13 +220,17 @@ def wheel_metrics(ds: xr.Dataset, t: np.ndarray) -> dict:
     w = ast.literal_eval(ds.attrs["base_wheels"])
     axes, J = np.asarray(w["axes"], float), np.asarray(w["inertia"], float)
     tmax = np.array([np.inf if x == "inf" else float(x) for x in w["torque_max"]])
+    wmax = np.array([np.inf if x == "inf" else float(x) for x in w["speed_max"]])
     if not t.size:
-        return {"wheel_momentum_max": None, "wheel_torque_saturated_time": None}
+        return {"wheel_momentum_max": None, "wheel_torque_saturated_time": None, "wheel_speed_peak": None,
+                "wheel_speed_excess": None}
     hw = (ds["wheel_speed"].values * J) @ axes
     at = np.any(np.abs(ds["wheel_torque"].values) >= tmax * (1.0 - 1e-12), axis=1)
     dt = float(t[1] - t[0]) if t.size > 1 else 0.0
+    speed = np.abs(ds["wheel_speed"].values).max(axis=0)
     return {"wheel_momentum_max": _f(np.max(np.linalg.norm(hw, axis=1))),
-            "wheel_torque_saturated_time": _f(at.sum() * dt)}
+            "wheel_torque_saturated_time": _f(at.sum() * dt), "wheel_speed_peak": _f(speed.max()),
+            "wheel_speed_excess": _f(np.max(speed / wmax) - 1.0) if np.isfinite(wmax).any() else None}
 
 
 def metrics(ds: xr.Dataset) -> dict:

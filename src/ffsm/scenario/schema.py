@@ -878,7 +878,9 @@ class SweepSpec(Strict):
     momentum: offsets added to [initial]. With a [capture]: target_mass and target_inertia,
     factors on the target's (one each); grasp_offset, an offset of its grasp point per tool
     axis (m); tumble_rate, one factor on the angular part of its twist. The controller's
-    estimate stays the declared target's. ``seed``: the sweep's seed (default: the scenario's).
+    estimate stays the declared target's. With [base.wheels]: wheel_inertia and wheel_speed_max, one
+    factor each on every wheel's rotor inertia and speed limit (THEORY §12c). ``seed``: the sweep's
+    seed (default: the scenario's).
     """
 
     seed: int | None = None
@@ -903,6 +905,10 @@ class SweepSpec(Strict):
     """with a [capture]: offset added to the target's grasp point, m, drawn per tool axis."""
     tumble_rate: TumbleDistribution | None = None
     """with a [capture]: one factor (≥ 0) on the angular part of the target's twist."""
+    wheel_inertia: FactorDistribution | None = None
+    """with [base.wheels]: one factor on every wheel's rotor inertia (THEORY §12c)."""
+    wheel_speed_max: FactorDistribution | None = None
+    """with [base.wheels]: one factor on every wheel's speed limit."""
 
     _check_seed = field_validator("seed")(classmethod(lambda cls, v: _seed(v)))
 
@@ -974,6 +980,7 @@ class Scenario(Strict):
     def _products_in_range(self):
         """A factor on a value makes a value, which stays in that value's range: a capture's estimate, and the
         targets a [sweep] draws (a target_mass factor of 1e30 on a 1.5 kg target is a 1.5e30 kg target)."""
+        _wheel_products(self)
         cap, sw = self.capture, self.sweep
         if cap is None:
             return self
@@ -1004,6 +1011,33 @@ class Scenario(Strict):
                 raise SubfieldError(key, x, f"with {given} it makes {made:.4g}{' ' + bound.unit if bound.unit else ''}"
                                             f"; expected {bound.what} {bound.text}")
         return self
+
+
+def _wheel_products(sc) -> None:
+    """A [sweep]'s wheel factor on the declared wheels makes values that stay in their ranges (THEORY §12c)."""
+    sw, b = sc.sweep, sc.base
+    if sw is None:
+        return
+    for key, field_, bound in (("wheel_inertia", "inertia", WHEEL_INERTIA), ("wheel_speed_max", "speed_max",
+                                                                            WHEEL_SPEED)):
+        dist = getattr(sw, key)
+        if dist is None:
+            continue
+        if b is None or b.wheels is None:
+            raise SubfieldError(f"sweep.{key}", dist.model_dump(exclude_none=True),
+                                "the scenario has no [base.wheels] to vary")
+        declared = getattr(b.wheels, field_)
+        if declared is None:
+            raise SubfieldError(f"sweep.{key}", dist.model_dump(exclude_none=True),
+                                f"base.wheels.{field_} is not declared (no limit to vary)")
+        values = _flat(declared if isinstance(declared, list) else [declared])
+        for end, x in zip(("low", "high"), dist.reach(), strict=True):
+            named = end if getattr(dist, end) is not None else "std"
+            for v in values:
+                if not bound.holds(v * x):
+                    raise SubfieldError(f"sweep.{key}.{named}", getattr(dist, named),
+                                        f"with base.wheels.{field_} = {v:g} it makes {v * x:.4g} {bound.unit}; "
+                                        f"expected {bound.what} {bound.text}")
 
 
 def _flat(v) -> list[float]:

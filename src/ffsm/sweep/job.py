@@ -91,10 +91,11 @@ class Interrupted(RuntimeError):
     """A worker's run was interrupted (its result is not a sample's result)."""
 
 
-def _empty_row(job: Job, kind: str, seed: int, values: dict[str, float], status: str, message: str) -> dict:
+def _empty_row(job: Job, kind: str, seed: int, values: dict[str, float], status: str, message: str,
+               extra=()) -> dict:
     row = {"sample": job.sample, "controller": kind, "seed": seed, "status": status, "message": message}
     row.update(values)
-    row.update({c: None for c in METRIC_COLUMNS})
+    row.update({c: None for c in METRIC_COLUMNS + tuple(extra)})
     return row
 
 
@@ -113,7 +114,7 @@ def run_sample(job: Job) -> dict:
         case_i = sample_case(case, plan, job.sample)
     except FfsmError as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        rows = [_empty_row(job, k, seed, values, STATUS_REFUSED, msg) for k in job.controllers]
+        rows = [_empty_row(job, k, seed, values, STATUS_REFUSED, msg, plan.metrics) for k in job.controllers]
         return {"sample": job.sample, "rows": rows, "datasets": {}}
     draws = json.dumps({k: round(v, 15) for k, v in values.items()})
     attrs = {"sweep_sample": job.sample, "sweep_seed": plan.seed, "sweep_draws": draws}
@@ -121,17 +122,19 @@ def run_sample(job: Job) -> dict:
         try:
             ds = simulate_case(case_i, kind, horizon=job.horizon, attrs=attrs)
         except FfsmError as exc:  # refused before it started: e.g. e(0) outside the funnel
-            rows.append(_empty_row(job, kind, seed, values, STATUS_REFUSED, str(exc).splitlines()[0]))
+            rows.append(_empty_row(job, kind, seed, values, STATUS_REFUSED, str(exc).splitlines()[0], plan.metrics))
             continue
         except Exception as exc:  # a bug, not a result: stored as "error", rerun by the next invocation
-            rows.append(_empty_row(job, kind, seed, values, "error", f"{type(exc).__name__}: {exc}"[:500]))
+            rows.append(_empty_row(job, kind, seed, values, "error", f"{type(exc).__name__}: {exc}"[:500],
+                                   plan.metrics))
             continue
         status = str(ds.attrs.get("status"))
         if status == "interrupted":
             raise Interrupted(f"sample {job.sample}, {kind}: interrupted")
         m = metrics(ds)
-        row = _empty_row(job, kind, seed, values, status, "")
+        row = _empty_row(job, kind, seed, values, status, "", plan.metrics)
         row.update({k: v for k, v in summary_row(case.name, kind, m).items() if k in METRIC_COLUMNS})
+        row.update({k: m.get(k) for k in plan.metrics})  # the wheels' (THEORY §12c)
         viol = m.get("violation") or {}
         row["violation_time"], row["violation_component"] = viol.get("time"), viol.get("component")
         for col in TORQUE_COLUMNS:
@@ -147,6 +150,6 @@ def crash_result(job: Job, message: str) -> dict:
     """The rows of a sample whose worker died (computed here: the draws need no simulation)."""
     case, plan = _prepared(job)
     seed, values = plan.sample_seed(job.sample), plan.values(job.sample)
-    return {"sample": job.sample, "rows": [_empty_row(job, k, seed, values, "worker_crash", message)
+    return {"sample": job.sample, "rows": [_empty_row(job, k, seed, values, "worker_crash", message, plan.metrics)
                                            for k in job.controllers], "datasets": {}}
 

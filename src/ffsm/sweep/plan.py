@@ -22,12 +22,17 @@ from ..sim.world import Disturbance
 
 #: parameter classes, in the order of the table's columns; the number is the class's spawn-key tail
 CLASSES = ("mass", "inertia", "length", "disturbance_amplitude", "theta0", "momentum",
-           "target_mass", "target_inertia", "grasp_offset", "tumble_rate")  # new classes go last: streams stay
+           "target_mass", "target_inertia", "grasp_offset", "tumble_rate",
+           "wheel_inertia", "wheel_speed_max")  # new classes go last: streams stay
 TARGET_CLASSES = ("target_mass", "target_inertia", "grasp_offset", "tumble_rate")  # need a [capture]
+#: a scenario with reaction wheels adds their metrics to the table (THEORY §12c, §14)
+WHEEL_METRICS = ("wheel_momentum_max", "wheel_speed_peak", "wheel_speed_excess", "wheel_torque_saturated_time")
+WHEEL_CLASSES = ("wheel_inertia", "wheel_speed_max")  # need [base.wheels] (THEORY §12c)
 #: what each class's drawn value is (summary.md says it)
 CLASS_KIND = {"mass": "factor", "inertia": "factor", "length": "factor", "disturbance_amplitude": "factor",
               "theta0": "offset [rad or m]", "momentum": "offset [N s, N m s]", "target_mass": "factor",
-              "target_inertia": "factor", "grasp_offset": "offset [m], tool frame", "tumble_rate": "factor"}
+              "target_inertia": "factor", "grasp_offset": "offset [m], tool frame", "tumble_rate": "factor",
+              "wheel_inertia": "factor", "wheel_speed_max": "factor"}
 _STREAM = {name: k + 1 for k, name in enumerate(CLASSES)}  # 0 is the run's own seed
 AXIS6 = ("fx", "fy", "fz", "nx", "ny", "nz")  # Ψ0 = [linear; angular], as the Dataset's axis6
 
@@ -50,6 +55,7 @@ class Plan:
     draws: tuple[Draw, ...]
     origin: str  # "[sweep]", "[plant.random]" or both; "the scenario's own plant" when nominal
     nominal: bool = False  # one sample: the scenario's own case, as ``ffsm run`` runs it (its seed the run's)
+    metrics: tuple[str, ...] = ()  # metric columns beyond job.METRIC_COLUMNS: the wheels' (WHEEL_METRICS)
 
     @property
     def columns(self) -> list[str]:
@@ -97,8 +103,10 @@ def plan_of(case: Case, seed: int | None = None, nominal: bool = False) -> Plan:
     does not fit the model (an unknown joint, a disturbance factor without a disturbance).
     """
     sc, src, model = case.scenario, case.source, case.nominal
+    extra = WHEEL_METRICS if case.sim_kwargs.get("wheels") is not None else ()
     if nominal:
-        return Plan(int(case.sim_kwargs["seed"] if seed is None else seed), (), "the scenario's own plant", True)
+        return Plan(int(case.sim_kwargs["seed"] if seed is None else seed), (), "the scenario's own plant", True,
+                    extra)
     spec = sc.sweep
     given: dict[str, Distribution] = {}
     origin = []
@@ -130,7 +138,7 @@ def plan_of(case: Case, seed: int | None = None, nominal: bool = False) -> Plan:
             continue
         if c in TARGET_CLASSES and sc.capture is None:
             raise ScenarioError(f"{src}: sweep.{c}: the scenario has no [capture] target to vary")
-        if c in ("target_mass", "target_inertia", "tumble_rate"):
+        if c in ("target_mass", "target_inertia", "tumble_rate") or c in WHEEL_CLASSES:
             idx, cols = (0,), (c,)
         elif c == "grasp_offset":
             chosen = dist.axes or ["x", "y", "z"]
@@ -165,7 +173,7 @@ def plan_of(case: Case, seed: int | None = None, nominal: bool = False) -> Plan:
         draws.append(Draw(c, dist, idx, cols))
     sweep_seed = seed if seed is not None else (spec.seed if spec is not None and spec.seed is not None
                                                 else sc.seed)
-    return Plan(int(sweep_seed), tuple(draws), " and ".join(origin) or "[sweep]")
+    return Plan(int(sweep_seed), tuple(draws), " and ".join(origin) or "[sweep]", False, extra)
 
 
 def sample_case(case: Case, plan: Plan, i: int) -> Case:
@@ -226,6 +234,20 @@ def sample_case(case: Case, plan: Plan, i: int) -> Case:
             target = capture_target(sc.capture, case.source, one("target_mass"), one("target_inertia"), offset,
                                     one("tumble_rate"))
             sim_kwargs["capture"] = build_capture(sc_i, nominal, case.task, case.source, target=target)
+    if any(c in values for c in WHEEL_CLASSES):
+        # this sample's wheels (THEORY §12c): every wheel's inertia and speed limit times the drawn factors
+        from ..model.wheels import ReactionWheels
+
+        w = case.sim_kwargs["wheels"]
+        k_J = float(values["wheel_inertia"][0]) if "wheel_inertia" in values else 1.0
+        k_w = float(values["wheel_speed_max"][0]) if "wheel_speed_max" in values else 1.0
+        with derived(case.source, f"sweep (wheels) of sample {i}", "its wheels: "):
+            wheels = ReactionWheels(w.axes, w.inertia * k_J, w.torque_max, w.speed_max * k_w, w.friction, w.speed0,
+                                    where=w.where)
+            from ..model.wheels import plant_with_wheels
+
+            plant_with_wheels(plant, wheels)  # rotors the sample's base cannot hold: refused, one line
+        sim_kwargs["wheels"] = wheels
     return replace(case, scenario=sc_i, plant=plant, trajectory=trajectory, disturbance=disturbance,
                    sim_kwargs=sim_kwargs)
 

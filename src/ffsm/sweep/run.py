@@ -129,7 +129,7 @@ def run_sweep(scenario, out, samples: int, *, controllers: Sequence[str] | None 
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    schema = row_schema(plan.columns)
+    schema = row_schema(plan.columns, plan.metrics)
     with lock(out), stop_on_sigint() as stop:
         check_manifest(out, manifest(case, plan, eff_horizon))
         keep_scenario(out, case)
@@ -273,7 +273,7 @@ def finish(out: Path, samples: int, kinds: Sequence[str], plan: Plan, case: Case
     """Consolidate the stored rows into ``sweep.parquet`` (and ``sweep.csv``), ``summary.md`` and figures
     (after a Ctrl-C too: of what is stored)."""
     out = Path(out)
-    schema = row_schema(plan.columns)
+    schema = row_schema(plan.columns, plan.metrics)
     df = read_rows(out, schema)
     df = df[(df["sample"] < samples) & df["controller"].isin(list(kinds))]
     df = df.sort_values(["sample", "controller"], kind="stable").reset_index(drop=True)

@@ -27,13 +27,15 @@ from .job import METRIC_COLUMNS, RETRY_STATUSES, TEXT_COLUMNS
 from .plan import Plan
 
 
-def row_schema(columns: Sequence[str]):
+def row_schema(columns: Sequence[str], metrics: Sequence[str] = ()):
+    """The table's schema: the drawn ``columns``, METRIC_COLUMNS and the plan's own ``metrics`` (the wheels')."""
     import pyarrow as pa
 
     fields = [("sample", pa.int64()), ("controller", pa.string()), ("seed", pa.int64()), ("status", pa.string()),
               ("message", pa.string())]
     fields += [(c, pa.float64()) for c in columns]
     fields += [(c, pa.string() if c in TEXT_COLUMNS else pa.float64()) for c in METRIC_COLUMNS]
+    fields += [(c, pa.float64()) for c in metrics]
     return pa.schema(fields)
 
 
