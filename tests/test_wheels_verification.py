@@ -217,7 +217,7 @@ def test_check_says_a_wheel_is_too_small_and_its_numbers_hold_the_base(tmp_path)
     said = [ln for ln in res.output.splitlines() if "would saturate" in ln]
     assert len(said) == 1, res.output
     line = said[0]
-    assert "base.wheels: wheel 1 would saturate" in line
+    assert line.strip().startswith("warning: base.wheels: wheel 1 would saturate")
     hit = re.search(r"needs ([\d.]+) N m s of it \(([\d.]+) rad/s\), it holds ([\d.]+) N m s .*inertia ≥ ([\d.]+) "
                     r"kg m² .* speed_max ≥ ([\d.]+) rad/s", line)
     assert hit, line
@@ -237,8 +237,77 @@ def test_check_says_a_wheel_is_too_small_and_its_numbers_hold_the_base(tmp_path)
                    text.replace("speed_max = 5.0 ", f"speed_max = {w_adv!r} ")):
         assert edited != text
         c = build(edited, "p2_advised.toml", base_dir=ROOT / "scenarios")
-        assert not c.wheel_capacity()[1] or all("would saturate" not in ln for ln in c.wheel_capacity()[1])
+        assert all("would saturate" not in ln for ln in c.wheel_capacity()[1])
         d = _run(c, "PPASTDO")
         assert d.attrs["status"] == "ok"
         assert d.attrs["wheel_speed_excess"] < 0.0
         assert _held_and_turned(d) < 1.5 * roomy
+
+
+# ----------------------------------------------------------------------------------- a sweep of wheel sizes
+
+def test_a_sweep_of_the_wheels_inertia_finds_the_size_the_check_advises(tmp_path):
+    """[sweep.wheel_inertia] on p2_wheels with its 5 rad/s wheel: each sample's wheels are the declared ones with
+    the drawn factor on the inertia (the speed limit as declared), the table's wheel columns are that run's, and the
+    samples whose wheel saturates are exactly those below the inertia `ffsm check` advises."""
+    from ffsm.scenario.load import load
+    from ffsm.sweep import plan_of, run_sweep, sample_case
+
+    text = (ROOT / "scenarios/p2_wheels.toml").read_text().replace("speed_max = 600.0 ", "speed_max = 5.0 ")
+    path = tmp_path / "p2_wheel_sizes.toml"
+    path.write_text(text + '\n[sweep.wheel_inertia]\ndistribution = "uniform"\nlow = 1.0\nhigh = 12.0\n')
+    r = run_sweep(path, tmp_path / "out", 6, controllers=("PPASTDO",), workers=1, figures=False)
+    df = r.table.sort_values("wheel_inertia")
+    assert {"wheel_speed_peak", "wheel_speed_excess", "wheel_momentum_max"} <= set(df.columns)
+    case = load(path)
+    plan = plan_of(case)
+    row = df.iloc[0]
+    ci = sample_case(case, plan, int(row["sample"]))
+    assert ci.sim_kwargs["wheels"].inertia[0] == pytest.approx(0.05 * row["wheel_inertia"], rel=1e-15)
+    assert ci.sim_kwargs["wheels"].speed_max[0] == 5.0
+    ds = ffsm.simulate(ci.plant, ci.controller("PPASTDO"), ci.trajectory, **ci.sim_kwargs)
+    assert row["wheel_speed_peak"] == pytest.approx(float(np.abs(ds.wheel_speed.values).max()), rel=1e-12)
+    advised = float(re.search(r"inertia ≥ ([\d.]+) kg m²", "\n".join(case.wheel_capacity()[1])).group(1))
+    saturated = df["wheel_speed_excess"].to_numpy() >= 0.0
+    assert saturated.any() and not saturated.all()
+    assert np.array_equal(saturated, 0.05 * df["wheel_inertia"].to_numpy() < advised)
+
+
+def test_a_wheel_sweep_without_wheels_is_refused_in_one_line(tmp_path):
+    from ffsm.errors import ScenarioError
+
+    text = (ROOT / "scenarios/p2_nominal.toml").read_text()
+    with pytest.raises(ScenarioError) as exc:
+        build(text + '\n[sweep.wheel_inertia]\nlow = 0.5\nhigh = 2.0\n', "p2.toml", base_dir=ROOT / "scenarios")
+    msg = str(exc.value)
+    assert "sweep.wheel_inertia" in msg and "no [base.wheels]" in msg and "\n" not in msg
+    wheels = (ROOT / "scenarios/p2_wheels.toml").read_text()
+    with pytest.raises(ScenarioError, match=r"sweep\.wheel_speed_max\.high: value 1000.0: with "
+                                            r"base.wheels.speed_max = 600 it makes 6e\+05 rad/s"):
+        build(wheels + '\n[sweep.wheel_speed_max]\nlow = 0.5\nhigh = 1000.0\n', "p2.toml", base_dir=ROOT / "scenarios")
+
+
+def test_the_xarm7_capture_with_its_base_held_by_wheels():
+    """scenarios/xarm7_capture_wheels.toml (PP-ASTDO, auto gains sized and verified with the wheels): the funnel is
+    kept through the grasp, the whole system's momentum (target included before t_c) does not step across it, the
+    wheels hold the momentum the target brought about the base after it, within their speed limit, and the base is
+    back at its attitude at the end."""
+    from ffsm.scenario.load import load
+
+    case = load(ROOT / "scenarios/xarm7_capture_wheels.toml")
+    w = case.sim_kwargs["wheels"]
+    assert case.sized("PPASTDO").feasible
+    ds = _run(case, "PPASTDO")
+    a = ds.attrs
+    assert a["status"] == "ok" and a["capture_status"] == "done"
+    assert a["capture_momentum_jump"] < 1e-12 * np.abs(ds.momentum.values).max()
+    t, tc = ds.time.values, float(a["capture_time"])
+    hw = (ds.wheel_speed.values * w.inertia) @ w.axes
+    k, k1 = int(np.searchsorted(t, tc)), int(np.searchsorted(t, tc + 0.1))
+    # the impact itself barely moves them (a wheel keeps its absolute spin); within 0.1 s they take the jolt up
+    assert np.linalg.norm(hw[k] - hw[k - 1]) < 0.01 < 0.2 < np.linalg.norm(hw[k1] - hw[k - 1])
+    assert np.linalg.norm(hw[-1]) > 0.1 and a["wheel_speed_excess"] < 0.0
+    turned = 2.0 * np.arccos(np.clip(np.abs(ds.q.values[:, 3:7] @ ds.q.values[0, 3:7]), 0.0, 1.0))
+    assert np.degrees(turned[-1]) < 0.01 and np.degrees(turned).max() < 1.0
+    needs, lines = case.wheel_capacity()
+    assert all(n.needed < n.available for n in needs) and not [x for x in lines if "would saturate" in x]

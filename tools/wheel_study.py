@@ -8,6 +8,14 @@ base, and writes the table between the markers of docs/wheels.md and the sentenc
     python3 tools/wheel_study.py [--horizon 400] [--check]
 
 ``--check`` writes nothing and exits 1 if the files differ from what the runs give.
+
+    python3 tools/wheel_study.py --capture [--check]
+
+runs instead the xArm 7 capture with its base held by wheels (``scenarios/xarm7_capture_wheels.toml``, PP-ASTDO):
+the wheels' momentum before and after the grasp; what ``ffsm check`` says of the same scenario with wheels 50 times
+lighter (too small); and the sweep of wheel sizes of ``scenarios/xarm7_capture_wheels_sweep.toml`` as
+``ffsm sweep scenarios/xarm7_capture_wheels_sweep.toml -n 16 -c PPASTDO -o DIR`` runs it; and writes the section
+between the ``wheel-capture`` markers of docs/wheels.md.
 """
 
 from __future__ import annotations
@@ -124,15 +132,76 @@ def replace_between(text: str, tag: str, body: str) -> str:
     return pat.sub(lambda m: m.group(1) + body + m.group(2), text)
 
 
+#: the capture study (``--capture``): the scenario, its sweep of wheel sizes, the samples, and the too-small wheel
+CAPTURE = "scenarios/xarm7_capture_wheels.toml"
+CAPTURE_SWEEP = "scenarios/xarm7_capture_wheels_sweep.toml"
+SWEEP_SAMPLES = 16
+SMALL = 50.0  # the too-small wheel: the declared inertia divided by this
+
+
+def capture_section() -> str:
+    """The wheel-capture section of docs/wheels.md (module docstring)."""
+    import tempfile
+
+    import pandas as pd
+
+    from ffsm.scenario.load import build, load
+    from ffsm.study import simulate_case
+    from ffsm.sweep import run_sweep
+
+    case = load(ROOT / CAPTURE)
+    w = case.sim_kwargs["wheels"]
+    ds = simulate_case(case, "PPASTDO")
+    t, tc = ds.time.values, float(ds.attrs["capture_time"])
+    hw = (ds.wheel_speed.values * w.inertia) @ w.axes
+    norm = np.linalg.norm(hw, axis=1)
+    before, after = t < tc, t >= tc
+    turned = np.degrees(_turned(ds.q.values))
+    lines = [f"The capture of `{CAPTURE}` (PP-ASTDO, auto gains; three orthogonal wheels, J = {w.inertia[0]:g} kg m², "
+             f"{w.torque_max[0]:g} N m, {w.speed_max[0]:g} rad/s) (`python3 tools/wheel_study.py --capture`): status "
+             f"{ds.attrs['status']}, smallest funnel margin {float(np.nanmin(ds.margin.values)):.3g}; the wheels' "
+             f"momentum ‖h_w‖ up to {norm[before].max():.3g} N m s before the grasp at t_c = {tc:g} s, "
+             f"{norm[after].max():.3g} N m s after it (wheel speed up to {np.abs(ds.wheel_speed.values).max():.3g} "
+             f"rad/s) and {norm[-1]:.3g} N m s at the end, h_w = [{', '.join(f'{x:.3g}' for x in hw[-1])}] N m s "
+             f"(base frame); the base turned at most {turned.max():.3g}° ({turned[-1]:.2g}° at the end).", ""]
+    text = (ROOT / CAPTURE).read_text(encoding="utf-8")
+    small = w.inertia[0] / SMALL
+    edited = text.replace("inertia = 0.01 ", f"inertia = {small:g} ")
+    said = build(edited, "xarm7_capture_small_wheels.toml", ROOT / "scenarios").wheel_capacity()[1]
+    lines += [f"With wheels {SMALL:g} times lighter (inertia = {small:g}) `ffsm check` says, before any run:", "",
+              "```", *(f"  {x}" for x in said), "```", ""]
+    with tempfile.TemporaryDirectory() as tmp:
+        r = run_sweep(ROOT / CAPTURE_SWEEP, Path(tmp) / "sweep", SWEEP_SAMPLES, controllers=("PPASTDO",),
+                      figures=False)
+        df = pd.DataFrame(r.table).sort_values("wheel_inertia")
+    lines += [f"The sweep of wheel sizes, `ffsm sweep {CAPTURE_SWEEP} -n {SWEEP_SAMPLES} -c PPASTDO -o DIR` (one "
+              "factor on every wheel's inertia, speed limit 600 rad/s as declared), sorted by the inertia:", "",
+              "| sample | J [kg m²] | J φ̇_max [N m s] | wheel speed, max [rad/s] | saturated | wheel momentum, max "
+              "[N m s] | at the torque limit [s] | base turned, max [°] | status | smallest funnel margin |",
+              "|---:|---:|---:|---:|---|---:|---:|---:|---|---:|"]
+    for row in df.itertuples(index=False):
+        J = w.inertia[0] * row.wheel_inertia
+        lines.append(f"| {row.sample} | {J:.3g} | {J * w.speed_max[0]:.3g} | {row.wheel_speed_peak:.4g} | "
+                     f"{'yes' if row.wheel_speed_excess >= 0 else 'no'} | {row.wheel_momentum_max:.3g} | "
+                     f"{row.wheel_torque_saturated_time:.3g} | {np.degrees(row.base_attitude_max):.3g} | "
+                     f"{row.status} | {row.funnel_margin:.3g} |")
+    return "\n".join(lines) + "\n"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizon", type=float, default=400.0)
     ap.add_argument("--check", action="store_true")
+    ap.add_argument("--capture", action="store_true", help="the xArm 7 capture with wheels and its sweep of sizes")
     a = ap.parse_args()
-    rows, ur5 = runs(a.horizon), ur5_runs()
+    if a.capture:
+        targets = [(ROOT / "docs/wheels.md", "wheel-capture", capture_section())]
+    else:
+        rows, ur5 = runs(a.horizon), ur5_runs()
+        targets = [(ROOT / "docs/wheels.md", "wheel-study", table(rows, a.horizon, ur5)),
+                   (ROOT / "README.md", "wheel-study", sentence(rows, a.horizon))]
     changed = False
-    for path, tag, body in ((ROOT / "docs/wheels.md", "wheel-study", table(rows, a.horizon, ur5)),
-                            (ROOT / "README.md", "wheel-study", sentence(rows, a.horizon))):
+    for path, tag, body in targets:
         old = path.read_text(encoding="utf-8")
         new = replace_between(old, tag, body)
         if new != old:

@@ -559,10 +559,12 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
         from .model.wheels import describe_base
 
         typer.echo(f"  {describe_base(case.sim_kwargs['wheels'], case.sim_kwargs['base_control'], sc.timing.Ts)}")
+        from .sim.wheel_sizing import SPARE
+
         needs, lines = case.wheel_capacity()  # the task's wheel momentum against J φ̇_max (THEORY §12c)
         for line in lines:
-            typer.echo(f"  warning: {line}")
-        if needs and not lines:
+            typer.echo(f"  {line}")
+        if needs and not any(w.speed * SPARE > w.speed_max for w in needs):
             typer.echo("  wheels: the task needs at most " + ", ".join(
                 f"{w.needed:.3g} of {w.available:.3g} N m s (wheel {w.wheel})" for w in needs) + " (THEORY §12c)")
     typer.echo(f"  task: {', '.join(case.task.names)} of frame {case.task.frame or case.nominal.default_tool!r}")

@@ -381,8 +381,8 @@ class Case:
     def wheel_capacity(self):
         """(each wheel's need, the lines ``ffsm check`` prints) of the scenario's reaction wheels against the task
         (THEORY §12c, "The wheels' capacity"; :func:`ffsm.sim.wheel_sizing.capacity`): the task run on the plant
-        under the declared disturbance with the wheels' speed limits lifted. ([], []) without wheels; computed once
-        per scenario text."""
+        with the wheels' speed limits lifted (without the declared disturbance, which the provisional controller of
+        that run is not sized for). ([], []) without wheels; computed once per scenario text."""
         kw = self.sim_kwargs
         if kw.get("wheels") is None:
             return [], []
@@ -397,7 +397,7 @@ class Case:
                                                       "wheels", "base_control")},
                          trajectory_for=lambda model: build_trajectory(self.scenario, model, self.task, self.source))
             try:
-                _SIZED[key] = capacity(pb, self.plant, self.disturbance)
+                _SIZED[key] = capacity(pb, self.plant)
             except FfsmError as exc:
                 raise ScenarioError(f"{self.source}: base.wheels: the task's run with the wheels could not be made "
                                     f"({exc})") from None

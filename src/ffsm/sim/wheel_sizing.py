@@ -100,12 +100,13 @@ def _lifted(wheels, inertia=None):
 
 
 def capacity(pb, plant=None, disturbance=None) -> tuple[list[WheelNeed], list[str]]:
-    """(each wheel's need, the lines ``ffsm check`` prints; THEORY §12c, "The wheels' capacity"): the task's run with
-    the wheels' speed limits lifted (the provisional controller of the sizing's nominal run, on ``plant`` under
-    ``disturbance``, the base controller as declared); a wheel whose speed goes past φ̇_max/SPARE would saturate:
-    one line names it, the momentum needed and available (N m s) and the speed, and the smallest inertia (its
-    own run verifies it holds with SPARE to spare, the others as declared) or speed limit (SPARE × the peak, each
-    rounded up to two digits) that holds it. A wheel that sits at its torque limit gets a line too."""
+    """(each wheel's need, the lines ``ffsm check`` prints, each "warning: …" or "note: …") (THEORY §12c, "The
+    wheels' capacity"). The task's run with the wheels' speed limits lifted: the provisional controller of the
+    sizing's nominal run, on ``plant`` under ``disturbance`` (none by default), the base controller as declared.
+    A wheel whose speed goes past φ̇_max/SPARE would saturate: one line names it, the momentum needed and
+    available (N m s), its speed, and the smallest inertia (its own run verifies it holds with SPARE to spare, the
+    other wheels as declared) or speed limit (SPARE × the peak), each rounded up to two digits, that holds it. A
+    wheel that sits at its torque limit gets a note."""
     from ..errors import FfsmError
     from .gain_check import two_digits
     from .sizing import nominal_run
@@ -118,7 +119,7 @@ def capacity(pb, plant=None, disturbance=None) -> tuple[list[WheelNeed], list[st
     for w in needs:
         i = w.wheel - 1
         if w.torque_time > 0:
-            lines.append(f"{wheels.where}: wheel {w.wheel} sits at its torque limit {w.torque_max:g} N m for "
+            lines.append(f"note: {wheels.where}: wheel {w.wheel} sits at its torque limit {w.torque_max:g} N m for "
                          f"{w.torque_time:.3g} s of the task's run{stopped}: the base is held less tightly there "
                          "(THEORY §12c)")
         if w.speed * SPARE <= w.speed_max:
@@ -138,9 +139,9 @@ def capacity(pb, plant=None, disturbance=None) -> tuple[list[WheelNeed], list[st
             cand = two_digits(cand * peak * SPARE / w.speed_max, up=True)
         by_inertia = (f"inertia ≥ {held:g} kg m² (wheel {w.wheel}; its run peaks at {peak:.3g} rad/s)" if held
                       else "no inertia the base can hold")
-        lines.append(f"{wheels.where}: wheel {w.wheel} would saturate: the task needs {w.needed:.3g} N m s of it "
-                     f"({w.speed:.3g} rad/s), it holds {w.available:.3g} N m s (inertia {w.inertia:g} kg m² × "
-                     f"speed_max {w.speed_max:g} rad/s){stopped}; {by_inertia} or speed_max ≥ "
+        lines.append(f"warning: {wheels.where}: wheel {w.wheel} would saturate: the task needs {w.needed:.3g} "
+                     f"N m s of it ({w.speed:.3g} rad/s), it holds {w.available:.3g} N m s (inertia {w.inertia:g} "
+                     f"kg m² × speed_max {w.speed_max:g} rad/s){stopped}; {by_inertia} or speed_max ≥ "
                      f"{two_digits(SPARE * w.speed, up=True):g} rad/s holds it with {round(100 * (SPARE - 1))} % to "
                      "spare (THEORY §12c)")
     return needs, lines
