@@ -23,8 +23,8 @@ INSIDE = {
     "model": [{"perturb"}, {"model"}, {"builders", "mount", "payload", "wheels"}, {"urdf"}],
     "control": [{"funnel", "task", "trajectory"}, {"kernels"}, {"base"}, {"ppsmc", "ppastdo", "baselines"},
                 {"sample"}],
-    "sim": [{"plant_kernels", "features", "integrator", "world", "capture"}, {"wheel_kernels"}, {"loop"}, {"simulate"},
-            {"sizing"}, {"gain_check"}],
+    "sim": [{"plant_kernels", "features", "integrator", "world", "capture", "wheel_sizing"}, {"wheel_kernels"},
+            {"loop"}, {"simulate"}, {"sizing"}, {"gain_check"}, {"wheel_capacity"}],
     "sweep": [{"plan"}, {"job"}, {"store"}, {"execute"}, {"report"}, {"run"}],
     "tune": [{"page"}, {"search"}],
 }

@@ -559,7 +559,7 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
         from .model.wheels import describe_base
 
         typer.echo(f"  {describe_base(case.sim_kwargs['wheels'], case.sim_kwargs['base_control'], sc.timing.Ts)}")
-        from .sim.wheel_sizing import SPARE
+        from .sim.wheel_capacity import SPARE
 
         needs, lines = case.wheel_capacity()  # the task's wheel momentum against J φ̇_max (THEORY §12c)
         for line in lines:

@@ -380,7 +380,7 @@ class Case:
 
     def wheel_capacity(self):
         """(each wheel's need, the lines ``ffsm check`` prints) of the scenario's reaction wheels against the task
-        (THEORY §12c, "The wheels' capacity"; :func:`ffsm.sim.wheel_sizing.capacity`): the task run on the plant
+        (THEORY §12c, "The wheels' capacity"; :func:`ffsm.sim.wheel_capacity.capacity`): the task run on the plant
         with the wheels' speed limits lifted (without the declared disturbance, which the provisional controller of
         that run is not sized for). ([], []) without wheels; computed once per scenario text."""
         kw = self.sim_kwargs
@@ -389,7 +389,7 @@ class Case:
         key = (_sizing_key(self.text), "wheel capacity")
         if key not in _SIZED:
             from ..sim.sizing import Problem
-            from ..sim.wheel_sizing import capacity
+            from ..sim.wheel_capacity import capacity
 
             pb = Problem(self.nominal, self.task, self.funnel, self.trajectory, kw["Ts"], kw["horizon"], kw["theta0"],
                          capture=self.declared_capture(),
