@@ -15,7 +15,7 @@ import ffsm
 from ffsm.control import CONTROLLERS
 from ffsm.model.wheels import ReactionWheels, plant_with_wheels
 from ffsm.scenario.load import build
-from ffsm.sim.wheel_sizing import envelope, wheel_wrench
+from ffsm.sim.wheel_sizing import envelope, wheel_wrench, wheel_wrench_along
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 
@@ -311,3 +311,20 @@ def test_the_xarm7_capture_with_its_base_held_by_wheels():
     assert np.degrees(turned[-1]) < 0.01 and np.degrees(turned).max() < 1.0
     needs, lines = case.wheel_capacity()
     assert all(n.needed < n.available for n in needs) and not [x for x in lines if "would saturate" in x]
+
+
+def test_the_wrench_along_a_run_does_not_difference_across_a_capture():
+    """wheel_wrench_along with the capture's time: ω̇_b differenced on either side of the jump, so the rows next to
+    it hold no 1/T_s spike; without the cut they do (the impact is an impulse, THEORY §12a)."""
+    import xarray as xr
+
+    wheels = ReactionWheels([[0, 0, 1.0]], 0.5)
+    t = np.arange(10) * 1e-3
+    v = np.zeros((10, 8))
+    v[5:, 5] = 0.2  # ω_z jumps between t = 4 and 5 ms
+    ds = xr.Dataset({"v": (("time", "v_index"), v), "wheel_speed": (("time", "wheel"), np.zeros((10, 1))),
+                     "wheel_torque": (("time", "wheel"), np.zeros((10, 1)))}, coords={"time": t})
+    spiked = wheel_wrench_along(ds, wheels, None)
+    cut = wheel_wrench_along(ds, wheels, 5e-3)
+    assert np.abs(spiked[4:6, 5]).max() == pytest.approx(0.5 * 0.2 / 2e-3)
+    assert np.abs(cut).max() < 1e-9

@@ -630,9 +630,10 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
             plant = (f" of the declared plant with its {features} (stressed: {sized.plant_stress}, THEORY §12b)"
                      if sized.plant_stress else "")
             runs = len(sized.verification)
+            ref = "THEORY §10c"
             if case.sim_kwargs.get("wheels") is not None:  # every run has them (THEORY §10c step 4, §12c)
-                plant += ", with the base's reaction wheels and its controller as declared (THEORY §12c)"
-            typer.echo(f"    verified on {runs} stressed run{'s' if runs > 1 else ''}{plant} (THEORY §10c): smallest "
+                plant, ref = plant + ", with the base's reaction wheels and its controller as declared", ref + ", §12c"
+            typer.echo(f"    verified on {runs} stressed run{'s' if runs > 1 else ''}{plant} ({ref}): smallest "
                        f"funnel margin {_compact(sized.verified_margin)}, required ≥ "
                        f"{_compact(sized.margin_required)}")
         if sized is not None and not spec.auto and not sized.feasible:

@@ -391,7 +391,8 @@ def _bounds(pb: Problem) -> Bounds:
     # the base's wheels and controller (THEORY §12c): the wrench they put on the locked model, along the nominal run
     # (which has them), its envelope between the bound's samples
     wheels = pb.initial.get("wheels")
-    F_w = None if wheels is None or "wheel_speed" not in ds else envelope(wheel_wrench_along(ds, wheels), idx)
+    cut = None if capture is None else capture.sample(Ts) * Ts  # the impact: no finite wrench across it
+    F_w = None if wheels is None or "wheel_speed" not in ds else envelope(wheel_wrench_along(ds, wheels, cut), idx)
     D_ext = np.zeros((len(idx), m))
     D_w = np.zeros((len(idx), m))  # the wheels' share of D_ext
     D_mod = np.zeros((len(idx), m))

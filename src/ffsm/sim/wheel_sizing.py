@@ -30,12 +30,17 @@ def wheel_wrench(wheels, omega, domega, dphi, tau_w) -> np.ndarray:
     return out
 
 
-def wheel_wrench_along(ds, wheels) -> np.ndarray:
+def wheel_wrench_along(ds, wheels, cut: float | None = None) -> np.ndarray:
     """F_w at every logged row of run ``ds`` (which logged ``wheel_speed`` and ``wheel_torque``), ω̇_b by central
-    differences of the logged base rate (one-sided at the ends)."""
+    differences of the logged base rate (one-sided at the ends); ``cut``: the time of a capture's impact, where ω_b
+    jumps — the differences stay on either side of it (an impulse is no finite wrench, THEORY §12a)."""
     t = ds.time.values
     omega = ds.v.values[:, 3:6]
-    domega = np.gradient(omega, t, axis=0) if len(t) > 1 else np.zeros_like(omega)
+    domega = np.zeros_like(omega)
+    edges = [0, len(t)] if cut is None else [0, int(np.searchsorted(t, cut - 1e-12)), len(t)]
+    for a, b in zip(edges[:-1], edges[1:], strict=False):
+        if b - a > 1:
+            domega[a:b] = np.gradient(omega[a:b], t[a:b], axis=0)
     return wheel_wrench(wheels, omega, domega, ds.wheel_speed.values, ds.wheel_torque.values)
 
 
