@@ -185,6 +185,7 @@ def test_a_capture_with_the_base_held_by_wheels_keeps_the_total_momentum_in_the_
     assert np.abs(h - h[0]).max() < 1e-9
     assert a["capture_momentum_jump"] < 1e-13
     assert np.linalg.norm(np.asarray(eval(a["capture_target_momentum"]))) > 1e-3
+    assert len(eval(a["capture_velocity_jump"])) == arm.nv  # ν's jump, the arm's and base's (not the wheels')
     # the wheels' momentum about z changes at the grasp and holds what the base would have taken
     hw = ds.wheel_speed.values * wheels.inertia @ wheels.axes
     assert abs(hw[kc + 5, 2] - hw[kc - 1, 2]) > 1e-3

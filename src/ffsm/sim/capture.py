@@ -174,7 +174,9 @@ class CaptureEvent:
             r = self.result
             a.update(capture_energy_lost=r.energy_lost, capture_energy_lost_formula=r.energy_lost_formula,
                      capture_momentum_jump=float(np.linalg.norm(r.momentum_after - r.momentum_before)),
-                     capture_velocity_jump=(r.v_plus - r.v_minus).tolist(), capture_impulse=r.impulse.tolist(),
+                     # ν's jump (base and joints; the wheels' rates, with wheels, jump by −a_iᵀΔω_b, THEORY §12c)
+                     capture_velocity_jump=(r.v_plus - r.v_minus)[:self.plant_before.nv].tolist(),
+                     capture_impulse=r.impulse.tolist(),
                      capture_target_momentum=r.target_momentum.tolist())
         if len(segments) > 1:
             _, f, sign = segments[-1]
