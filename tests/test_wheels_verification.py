@@ -243,6 +243,13 @@ def test_check_says_a_wheel_is_too_small_and_its_numbers_hold_the_base(tmp_path)
         assert d.attrs["status"] == "ok"
         assert d.attrs["wheel_speed_excess"] < 0.0
         assert _held_and_turned(d) < 1.5 * roomy
+    # and `ffsm check` of the advised inertia says how much of the wheel the task takes, no warning
+    path.write_text(text.replace("inertia = 0.05 ", f"inertia = {J_adv!r} "))
+    res = CliRunner().invoke(app, ["check", str(path), "-c", "PPASTDO"])
+    assert res.exit_code == 0 and "would saturate" not in res.output
+    took = re.search(r"wheels: the task needs at most ([\d.]+) of ([\d.]+) N m s \(wheel 1\)", res.output)
+    assert took, res.output
+    assert float(took.group(2)) == pytest.approx(J_adv * 5.0, rel=1e-2) and float(took.group(1)) * 1.1 <= J_adv * 5.0
 
 
 # ----------------------------------------------------------------------------------- a sweep of wheel sizes

@@ -565,8 +565,11 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
         for line in lines:
             typer.echo(f"  {line}")
         if needs and not any(w.speed * SPARE > w.speed_max for w in needs):
+            def held(w):
+                return f"of {w.available:.3g} N m s" if w.available < float("inf") else "N m s (no speed limit)"
+
             typer.echo("  wheels: the task needs at most " + ", ".join(
-                f"{w.needed:.3g} of {w.available:.3g} N m s (wheel {w.wheel})" for w in needs) + " (THEORY §12c)")
+                f"{w.needed:.3g} {held(w)} (wheel {w.wheel})" for w in needs) + " (THEORY §12c)")
     typer.echo(f"  task: {', '.join(case.task.names)} of frame {case.task.frame or case.nominal.default_tool!r}")
     f = case.funnel
     typer.echo(f"  funnel: rho0 {f.rho0.tolist()}, rho_inf {f.rho_inf.tolist()}, l {f.l.tolist()}, "
