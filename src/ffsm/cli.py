@@ -559,6 +559,17 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
         from .model.wheels import describe_base
 
         typer.echo(f"  {describe_base(case.sim_kwargs['wheels'], case.sim_kwargs['base_control'], sc.timing.Ts)}")
+        from .sim.wheel_capacity import SPARE
+
+        needs, lines = case.wheel_capacity()  # the task's wheel momentum against J φ̇_max (THEORY §12c)
+        for line in lines:
+            typer.echo(f"  {line}")
+        if needs and not any(w.speed * SPARE > w.speed_max for w in needs):
+            def held(w):
+                return f"of {w.available:.3g} N m s" if w.available < float("inf") else "N m s (no speed limit)"
+
+            typer.echo("  wheels: the task needs at most " + ", ".join(
+                f"{w.needed:.3g} {held(w)} (wheel {w.wheel})" for w in needs) + " (THEORY §12c)")
     typer.echo(f"  task: {', '.join(case.task.names)} of frame {case.task.frame or case.nominal.default_tool!r}")
     f = case.funnel
     typer.echo(f"  funnel: rho0 {f.rho0.tolist()}, rho_inf {f.rho_inf.tolist()}, l {f.l.tolist()}, "
@@ -622,7 +633,10 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
             plant = (f" of the declared plant with its {features} (stressed: {sized.plant_stress}, THEORY §12b)"
                      if sized.plant_stress else "")
             runs = len(sized.verification)
-            typer.echo(f"    verified on {runs} stressed run{'s' if runs > 1 else ''}{plant} (THEORY §10c): smallest "
+            ref = "THEORY §10c"
+            if case.sim_kwargs.get("wheels") is not None:  # every run has them (THEORY §10c step 4, §12c)
+                plant, ref = plant + ", with the base's reaction wheels and its controller as declared", ref + ", §12c"
+            typer.echo(f"    verified on {runs} stressed run{'s' if runs > 1 else ''}{plant} ({ref}): smallest "
                        f"funnel margin {_compact(sized.verified_margin)}, required ≥ "
                        f"{_compact(sized.margin_required)}")
         if sized is not None and not spec.auto and not sized.feasible:

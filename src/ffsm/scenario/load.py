@@ -375,6 +375,31 @@ class Case:
         return f"controllers.{kind}.gains: auto: {alone.why(Ts, rho_inf)} (and with {set_} set beside auto)"
 
 
+    def wheel_capacity(self):
+        """(each wheel's need, the lines ``ffsm check`` prints) of the scenario's reaction wheels against the task
+        (THEORY §12c, "The wheels' capacity"; :func:`ffsm.sim.wheel_capacity.capacity`): the task run on the plant
+        with the wheels' speed limits lifted (without the declared disturbance, which the provisional controller of
+        that run is not sized for). ([], []) without wheels; computed once per scenario text."""
+        kw = self.sim_kwargs
+        if kw.get("wheels") is None:
+            return [], []
+        key = (_sizing_key(self.text), "wheel capacity")
+        if key not in _SIZED:
+            from ..sim.sizing import Problem
+            from ..sim.wheel_capacity import capacity
+
+            pb = Problem(self.nominal, self.task, self.funnel, self.trajectory, kw["Ts"], kw["horizon"], kw["theta0"],
+                         capture=self.declared_capture(),
+                         initial={k: kw[k] for k in ("dtheta0", "momentum0", "base_position", "base_quaternion",
+                                                      "wheels", "base_control")},
+                         trajectory_for=lambda model: build_trajectory(self.scenario, model, self.task, self.source))
+            try:
+                _SIZED[key] = capacity(pb, self.plant)
+            except FfsmError as exc:
+                raise ScenarioError(f"{self.source}: base.wheels: the task's run with the wheels could not be made "
+                                    f"({exc})") from None
+        return _SIZED[key]
+
     def verified(self, kind: str):
         """Controller ``kind``'s explicit gains (a funnel law's, not auto) run on the verification runs of the auto
         gains, the declared plant's features included (THEORY §10c step 4, :func:`ffsm.sim.gain_check.verify_given`):
@@ -423,6 +448,8 @@ class Case:
                         theta0=kw["theta0"], uncertainty=unc, disturbance=dist, controllers=(kind,),
                         dtheta0=kw["dtheta0"], momentum0=kw["momentum0"], base_position=kw["base_position"],
                         base_quaternion=kw["base_quaternion"], capture=self.declared_capture(),
+                        # the base's wheels and controller as declared (THEORY §10c step 4, §12c): in every run
+                        **{k: kw[k] for k in ("wheels", "base_control") if kw.get(k) is not None},
                         target_range=target_range(self), tau_max=spec.tau_max, fixed=fixed,
                         # the advice (a T_s and a ρ∞ that pass) is for the sized gains, not for fixed ones
                         advise=not (with_fixed and self._fixed_gains(kind)),
@@ -828,7 +855,7 @@ def build_features(sc: Scenario, plant: Model, source: str, sim_kwargs: dict) ->
 def build_wheels(sc: Scenario, plant: Model, source: str) -> dict:
     """``{wheels, base_control}`` of ``simulate`` from [base.wheels] and [base.control] (THEORY §12c), checked
     against the plant and the timing before anything runs (rotors the base cannot hold, a rate that is not a whole
-    number of samples, wheels beside a capture, not supported yet); {} without them."""
+    number of samples); {} without them."""
     b = sc.base
     if b is None or (b.wheels is None and b.control.mode == "free-floating"):
         return {}
@@ -843,9 +870,6 @@ def build_wheels(sc: Scenario, plant: Model, source: str) -> dict:
         plant_with_wheels(plant, wheels)
     except ModelError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
-    if sc.capture is not None:
-        raise ScenarioError(f"{source}: base.wheels: reaction wheels with a [capture] are not supported yet (drop one "
-                            "of the two)")
     return {"wheels": wheels, "base_control": control}
 
 
