@@ -266,6 +266,69 @@ def test_view_replays_the_run(runner, p2_run, open_page):
     shoot(opened, "view_p2.png")
 
 
+@pytest.fixture(scope="module")
+def wheel_run(tmp_path_factory) -> Path:
+    """P2 with its base attitude held by one reaction wheel (scenarios/p2_wheels.toml), PP-ASTDO, 4 s."""
+    case = load(SCENARIOS / "p2_wheels.toml")
+    out = tmp_path_factory.mktemp("p2_wheels") / "PPASTDO"
+    from ffsm.study import simulate_case
+
+    write_run(simulate_case(case, "PPASTDO", horizon=4.0), case, out, figures=False)
+    return out / "result.nc"
+
+
+def test_the_wheels_momentum_is_what_the_total_holds_beyond_the_locked_model(wheel_run):
+    """h_w (THEORY §12c), from the logged wheel speeds, is the logged total momentum less the declared (rotors
+    locked) model's at the logged q, ν: an independent check of the arrow the replay draws, sample by sample."""
+    import base64
+
+    import ffsm
+    from ffsm.results.view import replay_payload, wheel_momentum
+
+    ds = read_result(wheel_run)
+    case = load(SCENARIOS / "p2_wheels.toml")
+    h = wheel_momentum(ds)
+    rows = np.arange(0, ds.time.size, 37)
+    locked = np.array([ffsm.momentum(case.plant, ds.q.values[i], ds.v.values[i]) for i in rows])
+    np.testing.assert_allclose(h[rows], ds.momentum.values[rows, 3:] - locked[:, 3:], atol=1e-8)
+    assert np.max(np.abs(h[:, 2])) > 0.1  # the wheel took the arm's reaction about z
+    pay = replay_payload(ds, case.plant)
+    (arrow,) = pay["arrows"]
+    drawn = np.frombuffer(base64.b64decode(arrow["vectors"]), dtype="<f4").astype(float).reshape(-1, 3)
+    peak = float(np.max(np.linalg.norm(h, axis=1)))
+    assert arrow["peak"] == pytest.approx(peak)
+    from ffsm.results.view import display_rows
+
+    shown = display_rows(ds.time.values)
+    np.testing.assert_allclose(drawn, h[shown] * pay["base_axes"] / peak, rtol=1e-5, atol=1e-6)
+    assert any("wheels' angular momentum" in n for n in pay["notes"])
+    assert replay_payload(read_result(wheel_run).drop_vars("wheel_speed"), case.plant)["arrows"] == []
+
+
+def test_view_draws_the_wheels_momentum_from_the_base(runner, wheel_run, open_page):
+    res = runner.invoke(app, ["view", str(wheel_run)])
+    assert res.exit_code == 0, res.output
+    page = wheel_run.parent / "view.html"
+    opened = open_page(page)
+    assert_clean(opened, page)
+    ds = read_result(wheel_run)
+    from ffsm.results.view import display_rows, wheel_momentum
+
+    h, shown = wheel_momentum(ds), display_rows(ds.time.values)
+    k = int(np.argmax(np.linalg.norm(h[shown], axis=1)))  # the frame of the longest arrow
+    opened.page.evaluate(f"window.ffsmViewers[0].seek({k})")
+    (v,) = opened.viewers()
+    (a,) = v["arrows"]
+    assert a["name"] == "wheel momentum" and a["visible"]
+    np.testing.assert_allclose(a["origin"], v["scene_base"], atol=1e-6)  # drawn from the base
+    hk = h[shown[k]]
+    cos = np.dot(a["vector"], hk) / (np.linalg.norm(a["vector"]) * np.linalg.norm(hk))
+    assert cos > 1 - 1e-5  # along the wheels' momentum of that frame
+    np.testing.assert_allclose(a["drawn_direction"], hk / np.linalg.norm(hk), atol=1e-5)  # as the scene draws it
+    assert a["drawn_length"] == pytest.approx(np.linalg.norm(a["vector"]), rel=1e-5)
+    shoot(opened, "view_p2_wheels.png")
+
+
 def test_view_of_a_7_joint_arm_draws_its_meshes(runner, arm_run, open_page):
     res = runner.invoke(app, ["view", str(arm_run), "--out", str(arm_run.parent / "arm.html")])
     assert res.exit_code == 0, res.output

@@ -98,6 +98,53 @@ def _shape_json(s) -> dict:
     return d
 
 
+#: the wheels' momentum arrow's colour (RGBA)
+WHEEL_MOMENTUM_COLOR = (0.85, 0.45, 0.05, 1.0)
+
+
+def _rotate(quat_xyzw: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Each row of ``v`` (base frame) in the inertial frame, by the base's attitude quaternion of its row."""
+    x, y, z, w = (quat_xyzw[:, i:i + 1] for i in range(4))
+    u = np.concatenate([x, y, z], axis=1)
+    c = np.cross(u, v)
+    return v + 2.0 * (w * c + np.cross(u, c))
+
+
+def wheel_momentum(ds: xr.Dataset) -> np.ndarray | None:
+    """The wheels' angular momentum relative to the base, h_w = Σ_i J_i φ̇_i a_i (THEORY §12c), in the inertial
+    frame, one row per sample; None for a run without wheels (or whose record of them is not readable)."""
+    import ast
+
+    if "wheel_speed" not in ds or "base_wheels" not in ds.attrs:
+        return None
+    try:
+        w = ast.literal_eval(str(ds.attrs["base_wheels"]))
+        axes = np.asarray(w["axes"], float).reshape(-1, 3)
+        inertia = np.broadcast_to(np.asarray(w["inertia"], float), (axes.shape[0],))
+    except (ValueError, SyntaxError, KeyError, TypeError):
+        return None
+    speed = np.asarray(ds["wheel_speed"].values, float)
+    if speed.ndim != 2 or speed.shape[1] != axes.shape[0]:
+        return None
+    axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
+    return _rotate(np.asarray(ds["q"].values[:, 3:7], float), (speed * inertia) @ axes)
+
+
+def _arrows(ds: xr.Dataset, rows: np.ndarray, length: float) -> tuple[list[dict], list[str]]:
+    """The arrows the replay draws from the base (the wheels' momentum), each scaled so that its longest is
+    ``length`` m, and the notes that say what they are."""
+    h = wheel_momentum(ds)
+    if h is None:
+        return [], []
+    peak = float(np.max(np.linalg.norm(h, axis=1))) if h.size else 0.0
+    k = length / peak if peak > 0.0 else 0.0
+    arrow = {"name": "wheel momentum", "color": list(WHEEL_MOMENTUM_COLOR), "peak": peak, "unit": "N m s",
+             "vectors": _b64(h[rows] * k, "<f4")}
+    note = (f"the orange arrow from the base is the wheels' angular momentum h_w (inertial frame; its longest, "
+            f"{peak:.3g} N m s, drawn {length:.3g} m long)") if peak > 0.0 else "the wheels never spin"
+    return [arrow], [note]
+
+
 def replay_payload(ds: xr.Dataset, model=None, shapes: Shapes | None = None, *,
                    desired_rotation: Callable[[np.ndarray], np.ndarray] | None = None, notes: Sequence[str] = (),
                    title: str | None = None, subtitle: str | None = None, max_frames: int = 1000,
@@ -160,6 +207,8 @@ def replay_payload(ds: xr.Dataset, model=None, shapes: Shapes | None = None, *,
             notes.append(f"the target ({cap.mass:.3g} kg, drawn as the box of its inertia) drifts free until "
                          f"t_c = {cap.time:.3g} s (its momentum as recorded, THEORY §12a), then moves with "
                          f"the {cap.frame}")
+    arrows, arrow_notes = _arrows(ds, rows, base_axes)  # as long as the base's axes: out of its box
+    notes.extend(arrow_notes)
     prow = _thin(t.size, plot_points)
     tool_path = ds["tool_position"].values[prow]
     des_path = pd[prow] if pd is not None else tool_path[:0]
@@ -191,7 +240,7 @@ def replay_payload(ds: xr.Dataset, model=None, shapes: Shapes | None = None, *,
                    "desired_pose": None if desired is None else _b64(desired, "<f4")},
         "paths": {"t": _b64(t[prow], "<f4"), "tool": _b64(tool_path, "<f4"), "desired": _b64(des_path, "<f4"),
                   "base": _b64(q[prow, :3], "<f4")},
-        "plot": plot, "events": events, "target": target,
+        "plot": plot, "events": events, "target": target, "arrows": arrows,
         "shapes": [_shape_json(s) for s in (shapes.shapes if shapes is not None and model is not None else [])],
     }
 

@@ -253,6 +253,26 @@
     return line;
   }
 
+  // an arrow along the group's +y from its origin: a shaft and a head (cylinders; the bundled three.js has no
+  // ArrowHelper), set to a direction and a length by setArrow
+  function arrowObject(rgba, radius) {
+    const g = new THREE.Group(), mat = material(rgba, true);
+    mat.depthTest = false; // drawn over the base's box, which it starts inside
+    const shaft = new THREE.Mesh(new THREE.CylinderGeometry(radius, radius, 1, 12), mat);
+    const head = new THREE.Mesh(new THREE.CylinderGeometry(0, 2.5 * radius, 1, 16), mat);
+    shaft.name = "shaft"; head.name = "head";
+    shaft.renderOrder = head.renderOrder = 10;
+    g.add(shaft); g.add(head);
+    g.userData.radius = radius;
+    return g;
+  }
+  function setArrow(g, dx, dy, dz, len) {
+    const r = g.userData.radius, headLen = Math.min(0.3 * len, 8 * r), shaftLen = len - headLen;
+    const [shaft, head] = g.children;
+    shaft.scale.set(1, shaftLen, 1); shaft.position.set(0, shaftLen / 2, 0);
+    head.scale.set(1, headLen, 1); head.position.set(0, shaftLen + headLen / 2, 0);
+    g.quaternion.setFromUnitVectors(new THREE.Vector3(0, 1, 0), new THREE.Vector3(dx, dy, dz));
+  }
   function setPose(obj, arr, off) {
     obj.position.set(arr[off], arr[off + 1], arr[off + 2]);
     obj.quaternion.set(arr[off + 3], arr[off + 4], arr[off + 5], arr[off + 6]);
@@ -324,6 +344,9 @@
     api.plotLabels = () => (plot ? plot.labels() : []); // each row's label, with its text's baseline
 
     let renderer = null, scene, camera, controls, nodes = [], tool, des, trail, baseTrail, stick = null, tgt = null;
+    const arrowData = (data.arrows || []).map((a) => ({ name: a.name, color: a.color, v: decode(a.vectors, Float32Array) }));
+    const arrowObjs = [];
+    let onlyWhat = null; // what api.only() draws (null: everything)
     let props = []; // what is neither a body, the tool nor the target: grid, axes, paths (hidden by only())
     if (hasWebGL()) {
       scene = new THREE.Scene();
@@ -350,6 +373,11 @@
         for (const s of target.shapes) tgt.add(shapeObject(s));
         tgt.add(axes(target.axes, false));
         scene.add(tgt);
+      }
+      for (const a of arrowData) { // from the base: the wheels' momentum (already scaled to metres)
+        const h = arrowObject(a.color, 0.012 * L);
+        h.name = a.name;
+        arrowObjs.push(h); props.push(h); scene.add(h);
       }
       tool = new THREE.Group(); tool.add(axes(0.35 * L, false)); scene.add(tool);
       if (desired) {
@@ -436,6 +464,12 @@
         setPose(tool, toolPose, k * 7);
         if (tgt) setPose(tgt, targetPose, k * 7);
         if (des) setPose(des, desired, k * 7);
+        arrowObjs.forEach((h, i) => {
+          const v = arrowData[i].v, len = Math.hypot(v[k * 3], v[k * 3 + 1], v[k * 3 + 2]);
+          h.position.set(bodyPose[k * B * 7], bodyPose[k * B * 7 + 1], bodyPose[k * B * 7 + 2]);
+          h.visible = len > 1e-6 && onlyWhat === null;
+          if (len > 1e-6) setArrow(h, v[k * 3] / len, v[k * 3 + 1] / len, v[k * 3 + 2] / len, len);
+        });
         let upto = 0;
         while (upto + 1 < pathT.length && pathT[upto + 1] <= times[k]) upto++;
         trail.geometry.setDrawRange(0, upto + 1);
@@ -471,6 +505,13 @@
         scene_tool: tool ? [tool.position.x, tool.position.y, tool.position.z] : null,
         scene_base: nodes.length ? [nodes[0].position.x, nodes[0].position.y, nodes[0].position.z] : null,
         scene_target: tgt ? [tgt.position.x, tgt.position.y, tgt.position.z] : null,
+        arrows: arrowObjs.map((h, i) => {
+          const v = arrowData[i].v;
+          const d = new THREE.Vector3(0, 1, 0).applyQuaternion(h.quaternion), [shaft, head] = h.children;
+          return { name: h.name, visible: h.visible, origin: [h.position.x, h.position.y, h.position.z],
+                   vector: [v[k * 3], v[k * 3 + 1], v[k * 3 + 2]], drawn_direction: [d.x, d.y, d.z],
+                   drawn_length: shaft.scale.y + head.scale.y };
+        }),
         meshes: nodes.reduce((s, g) => s + g.children.filter((c) => c.isMesh).length, 0),
         events: events.map((ev) => ev.t),
       };
@@ -480,6 +521,7 @@
     // projects them
     api.only = (what) => {
       if (!renderer) return;
+      onlyWhat = what;
       const shape = what && what.startsWith("shape:") ? what.slice(6) : null;
       for (let b = 0; b < B; b++) {
         nodes[b].visible = what === null || shape !== null || (what === "base" && b === 0) ||
