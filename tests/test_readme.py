@@ -349,6 +349,28 @@ def test_the_cold_start_times_are_the_benchmarks_and_name_its_commands():
     assert "`ffsm reproduce` (no animation)" not in text
 
 
+def test_the_suites_time_is_the_benchmarks():
+    """README's test-suite time is benchmarks/bench_suite.py's sentence of benchmarks/results/suite.json (a clean
+    clone, a fresh environment, the README's test command), and that run passed; pytest's summary line parsed."""
+    import importlib.util
+    import json
+
+    spec = importlib.util.spec_from_file_location("bench_suite", README.parent / "benchmarks" / "bench_suite.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    text = README.read_text(encoding="utf-8")
+    path = README.parent / "benchmarks" / "results" / "suite.json"
+    if not path.exists():  # the commit the benchmark measures, before it wrote its result: no time stated
+        assert f"{bench.BEGIN}{bench.END}" in text
+    else:
+        res = json.loads(path.read_text(encoding="utf-8"))
+        assert res["returncode"] == 0 and res["pytest"]["counts"]["passed"] > 1000
+        assert f"{bench.BEGIN}{bench.sentence(res)}{bench.END}" in text
+    got = bench.pytest_summary("x\n==== 1861 passed, 3 skipped, 7 warnings in 2057.62s (0:34:17) ====\n")
+    assert got == {"counts": {"passed": 1861, "skipped": 3, "warnings": 7}, "seconds": 2057.62}
+    assert bench.pytest_summary("no summary") is None
+
+
 # --------------------------------------------------------------------------- the robustness and tuning tables
 
 def _tables_tool():
