@@ -71,6 +71,7 @@ from .sim import (
     initial_state,
     simulate,
 )
+from .model.thrusters import Thrusters
 from .model.wheels import BaseControl, ReactionWheels
 from .sim.gain_check import size_gains
 from .sim.sizing import SizedGains, Uncertainty
@@ -90,6 +91,6 @@ __all__ = [
     "Controller", "PPSMC", "PPASTDO", "GJMComputedTorque", "TaskSMC", "SuperTwisting", "Funnel", "Task",
     "Trajectory", "Circle", "PointToPoint", "FunctionTrajectory", "Measurement", "Desired",
     "simulate", "Capture", "Target", "Impact", "impact", "Disturbance", "Sensors", "Sinusoid", "initial_state",
-    "PlantFeatures", "FlexibleJoints", "Friction", "Latency", "Actuators", "ReactionWheels", "BaseControl",
+    "PlantFeatures", "FlexibleJoints", "Friction", "Latency", "Actuators", "ReactionWheels", "BaseControl", "Thrusters",
     "FfsmError", "ModelError", "URDFError", "ScenarioError", "Refused", "ControlError", "ModelWarning",
 ]

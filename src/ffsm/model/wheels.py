@@ -1,8 +1,8 @@
 """Reaction wheels on the base and the base's attitude control (THEORY §12c).
 
 :class:`ReactionWheels` declares the wheels (axes in the base frame, axial rotor inertias, limits, friction,
-initial spin); :class:`BaseControl` the mode (free-floating or controlled-floating) and the attitude
-controller's gains and rate. :func:`plant_with_wheels` builds the plant's tree with each wheel a massless body
+initial spin); :class:`BaseControl` the mode (free-floating, controlled-floating or free-flying, THEORY §12d) and the
+base controller's gains and rate. :func:`plant_with_wheels` builds the plant's tree with each wheel a massless body
 on its own revolute joint at the base, the base's inertia reduced by the rotors' axial inertia (the declared
 base is the satellite with its wheels locked); the wheels' coordinates come after Θ.
 """
@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import ModelError
 from .model import Body, Model
 
-MODES = ("free-floating", "controlled-floating")
+MODES = ("free-floating", "controlled-floating", "free-flying")
 
 
 def _per_wheel(where: str, key: str, value, nw: int, *, lo: float, open_lo: bool, inf_ok: bool) -> np.ndarray:
@@ -97,31 +97,79 @@ class ReactionWheels:
                 "friction": self.friction.tolist(), "speed0": self.speed0.tolist()}
 
 
+def _gain(where: str, key: str, x, why: str, unit: str) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)) \
+            or not (math.isfinite(x) and x > 0):
+        raise ModelError(f"{where}.{key} = {x!r}: {why} needs a gain > 0 ({unit})")
+    return float(x)
+
+
 @dataclass
 class BaseControl:
-    """The base's mode (THEORY §12c): ``"free-floating"`` (the wheels free, τ_w = 0) or ``"controlled-floating"``
-    (quaternion feedback τ_c = −2 k_p ε − k_d ω̂_b delivered by the wheels, holding the attitude ``attitude``
-    (x, y, z, w; None: the initial one), sampled at ``rate`` Hz (None: every sample))."""
+    """The base's mode (THEORY §12c, §12d): ``"free-floating"`` (the wheels free, τ_w = 0, the thrusters idle),
+    ``"controlled-floating"`` (quaternion feedback τ_c = −2 k_p ε − k_d ω̂_b delivered by the wheels, holding the
+    attitude ``attitude`` (x, y, z, w; None: the initial one), sampled at ``rate`` Hz (None: every sample)) or
+    ``"free-flying"`` (that attitude hold, and the thrusters' force holding the base's origin at ``position``
+    (None: the initial one) by a PD of gains ``kp_position`` (N/m), ``kd_position`` (N·s/m); their torque unloads
+    the wheels, n = −``unload_gain`` h_w, from when a wheel reaches ``unload_at`` of its speed limit until every one
+    is back to ``unload_to`` of it (None: unload_at/2); ``unload_at`` None: no momentum management)."""
 
     mode: str = "free-floating"
     kp: float | None = None
     kd: float | None = None
     rate: float | None = None
     attitude: object = None
+    kp_position: float | None = None
+    kd_position: float | None = None
+    position: object = None
+    unload_at: float | None = None
+    unload_to: float | None = None
+    unload_gain: float | None = None
     where: str = field(default="base.control", compare=False)
 
     def __post_init__(self) -> None:
         w = self.where
         if self.mode not in MODES:
             raise ModelError(f"{w}.mode = {self.mode!r}: expected one of {', '.join(map(repr, MODES))}")
-        if self.mode == "controlled-floating":
+        if self.mode in ("controlled-floating", "free-flying"):
             for key in ("kp", "kd"):
-                x = getattr(self, key)
-                if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)) \
-                        or not (math.isfinite(x) and x > 0):
-                    raise ModelError(f"{w}.{key} = {x!r}: the controlled-floating mode needs a gain > 0 "
-                                     f"({'N·m/rad' if key == 'kp' else 'N·m·s/rad'})")
-                setattr(self, key, float(x))
+                setattr(self, key, _gain(w, key, getattr(self, key), f"the {self.mode} mode",
+                                         "N·m/rad" if key == "kp" else "N·m·s/rad"))
+        flying = ("kp_position", "kd_position", "position", "unload_at", "unload_to", "unload_gain")
+        if self.mode == "free-flying":
+            self.kp_position = _gain(w, "kp_position", self.kp_position, "the free-flying mode", "N/m")
+            self.kd_position = _gain(w, "kd_position", self.kd_position, "the free-flying mode", "N·s/m")
+        else:
+            for key in flying:
+                if getattr(self, key) is not None:
+                    raise ModelError(f"{w}.{key} = {getattr(self, key)!r}: used by mode = 'free-flying' only (mode "
+                                     f"is {self.mode!r})")
+        if self.position is not None:
+            try:
+                p = np.asarray(self.position, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                p = np.full(1, np.nan)
+            if p.shape != (3,) or not np.all(np.isfinite(p)):
+                raise ModelError(f"{w}.position = {self.position!r}: expected a finite 3-vector [x, y, z] (m, "
+                                 "inertial)")
+            self.position = p
+        if self.unload_at is not None:
+            u = self.unload_at
+            if isinstance(u, bool) or not isinstance(u, (int, float, np.integer, np.floating)) \
+                    or not (math.isfinite(u) and 0 < u <= 1):
+                raise ModelError(f"{w}.unload_at = {u!r}: expected a fraction of the wheels' speed limit in (0, 1]")
+            self.unload_at = float(u)
+            self.unload_gain = _gain(w, "unload_gain", self.unload_gain, "momentum management (unload_at)", "1/s")
+            to = self.unload_at / 2 if self.unload_to is None else self.unload_to
+            if isinstance(to, bool) or not isinstance(to, (int, float, np.integer, np.floating)) \
+                    or not (math.isfinite(to) and 0 <= to < self.unload_at):
+                raise ModelError(f"{w}.unload_to = {to!r}: expected a fraction in [0, unload_at = {self.unload_at:g})")
+            self.unload_to = float(to)
+        else:
+            for key in ("unload_to", "unload_gain"):
+                if getattr(self, key) is not None:
+                    raise ModelError(f"{w}.{key} = {getattr(self, key)!r}: used with unload_at only (the fraction of "
+                                     "the wheels' speed limit that starts the unloading)")
         if self.rate is not None:
             r = self.rate
             if isinstance(r, bool) or not isinstance(r, (int, float, np.integer, np.floating)) \
@@ -139,7 +187,13 @@ class BaseControl:
 
     @property
     def controlled(self) -> bool:
-        return self.mode == "controlled-floating"
+        """The wheels hold the attitude (controlled-floating and free-flying)."""
+        return self.mode in ("controlled-floating", "free-flying")
+
+    @property
+    def flying(self) -> bool:
+        """The thrusters fire (free-flying, THEORY §12d)."""
+        return self.mode == "free-flying"
 
     def every(self, Ts: float) -> int:
         """N_c: the controller's period in samples of T_s; a rate that is not a whole number of samples is
@@ -157,11 +211,12 @@ class BaseControl:
 
     def as_dict(self) -> dict:
         out = {"mode": self.mode}
-        for key in ("kp", "kd", "rate"):
+        for key in ("kp", "kd", "rate", "kp_position", "kd_position", "unload_at", "unload_to", "unload_gain"):
             if getattr(self, key) is not None:
                 out[key] = getattr(self, key)
-        if self.attitude is not None:
-            out["attitude"] = np.asarray(self.attitude).tolist()
+        for key in ("attitude", "position"):
+            if getattr(self, key) is not None:
+                out[key] = np.asarray(getattr(self, key)).tolist()
         return out
 
 
@@ -174,6 +229,11 @@ def describe_base(wheels: ReactionWheels, control: BaseControl | None, Ts: float
     ctl = ""
     if control is not None and control.controlled:
         ctl = f" (k_p {control.kp:g} N m/rad, k_d {control.kd:g} N m s/rad, every {control.every(Ts)} sample(s))"
+    if control is not None and control.flying:
+        ctl += (f"; position by the thrusters (k_P {control.kp_position:g} N/m, k_D {control.kd_position:g} N s/m), "
+                + ("no momentum management" if control.unload_at is None else
+                   f"unloading from {control.unload_at:g} to {control.unload_to:g} of the wheels' speed limit, "
+                   f"k_u {control.unload_gain:g} 1/s"))
     return (f"base: {mode}{ctl}; {wheels.n} reaction wheel(s): axes {np.round(wheels.axes, 4).tolist()}, J "
             f"{show(wheels.inertia, 'kg m²')}, torque_max {show(wheels.torque_max, 'N m')}, speed_max "
             f"{show(wheels.speed_max, 'rad/s')}")

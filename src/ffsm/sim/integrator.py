@@ -20,6 +20,7 @@ from ..algorithms.kinematics import kinematics_workspace
 from ..algorithms.mimic import expand_q_into, expand_v_into, forward_dynamics_mimic, mimic_of
 from ..lie import dexp_inv_se3_into, exp_coefficients, exp_so3_coefficients_into, rot_to_quat_into
 from .plant_kernels import feature_finish, feature_stage
+from .thruster_kernels import thrust_finish, thrust_stage
 
 
 @njit(cache=True, _nrt=False)
@@ -65,7 +66,7 @@ def rkmk4_workspace(nb, nq, nv):
 
 @njit(cache=True, _nrt=False)
 def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, h, ws, qn, vn,
-                    stage0_ready=False, mim=None, feat=None, visc=None):
+                    stage0_ready=False, mim=None, feat=None, visc=None, thr=None):
     """One RKMK4 step of (q, ν) into (qn, νn), which may be q and ν themselves; τ (3, n) and
     F_base (3, 6) at the step's start, middle and end.
 
@@ -80,7 +81,9 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
     motor state is integrated in the same stages (the Euclidean part of the tableau), in place.
     ``visc``: None, or (c, scratch): a viscous torque −c_j θ̇_j on each joint at each stage's rates (the reaction
     wheels' friction, THEORY §12c; c is 0 on the arm's joints); with ``feat`` too, the joints past the features'
-    (the wheels, after Θ) take their τ as given.
+    (the wheels, after Θ) take their τ as given. ``thr``: None, or the thrusters (:mod:`ffsm.sim.thruster_kernels`,
+    THEORY §12d): their base wrench, held in the base frame, is added to F_base at every stage, and the inertial
+    impulse it delivers is integrated at the stages' base poses (computed for it when there is no gravity).
     """
     (Rrel, prel, Vb, cv), aba_tmp, (R3, p3, qs, vs, u, negu, kq, kv) = ws
     nv = v.shape[0]
@@ -110,7 +113,7 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
             for k in range(nv):
                 u[k] = c_ * kq[s - 1, k]
                 vs[k] = v[k] + c_ * kv[s - 1, k]
-            if gravity_on:  # the stage's base pose matters to the dynamics through gravity alone
+            if gravity_on or thr is not None:  # the stage's base pose matters through gravity, and to the impulse
                 exp_se3_into(u, Ru, pu)
                 _compose(R0, p0, Ru, pu, Rs, ps)
             for k in range(7, q.shape[0]):
@@ -121,6 +124,11 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
         for k in range(6, nv):
             kq[s, k] = vs[k]
         w = 0 if s == 0 else (1 if s < 3 else 2)
+        if thr is None:
+            fb = fbase[w]
+        else:  # the thrusters' base wrench beside the disturbance's (THEORY §12d)
+            thrust_stage(thr, s, Rs, ps, fbase[w])
+            fb = thr[1][7]
         if feat is None:
             tw = tau[w]
         else:
@@ -136,7 +144,7 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
             if s > 0 or not stage0_ready:
                 joint_transforms_pose(parent, jtype, placement, S, Rs, ps, qs, Rrel, prel)
                 velocities(parent, S, Rrel, prel, vs, Vb, cv)
-            aba_ws(parent, S, I6, gravity, Rrel, prel, Vb, cv, tw, fbase[w], kv[s], aba_tmp)
+            aba_ws(parent, S, I6, gravity, Rrel, prel, Vb, cv, tw, fb, kv[s], aba_tmp)
         else:
             if s > 0 or not stage0_ready:
                 qx, vx = mim[3], mim[4]
@@ -144,7 +152,7 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
                 expand_v_into(mim[0], mim[1], vs, vx)
                 joint_transforms_pose(parent, jtype, placement, S, Rs, ps, qx, Rrel, prel)
                 velocities(parent, S, Rrel, prel, vx, Vb, cv)
-            forward_dynamics_mimic(parent, S, I6, gravity, Rrel, prel, Vb, cv, tw, fbase[w], kv[s], mim)
+            forward_dynamics_mimic(parent, S, I6, gravity, Rrel, prel, Vb, cv, tw, fb, kv[s], mim)
     for k in range(nv):
         u[k] = h / 6.0 * (kq[0, k] + 2.0 * kq[1, k] + 2.0 * kq[2, k] + kq[3, k])
     exp_se3_into(u, Ru, pu)
@@ -158,6 +166,8 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
         vn[k] = v[k] + h / 6.0 * (kv[0, k] + 2.0 * kv[1, k] + 2.0 * kv[2, k] + kv[3, k])
     if feat is not None:
         feature_finish(feat, h)
+    if thr is not None:
+        thrust_finish(thr, h)
 
 
 @njit(cache=True)

@@ -25,6 +25,10 @@ trace of them, today's loop bit for bit.
 without wheels — compiled without a trace of them too. With them the plant's arrays are those of the tree with
 the wheels (their joints after Θ): its kinematics, momentum (the total, wheels included) and integration run on
 the extended state the group holds, the loop's (q, ν) being its arm's part.
+
+``thr``: the base's thrusters and the free-flying mode's position hold and momentum management (THEORY §12d,
+:mod:`ffsm.sim.thruster_kernels`), None without thrusters — compiled without a trace of them: their base wrench
+enters the integrator's stages beside the disturbance's.
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ from ..control.sample import control_sample_ws, control_workspace
 from ..lie import exp_so3_into, rot_to_quat_into
 from .integrator import rkmk4_step_into, rkmk4_workspace
 from .plant_kernels import feature_command, feature_end_sample, feature_log, feature_substep_inputs
+from .thruster_kernels import thruster_command, thruster_log
 from .wheel_kernels import wheel_command, wheel_inputs, wheel_log, wheel_state_in, wheel_state_out
 
 # stop reasons beyond the controller's own statuses
@@ -237,7 +242,7 @@ def loop_workspace(nb, nq, nv, nb_nominal, m, pcmap=None, ncmap=None):
 
 @njit(cache=True, _nrt=False)
 def run_chunk(k0, k1, k_last, k_base, plant, nominal, controller, world, state, logs, ws, pmim=None, nmim=None,
-              feat=None, whl=None):
+              feat=None, whl=None, thr=None):
     """Samples k0 ≤ k < k1 (k_last: the final sample). Returns (status, k): status 0 = reached k1.
 
     The arguments travel in groups, plain tuples (numba passes them as cheaply as
@@ -253,7 +258,8 @@ def run_chunk(k0, k1, k_last, k_base, plant, nominal, controller, world, state, 
     - ``ws``, ``pmim``, ``nmim``: :func:`loop_workspace` of the two models (the mimic tuples, None
       without mimic joints: numba then compiles the loop without a trace of them);
     - ``feat``: the plant's features (module docstring), None without them;
-    - ``whl``: the reaction wheels (module docstring), None without them.
+    - ``whl``: the reaction wheels (module docstring), None without them;
+    - ``thr``: the thrusters (module docstring), None without them.
 
     The inputs of ``world`` (gd, Vd, Vdd, taud, fbase, noise, tau_ext) and the logs hold sample k in
     row k − k_base, so that a caller can stage and log a long run one bounded window at a time; with
@@ -327,6 +333,9 @@ def run_chunk(k0, k1, k_last, k_base, plant, nominal, controller, world, state, 
         if whl is not None:
             wheel_command(whl, k, qm, vm, nv_arm)  # the base attitude controller (THEORY §12c)
             wheel_log(whl, r_, nv_arm)
+        if thr is not None:
+            thruster_command(thr, whl, k, qm, vm, nv_arm)  # the free-flying mode's thrust (THEORY §12d)
+            thruster_log(thr, r_)
         if feat is not None:
             feature_command(feat, k, tau)  # the command held over this sample (THEORY §12b: τ_{k − d_c})
             feature_log(feat, r_)
@@ -359,12 +368,12 @@ def run_chunk(k0, k1, k_last, k_base, plant, nominal, controller, world, state, 
             if whl is None:
                 q_i, v_i = (q, v) if first else (qn, vn)
                 rkmk4_step_into(pp, pj, pP, pS, pI, pg, q_i, v_i, tau_st, fbase[kf, i], h, rk_ws, qn, vn, first, pmim,
-                                feat)
+                                feat, None, thr)
             else:
                 wheel_inputs(whl, tau_st)
                 q_i, v_i = (qp, vp) if first else (qnp, vnp)
                 rkmk4_step_into(pp, pj, pP, pS, pI, pg, q_i, v_i, whl[1][4], fbase[kf, i], h, rkw, qnp, vnp, first,
-                                pmim, feat, whl[0][3])
+                                pmim, feat, whl[0][3], thr)
         ok = True
         if feat is not None:
             ok = feature_end_sample(feat, Ts)

@@ -27,6 +27,7 @@ from ..control.kernels import se3_error
 from ..control.trajectory import Trajectory
 from ..errors import ControlError, FfsmError
 from ..model.model import Model
+from ..model.thrusters import Thrusters
 from ..model.wheels import BaseControl, ReactionWheels, plant_with_wheels
 from .capture import Capture, CaptureEvent, funnel_bounds
 from .features import (
@@ -40,6 +41,7 @@ from .features import (
     velocity_excess,
 )
 from .loop import STATUS_PLANT_NONFINITE, controller_args, loop_workspace, run_chunk, sense, tree_args
+from .thruster_kernels import thruster_group
 from .wheel_kernels import wheel_group
 from .world import Disturbance, Sensors, initial_state
 
@@ -208,7 +210,8 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
              disturbance: Disturbance | None = None, sensors: Sensors | None = None, log_every: int = 1,
              seed: int = 0, progress: bool = False, attrs: dict | None = None,
              capture: Capture | None = None, features: PlantFeatures | None = None,
-             wheels: ReactionWheels | None = None, base_control: BaseControl | None = None) -> xr.Dataset:
+             wheels: ReactionWheels | None = None, base_control: BaseControl | None = None,
+             thrusters: Thrusters | None = None) -> xr.Dataset:
     """Run ``controller`` (built on the nominal model) against ``plant`` and log the run.
 
     The controller is sampled every ``Ts`` (zero-order hold), the plant integrated by
@@ -237,6 +240,11 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     attitude controller drives the wheels in the same compiled loop). The plant is then ``plant`` with the wheels on
     their own joints (the declared base holds the rotors, locked); the run also logs ``wheel_speed`` and
     ``wheel_torque``, and its ``momentum`` is the total, wheels included. No wheels: today's loop bit for bit.
+
+    ``thrusters`` (:class:`ffsm.Thrusters`): the base's thrusters, a bounded body wrench (THEORY §12d), fired by the
+    free-flying mode (``base_control`` mode "free-flying": the wheels hold the attitude, the thrusters' force the
+    base's position, their torque unloads the wheels); idle in the other modes. The run then also logs ``thrust`` and
+    ``impulse`` (the inertial impulse delivered: ``momentum`` − Ψ0).
     """
     seed = check_seed(seed)
     n = plant.n
@@ -248,13 +256,15 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     K = check_run_size(horizon, Ts, log_every, substeps, nq=plant.nq, nv=plant.nv, n=n, m=m,
                        names={k: f"simulate: {k}" for k in _NAMES},
                        extra_row=(0 if features is None else feature_log_bytes(features, plant))
-                       + (0 if wheels is None else 16 * wheels.n))  # the wheels' log: φ̇ and τ_w
+                       + (0 if wheels is None else 16 * wheels.n)  # the wheels' log: φ̇ and τ_w
+                       + (0 if thrusters is None else 8 * 14))  # the thrusters': W, P_I, fuel
     nsub = default_substeps(Ts) if substeps is None else int(substeps)
     log_every = int(log_every)
     disturbance = disturbance or Disturbance()
     sensors = sensors or Sensors()
     rng = np.random.default_rng(seed)
     theta0 = np.zeros(n) if theta0 is None else theta0
+    check_thrusters(thrusters, base_control, capture)
     wheel_setup = None
     if wheels is not None or (base_control is not None and base_control.controlled):
         wheel_setup = wheel_plant(plant, wheels, base_control, capture, theta0, dtheta0, momentum0,
@@ -364,12 +374,18 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
                           / np.linalg.norm(np.asarray(hold, float)))
         win.extra = {**win.extra, "wheels": whl[1][8]}  # beside the features' logs, if any
         log.add_extra({k: a.shape[1] for k, a in win.extra.items()})
+    thr = None
+    if thrusters is not None:
+        held = base_position if base_control is None or base_control.position is None else base_control.position
+        thr = thruster_group(thrusters, base_control, plant.bodies[0].com, wheels, held, W + 1, Ts)
+        win.extra = {**win.extra, "thrusters": thr[1][5]}
+        log.add_extra({k: a.shape[1] for k, a in win.extra.items()})
 
     if models[0].arrays.mimic is None and models[1].arrays.mimic is None:
         wait_for_the_loop()  # a first run's loop may be compiling in a second process (ffsm.precompile)
 
     def advance(k0, k1, base):
-        return run_chunk(k0, k1, K, base, *args, *loop_ws, feat, whl)
+        return run_chunk(k0, k1, K, base, *args, *loop_ws, feat, whl, thr)
 
     k_cap = cap.k if cap is not None and cap.reached_by else -1  # the capture's sample, if the run has it
 
@@ -486,10 +502,29 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
         attrs["base_wheels"] = repr(wheels.as_dict())
         if base_control is not None:
             attrs["base_control"] = repr(base_control.as_dict())
+    if thrusters is not None:  # THEORY §12d: the fuel over the whole run, whatever log_every is
+        attrs["base_mode"] = "free-floating" if base_control is None else base_control.mode
+        attrs["base_thrusters"] = repr(thrusters.as_dict())
+        attrs["thrust_impulse"] = float(thr[1][4][0])
+        attrs["thrust_angular_impulse"] = float(thr[1][4][1])
     return _dataset(plant, controller, log, event, attrs, seed=seed, Ts=Ts, nsub=nsub,
                     horizon=horizon, wall=wall,
                     momentum0=np.zeros(6) if momentum0 is None else np.asarray(momentum0, float), segments=segments,
-                    features=features, wheels=wheels if wheel_setup is not None else None)
+                    features=features, wheels=wheels if wheel_setup is not None else None,
+                    thrusters=thrusters)
+
+
+def check_thrusters(thrusters, base_control, capture) -> None:
+    """Refused, one line (THEORY §12d): thrusters that are not an ffsm.Thrusters, a free-flying mode without them,
+    and (not yet) thrusters with a capture."""
+    if thrusters is not None and not isinstance(thrusters, Thrusters):
+        raise ControlError(f"simulate: thrusters = {thrusters!r}: expected an ffsm.Thrusters")
+    if base_control is not None and isinstance(base_control, BaseControl) and base_control.flying \
+            and thrusters is None:
+        raise ControlError(f"simulate: {base_control.where}.mode = 'free-flying' needs thrusters (base.thrusters) to "
+                           "hold the base's position with")
+    if thrusters is not None and capture is not None:
+        raise ControlError(f"simulate: {thrusters.where} with a capture is not supported yet (drop one of the two)")
 
 
 def wheel_plant(plant: Model, wheels, base_control, capture, theta0, dtheta0, momentum0, base_position,
@@ -498,7 +533,7 @@ def wheel_plant(plant: Model, wheels, base_control, capture, theta0, dtheta0, mo
     Ψ0, the wheels spinning at their ``speed0``. Refused, one line: a controlled-floating mode without wheels, and
     (not yet) wheels with a capture."""
     if wheels is None:
-        raise ControlError(f"simulate: {base_control.where}.mode = 'controlled-floating' needs reaction wheels "
+        raise ControlError(f"simulate: {base_control.where}.mode = {base_control.mode!r} needs reaction wheels "
                            "(base.wheels) to act with")
     if not isinstance(wheels, ReactionWheels):
         raise ControlError(f"simulate: wheels = {wheels!r}: expected an ffsm.ReactionWheels")
@@ -684,7 +719,7 @@ class _Log:
 
 
 def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall, momentum0, segments,
-             features=None, wheels=None):
+             features=None, wheels=None, thrusters=None):
     from .. import __version__
 
     nrow = log.rows
@@ -738,6 +773,9 @@ def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall
         data["wheel_speed"] = (("time", "wheel"), log.extra["wheels"][:nrow, :nw])
         data["wheel_torque"] = (("time", "wheel"), log.extra["wheels"][:nrow, nw:])
         coords["wheel"] = [f"wheel_{i + 1}" for i in range(nw)]
+    if thrusters is not None:  # THEORY §12d
+        data["thrust"] = (("time", "axis6"), log.extra["thrusters"][:nrow, :6])
+        data["impulse"] = (("time", "axis6"), log.extra["thrusters"][:nrow, 6:12])
     import xarray as xr
 
     ds = xr.Dataset(data, coords=coords)
@@ -750,6 +788,12 @@ def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall
                                                   "(THEORY §12c)")
         ds["wheel_torque"].attrs["description"] = ("τ_w, each wheel's motor torque held over the sample (on the rotor "
                                                    "about +a_i, on the base about −a_i), N m (THEORY §12c)")
+    if "thrust" in ds:
+        ds["thrust"].attrs["description"] = ("W = [f; n], the thrusters' wrench held over the sample, base frame, f "
+                                             "through the base body's CoM, N and N m (THEORY §12d)")
+        ds["impulse"].attrs["description"] = ("P_I, the inertial impulse the thrusters delivered up to the sample, "
+                                              "about the inertial origin (momentum − Ψ0 without other external "
+                                              "wrench), N s and N m s (THEORY §12d)")
     ds["D"].attrs["description"] = "lumped disturbance: residual of the controller's s-dynamics (THEORY §8)"
     ds["margin"].attrs["description"] = "min(e - lower, upper - e)/rho (THEORY §14)"
     if "motor_position" in ds:
@@ -807,6 +851,11 @@ def _dataset(plant, c, log: _Log, event, attrs, *, seed, Ts, nsub, horizon, wall
         a["wheel_speed_excess"] = excess
         if excess > 0.0:
             warnings.append(f"a reaction wheel went {100 * excess:.3g} % over its speed limit")
+        J, axes = wheels.inertia, wheels.axes
+        a["wheel_momentum_max"] = float(np.max(np.linalg.norm((log.extra["wheels"][:nrow, :wheels.n] * J) @ axes,
+                                                              axis=1)))
+        dt_row = log.every * Ts
+        a["wheel_speed_saturated_time"] = float(np.any(w_rate >= wheels.speed_max, axis=1).sum() * dt_row)
         tsat = np.any(np.abs(log.extra["wheels"][:nrow, wheels.n:]) >= wheels.torque_max * (1.0 - 1e-12), axis=1)
         a["wheel_torque_saturated_rows"] = int(tsat.sum())
         if tsat.any():
