@@ -559,6 +559,10 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
         from .model.wheels import describe_base
 
         typer.echo(f"  {describe_base(case.sim_kwargs['wheels'], case.sim_kwargs['base_control'], sc.timing.Ts)}")
+    if case.sim_kwargs.get("thrusters") is not None:  # THEORY §12d
+        from .model.thrusters import describe_thrusters
+
+        typer.echo(f"  {describe_thrusters(case.sim_kwargs['thrusters'])}")
     typer.echo(f"  task: {', '.join(case.task.names)} of frame {case.task.frame or case.nominal.default_tool!r}")
     f = case.funnel
     typer.echo(f"  funnel: rho0 {f.rho0.tolist()}, rho_inf {f.rho_inf.tolist()}, l {f.l.tolist()}, "

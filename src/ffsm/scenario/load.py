@@ -36,6 +36,7 @@ from ..lie import exp_se3
 from ..model import BUILTINS, load_urdf
 from ..model.model import Model
 from ..model.payload import Payload, with_payload
+from ..model.thrusters import Thrusters
 from ..model.wheels import BaseControl, ReactionWheels, plant_with_wheels
 from ..sim.capture import Capture, Target
 from ..sim.features import (
@@ -829,27 +830,40 @@ def build_features(sc: Scenario, plant: Model, source: str, sim_kwargs: dict) ->
 
 
 def build_wheels(sc: Scenario, plant: Model, source: str) -> dict:
-    """``{wheels, base_control}`` of ``simulate`` from [base.wheels] and [base.control] (THEORY §12c), checked
-    against the plant and the timing before anything runs (rotors the base cannot hold, a rate that is not a whole
-    number of samples, wheels beside a capture, not supported yet); {} without them."""
+    """``{wheels, base_control, thrusters}`` of ``simulate`` from [base.wheels], [base.thrusters] and [base.control]
+    (THEORY §12c, §12d), checked against the plant and the timing before anything runs (rotors the base cannot hold,
+    a rate that is not a whole number of samples, momentum management without a wheel speed limit, wheels or
+    thrusters beside a capture, not supported yet); {} without them."""
     b = sc.base
-    if b is None or (b.wheels is None and b.control.mode == "free-floating"):
+    if b is None or (b.wheels is None and b.thrusters is None and b.control.mode == "free-floating"):
         return {}
+    out = {}
     try:
-        w = b.wheels
-        wheels = ReactionWheels(w.axes, w.inertia, math.inf if w.torque_max is None else w.torque_max,
-                                math.inf if w.speed_max is None else w.speed_max, w.friction, w.speed0,
-                                where="base.wheels")
         c = b.control
-        control = BaseControl(c.mode, c.kp, c.kd, c.rate, c.attitude, where="base.control")
+        control = BaseControl(c.mode, c.kp, c.kd, c.rate, c.attitude, c.kp_position, c.kd_position, c.position,
+                              c.unload_at, c.unload_to, c.unload_gain, where="base.control")
         control.every(sc.timing.Ts)
-        plant_with_wheels(plant, wheels)
+        out["base_control"] = control
+        if b.wheels is not None:
+            w = b.wheels
+            wheels = ReactionWheels(w.axes, w.inertia, math.inf if w.torque_max is None else w.torque_max,
+                                    math.inf if w.speed_max is None else w.speed_max, w.friction, w.speed0,
+                                    where="base.wheels")
+            plant_with_wheels(plant, wheels)
+            out["wheels"] = wheels
+            if control.unload_at is not None and not np.isfinite(wheels.speed_max).any():
+                raise ModelError(f"base.control.unload_at = {control.unload_at:g}: momentum management starts at a "
+                                 "fraction of the wheels' speed limit, and no wheel has one (base.wheels.speed_max)")
+        if b.thrusters is not None:
+            t = b.thrusters
+            out["thrusters"] = Thrusters(t.force_max, t.torque_max, t.impulse_bit, t.angular_impulse_bit,
+                                         where="base.thrusters")
     except ModelError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
     if sc.capture is not None:
-        raise ScenarioError(f"{source}: base.wheels: reaction wheels with a [capture] are not supported yet (drop one "
-                            "of the two)")
-    return {"wheels": wheels, "base_control": control}
+        what = "base.wheels: reaction wheels" if b.wheels is not None else "base.thrusters: thrusters"
+        raise ScenarioError(f"{source}: {what} with a [capture] are not supported yet (drop one of the two)")
+    return out
 
 
 def check_timing(case: Case, horizon: float | None = None) -> int:

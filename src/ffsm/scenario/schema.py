@@ -363,6 +363,12 @@ WHEEL_SPIN = Within("a wheel speed", "rad/s", 1e5)
 WHEEL_FRICTION = Within("a viscous coefficient", "N m s/rad", 1e6, 0.0)
 ATTITUDE_GAIN = Within("an attitude gain", "N m/rad or N m s/rad", 1e9, 0.0, lo_open=True)
 CONTROL_RATE = Within("a control rate", "Hz", 1e6, 0.0, lo_open=True)
+#: the thrusters' and the free-flying mode's ranges (THEORY §12d)
+THRUST = Within("a thrust limit", "N or N m", 1e6, 0.0, lo_open=True)
+IMPULSE_BIT = Within("a minimum impulse bit", "N s or N m s", 1e6, 0.0)
+POSITION_GAIN = Within("a position gain", "N/m or N s/m", 1e9, 0.0, lo_open=True)
+UNLOAD_GAIN = Within("an unloading gain", "1/s", 1e4, 0.0, lo_open=True)
+FRACTION = Within("a fraction of the speed limit", "", 1.0, 0.0)
 
 
 def _per_wheel_value(w: Within):
@@ -390,12 +396,27 @@ class WheelsSpec(Strict):
     """rad/s: the initial spin, relative to the base (initial.momentum is the total, the wheels' included)."""
 
 
-class BaseControlSpec(Strict):
-    """The base's mode (THEORY §12c)."""
+class ThrustersSpec(Strict):
+    """The base's thrusters as one bounded body wrench (THEORY §12d): the force acts through the base body's CoM, the
+    torque is pure; each limit is one number for the three base axes or a list of three (x, y, z)."""
 
-    mode: Literal["free-floating", "controlled-floating"] = "free-floating"
-    """free-floating: the wheels, if any, are free (no motor torque); controlled-floating: a quaternion-feedback
-    attitude controller drives the wheels to hold the base's attitude (its position is free)."""
+    force_max: Annotated[float, THRUST] | vec(3, THRUST)
+    """N: the force limit per axis of the base frame."""
+    torque_max: Annotated[float, THRUST] | vec(3, THRUST)
+    """N m: the torque limit per axis of the base frame."""
+    impulse_bit: Annotated[float, IMPULSE_BIT] = 0.0
+    """N s: an axis whose force over one firing period (base.control.rate) delivers less fires nothing (0: none)."""
+    angular_impulse_bit: Annotated[float, IMPULSE_BIT] = 0.0
+    """N m s: the same for the torque."""
+
+
+class BaseControlSpec(Strict):
+    """The base's mode (THEORY §12c, §12d)."""
+
+    mode: Literal["free-floating", "controlled-floating", "free-flying"] = "free-floating"
+    """free-floating: the wheels, if any, are free (no motor torque), the thrusters idle; controlled-floating: a
+    quaternion-feedback attitude controller drives the wheels to hold the base's attitude (its position is free);
+    free-flying: that, and the thrusters hold the base's position and unload the wheels."""
     kp: Annotated[float, ATTITUDE_GAIN] | None = None
     """k_p, N m/rad: τ_c = −2 k_p ε − k_d ω̂_b, ε the attitude error quaternion's vector part (needed when
     controlled)."""
@@ -405,29 +426,51 @@ class BaseControlSpec(Strict):
     """Hz: the attitude controller's rate, a whole number of samples timing.Ts (absent: every sample)."""
     attitude: Vec4 | None = None
     """the base attitude held, quaternion [x, y, z, w] (absent: the initial one)."""
+    kp_position: Annotated[float, POSITION_GAIN] | None = None
+    """k_P, N/m (free-flying): f_I = −k_P (p̂ − p_d) − k_D ṗ̂, the thrusters' force in the inertial frame."""
+    kd_position: Annotated[float, POSITION_GAIN] | None = None
+    """k_D, N s/m (free-flying)."""
+    position: vec(3, POSITION) | None = None
+    """p_d, m (free-flying): the base origin's position held, inertial frame (absent: the initial one)."""
+    unload_at: Annotated[float, FRACTION] | None = None
+    """free-flying: the thrusters unload the wheels from when one reaches this fraction of its speed limit, in
+    (0, 1] (absent: no momentum management)."""
+    unload_to: Annotated[float, FRACTION] | None = None
+    """… until every wheel is back to this fraction of its limit (absent: unload_at / 2)."""
+    unload_gain: Annotated[float, UNLOAD_GAIN] | None = None
+    """k_u, 1/s: the unloading torque n = −k_u h_w (needed with unload_at)."""
 
     @model_validator(mode="after")
     def _gains(self):
-        if self.mode == "controlled-floating" and (self.kp is None or self.kd is None):
+        if self.mode in ("controlled-floating", "free-flying") and (self.kp is None or self.kd is None):
             missing = " and ".join(k for k in ("kp", "kd") if getattr(self, k) is None)
-            raise ValueError(f"mode = 'controlled-floating' needs the attitude gains {missing} (kp in N m/rad, kd in "
+            raise ValueError(f"mode = {self.mode!r} needs the attitude gains {missing} (kp in N m/rad, kd in "
                              "N m s/rad)")
+        if self.mode == "free-flying" and (self.kp_position is None or self.kd_position is None):
+            missing = " and ".join(k for k in ("kp_position", "kd_position") if getattr(self, k) is None)
+            raise ValueError(f"mode = 'free-flying' needs the position gains {missing} (kp_position in N/m, "
+                             "kd_position in N s/m)")
         return self
 
 
 class SatelliteSpec(Strict):
-    """The satellite's own actuators (THEORY §12c)."""
+    """The satellite's own actuators (THEORY §12c, §12d)."""
 
     wheels: WheelsSpec | None = None
     """reaction wheels, [base.wheels]."""
+    thrusters: ThrustersSpec | None = None
+    """thrusters, [base.thrusters] (THEORY §12d)."""
     control: BaseControlSpec = Field(default_factory=BaseControlSpec)
-    """the base's mode and attitude controller, [base.control]."""
+    """the base's mode and controller, [base.control]."""
 
     @model_validator(mode="after")
     def _wheels_to_act_with(self):
-        if self.control.mode == "controlled-floating" and self.wheels is None:
-            raise ValueError("control.mode = 'controlled-floating' needs reaction wheels to act with: a [base.wheels] "
-                             "table")
+        if self.control.mode in ("controlled-floating", "free-flying") and self.wheels is None:
+            raise ValueError(f"control.mode = {self.control.mode!r} needs reaction wheels to act with: a "
+                             "[base.wheels] table")
+        if self.control.mode == "free-flying" and self.thrusters is None:
+            raise ValueError("control.mode = 'free-flying' needs thrusters to hold the position with: a "
+                             "[base.thrusters] table")
         return self
 
 
@@ -959,7 +1002,7 @@ class Scenario(Strict):
     tune: TuneSpec | None = None
     """what ffsm tune searches (docs/tuning.md)."""
     base: SatelliteSpec | None = None
-    """the satellite's own actuators: reaction wheels and the base's mode (THEORY §12c)."""
+    """the satellite's own actuators: reaction wheels, thrusters and the base's mode (THEORY §12c, §12d)."""
 
     _check_seed = field_validator("seed")(classmethod(lambda cls, v: _seed(v)))
 
