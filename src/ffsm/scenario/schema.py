@@ -368,7 +368,21 @@ THRUST = Within("a thrust limit", "N or N m", 1e6, 0.0, lo_open=True)
 IMPULSE_BIT = Within("a minimum impulse bit", "N s or N m s", 1e6, 0.0)
 POSITION_GAIN = Within("a position gain", "N/m or N s/m", 1e9, 0.0, lo_open=True)
 UNLOAD_GAIN = Within("an unloading gain", "1/s", 1e4, 0.0, lo_open=True)
+UNLOAD_AT = Within("a fraction of the speed limit", "", 1.0, 0.0, lo_open=True)
 FRACTION = Within("a fraction of the speed limit", "", 1.0, 0.0)
+
+
+def _per_base_axis(x):
+    """One number (the three base axes) or a list of three (x, y, z): a list of another length is refused here,
+    before its items are read as one number."""
+    if isinstance(x, list) and len(x) != 3:
+        raise ValueError(f"{len(x)} values, expected one number or 3 (x, y, z of the base frame)")
+    return x
+
+
+def _thrust_value():
+    x = Annotated[float, THRUST]
+    return Annotated[x | list[x], BeforeValidator(_per_base_axis)]
 
 
 def _per_wheel_value(w: Within):
@@ -400,9 +414,9 @@ class ThrustersSpec(Strict):
     """The base's thrusters as one bounded body wrench (THEORY §12d): the force acts through the base body's CoM, the
     torque is pure; each limit is one number for the three base axes or a list of three (x, y, z)."""
 
-    force_max: Annotated[float, THRUST] | vec(3, THRUST)
+    force_max: _thrust_value()
     """N: the force limit per axis of the base frame."""
-    torque_max: Annotated[float, THRUST] | vec(3, THRUST)
+    torque_max: _thrust_value()
     """N m: the torque limit per axis of the base frame."""
     impulse_bit: Annotated[float, IMPULSE_BIT] = 0.0
     """N s: an axis whose force over one firing period (base.control.rate) delivers less fires nothing (0: none)."""
@@ -432,7 +446,7 @@ class BaseControlSpec(Strict):
     """k_D, N s/m (free-flying)."""
     position: vec(3, POSITION) | None = None
     """p_d, m (free-flying): the base origin's position held, inertial frame (absent: the initial one)."""
-    unload_at: Annotated[float, FRACTION] | None = None
+    unload_at: Annotated[float, UNLOAD_AT] | None = None
     """free-flying: the thrusters unload the wheels from when one reaches this fraction of its speed limit, in
     (0, 1] (absent: no momentum management)."""
     unload_to: Annotated[float, FRACTION] | None = None
