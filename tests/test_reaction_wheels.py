@@ -352,7 +352,7 @@ def test_the_base_twist_the_arm_sees_is_the_declared_models_with_the_wheels_mome
 
 
 @pytest.mark.parametrize(("kwargs", "words"), [
-    ({"mode": "free-flying"}, ["base.control.mode", "'free-flying'", "'controlled-floating'"]),
+    ({"mode": "free-flyer"}, ["base.control.mode", "'free-flyer'", "'controlled-floating'"]),
     ({"mode": "controlled-floating", "kd": 1.0}, ["base.control.kp", "None", "gain > 0"]),
     ({"mode": "controlled-floating", "kp": 1.0, "kd": -2.0}, ["base.control.kd", "-2.0", "gain > 0"]),
     ({"rate": 0.0}, ["base.control.rate", "0.0", "> 0 Hz"]),

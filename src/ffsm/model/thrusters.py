@@ -70,11 +70,14 @@ class Thrusters:
 
 def thrust_at_origin(com, wrench) -> np.ndarray:
     """F_b = [f; n + c_0 × f]: the thrusters' wrench W = [f; n] (f through the base's CoM c_0, base frame) at the
-    base's origin, the plant's base wrench (THEORY §12d). The compiled loop's is
-    :func:`ffsm.sim.thruster_kernels.at_origin_into`; this is its Python form."""
-    W = np.asarray(wrench, float).reshape(6)
-    c = np.asarray(com, float).reshape(3)
-    return np.concatenate([W[:3], W[3:] + np.cross(c, W[:3])])
+    base's origin, the plant's base wrench (THEORY §12d): the compiled loop's
+    :func:`ffsm.sim.thruster_kernels.at_origin_into`, run as plain Python."""
+    from .._pure import pure
+    from ..sim.thruster_kernels import at_origin_into
+
+    out = np.empty(6)
+    pure(at_origin_into)(np.asarray(com, float).reshape(3), np.asarray(wrench, float).reshape(6), out)
+    return out
 
 
 def describe_thrusters(thr: Thrusters) -> str:

@@ -220,6 +220,16 @@ class BaseControl:
         return out
 
 
+def check_unloading(control: BaseControl | None, wheels: ReactionWheels | None) -> None:
+    """Momentum management (THEORY §12d) starts at a fraction of the wheels' speed limits: refused, one line, when no
+    wheel has one."""
+    if control is None or control.unload_at is None or wheels is None:
+        return
+    if not np.isfinite(wheels.speed_max).any():
+        raise ModelError(f"{control.where}.unload_at = {control.unload_at:g}: momentum management starts at a fraction "
+                         f"of the wheels' speed limit, and no wheel has one ({wheels.where}.speed_max)")
+
+
 def describe_base(wheels: ReactionWheels, control: BaseControl | None, Ts: float) -> str:
     """One line of what ``ffsm check`` understood of [base.wheels] and [base.control] (THEORY §12c)."""
     def show(v, unit):
@@ -276,4 +286,5 @@ def plant_with_wheels(model: Model, wheels: ReactionWheels) -> Model:
                  warn=False)
 
 
-__all__ = ["ReactionWheels", "BaseControl", "plant_with_wheels", "wheel_joint_names", "describe_base", "MODES"]
+__all__ = ["ReactionWheels", "BaseControl", "plant_with_wheels", "check_unloading", "wheel_joint_names",
+           "describe_base", "MODES"]

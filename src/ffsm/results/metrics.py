@@ -37,7 +37,8 @@ _UNITS = {"funnel_margin": "", "settling_time": "s", "rms_error_final": "m or ra
           "momentum_drift_max": "N s, N m s", "stop_time": "s", "D_hat_rel_rms": "", "capture_margin": "",
           "capture_energy_lost": "J", "velocity_limit_excess": "", "velocity_limit_time": "s",
           "torque_peak": "N m", "torque_rms": "N m",
-          "wheel_momentum_max": "N m s", "wheel_torque_saturated_time": "s"}
+          "wheel_momentum_max": "N m s", "wheel_torque_saturated_time": "s", "wheel_speed_saturated_time": "s",
+          "thrust_impulse": "N s", "thrust_angular_impulse": "N m s"}
 
 
 def unit_of(column: str) -> str:
@@ -209,21 +210,29 @@ def _worst(values: Mapping[str, float | None], how: str) -> float | None:
 def wheel_metrics(ds: xr.Dataset, t: np.ndarray) -> dict:
     """The reaction wheels' metrics of a run that has them (THEORY §12c), else {}: ``wheel_momentum_max`` the
     largest ‖h_w‖ = ‖Σ_i J_i φ̇_i a_i‖ (their momentum relative to the base) over the logged samples,
-    ``wheel_torque_saturated_time`` the logged time with some wheel at its torque limit."""
+    ``wheel_torque_saturated_time`` the logged time with some wheel at its torque limit, ``wheel_speed_saturated_time``
+    the logged time with some wheel at or over its speed limit; with thrusters (THEORY §12d) also the fuel,
+    ``thrust_impulse`` Σ_j ∫|f_j| dt and ``thrust_angular_impulse`` Σ_j ∫|n_j| dt over the whole run."""
     import ast
 
+    out = {}
+    if "base_thrusters" in ds.attrs:
+        out = {k: _f(float(ds.attrs[k])) for k in ("thrust_impulse", "thrust_angular_impulse")}
     if "wheel_speed" not in ds or "base_wheels" not in ds.attrs:
-        return {}
+        return out
     w = ast.literal_eval(ds.attrs["base_wheels"])
     axes, J = np.asarray(w["axes"], float), np.asarray(w["inertia"], float)
     tmax = np.array([np.inf if x == "inf" else float(x) for x in w["torque_max"]])
+    wmax = np.array([np.inf if x == "inf" else float(x) for x in w["speed_max"]])
     if not t.size:
-        return {"wheel_momentum_max": None, "wheel_torque_saturated_time": None}
+        return {**out, "wheel_momentum_max": None, "wheel_torque_saturated_time": None,
+                "wheel_speed_saturated_time": None}
     hw = (ds["wheel_speed"].values * J) @ axes
     at = np.any(np.abs(ds["wheel_torque"].values) >= tmax * (1.0 - 1e-12), axis=1)
+    fast = np.any(np.abs(ds["wheel_speed"].values) >= wmax, axis=1)
     dt = float(t[1] - t[0]) if t.size > 1 else 0.0
-    return {"wheel_momentum_max": _f(np.max(np.linalg.norm(hw, axis=1))),
-            "wheel_torque_saturated_time": _f(at.sum() * dt)}
+    return {**out, "wheel_momentum_max": _f(np.max(np.linalg.norm(hw, axis=1))),
+            "wheel_torque_saturated_time": _f(at.sum() * dt), "wheel_speed_saturated_time": _f(fast.sum() * dt)}
 
 
 def metrics(ds: xr.Dataset) -> dict:

@@ -37,7 +37,7 @@ from ..model import BUILTINS, load_urdf
 from ..model.model import Model
 from ..model.payload import Payload, with_payload
 from ..model.thrusters import Thrusters
-from ..model.wheels import BaseControl, ReactionWheels, plant_with_wheels
+from ..model.wheels import BaseControl, ReactionWheels, check_unloading, plant_with_wheels
 from ..sim.capture import Capture, Target
 from ..sim.features import (
     Actuators,
@@ -851,9 +851,7 @@ def build_wheels(sc: Scenario, plant: Model, source: str) -> dict:
                                     where="base.wheels")
             plant_with_wheels(plant, wheels)
             out["wheels"] = wheels
-            if control.unload_at is not None and not np.isfinite(wheels.speed_max).any():
-                raise ModelError(f"base.control.unload_at = {control.unload_at:g}: momentum management starts at a "
-                                 "fraction of the wheels' speed limit, and no wheel has one (base.wheels.speed_max)")
+            check_unloading(control, wheels)
         if b.thrusters is not None:
             t = b.thrusters
             out["thrusters"] = Thrusters(t.force_max, t.torque_max, t.impulse_bit, t.angular_impulse_bit,

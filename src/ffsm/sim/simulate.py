@@ -25,10 +25,10 @@ from ..control.base import (
 )
 from ..control.kernels import se3_error
 from ..control.trajectory import Trajectory
-from ..errors import ControlError, FfsmError
+from ..errors import ControlError, FfsmError, ModelError
 from ..model.model import Model
 from ..model.thrusters import Thrusters
-from ..model.wheels import BaseControl, ReactionWheels, plant_with_wheels
+from ..model.wheels import BaseControl, ReactionWheels, check_unloading, plant_with_wheels
 from .capture import Capture, CaptureEvent, funnel_bounds
 from .features import (
     PlantFeatures,
@@ -369,6 +369,7 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     whl = None
     if wheel_setup is not None:
         plant_x, q0x, v0x = wheel_setup
+        check_unload(base_control, wheels)
         hold = base_quaternion if base_control is None or base_control.attitude is None else base_control.attitude
         whl = wheel_group(wheels, base_control, plant_x, q0x, v0x, W + 1, Ts, np.asarray(hold, float)
                           / np.linalg.norm(np.asarray(hold, float)))
@@ -525,6 +526,14 @@ def check_thrusters(thrusters, base_control, capture) -> None:
                            "hold the base's position with")
     if thrusters is not None and capture is not None:
         raise ControlError(f"simulate: {thrusters.where} with a capture is not supported yet (drop one of the two)")
+
+
+def check_unload(base_control, wheels) -> None:
+    """:func:`ffsm.model.wheels.check_unloading` as simulate says it."""
+    try:
+        check_unloading(base_control, wheels)
+    except ModelError as exc:
+        raise ControlError(f"simulate: {exc}") from None
 
 
 def wheel_plant(plant: Model, wheels, base_control, capture, theta0, dtheta0, momentum0, base_position,
