@@ -20,10 +20,11 @@ PACKAGES = [{"errors", "_cache", "_status", "_files", "_pure"}, {"lie"}, {"model
             {"cli"}]
 #: inside the packages that README.md describes, bottom first
 INSIDE = {
-    "model": [{"perturb"}, {"model"}, {"builders", "mount", "payload", "wheels"}, {"urdf"}],
+    "model": [{"perturb"}, {"model"}, {"builders", "mount", "payload", "wheels", "thrusters"}, {"urdf"}],
     "control": [{"funnel", "task", "trajectory"}, {"kernels"}, {"base"}, {"ppsmc", "ppastdo", "baselines"},
                 {"sample"}],
-    "sim": [{"plant_kernels", "features", "integrator", "world", "capture"}, {"wheel_kernels"}, {"loop"}, {"simulate"},
+    "sim": [{"plant_kernels", "thruster_kernels", "features", "integrator", "world", "capture"}, {"wheel_kernels"},
+            {"loop"}, {"simulate"},
             {"sizing"}, {"gain_check"}],
     "sweep": [{"plan"}, {"job"}, {"store"}, {"execute"}, {"report"}, {"run"}],
     "tune": [{"page"}, {"search"}],

@@ -12,9 +12,10 @@ import pytest
 import ffsm
 from ffsm.errors import ControlError, ModelError
 from ffsm.model.model import Model
-from ffsm.model.thrusters import Thrusters, thrust_at_origin
+from ffsm.model.thrusters import Thrusters
 from ffsm.model.urdf import load_urdf_string, to_urdf
 from ffsm.model.wheels import BaseControl, ReactionWheels, plant_with_wheels
+from ffsm.sim.thruster_kernels import thrust_at_origin
 
 P2_NOMINAL = "scenarios/p2_nominal.toml"
 AXES = np.array([[1.0, 0.2, 0.1], [-0.1, 1.0, 0.3], [0.2, -0.3, 1.0]])
@@ -293,6 +294,8 @@ def test_the_metrics_report_the_impulse_the_wheel_momentum_and_the_saturation_ti
     assert m["wheel_momentum_max"] == pytest.approx(0.05 * rate.max(), rel=1e-12)
     assert m["thrust_impulse"] == pytest.approx(ds.attrs["thrust_impulse"]) and m["thrust_impulse"] > 0.0
     assert ds.attrs["wheel_momentum_max"] == pytest.approx(m["wheel_momentum_max"])
+    # the thrusters' impulse is no drift: the drift is that of h_I − P_I, the integrator's
+    assert np.abs(ds.impulse.values).max() > 0.1 and m["momentum_drift_max"] < 1e-9
     assert "thrust_impulse" not in metrics(_run(p2case, horizon=0.1))
 
 

@@ -2,7 +2,8 @@
 
 :class:`Thrusters` declares what the satellite's thrusters deliver about the base's axes: a force limit and a
 torque limit per axis of the base frame, and the minimum impulse bits below which an axis fires nothing. The force
-acts through the base body's CoM; :func:`thrust_at_origin` gives the plant's base wrench at the base's origin.
+acts through the base body's CoM; :func:`ffsm.sim.thruster_kernels.thrust_at_origin` gives the plant's base wrench at
+the base's origin.
 The free-flying mode that commands them is :class:`ffsm.model.wheels.BaseControl`'s.
 """
 
@@ -68,18 +69,6 @@ class Thrusters:
                 "impulse_bit": self.impulse_bit, "angular_impulse_bit": self.angular_impulse_bit}
 
 
-def thrust_at_origin(com, wrench) -> np.ndarray:
-    """F_b = [f; n + c_0 × f]: the thrusters' wrench W = [f; n] (f through the base's CoM c_0, base frame) at the
-    base's origin, the plant's base wrench (THEORY §12d): the compiled loop's
-    :func:`ffsm.sim.thruster_kernels.at_origin_into`, run as plain Python."""
-    from .._pure import pure
-    from ..sim.thruster_kernels import at_origin_into
-
-    out = np.empty(6)
-    pure(at_origin_into)(np.asarray(com, float).reshape(3), np.asarray(wrench, float).reshape(6), out)
-    return out
-
-
 def describe_thrusters(thr: Thrusters) -> str:
     """One line of what ``ffsm check`` understood of [base.thrusters] (THEORY §12d)."""
     return (f"thrusters: force_max {np.round(thr.force_max, 6).tolist()} N, torque_max "
@@ -87,4 +76,4 @@ def describe_thrusters(thr: Thrusters) -> str:
             f"{thr.impulse_bit:g} N s, {thr.angular_impulse_bit:g} N m s")
 
 
-__all__ = ["Thrusters", "thrust_at_origin", "describe_thrusters"]
+__all__ = ["Thrusters", "describe_thrusters"]

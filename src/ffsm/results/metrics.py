@@ -386,6 +386,8 @@ def metrics(ds: xr.Dataset) -> dict:
         out["base_attitude_max"] = out["base_position_drift_max"] = None
     if "momentum" in ds and t.size:
         h = ds["momentum"].values
+        if "impulse" in ds:  # the thrusters' impulse is no drift (THEORY §12d): h_I − Ψ0 − P_I
+            h = h - ds["impulse"].values
         out["momentum_drift_max"] = _f(np.max(np.linalg.norm(h - h[0], axis=1)))
     else:
         out["momentum_drift_max"] = None

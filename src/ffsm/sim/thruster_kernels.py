@@ -4,10 +4,10 @@ The loop (:func:`ffsm.sim.loop.run_chunk`) and the integrator (:func:`ffsm.sim.i
 them as one optional group ``thr``, None without thrusters: numba then compiles both without a trace of it.
 ``thr = (P, T)`` (built by :func:`thruster_group`):
 
-- ``P = (fmax, nmax, bits, gains, pd, com, J, axes, wmax)``: the force and torque limits per base axis, the
+- ``P = (fmax, nmax, bits, gains, pd, com, J, axes, wmax, I3)``: the force and torque limits per base axis, the
   impulse bits as thresholds on |f_j| and |n_j| (bit / T_c), gains = [free-flying, k_P, k_D, N_c, unloading
   declared, u_at, u_to, k_u], the position held p_d, the base body's CoM c_0 (base frame), and the wheels'
-  inertias, axes (N × 3) and speed limits for the momentum management (empty without wheels);
+  inertias, axes (N × 3) and speed limits for the momentum management (empty without wheels), and the identity;
 - ``T = (W, Fb, on, imp, fuel, L, acc, fst, R)``: the wrench [f; n] held this period (base frame, f through the
   CoM), F_b = [f; n + c_0 × f] at the origin, the unloading flag, the inertial impulse P_I (6) and the fuel
   [Σ_j ∫|f_j| dt, Σ_j ∫|n_j| dt] so far, the window's log [W, P_I, fuel] (rows, 14), the step's quadrature
@@ -19,19 +19,24 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..algorithms.spatial import quat_into
+from .._pure import pure
+from ..algorithms.spatial import force_to_parent, quat_into
 
 
 @njit(cache=True, _nrt=False)
-def at_origin_into(com, W, out):
-    """out ← F_b = [f; n + c_0 × f] (THEORY §12d): the wrench W = [f; n], f through the CoM c_0, at the origin."""
-    f0, f1, f2 = W[0], W[1], W[2]
-    out[0] = f0
-    out[1] = f1
-    out[2] = f2
-    out[3] = W[3] + com[1] * f2 - com[2] * f1
-    out[4] = W[4] + com[2] * f0 - com[0] * f2
-    out[5] = W[5] + com[0] * f1 - com[1] * f0
+def at_origin_into(com, W, out, I3):
+    """out ← F_b = Ad_{g_c}ᵀ W = [f; n + c_0 × f] (THEORY §12d): the wrench W = [f; n], f through the CoM c_0, at the
+    origin (g_c = (I3, c_0), I3 the identity)."""
+    force_to_parent(I3, com, W, out)
+
+
+def thrust_at_origin(com, wrench) -> np.ndarray:
+    """F_b = [f; n + c_0 × f]: the thrusters' wrench W = [f; n] (f through the base's CoM c_0, base frame) at the
+    base's origin, the plant's base wrench (THEORY §12d; ``ffsm.forward_dynamics(..., f_base=)`` takes it): the
+    compiled loop's :func:`at_origin_into`, run as plain Python."""
+    out = np.empty(6)
+    pure(at_origin_into)(np.asarray(com, float).reshape(3), np.asarray(wrench, float).reshape(6), out, np.eye(3))
+    return out
 
 
 @njit(cache=True, _nrt=False)
@@ -98,7 +103,7 @@ def thruster_command(thr, whl, k, qm, vm, nv):
                 for r in range(3):
                     W[3 + r] -= gains[7] * hi * axes[i, r]
             _limit(W, 3, nmax, bits[1])
-    at_origin_into(com, W, Fb)
+    at_origin_into(com, W, Fb, P[9])
 
 
 @njit(cache=True, _nrt=False)
@@ -168,10 +173,11 @@ def thruster_group(thrusters, control, com, wheels, p_hold, rows: int, Ts: float
         J, axes, wmax = wheels.inertia.copy(), wheels.axes.copy(), wheels.speed_max.copy()
     P = (thrusters.force_max.copy(), thrusters.torque_max.copy(),
          np.array([thrusters.impulse_bit / Tc, thrusters.angular_impulse_bit / Tc]), gains,
-         np.asarray(p_hold, float).copy(), np.asarray(com, float).copy(), J, axes, wmax)
+         np.asarray(p_hold, float).copy(), np.asarray(com, float).copy(), J, axes, wmax, np.eye(3))
     T = (np.zeros(6), np.zeros(6), np.zeros(1), np.zeros(6), np.zeros(2), np.zeros((rows, 14)), np.zeros(6),
          np.zeros(6), np.zeros((3, 3)))
     return P, T
 
 
-__all__ = ["at_origin_into", "thruster_command", "thruster_log", "thrust_stage", "thrust_finish", "thruster_group"]
+__all__ = ["at_origin_into", "thrust_at_origin", "thruster_command", "thruster_log", "thrust_stage", "thrust_finish",
+           "thruster_group"]
