@@ -1,4 +1,4 @@
-"""The compiled loop with reaction wheels on the base (THEORY §12c) against the loop without them.
+"""The compiled loop with reaction wheels (THEORY §12c) and thrusters (§12d) on the base against the loop without them.
 
     python benchmarks/bench_wheels.py [--rounds N] [--runs N] [--write]
 
@@ -6,7 +6,9 @@ P2 nominal, PP-ASTDO (default gains), T_s = 1 ms, 20 s, one substep. Rows, each 
 (``loop_clock``: the ``run_chunk`` calls only), median over the runs of every round, the three loops interleaved run
 by run (so that the machine's load drifts over all alike), in one process after a warm-up run of each: no wheel;
 one wheel about z, free (free-floating); the same wheel holding the base (controlled-floating, k_p = 2700 N m/rad,
-k_d = 190 N m s/rad). ``--write`` puts the table between the markers of docs/wheels.md.
+k_d = 190 N m s/rad); free flying, that wheel and thrusters (20 N, 5 N m) holding the base's position
+(k_P = 190 N/m, k_D = 130 N s/m) and unloading the wheel from 80 % of its 600 rad/s. ``--write`` puts the table
+between the markers of docs/wheels.md.
 """
 
 from __future__ import annotations
@@ -27,9 +29,13 @@ def measure(rounds: int, runs: int) -> dict:
     import ffsm
 
     model, ctrl, traj, th0 = p2_nominal()
-    wheel = ffsm.ReactionWheels([[0.0, 0.0, 1.0]], 0.05)
+    wheel = ffsm.ReactionWheels([[0.0, 0.0, 1.0]], 0.05, speed_max=600.0)
+    fly = ffsm.BaseControl("free-flying", kp=2700.0, kd=190.0, kp_position=190.0, kd_position=130.0, unload_at=0.8,
+                           unload_gain=0.5)
     cases = {"none": {}, "free": {"wheels": wheel},
-             "held": {"wheels": wheel, "base_control": ffsm.BaseControl("controlled-floating", kp=2700.0, kd=190.0)}}
+             "held": {"wheels": wheel, "base_control": ffsm.BaseControl("controlled-floating", kp=2700.0, kd=190.0)},
+             "flying": {"wheels": wheel, "base_control": fly,
+                        "thrusters": ffsm.Thrusters(force_max=20.0, torque_max=5.0)}}
     per = {k: [] for k in cases}
     status = {}
     for i in range(rounds * runs + 1):
@@ -41,21 +47,25 @@ def measure(rounds: int, runs: int) -> dict:
                 per[name].append(acc["cpu"] / acc["samples"])
     return {"cpu_per_sample": {k: statistics.median(v) for k, v in per.items()}, "status": status,
             "rounds": rounds, "runs": runs,
-            "ratios": {k: [a / b for a, b in zip(per[k], per["none"], strict=True)] for k in ("free", "held")}}
+            "ratios": {k: [a / b for a, b in zip(per[k], per["none"], strict=True)]
+                       for k in ("free", "held", "flying")}}
 
 
 def markdown(res: dict) -> str:
     c = res["cpu_per_sample"]
     us = lambda x: f"{x * 1e6:.2f} µs"  # noqa: E731
     lines = [f"P2 nominal, PP-ASTDO (default gains), T_s = 1 ms, 20 s, 1 substep; the compiled loop's CPU time per "
-             f"sample, median of {res['rounds'] * res['runs']} runs, the three loops interleaved "
+             f"sample, median of {res['rounds'] * res['runs']} runs, the four loops interleaved "
              "(`python3 benchmarks/bench_wheels.py --write`):", "",
              "| loop | per sample | against no wheel |", "|---|---:|---:|",
              f"| no wheel | {us(c['none'])} | |",
              f"| one wheel, free floating | {us(c['free'])} | {c['free'] / c['none']:.2f}× |",
              f"| one wheel holding the base (controlled floating) | {us(c['held'])} | {c['held'] / c['none']:.2f}× |",
+             f"| the wheel and thrusters holding the base's pose (free flying) | {us(c['flying'])} | "
+             f"{c['flying'] / c['none']:.2f}× |",
              "", f"Statuses: {res['status']}; ratio held/none run by run: "
-             f"{', '.join(f'{x:.2f}' for x in res['ratios']['held'])}."]
+             f"{', '.join(f'{x:.2f}' for x in res['ratios']['held'])}; flying/none: "
+             f"{', '.join(f'{x:.2f}' for x in res['ratios']['flying'])}."]
     return "\n".join(lines) + "\n"
 
 
