@@ -1,7 +1,10 @@
-"""P2's long run with and without its base attitude held by a reaction wheel (THEORY §12c, docs/wheels.md).
+"""P2's long run with and without its base held by a reaction wheel and thrusters (THEORY §12c, §12d, docs/wheels.md).
 
 Runs ``scenarios/p2_nominal.toml`` (free floating, no wheel), the same with the wheel of ``scenarios/p2_wheels.toml``
-left free (mode free-floating), and ``scenarios/p2_wheels.toml`` (controlled floating), each with PP-ASTDO for
+left free (mode free-floating), ``scenarios/p2_wheels.toml`` (controlled floating) and ``scenarios/p2_free_flying.toml``
+(free flying: the wheel holds the attitude, the thrusters the position), then a steady torque on the base
+(:data:`STEADY_TORQUE`) stored in a wheel that it takes to its speed limit (:data:`SMALL_SPEED`), held by the wheel
+alone and with the thrusters unloading it, each with PP-ASTDO for
 ``--horizon`` seconds (400 by default), then ``scenarios/ur5_satellite.toml`` free and with three wheels holding its
 base, and writes the table between the markers of docs/wheels.md and the sentence between those of README.md:
 
@@ -29,29 +32,55 @@ def _turned(q: np.ndarray) -> np.ndarray:
     return 2.0 * np.arccos(np.clip(np.abs(qz @ qz[0]), 0.0, 1.0))
 
 
+#: the saturation case: a steady torque about z on the base (N m, as a gravity gradient or a solar pressure puts),
+#: which the attitude hold stores in the wheel, and the wheel's speed limit (rad/s) that it reaches within the run
+STEADY_TORQUE = 0.03
+SMALL_SPEED = 120.0
+
+
+def row_of(label: str, case, ds, horizon: float) -> dict:
+    """One row of the table: the run's status and end, the base's rotation and displacement, the funnel margin, and
+    what its wheels and thrusters did."""
+    turned = np.degrees(_turned(ds.q.values))
+    p = ds.q.values[:, :3]
+    row = {"case": label, "status": ds.attrs["status"], "end": float(ds.attrs.get("stop_time", horizon)),
+           "turn_max": float(turned.max()), "turn_end": float(turned[-1]),
+           "moved": float(1e3 * np.linalg.norm(p - p[0], axis=1).max()), "margin": float(ds.margin.values.min())}
+    if "wheel_speed" in ds:
+        w = case.sim_kwargs["wheels"]
+        hw = (ds.wheel_speed.values * w.inertia) @ w.axes
+        row.update(wheel_h=float(np.linalg.norm(hw, axis=1).max()),
+                   wheel_speed=float(np.abs(ds.wheel_speed.values).max()),
+                   wheel_torque=float(np.abs(ds.wheel_torque.values).max()),
+                   wheel_sat=float(ds.attrs["wheel_speed_saturated_time"]))
+    if "thrust" in ds:
+        row.update(fuel=float(ds.attrs["thrust_impulse"]), fuel_n=float(ds.attrs["thrust_angular_impulse"]))
+    print(row, file=sys.stderr)
+    return row
+
+
 def runs(horizon: float) -> list[dict]:
+    import ffsm
     from ffsm.scenario.load import load
     from ffsm.study import simulate_case
 
     nominal = load(ROOT / "scenarios/p2_nominal.toml")
     held = load(ROOT / "scenarios/p2_wheels.toml")
+    flying = load(ROOT / "scenarios/p2_free_flying.toml")
     free_wheel = replace(held, sim_kwargs={**held.sim_kwargs, "base_control": None})
-    out = []
-    for label, case in (("P2, free floating, no wheel", nominal), ("P2, free floating, the wheel free", free_wheel),
-                        ("P2, controlled floating, the wheel holding the base", held)):
-        ds = simulate_case(case, "PPASTDO", horizon=horizon)
-        turned = np.degrees(_turned(ds.q.values))
-        row = {"case": label, "status": ds.attrs["status"], "end": float(ds.attrs.get("stop_time", horizon)),
-               "turn_max": float(turned.max()), "turn_end": float(turned[-1]),
-               "margin": float(ds.margin.values.min())}
-        if "wheel_speed" in ds:
-            w = case.sim_kwargs["wheels"]
-            h = np.abs(ds.wheel_speed.values * w.inertia).max()
-            row.update(wheel_h=float(h), wheel_speed=float(np.abs(ds.wheel_speed.values).max()),
-                       wheel_torque=float(np.abs(ds.wheel_torque.values).max()))
-        out.append(row)
-        print(row, file=sys.stderr)
-    return out
+    w = held.sim_kwargs["wheels"]
+    small = ffsm.ReactionWheels(w.axes, w.inertia, w.torque_max, SMALL_SPEED)
+    steady = ffsm.Disturbance(base_wrench=lambda t: np.array([0.0, 0.0, 0.0, 0.0, 0.0, STEADY_TORQUE]))
+    small_held = replace(held, sim_kwargs={**held.sim_kwargs, "wheels": small, "disturbance": steady})
+    small_flying = replace(flying, sim_kwargs={**flying.sim_kwargs, "wheels": small, "disturbance": steady})
+    cases = (("P2, free floating, no wheel", nominal), ("P2, free floating, the wheel free", free_wheel),
+             ("P2, controlled floating, the wheel holding the base", held),
+             ("P2, free flying, the wheel and thrusters holding the base", flying),
+             (f"P2, controlled floating, {STEADY_TORQUE:g} N m on the base, a wheel of {SMALL_SPEED:g} rad/s",
+              small_held),
+             (f"P2, free flying, {STEADY_TORQUE:g} N m on the base, a wheel of {SMALL_SPEED:g} rad/s unloaded by the "
+              "thrusters", small_flying))
+    return [row_of(label, case, simulate_case(case, "PPASTDO", horizon=horizon), horizon) for label, case in cases]
 
 
 #: the UR5's satellite (300 kg, 50 kg m²) with three orthogonal wheels; k_p = I ω_n², k_d = 2ζ I ω_n at ω_n = 10 rad/s,
@@ -73,32 +102,26 @@ def ur5_runs() -> list[dict]:
     out = []
     for label, c in (("UR5, free floating", case), ("UR5, controlled floating, three wheels", held)):
         ds = simulate_case(c, "PPASTDO")
-        turned = np.degrees(_turned(ds.q.values))
-        row = {"case": label, "status": ds.attrs["status"], "end": float(ds.attrs.get("stop_time",
-                                                                                       ds.attrs["horizon"])),
-               "turn_max": float(turned.max()), "turn_end": float(turned[-1]), "margin": float(ds.margin.values.min())}
-        if "wheel_speed" in ds:
-            hw = (ds.wheel_speed.values * UR5_WHEELS["inertia"]) @ np.asarray(UR5_WHEELS["axes"])
-            row.update(wheel_h=float(np.linalg.norm(hw, axis=1).max()),
-                       wheel_speed=float(np.abs(ds.wheel_speed.values).max()),
-                       wheel_torque=float(np.abs(ds.wheel_torque.values).max()))
-        out.append(row)
-        print(row, file=sys.stderr)
+        out.append(row_of(label, c, ds, float(ds.attrs["horizon"])))
     return out
 
 
 def table(rows: list[dict], horizon: float, ur5: list[dict]) -> str:
     lines = [f"P2 nominal, PP-ASTDO, {horizon:g} s asked; the UR5 of `scenarios/ur5_satellite.toml` with PP-ASTDO "
              f"(auto gains) over its 8 s, with three orthogonal wheels (J = {UR5_WHEELS['inertia']:g} kg m², "
-             f"{UR5_WHEELS['torque_max']:g} N m, k_p = {UR5_HOLD['kp']:g} N m/rad, k_d = {UR5_HOLD['kd']:g} N m s/rad) "
+             f"{UR5_WHEELS['torque_max']:g} N m, k_p = {UR5_HOLD['kp']:g} N m/rad, k_d = {UR5_HOLD['kd']:g} N m s/rad)"
+             "; free flying as `scenarios/p2_free_flying.toml` (thrusters of 20 N and 5 N m, k_P = 190 N/m, "
+             "k_D = 130 N s/m, unloading from 80 % to 40 % of the wheel's speed limit at k_u = 0.5 1/s) "
              "(`python3 tools/wheel_study.py`):", "",
-             "| case | status | ran to [s] | base turned, max [°] | at the end [°] | smallest funnel margin logged | "
-             "wheel momentum, max [N m s] | wheel speed, max [rad/s] | wheel torque, max [N m] |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| case | status | ran to [s] | base turned, max [°] | at the end [°] | base moved, max [mm] | "
+             "smallest funnel margin logged | wheel momentum, max [N m s] | wheel speed, max [rad/s] | "
+             "at its speed limit [s] | wheel torque, max [N m] | thrust impulse [N s] | angular [N m s] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows + ur5:
-        w = [f"{r[k]:.3g}" if k in r else "—" for k in ("wheel_h", "wheel_speed", "wheel_torque")]
+        w = [f"{r[k]:.3g}" if k in r else "—"
+             for k in ("wheel_h", "wheel_speed", "wheel_sat", "wheel_torque", "fuel", "fuel_n")]
         lines.append(f"| {r['case']} | {r['status']} | {r['end']:.4g} | {r['turn_max']:.3g} | {r['turn_end']:.3g} | "
-                     f"{r['margin']:.3g} | {' | '.join(w)} |")
+                     f"{r['moved']:.3g} | {r['margin']:.3g} | {' | '.join(w)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -109,12 +132,18 @@ def _ended(r: dict) -> str:
 
 
 def sentence(rows: list[dict], horizon: float) -> str:
-    free, _, held = rows
+    free, held, flying, sat, unloaded = rows[0], rows[2], rows[3], rows[4], rows[5]
     return (f"With its attitude held by one reaction wheel (`scenarios/p2_wheels.toml`, the controlled-floating mode, "
             f"THEORY §12c) the same run asked for {horizon:g} s {_ended(held)} with the base turned at most "
             f"{held['turn_max']:.2g}° (free floating: {free['turn_max']:.3g}°, "
             f"{free['status'].replace('_', ' ')} at {free['end']:.4g} s); the wheel's momentum peaks at "
-            f"{held['wheel_h']:.3g} N m s ([docs/wheels.md](docs/wheels.md)).\n")
+            f"{held['wheel_h']:.3g} N m s. Free flying (`scenarios/p2_free_flying.toml`, THEORY §12d), thrusters also "
+            f"hold the base within {flying['moved']:.2g} mm of where it started (controlled floating: "
+            f"{held['moved']:.3g} mm) for {flying['fuel']:.3g} N s of impulse, and under a steady "
+            f"{STEADY_TORQUE:g} N m on the base a wheel of {SMALL_SPEED:g} rad/s that the attitude hold alone takes to "
+            f"its limit ({sat['status'].replace('_', ' ')} at {sat['end']:.4g} s) stays at most "
+            f"{unloaded['wheel_speed']:.3g} rad/s when the thrusters unload it, and the run {_ended(unloaded)} on "
+            f"{unloaded['fuel_n']:.3g} N m s of angular impulse ([docs/wheels.md](docs/wheels.md)).\n")
 
 
 def replace_between(text: str, tag: str, body: str) -> str:
