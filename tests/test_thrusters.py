@@ -296,7 +296,13 @@ def test_the_metrics_report_the_impulse_the_wheel_momentum_and_the_saturation_ti
     assert ds.attrs["wheel_momentum_max"] == pytest.approx(m["wheel_momentum_max"])
     # the thrusters' impulse is no drift: the drift is that of h_I − P_I, the integrator's
     assert np.abs(ds.impulse.values).max() > 0.1 and m["momentum_drift_max"] < 1e-9
-    assert "thrust_impulse" not in metrics(_run(p2case, horizon=0.1))
+    from ffsm.results.metrics import summary_row
+
+    row = summary_row("p2", "PPASTDO", m)
+    for name in ("wheel_momentum_max", "wheel_speed_saturated_time", "thrust_impulse", "thrust_angular_impulse"):
+        assert row[name] == m[name], name
+    bare = metrics(_run(p2case, horizon=0.1))
+    assert "thrust_impulse" not in bare and "thrust_impulse" not in summary_row("p2", "PPASTDO", bare)
 
 
 @pytest.mark.parametrize(("kwargs", "words"), [

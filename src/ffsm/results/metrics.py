@@ -28,6 +28,9 @@ SUMMARY_COLUMNS = (
     "control_energy", "total_variation", "base_attitude_max", "momentum_drift_max",
 )
 EXTRA_COLUMNS = ("stop_time", "D_hat_rel_rms")
+#: the columns a run with reaction wheels or thrusters adds (THEORY §12c, §12d)
+BASE_COLUMNS = ("wheel_momentum_max", "wheel_speed_saturated_time", "wheel_torque_saturated_time", "thrust_impulse",
+                "thrust_angular_impulse")
 
 #: how each per-component metric is reduced to its worst component
 _WORST = {"funnel_margin": "min", "settling_time": "max", "rms_error_final": "max", "overshoot": "max",
@@ -432,7 +435,8 @@ def capture_metrics(ds: xr.Dataset) -> dict | None:
 def summary_row(case: str, controller: str, metrics: Mapping) -> dict:
     """One row of summary.csv: the columns of API.md "Results", worst component for per-component metrics.
 
-    Adds ``stop_time`` and ``D_hat_rel_rms`` (None where the controller has no observer).
+    Adds ``stop_time`` and ``D_hat_rel_rms`` (None where the controller has no observer), and with wheels or
+    thrusters :data:`BASE_COLUMNS`.
     """
     row: dict = {"case": str(case), "controller": str(controller), "status": metrics.get("status")}
     per = metrics.get("per_component", {})
@@ -443,6 +447,9 @@ def summary_row(case: str, controller: str, metrics: Mapping) -> dict:
         elif v is None and name in per:
             v = _worst(per[name], _WORST[name])
         row[name] = _f(v) if v is not None else None
+    for name in BASE_COLUMNS:  # a run with wheels or thrusters (THEORY §12c, §12d)
+        if name in metrics:
+            row[name] = metrics[name]
     cap = metrics.get("capture")
     if cap:
         row["capture_margin"] = cap.get("funnel_margin_after")
