@@ -81,9 +81,10 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
     motor state is integrated in the same stages (the Euclidean part of the tableau), in place.
     ``visc``: None, or (c, scratch): a viscous torque −c_j θ̇_j on each joint at each stage's rates (the reaction
     wheels' friction, THEORY §12c; c is 0 on the arm's joints); with ``feat`` too, the joints past the features'
-    (the wheels, after Θ) take their τ as given. ``thr``: None, or the thrusters (:mod:`ffsm.sim.thruster_kernels`,
-    THEORY §12d): their base wrench, held in the base frame, is added to F_base at every stage, and the inertial
-    impulse it delivers is integrated at the stages' base poses (computed for it when there is no gravity).
+    (the wheels, after Θ) take their τ as given. ``thr``: None, or the thrusters' state (thr[1] of
+    :mod:`ffsm.sim.thruster_kernels`, THEORY §12d): their base wrench, held in the base frame, is added to F_base at
+    every stage, and the inertial impulse it delivers is integrated at the stages' base poses (computed for it when
+    there is no gravity).
     """
     (Rrel, prel, Vb, cv), aba_tmp, (R3, p3, qs, vs, u, negu, kq, kv) = ws
     nv = v.shape[0]
@@ -128,7 +129,7 @@ def rkmk4_step_into(parent, jtype, placement, S, I6, gravity, q, v, tau, fbase, 
             fb = fbase[w]
         else:  # the thrusters' base wrench beside the disturbance's (THEORY §12d)
             thrust_stage(thr, s, Rs, ps, fbase[w])
-            fb = thr[1][7]
+            fb = thr[7]
         if feat is None:
             tw = tau[w]
         else:

@@ -367,13 +367,21 @@ def run_chunk(k0, k1, k_last, k_base, plant, nominal, controller, world, state, 
             first = i == 0
             if whl is None:
                 q_i, v_i = (q, v) if first else (qn, vn)
-                rkmk4_step_into(pp, pj, pP, pS, pI, pg, q_i, v_i, tau_st, fbase[kf, i], h, rk_ws, qn, vn, first, pmim,
-                                feat, None, thr)
+                if thr is None:
+                    rkmk4_step_into(pp, pj, pP, pS, pI, pg, q_i, v_i, tau_st, fbase[kf, i], h, rk_ws, qn, vn, first,
+                                    pmim, feat)
+                else:  # the thrusters' state alone goes to the stages (THEORY §12d)
+                    rkmk4_step_into(pp, pj, pP, pS, pI, pg, q_i, v_i, tau_st, fbase[kf, i], h, rk_ws, qn, vn, first,
+                                    pmim, feat, None, thr[1])
             else:
                 wheel_inputs(whl, tau_st)
                 q_i, v_i = (qp, vp) if first else (qnp, vnp)
-                rkmk4_step_into(pp, pj, pP, pS, pI, pg, q_i, v_i, whl[1][4], fbase[kf, i], h, rkw, qnp, vnp, first,
-                                pmim, feat, whl[0][3], thr)
+                if thr is None:
+                    rkmk4_step_into(pp, pj, pP, pS, pI, pg, q_i, v_i, whl[1][4], fbase[kf, i], h, rkw, qnp, vnp,
+                                    first, pmim, feat, whl[0][3])
+                else:
+                    rkmk4_step_into(pp, pj, pP, pS, pI, pg, q_i, v_i, whl[1][4], fbase[kf, i], h, rkw, qnp, vnp,
+                                    first, pmim, feat, whl[0][3], thr[1])
         ok = True
         if feat is not None:
             ok = feature_end_sample(feat, Ts)

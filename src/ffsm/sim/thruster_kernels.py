@@ -119,11 +119,10 @@ def thruster_log(thr, row):
 
 
 @njit(cache=True, _nrt=False)
-def thrust_stage(thr, s, Rs, ps, fbase_w):
+def thrust_stage(T, s, Rs, ps, fbase_w):
     """The base wrench of RK4 stage s, F_b + the disturbance's ``fbase_w``, into T's stage wrench, and the
     stage's term of the impulse quadrature, weight (1, 2, 2, 1)[s] × Ad_{g_s⁻¹}ᵀ F_b at the stage's base pose
-    (Rs, ps) (THEORY §12d)."""
-    T = thr[1]
+    (Rs, ps) (THEORY §12d). ``T``: the group's state, thr[1]."""
     Fb, acc, fst = T[1], T[6], T[7]
     if s == 0:
         for j in range(6):
@@ -146,9 +145,9 @@ def thrust_stage(thr, s, Rs, ps, fbase_w):
 
 
 @njit(cache=True, _nrt=False)
-def thrust_finish(thr, h):
-    """After a step of h: P_I += h/6 Σ_s w_s Ad_{g_s⁻¹}ᵀ F_b, and the fuel += h Σ_j |f_j|, h Σ_j |n_j| (W is held)."""
-    T = thr[1]
+def thrust_finish(T, h):
+    """After a step of h: P_I += h/6 Σ_s w_s Ad_{g_s⁻¹}ᵀ F_b, and the fuel += h Σ_j |f_j|, h Σ_j |n_j| (W is held);
+    ``T``: the group's state, thr[1]."""
     W, imp, fuel, acc = T[0], T[3], T[4], T[6]
     for j in range(6):
         imp[j] += h / 6.0 * acc[j]
