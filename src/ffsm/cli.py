@@ -570,6 +570,10 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
 
             typer.echo("  wheels: the task needs at most " + ", ".join(
                 f"{w.needed:.3g} {held(w)} (wheel {w.wheel})" for w in needs) + " (THEORY §12c)")
+    if case.sim_kwargs.get("thrusters") is not None:  # THEORY §12d
+        from .model.thrusters import describe_thrusters
+
+        typer.echo(f"  {describe_thrusters(case.sim_kwargs['thrusters'])}")
     typer.echo(f"  task: {', '.join(case.task.names)} of frame {case.task.frame or case.nominal.default_tool!r}")
     f = case.funnel
     typer.echo(f"  funnel: rho0 {f.rho0.tolist()}, rho_inf {f.rho_inf.tolist()}, l {f.l.tolist()}, "

@@ -28,6 +28,9 @@ SUMMARY_COLUMNS = (
     "control_energy", "total_variation", "base_attitude_max", "momentum_drift_max",
 )
 EXTRA_COLUMNS = ("stop_time", "D_hat_rel_rms")
+#: the columns a run with reaction wheels or thrusters adds (THEORY §12c, §12d)
+BASE_COLUMNS = ("wheel_momentum_max", "wheel_speed_saturated_time", "wheel_torque_saturated_time", "thrust_impulse",
+                "thrust_angular_impulse")
 
 #: how each per-component metric is reduced to its worst component
 _WORST = {"funnel_margin": "min", "settling_time": "max", "rms_error_final": "max", "overshoot": "max",
@@ -38,7 +41,8 @@ _UNITS = {"funnel_margin": "", "settling_time": "s", "rms_error_final": "m or ra
           "capture_energy_lost": "J", "velocity_limit_excess": "", "velocity_limit_time": "s",
           "torque_peak": "N m", "torque_rms": "N m",
           "wheel_momentum_max": "N m s", "wheel_torque_saturated_time": "s", "wheel_speed_peak": "rad/s",
-          "wheel_speed_excess": ""}
+          "wheel_speed_excess": "", "wheel_speed_saturated_time": "s", "thrust_impulse": "N s",
+          "thrust_angular_impulse": "N m s"}
 
 
 def unit_of(column: str) -> str:
@@ -211,26 +215,33 @@ def wheel_metrics(ds: xr.Dataset, t: np.ndarray) -> dict:
     """The reaction wheels' metrics of a run that has them (THEORY §12c), else {}: ``wheel_momentum_max`` the
     largest ‖h_w‖ = ‖Σ_i J_i φ̇_i a_i‖ (their momentum relative to the base) over the logged samples,
     ``wheel_torque_saturated_time`` the logged time with some wheel at its torque limit, ``wheel_speed_peak`` the
-    largest |φ̇_i| (rad/s) and ``wheel_speed_excess`` max_i |φ̇_i|/φ̇_max,i − 1 (≥ 0: a wheel reached its speed limit;
-    None when no wheel states one)."""
+    largest |φ̇_i| (rad/s), ``wheel_speed_excess`` max_i |φ̇_i|/φ̇_max,i − 1 (≥ 0: a wheel reached its speed limit;
+    None when no wheel states one) and ``wheel_speed_saturated_time`` the logged time with some wheel at or over
+    its speed limit; with thrusters (THEORY §12d) also the fuel, ``thrust_impulse`` Σ_j ∫|f_j| dt and
+    ``thrust_angular_impulse`` Σ_j ∫|n_j| dt over the whole run."""
     import ast
 
+    out = {}
+    if "base_thrusters" in ds.attrs:
+        out = {k: _f(float(ds.attrs[k])) for k in ("thrust_impulse", "thrust_angular_impulse")}
     if "wheel_speed" not in ds or "base_wheels" not in ds.attrs:
-        return {}
+        return out
     w = ast.literal_eval(ds.attrs["base_wheels"])
     axes, J = np.asarray(w["axes"], float), np.asarray(w["inertia"], float)
     tmax = np.array([np.inf if x == "inf" else float(x) for x in w["torque_max"]])
     wmax = np.array([np.inf if x == "inf" else float(x) for x in w["speed_max"]])
     if not t.size:
-        return {"wheel_momentum_max": None, "wheel_torque_saturated_time": None, "wheel_speed_peak": None,
-                "wheel_speed_excess": None}
+        return {**out, "wheel_momentum_max": None, "wheel_torque_saturated_time": None, "wheel_speed_peak": None,
+                "wheel_speed_excess": None, "wheel_speed_saturated_time": None}
     hw = (ds["wheel_speed"].values * J) @ axes
     at = np.any(np.abs(ds["wheel_torque"].values) >= tmax * (1.0 - 1e-12), axis=1)
+    fast = np.any(np.abs(ds["wheel_speed"].values) >= wmax, axis=1)
     dt = float(t[1] - t[0]) if t.size > 1 else 0.0
     speed = np.abs(ds["wheel_speed"].values).max(axis=0)
-    return {"wheel_momentum_max": _f(np.max(np.linalg.norm(hw, axis=1))),
+    return {**out, "wheel_momentum_max": _f(np.max(np.linalg.norm(hw, axis=1))),
             "wheel_torque_saturated_time": _f(at.sum() * dt), "wheel_speed_peak": _f(speed.max()),
-            "wheel_speed_excess": _f(np.max(speed / wmax) - 1.0) if np.isfinite(wmax).any() else None}
+            "wheel_speed_excess": _f(np.max(speed / wmax) - 1.0) if np.isfinite(wmax).any() else None,
+            "wheel_speed_saturated_time": _f(fast.sum() * dt)}
 
 
 def metrics(ds: xr.Dataset) -> dict:
@@ -384,6 +395,8 @@ def metrics(ds: xr.Dataset) -> dict:
         out["base_attitude_max"] = out["base_position_drift_max"] = None
     if "momentum" in ds and t.size:
         h = ds["momentum"].values
+        if "impulse" in ds:  # the thrusters' impulse is no drift (THEORY §12d): h_I − Ψ0 − P_I
+            h = h - ds["impulse"].values
         out["momentum_drift_max"] = _f(np.max(np.linalg.norm(h - h[0], axis=1)))
     else:
         out["momentum_drift_max"] = None
@@ -428,7 +441,8 @@ def capture_metrics(ds: xr.Dataset) -> dict | None:
 def summary_row(case: str, controller: str, metrics: Mapping) -> dict:
     """One row of summary.csv: the columns of API.md "Results", worst component for per-component metrics.
 
-    Adds ``stop_time`` and ``D_hat_rel_rms`` (None where the controller has no observer).
+    Adds ``stop_time`` and ``D_hat_rel_rms`` (None where the controller has no observer), and with wheels or
+    thrusters :data:`BASE_COLUMNS`.
     """
     row: dict = {"case": str(case), "controller": str(controller), "status": metrics.get("status")}
     per = metrics.get("per_component", {})
@@ -439,6 +453,9 @@ def summary_row(case: str, controller: str, metrics: Mapping) -> dict:
         elif v is None and name in per:
             v = _worst(per[name], _WORST[name])
         row[name] = _f(v) if v is not None else None
+    for name in BASE_COLUMNS:  # a run with wheels or thrusters (THEORY §12c, §12d)
+        if name in metrics:
+            row[name] = metrics[name]
     cap = metrics.get("capture")
     if cap:
         row["capture_margin"] = cap.get("funnel_margin_after")

@@ -36,7 +36,8 @@ from ..lie import exp_se3
 from ..model import BUILTINS, load_urdf
 from ..model.model import Model
 from ..model.payload import Payload, with_payload
-from ..model.wheels import BaseControl, ReactionWheels, plant_with_wheels
+from ..model.thrusters import Thrusters
+from ..model.wheels import BaseControl, ReactionWheels, check_unloading, plant_with_wheels
 from ..sim.capture import Capture, Target
 from ..sim.features import (
     Actuators,
@@ -391,7 +392,7 @@ class Case:
             pb = Problem(self.nominal, self.task, self.funnel, self.trajectory, kw["Ts"], kw["horizon"], kw["theta0"],
                          capture=self.declared_capture(),
                          initial={k: kw[k] for k in ("dtheta0", "momentum0", "base_position", "base_quaternion",
-                                                      "wheels", "base_control")},
+                                                      "wheels", "base_control", "thrusters") if k in kw},
                          trajectory_for=lambda model: build_trajectory(self.scenario, model, self.task, self.source))
             try:
                 _SIZED[key] = capacity(pb, self.plant)
@@ -449,7 +450,7 @@ class Case:
                         dtheta0=kw["dtheta0"], momentum0=kw["momentum0"], base_position=kw["base_position"],
                         base_quaternion=kw["base_quaternion"], capture=self.declared_capture(),
                         # the base's wheels and controller as declared (THEORY §10c step 4, §12c): in every run
-                        **{k: kw[k] for k in ("wheels", "base_control") if kw.get(k) is not None},
+                        **{k: kw[k] for k in ("wheels", "base_control", "thrusters") if kw.get(k) is not None},
                         target_range=target_range(self), tau_max=spec.tau_max, fixed=fixed,
                         # the advice (a T_s and a ρ∞ that pass) is for the sized gains, not for fixed ones
                         advise=not (with_fixed and self._fixed_gains(kind)),
@@ -853,24 +854,38 @@ def build_features(sc: Scenario, plant: Model, source: str, sim_kwargs: dict) ->
 
 
 def build_wheels(sc: Scenario, plant: Model, source: str) -> dict:
-    """``{wheels, base_control}`` of ``simulate`` from [base.wheels] and [base.control] (THEORY §12c), checked
-    against the plant and the timing before anything runs (rotors the base cannot hold, a rate that is not a whole
-    number of samples); {} without them."""
+    """``{wheels, base_control, thrusters}`` of ``simulate`` from [base.wheels], [base.thrusters] and [base.control]
+    (THEORY §12c, §12d), checked against the plant and the timing before anything runs (rotors the base cannot hold,
+    a rate that is not a whole number of samples, momentum management without a wheel speed limit, thrusters
+    beside a capture, not supported yet); {} without them."""
     b = sc.base
-    if b is None or (b.wheels is None and b.control.mode == "free-floating"):
+    if b is None or (b.wheels is None and b.thrusters is None and b.control.mode == "free-floating"):
         return {}
+    out = {}
     try:
-        w = b.wheels
-        wheels = ReactionWheels(w.axes, w.inertia, math.inf if w.torque_max is None else w.torque_max,
-                                math.inf if w.speed_max is None else w.speed_max, w.friction, w.speed0,
-                                where="base.wheels")
         c = b.control
-        control = BaseControl(c.mode, c.kp, c.kd, c.rate, c.attitude, where="base.control")
+        control = BaseControl(c.mode, c.kp, c.kd, c.rate, c.attitude, c.kp_position, c.kd_position, c.position,
+                              c.unload_at, c.unload_to, c.unload_gain, where="base.control")
         control.every(sc.timing.Ts)
-        plant_with_wheels(plant, wheels)
+        out["base_control"] = control
+        if b.wheels is not None:
+            w = b.wheels
+            wheels = ReactionWheels(w.axes, w.inertia, math.inf if w.torque_max is None else w.torque_max,
+                                    math.inf if w.speed_max is None else w.speed_max, w.friction, w.speed0,
+                                    where="base.wheels")
+            plant_with_wheels(plant, wheels)
+            out["wheels"] = wheels
+            check_unloading(control, wheels)
+        if b.thrusters is not None:
+            t = b.thrusters
+            out["thrusters"] = Thrusters(t.force_max, t.torque_max, t.impulse_bit, t.angular_impulse_bit,
+                                         where="base.thrusters")
     except ModelError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
-    return {"wheels": wheels, "base_control": control}
+    if sc.capture is not None and b.thrusters is not None:
+        raise ScenarioError(f"{source}: base.thrusters: thrusters with a [capture] are not supported yet (drop one "
+                            "of the two)")
+    return out
 
 
 def check_timing(case: Case, horizon: float | None = None) -> int:
