@@ -336,3 +336,26 @@ def test_the_wrench_along_a_run_does_not_difference_across_a_capture():
     cut = wheel_wrench_along(ds, wheels, 5e-3)
     assert np.abs(spiked[4:6, 5]).max() == pytest.approx(0.5 * 0.2 / 2e-3)
     assert np.abs(cut).max() < 1e-9
+
+
+def test_a_free_flying_base_is_checked_with_its_thrusters_and_its_unloading(monkeypatch):
+    """scenarios/p2_free_flying.toml (THEORY §12d): the capacity check keeps the wheels' declared speed limits when the
+    thrusters unload them (its unloading starts at a fraction of those limits; it stopped the check with an error),
+    and every verification run has the thrusters the scenario declares."""
+    import importlib
+
+    sim = importlib.import_module("ffsm.sim.simulate")
+    case = build((ROOT / "scenarios" / "p2_free_flying.toml").read_text().replace("horizon = 20.0", "horizon = 2.0"),
+                 "p2_free_flying.toml", ROOT / "scenarios")
+    needs, lines = case.wheel_capacity()
+    assert needs and all(w.speed <= w.speed_max for w in needs), (needs, lines)
+    seen, real = [], sim.simulate
+
+    def spy(*a, **kw):
+        seen.append(kw.get("thrusters"))
+        return real(*a, **kw)
+
+    monkeypatch.setattr(sim, "simulate", spy)
+    monkeypatch.setenv("FFSM_VERIFY_WORKERS", "1")  # the runs in this process, where the spy sees them
+    assert case.sized("PPASTDO", given=True).feasible
+    assert seen and all(t is case.sim_kwargs["thrusters"] for t in seen)

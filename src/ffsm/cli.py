@@ -640,6 +640,8 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
             ref = "THEORY §10c"
             if case.sim_kwargs.get("wheels") is not None:  # every run has them (THEORY §10c step 4, §12c)
                 plant, ref = plant + ", with the base's reaction wheels and its controller as declared", ref + ", §12c"
+            if case.sim_kwargs.get("thrusters") is not None:
+                plant, ref = plant + " and its thrusters", ref + ", §12d"
             typer.echo(f"    verified on {runs} stressed run{'s' if runs > 1 else ''}{plant} ({ref}): smallest "
                        f"funnel margin {_compact(sized.verified_margin)}, required ≥ "
                        f"{_compact(sized.margin_required)}")

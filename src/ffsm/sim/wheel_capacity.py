@@ -17,12 +17,15 @@ SPARE = 1.1
 TRIES = 4  # the advised inertia: at most this many runs to find one that holds
 
 
-def _lifted(wheels, inertia=None):
-    """The wheels with their speed limits lifted (and, if given, other inertias), the rest as declared."""
+def _lifted(wheels, inertia=None, keep_limits=False):
+    """The wheels with their speed limits lifted (and, if given, other inertias), the rest as declared. With
+    ``keep_limits`` (the free-flying mode's momentum management, THEORY §12d, which starts at a fraction of the
+    declared limits) the limits stay: the run then measures what the wheels reach with the thrusters unloading them."""
     from ..model.wheels import ReactionWheels
 
-    return ReactionWheels(wheels.axes, wheels.inertia if inertia is None else inertia, wheels.torque_max, np.inf,
-                          wheels.friction, wheels.speed0, where=wheels.where)
+    return ReactionWheels(wheels.axes, wheels.inertia if inertia is None else inertia, wheels.torque_max,
+                          wheels.speed_max if keep_limits else np.inf, wheels.friction, wheels.speed0,
+                          where=wheels.where)
 
 
 def capacity(pb, plant=None, disturbance=None) -> tuple[list[WheelNeed], list[str]]:
@@ -36,7 +39,9 @@ def capacity(pb, plant=None, disturbance=None) -> tuple[list[WheelNeed], list[st
     from ..errors import FfsmError
 
     wheels = pb.initial["wheels"]
-    ds = nominal_run(pb, plant, wheels=_lifted(wheels), disturbance=disturbance)
+    control = pb.initial.get("base_control")
+    keep = control is not None and getattr(control, "unload_at", None) is not None
+    ds = nominal_run(pb, plant, wheels=_lifted(wheels, keep_limits=keep), disturbance=disturbance)
     needs, lines = wheel_needs(ds, wheels), []
     stopped = "" if ds.attrs["status"] == "ok" else \
         f" (the run stopped at {float(ds.attrs.get('stop_time', 0.0)):g} s: {ds.attrs['status']})"
@@ -53,8 +58,8 @@ def capacity(pb, plant=None, disturbance=None) -> tuple[list[WheelNeed], list[st
         for _ in range(TRIES):
             J[i] = cand
             try:
-                peak = wheel_needs(nominal_run(pb, plant, wheels=_lifted(wheels, J.copy()), disturbance=disturbance),
-                                   wheels)[i].speed
+                run = nominal_run(pb, plant, wheels=_lifted(wheels, J.copy(), keep), disturbance=disturbance)
+                peak = wheel_needs(run, wheels)[i].speed
             except FfsmError:  # rotors the base cannot hold
                 break
             if peak * SPARE <= w.speed_max:
