@@ -63,7 +63,13 @@ def measure(rev: str) -> dict:
     return {"commit": commit[:10], "measured_at": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
             "returncode": proc.returncode, "wall_s": wall, "pytest": pytest_summary(out),
             "load_before": load_before, "load_after": load_after, "cores": os.cpu_count(),
-            "tail": out.splitlines()[-20:]}
+            "tail": output_tail(proc.stdout) + output_tail(proc.stderr, 5)}
+
+
+def output_tail(out: str, lines: int = 20) -> list[str]:
+    """The last lines of the command's output that say something of the run: the installer's notices about the
+    machine's package locations (``WARNING: …``) are left out."""
+    return [ln for ln in out.splitlines() if not ln.startswith("WARNING:")][-lines:]
 
 
 def sentence(res: dict) -> str:

@@ -369,6 +369,8 @@ def test_the_suites_time_is_the_benchmarks():
     got = bench.pytest_summary("x\n==== 1861 passed, 3 skipped, 7 warnings in 2057.62s (0:34:17) ====\n")
     assert got == {"counts": {"passed": 1861, "skipped": 3, "warnings": 7}, "seconds": 2057.62}
     assert bench.pytest_summary("no summary") is None
+    assert bench.output_tail("a\nWARNING: Location 'x' is ignored\nb") == ["a", "b"]
+    assert not any(line.startswith("WARNING:") for line in res["tail"]) if path.exists() else True
 
 
 # --------------------------------------------------------------------------- the robustness and tuning tables
