@@ -95,15 +95,20 @@ def shoot(opened: Opened, name: str, full_page: bool = False) -> Path:
 # ------------------------------------------------------------------------------------------- runs
 
 
+def _written_run(tmp_path_factory, scenario: str, folder: str) -> Path:
+    """PP-ASTDO on ``scenario`` for 4 s, the run as `ffsm run` writes it: its result.nc."""
+    from ffsm.study import simulate_case
+
+    case = load(SCENARIOS / scenario)
+    out = tmp_path_factory.mktemp(folder) / "PPASTDO"
+    write_run(simulate_case(case, "PPASTDO", horizon=4.0), case, out, figures=False)
+    return out / "result.nc"
+
+
 @pytest.fixture(scope="module")
 def p2_run(tmp_path_factory) -> Path:
     """P2 uncertain, PP-ASTDO, 4 s: the run as `ffsm run` writes it."""
-    case = load(SCENARIOS / "p2_uncertain.toml")
-    out = tmp_path_factory.mktemp("p2") / "PPASTDO"
-    from ffsm.study import simulate_case
-
-    write_run(simulate_case(case, "PPASTDO", horizon=4.0), case, out, figures=False)
-    return out / "result.nc"
+    return _written_run(tmp_path_factory, "p2_uncertain.toml", "p2")
 
 
 def _mesh_files(folder: Path) -> None:
@@ -269,12 +274,7 @@ def test_view_replays_the_run(runner, p2_run, open_page):
 @pytest.fixture(scope="module")
 def wheel_run(tmp_path_factory) -> Path:
     """P2 with its base attitude held by one reaction wheel (scenarios/p2_wheels.toml), PP-ASTDO, 4 s."""
-    case = load(SCENARIOS / "p2_wheels.toml")
-    out = tmp_path_factory.mktemp("p2_wheels") / "PPASTDO"
-    from ffsm.study import simulate_case
-
-    write_run(simulate_case(case, "PPASTDO", horizon=4.0), case, out, figures=False)
-    return out / "result.nc"
+    return _written_run(tmp_path_factory, "p2_wheels.toml", "p2_wheels")
 
 
 def test_the_wheels_momentum_is_what_the_total_holds_beyond_the_locked_model(wheel_run):
