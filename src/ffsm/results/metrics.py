@@ -211,6 +211,20 @@ def _worst(values: Mapping[str, float | None], how: str) -> float | None:
 # --------------------------------------------------------------------------- metrics
 
 
+def wheel_record(ds: xr.Dataset) -> dict | None:
+    """The reaction wheels a run had, as its ``base_wheels`` attribute records them (``ReactionWheels.as_dict``:
+    unit axes, inertias, limits), or None for a run without wheels."""
+    if "wheel_speed" not in ds or "base_wheels" not in ds.attrs:
+        return None
+    return ast.literal_eval(str(ds.attrs["base_wheels"]))
+
+
+def wheel_momentum_base(ds: xr.Dataset, w: dict) -> np.ndarray:
+    """The wheels' angular momentum relative to the base, h_w = Σ_i J_i φ̇_i a_i (THEORY §12c), in the base frame,
+    one row per logged sample; ``w`` the run's :func:`wheel_record`."""
+    return (ds["wheel_speed"].values * np.asarray(w["inertia"], float)) @ np.asarray(w["axes"], float)
+
+
 def wheel_metrics(ds: xr.Dataset, t: np.ndarray) -> dict:
     """The reaction wheels' metrics of a run that has them (THEORY §12c), else {}: ``wheel_momentum_max`` the
     largest ‖h_w‖ = ‖Σ_i J_i φ̇_i a_i‖ (their momentum relative to the base) over the logged samples,
@@ -219,21 +233,18 @@ def wheel_metrics(ds: xr.Dataset, t: np.ndarray) -> dict:
     None when no wheel states one) and ``wheel_speed_saturated_time`` the logged time with some wheel at or over
     its speed limit; with thrusters (THEORY §12d) also the fuel, ``thrust_impulse`` Σ_j ∫|f_j| dt and
     ``thrust_angular_impulse`` Σ_j ∫|n_j| dt over the whole run."""
-    import ast
-
     out = {}
     if "base_thrusters" in ds.attrs:
         out = {k: _f(float(ds.attrs[k])) for k in ("thrust_impulse", "thrust_angular_impulse")}
-    if "wheel_speed" not in ds or "base_wheels" not in ds.attrs:
+    w = wheel_record(ds)
+    if w is None:
         return out
-    w = ast.literal_eval(ds.attrs["base_wheels"])
-    axes, J = np.asarray(w["axes"], float), np.asarray(w["inertia"], float)
     tmax = np.array([np.inf if x == "inf" else float(x) for x in w["torque_max"]])
     wmax = np.array([np.inf if x == "inf" else float(x) for x in w["speed_max"]])
     if not t.size:
         return {**out, "wheel_momentum_max": None, "wheel_torque_saturated_time": None, "wheel_speed_peak": None,
                 "wheel_speed_excess": None, "wheel_speed_saturated_time": None}
-    hw = (ds["wheel_speed"].values * J) @ axes
+    hw = wheel_momentum_base(ds, w)
     at = np.any(np.abs(ds["wheel_torque"].values) >= tmax * (1.0 - 1e-12), axis=1)
     fast = np.any(np.abs(ds["wheel_speed"].values) >= wmax, axis=1)
     dt = float(t[1] - t[0]) if t.size > 1 else 0.0

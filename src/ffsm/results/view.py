@@ -31,7 +31,7 @@ import numpy as np
 import xarray as xr
 
 from .io import atomic_path
-from .metrics import funnel_rho_inf
+from .metrics import funnel_rho_inf, wheel_momentum_base, wheel_record
 from .target import captured_target, target_poses
 from .visuals import Shape, Shapes, base_box, inertia_box, model_scale
 
@@ -102,32 +102,19 @@ def _shape_json(s) -> dict:
 WHEEL_MOMENTUM_COLOR = (0.85, 0.45, 0.05, 1.0)
 
 
-def _rotate(quat_xyzw: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Each row of ``v`` (base frame) in the inertial frame, by the base's attitude quaternion of its row."""
-    x, y, z, w = (quat_xyzw[:, i:i + 1] for i in range(4))
-    u = np.concatenate([x, y, z], axis=1)
-    c = np.cross(u, v)
-    return v + 2.0 * (w * c + np.cross(u, c))
-
-
 def wheel_momentum(ds: xr.Dataset) -> np.ndarray | None:
     """The wheels' angular momentum relative to the base, h_w = Σ_i J_i φ̇_i a_i (THEORY §12c), in the inertial
     frame, one row per sample; None for a run without wheels (or whose record of them is not readable)."""
-    import ast
+    from scipy.spatial.transform import Rotation
 
-    if "wheel_speed" not in ds or "base_wheels" not in ds.attrs:
-        return None
     try:
-        w = ast.literal_eval(str(ds.attrs["base_wheels"]))
-        axes = np.asarray(w["axes"], float).reshape(-1, 3)
-        inertia = np.broadcast_to(np.asarray(w["inertia"], float), (axes.shape[0],))
+        w = wheel_record(ds)
+        h = None if w is None else wheel_momentum_base(ds, w)
     except (ValueError, SyntaxError, KeyError, TypeError):
         return None
-    speed = np.asarray(ds["wheel_speed"].values, float)
-    if speed.ndim != 2 or speed.shape[1] != axes.shape[0]:
+    if h is None or h.ndim != 2 or h.shape[1] != 3:
         return None
-    axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
-    return _rotate(np.asarray(ds["q"].values[:, 3:7], float), (speed * inertia) @ axes)
+    return Rotation.from_quat(np.asarray(ds["q"].values[:, 3:7], float)).apply(h)  # x, y, z, w: scalar last
 
 
 def _arrows(ds: xr.Dataset, rows: np.ndarray, length: float) -> tuple[list[dict], list[str]]:
