@@ -13,6 +13,7 @@ import ffsm
 from ffsm.errors import ModelError
 from ffsm.model.urdf import load_urdf_string, to_urdf
 from ffsm.model.wheels import ReactionWheels, plant_with_wheels
+from ffsm.testing import refusal_line
 
 # three wheels, none along a base axis, and a fourth skewed (a pyramid-like set)
 AXES = np.array([[1.0, 0.2, 0.1], [-0.1, 1.0, 0.3], [0.2, -0.3, 1.0], [1.0, 1.0, 1.0]])
@@ -122,12 +123,7 @@ def test_the_declared_model_sees_the_wheels_as_the_base_wrench_of_theory():
     ({"axes": "x", "inertia": 0.1}, ["base.wheels.axes", "3-vectors"]),
 ])
 def test_bad_wheels_are_refused_in_one_line(kwargs, words):
-    with pytest.raises(ModelError) as exc:
-        ReactionWheels(**kwargs)
-    msg = str(exc.value)
-    assert "\n" not in msg
-    for w in words:
-        assert w in msg, (w, msg)
+    refusal_line(ModelError, ReactionWheels, kwargs, words)
 
 
 def test_rotors_heavier_than_the_base_are_refused():

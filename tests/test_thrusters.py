@@ -16,6 +16,7 @@ from ffsm.model.thrusters import Thrusters
 from ffsm.model.urdf import load_urdf_string, to_urdf
 from ffsm.model.wheels import BaseControl, ReactionWheels, plant_with_wheels
 from ffsm.sim.thruster_kernels import thrust_at_origin
+from ffsm.testing import refusal_line
 
 P2_NOMINAL = "scenarios/p2_nominal.toml"
 AXES = np.array([[1.0, 0.2, 0.1], [-0.1, 1.0, 0.3], [0.2, -0.3, 1.0]])
@@ -315,12 +316,7 @@ def test_the_metrics_report_the_impulse_the_wheel_momentum_and_the_saturation_ti
     ({"force_max": "x", "torque_max": 1.0}, ["base.thrusters.force_max", "'x'"]),
 ])
 def test_bad_thrusters_are_refused_in_one_line(kwargs, words):
-    with pytest.raises(ModelError) as exc:
-        Thrusters(**kwargs)
-    msg = str(exc.value)
-    assert "\n" not in msg
-    for w in words:
-        assert w in msg, (w, msg)
+    refusal_line(ModelError, Thrusters, kwargs, words)
 
 
 @pytest.mark.parametrize(("kwargs", "words"), [
@@ -337,12 +333,7 @@ def test_bad_thrusters_are_refused_in_one_line(kwargs, words):
     ({"mode": "free-flyer"}, ["base.control.mode", "'free-flyer'", "'free-flying'"]),
 ])
 def test_a_bad_free_flying_control_is_refused_in_one_line(kwargs, words):
-    with pytest.raises(ModelError) as exc:
-        BaseControl(**kwargs)
-    msg = str(exc.value)
-    assert "\n" not in msg
-    for w in words:
-        assert w in msg, (w, msg)
+    refusal_line(ModelError, BaseControl, kwargs, words)
 
 
 def test_simulate_refuses_a_free_flying_base_without_its_actuators(p2case):

@@ -400,3 +400,19 @@ def random_states(model, count: int = 4, seed: int = 0):
         quat = rng.normal(size=4)
         q = model.configuration(rng.uniform(-np.pi, np.pi, model.n), rng.normal(size=3), quat / np.linalg.norm(quat))
         yield rng, q, rng.normal(size=model.nv)
+
+
+def refusal_line(error: type[Exception], make, kwargs: dict, words) -> str:
+    """For tests of bad input: ``make(**kwargs)`` raises ``error`` with one line that holds each of ``words``
+    (the field, the value, what was expected); returns that line."""
+    try:
+        make(**kwargs)
+    except error as exc:
+        msg = str(exc)
+    else:
+        raise AssertionError(f"{getattr(make, '__name__', make)}({kwargs!r}) raised no {error.__name__}")
+    assert "\n" not in msg, msg
+    for w in words:
+        assert w in msg, (w, msg)
+    return msg
+
