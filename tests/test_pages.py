@@ -329,6 +329,165 @@ def test_view_draws_the_wheels_momentum_from_the_base(runner, wheel_run, open_pa
     shoot(opened, "view_p2_wheels.png")
 
 
+#: P2 free flying (scenarios/p2_free_flying.toml) with its base turned 0.96 rad about z at the start, so that the base
+#: and inertial frames differ, a wheel of 50 rad/s that the thrusters' torque unloads, every sample logged
+THRUST_EDITS = {"momentum = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n":
+                "momentum = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\nbase_quaternion = [0.0, 0.0, 0.479425538604203, "
+                "0.8775825618903728]\n",
+                "speed_max = 600.0 ": "speed_max = 50.0 ", "log_every = 10": "log_every = 1"}
+
+
+@pytest.fixture(scope="module")
+def thrust_run(tmp_path_factory) -> Path:
+    """P2 free flying, turned, its wheel unloaded by the thrusters (:data:`THRUST_EDITS`), PP-ASTDO, 4 s."""
+    text = (SCENARIOS / "p2_free_flying.toml").read_text(encoding="utf-8")
+    for old, new in THRUST_EDITS.items():
+        assert old in text, old
+        text = text.replace(old, new, 1)
+    scenario = tmp_path_factory.mktemp("thrust_scenario") / "p2_free_flying_turned.toml"
+    scenario.write_text(text, encoding="utf-8")
+    return _written_run(tmp_path_factory, scenario, "p2_thrust")
+
+
+def _vectors(arrow: dict) -> np.ndarray:
+    import base64
+
+    return np.frombuffer(base64.b64decode(arrow["vectors"]), dtype="<f4").astype(float).reshape(-1, 3)
+
+
+def test_the_thrust_in_the_inertial_frame_is_what_the_run_delivered(thrust_run):
+    """The thrusters' force and torque the replay draws (THEORY §12d: W logged in the base frame, turned by the
+    logged attitude) are what changes the logged inertial impulse P_I sample by sample: ΔP_I = R f T_s and
+    ΔL_I = (p × R f + R n) T_s (the base's CoM at its origin on P2), to the base's turn within a sample."""
+    from ffsm.results.view import thrust_inertial
+
+    ds = read_result(thrust_run)
+    f, n, rec = thrust_inertial(ds)
+    Ts = float(ds.attrs["Ts"])
+    assert float(ds.time[1] - ds.time[0]) == pytest.approx(Ts)  # every sample logged
+    turn = 2 * np.arccos(np.abs(ds.q.values[:, 6]))
+    assert turn.min() > 0.9  # the base frame is 0.96 rad from the inertial one all along
+    dP = np.diff(ds.impulse.values, axis=0)
+    peak = float(np.max(np.linalg.norm(f, axis=1)))
+    assert peak > 5.0 and np.abs(n[:, 2]).max() > 0.5  # the force holds the base, the torque unloads the wheel
+    np.testing.assert_allclose(dP[:, :3], f[:-1] * Ts, atol=2e-3 * peak * Ts)
+    moment = np.cross(ds.q.values[:-1, :3], f[:-1]) + n[:-1]
+    np.testing.assert_allclose(dP[:, 3:], moment * Ts, atol=2e-3 * peak * Ts)
+    # the base-frame thrust does not (the base is turned): the rotation is what makes it the delivered impulse
+    assert np.abs(dP[:, :3] - ds.thrust.values[:-1, :3] * Ts).max() > 0.3 * peak * Ts
+    assert rec["thrust_impulse"] == pytest.approx(ds.attrs["thrust_impulse"]) and rec["force_max"] == [20.0] * 3
+
+
+def test_the_replay_embeds_the_thrust_scaled_to_its_largest(thrust_run):
+    from ffsm.pages import run_model
+    from ffsm.results.view import display_rows, replay_payload, thrust_inertial
+
+    ds = read_result(thrust_run)
+    pay = replay_payload(ds, run_model(ds, thrust_run).model)
+    f, n, rec = thrust_inertial(ds)
+    shown = display_rows(ds.time.values)
+    by = {a["name"]: a for a in pay["arrows"]}
+    assert set(by) == {"wheel momentum", "thrust force", "thrust torque"}
+    L = pay["base_axes"]
+    for name, v, unit in (("thrust force", f, "N"), ("thrust torque", n, "N m")):
+        a = by[name]
+        peak = float(np.max(np.linalg.norm(v, axis=1)))  # over the whole run, not only the frames shown
+        assert a["peak"] == pytest.approx(peak) and a["unit"] == unit
+        assert a["scale"] == pytest.approx(peak / L)  # 1 m of arrow is this many N (N m)
+        np.testing.assert_allclose(_vectors(a), v[shown] * L / peak, rtol=1e-5, atol=1e-6)
+        assert np.max(np.linalg.norm(_vectors(a), axis=1)) <= L * (1 + 1e-6)
+        np.testing.assert_array_equal(a["offset"], [0.0, 0.0, 0.0])  # P2's base: its CoM at its origin
+    (note,) = [x for x in pay["notes"] if "thrusters" in x]
+    assert f"1 m = {by['thrust force']['scale']:.3g} N;" in note
+    assert f"1 m = {by['thrust torque']['scale']:.3g} N m;" in note
+    assert f"thrust_impulse {rec['thrust_impulse']:.3g} N s" in note and rec["thrust_impulse"] > 1.0
+    assert f"thrust_angular_impulse {rec['thrust_angular_impulse']:.3g} N m s" in note
+
+
+def test_a_run_without_thrusters_draws_no_thrust_and_idle_ones_say_so(thrust_run, wheel_run, p2_run):
+    from ffsm.pages import run_model, run_payload
+    from ffsm.results.view import replay_payload
+
+    ds = read_result(thrust_run)
+    model = run_model(ds, thrust_run).model
+    full = replay_payload(ds, model)
+    bare_ds = ds.drop_vars(["thrust", "impulse"])
+    for k in ("base_thrusters", "thrust_impulse", "thrust_angular_impulse"):
+        del bare_ds.attrs[k]
+    bare = replay_payload(bare_ds, model)
+    assert [a["name"] for a in bare["arrows"]] == ["wheel momentum"]
+    assert not any("thrust" in x for x in bare["notes"])
+    # nothing else of the page depends on the thrusters: without their arrows and note it is the bare run's
+    assert {**full, "arrows": [a for a in full["arrows"] if not a["name"].startswith("thrust")],
+            "notes": [x for x in full["notes"] if "thrusters" not in x]} == bare
+    for run, arrows in ((wheel_run, ["wheel momentum"]), (p2_run, [])):  # runs without thrusters, as `ffsm view`
+        pay = run_payload(read_result(run), run)
+        assert [a["name"] for a in pay["arrows"]] == arrows
+        assert not any("thrust" in x for x in pay["notes"])
+    # thrusters declared but idle (W = 0 all along, as in the floating modes): no arrow, a note saying so
+    idle = ds.copy()
+    idle["thrust"] = 0.0 * idle["thrust"]
+    idle.attrs.update(thrust_impulse=0.0, thrust_angular_impulse=0.0)
+    pay = replay_payload(idle, model)
+    assert [a["name"] for a in pay["arrows"]] == ["wheel momentum"]
+    assert ("the thrusters never fire (fuel: thrust_impulse 0 N s, thrust_angular_impulse 0 N m s)"
+            in pay["notes"])
+
+
+def test_view_draws_the_thrust_at_the_base_in_the_inertial_frame(runner, thrust_run, open_page, tmp_path):
+    import copy
+
+    from scipy.spatial.transform import Rotation
+
+    from ffsm.pages import run_model
+    from ffsm.results.view import display_rows, replay_payload, thrust_inertial, write_view
+
+    res = runner.invoke(app, ["view", str(thrust_run)])
+    assert res.exit_code == 0, res.output
+    page = thrust_run.parent / "view.html"
+    opened = open_page(page)
+    assert_clean(opened, page)
+    ds = read_result(thrust_run)
+    f, n, _ = thrust_inertial(ds)
+    shown = display_rows(ds.time.values)
+    pay = opened.page.evaluate("JSON.parse(document.getElementById('ffsm-replay-0').textContent)")
+    L = pay["base_axes"]
+    legend = opened.page.locator(".fv-legend").inner_text()
+    for a in pay["arrows"]:  # each arrow's colour and scale in the legend
+        assert f"{a['name']}: 1 m = {a['scale']:.3g} {a['unit']}" in legend
+    assert "thrust force: 1 m = " in legend and "thrust torque: 1 m = " in legend
+    for name, v in (("thrust torque", n), ("thrust force", f)):  # the force's frame last: the screenshot's
+        k = int(np.argmax(np.linalg.norm(v[shown], axis=1)))  # the frame of its longest arrow
+        opened.page.evaluate(f"window.ffsmViewers[0].seek({k})")
+        (state,) = opened.viewers()
+        (a,) = [x for x in state["arrows"] if x["name"] == name]
+        assert a["visible"]
+        np.testing.assert_allclose(a["origin"], state["scene_base"], atol=1e-6)  # P2: the CoM at the origin
+        vk = v[shown[k]] * L / np.max(np.linalg.norm(v, axis=1))
+        np.testing.assert_allclose(a["vector"], vk, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(a["drawn_direction"], vk / np.linalg.norm(vk), atol=1e-5)
+        assert a["drawn_length"] == pytest.approx(np.linalg.norm(vk), rel=1e-5)
+        assert 0.5 * L < a["drawn_length"] <= L * (1 + 1e-6)  # the run's longest (maybe between frames) is L
+    shoot(opened, "view_p2_thrust.png")
+    notes = opened.page.locator(".fv-notes").inner_text()
+    assert "1 m = " in notes and "thrust_impulse" in notes
+    # a base whose CoM is off its origin: the thrust is drawn from the CoM, turned with the base
+    model = copy.deepcopy(run_model(ds, thrust_run).model)
+    com = np.array([0.3, -0.2, 0.1])
+    model.bodies[0].com = com
+    other = write_view(replay_payload(ds, model), tmp_path / "com.html")
+    opened = open_page(other)
+    assert_clean(opened, other)
+    k = int(np.argmax(np.linalg.norm(f[shown], axis=1)))
+    opened.page.evaluate(f"window.ffsmViewers[0].seek({k})")
+    (state,) = opened.viewers()
+    (a,) = [x for x in state["arrows"] if x["name"] == "thrust force"]
+    R = Rotation.from_quat(ds.q.values[shown[k], 3:7])
+    np.testing.assert_allclose(a["origin"], np.asarray(state["scene_base"]) + R.apply(com), atol=1e-5)
+    (w,) = [x for x in state["arrows"] if x["name"] == "wheel momentum"]
+    np.testing.assert_allclose(w["origin"], state["scene_base"], atol=1e-6)  # the wheels' from the base's origin
+
+
 def test_view_of_a_7_joint_arm_draws_its_meshes(runner, arm_run, open_page):
     res = runner.invoke(app, ["view", str(arm_run), "--out", str(arm_run.parent / "arm.html")])
     assert res.exit_code == 0, res.output

@@ -225,6 +225,18 @@ def wheel_momentum_base(ds: xr.Dataset, w: dict) -> np.ndarray:
     return (ds["wheel_speed"].values * np.asarray(w["inertia"], float)) @ np.asarray(w["axes"], float)
 
 
+def thrust_record(ds: xr.Dataset) -> dict | None:
+    """The thrusters a run had (THEORY §12d), as its attributes record them: ``base_thrusters``
+    (``Thrusters.as_dict``: the per-axis limits and impulse bits) with the fuel over the whole run,
+    ``thrust_impulse`` Σ_j ∫|f_j| dt (N s) and ``thrust_angular_impulse`` Σ_j ∫|n_j| dt (N m s); None for a run
+    without thrusters. Their wrench W = [f; n] (base frame, f through the base body's CoM) at each logged sample
+    is the run's ``thrust``."""
+    if "base_thrusters" not in ds.attrs:
+        return None
+    rec = ast.literal_eval(str(ds.attrs["base_thrusters"]))
+    return {**rec, **{k: float(ds.attrs[k]) for k in ("thrust_impulse", "thrust_angular_impulse")}}
+
+
 def wheel_metrics(ds: xr.Dataset, t: np.ndarray) -> dict:
     """The reaction wheels' metrics of a run that has them (THEORY §12c), else {}: ``wheel_momentum_max`` the
     largest ‖h_w‖ = ‖Σ_i J_i φ̇_i a_i‖ (their momentum relative to the base) over the logged samples,
@@ -233,9 +245,8 @@ def wheel_metrics(ds: xr.Dataset, t: np.ndarray) -> dict:
     None when no wheel states one) and ``wheel_speed_saturated_time`` the logged time with some wheel at or over
     its speed limit; with thrusters (THEORY §12d) also the fuel, ``thrust_impulse`` Σ_j ∫|f_j| dt and
     ``thrust_angular_impulse`` Σ_j ∫|n_j| dt over the whole run."""
-    out = {}
-    if "base_thrusters" in ds.attrs:
-        out = {k: _f(float(ds.attrs[k])) for k in ("thrust_impulse", "thrust_angular_impulse")}
+    thr = thrust_record(ds)
+    out = {} if thr is None else {k: _f(thr[k]) for k in ("thrust_impulse", "thrust_angular_impulse")}
     w = wheel_record(ds)
     if w is None:
         return out

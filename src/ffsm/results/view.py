@@ -31,7 +31,7 @@ import numpy as np
 import xarray as xr
 
 from .io import atomic_path
-from .metrics import funnel_rho_inf, wheel_momentum_base, wheel_record
+from .metrics import funnel_rho_inf, thrust_record, wheel_momentum_base, wheel_record
 from .target import captured_target, target_poses
 from .visuals import Shape, Shapes, base_box, inertia_box, model_scale
 
@@ -98,15 +98,22 @@ def _shape_json(s) -> dict:
     return d
 
 
-#: the wheels' momentum arrow's colour (RGBA)
+#: the colours (RGBA) of the arrows from the base: the wheels' momentum, the thrusters' force and their torque
 WHEEL_MOMENTUM_COLOR = (0.85, 0.45, 0.05, 1.0)
+THRUST_FORCE_COLOR = (0.55, 0.2, 0.8, 1.0)
+THRUST_TORQUE_COLOR = (0.0, 0.6, 0.55, 1.0)
+
+
+def _to_inertial(ds: xr.Dataset, v: np.ndarray) -> np.ndarray:
+    """Base-frame vectors, one row per logged sample, turned into the inertial frame by the logged base attitude."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat(np.asarray(ds["q"].values[:, 3:7], float)).apply(v)  # x, y, z, w: scalar last
 
 
 def wheel_momentum(ds: xr.Dataset) -> np.ndarray | None:
     """The wheels' angular momentum relative to the base, h_w = Σ_i J_i φ̇_i a_i (THEORY §12c), in the inertial
     frame, one row per sample; None for a run without wheels (or whose record of them is not readable)."""
-    from scipy.spatial.transform import Rotation
-
     try:
         w = wheel_record(ds)
         h = None if w is None else wheel_momentum_base(ds, w)
@@ -114,22 +121,66 @@ def wheel_momentum(ds: xr.Dataset) -> np.ndarray | None:
         return None
     if h is None or h.ndim != 2 or h.shape[1] != 3:
         return None
-    return Rotation.from_quat(np.asarray(ds["q"].values[:, 3:7], float)).apply(h)  # x, y, z, w: scalar last
+    return _to_inertial(ds, h)
 
 
-def _arrows(ds: xr.Dataset, rows: np.ndarray, length: float) -> tuple[list[dict], list[str]]:
-    """The arrows the replay draws from the base (the wheels' momentum), each scaled so that its longest is
-    ``length`` m, and the notes that say what they are."""
+def thrust_inertial(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray, dict] | None:
+    """The thrusters' force f and torque n (THEORY §12d: W = [f; n] held over each sample, logged in the base
+    frame) in the inertial frame, one row per sample each, with the run's :func:`thrust_record`; None for a run
+    without thrusters (or whose record of them is not readable)."""
+    try:
+        rec = thrust_record(ds)
+    except (ValueError, SyntaxError, KeyError, TypeError):
+        return None
+    if rec is None or "thrust" not in ds:
+        return None
+    W = np.asarray(ds["thrust"].values, float)
+    if W.ndim != 2 or W.shape[1] != 6:
+        return None
+    return _to_inertial(ds, W[:, :3]), _to_inertial(ds, W[:, 3:]), rec
+
+
+def _arrow(name: str, color, v: np.ndarray, rows: np.ndarray, length: float, unit: str,
+           offset=(0.0, 0.0, 0.0)) -> tuple[dict | None, float]:
+    """One arrow from the base (``offset`` from its origin, base frame): the vectors ``v`` (inertial, one row per
+    logged sample) at the frames ``rows``, scaled so that the longest over the run is ``length`` m; with its peak
+    (None and 0 when the vectors are all zero)."""
+    peak = float(np.max(np.linalg.norm(v, axis=1))) if v.size else 0.0
+    if not peak > 0.0:
+        return None, 0.0
+    return {"name": name, "color": list(color), "peak": peak, "unit": unit, "scale": peak / length,
+            "label": f"{name}: 1 m = {peak / length:.3g} {unit}", "offset": [float(x) for x in offset],
+            "vectors": _b64(v[rows] * (length / peak), "<f4")}, peak
+
+
+def _arrows(ds: xr.Dataset, rows: np.ndarray, length: float, com=None) -> tuple[list[dict], list[str]]:
+    """The arrows the replay draws from the base — the wheels' momentum (from its origin), the thrusters' force and
+    torque (from its CoM ``com``, base frame, where the force acts; the origin without a model) — each scaled so
+    that its longest is ``length`` m, and the notes that say what they are."""
+    arrows, notes = [], []
     h = wheel_momentum(ds)
-    if h is None:
-        return [], []
-    peak = float(np.max(np.linalg.norm(h, axis=1))) if h.size else 0.0
-    k = length / peak if peak > 0.0 else 0.0
-    arrow = {"name": "wheel momentum", "color": list(WHEEL_MOMENTUM_COLOR), "peak": peak, "unit": "N m s",
-             "vectors": _b64(h[rows] * k, "<f4")}
-    note = (f"the orange arrow from the base is the wheels' angular momentum h_w (inertial frame; its longest, "
-            f"{peak:.3g} N m s, drawn {length:.3g} m long)") if peak > 0.0 else "the wheels never spin"
-    return [arrow], [note]
+    if h is not None:
+        a, peak = _arrow("wheel momentum", WHEEL_MOMENTUM_COLOR, h, rows, length, "N m s")
+        arrows += [a] if a else []
+        notes.append(f"the orange arrow from the base is the wheels' angular momentum h_w (inertial frame; its "
+                     f"longest, {peak:.3g} N m s, drawn {length:.3g} m long)" if a else "the wheels never spin")
+    thr = thrust_inertial(ds)
+    if thr is not None:
+        f, n, rec = thr
+        at = "the base's CoM" if com is not None else "the base's origin (no model to place its CoM)"
+        off = np.zeros(3) if com is None else np.asarray(com, float)
+        fa, fp = _arrow("thrust force", THRUST_FORCE_COLOR, f, rows, length, "N", off)
+        na, npk = _arrow("thrust torque", THRUST_TORQUE_COLOR, n, rows, length, "N m", off)
+        arrows += [x for x in (fa, na) if x]
+        fuel = (f"fuel: thrust_impulse {rec['thrust_impulse']:.3g} N s, thrust_angular_impulse "
+                f"{rec['thrust_angular_impulse']:.3g} N m s")
+        drawn = [f"the purple arrow is their force f (1 m = {fa['scale']:.3g} N; its largest {fp:.3g} N)"
+                 if fa else "their force never fires",
+                 f"the teal arrow their torque n (1 m = {na['scale']:.3g} N m; its largest {npk:.3g} N m)"
+                 if na else "their torque never fires"]
+        notes.append(f"the thrusters (THEORY §12d), drawn from {at} in the inertial frame: " + "; ".join(drawn)
+                     + f"; {fuel}" if fa or na else f"the thrusters never fire ({fuel})")
+    return arrows, notes
 
 
 def replay_payload(ds: xr.Dataset, model=None, shapes: Shapes | None = None, *,
@@ -194,7 +245,8 @@ def replay_payload(ds: xr.Dataset, model=None, shapes: Shapes | None = None, *,
             notes.append(f"the target ({cap.mass:.3g} kg, drawn as the box of its inertia) drifts free until "
                          f"t_c = {cap.time:.3g} s (its momentum as recorded, THEORY §12a), then moves with "
                          f"the {cap.frame}")
-    arrows, arrow_notes = _arrows(ds, rows, base_axes)  # as long as the base's axes: out of its box
+    # as long as the base's axes: out of its box
+    arrows, arrow_notes = _arrows(ds, rows, base_axes, None if model is None else model.bodies[0].com)
     notes.extend(arrow_notes)
     prow = _thin(t.size, plot_points)
     tool_path = ds["tool_position"].values[prow]

@@ -290,7 +290,9 @@
     el("div", "fv-caption", side, "error in its funnel (linear within ±ρ∞); click to seek");
     const legend = el("div", "fv-legend", side);
     for (const [c, txt] of [["#d62728", "tool path"], ["#777", "desired path (dashed)"], ["#2b6cb0", "base CoM path"],
-                            ["#999", "axes: x red, y green, z blue; desired frame paler"]]) {
+                            ["#999", "axes: x red, y green, z blue; desired frame paler"],
+                            ...(data.arrows || []).map((a) => [ // the arrows from the base, each with its scale
+                              "rgb(" + a.color.slice(0, 3).map((x) => Math.round(255 * x)).join(",") + ")", a.label])]) {
       const row = el("div", "fv-leg", legend);
       el("span", "fv-sw", row).style.background = c;
       el("span", "", row, txt);
@@ -344,7 +346,8 @@
     api.plotLabels = () => (plot ? plot.labels() : []); // each row's label, with its text's baseline
 
     let renderer = null, scene, camera, controls, nodes = [], tool, des, trail, baseTrail, stick = null, tgt = null;
-    const arrowData = (data.arrows || []).map((a) => ({ name: a.name, color: a.color, v: decode(a.vectors, Float32Array) }));
+    const arrowData = (data.arrows || []).map((a) => ({ name: a.name, color: a.color, v: decode(a.vectors, Float32Array),
+                                                        offset: a.offset || [0, 0, 0] }));
     const arrowObjs = [];
     let onlyWhat = null; // what api.only() draws (null: everything)
     let props = []; // what is neither a body, the tool nor the target: grid, axes, paths (hidden by only())
@@ -374,7 +377,7 @@
         tgt.add(axes(target.axes, false));
         scene.add(tgt);
       }
-      for (const a of arrowData) { // from the base: the wheels' momentum (already scaled to metres)
+      for (const a of arrowData) { // from the base: the wheels' momentum, the thrust (already scaled to metres)
         const h = arrowObject(a.color, 0.012 * L);
         h.name = a.name;
         arrowObjs.push(h); props.push(h); scene.add(h);
@@ -466,7 +469,9 @@
         if (des) setPose(des, desired, k * 7);
         arrowObjs.forEach((h, i) => {
           const v = arrowData[i].v, len = Math.hypot(v[k * 3], v[k * 3 + 1], v[k * 3 + 2]);
-          h.position.set(bodyPose[k * B * 7], bodyPose[k * B * 7 + 1], bodyPose[k * B * 7 + 2]);
+          // its origin: the base's, moved by its offset (base frame: the thrust's at the base's CoM) turned as the base
+          const o = new THREE.Vector3(...arrowData[i].offset).applyQuaternion(nodes[0].quaternion);
+          h.position.set(bodyPose[k * B * 7] + o.x, bodyPose[k * B * 7 + 1] + o.y, bodyPose[k * B * 7 + 2] + o.z);
           h.visible = len > 1e-6 && onlyWhat === null;
           if (len > 1e-6) setArrow(h, v[k * 3] / len, v[k * 3 + 1] / len, v[k * 3 + 2] / len, len);
         });
