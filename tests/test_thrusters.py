@@ -306,6 +306,54 @@ def test_the_metrics_report_the_impulse_the_wheel_momentum_and_the_saturation_ti
     assert "thrust_impulse" not in bare and "thrust_impulse" not in summary_row("p2", "PPASTDO", bare)
 
 
+def test_what_a_user_sees_of_a_run_names_the_wheel_momentum_the_saturation_time_and_the_impulse(tmp_path):
+    """`ffsm run` of the free-flying P2 (two controllers): its summary lines, summary.md and report.html carry the
+    wheels' largest momentum, their time at the speed limit and the thrusters' impulse as metrics.json has them; a
+    run without base actuators prints none of them."""
+    import json
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from ffsm.cli import app
+    from ffsm.results.metrics import BASE_COLUMNS, unit_of
+
+    root = Path(__file__).parents[1]
+    text = (root / "scenarios/p2_free_flying.toml").read_text(encoding="utf-8")
+    assert "speed_max = 600.0 " in text
+    scenario = tmp_path / "p2_free_flying_small_wheel.toml"  # a wheel the arm's reaction takes to its limit
+    scenario.write_text(text.replace("speed_max = 600.0 ", "speed_max = 30.0 "), encoding="utf-8")
+    out = tmp_path / "ff"
+    r = CliRunner().invoke(app, ["run", str(scenario), "-o", str(out), "-c", "PPASTDO,PPSMC", "--horizon", "0.3",
+                                 "--no-figures"])
+    assert r.exit_code == 0, r.output
+    md = (out / "summary.md").read_text(encoding="utf-8")
+    r2 = CliRunner().invoke(app, ["report", str(out)])
+    assert r2.exit_code == 0, r2.output
+    page = (out / "report.html").read_text(encoding="utf-8")
+    for kind in ("PPASTDO", "PPSMC"):
+        m = json.loads((out / kind / "metrics.json").read_text(encoding="utf-8"))
+        assert m["wheel_momentum_max"] > 1.0 and m["thrust_impulse"] > 0.5  # the wheel and thrusters at work
+        assert m["wheel_speed_saturated_time"] > 0.0
+        line = next(ln for ln in r.output.splitlines() if f" {kind} " in ln and "margin" in ln)
+        assert line.endswith("  tau_max: none"), line  # the plant's saturation stays last (API.md)
+        for name in BASE_COLUMNS:
+            assert f"{name} {m[name]:.3g} {unit_of(name)}" in line, (name, line)
+        row = next(ln for ln in md.splitlines() if f"| {kind} |" in ln)
+        cells = dict(zip([c.strip() for c in md.splitlines()[0].strip("|").split("|")],
+                         [c.strip() for c in row.strip("|").split("|")], strict=True))
+        for name in ("wheel_momentum_max", "wheel_speed_saturated_time", "thrust_impulse"):
+            assert float(cells[name]) == pytest.approx(m[name], rel=1e-3), name
+            assert f'<td data-v="{m[name]!r}">' in page, name  # the report's summary table, sortable by it
+    assert "wheel_momentum_max [N m s]" in md and "thrust_impulse [N s]" in md
+    for name in ("wheel_<wbr>momentum_<wbr>max", "wheel_<wbr>speed_<wbr>saturated_<wbr>time", "thrust_<wbr>impulse"):
+        assert name in page, name
+    r = CliRunner().invoke(app, ["run", str(root / P2_NOMINAL), "-o", str(tmp_path / "bare"), "-c", "PPASTDO",
+                                 "--horizon", "0.3", "--no-figures"])
+    line = next(ln for ln in r.output.splitlines() if "PPASTDO" in ln and "margin" in ln)
+    assert not any(name in line for name in BASE_COLUMNS), line
+
+
 @pytest.mark.parametrize(("kwargs", "words"), [
     ({"force_max": 0.0, "torque_max": 1.0}, ["base.thrusters.force_max", "axis x", "> 0"]),
     ({"force_max": [1.0, 2.0], "torque_max": 1.0}, ["base.thrusters.force_max", "list of 3"]),

@@ -136,7 +136,17 @@ def _status_line(r) -> str:
                     if m.get(key))
     sat = r.dataset.attrs.get("actuator_tau_max", "none")  # the plant's saturation (THEORY §12b)
     return (f"{r.case:>14s}  {r.controller:<18s} {r.status:<17s} margin {margin_s:>7s}  rms_final {rms_s}{extra}"
-            f"  tau_max: {sat}")
+            f"{_base_actuators(m)}  tau_max: {sat}")
+
+
+def _base_actuators(m) -> str:
+    """What the base's wheels and thrusters did (THEORY §12c, §12d), as summary.md's columns name them: empty for
+    a run without them."""
+    from .results.metrics import BASE_COLUMNS, unit_of
+
+    parts = [f"{name} {'n/a' if m[name] is None else format(m[name], '.3g')} {unit_of(name)}"
+             for name in BASE_COLUMNS if name in m]
+    return ("  " + ", ".join(parts)) if parts else ""
 
 
 def _warn(lines) -> None:
