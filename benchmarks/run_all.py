@@ -3,7 +3,8 @@
     python benchmarks/run_all.py [--quick] [--no-profile] [--json-dir DIR] [--out PATH]
 
 Each benchmark runs in its own fresh process (bench_closed_loop.py,
-bench_dynamics.py, profile_closed_loop.py) and saves its raw numbers as JSON in
+bench_dynamics.py, profile_closed_loop.py, bench_cold_start.py, bench_plant_features.py,
+bench_wheels.py) and saves its raw numbers as JSON in
 ``--json-dir`` (default benchmarks/results/); the Markdown is then rendered from
 those files, so ``--render-only`` rebuilds the page from saved numbers.
 """
@@ -30,6 +31,7 @@ import bench_closed_loop  # noqa: E402
 import bench_cold_start  # noqa: E402
 import bench_dynamics  # noqa: E402
 import bench_plant_features  # noqa: E402
+import bench_wheels  # noqa: E402
 import profile_closed_loop  # noqa: E402
 
 RUNS = [
@@ -40,6 +42,7 @@ RUNS = [
     ("profile_arm7", "profile_closed_loop.py", ["--case", "arm7"], []),
     ("cold_start", "bench_cold_start.py", [], ["--no-reproduce"]),
     ("plant_features", "bench_plant_features.py", [], ["--rounds", "1", "--runs", "1"]),
+    ("wheels", "bench_wheels.py", [], ["--runs", "2"]),
 ]
 PROFILES = ("profile", "profile_arm7")
 
@@ -137,7 +140,8 @@ def render(json_dir: Path) -> str:
         "python benchmarks/profile_closed_loop.py   # where a simulate() run spends its time",
         "python benchmarks/bench_cold_start.py      # first run with an empty kernel cache, warm start",
         "python benchmarks/bench_plant_features.py  # the loop with and without the plant features [--main SRC]",
-        "python benchmarks/run_all.py               # all four, then rewrites this page",
+        "python benchmarks/bench_wheels.py          # the loop with the base's wheels and thrusters and without",
+        "python benchmarks/run_all.py               # all of these, then rewrites this page",
         "python benchmarks/advice_calibration.py    # auto gains: a refusal's T_s against the true limit "
         "(≈ 10 min; not run by run_all.py) [--json benchmarks/results/advice_calibration.json]",
         "```",
@@ -170,6 +174,13 @@ def render(json_dir: Path) -> str:
                   "the featureless ratio moved between 0.86 and 1.10 from round to round, its medians between 0.99 "
                   "and 1.08).", "",
                   bench_plant_features.markdown(load("plant_features")), ""]
+    if (json_dir / "wheels.json").exists():
+        parts += ["## The loop with the base's reaction wheels and thrusters and without them", "",
+                  "THEORY §12c, §12d (docs/wheels.md): a scenario without base actuators runs the loop compiled "
+                  "without a trace of them (the same results bit for bit, tests/test_reaction_wheels.py and "
+                  f"tests/test_thrusters.py); issue 37's target is that one with them cost at most "
+                  f"{bench_wheels.TARGET:g}× that loop.", "",
+                  bench_wheels.markdown(load("wheels")), ""]
     if (json_dir / "advice_calibration.json").exists():
         parts += ["## Auto gains: how close a refusal's T_s is to the true limit", "",
                   "Not a speed benchmark (THEORY §10c step 5, issue 20 item 5); what the columns mean and what "
