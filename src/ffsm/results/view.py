@@ -12,7 +12,8 @@ What is replayed, per display frame (the logged samples thinned to at most
 body of the model (``frame_pose`` of its link frame, THEORY §2), the logged tool
 pose, the desired pose and, for a run that captured a target, the target's pose
 (:mod:`ffsm.results.target`: free before t_c, fixed to the tool after; t_c is marked
-on the time bar and the plot). The paths (tool, desired, base CoM) and the error with
+on the time bar and the plot), and the arrows from the base: the wheels' momentum (THEORY §12c) and the
+thrusters' force and torque (§12d), in the inertial frame. The paths (tool, desired, base CoM) and the error with
 its funnel (THEORY §7) are thinned to ``plot_points`` samples.
 
 Poses are [p (3), quaternion (x, y, z, w)] in float32, the order three.js's
