@@ -1,6 +1,9 @@
 """Cold start: the first result with an empty kernel cache, and the warm start after it (issue 23).
 
-    python benchmarks/bench_cold_start.py [--no-reproduce] [--json PATH]
+    python benchmarks/bench_cold_start.py [--no-reproduce] [--json PATH] [--write]
+
+``--write`` keeps the raw numbers in benchmarks/results/cold_start.json and puts the README's sentence on the
+start-up times (:func:`sentence`) between its ``<!-- cold-start:start -->`` markers.
 
 Each row is a fresh process, as a user starts it, timed end to end (wall time, and the CPU time
 of the child, user + system, which other processes on a shared machine inflate less):
@@ -34,6 +37,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import ROOT, machine_info, report  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "tools"))
+from blocks import write_block  # noqa: E402  (tools/blocks.py: the generated blocks of README and docs)
+
+README = ROOT / "README.md"
+RESULT = ROOT / "benchmarks" / "results" / "cold_start.json"
 
 SCENARIO = ROOT / "scenarios" / "p2_nominal.toml"
 # targets of issue 23, on the 2-core machine of docs/benchmarks.md
@@ -192,14 +201,38 @@ def markdown(res: dict, top: int = 8) -> str:
     return "\n".join(out)
 
 
+def sentence(res: dict) -> str:
+    """The README's words for ``res``: each time said of the command its row runs, with the machine's load."""
+    rows = {r["label"]: r for r in res["rows"]}
+    first = rows["first `ffsm run` P2, PPASTDO (empty cache)"]
+    warm = rows["warm `ffsm run` P2, PPASTDO"]
+    study = rows.get("first `ffsm reproduce --no-animation` (empty cache)")
+    loads = [x for r in res["rows"] for x in (r["load_before"], r["load_after"])]
+    mi, before = res["machine"], HISTORY[0]
+    said = (f"with an empty kernel cache the first `ffsm run` of one controller on P2 took {first['wall']:.0f} s "
+            f"({first['cpu']:.0f} s of CPU, the loop compiling in a second process meanwhile), down from "
+            f"{before[1]:.0f} s ({before[2]:.0f} s of CPU) before issue 23's work, ")
+    if study is not None:
+        said += (f"the first `ffsm reproduce --no-animation` with an empty cache {study['wall']:.0f} s (the study "
+                 "without its GIF; the set-up's `ffsm reproduce --out study` also writes the GIF, which this does "
+                 "not time), ")
+    return said + (f"and a warm `ffsm run` of it {warm['wall']:.1f} s, on this project's {mi['cores']}-core machine "
+                   f"with a 1-minute load average of {min(loads):.1f}–{max(loads):.1f} (at {mi['git_commit']}, "
+                   "`python3 benchmarks/bench_cold_start.py --write`)")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--no-reproduce", action="store_true", help="skip the first `ffsm reproduce` (about 2 min)")
     ap.add_argument("--json", help="save the raw numbers here")
     ap.add_argument("--md", help="save the Markdown here")
+    ap.add_argument("--write", action="store_true",
+                    help=f"keep the numbers in {RESULT.relative_to(ROOT)} and put the sentence into README.md")
     args = ap.parse_args(argv)
     res = measure(reproduce=not args.no_reproduce)
-    report(res, markdown(res), args.json, args.md)
+    report(res, markdown(res), str(RESULT) if args.write and not args.json else args.json, args.md)
+    if args.write:
+        write_block(README, "cold-start", sentence(res), inline=True)
 
 
 if __name__ == "__main__":

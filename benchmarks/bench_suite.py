@@ -26,6 +26,9 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 RESULT = ROOT / "benchmarks" / "results" / "suite.json"
 BEGIN, END = "<!-- suite-time:start -->", "<!-- suite-time:end -->"
+sys.path.insert(0, str(ROOT / "tools"))
+from blocks import write_block  # noqa: E402  (tools/blocks.py: the generated blocks of README and docs)
+
 #: pytest's last line: "1861 passed, 3 skipped, 7 warnings in 2057.62s (0:34:17)"
 SUMMARY = re.compile(r"=*\s*(?P<counts>(?:\d+ \w+(?:, )?)+) in (?P<seconds>[0-9.]+)s")
 
@@ -83,15 +86,6 @@ def sentence(res: dict) -> str:
             f"other work shared the cores; at {res['commit']}, `python3 benchmarks/bench_suite.py --write`)")
 
 
-def write_readme(res: dict) -> None:
-    text = README.read_text(encoding="utf-8")
-    if BEGIN not in text or END not in text:
-        raise SystemExit(f"{README}: no {BEGIN} … {END} markers")
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    README.write_text(head + BEGIN + sentence(res) + END + tail, encoding="utf-8")
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rev", default="HEAD", help="the commit to measure (default HEAD)")
@@ -105,7 +99,7 @@ def main(argv=None) -> int:
         print("\n".join(res["tail"]), file=sys.stderr)
         return 1
     if args.write:
-        write_readme(res)
+        write_block(README, "suite-time", sentence(res), inline=True)
     return 0
 
 

@@ -336,16 +336,25 @@ def test_every_command_the_docs_show_runs_as_written(tmp_path, monkeypatch):
 
 
 def test_the_cold_start_times_are_the_benchmarks_and_name_its_commands():
-    """README's start-up times are benchmarks/bench_cold_start.py's rows (benchmarks/results/cold_start.json), each
-    said of the command that row runs: the first reproduce it times is `ffsm reproduce --no-animation`."""
+    """README's start-up times are benchmarks/bench_cold_start.py's sentence of its rows (benchmarks/results/
+    cold_start.json), each said of the command that row runs: the first reproduce it times is
+    `ffsm reproduce --no-animation`; the sentence states the machine's load and the commit measured."""
+    import importlib.util
     import json
 
-    rows = {r["label"]: r["wall"] for r in json.loads((README.parent / "benchmarks" / "results" / "cold_start.json")
-                                                      .read_text(encoding="utf-8"))["rows"]}
-    text = " ".join(README.read_text(encoding="utf-8").split())
+    path = README.parent / "benchmarks" / "bench_cold_start.py"
+    spec = importlib.util.spec_from_file_location("bench_cold_start", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    res = json.loads(bench.RESULT.read_text(encoding="utf-8"))
+    text = README.read_text(encoding="utf-8")
+    said = bench.sentence(res)
+    assert f"<!-- cold-start:start -->{said}<!-- cold-start:end -->" in text
+    rows = {r["label"]: r["wall"] for r in res["rows"]}
     first = rows["first `ffsm reproduce --no-animation` (empty cache)"]
-    assert f"the first `ffsm reproduce --no-animation` with an empty cache {first:.0f} s" in text
-    assert f"a warm `ffsm run` of it {rows['warm `ffsm run` P2, PPASTDO']:.1f} s" in text
+    assert f"the first `ffsm reproduce --no-animation` with an empty cache {first:.0f} s" in said
+    assert f"a warm `ffsm run` of it {rows['warm `ffsm run` P2, PPASTDO']:.1f} s" in said
+    assert f"at {res['machine']['git_commit']}" in said and "load average of" in said
     assert "`ffsm reproduce` (no animation)" not in text
 
 

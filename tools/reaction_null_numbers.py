@@ -17,10 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # tools/blocks.py, beside this script
+from blocks import write_block  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 SCEN = ROOT / "scenarios"
 README = ROOT / "README.md"
-BEGIN, END = "<!-- reaction-null:start -->", "<!-- reaction-null:end -->"
 ARMS = {"xArm 7": "xarm7_satellite.toml", "UR5": "ur5_satellite.toml"}
 GAINS = ("lam = 30.0, K = 30.0, alpha0 = 50.0, alpha_min = 50.0, omega = 50.0, gamma = 2.0, mu = 1e-7, "
          "eps_beta = 1.0, eta_alpha = 50.0, null_damping = 60.0, null_stiffness = 900.0")
@@ -72,10 +74,8 @@ def block(rows: dict) -> str:
 
 def main() -> int:
     rows = {arm: {nm: run(shipped, nm) for nm in ("hold", "reaction_null")} for arm, shipped in ARMS.items()}
-    text = README.read_text(encoding="utf-8")
-    i, j = text.index(BEGIN) + len(BEGIN), text.index(END)
     out = block(rows)
-    README.write_text(text[:i] + out + text[j:], encoding="utf-8")
+    write_block(README, "reaction-null", out)
     print(out)
     return 0
 

@@ -20,13 +20,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import shutil
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # tools/blocks.py, beside this script
+from blocks import replace_block  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -46,14 +48,6 @@ def ffsm(*args: str, cwd: Path = ROOT, outcome: str | None = None) -> float:
         sys.exit(f"ffsm {' '.join(args)}: exit code {proc.returncode}\n{proc.stderr[-2000:]}")
     print(f"ffsm {' '.join(args)}: {wall:.1f} s", file=sys.stderr)
     return wall
-
-
-def between(text: str, name: str, body: str) -> str:
-    """``text`` with what stands between its ``<!-- name:start -->`` and ``<!-- name:end -->`` replaced."""
-    pattern = re.compile(rf"(<!-- {name}:start -->\n).*?(<!-- {name}:end -->)", re.S)
-    if not pattern.search(text):
-        sys.exit(f"README.md: no <!-- {name}:start --> … <!-- {name}:end --> block")
-    return pattern.sub(lambda m: m.group(1) + body.rstrip("\n") + "\n" + m.group(2), text)
 
 
 def screenshot(page: Path, target: Path) -> None:
@@ -96,12 +90,12 @@ def main() -> None:
     shutil.copyfile(study / "p2_uncertain" / "PPASTDO" / "animation.gif", IMG / "p2_uncertain_ppastdo.gif")
     screenshot(study / "report.html", IMG / "report_study.png")
     text = README.read_text(encoding="utf-8")
-    text = between(text, "summary", (study / "summary.md").read_text(encoding="utf-8"))
+    text = replace_block(text, "summary", (study / "summary.md").read_text(encoding="utf-8"))
     if not args.no_sweep:
         out = work / "sweep"
         wall = ffsm("sweep", "scenarios/p2_sweep.toml", "-n", str(SWEEP_SAMPLES), "-o", str(out), "-c", "PPASTDO",
                     "--no-progress")
-        text = between(text, "sweep-time", sweep_sentence(wall, SWEEP_SAMPLES))
+        text = replace_block(text, "sweep-time", sweep_sentence(wall, SWEEP_SAMPLES))
     README.write_text(text, encoding="utf-8")
     if args.keep is None:
         shutil.rmtree(work, ignore_errors=True)

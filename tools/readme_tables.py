@@ -37,7 +37,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from readme_assets import README, ROOT, between, ffsm  # noqa: E402
+from blocks import replace_block  # noqa: E402
+from readme_assets import README, ROOT, ffsm  # noqa: E402
 
 SHORT_HORIZON = "0.2"  # s: --short's horizon for every command
 
@@ -445,7 +446,7 @@ def main(argv: list[str] | None = None) -> Path:
         (work / "scenarios").symlink_to(ROOT / "scenarios")
     write_generated(work, [TABLES[n] for n in names])
     for n in names:
-        text = between(text, n, run_table(TABLES[n], work, args.short))
+        text = replace_block(text, n, run_table(TABLES[n], work, args.short), where="README.md")
     target = work / "README.md" if args.short else README
     target.write_text(text, encoding="utf-8")
     print(f"{target} written ({', '.join(names)}); the commands' outputs are in {work}", file=sys.stderr)

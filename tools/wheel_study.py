@@ -24,12 +24,14 @@ between the ``wheel-capture`` markers of docs/wheels.md.
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # tools/blocks.py, beside this script
+from blocks import replace_block  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -154,11 +156,6 @@ def sentence(rows: list[dict], horizon: float) -> str:
             f"{unloaded['fuel_n']:.3g} N m s of angular impulse ([docs/wheels.md](docs/wheels.md)).\n")
 
 
-def replace_between(text: str, tag: str, body: str) -> str:
-    pat = re.compile(rf"(<!-- {tag}:start -->\n).*?(<!-- {tag}:end -->)", re.S)
-    if not pat.search(text):
-        raise SystemExit(f"no <!-- {tag}:start --> … <!-- {tag}:end --> markers")
-    return pat.sub(lambda m: m.group(1) + body + m.group(2), text)
 
 
 #: the capture study (``--capture``): the scenario, its sweep of wheel sizes, the samples, and the too-small wheel
@@ -232,7 +229,7 @@ def main() -> int:
     changed = False
     for path, tag, body in targets:
         old = path.read_text(encoding="utf-8")
-        new = replace_between(old, tag, body)
+        new = replace_block(old, tag, body, where=str(path))
         if new != old:
             changed = True
             if not a.check:
