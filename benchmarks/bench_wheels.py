@@ -16,7 +16,6 @@ renders its section of docs/benchmarks.md from them).
 from __future__ import annotations
 
 import argparse
-import re
 import statistics
 import sys
 from pathlib import Path
@@ -25,6 +24,9 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 from _common import loop_clock, machine_info, p2_nominal, report  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "tools"))
+from blocks import write_block  # noqa: E402  (tools/blocks.py: the generated blocks of README and docs)
 
 #: issue 37: a scenario with base actuators costs at most this many times the loop without them
 TARGET = 1.3
@@ -96,12 +98,7 @@ def main() -> int:
     md = markdown(res)
     report(res, md, a.json, a.md)
     if a.write:
-        path = ROOT / "docs/wheels.md"
-        text = path.read_text(encoding="utf-8")
-        pat = re.compile(r"(<!-- wheel-bench:start -->\n).*?(<!-- wheel-bench:end -->)", re.S)
-        if not pat.search(text):
-            raise SystemExit("docs/wheels.md has no wheel-bench markers")
-        path.write_text(pat.sub(lambda m: m.group(1) + md + m.group(2), text), encoding="utf-8")
+        write_block(ROOT / "docs/wheels.md", "wheel-bench", md)
     return 0
 
 
