@@ -56,15 +56,18 @@ def row_of(label: str, case, ds, horizon: float) -> dict:
     row = {"case": label, "status": ds.attrs["status"], "end": float(ds.attrs.get("stop_time", horizon)),
            "turn_max": float(turned.max()), "turn_end": float(turned[-1]),
            "moved": float(1e3 * np.linalg.norm(p - p[0], axis=1).max()), "margin": float(ds.margin.values.min())}
-    if "wheel_speed" in ds:
-        w = case.sim_kwargs["wheels"]
-        hw = (ds.wheel_speed.values * w.inertia) @ w.axes
+    from ffsm.results.metrics import thrust_record, wheel_momentum_base, wheel_record
+
+    w = wheel_record(ds)  # what the run records of its wheels and thrusters, read as the metrics read it
+    if w is not None:
+        hw = wheel_momentum_base(ds, w)
         row.update(wheel_h=float(np.linalg.norm(hw, axis=1).max()),
                    wheel_speed=float(np.abs(ds.wheel_speed.values).max()),
                    wheel_torque=float(np.abs(ds.wheel_torque.values).max()),
                    wheel_sat=float(ds.attrs["wheel_speed_saturated_time"]))
-    if "thrust" in ds:
-        row.update(fuel=float(ds.attrs["thrust_impulse"]), fuel_n=float(ds.attrs["thrust_angular_impulse"]))
+    thr = thrust_record(ds)
+    if thr is not None:
+        row.update(fuel=thr["thrust_impulse"], fuel_n=thr["thrust_angular_impulse"])
     print(row, file=sys.stderr)
     return row
 
