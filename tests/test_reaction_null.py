@@ -80,6 +80,78 @@ def test_the_reaction_null_space_turns_the_xarms_base_less_and_keeps_the_funnel(
     assert rns["base_attitude_max"] < 0.8 * hold["base_attitude_max"], (hold, rns)
 
 
+def test_the_reaction_null_space_turns_an_unshipped_arms_base_less_and_keeps_the_funnel():
+    """An arm ffsm does not ship and was not tuned on (example-robot-data's Jaco 2, six joints, position task:
+    n − m = 3) on the xArm 7's satellite and task, the tool's gains: the base turns less than with the hold, by a
+    margin that the three null directions allow, and the funnel is kept both ways."""
+    T = _tool()
+    if T.example_robot_data() is None:
+        pytest.skip("example-robot-data is not installed")
+    hold, rns = (T.run("jaco2", nm) for nm in ("hold", "reaction_null"))
+    assert hold["status"] == rns["status"] == "ok" and min(hold["margin"], rns["margin"]) > 0.1
+    assert rns["base_attitude_max"] < 0.5 * hold["base_attitude_max"], (hold, rns)
+
+
+def test_the_reaction_null_spaces_damping_keeps_the_light_wrist_within_its_velocity_limit():
+    """THEORY §10c's rule for the reaction null space: the self-motion is a velocity servo at k_n, the disturbance's
+    null-space acceleration a_N moves a joint's rate by a_N/k_n, so k_n = 2ω_N with ω_N = a_N/(2Θ̇_max). On the
+    xArm 7 (position task, the declared 0.05 N m): a_N = 367 rad/s² on the light wrist, k_n = 117; at the hold's 60
+    the wrist passes twice its limit, at the rule's k_n it stays within it, and at 2.4 times it the funnel is lost."""
+    import re
+
+    from ffsm.sim.sizing import NULL_TS_MAX, null_acceleration, null_velocity_rate
+
+    T = _tool()
+    text = T.scenario_text("xarm7_satellite.toml", "reaction_null")
+    k_n = float(re.search(r"null_damping = ([0-9.e+]+)", text).group(1))
+    case = build(text, "rns.toml", SCEN)
+    c = case.controller("PPASTDO")
+    q0 = c.model.configuration(np.asarray(case.sim_kwargs["theta0"], float))
+    a_N = null_acceleration(c.model, c.task, [q0], np.full(c.model.n, 0.05))
+    vmax = c.model.velocity_limits
+    assert a_N[6] == pytest.approx(367.0, rel=5e-3) and int(np.argmax(a_N / vmax)) == 6  # the wrist
+    assert k_n == pytest.approx(float(np.max(a_N / vmax)), rel=1e-3)  # k_n = 2 ω_N = a_N/Θ̇_max
+    notes = []
+    assert null_velocity_rate(a_N, vmax, np.asarray(c.model.joint_names), 30.0, 1e9, notes) == \
+        pytest.approx(float(np.max(a_N / (2 * vmax))), rel=1e-12) and "joint7" in notes[0]
+    assert null_velocity_rate(a_N, vmax, np.asarray(c.model.joint_names), 10.0, 20.0, []) == 20.0  # at most the cap
+    assert null_velocity_rate(a_N, np.zeros_like(vmax), np.asarray(c.model.joint_names), 30.0, 1e9, []) == 30.0
+    assert NULL_TS_MAX / 1e-3 > k_n / 2  # within the cap at T_s = 1 ms: the rule's own value is what runs
+
+    def wrist(kn):
+        from ffsm.sim.simulate import simulate
+
+        cs = build(text.replace(f"null_damping = {k_n:.4g}", f"null_damping = {kn:.4g}"), "rns.toml", SCEN)
+        ds = simulate(cs.plant, cs.controller("PPASTDO"), cs.trajectory, **cs.sim_kwargs)
+        return ds.attrs["status"], float(np.abs(ds.v.values[:, 6 + 6]).max())
+
+    slow, sized, stiff = wrist(60.0), wrist(k_n), wrist(2.4 * k_n)
+    assert slow[1] > 2 * vmax[6], slow
+    assert sized[0] == "ok" and sized[1] <= vmax[6], sized
+    assert stiff[0] == "funnel_violation", stiff
+
+
+def test_the_auto_sizing_takes_the_velocity_rule_for_the_reaction_null_space_and_the_position_rule_for_the_hold():
+    """sizing._null_rate: with ``null_motion = "reaction_null"`` among the fixed options, ω_N is the velocity rule's
+    (a_N/(2Θ̇_max)); otherwise the hold's rule on the room to the joint limits, which here asks less."""
+    from types import SimpleNamespace
+
+    from ffsm.sim.sizing import _null_rate, null_acceleration
+
+    arm = _arm()
+    q = arm.configuration(np.array([0.0, -0.6, 0.0, 0.8, 0.0, 1.4, 0.0]))
+    task = ffsm.Task.of("position", "tool")
+    tau_bar = np.full(arm.n, 0.05)
+    a_N = null_acceleration(arm, task, [q], tau_bar)
+    for motion in ("reaction_null", "hold"):
+        pb = SimpleNamespace(nominal=arm, task=task, Ts=1e-3, fixed={"null_motion": motion})
+        w = _null_rate(pb, [q], tau_bar, 1.0, 30.0, [])
+        if motion == "reaction_null":
+            assert w == pytest.approx(float(np.max(a_N / (2 * arm.velocity_limits))), rel=1e-12)
+        else:
+            assert w != pytest.approx(float(np.max(a_N / (2 * arm.velocity_limits))), rel=1e-3)
+
+
 def test_a_reaction_null_space_where_the_task_takes_every_joint_is_refused_saying_why():
     model = ffsm.planar_2dof()
     with pytest.raises(ffsm.FfsmError, match=r"null_motion 'reaction_null' .*\(n = 2 joints, m = 2 components\): none "

@@ -472,23 +472,62 @@ def joint_limits(model: Model) -> tuple[np.ndarray, np.ndarray]:
     return np.array([x[0] for x in lim], float), np.array([x[1] for x in lim], float)
 
 
-def _null_rate(pb: Problem, Q, tau_bar, omega_d: float, wN: float, notes: list) -> float:
-    """The self-motion bandwidth ω_N (n > m, THEORY §6 and §10c): the disturbance's null-space acceleration
-    a_N = |P_N M*⁻¹| τ̄_d moves the self-motion by a_N/(ω_N² + ω_d²) (critically damped, k_n = 2ω_N); ω_N
-    keeps that within half of each joint's room to its stated limits along the nominal run, at most
-    NULL_TS_MAX/T_s."""
-    nominal, task = pb.nominal, pb.task
-    lo, hi = joint_limits(nominal)
+def null_acceleration(nominal: Model, task, Q, tau_bar) -> np.ndarray:
+    """a_N = max over the configurations Q of |P_N M*⁻¹| τ̄_d (THEORY §10c): the largest acceleration the joint
+    torque disturbance τ̄_d gives each joint within the task's null space, P_N = I − J_k⁺J_k with J_k the task
+    rows of SΠJ_g."""
     sel = np.asarray(task.index)
-    room = np.full(nominal.n, np.inf)
     a_N = np.zeros(nominal.n)
     for q in Q:
-        th = q[7:]
-        room = np.minimum(room, np.minimum(th - lo, hi - th))
         Jg, _ = generalized_jacobian(nominal, q, task.frame)
         Jk = (_Pi(frame_pose(nominal, q, task.frame)) @ Jg)[sel]
         P_N = np.eye(nominal.n) - np.linalg.pinv(Jk) @ Jk
         a_N = np.maximum(a_N, np.abs(P_N @ np.linalg.inv(generalized_inertia(nominal, q))) @ tau_bar)
+    return a_N
+
+
+def null_velocity_rate(a_N, vmax, names, wN: float, cap: float, notes: list) -> float:
+    """ω_N of the reaction null space (THEORY §6, §10c): its self-motion is a velocity servo at k_n = 2ω_N with
+    no position term, so a null-space acceleration a_N (rad/s²) moves a joint's rate by a_N/k_n; ω_N keeps that
+    within each stated velocity limit, a_N/(2ω_N) ≤ Θ̇_max ⟺ ω_N ≥ a_N/(2Θ̇_max), over the joints that state one
+    (Θ̇_max > 0), at least ``wN``, at most ``cap`` (noted)."""
+    a_N, vmax = np.asarray(a_N, float), np.asarray(vmax, float)
+    ok = vmax > 0
+    if not ok.any():
+        return wN
+    need = a_N[ok] / (2.0 * vmax[ok])
+    j = int(np.argmax(need))
+    w_need, name = float(need[j]), str(names[ok][j])
+    if w_need <= wN:
+        return wN
+    if w_need > cap:
+        notes.append(f"the reaction null space needs ω_N = {w_need:.3g} rad/s for joint {name!r} to stay within "
+                     f"its velocity limit ({vmax[ok][j]:.3g} rad/s) under the declared disturbance; at most "
+                     f"{NULL_TS_MAX:g}/T_s = {cap:.3g} rad/s here, where its rate may move by "
+                     f"{a_N[ok][j] / (2 * cap):.3g} rad/s (THEORY §10c)")
+        return cap
+    notes.append(f"reaction null space damped at k_n = {2 * w_need:.3g} (not {2 * wN:.3g}): joint {name!r} keeps "
+                 f"its rate within its velocity limit ({vmax[ok][j]:.3g} rad/s) under the declared disturbance")
+    return w_need
+
+
+def _null_rate(pb: Problem, Q, tau_bar, omega_d: float, wN: float, notes: list) -> float:
+    """The self-motion bandwidth ω_N (n > m, THEORY §6 and §10c): the disturbance's null-space acceleration
+    a_N = |P_N M*⁻¹| τ̄_d moves the self-motion by a_N/(ω_N² + ω_d²) (critically damped, k_n = 2ω_N); ω_N
+    keeps that within half of each joint's room to its stated limits along the nominal run, at most
+    NULL_TS_MAX/T_s. With the reaction null space (no k_p, the self-motion a velocity servo at k_n) a_N
+    moves the joint's rate by a_N/k_n instead: ω_N keeps that within each stated velocity limit,
+    ω_N ≥ a_N/(2Θ̇_max) (:func:`null_velocity_rate`)."""
+    nominal, task = pb.nominal, pb.task
+    lo, hi = joint_limits(nominal)
+    room = np.full(nominal.n, np.inf)
+    for q in Q:
+        th = q[7:]
+        room = np.minimum(room, np.minimum(th - lo, hi - th))
+    a_N = null_acceleration(nominal, task, Q, tau_bar)
+    if pb.fixed.get("null_motion") == "reaction_null":
+        return null_velocity_rate(a_N, nominal.velocity_limits, np.asarray(nominal.joint_names), wN,
+                                  NULL_TS_MAX / pb.Ts, notes)
     ok = np.isfinite(room) & (room > 0)
     if not ok.any():
         return wN
