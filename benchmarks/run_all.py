@@ -87,6 +87,12 @@ def run(json_dir: Path, quick: bool, profile: bool, naive_horizon: float | None,
         subprocess.run(cmd, check=True, cwd=str(ROOT), stdout=subprocess.DEVNULL, env=env)
 
 
+def _notes(name: str) -> str:
+    """benchmarks/notes/NAME.md verbatim: what was measured once, at the commits it names, to decide a route (not
+    re-measured by this script; edited there, never on the rendered page)."""
+    return (HERE / "notes" / f"{name}.md").read_text(encoding="utf-8").rstrip("\n") + "\n"
+
+
 def render(json_dir: Path) -> str:
     load = lambda name: json.loads((json_dir / f"{name}.json").read_text())
     cl, dy = load("closed_loop"), load("dynamics")
@@ -164,7 +170,7 @@ def render(json_dir: Path) -> str:
             parts += [profile_closed_loop.markdown(p)]
     if (json_dir / "cold_start.json").exists():
         parts += ["## Cold start: the first result with an empty kernel cache", "",
-                  bench_cold_start.markdown(load("cold_start")), ""]
+                  bench_cold_start.markdown(load("cold_start")), "", _notes("cold_start")]
     if (json_dir / "plant_features.json").exists():
         parts += ["## The loop with the plant's features and without them", "",
                   "THEORY §12b: flexible joints, friction, latency and actuators in the true plant. None declared, the "
@@ -187,41 +193,8 @@ def render(json_dir: Path) -> str:
                   "follows from them: docs/gains.md, \"How close a refusal's T_s is to the true limit\". "
                   "`run_all.py` does not run it; `--render-only` takes its saved JSON.", "",
                   advice_calibration.render(load("advice_calibration")), ""]
+    parts += [_notes("cold_start_routes"), ""]
     parts += [
-        "## Routes measured for the cold start",
-        "",
-        "Issue 23 (the first `ffsm run` with an empty kernel cache, 2-core machine): each route measured by "
-        "benchmarks/bench_cold_start.py, CPU time of the child (wall time under the machine's load in its History "
-        "table); the numbers are those of the run that decided:",
-        "",
-        "- The loop as the compiled entry point: `loop_workspace` allocates its workspaces outside it, so no compiled "
-        "wrapper (12 s of compile of its own) makes numba optimise and emit the whole loop a second time. "
-        "140 → 132 s. Kept.",
-        "- `crba_into`, `rnea_into` and `kinematics_into` compiled once instead of inlined by numba into every caller "
-        "(the tool dynamics, the entry points, the integrator, the loop): 132 → 109 s. Kept; the loop's speed "
-        "in the closed-loop table.",
-        "- One RKMK4 call site in the loop with a run-time first-stage flag: the two calls with the constants True and "
-        "False compiled two specialisations of the step (9.7 and 9.1 s): 109 → 99 s. Kept.",
-        "- The loop's speed after these three (bench_closed_loop.py --no-startup --naive-horizon 2 --runs 3, d03fd6c "
-        "and fd5f80c one after the other under the same heavy load, 1-minute load 310–360): compiled loop CPU per "
-        "sample P2 6.27 → 6.23 µs, P2 at 10 substeps 32.6 → 31.3 µs, 7-joint 13.5 → 13.2 µs: unchanged (both "
-        "inflated by that load; the closed-loop table above is from a quieter run).",
-        "- A loop specialised to the run's controller (the controller's kind a compile-time constant, one law "
-        "compiled): not kept. By the compile profile the five laws and the observer cost 2.7 s of a first run's "
-        "compile (PP-ASTDO's 1.7 s of it), while each further specialisation compiles the loop's own body and "
-        "the control sample again (28 + 9 s): a run of one controller would save about 1 s, `ffsm reproduce` "
-        "(five controllers) would pay about 150 s more.",
-        "- Not met yet, and where the seconds are (the profile above): the loop's compile is most of a first run "
-        "(`run_chunk` inclusive), and inside it LLVM re-optimises every callee it links in (a function compiled "
-        "once is still optimised again inside each caller), so the ABA (the joint-type paths), the RKMK4 step and "
-        "the control sample dominate; a third of the compile is outside the loop, kernels that the checks before the "
-        "run and its first sensing call from Python (`entry.crba`, `sense`, `frame_pose`). Not tried yet: a lower "
-        "LLVM optimisation level or no vectorisation for the kernels (to be measured both ways against the loop's "
-        "speed), compiling in a background thread while the scenario is checked, and shipping a compiled cache "
-        "for a machine of the same kind. The warm start (3.8 s of CPU against 1.5 s) is not profiled yet.",
-        "- The first `ffsm reproduce` of the last row ran while the shared machine ran out of memory (others' "
-        "processes; load up to 2100): its 607 s wall and 232 s CPU say nothing about the code (175 s CPU before).",
-        "",
         "## Routes measured for the loop's speed",
         "",
         "Where the per-sample time went (issue 13: a 7-joint sample was 23 µs, P2 at 10 substeps 18× the "

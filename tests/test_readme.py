@@ -335,6 +335,16 @@ def test_every_command_the_docs_show_runs_as_written(tmp_path, monkeypatch):
     assert (tmp_path / "arm.html").is_file() and (tmp_path / "SWEEP" / "report.html").is_file()
 
 
+def test_the_benchmarks_page_is_what_run_all_renders_from_the_saved_numbers(tmp_path):
+    """docs/benchmarks.md is `python3 benchmarks/run_all.py --render-only`'s page of benchmarks/results/*.json and
+    benchmarks/notes/*.md, byte for byte: nothing on it is written by hand, so a full run_all cannot drop text."""
+    out = tmp_path / "benchmarks.md"
+    res = subprocess.run([sys.executable, str(README.parent / "benchmarks" / "run_all.py"), "--render-only", "--out",
+                          str(out)], capture_output=True, text=True, cwd=README.parent)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert out.read_text(encoding="utf-8") == (README.parent / "docs" / "benchmarks.md").read_text(encoding="utf-8")
+
+
 def test_the_cold_start_times_are_the_benchmarks_and_name_its_commands():
     """README's start-up times are benchmarks/bench_cold_start.py's sentence of its rows (benchmarks/results/
     cold_start.json), each said of the command that row runs: the first reproduce it times is
