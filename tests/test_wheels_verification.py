@@ -359,3 +359,43 @@ def test_a_free_flying_base_is_checked_with_its_thrusters_and_its_unloading(monk
     monkeypatch.setenv("FFSM_VERIFY_WORKERS", "1")  # the runs in this process, where the spy sees them
     assert case.sized("PPASTDO", given=True).feasible
     assert seen and all(t is case.sim_kwargs["thrusters"] for t in seen)
+
+
+def test_the_thrusters_wrench_along_a_run_is_the_generalized_force_on_the_base():
+    """thrust_wrench_along: F_b = [f; n + c_0 × f] at each logged row (THEORY §12d), c_0 the base body's CoM."""
+    import xarray as xr
+
+    from ffsm.sim.wheel_sizing import thrust_wrench_along
+
+    rng = np.random.default_rng(3)
+    W, c0 = rng.normal(size=(5, 6)), np.array([0.1, -0.2, 0.05])
+    ds = xr.Dataset({"thrust": (("time", "axis6"), W)})
+    F = thrust_wrench_along(ds, c0)
+    np.testing.assert_allclose(F[:, :3], W[:, :3], rtol=0, atol=0)
+    np.testing.assert_allclose(F[:, 3:], W[:, 3:] + np.cross(c0, W[:, :3]), rtol=1e-14, atol=1e-15)
+
+
+def test_the_sizings_bound_on_d_holds_the_thrust_the_nominal_run_fired(monkeypatch):
+    """THEORY §10c step 2 with thrusters (§12d): D̄ takes r ⊙ |SΠA_b| |F_b|, F_b the thrusters' generalized force
+    along the nominal run, as it takes the wheels' wrench; with that share set to zero (the same nominal run) D̄ is
+    smaller, and the bounds' note states the thrust's force, torque and share."""
+    from ffsm.sim import sizing
+    from ffsm.sim.sizing import Problem
+
+    case = build((ROOT / "scenarios" / "p2_free_flying.toml").read_text().replace("horizon = 20.0", "horizon = 4.0"),
+                 "p2_free_flying.toml", ROOT / "scenarios")
+    kw = case.sim_kwargs
+    pb = Problem(case.nominal, case.task, case.funnel, case.trajectory, kw["Ts"], kw["horizon"], kw["theta0"],
+                 disturbance=kw["disturbance"],
+                 initial={k: kw[k] for k in ("dtheta0", "momentum0", "base_position", "base_quaternion", "wheels",
+                                             "base_control", "thrusters") if k in kw})
+    with_thrust = sizing._bounds(pb)
+    note = [n for n in with_thrust.notes if n.startswith("the base's thrusters")]
+    assert len(note) == 1 and "of |D|" in note[0], with_thrust.notes
+    fired = float(re.search(r"force along the nominal run up to ([0-9.e+-]+) N", note[0]).group(1))
+    assert fired > 0.0
+    real = sizing.thrust_wrench_along
+    monkeypatch.setattr(sizing, "thrust_wrench_along", lambda ds, com: 0.0 * real(ds, com))
+    without = sizing._bounds(pb)
+    assert np.all(with_thrust.D_bar >= without.D_bar) and np.any(with_thrust.D_bar > without.D_bar * (1 + 1e-6)), \
+        (with_thrust.D_bar, without.D_bar)

@@ -41,7 +41,7 @@ from ..errors import ControlError
 from ..model.model import Model
 from ..model.payload import with_payload
 from .capture import Capture
-from .wheel_sizing import envelope, wheel_wrench_along
+from .wheel_sizing import envelope, thrust_wrench_along, wheel_wrench_along
 from .world import Disturbance
 
 __all__ = ["Uncertainty", "TargetRange", "SizedGains", "Verification", "TorqueShortfall", "Problem", "SIZABLE"]
@@ -400,8 +400,11 @@ def _bounds(pb: Problem) -> Bounds:
     wheels = pb.initial.get("wheels")
     cut = None if capture is None else capture.sample(Ts) * Ts  # the impact: no finite wrench across it
     F_w = None if wheels is None or "wheel_speed" not in ds else envelope(wheel_wrench_along(ds, wheels, cut), idx)
+    # and the thrusters' (THEORY §12d, free flying): F_b = [f; n + c_0 × f] on the base, as the nominal run fired them
+    F_t = None if "thrust" not in ds else envelope(thrust_wrench_along(ds, nominal.bodies[0].com), idx)
     D_ext = np.zeros((len(idx), m))
     D_w = np.zeros((len(idx), m))  # the wheels' share of D_ext
+    D_th = np.zeros((len(idx), m))  # the thrusters' share
     D_mod = np.zeros((len(idx), m))
     de_kin = np.zeros((len(idx), m))
     SPA = np.zeros((len(idx), m, n))
@@ -417,6 +420,9 @@ def _bounds(pb: Problem) -> Bounds:
         if F_w is not None:  # ΔD = SΠ J_t H⁻¹ [F_w; 0] = SΠA_b F_w
             D_w[k] = np.abs(SP @ A_b) @ F_w[k]
             D_ext[k] += D_w[k]
+        if F_t is not None:  # the thrust the same way, SΠA_b F_b (THEORY §12d)
+            D_th[k] = np.abs(SP @ A_b) @ F_t[k]
+            D_ext[k] += D_th[k]
         nom_acc = a_t + A_t @ tau
         Jt = frame_jacobian(nominal, q, frame)
         X = None
@@ -458,6 +464,11 @@ def _bounds(pb: Problem) -> Bounds:
         notes.append(f"the base's wheels ({'free-floating' if control is None else control.mode}): their torque on "
                      f"the base along the nominal run up to {float(np.abs(F_w[:, 3:]).max()):.3g} N·m, up to "
                      f"{_compact((r_k * D_w * gain[:, None]).max(axis=0))} of |D| (s-units, THEORY §12c)")
+    if F_t is not None:
+        f_max, n_max = float(np.abs(F_t[:, :3]).max()), float(np.abs(F_t[:, 3:]).max())
+        notes.append(f"the base's thrusters: their force along the nominal run up to {f_max:.3g} N, their torque "
+                     f"about the base's origin up to {n_max:.3g} N·m, up to "
+                     f"{_compact((r_k * D_th * gain[:, None]).max(axis=0))} of |D| (s-units, THEORY §12d)")
     lam_kin = r * de_kin.max(axis=0) / (0.5 * eps_room)  # ε ≈ r Δė / λ within half the room (THEORY §10a)
     if n > m and np.any(tau_bar > 0):
         wN = _null_rate(pb, Q, tau_bar, omega_d, wN, notes)

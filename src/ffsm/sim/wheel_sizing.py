@@ -44,6 +44,14 @@ def wheel_wrench_along(ds, wheels, cut: float | None = None) -> np.ndarray:
     return wheel_wrench(wheels, omega, domega, ds.wheel_speed.values, ds.wheel_torque.values)
 
 
+def thrust_wrench_along(ds, com) -> np.ndarray:
+    """F_b = [f; n + c_0 × f] at every logged row of run ``ds`` (which logged ``thrust``, W = [f; n] in the base
+    frame with f through the base body's CoM c_0): the thrusters' generalized force on the base (THEORY §12d)."""
+    from .thruster_kernels import thrust_at_origin
+
+    return np.array([thrust_at_origin(com, w) for w in ds.thrust.values]).reshape(-1, 6)
+
+
 def envelope(F: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """|F| component by component, the largest over the rows between the neighbours of each row of ``rows``
     (the bound's samples): what the wrench reached between two samples the sizing looks at."""
