@@ -84,6 +84,16 @@ def assert_clean(opened: Opened, path: Path) -> None:
     assert opened.requests == [path.resolve().as_uri()], opened.requests
 
 
+def viewed(runner, result: Path, open_page) -> tuple[Path, Opened]:
+    """`ffsm view RESULT` as a user runs it, its page opened in the browser: no error, no request but the page."""
+    res = runner.invoke(app, ["view", str(result)])
+    assert res.exit_code == 0, res.output
+    page = result.parent / "view.html"
+    opened = open_page(page)
+    assert_clean(opened, page)
+    return page, opened
+
+
 def shoot(opened: Opened, name: str, full_page: bool = False) -> Path:
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     target = ARTIFACTS / name
@@ -306,11 +316,7 @@ def test_the_wheels_momentum_is_what_the_total_holds_beyond_the_locked_model(whe
 
 
 def test_view_draws_the_wheels_momentum_from_the_base(runner, wheel_run, open_page):
-    res = runner.invoke(app, ["view", str(wheel_run)])
-    assert res.exit_code == 0, res.output
-    page = wheel_run.parent / "view.html"
-    opened = open_page(page)
-    assert_clean(opened, page)
+    page, opened = viewed(runner, wheel_run, open_page)
     ds = read_result(wheel_run)
     from ffsm.results.view import display_rows, wheel_momentum
 
@@ -442,11 +448,7 @@ def test_view_draws_the_thrust_at_the_base_in_the_inertial_frame(runner, thrust_
     from ffsm.pages import run_model
     from ffsm.results.view import display_rows, replay_payload, thrust_inertial, write_view
 
-    res = runner.invoke(app, ["view", str(thrust_run)])
-    assert res.exit_code == 0, res.output
-    page = thrust_run.parent / "view.html"
-    opened = open_page(page)
-    assert_clean(opened, page)
+    page, opened = viewed(runner, thrust_run, open_page)
     ds = read_result(thrust_run)
     f, n, _ = thrust_inertial(ds)
     shown = display_rows(ds.time.values)

@@ -26,7 +26,7 @@ from ffsm.cli import app
 from ffsm.lie import Ad, inv_se3, log_se3
 from ffsm.results import read_result
 from ffsm.testing import KNOWN_ARM_TOOLS, known_arm_urdf
-from test_pages import ARTIFACTS, CHROMIUM, assert_clean, shoot
+from test_pages import ARTIFACTS, CHROMIUM, assert_clean, shoot, viewed
 
 # the page tests' fixtures: the CLI runner, headless Chromium and a page opened in it
 runner, browser, open_page = test_pages.runner, test_pages.browser, test_pages.open_page
@@ -779,11 +779,7 @@ def test_a_p2_run_in_the_browser(p2, runner, open_page):
     from ffsm.results.visuals import Shapes, stick_shapes
 
     result, case = p2
-    res = runner.invoke(app, ["view", str(result)])
-    assert res.exit_code == 0, res.output
-    page = result.parent / "view.html"
-    opened = open_page(page)
-    assert_clean(opened, page)
+    page, opened = viewed(runner, result, open_page)
     scene = Scene(opened, page, result, 60)
     _assert_base(scene, case.plant, "P2")
     _assert_arm(scene, case.plant, Shapes(stick_shapes(case.plant)), "P2")
@@ -855,11 +851,7 @@ def test_the_xarm_capture_in_the_browser(xarm_capture, runner, open_page):
     from ffsm import frame_pose
 
     result, case = xarm_capture
-    res = runner.invoke(app, ["view", str(result)])
-    assert res.exit_code == 0, res.output
-    page = result.parent / "view.html"
-    opened = open_page(page)
-    assert_clean(opened, page)
+    page, opened = viewed(runner, result, open_page)
     p = _payload(page)
     F = p["frames"]["count"]
     tgt = _f32(p["target"]["pose"]).reshape(F, 7)
