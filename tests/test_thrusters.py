@@ -282,6 +282,66 @@ def test_momentum_management_keeps_a_wheel_below_its_limit_under_a_steady_torque
     assert dump.attrs["thrust_angular_impulse"] > 0.5
 
 
+# ------------------------------------------------------- momentum management in the controlled-floating mode
+
+
+def _held_unloading(**kw):
+    return BaseControl("controlled-floating", kp=FLY["kp"], kd=FLY["kd"], unload_at=0.8, **kw)
+
+
+def test_controlled_floating_unloading_fires_the_torque_alone_and_the_momentum_moves_by_its_impulse(p2case):
+    """Controlled floating with momentum management (THEORY §12d, "Momentum management in the controlled-floating
+    mode"), a base CoM off its origin and Ψ0 ≠ 0: the thrusters' force, the impulse's linear part and the linear fuel
+    are exactly zero at every sample, the linear momentum stays Ψ0's, the total momentum less Ψ0 is the logged impulse
+    to the integrator's error, the torque is −k_u h_w within its limit while the unloading is on, and the wheel
+    is taken down from unload_at to unload_to of its speed limit."""
+    plant = _with_base_com(p2case.plant, BASE_COM)
+    psi0 = np.array([0.3, -0.2, 0.0, 0.0, 0.0, 0.4])
+    wheels = ReactionWheels(**{**WHEEL, "speed_max": 30.0}, speed0=26.0)
+    ds = _run(p2case, plant=plant, momentum0=psi0, wheels=wheels, thrusters=Thrusters(**THRUST),
+              base_control=_held_unloading(unload_gain=2.0))
+    assert ds.attrs["status"] == "ok" and ds.attrs["base_mode"] == "controlled-floating"
+    h, P, W = ds.momentum.values, ds.impulse.values, ds.thrust.values
+    assert np.all(W[:, :3] == 0.0) and np.all(P[:, :3] == 0.0) and ds.attrs["thrust_impulse"] == 0.0
+    gap = np.abs(h - psi0 - P).max()
+    # the position is untouched by any thrust force: the linear momentum is Ψ0's to the integrator's error
+    assert np.abs(h[:, :3] - psi0[:3]).max() <= 1e-9 * np.abs(P).max()
+    print(f"\ncontrolled floating, unloading: |h_I − Ψ0 − P_I| ≤ {gap:.1e} with |P_I| up to {np.abs(P).max():.3g}")
+    assert np.abs(P).max() > 0.5
+    assert gap <= 1e-9 * np.abs(P).max()
+    n, rate = W[:, 5], ds.wheel_speed.values[:, 0]
+    on = n != 0.0
+    assert on.any() and not on.all()
+    assert np.allclose(n[on], np.clip(-2.0 * 0.05 * rate[on], -5.0, 5.0), rtol=1e-12, atol=0)
+    assert np.all(W[:, 3:5] == 0.0)  # the wheel is about z: so is its momentum, and the torque that unloads it
+    assert np.abs(rate[on][0]) >= 0.8 * 30.0 and np.abs(rate[-1]) < 0.45 * 30.0
+    assert ds.attrs["thrust_angular_impulse"] == pytest.approx(np.abs(W[:, 3:]).sum() * 1e-3, rel=1e-12)
+
+
+def test_controlled_floating_unloading_keeps_the_wheel_of_the_long_run_below_its_limit(p2case):
+    """P2's long run (400 s) with the steady torque of docs/wheels.md's study (0.03 N m about z on the base) and a
+    wheel of 120 rad/s: held by the wheel alone the wheel saturates and the base is lost; with the thrusters' torque
+    unloading it (controlled floating, the position free) the wheel stays below unload_at of its limit (and a
+    margin of 2 % for the sample that starts the unloading), the attitude is held and the run keeps the funnel."""
+    wheels = ReactionWheels(**{**WHEEL, "speed_max": 120.0})
+    steady = ffsm.Disturbance(base_wrench=lambda t: np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.03]))
+    hold = BaseControl("controlled-floating", kp=FLY["kp"], kd=FLY["kd"])
+    bare = _run(p2case, horizon=400.0, wheels=wheels, disturbance=steady, base_control=hold, log_every=100)
+    dump = _run(p2case, horizon=400.0, wheels=wheels, disturbance=steady, thrusters=Thrusters(**THRUST),
+                base_control=_held_unloading(unload_to=0.4, unload_gain=0.5), log_every=100)
+    rb, rd = np.abs(bare.wheel_speed.values[:, 0]), np.abs(dump.wheel_speed.values[:, 0])
+    moved = np.linalg.norm(dump.q.values[:, :3] - dump.q.values[0, :3], axis=1).max()
+    print(f"\n400 s under 0.03 N m: wheel speed max {rb.max():.4g} rad/s held alone ({bare.attrs['status']} at "
+          f"{bare.attrs.get('stop_time', 400.0)} s), {rd.max():.4g} rad/s unloaded ({dump.attrs['status']}); base "
+          f"turned at most {np.degrees(_turned(dump).max()):.3g}°, moved {1e3 * moved:.3g} mm")
+    assert bare.attrs["wheel_speed_saturated_time"] > 10.0 and bare.attrs["status"] != "ok"
+    assert dump.attrs["status"] == "ok" and float(dump.time.values[-1]) >= 399.9
+    assert rd.max() < 0.82 * 120.0 and dump.attrs["wheel_speed_saturated_time"] == 0.0
+    assert np.degrees(_turned(dump).max()) < 2.0
+    assert np.all(dump.thrust.values[:, :3] == 0.0) and dump.attrs["thrust_impulse"] == 0.0
+    assert dump.attrs["thrust_angular_impulse"] > 5.0
+
+
 def test_the_metrics_report_the_impulse_the_wheel_momentum_and_the_saturation_time(p2case):
     from ffsm.results.metrics import metrics
 
@@ -328,8 +388,13 @@ def test_bad_thrusters_are_refused_in_one_line(kwargs, words):
     ({**FLY, "mode": "free-flying", "unload_at": 0.8, "unload_gain": 1.0, "unload_to": 0.8},
      ["base.control.unload_to", "0.8", "[0, unload_at = 0.8)"]),
     ({**FLY, "mode": "free-flying", "unload_to": 0.3}, ["base.control.unload_to", "with unload_at only"]),
+    ({"mode": "controlled-floating", "kp": 1.0, "kd": 1.0, "kd_position": 1.0},
+     ["base.control.kd_position", "free-flying' only"]),
     ({"mode": "controlled-floating", "kp": 1.0, "kd": 1.0, "unload_at": 0.5},
-     ["base.control.unload_at", "free-flying' only"]),
+     ["base.control.unload_gain", "None", "> 0"]),
+    ({"mode": "free-floating", "unload_at": 0.5, "unload_gain": 1.0},
+     ["base.control.unload_at", "0.5", "'controlled-floating' or 'free-flying' only", "'free-floating'"]),
+    ({"mode": "free-floating", "unload_gain": 1.0}, ["base.control.unload_gain", "controlled-floating"]),
     ({"mode": "free-flyer"}, ["base.control.mode", "'free-flyer'", "'free-flying'"]),
 ])
 def test_a_bad_free_flying_control_is_refused_in_one_line(kwargs, words):
@@ -344,6 +409,10 @@ def test_simulate_refuses_a_free_flying_base_without_its_actuators(p2case):
         _run(p2case, horizon=0.1, thrusters=Thrusters(**THRUST), base_control=fly)
     with pytest.raises(ControlError, match=r"thrusters = 3: expected an ffsm\.Thrusters"):
         _run(p2case, horizon=0.1, thrusters=3)
+    with pytest.raises(ControlError, match=r"base\.control\.unload_at = 0\.8: momentum management needs thrusters"):
+        _run(p2case, horizon=0.1, wheels=ReactionWheels(**WHEEL),
+             base_control=BaseControl("controlled-floating", kp=FLY["kp"], kd=FLY["kd"], unload_at=0.8,
+                                      unload_gain=1.0))
     with pytest.raises(ControlError, match=r"unload_at = 0\.8: .* no wheel has one"):
         _run(p2case, horizon=0.1, wheels=ReactionWheels([[0, 0, 1]], 0.05), thrusters=Thrusters(**THRUST),
              base_control=BaseControl("free-flying", **FLY, unload_at=0.8, unload_gain=1.0))

@@ -110,9 +110,10 @@ class BaseControl:
     ``"controlled-floating"`` (quaternion feedback τ_c = −2 k_p ε − k_d ω̂_b delivered by the wheels, holding the
     attitude ``attitude`` (x, y, z, w; None: the initial one), sampled at ``rate`` Hz (None: every sample)) or
     ``"free-flying"`` (that attitude hold, and the thrusters' force holding the base's origin at ``position``
-    (None: the initial one) by a PD of gains ``kp_position`` (N/m), ``kd_position`` (N·s/m); their torque unloads
-    the wheels, n = −``unload_gain`` h_w, from when a wheel reaches ``unload_at`` of its speed limit until every one
-    is back to ``unload_to`` of it (None: unload_at/2); ``unload_at`` None: no momentum management)."""
+    (None: the initial one) by a PD of gains ``kp_position`` (N/m), ``kd_position`` (N·s/m)). In either controlled
+    mode the thrusters' torque unloads the wheels (momentum management; in controlled-floating their force stays
+    zero), n = −``unload_gain`` h_w, from when a wheel reaches ``unload_at`` of its speed limit until every one is
+    back to ``unload_to`` of it (None: unload_at/2); ``unload_at`` None: no momentum management."""
 
     mode: str = "free-floating"
     kp: float | None = None
@@ -135,15 +136,19 @@ class BaseControl:
             for key in ("kp", "kd"):
                 setattr(self, key, _gain(w, key, getattr(self, key), f"the {self.mode} mode",
                                          "N·m/rad" if key == "kp" else "N·m·s/rad"))
-        flying = ("kp_position", "kd_position", "position", "unload_at", "unload_to", "unload_gain")
         if self.mode == "free-flying":
             self.kp_position = _gain(w, "kp_position", self.kp_position, "the free-flying mode", "N/m")
             self.kd_position = _gain(w, "kd_position", self.kd_position, "the free-flying mode", "N·s/m")
         else:
-            for key in flying:
+            for key in ("kp_position", "kd_position", "position"):
                 if getattr(self, key) is not None:
                     raise ModelError(f"{w}.{key} = {getattr(self, key)!r}: used by mode = 'free-flying' only (mode "
                                      f"is {self.mode!r})")
+        if not self.controlled:  # momentum management unloads wheels that hold the attitude (THEORY §12d)
+            for key in ("unload_at", "unload_to", "unload_gain"):
+                if getattr(self, key) is not None:
+                    raise ModelError(f"{w}.{key} = {getattr(self, key)!r}: used by mode = 'controlled-floating' or "
+                                     f"'free-flying' only, whose wheels hold the attitude (mode is {self.mode!r})")
         if self.position is not None:
             try:
                 p = np.asarray(self.position, dtype=float).reshape(-1)
@@ -192,8 +197,19 @@ class BaseControl:
 
     @property
     def flying(self) -> bool:
-        """The thrusters fire (free-flying, THEORY §12d)."""
+        """The thrusters hold the position (free-flying, THEORY §12d)."""
         return self.mode == "free-flying"
+
+    @property
+    def unloads(self) -> bool:
+        """The thrusters' torque unloads the wheels (momentum management, THEORY §12d: either controlled mode)."""
+        return self.controlled and self.unload_at is not None
+
+    @property
+    def fires(self) -> bool:
+        """The thrusters fire: free-flying (force and torque), or controlled-floating with momentum management (the
+        torque alone, THEORY §12d)."""
+        return self.flying or self.unloads
 
     def every(self, Ts: float) -> int:
         """N_c: the controller's period in samples of T_s; a rate that is not a whole number of samples is
@@ -240,10 +256,11 @@ def describe_base(wheels: ReactionWheels, control: BaseControl | None, Ts: float
     if control is not None and control.controlled:
         ctl = f" (k_p {control.kp:g} N m/rad, k_d {control.kd:g} N m s/rad, every {control.every(Ts)} sample(s))"
     if control is not None and control.flying:
-        ctl += (f"; position by the thrusters (k_P {control.kp_position:g} N/m, k_D {control.kd_position:g} N s/m), "
-                + ("no momentum management" if control.unload_at is None else
-                   f"unloading from {control.unload_at:g} to {control.unload_to:g} of the wheels' speed limit, "
-                   f"k_u {control.unload_gain:g} 1/s"))
+        ctl += f"; position by the thrusters (k_P {control.kp_position:g} N/m, k_D {control.kd_position:g} N s/m)"
+    if control is not None and control.fires:
+        ctl += (", no momentum management" if control.unload_at is None else
+                f"{',' if control.flying else ';'} the thrusters' torque unloading from {control.unload_at:g} to "
+                f"{control.unload_to:g} of the wheels' speed limit, k_u {control.unload_gain:g} 1/s")
     return (f"base: {mode}{ctl}; {wheels.n} reaction wheel(s): axes {np.round(wheels.axes, 4).tolist()}, J "
             f"{show(wheels.inertia, 'kg m²')}, torque_max {show(wheels.torque_max, 'N m')}, speed_max "
             f"{show(wheels.speed_max, 'rad/s')}")

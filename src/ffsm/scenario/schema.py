@@ -430,7 +430,8 @@ class BaseControlSpec(Strict):
     mode: Literal["free-floating", "controlled-floating", "free-flying"] = "free-floating"
     """free-floating: the wheels, if any, are free (no motor torque), the thrusters idle; controlled-floating: a
     quaternion-feedback attitude controller drives the wheels to hold the base's attitude (its position is free);
-    free-flying: that, and the thrusters hold the base's position and unload the wheels."""
+    free-flying: that, and the thrusters hold the base's position; in either controlled mode the thrusters' torque
+    unloads the wheels when unload_at is set."""
     kp: Annotated[float, ATTITUDE_GAIN] | None = None
     """k_p, N m/rad: τ_c = −2 k_p ε − k_d ω̂_b, ε the attitude error quaternion's vector part (needed when
     controlled)."""
@@ -447,8 +448,9 @@ class BaseControlSpec(Strict):
     position: vec(3, POSITION) | None = None
     """p_d, m (free-flying): the base origin's position held, inertial frame (absent: the initial one)."""
     unload_at: Annotated[float, UNLOAD_AT] | None = None
-    """free-flying: the thrusters unload the wheels from when one reaches this fraction of its speed limit, in
-    (0, 1] (absent: no momentum management)."""
+    """controlled-floating or free-flying: the thrusters' torque unloads the wheels from when one reaches this
+    fraction of its speed limit, in (0, 1] (absent: no momentum management; controlled-floating: their force stays
+    zero)."""
     unload_to: Annotated[float, FRACTION] | None = None
     """… until every wheel is back to this fraction of its limit (absent: unload_at / 2)."""
     unload_gain: Annotated[float, UNLOAD_GAIN] | None = None
@@ -485,6 +487,9 @@ class SatelliteSpec(Strict):
         if self.control.mode == "free-flying" and self.thrusters is None:
             raise ValueError("control.mode = 'free-flying' needs thrusters to hold the position with: a "
                              "[base.thrusters] table")
+        if self.control.unload_at is not None and self.thrusters is None:
+            raise ValueError(f"control.unload_at = {self.control.unload_at:g}: momentum management needs thrusters to "
+                             "unload the wheels with: a [base.thrusters] table")
         return self
 
 

@@ -26,9 +26,9 @@ without wheels — compiled without a trace of them too. With them the plant's a
 the wheels (their joints after Θ): its kinematics, momentum (the total, wheels included) and integration run on
 the extended state the group holds, the loop's (q, ν) being its arm's part.
 
-``thr``: the base's thrusters and the free-flying mode's position hold and momentum management (THEORY §12d,
-:mod:`ffsm.sim.thruster_kernels`), None without thrusters — compiled without a trace of them: their base wrench
-enters the integrator's stages beside the disturbance's.
+``thr``: the base's thrusters, the free-flying mode's position hold and the momentum management of either controlled
+mode (THEORY §12d, :mod:`ffsm.sim.thruster_kernels`), None without thrusters — compiled without a trace of them: their
+base wrench enters the integrator's stages beside the disturbance's.
 """
 
 from __future__ import annotations
@@ -334,7 +334,7 @@ def run_chunk(k0, k1, k_last, k_base, plant, nominal, controller, world, state, 
             wheel_command(whl, k, qm, vm, nv_arm)  # the base attitude controller (THEORY §12c)
             wheel_log(whl, r_, nv_arm)
         if thr is not None:
-            thruster_command(thr, whl, k, qm, vm, nv_arm)  # the free-flying mode's thrust (THEORY §12d)
+            thruster_command(thr, whl, k, qm, vm, nv_arm)  # the thrusters' wrench (THEORY §12d)
             thruster_log(thr, r_)
         if feat is not None:
             feature_command(feat, k, tau)  # the command held over this sample (THEORY §12b: τ_{k − d_c})

@@ -243,7 +243,9 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
 
     ``thrusters`` (:class:`ffsm.Thrusters`): the base's thrusters, a bounded body wrench (THEORY §12d), fired by the
     free-flying mode (``base_control`` mode "free-flying": the wheels hold the attitude, the thrusters' force the
-    base's position, their torque unloads the wheels); idle in the other modes. The run then also logs ``thrust`` and
+    base's position, their torque unloads the wheels) and by the controlled-floating mode with momentum management
+    (``unload_at``: their torque alone unloads the wheels, their force stays zero); idle otherwise. The run then also
+    logs ``thrust`` and
     ``impulse`` (the inertial impulse delivered: ``momentum`` − Ψ0).
     """
     seed = check_seed(seed)
@@ -529,6 +531,10 @@ def check_thrusters(thrusters, base_control, capture) -> None:
             and thrusters is None:
         raise ControlError(f"simulate: {base_control.where}.mode = 'free-flying' needs thrusters (base.thrusters) to "
                            "hold the base's position with")
+    if base_control is not None and isinstance(base_control, BaseControl) and base_control.unloads \
+            and thrusters is None:
+        raise ControlError(f"simulate: {base_control.where}.unload_at = {base_control.unload_at:g}: momentum "
+                           "management needs thrusters (base.thrusters) to unload the wheels with")
     if thrusters is not None and capture is not None:
         raise ControlError(f"simulate: {thrusters.where} with a capture is not supported yet (drop one of the two)")
 

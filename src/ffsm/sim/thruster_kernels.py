@@ -5,8 +5,9 @@ them as one optional group ``thr``, None without thrusters: numba then compiles 
 ``thr = (P, T)`` (built by :func:`thruster_group`):
 
 - ``P = (fmax, nmax, bits, gains, pd, com, J, axes, wmax, I3)``: the force and torque limits per base axis, the
-  impulse bits as thresholds on |f_j| and |n_j| (bit / T_c), gains = [free-flying, k_P, k_D, N_c, unloading
-  declared, u_at, u_to, k_u], the position held p_d, the base body's CoM c_0 (base frame), and the wheels'
+  impulse bits as thresholds on |f_j| and |n_j| (bit / T_c), gains = [what fires (0: nothing, 1: free-flying, force
+  and torque, 2: controlled-floating, the torque alone), k_P, k_D, N_c, unloading declared, u_at, u_to, k_u], the
+  position held p_d, the base body's CoM c_0 (base frame), and the wheels'
   inertias, axes (N × 3) and speed limits for the momentum management (empty without wheels), and the identity;
 - ``T = (W, Fb, on, imp, fuel, L, acc, fst, R)``: the wrench [f; n] held this period (base frame, f through the
   CoM), F_b = [f; n + c_0 × f] at the origin, the unloading flag, the inertial impulse P_I (6) and the fuel
@@ -56,9 +57,10 @@ def _limit(W, o, lim, bit):
 
 @njit(cache=True, _nrt=False)
 def thruster_command(thr, whl, k, qm, vm, nv):
-    """W and F_b of sample k into T (THEORY §12d): zero unless free-flying; on the samples k ≡ 0 (mod N_c), the
-    position PD f = R̂ᵀ(−k_P (p̂ − p_d) − k_D R̂ v̂_b) and, while the unloading is on (hysteresis on the wheels'
-    speeds, ``whl``'s), n = −k_u h_w, each within its limits and impulse bit; held between."""
+    """W and F_b of sample k into T (THEORY §12d): zero when nothing fires; on the samples k ≡ 0 (mod N_c), free
+    flying the position PD f = R̂ᵀ(−k_P (p̂ − p_d) − k_D R̂ v̂_b) (controlled floating f = 0: the position is free)
+    and, while the unloading is on (hysteresis on the wheels' speeds, ``whl``'s), n = −k_u h_w, each within its
+    limits and impulse bit; held between."""
     P, T = thr
     fmax, nmax, bits, gains, pd, com = P[0], P[1], P[2], P[3], P[4], P[5]
     W, Fb, on = T[0], T[1], T[2]
@@ -70,15 +72,19 @@ def thruster_command(thr, whl, k, qm, vm, nv):
     every = int(gains[3])
     if k % every != 0:
         return
-    R3 = T[8]
-    quat_into(qm, R3)
-    kP, kD = gains[1], gains[2]
-    for r in range(3):
-        pdot = R3[r, 0] * vm[0] + R3[r, 1] * vm[1] + R3[r, 2] * vm[2]
-        Fb[r] = -kP * (qm[r] - pd[r]) - kD * pdot  # f_I (Fb is scratch until at_origin_into)
-    for c in range(3):
-        W[c] = R3[0, c] * Fb[0] + R3[1, c] * Fb[1] + R3[2, c] * Fb[2]
-    _limit(W, 0, fmax, bits[0])
+    if gains[0] == 1.0:  # free flying: the position hold
+        R3 = T[8]
+        quat_into(qm, R3)
+        kP, kD = gains[1], gains[2]
+        for r in range(3):
+            pdot = R3[r, 0] * vm[0] + R3[r, 1] * vm[1] + R3[r, 2] * vm[2]
+            Fb[r] = -kP * (qm[r] - pd[r]) - kD * pdot  # f_I (Fb is scratch until at_origin_into)
+        for c in range(3):
+            W[c] = R3[0, c] * Fb[0] + R3[1, c] * Fb[1] + R3[2, c] * Fb[2]
+        _limit(W, 0, fmax, bits[0])
+    else:  # controlled floating: the torque alone (THEORY §12d, "Momentum management in the controlled-floating mode")
+        for j in range(3):
+            W[j] = 0.0
     for j in range(3):
         W[3 + j] = 0.0
     if whl is not None and gains[4] != 0.0:
@@ -159,10 +165,11 @@ def thruster_group(thrusters, control, com, wheels, p_hold, rows: int, Ts: float
     """``thr`` for :func:`ffsm.sim.loop.run_chunk` (module docstring): ``com`` the base body's CoM (base frame),
     ``wheels`` the reaction wheels (or None), ``p_hold`` the position held."""
     flying = control is not None and control.flying
-    every = control.every(Ts) if flying else 1
+    unload = control is not None and control.unloads and wheels is not None
+    fires = 1.0 if flying else 2.0 if unload else 0.0  # controlled floating: the unloading torque alone
+    every = control.every(Ts) if fires else 1
     Tc = every * Ts
-    unload = flying and control.unload_at is not None and wheels is not None
-    gains = np.array([1.0 if flying else 0.0, control.kp_position if flying else 0.0,
+    gains = np.array([fires, control.kp_position if flying else 0.0,
                       control.kd_position if flying else 0.0, float(every), 1.0 if unload else 0.0,
                       control.unload_at if unload else 0.0, control.unload_to if unload else 0.0,
                       control.unload_gain if unload else 0.0])
