@@ -252,6 +252,54 @@ def test_check_says_a_wheel_is_too_small_and_its_numbers_hold_the_base(tmp_path)
     assert float(took.group(2)) == pytest.approx(J_adv * 5.0, rel=1e-2) and float(took.group(1)) * 1.1 <= J_adv * 5.0
 
 
+def test_run_says_what_check_says_of_a_wheel_too_small_before_it_runs(tmp_path, monkeypatch):
+    """`ffsm run` checks the wheels' capacity as `ffsm check` does (THEORY §12c, "The wheels' capacity"): the same
+    warning line, on stderr before the run. After a check it reads the check's stored result (the capacity run is not
+    made again: here it would fail); with no stored result it makes it itself, and says the same."""
+    from typer.testing import CliRunner
+
+    from ffsm.cli import app
+    import importlib
+
+    load_module = importlib.import_module("ffsm.scenario.load")
+    wheel_capacity = importlib.import_module("ffsm.sim.wheel_capacity")
+
+    text = (ROOT / "scenarios/p2_wheels.toml").read_text().replace("speed_max = 600.0 ", "speed_max = 5.0 ")
+    path = tmp_path / "p2_small_wheel.toml"
+    path.write_text(text)
+    monkeypatch.setenv("FFSM_SIZED_DIR", str(tmp_path / "sized"))
+    monkeypatch.setattr(load_module, "_SIZED", {})
+    res = CliRunner().invoke(app, ["check", str(path), "-c", "PPASTDO"])
+    assert res.exit_code == 0, res.output
+    said = [ln.strip() for ln in res.stdout.splitlines() if ln.strip().startswith(("warning: base.wheels",
+                                                                                    "note: base.wheels"))]
+    assert len(said) == 2 and "wheel 1 would saturate" in said[1] and "torque limit" in said[0], res.output
+
+    def warned(res):
+        assert res.exit_code == 0, res.output
+        return [ln.strip()[len("ffsm: "):] for ln in res.stderr.splitlines() if "base.wheels" in ln]
+
+    run = ["run", str(path), "-c", "PPASTDO", "--horizon", "0.2", "--no-figures"]
+
+    def refuse(*a, **kw):
+        raise AssertionError("the capacity run was made again")
+
+    monkeypatch.setattr(load_module, "_SIZED", {})  # a new process: what the check left on disk only
+    with monkeypatch.context() as mp:
+        mp.setattr(wheel_capacity, "capacity", refuse)
+        after = CliRunner().invoke(app, [*run, "--out", str(tmp_path / "after")])
+    assert warned(after) == said, after.stderr
+    assert (tmp_path / "after" / "result.nc").exists()
+    monkeypatch.setenv("FFSM_SIZED_DIR", str(tmp_path / "fresh"))  # nothing stored: the run checks by itself
+    monkeypatch.setattr(load_module, "_SIZED", {})
+    alone = CliRunner().invoke(app, [*run, "--out", str(tmp_path / "alone")])
+    assert warned(alone) == said, alone.stderr
+    assert list((tmp_path / "fresh").glob("*.json"))  # and keeps it for the next
+    roomy = CliRunner().invoke(app, ["run", str(ROOT / "scenarios/p2_wheels.toml"), "-c", "PPASTDO", "--horizon",
+                                     "0.2", "--no-figures", "--out", str(tmp_path / "roomy")])
+    assert not any("would saturate" in ln for ln in warned(roomy)), roomy.stderr  # a wheel with room: no warning
+
+
 # ----------------------------------------------------------------------------------- a sweep of wheel sizes
 
 def test_a_sweep_of_the_wheels_inertia_finds_the_size_the_check_advises(tmp_path):

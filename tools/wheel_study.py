@@ -4,7 +4,8 @@ Runs ``scenarios/p2_nominal.toml`` (free floating, no wheel), the same with the 
 left free (mode free-floating), ``scenarios/p2_wheels.toml`` (controlled floating) and ``scenarios/p2_free_flying.toml``
 (free flying: the wheel holds the attitude, the thrusters the position), then a steady torque on the base
 (:data:`STEADY_TORQUE`) stored in a wheel that it takes to its speed limit (:data:`SMALL_SPEED`), held by the wheel
-alone and with the thrusters unloading it, each with PP-ASTDO for
+alone, with the thrusters' torque unloading it (controlled floating, the position free) and free flying with the
+thrusters unloading it, each with PP-ASTDO for
 ``--horizon`` seconds (400 by default), then ``scenarios/ur5_satellite.toml`` free and with three wheels holding its
 base, and writes the table between the markers of docs/wheels.md and the sentence between those of README.md:
 
@@ -81,11 +82,18 @@ def runs(horizon: float) -> list[dict]:
     steady = ffsm.Disturbance(base_wrench=lambda t: np.array([0.0, 0.0, 0.0, 0.0, 0.0, STEADY_TORQUE]))
     small_held = replace(held, sim_kwargs={**held.sim_kwargs, "wheels": small, "disturbance": steady})
     small_flying = replace(flying, sim_kwargs={**flying.sim_kwargs, "wheels": small, "disturbance": steady})
+    fly = flying.sim_kwargs["base_control"]  # its momentum management, in the controlled-floating mode
+    unloading = ffsm.BaseControl("controlled-floating", kp=fly.kp, kd=fly.kd, rate=fly.rate, unload_at=fly.unload_at,
+                                 unload_to=fly.unload_to, unload_gain=fly.unload_gain)
+    small_unloaded = replace(small_held, sim_kwargs={**small_held.sim_kwargs, "base_control": unloading,
+                                                     "thrusters": flying.sim_kwargs["thrusters"]})
     cases = (("P2, free floating, no wheel", nominal), ("P2, free floating, the wheel free", free_wheel),
              ("P2, controlled floating, the wheel holding the base", held),
              ("P2, free flying, the wheel and thrusters holding the base", flying),
              (f"P2, controlled floating, {STEADY_TORQUE:g} N m on the base, a wheel of {SMALL_SPEED:g} rad/s",
               small_held),
+             (f"P2, controlled floating, {STEADY_TORQUE:g} N m on the base, a wheel of {SMALL_SPEED:g} rad/s unloaded "
+              "by the thrusters' torque", small_unloaded),
              (f"P2, free flying, {STEADY_TORQUE:g} N m on the base, a wheel of {SMALL_SPEED:g} rad/s unloaded by the "
               "thrusters", small_flying))
     return [row_of(label, case, simulate_case(case, "PPASTDO", horizon=horizon), horizon) for label, case in cases]
@@ -140,7 +148,7 @@ def _ended(r: dict) -> str:
 
 
 def sentence(rows: list[dict], horizon: float) -> str:
-    free, held, flying, sat, unloaded = rows[0], rows[2], rows[3], rows[4], rows[5]
+    free, held, flying, sat, torque, unloaded = rows[0], rows[2], rows[3], rows[4], rows[5], rows[6]
     return (f"With its attitude held by one reaction wheel (`scenarios/p2_wheels.toml`, the controlled-floating mode, "
             f"THEORY §12c) the same run asked for {horizon:g} s {_ended(held)} with the base turned at most "
             f"{held['turn_max']:.2g}° (free floating: {free['turn_max']:.3g}°, "
@@ -151,7 +159,9 @@ def sentence(rows: list[dict], horizon: float) -> str:
             f"{STEADY_TORQUE:g} N m on the base a wheel of {SMALL_SPEED:g} rad/s that the attitude hold alone takes to "
             f"its limit ({sat['status'].replace('_', ' ')} at {sat['end']:.4g} s) stays at most "
             f"{unloaded['wheel_speed']:.3g} rad/s when the thrusters unload it, and the run {_ended(unloaded)} on "
-            f"{unloaded['fuel_n']:.3g} N m s of angular impulse ([docs/wheels.md](docs/wheels.md)).\n")
+            f"{unloaded['fuel_n']:.3g} N m s of angular impulse; the thrusters' torque alone does the same with the "
+            f"position free (controlled floating: at most {torque['wheel_speed']:.3g} rad/s, the run "
+            f"{_ended(torque)} on {torque['fuel_n']:.3g} N m s and no force) ([docs/wheels.md](docs/wheels.md)).\n")
 
 
 def replace_between(text: str, tag: str, body: str) -> str:

@@ -223,6 +223,9 @@ def run(scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
     check_start(case, kinds)  # only the selected controllers are sized and validated
     _warn(case.warnings)
     _note_unselected(case, kinds)
+    if sweep_sample is None:  # the wheels' capacity, as ffsm check says it (THEORY §12c; a sample's wheels are drawn)
+        for line in case.wheel_capacity()[1]:
+            typer.echo(f"ffsm: {line}", err=True)
     out.mkdir(parents=True, exist_ok=True)  # and an --out that cannot be a folder
     notify_first_run()  # say why the first run of a version is slow, before it is
     fig = figures and case.scenario.output.figures

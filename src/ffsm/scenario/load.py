@@ -380,12 +380,20 @@ class Case:
         """(each wheel's need, the lines ``ffsm check`` prints) of the scenario's reaction wheels against the task
         (THEORY §12c, "The wheels' capacity"; :func:`ffsm.sim.wheel_capacity.capacity`): the task run on the plant
         with the wheels' speed limits lifted (without the declared disturbance, which the provisional controller of
-        that run is not sized for). ([], []) without wheels; computed once per scenario text."""
+        that run is not sized for). ([], []) without wheels; computed once per scenario text, and kept on disk beside
+        the sized gains (:mod:`ffsm.scenario.sized_store`): ``ffsm run`` after ``ffsm check`` reads the check's."""
         kw = self.sim_kwargs
         if kw.get("wheels") is None:
             return [], []
         key = (_sizing_key(self.text), "wheel capacity")
         if key not in _SIZED:
+            from . import sized_store
+
+            stored_as = sized_store.key(key[0], "wheel capacity", False, self._urdf_path())
+            kept = sized_store.load_capacity(stored_as)
+            if kept is not None:
+                _SIZED[key] = kept
+                return kept
             from ..sim.sizing import Problem
             from ..sim.wheel_capacity import capacity
 
@@ -399,6 +407,7 @@ class Case:
             except FfsmError as exc:
                 raise ScenarioError(f"{self.source}: base.wheels: the task's run with the wheels could not be made "
                                     f"({exc})") from None
+            sized_store.save_capacity(stored_as, *_SIZED[key])
         return _SIZED[key]
 
     def verified(self, kind: str):

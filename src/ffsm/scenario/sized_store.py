@@ -1,6 +1,7 @@
 """Sized and verified auto gains kept on disk, so that ``ffsm run`` after ``ffsm check`` (and a second check)
 starts at once instead of sizing and verifying again (THEORY §10c: the sizing and its verification runs take
-minutes on a 7-joint arm).
+minutes on a 7-joint arm); the wheels' capacity check (THEORY §12c) is kept the same way (:func:`load_capacity`,
+:func:`save_capacity`), which both commands make before a run.
 
 A result is stored as JSON in ``sized/`` beside the compiled kernels' folders (:func:`ffsm._cache.configure`'s
 parent folder: ``~/.cache/ffsm`` by default, ``FFSM_CACHE_DIR`` to choose; ``FFSM_SIZED_DIR`` names this folder
@@ -112,19 +113,17 @@ def _from_json(text: str) -> SizedGains:
     return sized
 
 
-def load(name: str) -> SizedGains | None:
-    """The stored sizing under ``name`` (:func:`key`), or None (none, or unreadable: sized again)."""
+def _read(name: str) -> str | None:
     where = folder()
     if where is None:
         return None
     try:
-        return _from_json((where / f"{name}.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError, TypeError, KeyError):
+        return (where / f"{name}.json").read_text(encoding="utf-8")
+    except OSError:
         return None
 
 
-def save(name: str, sized: SizedGains) -> Path | None:
-    """Keep ``sized`` under ``name``; the file written, or None where nothing can be written."""
+def _write(name: str, text: str) -> Path | None:
     where = folder()
     if where is None:
         return None
@@ -132,8 +131,54 @@ def save(name: str, sized: SizedGains) -> Path | None:
         where.mkdir(parents=True, exist_ok=True)
         target = where / f"{name}.json"
         tmp = where / f".{name}.{os.getpid()}.tmp"
-        tmp.write_text(_to_json(sized), encoding="utf-8")
+        tmp.write_text(text, encoding="utf-8")
         os.replace(tmp, target)  # whole or not at all, for a process reading it meanwhile
         return target
-    except (OSError, TypeError, ValueError):
+    except OSError:
         return None
+
+
+def load_capacity(name: str) -> tuple[list, list[str]] | None:
+    """The stored wheels' capacity check under ``name`` (:func:`key`): (each wheel's
+    :class:`ffsm.sim.wheel_sizing.WheelNeed`, the lines it prints), or None (none, or unreadable: checked again)."""
+    from ..sim.wheel_sizing import WheelNeed
+
+    text = _read(name)
+    if text is None:
+        return None
+    try:
+        data = json.loads(text)
+        cap = data["capacity"] if isinstance(data, dict) and data.get("format") == FORMAT else None
+        needs = [WheelNeed(**w) for w in cap["needs"]]
+        lines = cap["lines"]
+    except (ValueError, TypeError, KeyError):
+        return None
+    if not all(isinstance(x, str) for x in lines):
+        return None
+    return needs, list(lines)
+
+
+def save_capacity(name: str, needs, lines) -> Path | None:
+    """Keep a wheels' capacity check under ``name``; the file written, or None where nothing can be written."""
+    return _write(name, json.dumps({"format": FORMAT, "capacity": {"needs": [vars(w) for w in needs],
+                                                                    "lines": list(lines)}}))
+
+
+def load(name: str) -> SizedGains | None:
+    """The stored sizing under ``name`` (:func:`key`), or None (none, or unreadable: sized again)."""
+    text = _read(name)
+    if text is None:
+        return None
+    try:
+        return _from_json(text)
+    except (ValueError, TypeError, KeyError):
+        return None
+
+
+def save(name: str, sized: SizedGains) -> Path | None:
+    """Keep ``sized`` under ``name``; the file written, or None where nothing can be written."""
+    try:
+        text = _to_json(sized)
+    except (TypeError, ValueError):
+        return None
+    return _write(name, text)
