@@ -416,12 +416,3 @@ def test_simulate_refuses_a_free_flying_base_without_its_actuators(p2case):
     with pytest.raises(ControlError, match=r"unload_at = 0\.8: .* no wheel has one"):
         _run(p2case, horizon=0.1, wheels=ReactionWheels([[0, 0, 1]], 0.05), thrusters=Thrusters(**THRUST),
              base_control=BaseControl("free-flying", **FLY, unload_at=0.8, unload_gain=1.0))
-
-
-def test_thrusters_with_a_capture_are_refused():
-    """(not yet, THEORY §12d) simulate's guard; a scenario with both is refused when it loads
-    (tests/data/bad_scenarios/base_thrusters_with_capture.toml)."""
-    from ffsm.sim.simulate import check_thrusters
-
-    with pytest.raises(ControlError, match=r"base\.thrusters with a capture is not supported yet"):
-        check_thrusters(Thrusters(**THRUST), None, capture=object())

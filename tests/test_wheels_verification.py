@@ -256,10 +256,11 @@ def test_run_says_what_check_says_of_a_wheel_too_small_before_it_runs(tmp_path, 
     """`ffsm run` checks the wheels' capacity as `ffsm check` does (THEORY §12c, "The wheels' capacity"): the same
     warning line, on stderr before the run. After a check it reads the check's stored result (the capacity run is not
     made again: here it would fail); with no stored result it makes it itself, and says the same."""
+    import importlib
+
     from typer.testing import CliRunner
 
     from ffsm.cli import app
-    import importlib
 
     load_module = importlib.import_module("ffsm.scenario.load")
     wheel_capacity = importlib.import_module("ffsm.sim.wheel_capacity")
@@ -367,6 +368,43 @@ def test_the_xarm7_capture_with_its_base_held_by_wheels():
     assert np.degrees(turned[-1]) < 0.01 and np.degrees(turned).max() < 1.0
     needs, lines = case.wheel_capacity()
     assert all(n.needed < n.available for n in needs) and not [x for x in lines if "would saturate" in x]
+
+
+def test_thrusters_with_a_capture_keep_the_momentum_less_their_impulse_across_the_grasp():
+    """scenarios/xarm7_capture_wheels.toml flown free (THEORY §12a with §12d): the wheels hold the attitude, the
+    thrusters the base's position, and their torque unloads the wheels from a speed the grasp's jolt passes. The
+    impact is an impulse inside no thrust (the thrust is finite): the logged impulse goes on across t_c, and the whole
+    system's momentum (target included before t_c) less that impulse is constant over the run, across the grasp too,
+    to the integrator's error, while the thrusters deliver tens of N s."""
+    from ffsm.scenario.load import load
+
+    case = load(ROOT / "scenarios/xarm7_capture_wheels.toml")
+    held = case.sim_kwargs["base_control"]
+    # the system's mass after the grasp, about 118 kg: k_P = M ω_n², k_D = 2ζ M ω_n at ω_n = 2 rad/s, ζ = 0.7
+    fly = ffsm.BaseControl("free-flying", kp=held.kp, kd=held.kd, kp_position=470.0, kd_position=330.0,
+                           unload_at=0.08, unload_to=0.04, unload_gain=2.0)
+    kw = {**case.sim_kwargs, "base_control": fly, "thrusters": ffsm.Thrusters(force_max=40.0, torque_max=2.0),
+          "horizon": 8.0}
+    # the auto gains sized for the scenario as declared (the test above's), the base flown free
+    ds = ffsm.simulate(case.plant, case.controller("PPASTDO"), case.trajectory, **kw)
+    a = ds.attrs
+    assert a["status"] == "ok" and a["capture_status"] == "done" and a["base_mode"] == "free-flying"
+    t, tc = ds.time.values, float(a["capture_time"])
+    k = int(np.searchsorted(t, tc))
+    h, P, W = ds.momentum.values, ds.impulse.values, ds.thrust.values
+    kept = h - P
+    drift = np.abs(kept - kept[0]).max()
+    step = np.abs(kept[k] - kept[k - 1]).max()
+    print(f"\nxArm 7 capture flown free: |h − P_I − (h − P_I)(0)| ≤ {drift:.1e} (across t_c: {step:.1e}) with "
+          f"|P_I| up to {np.abs(P).max():.3g}")
+    assert np.abs(P[-1, :3]).max() > 1.0 and np.abs(P[k:, 3:] - P[k, 3:]).max() > 0.01  # force and torque fired
+    on = np.any(W[:, 3:] != 0.0, axis=1)
+    assert on[k:].any()  # the unloading is on after the grasp
+    assert np.abs(P[k] - P[k - 1]).max() < 1e-2  # one logged interval's impulse: no jump at the impact
+    assert drift <= 1e-9 * max(np.abs(P).max(), np.abs(h).max())
+    assert step <= 1e-10 * max(np.abs(P).max(), np.abs(h).max())
+    # without the thrusters' impulse the momentum is not constant: the bookkeeping needs it
+    assert np.abs(h - h[0]).max() > 1e4 * drift
 
 
 def test_the_wrench_along_a_run_does_not_difference_across_a_capture():

@@ -865,8 +865,8 @@ def build_features(sc: Scenario, plant: Model, source: str, sim_kwargs: dict) ->
 def build_wheels(sc: Scenario, plant: Model, source: str) -> dict:
     """``{wheels, base_control, thrusters}`` of ``simulate`` from [base.wheels], [base.thrusters] and [base.control]
     (THEORY §12c, §12d), checked against the plant and the timing before anything runs (rotors the base cannot hold,
-    a rate that is not a whole number of samples, momentum management without a wheel speed limit, thrusters
-    beside a capture, not supported yet); {} without them."""
+    a rate that is not a whole number of samples, momentum management without a wheel speed limit); {} without
+    them."""
     b = sc.base
     if b is None or (b.wheels is None and b.thrusters is None and b.control.mode == "free-floating"):
         return {}
@@ -891,9 +891,6 @@ def build_wheels(sc: Scenario, plant: Model, source: str) -> dict:
                                          where="base.thrusters")
     except ModelError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
-    if sc.capture is not None and b.thrusters is not None:
-        raise ScenarioError(f"{source}: base.thrusters: thrusters with a [capture] are not supported yet (drop one "
-                            "of the two)")
     return out
 
 

@@ -266,7 +266,7 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
     sensors = sensors or Sensors()
     rng = np.random.default_rng(seed)
     theta0 = np.zeros(n) if theta0 is None else theta0
-    check_thrusters(thrusters, base_control, capture)
+    check_thrusters(thrusters, base_control)
     wheel_setup = None
     if wheels is not None or (base_control is not None and base_control.controlled):
         wheel_setup = wheel_plant(plant, wheels, base_control, theta0, dtheta0, momentum0, base_position,
@@ -522,9 +522,9 @@ def simulate(plant: Model, controller: Controller, trajectory: Trajectory, *, ho
                     thrusters=thrusters)
 
 
-def check_thrusters(thrusters, base_control, capture) -> None:
-    """Refused, one line (THEORY §12d): thrusters that are not an ffsm.Thrusters, a free-flying mode without them,
-    and (not yet) thrusters with a capture."""
+def check_thrusters(thrusters, base_control) -> None:
+    """Refused, one line (THEORY §12d): thrusters that are not an ffsm.Thrusters, a free-flying mode or momentum
+    management without them."""
     if thrusters is not None and not isinstance(thrusters, Thrusters):
         raise ControlError(f"simulate: thrusters = {thrusters!r}: expected an ffsm.Thrusters")
     if base_control is not None and isinstance(base_control, BaseControl) and base_control.flying \
@@ -535,8 +535,6 @@ def check_thrusters(thrusters, base_control, capture) -> None:
             and thrusters is None:
         raise ControlError(f"simulate: {base_control.where}.unload_at = {base_control.unload_at:g}: momentum "
                            "management needs thrusters (base.thrusters) to unload the wheels with")
-    if thrusters is not None and capture is not None:
-        raise ControlError(f"simulate: {thrusters.where} with a capture is not supported yet (drop one of the two)")
 
 
 def check_unload(base_control, wheels) -> None:
