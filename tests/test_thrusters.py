@@ -304,11 +304,11 @@ def test_controlled_floating_unloading_fires_the_torque_alone_and_the_momentum_m
     h, P, W = ds.momentum.values, ds.impulse.values, ds.thrust.values
     assert np.all(W[:, :3] == 0.0) and np.all(P[:, :3] == 0.0) and ds.attrs["thrust_impulse"] == 0.0
     gap = np.abs(h - psi0 - P).max()
-    # the position is untouched by any thrust force: the linear momentum is Ψ0's to the integrator's error
-    assert np.abs(h[:, :3] - psi0[:3]).max() <= 1e-9 * np.abs(P).max()
     print(f"\ncontrolled floating, unloading: |h_I − Ψ0 − P_I| ≤ {gap:.1e} with |P_I| up to {np.abs(P).max():.3g}")
     assert np.abs(P).max() > 0.5
     assert gap <= 1e-9 * np.abs(P).max()
+    # the position is untouched by any thrust force: the linear momentum is Ψ0's to the integrator's error
+    assert np.abs(h[:, :3] - psi0[:3]).max() < 1e-9  # N s (1.7e-10 here)
     n, rate = W[:, 5], ds.wheel_speed.values[:, 0]
     on = n != 0.0
     assert on.any() and not on.all()
