@@ -295,7 +295,13 @@ def test_run_says_what_check_says_of_a_wheel_too_small_before_it_runs(tmp_path, 
     monkeypatch.setattr(load_module, "_SIZED", {})
     alone = CliRunner().invoke(app, [*run, "--out", str(tmp_path / "alone")])
     assert warned(alone) == said, alone.stderr
-    assert list((tmp_path / "fresh").glob("*.json"))  # and keeps it for the next
+    kept = list((tmp_path / "fresh").glob("*.json"))
+    assert len(kept) == 1  # and keeps it for the next
+    # a stored file that is not what is expected is ignored (checked again), never trusted
+    kept[0].write_text('{"format": 1, "capacity": {"needs": [{"wheel": 1}], "lines": []}}', encoding="utf-8")
+    monkeypatch.setattr(load_module, "_SIZED", {})
+    again = CliRunner().invoke(app, [*run, "--out", str(tmp_path / "again")])
+    assert warned(again) == said, again.stderr
     roomy = CliRunner().invoke(app, ["run", str(ROOT / "scenarios/p2_wheels.toml"), "-c", "PPASTDO", "--horizon",
                                      "0.2", "--no-figures", "--out", str(tmp_path / "roomy")])
     assert not any("would saturate" in ln for ln in warned(roomy)), roomy.stderr  # a wheel with room: no warning
