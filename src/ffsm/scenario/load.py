@@ -868,13 +868,15 @@ def build_wheels(sc: Scenario, plant: Model, source: str) -> dict:
     a rate that is not a whole number of samples, momentum management without a wheel speed limit); {} without
     them."""
     b = sc.base
-    if b is None or (b.wheels is None and b.thrusters is None and b.control.mode == "free-floating"):
+    if b is None:
         return {}
     out = {}
     try:
         c = b.control
         control = BaseControl(c.mode, c.kp, c.kd, c.rate, c.attitude, c.kp_position, c.kd_position, c.position,
                               c.unload_at, c.unload_to, c.unload_gain, where="base.control")
+        if b.wheels is None and b.thrusters is None and c.mode == "free-floating":
+            return {}  # nothing on the base (its fields checked all the same)
         control.every(sc.timing.Ts)
         out["base_control"] = control
         if b.wheels is not None:
