@@ -252,6 +252,61 @@ def test_check_says_a_wheel_is_too_small_and_its_numbers_hold_the_base(tmp_path)
     assert float(took.group(2)) == pytest.approx(J_adv * 5.0, rel=1e-2) and float(took.group(1)) * 1.1 <= J_adv * 5.0
 
 
+def test_run_says_what_check_says_of_a_wheel_too_small_before_it_runs(tmp_path, monkeypatch):
+    """`ffsm run` checks the wheels' capacity as `ffsm check` does (THEORY §12c, "The wheels' capacity"): the same
+    warning line, on stderr before the run. After a check it reads the check's stored result (the capacity run is not
+    made again: here it would fail); with no stored result it makes it itself, and says the same."""
+    import importlib
+
+    from typer.testing import CliRunner
+
+    from ffsm.cli import app
+
+    load_module = importlib.import_module("ffsm.scenario.load")
+    wheel_capacity = importlib.import_module("ffsm.sim.wheel_capacity")
+
+    text = (ROOT / "scenarios/p2_wheels.toml").read_text().replace("speed_max = 600.0 ", "speed_max = 5.0 ")
+    path = tmp_path / "p2_small_wheel.toml"
+    path.write_text(text)
+    monkeypatch.setenv("FFSM_SIZED_DIR", str(tmp_path / "sized"))
+    monkeypatch.setattr(load_module, "_SIZED", {})
+    res = CliRunner().invoke(app, ["check", str(path), "-c", "PPASTDO"])
+    assert res.exit_code == 0, res.output
+    said = [ln.strip() for ln in res.stdout.splitlines() if ln.strip().startswith(("warning: base.wheels",
+                                                                                    "note: base.wheels"))]
+    assert len(said) == 2 and "wheel 1 would saturate" in said[1] and "torque limit" in said[0], res.output
+
+    def warned(res):
+        assert res.exit_code == 0, res.output
+        return [ln.strip()[len("ffsm: "):] for ln in res.stderr.splitlines() if "base.wheels" in ln]
+
+    run = ["run", str(path), "-c", "PPASTDO", "--horizon", "0.2", "--no-figures"]
+
+    def refuse(*a, **kw):
+        raise AssertionError("the capacity run was made again")
+
+    monkeypatch.setattr(load_module, "_SIZED", {})  # a new process: what the check left on disk only
+    with monkeypatch.context() as mp:
+        mp.setattr(wheel_capacity, "capacity", refuse)
+        after = CliRunner().invoke(app, [*run, "--out", str(tmp_path / "after")])
+    assert warned(after) == said, after.stderr
+    assert (tmp_path / "after" / "result.nc").exists()
+    monkeypatch.setenv("FFSM_SIZED_DIR", str(tmp_path / "fresh"))  # nothing stored: the run checks by itself
+    monkeypatch.setattr(load_module, "_SIZED", {})
+    alone = CliRunner().invoke(app, [*run, "--out", str(tmp_path / "alone")])
+    assert warned(alone) == said, alone.stderr
+    kept = list((tmp_path / "fresh").glob("*.json"))
+    assert len(kept) == 1  # and keeps it for the next
+    # a stored file that is not what is expected is ignored (checked again), never trusted
+    kept[0].write_text('{"format": 1, "capacity": {"needs": [{"wheel": 1}], "lines": []}}', encoding="utf-8")
+    monkeypatch.setattr(load_module, "_SIZED", {})
+    again = CliRunner().invoke(app, [*run, "--out", str(tmp_path / "again")])
+    assert warned(again) == said, again.stderr
+    roomy = CliRunner().invoke(app, ["run", str(ROOT / "scenarios/p2_wheels.toml"), "-c", "PPASTDO", "--horizon",
+                                     "0.2", "--no-figures", "--out", str(tmp_path / "roomy")])
+    assert not any("would saturate" in ln for ln in warned(roomy)), roomy.stderr  # a wheel with room: no warning
+
+
 # ----------------------------------------------------------------------------------- a sweep of wheel sizes
 
 def test_a_sweep_of_the_wheels_inertia_finds_the_size_the_check_advises(tmp_path):
@@ -319,6 +374,43 @@ def test_the_xarm7_capture_with_its_base_held_by_wheels():
     assert np.degrees(turned[-1]) < 0.01 and np.degrees(turned).max() < 1.0
     needs, lines = case.wheel_capacity()
     assert all(n.needed < n.available for n in needs) and not [x for x in lines if "would saturate" in x]
+
+
+def test_thrusters_with_a_capture_keep_the_momentum_less_their_impulse_across_the_grasp():
+    """scenarios/xarm7_capture_wheels.toml flown free (THEORY §12a with §12d): the wheels hold the attitude, the
+    thrusters the base's position, and their torque unloads the wheels from a speed the grasp's jolt passes. The
+    impact is an impulse inside no thrust (the thrust is finite): the logged impulse goes on across t_c, and the whole
+    system's momentum (target included before t_c) less that impulse is constant over the run, across the grasp too,
+    to the integrator's error, while the thrusters deliver tens of N s."""
+    from ffsm.scenario.load import load
+
+    case = load(ROOT / "scenarios/xarm7_capture_wheels.toml")
+    held = case.sim_kwargs["base_control"]
+    # the system's mass after the grasp, about 118 kg: k_P = M ω_n², k_D = 2ζ M ω_n at ω_n = 2 rad/s, ζ = 0.7
+    fly = ffsm.BaseControl("free-flying", kp=held.kp, kd=held.kd, kp_position=470.0, kd_position=330.0,
+                           unload_at=0.08, unload_to=0.04, unload_gain=2.0)
+    kw = {**case.sim_kwargs, "base_control": fly, "thrusters": ffsm.Thrusters(force_max=40.0, torque_max=2.0),
+          "horizon": 8.0}
+    # the auto gains sized for the scenario as declared (the test above's), the base flown free
+    ds = ffsm.simulate(case.plant, case.controller("PPASTDO"), case.trajectory, **kw)
+    a = ds.attrs
+    assert a["status"] == "ok" and a["capture_status"] == "done" and a["base_mode"] == "free-flying"
+    t, tc = ds.time.values, float(a["capture_time"])
+    k = int(np.searchsorted(t, tc))
+    h, P, W = ds.momentum.values, ds.impulse.values, ds.thrust.values
+    kept = h - P
+    drift = np.abs(kept - kept[0]).max()
+    step = np.abs(kept[k] - kept[k - 1]).max()
+    print(f"\nxArm 7 capture flown free: |h − P_I − (h − P_I)(0)| ≤ {drift:.1e} (across t_c: {step:.1e}) with "
+          f"|P_I| up to {np.abs(P).max():.3g}")
+    assert np.abs(P[-1, :3]).max() > 1.0 and np.abs(P[k:, 3:] - P[k, 3:]).max() > 0.01  # force and torque fired
+    on = np.any(W[:, 3:] != 0.0, axis=1)
+    assert on[k:].any()  # the unloading is on after the grasp
+    assert np.abs(P[k] - P[k - 1]).max() < 1e-2  # one logged interval's impulse: no jump at the impact
+    assert drift <= 1e-9 * max(np.abs(P).max(), np.abs(h).max())
+    assert step <= 1e-10 * max(np.abs(P).max(), np.abs(h).max())
+    # without the thrusters' impulse the momentum is not constant: the bookkeeping needs it
+    assert np.abs(h - h[0]).max() > 1e4 * drift
 
 
 def test_the_wrench_along_a_run_does_not_difference_across_a_capture():

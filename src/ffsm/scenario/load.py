@@ -380,12 +380,20 @@ class Case:
         """(each wheel's need, the lines ``ffsm check`` prints) of the scenario's reaction wheels against the task
         (THEORY §12c, "The wheels' capacity"; :func:`ffsm.sim.wheel_capacity.capacity`): the task run on the plant
         with the wheels' speed limits lifted (without the declared disturbance, which the provisional controller of
-        that run is not sized for). ([], []) without wheels; computed once per scenario text."""
+        that run is not sized for). ([], []) without wheels; computed once per scenario text, and kept on disk beside
+        the sized gains (:mod:`ffsm.scenario.sized_store`): ``ffsm run`` after ``ffsm check`` reads the check's."""
         kw = self.sim_kwargs
         if kw.get("wheels") is None:
             return [], []
         key = (_sizing_key(self.text), "wheel capacity")
         if key not in _SIZED:
+            from . import sized_store
+
+            stored_as = sized_store.key(key[0], "wheel capacity", False, self._urdf_path())
+            kept = sized_store.load_capacity(stored_as)
+            if kept is not None:
+                _SIZED[key] = kept
+                return kept
             from ..sim.sizing import Problem
             from ..sim.wheel_capacity import capacity
 
@@ -399,6 +407,7 @@ class Case:
             except FfsmError as exc:
                 raise ScenarioError(f"{self.source}: base.wheels: the task's run with the wheels could not be made "
                                     f"({exc})") from None
+            sized_store.save_capacity(stored_as, *_SIZED[key])
         return _SIZED[key]
 
     def verified(self, kind: str):
@@ -856,16 +865,18 @@ def build_features(sc: Scenario, plant: Model, source: str, sim_kwargs: dict) ->
 def build_wheels(sc: Scenario, plant: Model, source: str) -> dict:
     """``{wheels, base_control, thrusters}`` of ``simulate`` from [base.wheels], [base.thrusters] and [base.control]
     (THEORY §12c, §12d), checked against the plant and the timing before anything runs (rotors the base cannot hold,
-    a rate that is not a whole number of samples, momentum management without a wheel speed limit, thrusters
-    beside a capture, not supported yet); {} without them."""
+    a rate that is not a whole number of samples, momentum management without a wheel speed limit); {} without
+    them."""
     b = sc.base
-    if b is None or (b.wheels is None and b.thrusters is None and b.control.mode == "free-floating"):
+    if b is None:
         return {}
     out = {}
     try:
         c = b.control
         control = BaseControl(c.mode, c.kp, c.kd, c.rate, c.attitude, c.kp_position, c.kd_position, c.position,
                               c.unload_at, c.unload_to, c.unload_gain, where="base.control")
+        if b.wheels is None and b.thrusters is None and c.mode == "free-floating":
+            return {}  # nothing on the base (its fields checked all the same)
         control.every(sc.timing.Ts)
         out["base_control"] = control
         if b.wheels is not None:
@@ -882,9 +893,6 @@ def build_wheels(sc: Scenario, plant: Model, source: str) -> dict:
                                          where="base.thrusters")
     except ModelError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
-    if sc.capture is not None and b.thrusters is not None:
-        raise ScenarioError(f"{source}: base.thrusters: thrusters with a [capture] are not supported yet (drop one "
-                            "of the two)")
     return out
 
 
