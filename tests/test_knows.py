@@ -143,8 +143,8 @@ def test_p2_with_a_6_hz_actuator_keeps_the_funnel_when_the_observer_knows_it(kno
 
 def test_the_knows_table_is_refused_by_name_where_it_does_not_apply():
     text = _p2(6.0, 6.0)
-    bad = text.replace("[controllers.PPASTDO.knows]", "[controllers.PPASTDO.knows]\nstiffness = 1.0")
-    with pytest.raises(ffsm.FfsmError, match=r"controllers\.PPASTDO\.knows\.stiffness"):
+    bad = text.replace("[controllers.PPASTDO.knows]", "[controllers.PPASTDO.knows]\nfriction = 1.0")
+    with pytest.raises(ffsm.FfsmError, match=r"controllers\.PPASTDO\.knows\.friction"):
         build(bad, "bad.toml", SCEN)
     with pytest.raises(ffsm.FfsmError, match=r"controllers\.PPASTDO\.knows\.actuator_bandwidth"):
         build(text.replace("actuator_bandwidth = 6.0", "actuator_bandwidth = -1.0"), "bad.toml", SCEN)

@@ -32,6 +32,7 @@ class Measurement(NamedTuple):
     v: np.ndarray
     g_tool: np.ndarray
     V_tool: np.ndarray | None = None  # measured tool twist; None: V̂_t = Ĵ_t ν (nominal)
+    motor_rate: np.ndarray | None = None  # the motor-side rates θ̇ (n) beside Θ̇ (THEORY §10d); None: not read
 
 
 class Desired(NamedTuple):
@@ -182,7 +183,8 @@ class Controller:
             np.ascontiguousarray(meas.g_tool, float),
             np.zeros(6) if meas.V_tool is None else np.ascontiguousarray(meas.V_tool, float),
             meas.V_tool is not None, np.ascontiguousarray(desired.g, float),
-            np.ascontiguousarray(desired.V, float), np.ascontiguousarray(desired.Vdot, float), tau, sig, a.mimic)
+            np.ascontiguousarray(desired.V, float), np.ascontiguousarray(desired.Vdot, float), tau, sig,
+            np.zeros(0) if meas.motor_rate is None else np.ascontiguousarray(meas.motor_rate, float), a.mimic)
         self.signals = dict(zip(SIGNALS, sig, strict=True))
         self.signals["status"] = status
         self.signals["singular"] = singular

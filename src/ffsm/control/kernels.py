@@ -36,7 +36,8 @@ def tool_dynamics_workspace(nb, n):
 
 
 @njit(cache=True, _nrt=False)
-def tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, ws, mim=None):
+def tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, ws, mim=None,
+                     arm=None):
     """(V_t, a_t, A_t) of :func:`tool_dynamics` into the given arrays, temporaries in ``ws``.
 
     V̇_t = a_t + A_t τ is the frame's acceleration under the forward dynamics, affine in τ (§5):
@@ -46,7 +47,9 @@ def tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offse
     gives chol(M*), left in ``ws[2]`` (n×n, lower triangle) for the kinematic conditioning test and the
     least-acceleration solve (:func:`kinematic_conditioning_into`, THEORY §4–6). The frame is fixed to
     its body, so V_t = Ad_{off⁻¹} V_body. A model with mimic joints (``mim``,
-    :mod:`ffsm.algorithms.mimic`) reduces H, c and J_t by its coordinate map first (THEORY §2a).
+    :mod:`ffsm.algorithms.mimic`) reduces H, c and J_t by its coordinate map first (THEORY §2a). ``arm`` (n, or
+    None): an armature B̂ on the joints' diagonal of H, H_jj ← H_jj + B̂_j, the rotors the controller knows (the
+    slow model of a flexible-joint arm, THEORY §10d, §12b's K → ∞ limit); a zero adds nothing. Not with mimic joints.
     """
     (Rrel, prel, V, cv), (H, Ic, F2, A, F, T2, za, z6, c, J, Z, y, acc), Lm = ws
     if mim is not None:
@@ -65,6 +68,10 @@ def tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offse
     for k in range(6):
         z6[k] = 0.0  # no base wrench
     crba_into(parent, S, I6, Rrel, prel, H, Ic, F2)
+    if arm is not None:
+        for j in range(arm.shape[0]):
+            if arm[j] != 0.0:
+                H[6 + j, 6 + j] += arm[j]  # the rotor's spin, ½ B̂ Θ̇_j² (THEORY §10d)
     rnea_into(parent, S, I6, gravity, Rrel, prel, V, cv, za, z6, c, A, F, T2)
     if gravity[0] != 0.0 or gravity[1] != 0.0 or gravity[2] != 0.0:
         drift_into(parent, Rrel, prel, cv, body, offset, acc, A)  # RNEA's A is relative to the field
@@ -76,15 +83,16 @@ def tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offse
 
 
 @njit(cache=True)
-def tool_dynamics(parent, jtype, placement, S, I6, gravity, q, v, body, offset, cmap=None):
+def tool_dynamics(parent, jtype, placement, S, I6, gravity, q, v, body, offset, cmap=None, arm=None):
     """(V_t, a_t, A_t): V̇_t = a_t + A_t τ with A_t = J_t H⁻¹[0; I], a_t = −J_t H⁻¹ c + J̇_t ν (§5); ``cmap``: the
-    model's coordinate map (``model.arrays.mimic``), None without mimic joints."""
+    model's coordinate map (``model.arrays.mimic``), None without mimic joints; ``arm``: an armature on H's joint
+    diagonal (:func:`tool_dynamics_ws`)."""
     nb = parent.shape[0]
     Vt = np.empty(6)
     a_t = np.empty(6)
     A_t = np.empty((6, v.shape[0] - 6))
     tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t,
-                     tool_dynamics_workspace(nb, v.shape[0] - 6), mimic_of(cmap, v.shape[0]))
+                     tool_dynamics_workspace(nb, v.shape[0] - 6), mimic_of(cmap, v.shape[0]), arm)
     return Vt, a_t, A_t
 
 
@@ -204,11 +212,12 @@ def task_terms_workspace(nb, m, n):
 
 @njit(cache=True, _nrt=False)
 def task_terms_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt, gd, Vd, Vdd, sel,
-                  Vt_meas, use_measured_twist, e, ed, fe, Be, Vt, ws, mim=None):
-    """:func:`task_terms` into (e, ė, f_e, B_e, V_t), temporaries in ``ws`` (:func:`task_terms_workspace`)."""
+                  Vt_meas, use_measured_twist, e, ed, fe, Be, Vt, ws, mim=None, arm=None):
+    """:func:`task_terms` into (e, ė, f_e, B_e, V_t), temporaries in ``ws`` (:func:`task_terms_workspace`); ``arm``:
+    the armature the controller's model holds (:func:`tool_dynamics_ws`)."""
     tws, v6, A_t, Pi, M3, v3 = ws
     a_t, e6, ed6, h = v6[0], v6[1], v6[2], v6[3]
-    tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, tws, mim)
+    tool_dynamics_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, Vt, a_t, A_t, tws, mim, arm)
     if use_measured_twist:
         for k in range(6):
             Vt[k] = Vt_meas[k]

@@ -26,6 +26,8 @@ from .base import FunnelController, Gain
 
 KIND = 2
 DELAY_SAMPLES_MAX = 2**10  # the longest delay the controller predicts over (its ring of commands): the plant's
+#: ζ of the rotor–link mode the composite term damps (THEORY §10d, "The drives")
+COMPOSITE_DAMPING = 0.7
 
 
 @njit(cache=True, inline="always")
@@ -111,6 +113,34 @@ def advance(params, state, Ts, s, sdot_hat, Dhat, m):
         alpha[k] = max(alpha[k] + Ts * da, alpha_min[k] * 0.5)
 
 
+@njit(cache=True, inline="always")
+def composite_gain(B, K, D, mjj):
+    """k_f of the composite term at one joint (THEORY §10d, "The drives"): the two-inertia mode of the rotor B̂ and
+    the link M = M̂*_jj − B̂ (``mjj``: the diagonal of the model's generalized inertia, which holds the armature B̂),
+    μ = (1/B̂ + 1/M)⁻¹, damped to ζ = COMPOSITE_DAMPING: k_f = (B̂/μ) max(0, 2ζ√(K̂μ) − D̂); 0 where the drive is
+    not known (K̂ = 0 or B̂ = 0) or the model's link inertia is not positive."""
+    link = mjj - B
+    if not (K > 0.0 and B > 0.0 and link > 0.0):
+        return 0.0
+    mu = 1.0 / (1.0 / B + 1.0 / link)
+    return (B / mu) * max(0.0, 2.0 * COMPOSITE_DAMPING * np.sqrt(K * mu) - D)
+
+
+@njit(cache=True, _nrt=False)
+def composite_into(params, m, n, Lm, v, motor_rate, tau):
+    """τ ← τ − k_f ⊙ (θ̇ − Θ̇): the composite (singular-perturbation) term on the deflection rate, θ̇ the motor-side
+    rates read, Θ̇ = v[6:] the link-side ones, k_f (:func:`composite_gain`) from the drive it knows and M̂*_jj =
+    Σ_c Lm[j, c]² (Lm = chol(M̂*), lower triangle, THEORY §5) at this sample (THEORY §10d, "The drives")."""
+    o = 8 * m + 3
+    for j in range(n):
+        if params[o + n + j] > 0.0:
+            mjj = 0.0
+            for c in range(j + 1):
+                mjj += Lm[j, c] * Lm[j, c]
+            kf = composite_gain(params[o + j], params[o + n + j], params[o + 2 * n + j], mjj)
+            tau[j] -= kf * (motor_rate[j] - v[6 + j])
+
+
 @njit(cache=True, _nrt=False)
 def law_into(params, s, F, Dhat, m, u):
     """u ← −F̂ − K s − D̂ (THEORY §10)."""
@@ -135,6 +165,22 @@ def step(params, state, Ts, s, F, m):
     return u, Dhat
 
 
+def _per_joint(model, name: str, x) -> np.ndarray:
+    """A drive's value over the joints (n, ≥ 0, finite; None: zeros), or one line naming it."""
+    n = model.n
+    if x is None:
+        return np.zeros(n)
+    try:
+        a = np.asarray(x, float) if not isinstance(x, bool) else np.array([np.nan])
+    except (TypeError, ValueError):
+        a = np.array([np.nan])
+    a = np.full(n, float(a)) if a.ndim == 0 else a
+    if a.shape != (n,) or not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise ControlError(f"PPASTDO: {name} {x!r}, expected one number ≥ 0 or {n} (one per joint: "
+                           f"{model.joint_names})")
+    return a.copy()
+
+
 class PPASTDO(FunnelController):
     """Prescribed-performance control with the adaptive-gain super-twisting observer (THEORY §10).
 
@@ -148,6 +194,11 @@ class PPASTDO(FunnelController):
     ``delay_samples``: the loop's delay as the controller knows it, in samples (the sensors' delay and the
     computation's, THEORY §10d): the observer predicts the measured s with the command that moved it, and
     the law acts on s predicted over the delay. 0: none.
+    ``rotor_inertia`` (n, kg·m² at the link side; None: none): the drives' rotors B̂ it knows, an armature on its
+    model's joint diagonal (the slow model of a flexible-joint arm, THEORY §10d "The drives"). ``drive_stiffness``
+    K̂ and ``drive_damping`` D̂ (n; 0 or None: not known): with the motor-side rates measured
+    (``Measurement.motor_rate``) the composite term τ_f = −k_f (θ̇ − Θ̇) damps the rotor–link deflection of each joint
+    whose K̂ and B̂ it knows. Not on a model with mimic joints.
     """
 
     kind = KIND
@@ -160,7 +211,7 @@ class PPASTDO(FunnelController):
     DISCRETIZATIONS = ("implicit", "explicit")
 
     def __init__(self, model, task, funnel, *, discretization: str = "implicit", actuator_bandwidth=None,
-                 delay_samples: int = 0, **kw):
+                 delay_samples: int = 0, rotor_inertia=None, drive_stiffness=None, drive_damping=None, **kw):
         if discretization not in self.DISCRETIZATIONS:
             raise ControlError(f"PPASTDO: discretization {discretization!r}, expected one of "
                                f"{', '.join(self.DISCRETIZATIONS)}")
@@ -171,14 +222,28 @@ class PPASTDO(FunnelController):
                 or not 0 <= delay_samples <= DELAY_SAMPLES_MAX:
             raise ControlError(f"PPASTDO: delay_samples {delay_samples!r}, expected a whole number of samples in "
                                f"[0, {DELAY_SAMPLES_MAX}]")
+        drives = {k: _per_joint(model, k, x) for k, x in (("rotor_inertia", rotor_inertia),
+                                                          ("drive_stiffness", drive_stiffness),
+                                                          ("drive_damping", drive_damping))}
+        if model.arrays.mimic is not None and any(np.any(x > 0) for x in drives.values()):
+            raise ControlError("PPASTDO: rotor_inertia, drive_stiffness, drive_damping: a model with mimic joints "
+                               "holds no armature (not supported yet)")
+        lone = np.flatnonzero((drives["drive_stiffness"] > 0) & (drives["rotor_inertia"] == 0))
+        if lone.size:
+            raise ControlError(f"PPASTDO: drive_stiffness at joint {model.joint_names[lone[0]]!r} without its "
+                               "rotor_inertia: the composite term's gain needs both (THEORY §10d)")
         super().__init__(model, task, funnel, **kw)
         self.discretization = discretization
         self.delay_samples = int(delay_samples)
         self.actuator_bandwidth = None if actuator_bandwidth is None else float(actuator_bandwidth)
         wb = 0.0 if actuator_bandwidth is None else 2.0 * math.pi * float(actuator_bandwidth)
         # [gains (8m), implicit, ω_b of the actuator it knows (0: none), the delay it knows in samples (THEORY §10d)]
+        # … then the drives it knows (THEORY §10d, "The drives"): B̂ (n), K̂ (n), D̂ (n), zeros where not known
+        self.rotor_inertia, self.drive_stiffness, self.drive_damping = (
+            drives["rotor_inertia"], drives["drive_stiffness"], drives["drive_damping"])
         self.params = np.concatenate([self.params, [1.0 if discretization == "implicit" else 0.0, wb,
-                                                    float(self.delay_samples)]])
+                                                    float(self.delay_samples)],
+                                      self.rotor_inertia, self.drive_stiffness, self.drive_damping])
         # after the observer's state, with ω_b: the modelled delivered torque τ̂_a (n), the law's last torque (n)
         # and the flag that it was issued (1, for the command's lead); then the last d commands (d × n, newest first)
         extra = (2 * model.n + 1 if wb > 0.0 else 0) + self.delay_samples * model.n

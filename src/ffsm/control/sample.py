@@ -71,9 +71,10 @@ def control_workspace(nb, m, n):
 @njit(cache=True, _nrt=False)
 def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, placement, S, I6, gravity,
                       body, offset, sel, rho0, rho_inf, l, delta, sign, lam, t, Ts, q, v, gt, Vt_meas,
-                      use_measured_twist, gd, Vd, Vdd, tau, sig, ws, mim=None):
+                      use_measured_twist, gd, Vd, Vdd, tau, sig, motor_rate, ws, mim=None):
     """:func:`control_sample` with its temporaries in ``ws`` (:func:`control_workspace`): allocation-free.
-    ``mim``: None, or the nominal model's mimic tuple (:mod:`ffsm.algorithms.mimic`)."""
+    ``mim``: None, or the nominal model's mimic tuple (:mod:`ffsm.algorithms.mimic`). ``motor_rate``: the motor-side
+    rates θ̇ (n) read beside the link-side Θ̇ (encoders on both sides, THEORY §12b), or empty: none read."""
     tws, mv, mn, Vt, dws, nvec, cws, rws = ws
     e, ed, fe, rho, rhod, rhodd, margin, eps = mv[0], mv[1], mv[2], mv[3], mv[4], mv[5], mv[6], mv[7]
     epsd, s, F, z, d1, d2, u, Dhat, sdot_hat = mv[8], mv[9], mv[10], mv[11], mv[12], mv[13], mv[14], mv[15], mv[16]
@@ -82,8 +83,10 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
     thd, proj, delivered = nvec[0], nvec[1], nvec[2]
     m = sel.shape[0]
     n = tau.shape[0]
+    # PP-ASTDO's model holds the rotors it knows as an armature on its joint diagonal (THEORY §10d, "The drives")
+    arm = params[8 * m + 3:8 * m + 3 + n] if kind == ppastdo.KIND else params[0:0]
     task_terms_ws(parent, jtype, placement, S, I6, gravity, q, v, body, offset, gt, gd, Vd, Vdd, sel, Vt_meas,
-                  use_measured_twist, e, ed, fe, Be, Vt, tws, mim)
+                  use_measured_twist, e, ed, fe, Be, Vt, tws, mim, arm)
     performance_into(rho0, rho_inf, l, t, rho, rhod, rhodd)
     worst = funnel_margin_into(e, rho, delta, sign, margin)
     for k in range(m):
@@ -167,6 +170,9 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
             mstar_times_into(L, x)  # M̂* P_N (…), with L = chol(M̂*)
             for j in range(n):
                 tau[j] = tau[j] - x[j, 0]
+    if kind == ppastdo.KIND and motor_rate.shape[0] == n:
+        # THEORY §10d, "The drives": the composite term τ_f,j = −k_f,j (θ̇_j − Θ̇_j) damps the rotor–link deflection
+        ppastdo.composite_into(params, m, n, tws[0][2], v, motor_rate, tau)
     if kind == ppastdo.KIND and params[8 * m + 1] > 0.0:
         # THEORY §10d, a known lag: the command leads the law's torque by the lag's inverse, 1 + s/ω_b,
         # τ_k = τ*_k + (τ*_k − τ*_{k−1})/(ω_b T_s) (none at the first sample), before the torque limits
@@ -225,16 +231,17 @@ def control_sample_ws(kind, params, common, tau_max, state, parent, jtype, place
 @njit(cache=True)
 def control_sample(kind, params, common, tau_max, state, parent, jtype, placement, S, I6, gravity,
                    body, offset, sel, rho0, rho_inf, l, delta, sign, lam, t, Ts, q, v, gt, Vt_meas,
-                   use_measured_twist, gd, Vd, Vdd, tau, sig, cmap=None):
+                   use_measured_twist, gd, Vd, Vdd, tau, sig, motor_rate, cmap=None):
     """Fill τ (n) and the signal rows sig[8, m]; return (status, singular). ``cmap``: the model's coordinate
-    map (``model.arrays.mimic``), None without mimic joints.
+    map (``model.arrays.mimic``), None without mimic joints; ``motor_rate``: the motor-side rates (n) or empty
+    (:func:`control_sample_ws`).
 
     ``kind`` 0 is an external controller: τ comes in already and is only saturated and
     used for the s-dynamics terms.
     """
     return control_sample_ws(kind, params, common, tau_max, state, parent, jtype, placement, S, I6, gravity,
                              body, offset, sel, rho0, rho_inf, l, delta, sign, lam, t, Ts, q, v, gt, Vt_meas,
-                             use_measured_twist, gd, Vd, Vdd, tau, sig,
+                             use_measured_twist, gd, Vd, Vdd, tau, sig, motor_rate,
                              control_workspace(parent.shape[0], sel.shape[0], tau.shape[0]), mimic_of(cmap, v.shape[0]))
 
 

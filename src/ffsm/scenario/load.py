@@ -49,6 +49,7 @@ from ..sim.features import (
     feature_log_bytes,
     feature_ring_bytes,
     feature_substeps,
+    flexible_parameters,
 )
 from ..sim.simulate import check_run_size, check_seed, default_substeps, memory_budget
 from ..sim.world import Disturbance, Sensors, Sinusoid
@@ -203,7 +204,7 @@ class Case:
         """The controller's options from its [controllers.KIND.knows] table (THEORY §10d)."""
         spec = self.scenario.controllers[kind]
         knows = spec.knows
-        if knows is None or (knows.actuator_bandwidth is None and knows.delay is None):
+        if knows is None or all(getattr(knows, k) is None for k in type(knows).model_fields):
             return {}
         if kind != "PPASTDO":
             raise ScenarioError(f"{self.source}: controllers.{kind}.knows: only PPASTDO uses what it knows (its "
@@ -217,6 +218,51 @@ class Case:
             out["actuator_bandwidth"] = float(bw)
         if knows.delay is not None:
             out["delay_samples"] = self._known_delay(kind, knows.delay)
+        out.update(self._known_drives(kind))
+        return out
+
+    def _known_drives(self, kind: str) -> dict:
+        """The drives PP-ASTDO knows (THEORY §10d, "The drives"), each over the arm's joints (zero where not known):
+        ``rotor_inertia`` B̂, ``drive_stiffness`` K̂, ``drive_damping`` D̂, from numbers per flexible joint of
+        [plant.joints] (without it, B̂ over every joint) or "plant" (its N² J, K, D); refused in one line where the
+        plant has no drive to know or the composite term could not use what is known."""
+        knows = self.scenario.controllers[kind].knows
+        where = f"{self.source}: controllers.{kind}.knows"
+        names, n = self.nominal.joint_names, self.nominal.n
+        pj = self.scenario.plant.joints
+        if pj is not None:
+            idx, K, D, B = flexible_parameters(FlexibleJoints(**pj.model_dump()), names, "plant")
+        out = {}
+        for key, arg in (("rotor_inertia", "rotor_inertia"), ("stiffness", "drive_stiffness"),
+                         ("damping", "drive_damping")):
+            x = getattr(knows, key)
+            if x is None:
+                continue
+            if pj is None and (x == "plant" or key != "rotor_inertia"):
+                raise ScenarioError(f"{where}.{key} = {x!r}: no [plant.joints] declared, no flexible joint whose "
+                                    "drive to know")
+            over = list(range(n)) if pj is None else idx
+            vals = np.zeros(n)
+            if x == "plant":
+                vals[idx] = {"rotor_inertia": B, "stiffness": K, "damping": D}[key]
+            else:
+                vals[over] = _over_joints(f"{where}.{key}", x, [names[j] for j in over])
+            out[arg] = vals
+        if "drive_damping" in out and "drive_stiffness" not in out:
+            raise ScenarioError(f"{where}.damping: known without stiffness: it sizes only the composite term, whose "
+                                "gain needs the stiffness (THEORY §10d)")
+        if "drive_stiffness" in out:
+            if "rotor_inertia" not in out:
+                raise ScenarioError(f"{where}.stiffness: known without rotor_inertia: the composite term's gain needs "
+                                    "both (THEORY §10d)")
+            if pj.encoders != "both":
+                raise ScenarioError(f"{where}.stiffness: the composite term damps the rotor–link deflection rate, "
+                                    f"which needs the motor-side rate beside the link's: plant.joints.encoders = "
+                                    f"\"both\" (declared {pj.encoders!r}; THEORY §10d)")
+            lone = [names[j] for j in range(n) if out["drive_stiffness"][j] > 0 and out["rotor_inertia"][j] == 0]
+            if lone:
+                raise ScenarioError(f"{where}.stiffness at joint {lone[0]!r} without its rotor_inertia: the composite "
+                                    "term's gain needs both (THEORY §10d)")
         return out
 
     def _known_delay(self, kind: str, delay) -> int:
@@ -458,7 +504,8 @@ class Case:
                         trajectory_for=lambda model: build_trajectory(self.scenario, model, self.task, self.source),
                         features=kw.get("features"), given={kind: self._declared(kind)[1]} if given else None,
                         knows_plant=frozenset() if spec.knows is None else frozenset(
-                            k for k in ("actuator_bandwidth", "delay") if getattr(spec.knows, k) == "plant"),
+                            k for k in ("actuator_bandwidth", "delay", "stiffness")
+                            if getattr(spec.knows, k) == "plant"),
                         motion_edit=self._motion_edit, sensors=self.sensors,
                     )[kind]
             except FfsmError as exc:
@@ -824,6 +871,22 @@ def build(text: str, source: str = "<scenario>", base_dir: Path | None = None, s
     return case
 
 
+def _over_joints(where: str, x, names: list[str]) -> np.ndarray:
+    """A value per joint of ``names``, as [plant.joints] takes it: one number (each), a list over them, a table
+    {joint = value} (a joint it does not name: 0), or one line naming the field."""
+    if isinstance(x, dict):
+        unknown = [k for k in x if k not in names]
+        if unknown:
+            raise ScenarioError(f"{where}: unknown joint {unknown[0]!r}; expected one of {names}")
+        return np.array([float(x.get(nm, 0.0)) for nm in names])
+    if isinstance(x, list):
+        if len(x) != len(names):
+            raise ScenarioError(f"{where}: {len(x)} values, expected {len(names)} (one per joint: {names}) or one "
+                                "number")
+        return np.array(x, float)
+    return np.full(len(names), float(x))
+
+
 def build_features(sc: Scenario, plant: Model, source: str, sim_kwargs: dict) -> PlantFeatures | None:
     """The [plant] features (THEORY §12b) as ``ffsm.PlantFeatures``, checked against the plant and the timing
     (a delay not a whole number of samples, a stiff spring that needs more substeps than allowed or than
@@ -837,6 +900,10 @@ def build_features(sc: Scenario, plant: Model, source: str, sim_kwargs: dict) ->
         latency=None if p.latency is None else Latency(**p.latency.model_dump()),
         actuators=act, where="plant")
     Ts, substeps = sc.timing.Ts, sc.timing.substeps
+    if p.joints is not None and p.joints.encoders == "both" and sc.sensors.joint_velocity > 0:
+        raise ScenarioError(f"{source}: plant.joints.encoders = \"both\" with sensors.joint_velocity = "
+                            f"{sc.sensors.joint_velocity:g} rad/s: the motor-side rate's noise is not modelled yet "
+                            "(expected joint_velocity = 0, or encoders \"link\" or \"motor\")")
     try:
         check_features(f, plant, Ts, "timing.Ts")
         if p.joints is None and p.friction is None and p.latency is None and p.actuators is None \

@@ -247,8 +247,9 @@ class JointsSpec(Strict):
     """J, kg·m², the rotor's at the motor; the link sees B = N² J."""
     gear_ratio: _per_joint(_feature("joints.gear_ratio", "a gear ratio")) = 100.0
     """N, motor turns per link turn."""
-    encoders: Literal["link", "motor"] = "link"
-    """where the encoders read Θ, Θ̇: the link, or the motor (θ = θ_m/N of a flexible joint)."""
+    encoders: Literal["link", "motor", "both"] = "link"
+    """where the encoders read Θ, Θ̇: the link, or the motor (θ = θ_m/N of a flexible joint); "both": Θ, Θ̇ from the
+    link and the motor rate θ̇ beside them, read with the encoders' delay (PP-ASTDO's composite term, THEORY §10d)."""
     flexible: list[str] | None = None
     """which joints are flexible (names); default every joint."""
 
@@ -620,6 +621,11 @@ def _toml_type(x) -> str:
     return {str: "string", dict: "table", list: "list"}.get(type(x), type(x).__name__)
 
 
+KNOWN_ROTOR = Within("a rotor inertia at the link side", "kg·m²", 1e6, 0.0)
+KNOWN_STIFFNESS = Within("a joint stiffness", "N·m/rad", 1e9, 0.0)
+KNOWN_DAMPING = Within("a joint damping", "N·m·s/rad", 1e6, 0.0)
+
+
 class KnowsSpec(Strict):
     """What a controller is told of the true plant beyond its rigid model (THEORY §10d): PP-ASTDO's observer then
     predicts with the torque the plant receives instead of the command."""
@@ -632,6 +638,18 @@ class KnowsSpec(Strict):
     """d, s, a whole number of samples: the loop's delay as the controller believes it (the sensors' and the
     computation's together); "plant": the [plant.latency] the scenario declares, its longest sensor delay plus
     the computation's (none declared: no delay; THEORY §10d)."""
+    rotor_inertia: _per_joint(KNOWN_ROTOR) | Literal["plant"] | None = None
+    """B̂, kg·m² at the link side (N² J): the drives' rotors as the controller believes them, an armature on its model's
+    joint diagonal (THEORY §10d, "The drives"); per joint as in [plant.joints] (one number, a list over its flexible
+    joints, or a table {joint = value}; without [plant.joints], over every joint); "plant": the declared [plant.joints]'
+    N² J."""
+    stiffness: _per_joint(KNOWN_STIFFNESS) | Literal["plant"] | None = None
+    """K̂, N·m/rad: the drives' stiffness as the controller believes it, per flexible joint as in [plant.joints], or
+    "plant"; with rotor_inertia and [plant.joints] encoders = "both", the composite term damps the rotor–link
+    deflection (THEORY §10d)."""
+    damping: _per_joint(KNOWN_DAMPING) | Literal["plant"] | None = None
+    """D̂, N·m·s/rad: the drives' own damping as the controller believes it (the composite term adds what the mode
+    lacks; absent: none believed), per flexible joint, or "plant"."""
 
 
 class ControllerSpec(Strict):

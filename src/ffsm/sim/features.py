@@ -82,6 +82,8 @@ def _resolve(where: str, key: str, value, default: float, names: list[str]) -> n
 
 
 PerJoint = float | Sequence[float] | Mapping[str, float]
+#: where the encoders read (THEORY §12b): the link (Θ, Θ̇), the motor (θ, θ̇), or both (Θ, Θ̇ and the motor rate θ̇)
+ENCODERS = ("link", "motor", "both")
 
 
 @dataclass
@@ -89,7 +91,8 @@ class FlexibleJoints:
     """Spong's reduced flexible-joint model (THEORY §12b): per flexible joint a torsional spring-damper
     (``stiffness`` K, N·m/rad; ``damping`` D, N·m·s/rad) between the link and a rotor of inertia
     ``rotor_inertia`` J (kg·m², at the motor) behind a gear of ratio ``gear_ratio`` N (B = N² J at the
-    link side). ``encoders``: "link" or "motor" (θ = θ_m/N and its rate); ``flexible``: the joints
+    link side). ``encoders``: "link", "motor" (θ = θ_m/N and its rate) or "both" (Θ, Θ̇ from the link, and the motor
+    rate θ̇ beside them, for a controller's composite term, THEORY §10d); ``flexible``: the joints
     concerned (names; None: every joint). Defaults: a mid-size harmonic drive (docs/THEORY.md §12b)."""
 
     stiffness: PerJoint = 2.0e4
@@ -236,8 +239,9 @@ _FRICTION_DEFAULTS = {f.name: f.default for f in Friction.__dataclass_fields__.v
 
 def flexible_parameters(fj: FlexibleJoints, names: list[str], where: str = "features"):
     """(indices, K, D, B = N² J) of the flexible joints (refused in one line where a value is wrong)."""
-    if fj.encoders not in ("link", "motor"):
-        raise ControlError(f"{where}.joints.encoders = {fj.encoders!r}: expected 'link' or 'motor'")
+    if fj.encoders not in ENCODERS:
+        raise ControlError(f"{where}.joints.encoders = {fj.encoders!r}: expected one of "
+                           f"{', '.join(map(repr, ENCODERS))}")
     idx = flexible_indices(fj, names, where)
     sub = [names[i] for i in idx]
     vals = {k: _resolve(where, f"joints.{k}", getattr(fj, k), _FLEX_DEFAULTS[k], sub)
@@ -509,7 +513,7 @@ def feature_group(features: PlantFeatures, plant: Model, Ts: float, q0: np.ndarr
     flex_of = -np.ones(n, dtype=np.int64)
     if features.joints is not None:
         idx, K, D, B = flexible_parameters(features.joints, names, w)
-        motor = 1 if features.joints.encoders == "motor" else 0
+        motor = ENCODERS.index(features.joints.encoders)  # 0 link, 1 motor, 2 both
     else:
         idx, K, D, B, motor = [], np.zeros(0), np.zeros(0), np.zeros(0), 0
     for i, j in enumerate(idx):
@@ -530,7 +534,8 @@ def feature_group(features: PlantFeatures, plant: Model, Ts: float, q0: np.ndarr
     nq, nv = plant.nq, plant.nv
     W = (np.ascontiguousarray(x, float), np.zeros(2 * nf), np.zeros((4, 2 * nf)), np.zeros(n), np.zeros((3, n)),
          np.zeros(n), np.zeros(n), np.zeros((Lc, n)), np.zeros((Ls, nq)), np.zeros((Ls, nv)), np.zeros((Ls, 4, 4)),
-         np.zeros(nq), np.zeros(nv), np.zeros((window_rows, 2 * nf)), np.zeros((window_rows, n)))
+         np.zeros(nq), np.zeros(nv), np.zeros((window_rows, 2 * nf)), np.zeros((window_rows, n)),
+         np.zeros(n if motor == 2 else 0), np.zeros((Ls, n if motor == 2 else 0)))
     return P, W
 
 

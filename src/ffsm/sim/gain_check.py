@@ -417,6 +417,7 @@ def feature_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
     factor, rounded down). Stored in ``sg.feature_advice``."""
     from dataclasses import replace
 
+    from .features import flexible_parameters
 
     f, name, names = pb.features, sg.controller, pb.nominal.joint_names
     if f is None or not f.declared_for(pb.nominal):
@@ -471,7 +472,13 @@ def feature_advice(pb: Problem, sg: SizedGains, progress=None) -> None:
 
         def stiffer(k):
             cand = [two_digits(x * k, up=True) for x in K]
-            return (passes(replace(f, joints=replace(fj, stiffness=cand)), f"joints {k:g}× stiffer"),
+            # a controller told to know the plant's stiffness ("plant", THEORY §10d) knows the candidate's
+            belief = {}
+            if "stiffness" in pb.knows_plant:
+                known = np.zeros(len(names))
+                known[flexible_parameters(fj, names, f.where)[0]] = cand
+                belief = {"drive_stiffness": known}
+            return (passes(replace(f, joints=replace(fj, stiffness=cand)), f"joints {k:g}× stiffer", **belief),
                     f"joints {k:g}× stiffer (joints.stiffness = [{', '.join(f'{x:g}' for x in cand)}] N·m/rad) "
                     "keep it")
 
@@ -699,8 +706,8 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
     true plant's declared features (``ffsm.PlantFeatures``, THEORY §12b): the controller's model stays rigid,
     and every verification run has them, stressed (:func:`stressed_features`). ``given``: {controller: gains}
     set explicitly: those are not sized but verified as they are (:func:`verify_given`). ``knows_plant``: what
-    of the plant the controller knows as declared (THEORY §10d; "actuator_bandwidth", "delay", in ``fixed``), so
-    that an advised bandwidth or delay is verified with the controller knowing it.
+    of the plant the controller knows as declared (THEORY §10d; "actuator_bandwidth", "delay", "stiffness", in
+    ``fixed``), so that an advised bandwidth, delay or stiffness is verified with the controller knowing it.
     ``motion_edit``: the scenario's motion edited
     for a torque refusal's advice (:func:`torque_advice`; :class:`ffsm.sim.sizing.Problem`). ``sensors``
     (``ffsm.Sensors``) and ``seed``: the declared sensors, their noise drawn from ``seed``, in every verification

@@ -157,7 +157,7 @@ def feature_sense(feat, k, q, v, gt_true, noise_row, quant, tool_from_nominal, s
         q_enc[j] = q[j]
     for j in range(v.shape[0]):
         v_enc[j] = v[j]
-    if iflags[0] != 0:
+    if iflags[0] == 1:
         for j in range(n):
             i = flex_of[j]
             if i >= 0:
@@ -167,6 +167,18 @@ def feature_sense(feat, k, q, v, gt_true, noise_row, quant, tool_from_nominal, s
     sl = k % L
     measure_into(q_enc, v_enc, gt_true, noise_row, quant, n, ring_q[sl], ring_v[sl], ring_g[sl], R3)
     se = max(k - iflags[2], 0) % L
+    if iflags[0] == 2:
+        # encoders on both sides: the motor rate θ̇ beside Θ̇ (a rigid joint's is its link's), quantized as Θ̇ and
+        # read with the encoders' delay (THEORY §10d, "The drives")
+        ring_m, motor_rate = W[16], W[15]
+        for j in range(n):
+            i = flex_of[j]
+            w = x[nf + i] if i >= 0 else v[6 + j]
+            if quant[1] > 0.0:
+                w = np.round(w / quant[1]) * quant[1]
+            ring_m[sl, j] = w
+        for j in range(n):
+            motor_rate[j] = ring_m[se, j]
     sb = max(k - iflags[3], 0) % L
     st = max(k - iflags[4], 0) % L
     for j in range(7):
@@ -236,7 +248,7 @@ def loop_workspace(nb, nq, nv, nb_nominal, m, pcmap=None, ncmap=None):
     n = nv - 6
     ws = (np.zeros(n), np.zeros((8, m)), np.empty((3, n)), np.zeros(6), rkmk4_workspace(nb, nq, nv),
           control_workspace(nb_nominal, m, n), sense_workspace(nq, nv, nb_nominal), np.empty((4, 4)),
-          np.empty(6), np.empty((nb, 6)), np.empty((3, 3)), np.empty(nq), np.empty(nv))
+          np.empty(6), np.empty((nb, 6)), np.empty((3, 3)), np.empty(nq), np.empty(nv), np.zeros(0))
     return ws, mimic_of(pcmap, nv), mimic_of(ncmap, nv)
 
 
@@ -277,7 +289,7 @@ def run_chunk(k0, k1, k_last, k_base, plant, nominal, controller, world, state, 
     Ts, nsub, gd, Vd, Vdd, taud, fbase, noise, quant, tool_from_nominal, tau_ext = world
     state_q, state_v = state
     L_q, L_v, L_tau, L_sig, L_D, L_mom, L_tool, L_sing = logs
-    tau, sig, tau_st, zero_tw, rk_ws, c_ws, s_ws, gt_true, h_inertial, h_scr, R_scr, qn, vn = ws
+    tau, sig, tau_st, zero_tw, rk_ws, c_ws, s_ws, gt_true, h_inertial, h_scr, R_scr, qn, vn, no_rate = ws
     for j in range(tau.shape[0]):
         tau[j] = 0.0  # every call starts from τ = 0 and zero signals, whatever the last one left
     for r in range(8):
@@ -310,16 +322,18 @@ def run_chunk(k0, k1, k_last, k_base, plant, nominal, controller, world, state, 
         if feat is None:
             sense_into(nparent, njtype, nP, nS, n_body, n_off, q, v, noise[r_], quant, tool_from_nominal, gt_true,
                        s_ws, nmim)
+            motor_rate = no_rate
         else:
             feature_sense(feat, k, q, v, gt_true, noise[r_], quant, tool_from_nominal, s_ws, nparent, njtype, nP, nS,
                           n_body, n_off, nmim)
+            motor_rate = feat[1][15]  # the motor-side rates read beside Θ̇ (encoders "both"), else empty
         if kind == 0:
             for j in range(n):
                 tau[j] = tau_ext[r_, j]  # an external (Python) controller's torque for this sample
         status, singular = control_sample_ws(
             kind, params, common, tau_max, cstate, nparent, njtype, nP, nS, nI, ng, n_body, n_off, sel,
             rho0, rho_inf, l, delta, sign, lam, t, Ts, qm, vm, gm, zero_tw, False, gd[r_], Vd[r_], Vdd[r_],
-            tau, sig, c_ws, nmim)
+            tau, sig, motor_rate, c_ws, nmim)
         for j in range(q.shape[0]):
             L_q[r_, j] = q[j]
         for j in range(v.shape[0]):

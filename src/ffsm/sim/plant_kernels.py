@@ -6,14 +6,15 @@ without a trace of them. ``feat = (P, W)`` (built by :func:`ffsm.sim.features.fe
 
 - ``P = (flex_of, K, D, B, fric, iflags, act, tsat)``: ``flex_of[j]`` the index of joint j among the flexible
   joints (−1: rigid), K, D, B (nf) their stiffness, damping and link-side rotor inertia N² J_rotor;
-  ``fric`` (n, 5) the friction rows [F_c, F_s, v_s, F_v, ε]; ``iflags`` = [motor encoders, friction,
+  ``fric`` (n, 5) the friction rows [F_c, F_s, v_s, F_v, ε]; ``iflags`` = [encoders (0 link, 1 motor, 2 both), friction,
   d_enc, d_base, d_tool, d_compute] (the delays in samples); ``act`` = [ω_b, r] (0: no lag, no limit);
   ``tsat`` (n) the saturation τ_max,j of the delivered torque (inf: none);
 - ``W = (x, xs, kx, tau_link, act_st, ta, tcmd, ring_tau, ring_q, ring_v, ring_g, q_enc, v_enc,
-  L_motor, L_delivered)``: the motor state x = [θ (nf), θ̇ (nf)] advanced in place, its RK stage value
-  and slopes, the link torques and actuator torques of a stage, the delivered torque τ_a (state), the
+  L_motor, L_delivered, motor_rate, ring_motor_rate)``: the motor state x = [θ (nf), θ̇ (nf)] advanced in place,
+  its RK stage value and slopes, the link torques and actuator torques of a stage, the delivered torque τ_a (state), the
   command held this sample, the ring buffers of the commands and the measurements, scratch for the
-  encoder-side state, and the window's logs of x and of τ_a.
+  encoder-side state, the window's logs of x and of τ_a, and with encoders on both sides (iflags[0] = 2) the
+  motor-side rates the controller reads (n) and their ring (empty otherwise).
 """
 
 from __future__ import annotations

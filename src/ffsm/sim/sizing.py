@@ -275,7 +275,8 @@ class Problem:
     fixed: dict = field(default_factory=dict)
     trajectory_for: object = None  # model → its desired trajectory, anchored where that model starts
     features: object = None  # the true plant's declared features (THEORY §12b), which the verification runs have
-    # what of the plant the controller knows as the scenario declares it ("plant", §10d): "actuator_bandwidth", "delay"
+    # what of the plant the controller knows as the scenario declares it ("plant", §10d): "actuator_bandwidth", "delay",
+    # "stiffness"
     knows_plant: frozenset = frozenset()
     # the scenario's motion edited: (what, factor) → (changes to this Problem, the edit as the scenario says it), or
     # None where it does not apply (what: "longer", "smaller", "initial_error"; THEORY §10e's advice)
