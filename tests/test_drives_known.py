@@ -40,10 +40,9 @@ def test_the_controllers_model_with_the_rotors_is_pinocchios_crba_with_their_arm
     """A UR5 on a satellite at random states: M̂* of the controller's model with the armature B̂ against the Schur
     complement of Pinocchio's CRBA with ``model.armature`` = [0 (base); B̂], to 1e-12."""
     pin = pytest.importorskip("pinocchio")
+    from ffsm.model.urdf import load_urdf_string
     from pinocchio_bridge import PinBridge, random_state
     from test_mount import ARMS, MOUNT, SAT, hand_written
-
-    from ffsm.model.urdf import load_urdf_string
 
     xml, root, tool = ARMS["ur5"]
     arm = load_urdf_string(xml, tools={"tool": tool}, source="ur5.urdf", base=SAT, mount=MOUNT)
