@@ -158,8 +158,8 @@ def _run(text: str):
     return simulate(case.plant, case.controller("PPASTDO"), case.trajectory, **case.sim_kwargs)
 
 
-# a stiff, damped drive with a heavy rotor: B = 100² · 4e-4 = 4 kg·m² against P2's M*_jj of 2.2 and 0.75 kg·m²,
-# its mode (ζ ≈ 0.4) out of the way: what is left is the inertia the rigid model does not know
+# a stiff, damped drive with a heavy rotor: B = 100² · 4e-4 = 4 kg·m² against P2's M*_jj of 2.35 and 0.83 kg·m²,
+# its mode (ζ = 0.26 and 0.38) out of the way: what is left is the inertia the rigid model does not know
 HEAVY_ROTOR = "stiffness = 1.0e7\ndamping = 2000.0\nrotor_inertia = 4.0e-4\ngear_ratio = 100.0"
 
 
@@ -173,18 +173,20 @@ def test_p2_with_a_heavy_rotor_keeps_the_funnel_when_the_controller_knows_it(kno
 
 
 # [plant.joints]' defaults (K = 2e4 N·m/rad, D = 5, B = 1 kg·m²; THEORY §12b's "default rotor"), both encoders: the
-# rotor–link mode (ω ≈ 180 rad/s, ζ ≈ 0.02) is what breaks the plain controller, and the armature alone does not
-# mend it; the composite term does
+# rotor–link mode (ω = 169 and 210 rad/s, ζ = 0.021 and 0.026, the nominal model's M*_jj at the start) is what breaks the plain controller — the
+# same drives damped to ζ ≈ 0.7 (D = 170) keep it — and the armature alone does not mend it; the composite term does
 DEFAULT_DRIVES = 'encoders = "both"'
 COMPOSITE = 'rotor_inertia = "plant"\ndamping = "plant"\nstiffness = '
 
 
-@pytest.mark.parametrize("knows, kept", [
-    (None, False), ('rotor_inertia = "plant"', False),
-    (COMPOSITE + '"plant"', True), (COMPOSITE + "1.6e4", True), (COMPOSITE + "2.4e4", True),
+@pytest.mark.parametrize("joints, knows, kept", [
+    (DEFAULT_DRIVES, None, False), (DEFAULT_DRIVES + "\ndamping = 170.0", None, True),
+    (DEFAULT_DRIVES, 'rotor_inertia = "plant"', False),
+    (DEFAULT_DRIVES, COMPOSITE + '"plant"', True), (DEFAULT_DRIVES, COMPOSITE + "1.6e4", True),
+    (DEFAULT_DRIVES, COMPOSITE + "2.4e4", True),
 ])
-def test_p2_with_the_default_drives_keeps_the_funnel_with_the_composite_term(knows, kept):
-    ds = _run(_p2(DEFAULT_DRIVES, knows))
+def test_p2_with_the_default_drives_keeps_the_funnel_with_the_composite_term(joints, knows, kept):
+    ds = _run(_p2(joints, knows))
     assert (ds.attrs["status"] == "ok") is kept, (knows, ds.attrs["status"])
     if kept:
         assert float(ds.margin.min()) > 0.15

@@ -628,7 +628,8 @@ KNOWN_DAMPING = Within("a joint damping", "N·m·s/rad", 1e6, 0.0)
 
 class KnowsSpec(Strict):
     """What a controller is told of the true plant beyond its rigid model (THEORY §10d): PP-ASTDO's observer then
-    predicts with the torque the plant receives instead of the command."""
+    predicts with the torque the plant receives instead of the command, and its model and law hold the drives it
+    knows."""
 
     actuator_bandwidth: (Annotated[float, _feature("actuators.bandwidth", "a bandwidth")] | Literal["plant"]
                          | None) = None
