@@ -173,8 +173,9 @@ def test_p2_with_a_heavy_rotor_keeps_the_funnel_when_the_controller_knows_it(kno
 
 
 # [plant.joints]' defaults (K = 2e4 N·m/rad, D = 5, B = 1 kg·m²; THEORY §12b's "default rotor"), both encoders: the
-# rotor–link mode (ω = 169 and 210 rad/s, ζ = 0.021 and 0.026, the nominal model's M*_jj at the start) is what breaks the plain controller — the
-# same drives damped to ζ ≈ 0.7 (D = 170) keep it — and the armature alone does not mend it; the composite term does
+# rotor–link mode (ω = 169 and 210 rad/s, ζ = 0.021 and 0.026, the nominal model's M*_jj at the start) is what breaks
+# the plain controller — the same drives damped to ζ ≈ 0.7 (D = 170) keep it — and the armature alone does not mend
+# it; the composite term does
 DEFAULT_DRIVES = 'encoders = "both"'
 COMPOSITE = 'rotor_inertia = "plant"\ndamping = "plant"\nstiffness = '
 
