@@ -271,3 +271,36 @@ def test_both_encoders_with_rate_noise_are_refused():
     t = _p2(DEFAULT_DRIVES, None) + "\n[sensors]\njoint_velocity = 1e-3\n"
     refusal_line(ffsm.FfsmError, _controller, {"text": t},
                  ['bad.toml: plant.joints.encoders = "both" with sensors.joint_velocity = 0.001 rad/s'])
+
+
+def test_both_encoders_read_the_motor_rate_with_the_encoders_delay_and_quantization():
+    """THEORY §10d: θ̇ of a flexible joint (a rigid joint's: its link's Θ̇) beside the link's Θ̇, both from the sample
+    d_enc back (the first before d_enc samples have passed), θ̇ quantized as Θ̇."""
+    from ffsm.sim.features import feature_group
+    from ffsm.sim.loop import feature_sense, sense_workspace
+
+    model = ffsm.planar_2dof()
+    d, Ts, step = 2, 1e-3, 1e-3
+    f = ffsm.PlantFeatures(joints=ffsm.FlexibleJoints(encoders="both", flexible=["joint1"]),
+                           latency=ffsm.Latency(encoders=d * Ts))
+    q = model.configuration([0.3, 1.2])
+    v = np.zeros(model.nv)
+    feat = feature_group(f, model, Ts, q, v, 1, samples=10)
+    a = model.arrays
+    body, offset = model.frame("tool")
+    ws = sense_workspace(model.nq, model.nv, a.parent.shape[0])
+    quant = np.array([0.0, step])
+    motor, link = [], []
+    for k in range(6):
+        v[6:] = [0.1 * k + 0.01234, -0.2 * k]
+        feat[1][0][1] = 0.5 * k + 0.04321  # the motor's rate (joint1 is the one flexible joint)
+        feature_sense(feat, k, q, v, np.eye(4), np.zeros(6 + model.n + 6 + model.n + 6), quant, False, ws,
+                      a.parent, a.jtype, a.placement, a.S, body, offset)
+        motor.append(feat[1][15].copy())
+        link.append(ws[1][6:].copy())
+    for k in range(6):
+        r = max(k - d, 0)
+        np.testing.assert_allclose(motor[k], np.round(np.array([0.5 * r + 0.04321, -0.2 * r]) / step) * step,
+                                   rtol=0, atol=1e-15)
+        np.testing.assert_allclose(link[k], np.round(np.array([0.1 * r + 0.01234, -0.2 * r]) / step) * step,
+                                   rtol=0, atol=1e-15)
