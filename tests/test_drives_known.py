@@ -304,3 +304,15 @@ def test_both_encoders_read_the_motor_rate_with_the_encoders_delay_and_quantizat
                                    rtol=0, atol=1e-15)
         np.testing.assert_allclose(link[k], np.round(np.array([0.1 * r + 0.01234, -0.2 * r]) / step) * step,
                                    rtol=0, atol=1e-15)
+
+
+def test_check_says_what_the_controller_knows_of_its_drives(tmp_path):
+    from typer.testing import CliRunner
+
+    from ffsm.cli import app
+
+    f = tmp_path / "p2.toml"
+    f.write_text(_p2(DEFAULT_DRIVES, COMPOSITE + "1.6e4", horizon=1.0))
+    res = CliRunner().invoke(app, ["check", str(f)])
+    assert "knows: the drives' rotors, B = 1 kg·m²" in res.stdout, res.output
+    assert "knows: the drives' stiffness, K = 1.6e+04 N·m/rad, damping D = 5 N·m·s/rad" in res.stdout, res.output

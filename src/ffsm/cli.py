@@ -626,6 +626,13 @@ def check(path: Annotated[Path, typer.Argument(help="Scenario TOML or URDF file.
             typer.echo(f"    knows: the loop's delay, {c.delay_samples} samples ({d_s:g} s; its observer predicts "
                        "with the command that moved what it measures, its law acts on s predicted over the delay, "
                        "THEORY §10d)")
+        if any(x > 0 for x in getattr(c, "rotor_inertia", ())):
+            typer.echo(f"    knows: the drives' rotors, B = {_compact(c.rotor_inertia)} kg·m² (an armature on its "
+                       "model's joint diagonal, THEORY §10d)")
+        if any(x > 0 for x in getattr(c, "drive_stiffness", ())):
+            typer.echo(f"    knows: the drives' stiffness, K = {_compact(c.drive_stiffness)} N·m/rad, damping "
+                       f"D = {_compact(c.drive_damping)} N·m·s/rad (its composite term damps the rotor–link "
+                       "deflection from the motor-side rates, THEORY §10d)")
         sized = None
         if spec.auto:
             sized = case.sized(k)
