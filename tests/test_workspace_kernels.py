@@ -162,8 +162,8 @@ def test_control_sample_ws_with_a_reused_workspace_equals_control_sample():
             s1, s2 = state.copy(), state.copy()
             tau1, tau2 = np.zeros(model.n), np.zeros(model.n)
             sig1, sig2 = np.zeros((8, m)), np.zeros((8, m))
-            r1 = control_sample(*common, s1, *rest, tau1, sig1)
-            r2 = control_sample_ws(*common, s2, *rest, tau2, sig2, ws)
+            r1 = control_sample(*common, s1, *rest, tau1, sig1, np.zeros(0))
+            r2 = control_sample_ws(*common, s2, *rest, tau2, sig2, np.zeros(0), ws)
             assert r1 == r2
             assert r1[0] == 0, ctrl.name
             for x, y in ((tau1, tau2), (sig1, sig2), (s1, s2)):

@@ -621,7 +621,8 @@ def robustness(scenario, out, *, controllers: Sequence[str] | None = None, facto
                 line = str(exc).splitlines()[0]
                 raise ValueRefused(f"{where}: {line}", line.removeprefix(f"{path}: ")) from None
             # the controller's options, not gains: kept in their tables
-            options = ("discretization", "actuator_bandwidth", "delay_samples", "null_motion")
+            options = ("discretization", "actuator_bandwidth", "delay_samples", "null_motion", "rotor_inertia",
+                       "drive_stiffness", "drive_damping")
             held_gains[kind, f.name] = {g: v for g, v in sized.gains.items() if g not in options}
         return held_gains[kind, f.name]
 

@@ -483,7 +483,7 @@ def describe(features: PlantFeatures, plant: Model, q0: np.ndarray, Ts: float) -
         om = natural_frequencies(features, plant, q0)[1]
         parts.append(f"flexible joints {', '.join(names[j] for j in idx)} (ω = {', '.join(f'{w:.4g}' for w in om)} "
                      f"rad/s, B = {', '.join(f'{b:.3g}' for b in B)} kg·m², encoders on the "
-                     f"{features.joints.encoders})")
+                     f"{ {'both': 'link and the motor'}.get(features.joints.encoders, features.joints.encoders)})")
     if features.friction is not None:
         rows = friction_rows(features.friction, names, features.where)
         parts.append(f"friction (F_s up to {rows[:, 1].max():g} N·m, ε = {rows[:, 4].min():g} rad/s)")
