@@ -185,6 +185,10 @@ COMPOSITE = 'rotor_inertia = "plant"\ndamping = "plant"\nstiffness = '
     (DEFAULT_DRIVES, 'rotor_inertia = "plant"', False),
     (DEFAULT_DRIVES, COMPOSITE + '"plant"', True), (DEFAULT_DRIVES, COMPOSITE + "1.6e4", True),
     (DEFAULT_DRIVES, COMPOSITE + "2.4e4", True),
+    # how soft a drive the term keeps: half the stiffness is kept, a quarter not
+    (DEFAULT_DRIVES + "\nstiffness = 1.0e4", None, False),
+    (DEFAULT_DRIVES + "\nstiffness = 1.0e4", COMPOSITE + '"plant"', True),
+    (DEFAULT_DRIVES + "\nstiffness = 5.0e3", COMPOSITE + '"plant"', False),
 ])
 def test_p2_with_the_default_drives_keeps_the_funnel_with_the_composite_term(joints, knows, kept):
     ds = _run(_p2(joints, knows))
