@@ -320,3 +320,23 @@ def test_check_says_what_the_controller_knows_of_its_drives(tmp_path):
     res = CliRunner().invoke(app, ["check", str(f)])
     assert "knows: the drives' rotors, B = 1 kg·m²" in res.stdout, res.output
     assert "knows: the drives' stiffness, K = 1.6e+04 N·m/rad, damping D = 5 N·m·s/rad" in res.stdout, res.output
+
+
+def test_bad_drives_through_the_python_api_are_refused_in_one_line():
+    model = ffsm.planar_2dof()
+    task = ffsm.Task.of("planar_position", "tool")
+    funnel = ffsm.Funnel(0.1, 0.005, 1.0, 0.2)
+    for kw, words in (({"rotor_inertia": -1.0}, ["PPASTDO: rotor_inertia -1.0", "one number ≥ 0 or 2"]),
+                      ({"rotor_inertia": [1.0, 2.0, 3.0]}, ["PPASTDO: rotor_inertia [1.0, 2.0, 3.0]"]),
+                      ({"rotor_inertia": "heavy"}, ["PPASTDO: rotor_inertia 'heavy'"]),
+                      ({"drive_stiffness": 1e4, "rotor_inertia": [1.0, 0.0]},
+                       ["drive_stiffness at joint 'joint2' without its rotor_inertia"])):
+        refusal_line(ffsm.FfsmError, lambda **k: PPASTDO(model, task, funnel, **k), kw, words)
+    c = PPASTDO(model, task, funnel, rotor_inertia=1.0, drive_stiffness=1e4)
+    q = model.configuration([0.3, 1.2])
+    g = ffsm.frame_pose(model, q, "tool")
+    desired = Desired(g, np.zeros(6), np.zeros(6))
+    c.reset(0.0, Measurement(q, np.zeros(model.nv), g), desired)
+    refusal_line(ffsm.FfsmError, lambda meas: c.step(0.0, meas, desired, TS),
+                 {"meas": Measurement(q, np.zeros(model.nv), g, motor_rate=np.zeros(3))},
+                 ["Measurement.motor_rate of shape (3,), expected (2,)"])

@@ -172,6 +172,9 @@ class Controller:
         """τ for this sample; ``self.signals`` gets e, ė, ε, s, F̂ + Ĝτ, D̂, α, margin."""
         control_sample = Controller.compiled_sample
         a = self.model.arrays
+        if meas.motor_rate is not None and np.shape(meas.motor_rate) != (self.model.n,):
+            raise ControlError(f"{self.name}: Measurement.motor_rate of shape {np.shape(meas.motor_rate)}, expected "
+                               f"({self.model.n},): one motor-side rate per joint, or None")
         tau = np.zeros(self.model.n)
         sig = np.zeros((len(SIGNALS), self.task.m))
         status, singular = control_sample(
