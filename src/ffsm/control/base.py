@@ -32,6 +32,7 @@ class Measurement(NamedTuple):
     v: np.ndarray
     g_tool: np.ndarray
     V_tool: np.ndarray | None = None  # measured tool twist; None: V̂_t = Ĵ_t ν (nominal)
+    motor_rate: np.ndarray | None = None  # the motor-side rates θ̇ (n) beside Θ̇ (THEORY §10d); None: not read
 
 
 class Desired(NamedTuple):
@@ -171,6 +172,9 @@ class Controller:
         """τ for this sample; ``self.signals`` gets e, ė, ε, s, F̂ + Ĝτ, D̂, α, margin."""
         control_sample = Controller.compiled_sample
         a = self.model.arrays
+        if meas.motor_rate is not None and np.shape(meas.motor_rate) != (self.model.n,):
+            raise ControlError(f"{self.name}: Measurement.motor_rate of shape {np.shape(meas.motor_rate)}, expected "
+                               f"({self.model.n},): one motor-side rate per joint, or None")
         tau = np.zeros(self.model.n)
         sig = np.zeros((len(SIGNALS), self.task.m))
         status, singular = control_sample(
@@ -182,7 +186,8 @@ class Controller:
             np.ascontiguousarray(meas.g_tool, float),
             np.zeros(6) if meas.V_tool is None else np.ascontiguousarray(meas.V_tool, float),
             meas.V_tool is not None, np.ascontiguousarray(desired.g, float),
-            np.ascontiguousarray(desired.V, float), np.ascontiguousarray(desired.Vdot, float), tau, sig, a.mimic)
+            np.ascontiguousarray(desired.V, float), np.ascontiguousarray(desired.Vdot, float), tau, sig,
+            np.zeros(0) if meas.motor_rate is None else np.ascontiguousarray(meas.motor_rate, float), a.mimic)
         self.signals = dict(zip(SIGNALS, sig, strict=True))
         self.signals["status"] = status
         self.signals["singular"] = singular
