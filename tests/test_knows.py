@@ -141,6 +141,26 @@ def test_p2_with_a_6_hz_actuator_keeps_the_funnel_when_the_observer_knows_it(kno
         assert float(ds.margin.min()) > 0.1
 
 
+def test_a_rate_limit_binds_in_the_first_transient_where_no_controller_keeps_the_funnel_whatever_it_knows():
+    """Why the known lag's model leaves the rate limit out (THEORY §10d): on P2 with a 6 Hz lag the funnel's first
+    transient asks τ̇ beyond 1000 N·m/s in its first 0.1 s and a few N·m/s after 1 s; with a 1000 N·m/s limit PP-SMC
+    and PP-ASTDO knowing the lag exactly both leave the funnel within 0.3 s, and `ffsm check`'s verification refuses
+    PP-ASTDO's given gains there before any run (the plant's limit, not the observer's model)."""
+    free = build(_p2(6.0, 6.0), "p2_6hz.toml", SCEN)
+    ds = simulate(free.plant, free.controller("PPASTDO"), free.trajectory, **{**free.sim_kwargs, "log_every": 1})
+    t, tau = ds.time.values, ds.tau_delivered.values
+    rate = np.abs(np.diff(tau, axis=0)) / np.diff(t)[:, None]
+    assert ds.attrs["status"] == "ok" and rate[t[1:] <= 0.1].max() > 1000.0 and rate[t[1:] > 1.0].max() < 10.0
+    smc = (SCEN / "p2_uncertain.toml").read_text()
+    smc = smc[smc.index("[controllers.PPSMC]"):smc.index("[controllers.PPASTDO]")]
+    text = _p2(6.0, 6.0).replace("bandwidth = 6.0\n", "bandwidth = 6.0\nrate_limit = 1000.0\n", 1) + "\n" + smc
+    limited = build(text, "p2_6hz_rate.toml", SCEN)
+    for kind in ("PPSMC", "PPASTDO"):
+        ds = simulate(limited.plant, limited.controller(kind), limited.trajectory, **limited.sim_kwargs)
+        assert ds.attrs["status"] == "funnel_violation" and float(ds.attrs["stop_time"]) < 0.3, (kind, ds.attrs)
+    assert not limited.sized("PPASTDO", given=True).feasible
+
+
 def test_the_knows_table_is_refused_by_name_where_it_does_not_apply():
     text = _p2(6.0, 6.0)
     bad = text.replace("[controllers.PPASTDO.knows]", "[controllers.PPASTDO.knows]\nfriction = 1.0")
