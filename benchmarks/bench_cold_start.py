@@ -70,6 +70,9 @@ HISTORY = [
     ("+ the writer without dask.distributed's import (a0240ab)", 52.0, 65.3, 77.9, 91.6, 2.0, 2.2, 0.9),
     # a study's run figures drawn in helper processes beside its runs (ffsm._drawing); load 2.4 at its start
     ("+ a study's figures drawn in two helper processes (6d25f69)", 55.7, 70.5, 66.7, 93.5, 2.0, 2.2, 2.4),
+    # the loop grown with the base's wheels and thrusters and what PP-ASTDO knows (lag, delay, drives): load 0.0
+    ("+ wheels, thrusters, the known lag, delay and drives in the loop (16dd345)", 69.7, 84.0, 84.9, 113.8, 2.5, 2.7,
+     0.0),
 ]
 
 # the child: ffsm's CLI under a recorder of numba's compile events, written to FFSM_BENCH_EVENTS

@@ -276,7 +276,7 @@ def stop_compiling_elsewhere() -> None:
 # A first `ffsm run` of one controller on P2 with an empty cache, measured by
 # benchmarks/bench_cold_start.py on this project's 2-core machine (docs/benchmarks.md, "Cold start"):
 # the estimate the notice prints
-FIRST_RUN_SECONDS = 60
+FIRST_RUN_SECONDS = 70
 
 
 def first_run_notice(cache_dir: str) -> str | None:
