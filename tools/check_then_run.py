@@ -19,25 +19,19 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import site
 import subprocess
 import sys
 import tomllib
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # tools/erd.py, beside this script
+from erd import example_robot_data  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN = ROOT / "scenarios"
 DOC = ROOT / "docs" / "gains.md"
 BEGIN, END = "<!-- check-then-run: begin -->", "<!-- check-then-run: end -->"
 KINDS = ("PPSMC", "PPASTDO")
-
-
-def _erd() -> Path | None:
-    for p in site.getsitepackages():
-        d = Path(p) / "cmeel.prefix/share/example-robot-data/robots"
-        if d.is_dir():
-            return d
-    return None
 
 
 def _toml(value) -> str:
@@ -92,7 +86,7 @@ def cases() -> dict[str, tuple[str, str]]:
                     "plant.latency": {"encoders": 0.001, "base": 0.001, "tool": 0.001},
                     "plant.actuators": {"bandwidth": 30.0}})),
     }
-    erd = _erd()
+    erd = example_robot_data()
     if erd is None:
         return out
     arms = {"ur10": ("ur_description/urdf/ur10_robot.urdf", "tool0", [0.0, -1.2, 1.57, -1.9, -1.57, 0.0]),

@@ -21,6 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # tools/blocks.py, beside this script
 from blocks import write_block  # noqa: E402
+from erd import example_robot_data  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN = ROOT / "scenarios"
@@ -28,17 +29,6 @@ README = ROOT / "README.md"
 ARMS = {"xArm 7": "xarm7_satellite.toml", "UR5": "ur5_satellite.toml", "Jaco 2 (not shipped)": "jaco2"}
 #: the unshipped arm: its file in example-robot-data, its tool frame and a start away from its limits
 JACO2 = ("kinova_description/robots/kinova.urdf", "j2s6s200_end_effector", [0.0, 2.9, 1.3, -2.07, 1.4, 0.0])
-
-
-def example_robot_data() -> Path | None:
-    """example-robot-data's robots folder (installed with ffsm's [test] extra), or None."""
-    import site
-
-    for p in site.getsitepackages():
-        d = Path(p) / "cmeel.prefix/share/example-robot-data/robots"
-        if d.is_dir():
-            return d
-    return None
 
 
 def base_text(shipped: str) -> str:
