@@ -1113,6 +1113,8 @@ def test_a_kernel_cache_file_cut_short_compiles_again_and_says_so(tmp_path, whic
     (tmp_path / "kern.py").write_text("from numba import njit\n\n\n@njit(cache=True)\ndef twice(x):\n"
                                       "    return 2 * x + 1\n")
     script = f"import sys; sys.path.insert(0, {str(tmp_path)!r}); import ffsm, kern; print(kern.twice(20))"
+    import os
+
     env = {**os.environ, "FFSM_CACHE_DIR": str(tmp_path / "cache")}
     env.pop("NUMBA_CACHE_DIR", None)
 
@@ -1153,6 +1155,10 @@ STUDY_DRIVER = r"""
 import json, os, random, signal, sys, threading, time
 from pathlib import Path
 
+import numba
+
+import ffsm._cache
+import ffsm.sweep.execute
 import ffsm.sweep.run
 from ffsm.robustness import robustness
 from ffsm.tune import tune
@@ -1163,7 +1169,19 @@ rng = random.Random(seed)
 plain_finish = ffsm.sweep.run.finish
 
 
+def fire(delay):
+    time.sleep(delay)
+    fired.append(time.monotonic())
+    os.kill(os.getpid(), signal.SIGINT)
+
+
+
 def study(j):
+    if mode == "compile" and j == 0:  # a sweep alone: stopped, it keeps what it stored and writes its summary
+        res = ffsm.sweep.run.run_sweep(scenarios / "p2_sweep.toml", work / "s0", 4, controllers=["PPSMC"],
+                                       horizon=0.05, workers=1, figures=False)
+        row["summary"] = (work / "s0" / "summary.md").exists()
+        return res
     if j % 2 == 0:
         return robustness(scenarios / "p2_uncertain.toml", work / f"r{j}", controllers=["PPSMC"],
                           factors=["tool_noise"], steps=3, horizon=0.05, workers=1)
@@ -1171,6 +1189,13 @@ def study(j):
                 horizon=0.05, workers=1)
 
 
+reference = {}
+if mode == "random":  # each kind of study run to its end, twice (the first loads the kernels): the random moments
+    for j in (-4, -3, -2, -1):  # are drawn within the second's length
+        t = time.monotonic()
+        study(j)
+        reference[j % 2] = time.monotonic() - t
+plain_warm = ffsm.sweep.execute._warm
 for j in range(count):
     fired = []
     if mode == "finish":  # the SIGINT lands inside a sweep's finish(), every time
@@ -1182,19 +1207,21 @@ for j in range(count):
             return plain_finish(*a, **k)
 
         ffsm.sweep.run.finish = finish
-    else:  # at a random moment
-        delay = rng.uniform(0.3, 6.0)
+    elif mode == "compile":  # a few seconds into the pool's warm-up, which compiles the loop (an empty cache)
+        def warm(*a, armed=[], **k):
+            if not armed:
+                armed.append(1)
+                threading.Thread(target=fire, args=(3.0,), daemon=True).start()
+            return plain_warm(*a, **k)
 
-        def fire(delay=delay):
-            time.sleep(delay)
-            fired.append(time.monotonic())
-            os.kill(os.getpid(), signal.SIGINT)
+        ffsm.sweep.execute._warm = warm
+    else:  # at a random moment of the study
+        delay = rng.uniform(0.02, 0.9) * reference[j % 2]
 
-        threading.Thread(target=fire, daemon=True).start()
+        threading.Thread(target=fire, args=(delay,), daemon=True).start()
     row = {"study": j}
     try:
-        study(j)
-        row["ended"] = "returned"
+        row["ended"] = "stopped" if getattr(study(j), "interrupted", False) else "returned"
     except KeyboardInterrupt:
         row["ended"] = "interrupted"
     end = time.monotonic()
@@ -1209,6 +1236,7 @@ for j in range(count):
         time.sleep(0.1)
     row["fired_before_end"] = bool(fired) and fired[0] < end and not late
     row["stop_s"] = end - fired[0] if fired and fired[0] < end else None
+    row["loop_cached"] = ffsm._cache.is_warm(numba.config.CACHE_DIR)
     print(json.dumps(row), flush=True)
 """
 
@@ -1234,7 +1262,7 @@ def _cpu_seconds(pid: int) -> float:
     return sum(procs[p][1] for p in tree if p in procs)
 
 
-def _watched(args, *, idle: float = 60.0) -> list[dict]:
+def _watched(args, *, idle: float = 60.0, env=None) -> list[dict]:
     """Run ``args`` and collect its JSON lines; a hang is no new line and no CPU spent for ``idle`` seconds
     (not a fixed wall time: a first run compiling the kernels for a minute is progress)."""
     import json
@@ -1242,7 +1270,7 @@ def _watched(args, *, idle: float = 60.0) -> list[dict]:
     import threading
     import time
 
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     lines: queue.Queue = queue.Queue()
     threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
     err: list[str] = []
@@ -1279,6 +1307,23 @@ def test_ctrl_c_at_random_times_always_stops_a_study(tmp_path):
         if r["fired_before_end"]:
             assert r["ended"] == "interrupted" and r["stop_s"] < 10, rows
     assert sum(r["fired_before_end"] for r in rows) >= 6, rows
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals, /proc")
+def test_a_ctrl_c_while_a_sweep_compiles_the_loop_stops_the_study_at_once(tmp_path):
+    """An empty kernel cache: the pool's warm-up compiles the loop in the sweep's own process (about a minute),
+    where no sample's end looks at the stop flag. A Ctrl-C 3 s into it stops a sweep within seconds, the compile
+    abandoned (the loop is not in the cache after it), the sweep's summary written; then a study (ffsm tune), its
+    compile started again, stops so too."""
+    import os
+
+    env = {**os.environ, "FFSM_CACHE_DIR": str(tmp_path / "cache")}
+    rows = _watched([sys.executable, "-c", STUDY_DRIVER, str(tmp_path), str(SCENARIOS), "compile", "2", "0"],
+                    env=env)
+    assert [r["ended"] for r in rows] == ["stopped", "interrupted"], rows  # a sweep, then a study
+    assert all(r["fired_before_end"] and r["stop_s"] < 3 for r in rows), rows
+    assert not any(r["loop_cached"] for r in rows), rows
+    assert rows[0]["summary"], rows
 
 
 

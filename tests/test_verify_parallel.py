@@ -150,15 +150,23 @@ def _interrupt_and_check(proc, tmp_path):
                                                 and len((tmp_path / "workers").read_text().split()) >= 2):
         time.sleep(0.1)
     workers = [int(x) for x in (tmp_path / "workers").read_text().split()]
-    assert len(workers) >= 2
+    assert len(workers) >= 2, (workers, time.monotonic() - t0)
     t1 = time.monotonic()
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 1 and out.strip() == "interrupted", (out, err)
-    assert time.monotonic() - t1 < 30  # not the 600 s the tasks would take
-    for pid in workers:
-        with pytest.raises(ProcessLookupError):
-            os.kill(pid, 0)
+    assert proc.returncode == 1 and out.strip() == "interrupted", (proc.returncode, out, err)
+    assert time.monotonic() - t1 < 30, (time.monotonic() - t1, err)  # not the 600 s the tasks would take
+    assert [(pid, _state(pid)) for pid in workers if _state(pid) not in (None, "Z", "X")] == [], err
+
+
+def _state(pid: int) -> str | None:
+    """A process's state letter (Linux /proc: R running, S sleeping, Z ended but not yet reaped), None when it is
+    gone. An ended worker whose parent exited first waits for the system's first process to reap it: a zombie
+    computes nothing and holds no memory, so it counts as gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return None
 
 
 @pytest.mark.skipif(not MANY, reason="one core, or no fork: the verification runs in order here")

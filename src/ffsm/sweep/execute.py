@@ -57,18 +57,32 @@ class SampleExecutor(ABC):
         """Stop; with ``cancel``, without waiting for the tasks in flight."""
 
 
-def executor_for(workers: int | None, scheduler, case: Case, controllers: Sequence[str]) -> SampleExecutor:
-    """The Dask cluster at ``scheduler`` if given, else a local pool of ``workers`` (default: every core)."""
+def executor_for(workers: int | None, scheduler, case: Case, controllers: Sequence[str],
+                 stop=None) -> SampleExecutor:
+    """The Dask cluster at ``scheduler`` if given, else a local pool of ``workers`` (default: every core);
+    ``stop``: the sweep's :class:`~ffsm.sweep.run.Stop`, which a Ctrl-C during the pool's warm-up sets."""
     return DaskExecutor(scheduler) if scheduler is not None else PoolExecutor(workers or default_workers(), case,
-                                                                             controllers)
+                                                                             controllers, stop)
 
 
-def _warm(case: Case, controllers: Sequence[str]) -> None:
-    """Load the compiled kernels (numba's on-disk cache) in this process before the pool forks from it."""
+def _warm(case: Case, controllers: Sequence[str], stop=None) -> None:
+    """Load the compiled kernels (numba's on-disk cache) in this process before the pool forks from it.
+
+    What is not cached compiles here, in the main thread, where no sample's end comes to look at the stop
+    flag: within ``stop.at_once()`` a Ctrl-C raises at once, the compile is abandoned (nothing of it is
+    saved: numba saves a kernel whole, ``ffsm._cache._locked_save``) and the sweep stops with ``stop`` set,
+    within a second rather than at the compile's end (a minute on a first run)."""
     kw = dict(case.sim_kwargs, horizon=4 * case.sim_kwargs["Ts"])
-    for kind in controllers:
-        with contextlib.suppress(FfsmError):
-            simulate(case.plant, case.controller(kind), case.trajectory, **kw)
+    try:
+        with stop.at_once() if stop is not None else contextlib.nullcontext():
+            for kind in controllers:
+                if stop is not None and stop.is_set():  # a run the Ctrl-C cut short returns ("interrupted")
+                    break
+                with contextlib.suppress(FfsmError):
+                    simulate(case.plant, case.controller(kind), case.trajectory, **kw)
+    except KeyboardInterrupt:
+        if stop is None or not stop.is_set():
+            raise
 
 
 def default_workers() -> int:
@@ -92,7 +106,7 @@ def capped_workers(workers: int) -> tuple[int, str | None]:
 class PoolExecutor(SampleExecutor):
     """A local process pool that can be rebuilt when a worker dies (BrokenProcessPool)."""
 
-    def __init__(self, workers: int, case: Case, controllers: Sequence[str]):
+    def __init__(self, workers: int, case: Case, controllers: Sequence[str], stop=None):
         import multiprocessing as mp
 
         self.workers = workers
@@ -100,7 +114,7 @@ class PoolExecutor(SampleExecutor):
         linux = sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
         self.ctx = mp.get_context("fork" if linux else None)
         if self.ctx.get_start_method() == "fork":
-            _warm(case, controllers)  # forked workers inherit the loaded kernels
+            _warm(case, controllers, stop)  # forked workers inherit the loaded kernels
         self.executor = self._new()
 
     def _new(self) -> cf.Executor:
