@@ -1113,8 +1113,6 @@ def test_a_kernel_cache_file_cut_short_compiles_again_and_says_so(tmp_path, whic
     (tmp_path / "kern.py").write_text("from numba import njit\n\n\n@njit(cache=True)\ndef twice(x):\n"
                                       "    return 2 * x + 1\n")
     script = f"import sys; sys.path.insert(0, {str(tmp_path)!r}); import ffsm, kern; print(kern.twice(20))"
-    import os
-
     env = {**os.environ, "FFSM_CACHE_DIR": str(tmp_path / "cache")}
     env.pop("NUMBA_CACHE_DIR", None)
 
