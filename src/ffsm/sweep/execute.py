@@ -60,29 +60,59 @@ class SampleExecutor(ABC):
 def executor_for(workers: int | None, scheduler, case: Case, controllers: Sequence[str],
                  stop=None) -> SampleExecutor:
     """The Dask cluster at ``scheduler`` if given, else a local pool of ``workers`` (default: every core);
-    ``stop``: the sweep's :class:`~ffsm.sweep.run.Stop`, which a Ctrl-C during the pool's warm-up sets."""
+    ``stop``: the sweep's stop flag (a ``threading.Event`` a Ctrl-C sets), which the pool's warm-up watches."""
     return DaskExecutor(scheduler) if scheduler is not None else PoolExecutor(workers or default_workers(), case,
                                                                              controllers, stop)
 
 
 def _warm(case: Case, controllers: Sequence[str], stop=None) -> None:
-    """Load the compiled kernels (numba's on-disk cache) in this process before the pool forks from it.
+    """Load the compiled kernels (numba's on-disk cache) in this process before the pool forks from it (Linux).
 
-    What is not cached compiles here, in the main thread, where no sample's end comes to look at the stop
-    flag: within ``stop.at_once()`` a Ctrl-C raises at once, the compile is abandoned (nothing of it is
-    saved: numba saves a kernel whole, ``ffsm._cache._locked_save``) and the sweep stops with ``stop`` set,
-    within a second rather than at the compile's end (a minute on a first run)."""
+    With a sweep's ``stop`` flag, whatever is not cached yet is compiled first in a child forked from this
+    process (:func:`_compiled_aside`), and this process then loads it from the cache: a compile in this process,
+    where no sample's end comes to look at the flag, would hold a Ctrl-C for its whole length (a minute on a
+    first run), and interrupting numba's compile in the process that runs it leaves that process unable to
+    compile the kernel again (seen: "no compiled object yet for <Library 'sense'>" at the next study)."""
+    if stop is not None and not _compiled_aside(case, controllers, stop):
+        return  # Ctrl-C: the sweep stops (``stop`` is set), this process's numba untouched
+    _load(case, controllers)
+
+
+def _load(case: Case, controllers: Sequence[str]) -> None:
     kw = dict(case.sim_kwargs, horizon=4 * case.sim_kwargs["Ts"])
+    for kind in controllers:
+        with contextlib.suppress(FfsmError):
+            simulate(case.plant, case.controller(kind), case.trajectory, **kw)
+
+
+def _compiled_aside(case: Case, controllers: Sequence[str], stop) -> bool:
+    """:func:`_load` in a child forked from this process, which compiles what is not cached and saves it; True
+    once it has ended, False when ``stop`` was set first (a Ctrl-C: the child is killed within 50 ms). The
+    child ignores SIGINT and dies with this process (:func:`~ffsm._forked.worker_init`)."""
+    import signal
+
+    parent = os.getpid()
+    pid = os.fork()
+    if pid == 0:  # the child: never returns into the parent's code
+        code = 1
+        try:
+            worker_init(parent)
+            _load(case, controllers)
+            code = 0
+        finally:
+            os._exit(code)
+    ended = False
     try:
-        with stop.at_once() if stop is not None else contextlib.nullcontext():
-            for kind in controllers:
-                if stop is not None and stop.is_set():  # a run the Ctrl-C cut short returns ("interrupted")
-                    break
-                with contextlib.suppress(FfsmError):
-                    simulate(case.plant, case.controller(kind), case.trajectory, **kw)
-    except KeyboardInterrupt:
-        if stop is None or not stop.is_set():
-            raise
+        while not ended:
+            ended = os.waitpid(pid, os.WNOHANG)[0] != 0
+            if not ended and stop.wait(0.05):
+                return False
+        return True
+    finally:
+        if not ended:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
 
 
 def default_workers() -> int:

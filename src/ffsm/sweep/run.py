@@ -59,40 +59,20 @@ KEEP_WORST = 10
 SAMPLES_MAX = 2**63 - 1  # the table's sample column is an int64
 
 
-class Stop(threading.Event):
-    """A sweep's stop flag (:func:`stop_on_sigint`). While :meth:`at_once` lasts the first SIGINT raises
-    KeyboardInterrupt as well as setting it: for work of this process that no sample's end bounds, the
-    kernels' warm-up before the pool forks (a first compile of the loop: about a minute)."""
-
-    def __init__(self):
-        super().__init__()
-        self.urgent = False
-
-    @contextlib.contextmanager
-    def at_once(self):
-        self.urgent = True
-        try:
-            yield
-        finally:
-            self.urgent = False
-
-
 @contextlib.contextmanager
 def stop_on_sigint():
-    """A :class:`Stop` the first SIGINT sets (in the main thread; elsewhere one that nothing sets); the second
-    SIGINT, or the first within :meth:`Stop.at_once`, raises KeyboardInterrupt. The previous handler is
-    restored on exit."""
-    stop = Stop()
+    """An Event the first SIGINT sets (in the main thread; elsewhere one that nothing sets); the second
+    SIGINT raises KeyboardInterrupt. The previous handler is restored on exit."""
+    stop = threading.Event()
     if threading.current_thread() is not threading.main_thread():
         yield stop
         return
 
     def handler(signum, frame):
         record()  # the study this sweep belongs to stops too (ffsm._sigint)
-        urgent = stop.is_set() or stop.urgent
-        stop.set()
-        if urgent:
+        if stop.is_set():
             raise KeyboardInterrupt
+        stop.set()
 
     previous = signal.signal(signal.SIGINT, handler)
     try:
