@@ -108,17 +108,64 @@ def test_sized_gains_follow_the_rules_of_theory_10c(Ts, rho_inf):
         np.testing.assert_allclose(g[name], alpha * l_rate, rtol=1e-12)
     np.testing.assert_allclose(g["mu"], np.maximum(Ts * Ts * L, 1e-9), rtol=1e-12)
     assert g["gamma"] == 2.0 and g["eps_beta"] == 1.0
-    lam1 = lam_of(np.sqrt(2.0 * Ts * L / room))
-    c = Ts * D * 2.0 * (1.0 - DELTA) / (1.0 + DELTA)  # the late estimate's feedback
-    K = np.maximum(lam1, c - lam1)
-    lam = np.where(K > lam_max, np.minimum(lam_max, np.maximum(lam1, c - lam_max)), lam1)
-    np.testing.assert_allclose(g["K"], np.minimum(K, lam_max), rtol=1e-12)
-    np.testing.assert_allclose(g["lam"], lam, rtol=1e-12)
-    np.testing.assert_allclose(out["PPASTDO"].need, np.maximum(np.sqrt(2.0 * Ts * L / room), 0.5 * c), rtol=1e-12)
+    lam1, c = _astdo_lam_K(out["PPASTDO"], D, L, Ts, Ts, room)
     if rho_inf == 0.0003:  # K = c − λ below λ_max: the feedback rule is the one that decides
         assert np.any((c - lam1 > lam1) & (c - lam1 < lam_max))
     if rho_inf == 0.0002:  # c − λ past λ_max: K = λ_max and λ takes the rest
         assert np.any(c - lam1 > lam_max)
+
+
+def _astdo_lam_K(sg, D, L, Ts, late, room):
+    """PP-ASTDO's λ, K and need against THEORY §10c's rules with the estimate ``late`` s late (T_s, or T_s + T_r
+    for what the controller knows, §10d); returns (λ from the residual, c)."""
+    lam0, lam_max = min(30.0, 0.03 / Ts), 0.2 / Ts
+    lam1 = np.clip(np.maximum(lam0, np.sqrt(2.0 * late * L / room)), lam0, lam_max)
+    c = late * D * 2.0 * (1.0 - DELTA) / (1.0 + DELTA)  # the late estimate's feedback
+    K = np.maximum(lam1, c - lam1)
+    lam = np.where(K > lam_max, np.minimum(lam_max, np.maximum(lam1, c - lam_max)), lam1)
+    np.testing.assert_allclose(sg.gains["K"], np.minimum(K, lam_max), rtol=1e-12)
+    np.testing.assert_allclose(sg.gains["lam"], lam, rtol=1e-12)
+    np.testing.assert_allclose(sg.need, np.maximum(np.sqrt(2.0 * late * L / room), 0.5 * c), rtol=1e-12)
+    return lam1, c
+
+
+@pytest.mark.parametrize("knows, rho_inf", [({"actuator_bandwidth": 7.5}, 0.005), ({"delay_samples": 2}, 0.005),
+                                            ({"actuator_bandwidth": 6.0, "delay_samples": 7}, 0.005),
+                                            ({"actuator_bandwidth": 7.5}, 0.002)])
+def test_the_residual_lateness_of_what_ppastdo_knows_is_stated_and_the_rules_take_a_lateness_with_ts(knows, rho_inf):
+    """THEORY §10d, "What the sizing takes of it": P2 with a 6 Hz actuator and delays (encoders 2 ms, the
+    computation 1 ms). Knowing a lag or a delay, the cancellation is still T_r late on the verification's plant
+    (bandwidth ×0.8, each delay a sample longer: a loop of 3 + 2 samples), T_r pinned to its formula and stated
+    in a note; the gains stay the rigid model's, bit for bit (measured: sized for T_r they ask several times the
+    torque for no margin). Sized for a lateness (``late``), the rules take T_s + late where they take T_s, the
+    bounds unchanged; at ρ∞ = 2 mm the late estimate's feedback c then decides K."""
+    Ts = 0.001
+    case = build(p2_text(Ts, rho_inf) + "\n[plant.actuators]\nbandwidth = 6.0\n\n[plant.latency]\nencoders = 0.002\n"
+                 "compute = 0.001\n", "p2_lag.toml", SCEN)
+    feats = case.sim_kwargs["features"]
+    late = 0.0
+    if "actuator_bandwidth" in knows:
+        late += abs(1.0 / (2 * math.pi * 0.8 * 6.0) - 1.0 / (2 * math.pi * knows["actuator_bandwidth"]))
+    if "delay_samples" in knows:
+        late += abs((3 + 2) - knows["delay_samples"]) * Ts
+    knowing = sized(case, ("PPASTDO",), verify=False, advise=False, features=feats, fixed=dict(knows))["PPASTDO"]
+    plain = sized(case, ("PPASTDO",), verify=False, advise=False, features=feats)["PPASTDO"]
+    rigid = sized(case, ("PPASTDO",), verify=False, advise=False)["PPASTDO"]
+    assert knowing.residual_lateness == pytest.approx(late, rel=1e-12)
+    assert plain.residual_lateness == 0.0 and rigid.residual_lateness == 0.0
+    assert any(f"leaves the cancellation {late * 1e3:.3g} ms late on the plant verified" in n for n in knowing.notes)
+    for name in ("lam", "K"):
+        np.testing.assert_array_equal(knowing.gains[name], rigid.gains[name])
+        np.testing.assert_array_equal(plain.gains[name], rigid.gains[name])
+    later = sized(case, ("PPASTDO",), verify=False, advise=False, features=feats, fixed=dict(knows),
+                  late=late)["PPASTDO"]
+    room = 0.5 * abs(T(-0.5 * DELTA))
+    np.testing.assert_array_equal(later.D_bar, rigid.D_bar)
+    np.testing.assert_array_equal(later.L_bar, rigid.L_bar)
+    lam1, c = _astdo_lam_K(later, rigid.D_bar, rigid.L_bar, Ts, Ts + late, room)
+    assert any(f"sized for a cancellation {late * 1e3:.3g} ms later than the sample" in n for n in later.notes)
+    if rho_inf == 0.002:
+        assert np.any(c - lam1 > lam1)
 
 
 def test_disturbance_bounds_recomputed_with_pinocchio():

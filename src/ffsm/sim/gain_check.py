@@ -145,6 +145,28 @@ def stressed_features(features, plant: Model, Ts: float):
     return out, ", ".join(said)
 
 
+def residual_lateness(pb: Problem) -> float:
+    """T_r (s): how much later than the one sample of the rigid model's bounds PP-ASTDO's cancellation still
+    reaches the arm on the verification's plant, past what the controller knows (THEORY §10d, "What the sizing
+    takes of it"). A known lag's lead removes 1/ω̂_b of the plant's 1/ω_b (stressed: the bandwidth ×0.8), leaving
+    |1/ω_b − 1/ω̂_b|; a known delay's prediction carries d̂ samples of the plant's d (stressed: each declared delay
+    one sample longer), leaving |d − d̂| T_s. Zero where the controller knows neither (the bounds stay the rigid
+    model's, as without a knows table)."""
+    known_bw, known_d = pb.fixed.get("actuator_bandwidth"), pb.fixed.get("delay_samples")
+    if known_bw is None and known_d is None:
+        return 0.0
+    feats, _ = stressed_features(pb.features, pb.nominal, pb.Ts)
+    late = 0.0
+    if known_bw is not None:
+        bw = None if feats is None or feats.actuators is None else feats.actuators.bandwidth
+        plant_lag = 0.0 if bw is None else 1.0 / (2.0 * math.pi * bw)
+        late += abs(plant_lag - 1.0 / (2.0 * math.pi * float(known_bw)))
+    if known_d is not None:
+        d = 0 if feats is None or feats.latency is None else feats.latency.loop_samples(pb.Ts)
+        late += abs(d - int(known_d)) * pb.Ts
+    return late
+
+
 def worst_phase(pb: Problem, b: Bounds, k_crit: int) -> list[tuple[str, Disturbance | None]]:
     """The verification's disturbances: the declared joint-torque sinusoid STRESS times as large, phased so
     that at t* — the sample of the steady phase where it moves component ``k_crit`` most — every joint's
@@ -669,6 +691,12 @@ def size_one(pb: Problem, name: str, *, verify: bool = True, progress=None) -> S
     sg, need = _rules(pb, b, name)
     sg.need = need
     sg.analytic_feasible = bool(np.all(need <= LAMBDA_TS_MAX / pb.Ts))
+    if name == "PPASTDO":
+        sg.residual_lateness = residual_lateness(pb)
+        if sg.residual_lateness > 0 and pb.late == 0:
+            sg.notes.append(f"what it knows of the lag or delay leaves the cancellation "
+                            f"{sg.residual_lateness * 1e3:.3g} ms late on the plant verified; the bounds leave it "
+                            "out and the verification runs it (THEORY §10d, \"What the sizing takes of it\")")
     if verify and name in FUNNEL_LAWS:
         verify_and_raise(pb, b, sg, progress=progress)
     elif not sg.analytic_feasible:
@@ -682,7 +710,7 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
                capture: Capture | None = None, target_range: TargetRange = TargetRange(),
                tau_max=None, fixed: dict | None = None, verify: bool = True, advise: bool = True,
                progress=None, trajectory_for=None, features=None, given: dict | None = None,
-               knows_plant=frozenset(), motion_edit=None, sensors=None, seed: int = 0,
+               knows_plant=frozenset(), motion_edit=None, sensors=None, seed: int = 0, late: float = 0.0,
                **initial) -> dict[str, SizedGains]:
     """Gains for each of ``controllers``, sized from the model (module docstring; THEORY §10c).
 
@@ -712,7 +740,9 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
     for a torque refusal's advice (:func:`torque_advice`; :class:`ffsm.sim.sizing.Problem`). ``sensors``
     (``ffsm.Sensors``) and ``seed``: the declared sensors, their noise drawn from ``seed``, in every verification
     run (the nominal run that the bounds are taken along stays exact). A scenario's sizing draws it from seed 0
-    whatever the scenario's seed, so that its sized gains do not depend on the run's draw.
+    whatever the scenario's seed, so that its sized gains do not depend on the run's draw. ``late``: PP-ASTDO's
+    rules sized for an estimate that much later than the sample (:class:`~ffsm.sim.sizing.Problem`; a scenario's
+    sizing leaves it 0, THEORY §10d).
     """
     for name in controllers:
         if name not in SIZABLE:
@@ -720,7 +750,7 @@ def size_gains(nominal: Model, task: Task, funnel: Funnel, trajectory: Trajector
                                f"{', '.join(SIZABLE)}")
     pb = Problem(nominal, task, funnel, trajectory, Ts, horizon, theta0, uncertainty, disturbance, samples, capture,
                  target_range, dict(initial), tau_max, dict(fixed or {}), trajectory_for, features,
-                 frozenset(knows_plant), motion_edit, sensors, int(seed))
+                 frozenset(knows_plant), motion_edit, sensors, int(seed), float(late))
     out: dict[str, SizedGains] = {}
     for name in controllers:
         if given and name in given:

@@ -132,6 +132,8 @@ class SizedGains:
     feature_advice: list[str] = field(default_factory=list)  # verified values of the features that keep it
     torque: TorqueShortfall | None = None  # refused at the actuators' torque limits (THEORY §10e)
     torque_advice: list[str] = field(default_factory=list)  # verified edits that keep it within the limits
+    # PP-ASTDO: how late its cancellation still is on the plant verified, past what it knows (s; THEORY §10d)
+    residual_lateness: float = 0.0
 
     @property
     def verified_margin(self) -> np.ndarray | None:
@@ -283,6 +285,11 @@ class Problem:
     motion_edit: object = None
     sensors: object = None  # the declared sensors (noise, quantization; §12), which the verification runs have
     seed: int = 0  # their noise's seed
+    # PP-ASTDO's rules sized for an estimate this much later (s) than the one sample of the rigid bounds; a
+    # scenario's sizing leaves it 0: sized for the residual lateness of what the controller knows
+    # (gain_check.residual_lateness) the gains ask several times the torque for no margin (THEORY §10d, "What the
+    # sizing takes of it", measured by tools/residual_lag_numbers.py)
+    late: float = 0.0
 
     def at(self, **changes) -> Problem:
         return replace(self, **changes)
@@ -570,7 +577,9 @@ def delay_feedback(Ts: float, D_bar, delta):
 
 
 def _rules(pb: Problem, b: Bounds, name: str) -> tuple[SizedGains, np.ndarray]:
-    """Step 3 of THEORY §10c: the gains of controller ``name`` from the bounds, and the λ it needs."""
+    """Step 3 of THEORY §10c: the gains of controller ``name`` from the bounds, and the λ it needs (PP-ASTDO's with
+    its estimate ``pb.late`` later than the sample, which its residual and the late estimate's feedback take with
+    T_s)."""
     Ts, m = pb.Ts, b.m
     D_bar, L_bar, eps_room, lam0 = b.D_bar, b.L_bar, b.eps_room, b.lam0
     lam_max = LAMBDA_TS_MAX / Ts
@@ -586,11 +595,15 @@ def _rules(pb: Problem, b: Bounds, name: str) -> tuple[SizedGains, np.ndarray]:
     elif name == "PPASTDO":
         eps_b = 1.0
         alpha = np.maximum(1.2 * L_bar / (2.0 * eps_b), 1.5 * np.sqrt(L_bar))
-        # one-sample-delayed estimate: s ≈ T_s L̄ / K, ε ≈ s/λ; with K = λ, λ ≥ √(T_s L̄ / room)
-        need = np.maximum(b.lam_kin, np.sqrt(2.0 * Ts * L_bar / eps_room))
+        # one-sample-delayed estimate: s ≈ T_s L̄ / K, ε ≈ s/λ; with K = λ, λ ≥ √(T_s L̄ / room); a residual
+        # lateness (Problem.late, §10d) adds to the sample
+        T_late = Ts + pb.late
+        need = np.maximum(b.lam_kin, np.sqrt(2.0 * T_late * L_bar / eps_room))
         lam = np.clip(np.maximum(lam0, need), lam0, lam_max)
         # and the late estimate's feedback through r(z): K + λ > c (delay_feedback)
-        c = delay_feedback(Ts, D_bar, b.delta)
+        c = delay_feedback(T_late, D_bar, b.delta)
+        if pb.late > 0:
+            notes.append(f"sized for a cancellation {pb.late * 1e3:.3g} ms later than the sample (THEORY §10d)")
         K = np.maximum(lam, c - lam)
         over = K > lam_max  # K at its limit: λ takes the rest of c, as far as it can
         lam = np.where(over, np.minimum(lam_max, np.maximum(lam, c - lam_max)), lam)
