@@ -298,3 +298,32 @@ def test_a_known_delay_that_is_not_one_is_refused_by_name(knows, latency, messag
     text = _p2_delay(latency, knows)
     with pytest.raises(ffsm.FfsmError, match=message):
         build(text, "bad.toml", SCEN).controller("PPASTDO")
+
+
+def test_theorys_residual_lag_numbers_are_the_tools_and_say_what_the_text_says():
+    """THEORY §10d, "What the sizing takes of it": its block is what tools/residual_lag_numbers.py renders from the
+    saved numbers; T_r is the known lag's residual on the plant 20 % slower, 1/(0.8 ω_b) − 1/ω_b; sized for it the
+    gains are larger and the run asks more torque for no more than a hundredth of margin, both sets accepted."""
+    import importlib.util
+    import json
+    import sys
+
+    root = Path(__file__).parents[1]
+    spec = importlib.util.spec_from_file_location("residual_lag_numbers", root / "tools" / "residual_lag_numbers.py")
+    tool = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("residual_lag_numbers", tool)
+    spec.loader.exec_module(tool)
+    from blocks import read_block
+
+    rows = json.loads(tool.SAVED.read_text(encoding="utf-8"))["rows"]
+    theory = (root / "docs" / "THEORY.md").read_text(encoding="utf-8")
+    assert read_block(theory, "residual-lag", inline=True) == tool.sentence(rows)
+    assert [r["f_b"] for r in rows] == list(tool.BANDWIDTHS)
+    for r in rows:
+        w = 2 * math.pi * r["f_b"]
+        assert r["late"] == pytest.approx(1 / (0.8 * w) - 1 / w, rel=1e-12)
+        a, b = r["rigid"], r["later"]
+        assert a["feasible"] and b["feasible"] and a["verified"] >= 0.05  # δ/4
+        assert b["verified"] - a["verified"] < 0.01 and abs(b["run"]["margin"] - a["run"]["margin"]) < 0.05
+        assert min(b["lam"]) > max(a["lam"]) and b["run"]["commanded"] > 2 * a["run"]["commanded"]
+        assert b["run"]["delivered"] > a["run"]["delivered"]
