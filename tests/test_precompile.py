@@ -98,6 +98,39 @@ def test_a_run_waits_for_it_and_an_exit_ends_it(monkeypatch):
     assert late.terminated and _cache._BACKGROUND == []
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="fork, /proc")
+def test_a_process_forked_from_the_runs_process_waits_for_its_compile_too(monkeypatch):
+    """A sweep's warm-up runs in a child forked from the sweep's process (ffsm.sweep.execute), which is not the
+    background compile's parent and cannot wait for it: it reads the compile's state in /proc and waits for it to
+    end (else it would compile the loop a second time beside it), and at its end leaves it to its parent."""
+    import os
+    import subprocess
+    import time
+
+    monkeypatch.setattr(_cache, "_BACKGROUND", [])
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(1.0)"])
+    _cache.compiling_elsewhere(proc)
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the forked child: never returns into pytest
+        code = 1
+        try:
+            t0 = time.monotonic()
+            _cache.wait_for_the_loop()
+            os.write(write, f"{time.monotonic() - t0:.3f}".encode())
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(write)
+    with os.fdopen(read) as fh:
+        waited = float(fh.read() or "nan")
+    assert os.waitpid(pid, 0)[1] == 0
+    assert 0.5 < waited < 30, waited  # it waited for the compile to end, not a moment more than needed
+    assert _cache._BACKGROUND == [proc] and proc.wait() == 0  # the parent's still, and ended
+    _cache.wait_for_the_loop()
+    assert _cache._BACKGROUND == []
+
+
 @pytest.mark.parametrize("argv, starts", [(["ffsm", "run", "x.toml"], True), (["ffsm", "reproduce"], True),
                                           (["ffsm", "run", "--help"], False), (["ffsm", "view", "r.nc"], False),
                                           (["ffsm"], False)])

@@ -249,7 +249,21 @@ _BACKGROUND: list = []
 
 def compiling_elsewhere(proc) -> None:
     """Register a process (a ``subprocess.Popen``) that compiles the loop into this cache for this process."""
+    proc.ffsm_owner = os.getpid()  # its parent: the one process that can wait for it and end it
     _BACKGROUND.append(proc)
+
+
+def _ended(proc) -> bool:
+    """Whether a background compile has ended. Its parent asks for its exit status; a process forked from that
+    parent after it started (a sweep's warm-up, ``ffsm.sweep.execute._compiled_aside``) cannot wait for another's
+    child, and reads its state in /proc: gone, or ended and not yet reaped by its parent (Z)."""
+    if getattr(proc, "ffsm_owner", os.getpid()) == os.getpid():
+        return proc.poll() is not None
+    try:
+        state = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return True
+    return state in ("Z", "X")
 
 
 def wait_for_the_loop() -> None:
@@ -259,17 +273,22 @@ def wait_for_the_loop() -> None:
 
     while _BACKGROUND:
         proc = _BACKGROUND[-1]
-        if proc.poll() is None:
+        if not _ended(proc):
             with waiting("ffsm: compiling the closed loop in a second process (once per version)"):
-                proc.wait()
+                if getattr(proc, "ffsm_owner", os.getpid()) == os.getpid():
+                    proc.wait()
+                else:
+                    while not _ended(proc):
+                        time.sleep(0.05)
         _BACKGROUND.pop()
 
 
 def stop_compiling_elsewhere() -> None:
-    """End the background compiles this process started (at its exit, or when it was interrupted)."""
+    """End the background compiles this process started (at its exit, or when it was interrupted); a process
+    forked from their parent only forgets them."""
     while _BACKGROUND:
         proc = _BACKGROUND.pop()
-        if proc.poll() is None:
+        if getattr(proc, "ffsm_owner", os.getpid()) == os.getpid() and proc.poll() is None:
             proc.terminate()
 
 
