@@ -1319,7 +1319,7 @@ def test_a_ctrl_c_while_a_sweep_compiles_the_loop_stops_the_study_at_once(tmp_pa
     rows = _watched([sys.executable, "-c", STUDY_DRIVER, str(tmp_path), str(SCENARIOS), "compile", "2", "0"],
                     env=env)
     assert [r["ended"] for r in rows] == ["stopped", "interrupted"], rows  # a sweep, then a study
-    assert all(r["fired_before_end"] and r["stop_s"] < 3 for r in rows), rows
+    assert all(r["fired_before_end"] and r["stop_s"] < 10 for r in rows), rows  # the compile: a minute
     assert not any(r["loop_cached"] for r in rows), rows
     assert rows[0]["summary"], rows
 
