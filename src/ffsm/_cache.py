@@ -253,11 +253,16 @@ def compiling_elsewhere(proc) -> None:
     _BACKGROUND.append(proc)
 
 
+def _owned(proc) -> bool:
+    """Whether this process is the background compile's parent (a fake without the mark counts as owned)."""
+    return getattr(proc, "ffsm_owner", os.getpid()) == os.getpid()
+
+
 def _ended(proc) -> bool:
     """Whether a background compile has ended. Its parent asks for its exit status; a process forked from that
     parent after it started (a sweep's warm-up, ``ffsm.sweep.execute._compiled_aside``) cannot wait for another's
     child, and reads its state in /proc: gone, or ended and not yet reaped by its parent (Z)."""
-    if getattr(proc, "ffsm_owner", os.getpid()) == os.getpid():
+    if _owned(proc):
         return proc.poll() is not None
     try:
         state = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -275,7 +280,7 @@ def wait_for_the_loop() -> None:
         proc = _BACKGROUND[-1]
         if not _ended(proc):
             with waiting("ffsm: compiling the closed loop in a second process (once per version)"):
-                if getattr(proc, "ffsm_owner", os.getpid()) == os.getpid():
+                if _owned(proc):
                     proc.wait()
                 else:
                     while not _ended(proc):
@@ -288,7 +293,7 @@ def stop_compiling_elsewhere() -> None:
     forked from their parent only forgets them."""
     while _BACKGROUND:
         proc = _BACKGROUND.pop()
-        if getattr(proc, "ffsm_owner", os.getpid()) == os.getpid() and proc.poll() is None:
+        if _owned(proc) and proc.poll() is None:
             proc.terminate()
 
 
