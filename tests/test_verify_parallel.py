@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ffsm import _forked
+from ffsm import _cache, _forked
 from ffsm.scenario.load import build, build_trajectory, sizing_inputs
 from ffsm.sim import gain_check
 
@@ -115,7 +115,7 @@ def test_ctrl_c_stops_the_runs_on_every_core_and_leaves_no_worker(tmp_path):
     script.write_text(textwrap.dedent(f"""
         import os, sys, time
         sys.path.insert(0, {str(ROOT / "src")!r})
-        from ffsm import _forked
+        from ffsm import _cache, _forked
 
         def task(i):
             with open({str(tmp_path / "workers")!r}, "a") as fh:
@@ -156,17 +156,10 @@ def _interrupt_and_check(proc, tmp_path):
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 1 and out.strip() == "interrupted", (proc.returncode, out, err)
     assert time.monotonic() - t1 < 30, (time.monotonic() - t1, err)  # not the 600 s the tasks would take
-    assert [(pid, _state(pid)) for pid in workers if _state(pid) not in (None, "Z", "X")] == [], err
-
-
-def _state(pid: int) -> str | None:
-    """A process's state letter (Linux /proc: R running, S sleeping, Z ended but not yet reaped), None when it is
-    gone. An ended worker whose parent exited first waits for the system's first process to reap it: a zombie
-    computes nothing and holds no memory, so it counts as gone."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (OSError, IndexError):
-        return None
+    # an ended worker whose parent exited first waits for the system's first process to reap it: a zombie (Z)
+    # computes nothing and holds no memory, so it counts as gone
+    gone = (None, "Z", "X")
+    assert [(pid, _cache.process_state(pid)) for pid in workers if _cache.process_state(pid) not in gone] == [], err
 
 
 @pytest.mark.skipif(not MANY, reason="one core, or no fork: the verification runs in order here")

@@ -258,17 +258,22 @@ def _owned(proc) -> bool:
     return getattr(proc, "ffsm_owner", os.getpid()) == os.getpid()
 
 
+def process_state(pid: int) -> str | None:
+    """A process's state letter in /proc (Linux: R running, S sleeping, Z ended but not yet reaped by its parent,
+    X dead), or None when it is gone (or /proc cannot say)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return None
+
+
 def _ended(proc) -> bool:
     """Whether a background compile has ended. Its parent asks for its exit status; a process forked from that
     parent after it started (a sweep's warm-up, ``ffsm.sweep.execute._compiled_aside``) cannot wait for another's
     child, and reads its state in /proc: gone, or ended and not yet reaped by its parent (Z)."""
     if _owned(proc):
         return proc.poll() is not None
-    try:
-        state = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (OSError, IndexError):
-        return True
-    return state in ("Z", "X")
+    return process_state(proc.pid) in (None, "Z", "X")
 
 
 def wait_for_the_loop() -> None:
